@@ -1,0 +1,19 @@
+"""One exception type for bad input: it names the file and the field, and the CLI turns it into exit code 2."""
+from __future__ import annotations
+
+
+class InputError(Exception):
+    """Bad user input (recipe, episode file, mesh).
+
+    ``str(err)`` is one line: ``<file>: <field>: <message>``; ``file`` or ``field`` may be empty.
+    """
+
+    def __init__(self, file: object, field: str, message: str):
+        self.file = str(file) if file else ""
+        self.field = field
+        self.message = message
+        super().__init__(self.one_line())
+
+    def one_line(self) -> str:
+        parts = [p for p in (self.file, self.field) if p]
+        return ": ".join(parts + [self.message]).replace("\n", " ")

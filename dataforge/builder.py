@@ -1,0 +1,338 @@
+"""``build(recipe)``: plan shards from the episodes, run them on an executor, write the metadata.
+
+A shard is a deterministic group of episodes of one scene, sized by an estimate of its bytes; it is the unit
+of work and of resume. Its files are complete or absent, and a shard is done once its record
+``meta/shards/<name>.json`` exists, so a rerun after a crash redoes exactly the shards without a record.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import __version__
+from .errors import InputError
+from .recipe import Recipe, load_recipe, recipe_hash
+from .samples import PoseEncoder, Timings, depth_encoding, episode_rows, episode_steps, reasoning_features, \
+    step_features, task_info
+from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic
+from .prompts import REASONING_TASK
+
+log = logging.getLogger(__name__)
+
+STEPS_DIR = "data/steps"
+REASONING_DIR = "data/reasoning"
+# Rough encoded bytes per pixel, used only to size shards before anything is rendered.
+_BYTES_PER_PIXEL = {"jpeg": 0.35, "webp": 0.3, "png": 1.6}
+
+
+@dataclass
+class ShardPlan:
+    """The episodes of one shard, all of one scene."""
+
+    index: int
+    scene_id: str
+    episodes: list
+    num_steps: int
+
+    @property
+    def name(self) -> str:
+        return f"shard-{self.index:05d}"
+
+
+@dataclass
+class BuildSummary:
+    out_dir: Path
+    samples: int
+    episodes: int
+    shards: int
+    shards_skipped_done: int
+    seconds: float
+    timings: dict
+    content_hash: str
+    skipped_episodes: list = field(default_factory=list)
+
+    @property
+    def samples_per_second(self) -> float:
+        return self.samples / self.seconds if self.seconds else 0.0
+
+
+def estimated_step_bytes(recipe: Recipe) -> int:
+    """Estimated encoded bytes of one step row (monocular frame, panoramas now and next, history)."""
+    rgb_bpp = _BYTES_PER_PIXEL[recipe.images.codec]
+    depth_bpp = _BYTES_PER_PIXEL[recipe.images.depth_codec]
+    mono = recipe.camera.width * recipe.camera.height * rgb_bpp
+    pano = recipe.panorama
+    pano_px = 4 * pano.face_size ** 2 if pano.format == "cubemap" else 2 * pano.equirect_height ** 2
+    history = recipe.history.frames * mono if recipe.history.storage == "embed" else 0
+    return int(mono + history + 2 * pano_px * (rgb_bpp + depth_bpp))
+
+
+def plan_shards(episodes_with_steps: list[tuple[object, int]], recipe: Recipe) -> list[ShardPlan]:
+    """Group episodes by scene (scenes in sorted order, episodes in file order), then cut each scene's
+    episodes into shards of at most ``output.shard_bytes`` (estimated)."""
+    by_scene: dict[str, list[tuple[object, int]]] = {}
+    for episode, steps in episodes_with_steps:
+        by_scene.setdefault(episode.scene_id, []).append((episode, steps))
+    budget = recipe.output.shard_bytes
+    step_bytes = estimated_step_bytes(recipe)
+    plans: list[ShardPlan] = []
+    for scene_id in sorted(by_scene):
+        current: list = []
+        steps_in_current = 0
+        for episode, steps in by_scene[scene_id]:
+            if current and (steps_in_current + steps) * step_bytes > budget:
+                plans.append(ShardPlan(len(plans), scene_id, current, steps_in_current))
+                current, steps_in_current = [], 0
+            current.append(episode)
+            steps_in_current += steps
+        plans.append(ShardPlan(len(plans), scene_id, current, steps_in_current))
+    return plans
+
+
+# ---------------------------------------------------------------- shards (run inside workers)
+
+_worker_renderer: dict = {}
+
+
+def _renderer_for(recipe: Recipe, scene_id: str):
+    """The worker's renderer for ``scene_id``: one scene is kept loaded per worker process."""
+    from .render import create_renderer
+    from .scenes import get_scene, resolve_scene_path
+
+    path = resolve_scene_path(recipe.inputs.scenes_root, scene_id)
+    key = (str(path), recipe.inputs.up_axis, recipe.renderer.name,
+           json.dumps(recipe.renderer.settings, sort_keys=True))
+    if _worker_renderer.get("key") != key:
+        if "renderer" in _worker_renderer:
+            _worker_renderer.pop("renderer").close()
+        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, get_scene(path, recipe.inputs.up_axis),
+                                                       **recipe.renderer.settings)
+        _worker_renderer["key"] = key
+    return _worker_renderer["renderer"]
+
+
+def _file_record(path: Path, out_dir: Path, rows: int) -> dict:
+    return {"path": str(path.relative_to(out_dir)), "rows": rows, "bytes": path.stat().st_size,
+            "sha256": file_sha256(path)}
+
+
+def run_shard(recipe: Recipe, plan: ShardPlan, out_dir: Path, on_episode=None) -> tuple[dict, Timings]:
+    """Render, encode and write one shard; returns its manifest record and the time spent per stage.
+
+    ``on_episode(num_samples)`` is called after each episode (progress reporting).
+    """
+    timings = Timings()
+    out_dir = Path(out_dir)
+    skipped = []
+    steps_path = out_dir / STEPS_DIR / f"{plan.name}.parquet"
+    reasoning_path = out_dir / REASONING_DIR / f"{plan.name}.parquet"
+    with_reasoning = REASONING_TASK.name in recipe.tasks
+    row_group = recipe.output.row_group_bytes
+    with ShardWriter(steps_path, arrow_schema(step_features(recipe)), row_group) as steps_out, \
+            ShardWriter(reasoning_path, arrow_schema(reasoning_features()), row_group) as reasoning_out:
+        encoder = None
+        for episode in plan.episodes:
+            try:
+                if encoder is None:
+                    encoder = PoseEncoder(recipe, _renderer_for(recipe, plan.scene_id), timings)
+                rows, reasoning = episode_rows(episode, recipe, encoder)
+            except InputError as err:
+                if recipe.on_error != "skip":
+                    raise
+                skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
+                if on_episode:
+                    on_episode(0)
+                continue
+            with timings.stage("write"):
+                for row, nbytes in rows:
+                    steps_out.add(row, nbytes)
+                if with_reasoning:
+                    reasoning_out.add(*reasoning)
+            if on_episode:
+                on_episode(len(rows))
+    record = {
+        "name": plan.name, "index": plan.index, "scene_id": plan.scene_id,
+        "episodes": [str(e.episode_id) for e in plan.episodes if str(e.episode_id) not in
+                     {s["episode_id"] for s in skipped}],
+        "skipped": skipped,
+        "files": {"steps": _file_record(steps_path, out_dir, steps_out.rows),
+                  "reasoning": _file_record(reasoning_path, out_dir, reasoning_out.rows)},
+    }
+    write_json_atomic(out_dir / "meta" / "shards" / f"{plan.name}.json", record)
+    return record, timings
+
+
+# ---------------------------------------------------------------- the build (main process)
+
+def read_inputs(recipe: Recipe):
+    """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``."""
+    from .trajectories import read_episodes
+
+    inputs = recipe.inputs
+    options = {"split": inputs.split}
+    if inputs.format == "rxr_ce":
+        options.update(role=inputs.role, languages=inputs.languages)
+    wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
+    count = 0
+    for episode in read_episodes(inputs.format, inputs.path, **options):
+        if wanted is not None and str(episode.episode_id) not in wanted:
+            continue
+        if inputs.limit is not None and count >= inputs.limit:
+            return
+        count += 1
+        yield episode
+
+
+def _plan(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
+    """Read and replay every episode (which validates them) and group them into shards."""
+    from .scenes import resolve_scene_path
+
+    usable, skipped = [], []
+    scene_checked: dict[str, InputError | None] = {}
+    for episode in read_inputs(recipe):
+        try:
+            if episode.scene_id not in scene_checked:
+                try:
+                    resolve_scene_path(recipe.inputs.scenes_root, episode.scene_id)
+                    scene_checked[episode.scene_id] = None
+                except InputError as err:
+                    scene_checked[episode.scene_id] = err
+            if scene_checked[episode.scene_id] is not None:
+                raise scene_checked[episode.scene_id]
+            usable.append((episode, len(episode_steps(episode, recipe))))
+        except InputError as err:
+            if recipe.on_error != "skip":
+                raise
+            skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
+    if not usable:
+        raise InputError(recipe.inputs.path or recipe.source, "inputs", "no episodes to build")
+    return plan_shards(usable, recipe), skipped
+
+
+def _check_output_dir(out_dir: Path, digest: str, overwrite: bool) -> bool:
+    """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe, to resume."""
+    build_file = out_dir / "meta" / "build.json"
+    if build_file.exists():
+        previous = json.loads(build_file.read_text()).get("recipe_hash")
+        if previous == digest and not overwrite:
+            return True
+        if not overwrite:
+            raise InputError(out_dir, "output.dir", f"holds a dataset built from another recipe ({previous[:12]}); "
+                                                   "pass --overwrite to replace it")
+    if overwrite and out_dir.exists():
+        for sub in ("data", "meta", "README.md"):
+            target = out_dir / sub
+            shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
+    elif out_dir.exists() and any(out_dir.iterdir()):
+        raise InputError(out_dir, "output.dir", "exists, is not empty and is not a dataforge build; "
+                                                "choose another folder or pass --overwrite")
+    return False
+
+
+def _done_records(out_dir: Path, plans: list[ShardPlan]) -> dict[str, dict]:
+    done = {}
+    for plan in plans:
+        record_file = out_dir / "meta" / "shards" / f"{plan.name}.json"
+        if not record_file.exists():
+            continue
+        record = json.loads(record_file.read_text())
+        files_ok = all((out_dir / f["path"]).exists() and (out_dir / f["path"]).stat().st_size == f["bytes"]
+                       for f in record["files"].values())
+        if files_ok:
+            done[plan.name] = record
+    return done
+
+
+def dataset_hash(records: list[dict]) -> str:
+    """Content hash of a dataset: sha256 over its shards' file hashes in shard order."""
+    h = hashlib.sha256()
+    for record in sorted(records, key=lambda r: r["index"]):
+        for kind in sorted(record["files"]):
+            h.update(record["files"][kind]["sha256"].encode())
+    return h.hexdigest()
+
+
+def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None = None, limit: int | None = None,
+          executor: str | None = None, address: str | None = None, overwrite: bool = False,
+          progress: bool = True) -> BuildSummary:
+    """Build the dataset a recipe describes; arguments override the recipe's output.dir, workers, limit and
+    executor. Returns a summary with counts, time per stage and the content hash."""
+    from .executors import run_shards
+
+    recipe = recipe_or_path if isinstance(recipe_or_path, Recipe) else load_recipe(recipe_or_path)
+    recipe = recipe.with_overrides(out=out, workers=workers, limit=limit, executor=executor)
+    started = time.perf_counter()
+    plans, skipped = _plan(recipe)
+    out_dir = Path(recipe.output.dir)
+    digest = recipe_hash(recipe)
+    resuming = _check_output_dir(out_dir, digest, overwrite)
+    created_here = not resuming and not out_dir.exists()
+    write_json_atomic(out_dir / "meta" / "build.json", {"recipe_hash": digest, "dataforge": __version__})
+    done = _done_records(out_dir, plans) if resuming else {}
+    todo = [p for p in plans if p.name not in done]
+    timings = Timings()
+    try:
+        for record, shard_timings in run_shards(recipe, todo, out_dir, sum(p.num_steps for p in todo),
+                                                progress=progress, address=address):
+            done[record["name"]] = record
+            timings.add(shard_timings)
+    except InputError:
+        if created_here:
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
+    records = [done[p.name] for p in plans]
+    summary = _finish(recipe, out_dir, records, skipped, digest)
+    seconds = time.perf_counter() - started
+    return BuildSummary(out_dir=out_dir, samples=summary["counts"]["steps"], episodes=summary["counts"]["episodes"],
+                        shards=len(plans), shards_skipped_done=len(plans) - len(todo), seconds=seconds,
+                        timings=timings.seconds, content_hash=summary["content_hash"],
+                        skipped_episodes=summary["skipped_episodes"])
+
+
+def _finish(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str) -> dict:
+    """Write meta/manifest.json, meta/info.json and the dataset card; returns the manifest."""
+    from .card import dataset_card
+
+    all_skipped = skipped + [s for r in records for s in r["skipped"]]
+    manifest = {
+        "content_hash": dataset_hash(records),
+        "recipe_hash": digest,
+        "counts": {"shards": len(records),
+                   "episodes": sum(len(r["episodes"]) for r in records),
+                   "steps": sum(r["files"]["steps"]["rows"] for r in records),
+                   "reasoning": sum(r["files"]["reasoning"]["rows"] for r in records)},
+        "skipped_episodes": all_skipped,
+        "shards": records,
+    }
+    info = {
+        "dataforge_version": __version__,
+        "name": recipe.name,
+        "recipe": recipe.to_dict(),
+        "recipe_hash": digest,
+        "content_hash": manifest["content_hash"],
+        "counts": manifest["counts"],
+        "tables": {
+            "steps": {"path": f"{STEPS_DIR}/*.parquet",
+                      "features": {f.name: f.to_info() for f in step_features(recipe)}},
+            "reasoning": {"path": f"{REASONING_DIR}/*.parquet",
+                          "features": {f.name: f.to_info() for f in reasoning_features()}},
+        },
+        "tasks": task_info(recipe),
+        "panorama": {"format": recipe.panorama.format,
+                     "faces": ["left", "front", "right", "back"] if recipe.panorama.format == "cubemap" else
+                     ["equirect"],
+                     "depth": "z-depth per face" if recipe.panorama.format == "cubemap" else
+                     "euclidean range along each pixel's ray"},
+        "depth_encoding": depth_encoding(recipe).to_dict(),
+        "conventions": {"frame": "Habitat: Y up, -Z forward at yaw 0, a left turn is +yaw",
+                        "quaternion": "[x, y, z, w]", "units": "metres, radians"},
+    }
+    write_json_atomic(out_dir / "meta" / "manifest.json", manifest)
+    write_json_atomic(out_dir / "meta" / "info.json", info)
+    (out_dir / "README.md").write_text(dataset_card(info))
+    return manifest

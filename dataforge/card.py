@@ -1,0 +1,55 @@
+"""The dataset card (README.md) written next to the data, with the Hugging Face ``configs`` header so that
+``datasets.load_dataset(<folder>)`` finds both tables."""
+from __future__ import annotations
+
+
+def dataset_card(info: dict) -> str:
+    """Markdown card for a built dataset, from its meta/info.json content."""
+    tables = info["tables"]
+    lines = [
+        "---",
+        "configs:",
+        "- config_name: steps",
+        "  default: true",
+        "  data_files:",
+        "  - split: train",
+        f"    path: {tables['steps']['path']}",
+        "- config_name: reasoning",
+        "  data_files:",
+        "  - split: train",
+        f"    path: {tables['reasoning']['path']}",
+        "tags:",
+        "- vision-language-navigation",
+        "- dataforge",
+        "---",
+        "",
+        f"# {info['name']}",
+        "",
+        f"Built by dataforge {info['dataforge_version']} from a recipe with hash `{info['recipe_hash'][:16]}`; "
+        f"content hash `{info['content_hash'][:16]}`.",
+        "",
+        f"- step rows: {info['counts']['steps']}, instruction-reasoning rows: {info['counts']['reasoning']}, "
+        f"episodes: {info['counts']['episodes']}, shards: {info['counts']['shards']}",
+        f"- panorama: {info['panorama']['format']} ({', '.join(info['panorama']['faces'])}); "
+        f"depth: {info['panorama']['depth']}",
+        f"- depth encoding: `{info['depth_encoding']}`",
+        f"- conventions: {info['conventions']['frame']}; quaternions {info['conventions']['quaternion']}",
+        "",
+        "```python",
+        "from datasets import load_dataset",
+        "steps = load_dataset(\"<this folder>\", \"steps\", split=\"train\")",
+        "reasoning = load_dataset(\"<this folder>\", \"reasoning\", split=\"train\")",
+        "```",
+        "",
+        "## Tasks",
+        "",
+        "| task | inputs | target |",
+        "| --- | --- | --- |",
+    ]
+    for name, task in info["tasks"].items():
+        lines.append(f"| {name} | {', '.join(task['inputs'])} | {task['target']} |")
+    for table in ("steps", "reasoning"):
+        lines += ["", f"## Columns of `{table}`", "", "| column | type | description |", "| --- | --- | --- |"]
+        for column, feature in tables[table]["features"].items():
+            lines.append(f"| {column} | `{feature['dtype']}` | {feature['description']} |")
+    return "\n".join(lines) + "\n"

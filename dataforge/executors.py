@@ -1,0 +1,99 @@
+"""Where shards run: in this process, in local worker processes, or as Ray tasks.
+
+Every executor yields ``(record, timings)`` per finished shard and drives one progress bar of samples.
+Shard files are atomic and named by the plan, so a retried or duplicated shard task is harmless.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import queue
+import sys
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from pathlib import Path
+
+from tqdm import tqdm
+
+_progress_queue = None
+
+
+@contextmanager
+def progress_bar(total: int, enabled: bool):
+    bar = tqdm(total=total, unit="sample", desc="build", disable=not enabled, dynamic_ncols=True,
+               file=sys.stderr, smoothing=0.1)
+    try:
+        yield bar
+    finally:
+        bar.close()
+
+
+def run_shards(recipe, plans, out_dir: Path, total_samples: int, progress: bool = True, address: str | None = None):
+    """Run ``plans`` on the recipe's executor, yielding ``(record, timings)`` as shards finish."""
+    if not plans:
+        return
+    if recipe.executor == "ray":
+        from .ray_executor import run_ray
+        yield from run_ray(recipe, plans, out_dir, total_samples, progress, address)
+    elif recipe.workers == 1 or len(plans) == 1:
+        yield from _run_inline(recipe, plans, out_dir, total_samples, progress)
+    else:
+        yield from _run_processes(recipe, plans, out_dir, total_samples, progress)
+
+
+def _run_inline(recipe, plans, out_dir, total_samples, progress):
+    from .builder import run_shard
+
+    with progress_bar(total_samples, progress) as bar:
+        for plan in plans:
+            yield run_shard(recipe, plan, out_dir, on_episode=bar.update)
+
+
+def _init_worker(progress_queue):
+    global _progress_queue
+    _progress_queue = progress_queue
+
+
+def _report(samples: int):
+    _progress_queue.put(samples)
+
+
+def _run_in_worker(recipe, plan, out_dir):
+    from .builder import run_shard
+
+    return run_shard(recipe, plan, out_dir, on_episode=_report)
+
+
+def _mp_context():
+    # fork starts workers in milliseconds and shares the imported modules; renderers are created inside each
+    # worker, never inherited. Elsewhere (macOS, Windows) spawn is the safe choice.
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    return multiprocessing.get_context(method)
+
+
+def _run_processes(recipe, plans, out_dir, total_samples, progress):
+    context = _mp_context()
+    progress_queue = context.Queue()
+    workers = min(recipe.workers, len(plans))
+    with progress_bar(total_samples, progress) as bar, \
+            ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                                initargs=(progress_queue,)) as pool:
+        pending = {pool.submit(_run_in_worker, recipe, plan, out_dir) for plan in plans}
+        try:
+            while pending:
+                finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                _drain(progress_queue, bar)
+                for future in finished:
+                    yield future.result()
+            _drain(progress_queue, bar)
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
+
+
+def _drain(progress_queue, bar):
+    while True:
+        try:
+            bar.update(progress_queue.get_nowait())
+        except queue.Empty:
+            return

@@ -1,0 +1,220 @@
+"""From an episode's step samples and a renderer to Parquet rows.
+
+Each pose is rendered and encoded once: step t's history frames are earlier steps' encoded frames, its
+next-step panorama is step t+1's panorama (the stop step's is its own: the agent does not move), and the
+monocular frame is the front cubemap face when the camera equals a face.
+"""
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from . import depth as depth_codec
+from . import panorama
+from .geometry import Camera, agent_view
+from .images import encode_image
+from .prompts import REASONING_TASK, STEP_TASKS, reasoning_prompt, step_prompts
+from .shards import Feature, image, images, structs, value, values
+from .steps import step_samples
+from .history import reasoning_indices
+
+LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.int32()), ("unit", pa.string()), ("text", pa.string())]
+PROMPT_FIELDS = [("task", pa.string()), ("with_instruction", pa.bool_()), ("text", pa.string())]
+
+
+@dataclass
+class Timings:
+    """Seconds spent per stage, summed over a build."""
+
+    seconds: dict[str, float] = field(default_factory=lambda: {"render": 0.0, "encode": 0.0, "write": 0.0})
+
+    @contextmanager
+    def stage(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+    def add(self, other: "Timings") -> None:
+        for name, secs in other.seconds.items():
+            self.seconds[name] = self.seconds.get(name, 0.0) + secs
+
+
+def _id_features() -> list[Feature]:
+    return [
+        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps) or <split>/<episode_id>"),
+        value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
+        value("split", pa.string(), "dataset split of the episode"),
+        value("scene_id", pa.string(), "scene id as written in the episode file"),
+        value("episode_id", pa.string(), "episode id"),
+        value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
+        value("instruction", pa.string(), "the navigation instruction"),
+        value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
+    ]
+
+
+def step_features(recipe) -> list[Feature]:
+    """The columns of a per-step row, declared once for the schema, meta/info.json and the dataset card."""
+    pano = "4 cubemap faces: left, front, right, back" if recipe.panorama.format == "cubemap" \
+        else "1 equirectangular image (2:1, centre column = heading)"
+    features = _id_features() + [
+        value("step", pa.int32(), "index of this merged step in the episode, from 0"),
+        values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
+        value("yaw", pa.float64(), "heading in radians about +Y; 0 looks along -Z, a left turn is +yaw"),
+        values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+        image("rgb", "current monocular RGB frame"),
+        images("history", "history frames, oldest first (empty when history.storage is reference)"),
+        values("history_steps", pa.int32(), "step indices (within the episode) of the history frames"),
+        images("pano_rgb", f"RGB panorama at this step: {pano}"),
+        images("pano_depth", f"colormapped depth panorama at this step (see depth in meta/info.json): {pano}"),
+        images("next_pano_rgb", "RGB panorama at the next step (the stop step repeats its own)"),
+        images("next_pano_depth", "colormapped depth panorama at the next step"),
+    ]
+    if recipe.depth.raw_mm:
+        features += [images("pano_depth_mm", "lossless depth panorama, 16-bit PNG, millimetres, 0 = no hit"),
+                     images("next_pano_depth_mm", "lossless depth panorama at the next step")]
+    features += [
+        structs("actions", LABEL_FIELDS, "the next K merged actions: kind (forward/left/right/stop), amount, "
+                                         "unit (cm/degrees/null), text"),
+        value("actions_text", pa.string(), "the next K merged actions in words, comma separated"),
+        structs("prompts", PROMPT_FIELDS, "one prompt per enabled task and instruction variant"),
+    ]
+    return features
+
+
+def reasoning_features() -> list[Feature]:
+    """The columns of a per-episode instruction-reasoning row."""
+    return _id_features() + [
+        images("frames", "N frames sampled uniformly over the whole path"),
+        values("frame_steps", pa.int32(), "step indices of the frames"),
+        value("prompt", pa.string(), REASONING_TASK.description),
+    ]
+
+
+@dataclass
+class EncodedPose:
+    """Encoded images of one pose: the monocular frame, and the panorama's RGB and depth images."""
+
+    rgb: dict
+    pano_rgb: list[dict]
+    pano_depth: list[dict]
+    pano_depth_mm: list[dict]
+
+    @property
+    def nbytes(self) -> int:
+        return sum(len(img["bytes"]) for img in [self.rgb, *self.pano_rgb, *self.pano_depth, *self.pano_depth_mm])
+
+
+def _image_value(data: bytes) -> dict:
+    return {"bytes": data, "path": None}
+
+
+class PoseEncoder:
+    """Renders and encodes poses for one recipe with one renderer."""
+
+    def __init__(self, recipe, renderer, timings: Timings):
+        self.recipe = recipe
+        self.renderer = renderer
+        self.timings = timings
+        cam = recipe.camera
+        self.camera = Camera(cam.width, cam.height, cam.hfov_deg)
+        self.encoding = depth_encoding(recipe)
+        pano = recipe.panorama
+        self.mono_is_front_face = (pano.format == "cubemap"
+                                   and self.camera == Camera(pano.face_size, pano.face_size, 90.0))
+
+    def encode(self, poses) -> list[EncodedPose]:
+        """Render every view of ``poses`` in batches and encode them."""
+        recipe = self.recipe
+        height = recipe.camera.sensor_height_m
+        with self.timings.stage("render"):
+            if recipe.panorama.format == "cubemap":
+                faces = [panorama.render_cubemap(self.renderer, pose, recipe.panorama.face_size, height)
+                         for pose in poses]
+            else:
+                faces = [panorama.render_equirect(self.renderer, pose, recipe.panorama.equirect_height,
+                                                  2 * recipe.panorama.equirect_height, height)
+                         for pose in poses]
+            if self.mono_is_front_face:
+                mono = [rgb[1] for rgb, _ in faces]
+            else:
+                mono = list(self.renderer.render([agent_view(p, self.camera, height) for p in poses])[0])
+        with self.timings.stage("encode"):
+            return [self._encode_pose(m, rgb, depth) for m, (rgb, depth) in zip(mono, faces)]
+
+    def _encode_pose(self, mono: np.ndarray, pano_rgb: np.ndarray, pano_depth: np.ndarray) -> EncodedPose:
+        img = self.recipe.images
+        rgb = lambda a: _image_value(encode_image(a, img.codec, img.quality))  # noqa: E731
+        colored = lambda d: _image_value(  # noqa: E731
+            encode_image(depth_codec.encode_rgb(d, self.encoding), img.depth_codec, img.quality))
+        raw = [_image_value(encode_image(depth_codec.encode_mm(d), "png")) for d in pano_depth] \
+            if self.recipe.depth.raw_mm else []
+        return EncodedPose(rgb(mono), [rgb(f) for f in pano_rgb], [colored(d) for d in pano_depth], raw)
+
+
+def depth_encoding(recipe) -> depth_codec.DepthEncoding:
+    d = recipe.depth
+    return depth_codec.DepthEncoding(mode=d.encoding, dmin=d.dmin, dmax=d.dmax, colormap=d.colormap)
+
+
+def episode_steps(episode, recipe):
+    """The merged step samples of ``episode`` under ``recipe``'s action, history and label settings."""
+    return step_samples(episode, action_space=action_space(recipe), future_actions=recipe.future_actions,
+                        history_frames=recipe.history.frames, history_policy=recipe.history.policy)
+
+
+def action_space(recipe):
+    from .actions import ActionSpace
+    a = recipe.actions
+    return ActionSpace(forward_step_m=a.forward_step_m, turn_step_deg=a.turn_step_deg, max_merge=a.max_merge,
+                       wording=dict(a.wording))
+
+
+def episode_rows(episode, recipe, encoder: PoseEncoder) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
+    """Rows of one episode: ``[(step_row, image_bytes)]`` and ``(reasoning_row, image_bytes)``."""
+    steps = episode_steps(episode, recipe)
+    encoded = encoder.encode([s.pose for s in steps])
+    ids = {
+        "source": episode.source, "split": episode.split, "scene_id": episode.scene_id,
+        "episode_id": str(episode.episode_id), "trajectory_id": str(episode.trajectory_id),
+        "instruction": episode.instruction, "num_steps": len(steps),
+    }
+    embed_history = recipe.history.storage == "embed"
+    rows = []
+    for t, step in enumerate(steps):
+        now, nxt = encoded[t], encoded[min(t + 1, len(steps) - 1)]
+        history = [encoded[i].rgb for i in step.history] if embed_history else []
+        labels = [label.to_dict() for label in step.labels]
+        row = {
+            **ids, "sample_id": f"{episode.split}/{episode.episode_id}/{t}", "step": t,
+            "position": step.pose.position.tolist(), "yaw": step.pose.yaw,
+            "rotation": step.pose.quaternion.tolist(),
+            "rgb": now.rgb, "history": history, "history_steps": list(step.history),
+            "pano_rgb": now.pano_rgb, "pano_depth": now.pano_depth,
+            "next_pano_rgb": nxt.pano_rgb, "next_pano_depth": nxt.pano_depth,
+            "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
+            "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
+                                    recipe.future_actions, recipe.prompts.with_instruction),
+        }
+        if recipe.depth.raw_mm:
+            row["pano_depth_mm"], row["next_pano_depth_mm"] = now.pano_depth_mm, nxt.pano_depth_mm
+        nbytes = now.nbytes + nxt.nbytes + sum(len(h["bytes"]) for h in history)
+        rows.append((row, nbytes))
+    frame_steps = reasoning_indices(len(steps), recipe.history.frames)
+    frames = [encoded[i].rgb for i in frame_steps]
+    reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
+                 "frame_steps": list(frame_steps), "prompt": reasoning_prompt(len(frames))}
+    return rows, (reasoning, sum(len(f["bytes"]) for f in frames))
+
+
+def task_info(recipe) -> dict:
+    """Each enabled task's input and target columns, for meta/info.json."""
+    tasks = {name: STEP_TASKS[name].to_info() for name in recipe.tasks if name in STEP_TASKS}
+    if REASONING_TASK.name in recipe.tasks:
+        tasks[REASONING_TASK.name] = {**REASONING_TASK.to_info(), "table": "reasoning"}
+    return tasks

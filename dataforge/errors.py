@@ -14,6 +14,9 @@ class InputError(Exception):
         self.message = message
         super().__init__(self.one_line())
 
+    def __reduce__(self):  # survive pickling across worker processes and Ray tasks
+        return (type(self), (self.file, self.field, self.message))
+
     def one_line(self) -> str:
         parts = [p for p in (self.file, self.field) if p]
         return ": ".join(parts + [self.message]).replace("\n", " ")

@@ -1,0 +1,840 @@
+"""The YAML recipe: one file describes a whole dataset; it loads into frozen, validated dataclasses.
+
+    recipe = load_recipe("recipes/demo.yaml")
+    recipe.camera.hfov_deg, recipe.depth.encoding, recipe.output.dir   # every default filled in
+    recipe.to_dict()                                                    # JSON-able, for meta/info.json
+    recipe_hash(recipe)                                                 # sha256 hex of what changes content
+
+Validation is generic: it walks the dataclass field types (bool, int, float, str, Literal, ``tuple[X, ...]``,
+``X | Y``, nested sections) and the few rules each field carries (see ``setting``), and reports every problem
+at once in a ``RecipeError``, one ``<file>: <dotted.path>: <message>`` line each. Paths in a recipe are
+relative to the recipe's folder; ``~`` is expanded.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import functools
+import hashlib
+import json
+import math
+import operator
+import os
+import re
+import string
+import types
+import typing
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, NamedTuple, NewType, Union
+
+import yaml
+
+from .errors import InputError
+
+# ---------------------------------------------------------------- value types beyond the builtins
+
+PathValue = NewType("PathValue", Path)  # a string in YAML, resolved against the recipe's folder
+ByteSize = NewType("ByteSize", int)  # bytes: an integer or a string such as "256MB" or "1GiB"
+CustomReader = NewType("CustomReader", str)  # "package.module:function" returning episodes
+JSONMapping = NewType("JSONMapping", dict)  # free-form mapping of JSON values (str keys)
+
+ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
+Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
+Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth", "instruction_reasoning"]
+Axis = Literal["y", "z"]
+Codec = Literal["jpeg", "png", "webp"]
+
+MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
+RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
+TASKS: tuple[str, ...] = typing.get_args(Task)
+PANORAMA_TASKS = ("pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth")
+
+_CUSTOM_READER = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
+_PLAIN_NAME = (re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$"), "a plain name (letters, digits, '.', '_', '-')")
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*([A-Za-z]*)\s*$")
+_SIZE_UNITS = {"": 1, "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
+               "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40}
+
+
+def parse_size(value: int | str) -> int:
+    """Bytes in ``value``: an int, or a number with a unit B, kB, MB, GB, TB (powers of 1000) or KiB, MiB, GiB,
+    TiB (powers of 1024), case-insensitive: ``parse_size("256MB") == 256_000_000``. Raises ValueError."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    match = _SIZE.match(value) if isinstance(value, str) else None
+    if not match or match.group(2).lower() not in _SIZE_UNITS:
+        raise ValueError(f"cannot read {value!r} as a size; use a whole number of bytes or a number with a unit "
+                         "(B, kB, MB, GB, TB, KiB, MiB, GiB, TiB), e.g. '256MB'")
+    return round(float(match.group(1)) * _SIZE_UNITS[match.group(2).lower()])
+
+
+# ---------------------------------------------------------------- problems
+
+class Problem(NamedTuple):
+    path: str  # dotted path into the recipe, e.g. "inputs.languages[2]"; "" for the whole file
+    message: str
+
+
+class RecipeError(InputError):
+    """Every problem found in one recipe. ``str(err)`` has one ``<file>: <path>: <message>`` line per problem;
+    ``err.problems`` lists them; ``err.field`` / ``err.message`` are the first one's."""
+
+    def __init__(self, file: object, problems: Iterable[tuple[str, str]]):
+        self.problems = tuple(Problem(*p) for p in problems)
+        super().__init__(file, self.problems[0].path, self.problems[0].message)
+
+    def lines(self) -> list[str]:
+        return [": ".join(part for part in (self.file, p.path, p.message) if part) for p in self.problems]
+
+    def __str__(self) -> str:
+        return "\n".join(self.lines())
+
+    def __reduce__(self):
+        return RecipeError, (self.file, self.problems)
+
+
+# ---------------------------------------------------------------- field rules
+
+def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | None = None, ge=None, gt=None,
+            le=None, lt=None, pattern: tuple[re.Pattern, str] | None = None, min_items: int | None = None,
+            unique: bool = False, canonical: bool = False, required: bool = False,
+            required_unless: tuple[str, tuple] | None = None, only: tuple[str, tuple] | None = None,
+            auto: Callable[[dict, "_Context"], Any] | None = None,
+            check: Callable[[Any, dict, "_Context"], Iterable] | None = None, content: bool = True):
+    """A dataclass field plus the rules the loader applies to it.
+
+    ge/gt/le/lt: number bounds. pattern: (regex, what it means) for strings. min_items / unique: for lists;
+    canonical: sort a list of Literal values into the Literal's order. required: must be given.
+    required_unless=(sibling, values): must be given unless the sibling field has one of ``values``.
+    only=(sibling, values): may be given only when the sibling has one of ``values``; None otherwise.
+    auto(siblings, ctx): the default when absent or null, computed once explicit values are known.
+    check(value, siblings, ctx): yields messages, or (path suffix, message) pairs, for cross-field rules.
+    content=False: the field does not change the built data, so ``recipe_hash`` ignores it.
+    """
+    rules = {k: v for k, v in dict(ge=ge, gt=gt, le=le, lt=lt, pattern=pattern, min_items=min_items,
+                                    unique=unique, canonical=canonical, required=required,
+                                    required_unless=required_unless, only=only, auto=auto, check=check).items()
+             if v is not None and v is not False}
+    rules["content"] = content
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=rules)
+    return dataclasses.field(default=default, metadata=rules)
+
+
+def _template_check(placeholders: frozenset[str]):
+    """A check that a str.format template uses exactly ``placeholders``."""
+    def check(template, siblings, ctx):
+        try:
+            used = {re.split(r"[.\[]", name)[0] for _, name, _, _ in string.Formatter().parse(template)
+                    if name is not None}
+        except ValueError as err:
+            yield f"is not a valid template ({err}): {template!r}"
+            return
+        for name in sorted(used - placeholders):
+            yield (f"placeholder {{{name}}} is not filled in; only {{amount}} is" if placeholders
+                   else f"takes no placeholders, found {{{name}}}")
+        for name in sorted(placeholders - used):
+            yield f"must contain {{{name}}}, got {template!r}"
+    return check
+
+
+def _less_than(sibling: str):
+    def check(value, siblings, ctx):
+        other = siblings.get(sibling)
+        if isinstance(other, float) and value >= other:
+            yield f"must be less than {sibling} ({other}), got {value}"
+    return check
+
+
+def _tasks_need_panorama(tasks, siblings, ctx):
+    if ctx.lookup("panorama.enabled") is False:
+        for i, task in enumerate(tasks):
+            if task in PANORAMA_TASKS:
+                yield f"[{i}]", f"task {task!r} needs panorama.enabled: true"
+
+
+def _default_up_axis(siblings, ctx):
+    if siblings.get("format") in MP3D_FORMATS:
+        return "z"
+    synthetic = siblings.get("synthetic")
+    return synthetic.values["up_axis"] if isinstance(synthetic, _Draft) else "y"
+
+
+def _default_tasks(siblings, ctx):
+    with_panorama = ctx.lookup("panorama.enabled") is not False
+    return tuple(t for t in TASKS if with_panorama or t not in PANORAMA_TASKS)
+
+
+# ---------------------------------------------------------------- the sections
+
+class Section:
+    """Base of the recipe's frozen dataclasses."""
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict of every field (paths as strings, tuples as lists)."""
+        return _plain(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SyntheticConfig(Section):
+    seed: int = setting(0)
+    episodes: int = setting(24, ge=1)
+    up_axis: Axis = setting("y")  # the axis the procedural house is generated with
+
+
+@dataclass(frozen=True, kw_only=True)
+class InputsConfig(Section):
+    format: ReaderFormat = setting(required=True)
+    path: PathValue | None = setting(None, required_unless=("format", ("synthetic",)))
+    split: str | None = setting(None, auto=lambda s, ctx: "demo" if s.get("format") == "synthetic" else "val_seen")
+    role: Literal["guide", "follower"] | None = setting(None, only=("format", ("rxr_ce",)),
+                                                        auto=lambda s, ctx: "guide")
+    languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
+                                                     unique=True, canonical=True, auto=lambda s, ctx: RXR_LANGUAGES)
+    scenes_root: PathValue | None = setting(None)
+    up_axis: Axis | None = setting(None, auto=_default_up_axis)
+    limit: int | None = setting(None, ge=1)
+    episode_ids: tuple[int | str, ...] | None = setting(None, min_items=1, unique=True)
+    synthetic: SyntheticConfig | None = setting(None, only=("format", ("synthetic",)))
+
+
+@dataclass(frozen=True, kw_only=True)
+class WordingConfig(Section):
+    """str.format templates of a merged step; ``{amount}`` is centimetres (forward) or degrees (turns).
+    Reads like a mapping kind -> template: ``dict(wording)``, ``wording["left"]``."""
+
+    forward: str = setting("move forward {amount} cm", check=_template_check(frozenset({"amount"})))
+    left: str = setting("turn left {amount} degrees", check=_template_check(frozenset({"amount"})))
+    right: str = setting("turn right {amount} degrees", check=_template_check(frozenset({"amount"})))
+    stop: str = setting("stop", check=_template_check(frozenset()))
+
+    def keys(self) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(self))
+
+    def __getitem__(self, kind: str) -> str:
+        if kind not in self.keys():
+            raise KeyError(kind)
+        return getattr(self, kind)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActionsConfig(Section):
+    forward_step_m: float = setting(0.25, gt=0)
+    turn_step_deg: float = setting(15.0, gt=0, le=180)
+    max_merge: int = setting(3, ge=1)
+    wording: WordingConfig = setting(factory=WordingConfig)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RendererConfig(Section):
+    name: str = setting("raycast", pattern=(re.compile(r"\S"), "a renderer name"))
+    settings: JSONMapping = setting(factory=dict)  # passed to the backend as keyword arguments
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraConfig(Section):
+    hfov_deg: float = setting(90.0, gt=0, lt=180)
+    width: int = setting(224, ge=8)
+    height: int = setting(224, ge=8)
+    sensor_height_m: float = setting(1.25, gt=0)
+
+    def pinhole(self):
+        """The ``geometry.Camera`` of these intrinsics."""
+        from .geometry import Camera
+        return Camera(self.width, self.height, self.hfov_deg)
+
+
+@dataclass(frozen=True, kw_only=True)
+class HistoryConfig(Section):
+    frames: int = setting(8, ge=0)
+    policy: Literal["pad", "repeat"] = setting("pad")
+    storage: Literal["embed", "reference"] = setting("embed")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PanoramaConfig(Section):
+    enabled: bool = setting(True)
+    format: Literal["cubemap", "equirect"] = setting("cubemap")
+    face_size: int = setting(224, ge=8)
+    equirect_height: int = setting(256, ge=8)  # width is twice the height
+
+
+@dataclass(frozen=True, kw_only=True)
+class DepthConfig(Section):
+    encoding: Literal["linear", "inverse", "log"] = setting("log")
+    dmin: float = setting(0.1, gt=0, check=_less_than("dmax"))
+    dmax: float = setting(10.0, gt=0)
+    colormap: Literal["turbo", "jet", "gray"] = setting("turbo")
+    raw_mm: bool = setting(False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImagesConfig(Section):
+    codec: Codec = setting("jpeg")
+    quality: int = setting(90, ge=1, le=100)
+    depth_codec: Codec = setting("png")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PromptsConfig(Section):
+    with_instruction: Literal["both", "with", "without"] = setting("both")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OutputConfig(Section):
+    dir: PathValue | None = setting(None, content=False,
+                                    auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
+    shard_bytes: ByteSize = setting(256_000_000, gt=0)
+    row_group_bytes: ByteSize = setting(100_000_000, gt=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Recipe(Section):
+    name: str | None = setting(None, pattern=_PLAIN_NAME, auto=lambda s, ctx: ctx.default_name)
+    inputs: InputsConfig = setting()
+    actions: ActionsConfig = setting(factory=ActionsConfig)
+    renderer: RendererConfig = setting(factory=RendererConfig)
+    camera: CameraConfig = setting(factory=CameraConfig)
+    history: HistoryConfig = setting(factory=HistoryConfig)
+    future_actions: int = setting(3, ge=1)
+    panorama: PanoramaConfig = setting(factory=PanoramaConfig)
+    depth: DepthConfig = setting(factory=DepthConfig)
+    images: ImagesConfig = setting(factory=ImagesConfig)
+    tasks: tuple[Task, ...] | None = setting(None, min_items=1, unique=True, canonical=True, auto=_default_tasks,
+                                             check=_tasks_need_panorama)
+    prompts: PromptsConfig = setting(factory=PromptsConfig)
+    output: OutputConfig = setting(factory=OutputConfig)
+    workers: int = setting(1, ge=1, content=False)
+    executor: Literal["local", "ray"] = setting("local", content=False)
+    on_error: Literal["stop", "skip"] = setting("stop")
+    progress: bool = setting(True, content=False)
+    # The file the recipe came from, for error messages; not part of the recipe itself.
+    source: str = dataclasses.field(default="", compare=False, repr=False, metadata={"internal": True})
+
+    def with_overrides(self, *, out: str | Path | None = None, workers: int | None = None,
+                       limit: int | None = None, executor: str | None = None,
+                       overrides: Mapping[str, Any] | None = None) -> Recipe:
+        """A validated copy with command-line values (None keeps the recipe's; ``out`` is relative to the
+        current folder) and dotted ``overrides`` such as {"depth.encoding": "linear"}."""
+        wanted = {"output.dir": out, "workers": workers, "inputs.limit": limit, "executor": executor,
+                  **(overrides or {})}
+        overrides = {k: (str(v) if isinstance(v, Path) else v) for k, v in wanted.items() if v is not None}
+        if not overrides:
+            return self
+        data = apply_overrides(self.to_dict(), overrides, source=self.source)
+        return recipe_from_dict(data, Path.cwd(), source=self.source)
+
+
+# ---------------------------------------------------------------- loading
+
+class _Draft(NamedTuple):
+    """A section being validated: its class and the values found so far."""
+    cls: type
+    values: dict
+
+
+_INVALID = object()  # marks a value that already produced a problem
+
+
+class _Context:
+    def __init__(self, base_dir: Path, default_name: str):
+        self.base_dir = base_dir
+        self.default_name = default_name
+        self.problems: list[Problem] = []
+        self.root: dict = {}
+        self.deferred: list[Callable[[], None]] = []  # auto defaults, run once explicit values are in
+        self.checks: list[Callable[[], None]] = []  # cross-field rules, run last
+
+    def report(self, path: str, message: str) -> None:
+        self.problems.append(Problem(path, message))
+
+    def lookup(self, dotted: str) -> Any:
+        """A value anywhere in the recipe being validated, or None when absent or invalid."""
+        node: Any = _Draft(Recipe, self.root)
+        for part in dotted.split("."):
+            node = node.values.get(part) if isinstance(node, _Draft) else None
+        return None if node is _INVALID or isinstance(node, _Draft) else node
+
+
+def load_recipe(path: str | os.PathLike, overrides: Mapping[str, Any] | None = None) -> Recipe:
+    """Read and validate a recipe YAML file, after applying dotted ``overrides`` (see ``apply_overrides``).
+    Raises RecipeError listing every problem."""
+    source = str(path)
+    file = Path(path).expanduser()
+    try:
+        text = file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise RecipeError(source, [("", f"cannot read the recipe: {getattr(err, 'strerror', None) or err}")])
+    data = _parse_yaml(text, source)
+    if overrides:
+        data = apply_overrides(_top_mapping(data, source), overrides, source=source)
+    return recipe_from_dict(data, file.parent, source=source)
+
+
+def recipe_from_dict(data: Mapping[str, Any], base_dir: str | os.PathLike, source: str = "<recipe>") -> Recipe:
+    """Validate a recipe already read into plain Python (YAML/JSON types); relative paths resolve against
+    ``base_dir``; ``source`` names the file in messages and gives the default name (its stem)."""
+    data = _top_mapping(data, source)
+    default_name = Path(source).stem if not source.startswith("<") else "recipe"
+    ctx = _Context(Path(os.path.abspath(Path(base_dir).expanduser())), default_name)
+    draft = _section(Recipe, data, "", ctx, values=ctx.root)
+    for resolve in ctx.deferred:  # resolving a section may queue more; the loop picks them up
+        resolve()
+    for check in ctx.checks:
+        check()
+    if ctx.problems:
+        raise RecipeError(source, ctx.problems)
+    return dataclasses.replace(_build(draft), source=source)
+
+
+def recipe_hash(recipe: Recipe) -> str:
+    """sha256 hex of the canonical JSON of ``recipe.to_dict()`` without the fields that do not change the
+    built data (output.dir, workers, executor, progress)."""
+    text = json.dumps(_plain(recipe, content_only=True), sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any], source: str = "<overrides>") -> dict:
+    """A deep copy of recipe ``data`` with ``{"panorama.format": "equirect", ...}`` set; missing sections are
+    created. Each dotted path must name a recipe field (anything below a free-form mapping such as
+    renderer.settings is allowed); otherwise RecipeError. Values are validated later by recipe_from_dict."""
+    result = copy.deepcopy(dict(data))
+    problems = []
+    for key, value in overrides.items():
+        problem = _set_dotted(result, str(key), copy.deepcopy(value))
+        if problem:
+            problems.append(problem)
+    if problems:
+        raise RecipeError(source, problems)
+    return result
+
+
+def _set_dotted(data: dict, key: str, value: Any) -> Problem | None:
+    parts = key.split(".")
+    problem = _schema_problem(parts)
+    if problem:
+        return problem
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        elif not isinstance(child, dict):
+            return Problem(".".join(parts[:i + 1]), f"expected a mapping in the recipe, got {_got(child)}")
+        node = child
+    node[parts[-1]] = value
+    return None
+
+
+def _schema_problem(parts: list[str]) -> Problem | None:
+    """Why dotted ``parts`` name no recipe field, or None when they do."""
+    if not all(parts):
+        return Problem(".".join(parts), "empty part in a dotted path")
+    hint: Any = Recipe
+    for i, part in enumerate(parts):
+        cls = _section_class(hint)
+        if cls is None:
+            if _strip_none(hint) is JSONMapping:
+                return None  # free-form below this point
+            return Problem(".".join(parts), f"{'.'.join(parts[:i])} holds a value, not a section")
+        if part not in _field_names(cls):
+            return Problem(".".join(parts[:i + 1]), _unknown_key_message(part, _field_names(cls)))
+        hint = _hints(cls)[part]
+    return None
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    try:
+        return yaml.load(text, Loader=_RecipeLoader)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise RecipeError(source, [(where, f"invalid YAML: {err.problem or err.context}")]) from None
+    except yaml.YAMLError as err:
+        raise RecipeError(source, [("", f"invalid YAML: {err}")]) from None
+
+
+def _top_mapping(data: Any, source: str) -> Mapping:
+    if data is None:
+        raise RecipeError(source, [("", "the recipe is empty; it needs at least inputs.format")])
+    if not isinstance(data, Mapping):
+        raise RecipeError(source, [("", f"expected a mapping of recipe sections at the top level, got {_got(data)}")])
+    return data
+
+
+class _RecipeLoader(yaml.SafeLoader):
+    """SafeLoader that rejects duplicate keys and reads 1e-3 as a number (YAML 1.1 alone wants 1.0e-3)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, typing.Hashable) and key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            if isinstance(key, typing.Hashable):
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+_RecipeLoader.add_implicit_resolver("tag:yaml.org,2002:float",
+                                    re.compile(r"^[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+$"), list("-+0123456789."))
+
+
+# ---------------------------------------------------------------- the generic validator
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+@functools.cache
+def _fields(cls: type) -> tuple[dataclasses.Field, ...]:
+    return tuple(f for f in dataclasses.fields(cls) if not f.metadata.get("internal"))
+
+
+def _field_names(cls: type) -> list[str]:
+    return [f.name for f in _fields(cls)]
+
+
+def _union_args(hint: Any) -> tuple | None:
+    return typing.get_args(hint) if typing.get_origin(hint) in (Union, types.UnionType) else None
+
+
+def _strip_none(hint: Any) -> Any:
+    """``X`` of ``X | None``; other hints unchanged."""
+    args = _union_args(hint)
+    if args and type(None) in args:
+        rest = tuple(a for a in args if a is not type(None))
+        return rest[0] if len(rest) == 1 else Union[rest]
+    return hint
+
+
+def _section_class(hint: Any) -> type | None:
+    inner = _strip_none(hint)
+    return inner if isinstance(inner, type) and dataclasses.is_dataclass(inner) else None
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _section(cls: type, data: Any, path: str, ctx: _Context, values: dict | None = None) -> Any:
+    """Validate one section's mapping into a _Draft (or _INVALID); auto defaults and checks are queued."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        ctx.report(path, f"expected a mapping, got {_got(data)}")
+        return _INVALID
+    names = _field_names(cls)
+    for key in data:
+        if key not in names:
+            ctx.report(_join(path, str(key)), _unknown_key_message(str(key), names))
+    values = {} if values is None else values
+    for f in _fields(cls):
+        _field(f, _hints(cls)[f.name], data, values, _join(path, f.name), ctx)
+    return _Draft(cls, values)
+
+
+def _field(f: dataclasses.Field, hint: Any, data: Mapping, values: dict, path: str, ctx: _Context) -> None:
+    rules = f.metadata
+    section = _section_class(hint)
+    given = f.name in data and not (data[f.name] is None and (section or "auto" in rules))
+    if given:
+        values[f.name] = _constrained(_convert(hint, data[f.name], path, ctx), rules, hint, path, ctx)
+    elif rules.get("required"):
+        ctx.report(path, "required key is missing")
+        values[f.name] = _INVALID
+    elif "only" in rules or "auto" in rules:
+        values[f.name] = None
+        ctx.deferred.append(lambda: _resolve_absent(f, section, values, path, ctx))
+    elif section is not None:
+        values[f.name] = _section(section, {}, path, ctx)
+    else:
+        values[f.name] = f.default_factory() if f.default is dataclasses.MISSING else f.default
+    ctx.checks.append(lambda: _check_field(f, given, values, path, ctx))
+
+
+def _applies(rule: tuple[str, tuple], values: dict) -> bool | None:
+    """Whether an only=/required_unless= rule's sibling has one of the listed values; None when unknown."""
+    sibling, allowed = rule
+    value = values.get(sibling)
+    return None if value is _INVALID or value is None else value in allowed
+
+
+def _resolve_absent(f: dataclasses.Field, section: type | None, values: dict, path: str, ctx: _Context) -> None:
+    rules = f.metadata
+    if "only" in rules and not _applies(rules["only"], values):
+        values[f.name] = None
+    elif section is not None:
+        values[f.name] = _section(section, {}, path, ctx)
+    elif "auto" in rules:
+        values[f.name] = rules["auto"](values, ctx)
+
+
+def _check_field(f: dataclasses.Field, given: bool, values: dict, path: str, ctx: _Context) -> None:
+    rules = f.metadata
+    value = values[f.name]
+    if given and value not in (None, _INVALID) and "only" in rules and _applies(rules["only"], values) is False:
+        sibling, allowed = rules["only"]
+        ctx.report(path, f"only valid with {_sibling_path(path, sibling)} {' or '.join(map(repr, allowed))}, "
+                         f"not {values[sibling]!r}")
+        return
+    if value is None and "required_unless" in rules and _applies(rules["required_unless"], values) is False:
+        sibling = rules["required_unless"][0]
+        ctx.report(path, f"required key is missing (needed with {_sibling_path(path, sibling)} {values[sibling]!r})")
+        return
+    if value is _INVALID or value is None or "check" not in rules:
+        return
+    for item in rules["check"](value, values, ctx):
+        suffix, message = item if isinstance(item, tuple) else ("", item)
+        ctx.report(path + suffix, message)
+
+
+def _sibling_path(path: str, sibling: str) -> str:
+    return _join(path.rpartition(".")[0], sibling)
+
+
+def _constrained(value: Any, rules: Mapping, hint: Any, path: str, ctx: _Context) -> Any:
+    """``value`` after the field's bounds, pattern and list rules; _INVALID (reported) when it breaks one."""
+    if value is _INVALID or value is None:
+        return value
+    message = _bounds_problem(value, rules) if isinstance(value, (int, float)) and not isinstance(value, bool) \
+        else None
+    if message is None and "pattern" in rules and isinstance(value, str) and not rules["pattern"][0].search(value):
+        message = f"must be {rules['pattern'][1]}, got {value!r}"
+    if message is None and isinstance(value, tuple):
+        if len(value) < rules.get("min_items", 0):
+            message = f"must list at least {rules['min_items']} item(s); leave it out or use null for the default"
+        elif rules.get("unique"):
+            repeats = [i for i, item in enumerate(value) if item in value[:i]]
+            for i in repeats:
+                ctx.report(f"{path}[{i}]", f"{value[i]!r} is listed twice")
+            if repeats:
+                return _INVALID
+    if message is not None:
+        ctx.report(path, message)
+        return _INVALID
+    if rules.get("canonical"):
+        order = typing.get_args(typing.get_args(_strip_none(hint))[0])
+        value = tuple(sorted(value, key=order.index))
+    return value
+
+
+_COMPARISONS = {"ge": (">=", operator.ge), "gt": (">", operator.gt), "le": ("<=", operator.le),
+                "lt": ("<", operator.lt)}
+
+
+def _bounds_problem(value: float, rules: Mapping) -> str | None:
+    limits = [(*_COMPARISONS[key], rules[key]) for key in _COMPARISONS if key in rules]
+    if all(compare(value, bound) for _, compare, bound in limits):
+        return None
+    return f"must be {' and '.join(f'{op} {bound}' for op, _, bound in limits)}, got {value}"
+
+
+def _convert(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
+    """``value`` checked against (and converted to) type ``hint``; _INVALID after reporting a mismatch."""
+    if _union_args(hint):
+        return _convert_union(hint, value, path, ctx)
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return _section(hint, value, path, ctx)
+    if typing.get_origin(hint) is tuple:
+        if not isinstance(value, (list, tuple)):
+            return _mismatch(hint, value, path, ctx)
+        items = [_convert(typing.get_args(hint)[0], item, f"{path}[{i}]", ctx) for i, item in enumerate(value)]
+        return _INVALID if any(item is _INVALID for item in items) else tuple(items)
+    if typing.get_origin(hint) is Literal:
+        if _accepts(hint, value) and value in typing.get_args(hint):
+            return value
+        return _mismatch(hint, value, path, ctx)
+    if not _accepts(hint, value):
+        return _mismatch(hint, value, path, ctx)
+    try:
+        return _SCALARS[hint](value, path, ctx)
+    except ValueError as err:
+        ctx.report(path, str(err))
+        return _INVALID
+
+
+def _convert_union(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
+    members = [m for m in _union_args(hint) if _accepts(m, value)]
+    if len(members) == 1:  # one member fits the value's shape: its own, more precise messages apply
+        return _convert(members[0], value, path, ctx)
+    for member in members:
+        before = len(ctx.problems)
+        result = _convert(member, value, path, ctx)
+        if len(ctx.problems) == before:
+            return result
+        del ctx.problems[before:]
+    return _mismatch(hint, value, path, ctx)
+
+
+def _accepts(hint: Any, value: Any) -> bool:
+    """Whether ``value`` has the Python shape ``hint`` reads (before content checks)."""
+    if _union_args(hint):
+        return any(_accepts(m, value) for m in _union_args(hint))
+    if hint is type(None):
+        return value is None
+    if (isinstance(hint, type) and dataclasses.is_dataclass(hint)) or hint is JSONMapping:
+        return isinstance(value, Mapping)
+    if typing.get_origin(hint) is tuple:
+        return isinstance(value, (list, tuple))
+    if typing.get_origin(hint) is Literal:
+        return any(type(value) is type(option) for option in typing.get_args(hint))
+    if hint is ByteSize:
+        return isinstance(value, (int, str)) and not isinstance(value, bool)
+    return isinstance(value, _KINDS[hint]) and (hint is bool or not isinstance(value, bool))
+
+
+_KINDS = {bool: bool, int: int, float: (int, float), str: str, PathValue: str, CustomReader: str}
+
+
+def _mismatch(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
+    message = f"expected {_describe(hint)}, got {_got(value)}"
+    options = [o for o in _literal_options(hint) if isinstance(o, str)]
+    close = difflib.get_close_matches(value, options, n=1) if isinstance(value, str) else []
+    ctx.report(path, message + (f"; did you mean {close[0]!r}?" if close else ""))
+    return _INVALID
+
+
+def _literal_options(hint: Any) -> list:
+    if _union_args(hint):
+        return [o for m in _union_args(hint) for o in _literal_options(m)]
+    return list(typing.get_args(hint)) if typing.get_origin(hint) is Literal else []
+
+
+_DESCRIPTIONS = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+                 PathValue: "a path", ByteSize: "a size (bytes, or a string such as '256MB')",
+                 CustomReader: "a custom reader 'package.module:function'", JSONMapping: "a mapping",
+                 type(None): "null"}
+
+
+def _describe(hint: Any) -> str:
+    if _union_args(hint):
+        parts = [_describe(m) for m in _union_args(hint)]
+        return ", ".join(parts[:-1]) + " or " + parts[-1]
+    if typing.get_origin(hint) is Literal:
+        return "one of " + ", ".join(map(repr, typing.get_args(hint)))
+    if typing.get_origin(hint) is tuple:
+        return "a list"
+    if dataclasses.is_dataclass(hint):
+        return "a mapping"
+    return _DESCRIPTIONS[hint]
+
+
+def _got(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, Mapping):
+        return "a mapping"
+    if isinstance(value, (list, tuple)):
+        return "a list"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _unknown_key_message(key: str, names: list[str]) -> str:
+    close = difflib.get_close_matches(key, names, n=1)
+    if close:
+        return f"unknown key; did you mean {close[0]!r}?"
+    elsewhere = [p for p in schema_paths() if p.rsplit(".", 1)[-1] == key] or \
+        [p for p in schema_paths() if p.rsplit(".", 1)[-1] in difflib.get_close_matches(key, _leaf_names(), n=1)]
+    if elsewhere:
+        return f"unknown key; did you mean {elsewhere[0]!r}?"
+    return f"unknown key; expected one of: {', '.join(names)}"
+
+
+@functools.cache
+def schema_paths() -> tuple[str, ...]:
+    """Every dotted key of the recipe format, sections included, in declaration order."""
+    return _paths_below(Recipe, "")
+
+
+def _paths_below(cls: type, prefix: str) -> tuple[str, ...]:
+    paths: list[str] = []
+    for f in _fields(cls):
+        paths.append(_join(prefix, f.name))
+        section = _section_class(_hints(cls)[f.name])
+        if section is not None:
+            paths.extend(_paths_below(section, paths[-1]))
+    return tuple(paths)
+
+
+def _leaf_names() -> list[str]:
+    return sorted({p.rsplit(".", 1)[-1] for p in schema_paths()})
+
+
+def _to_float(value, path, ctx) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"must be a finite number, got {value}")
+    return float(value)
+
+
+def _to_path(value, path, ctx) -> Path:
+    if not value.strip():
+        raise ValueError("expected a path, got an empty string")
+    return Path(os.path.abspath(ctx.base_dir / Path(value).expanduser()))
+
+
+def _to_custom_reader(value, path, ctx) -> str:
+    if not _CUSTOM_READER.match(value):
+        raise ValueError(f"expected {_describe(ReaderFormat)}, got {value!r}")
+    return value
+
+
+def _to_json_mapping(value, path, ctx) -> dict:
+    problems = list(_non_json(value, path))
+    for where, what in problems:
+        ctx.report(where, what)
+    return _INVALID if problems else copy.deepcopy(dict(value))
+
+
+def _non_json(value: Any, path: str):
+    if isinstance(value, Mapping):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                yield _join(path, str(key)), "keys must be strings"
+            else:
+                yield from _non_json(item, _join(path, key))
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            yield from _non_json(item, f"{path}[{i}]")
+    elif isinstance(value, float) and not math.isfinite(value):
+        yield path, f"must be a finite number, got {value}"
+    elif value is not None and not isinstance(value, (str, int, float, bool)):
+        yield path, f"expected a plain value (string, number, true/false, null, list or mapping), got {_got(value)}"
+
+
+_SCALARS: dict[Any, Callable[[Any, str, _Context], Any]] = {
+    type(None): lambda v, p, c: None,
+    bool: lambda v, p, c: v,
+    int: lambda v, p, c: v,
+    str: lambda v, p, c: v,
+    float: _to_float,
+    PathValue: _to_path,
+    ByteSize: lambda v, p, c: parse_size(v),
+    CustomReader: _to_custom_reader,
+    JSONMapping: _to_json_mapping,
+}
+
+
+def _build(value: Any) -> Any:
+    if isinstance(value, _Draft):
+        return value.cls(**{k: _build(v) for k, v in value.values.items()})
+    return value
+
+
+def _plain(value: Any, content_only: bool = False) -> Any:
+    """JSON-able copy of a section tree; ``content_only`` drops fields marked content=False."""
+    if isinstance(value, Section):
+        return {f.name: _plain(getattr(value, f.name), content_only) for f in _fields(type(value))
+                if not (content_only and not f.metadata["content"])}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, content_only) for v in value]
+    if isinstance(value, Mapping):
+        return {k: _plain(v, content_only) for k, v in value.items()}
+    return str(value) if isinstance(value, Path) else value

@@ -1,0 +1,93 @@
+# dataforge recipe: the embedded procedural demo house. Nothing to download:
+#
+#   dataforge build recipes/demo.yaml
+#
+# Every key is listed with its default value, so this file doubles as the reference for the recipe format.
+# Leave a key out to get its default. Relative paths are relative to this file's folder (recipes/); "~" works.
+
+name: demo                        # dataset name; default: this file's name without .yaml
+
+inputs:
+  format: synthetic               # required: r2r_ce | rxr_ce | jsonl | synthetic | "package.module:function"
+  # path: ../data/...             # episodes file or folder; required except for synthetic
+  split: demo                     # split name; default "demo" for synthetic, "val_seen" otherwise
+  # role: guide                   # rxr_ce only: guide | follower; default guide
+  # languages: [en-US, en-IN, hi-IN, te-IN]  # rxr_ce only: instruction languages to keep; default all four
+  # scenes_root: ../data/scene_datasets      # folder the episodes' scene_id paths are relative to; default none
+  up_axis: y                      # y | z: the scene meshes' up axis; default z for r2r_ce/rxr_ce (MP3D is
+                                  #   Z-up), for synthetic the synthetic.up_axis below, y otherwise
+  limit: null                     # integer >= 1: build only the first N episodes; null = all
+  episode_ids: null               # list of episode ids to keep (integers or strings); null = all
+  synthetic:                      # synthetic only
+    seed: 0                       # integer: random seed of the house and its trajectories; default 0
+    episodes: 24                  # integer >= 1: number of episodes; default 24
+    up_axis: y                    # y | z: axis the house mesh is generated with; default y
+
+actions:
+  forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25
+  turn_step_deg: 15               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15
+  max_merge: 3                    # integer >= 1: at most this many equal primitives merge into one step
+  wording:                        # text of a merged step; {amount} is centimetres (forward) or degrees (turns)
+    forward: "move forward {amount} cm"
+    left: "turn left {amount} degrees"
+    right: "turn right {amount} degrees"
+    stop: "stop"                  # no placeholder
+
+renderer:
+  name: raycast                   # renderer backend (built in: raycast, pybullet); default raycast
+  settings: {}                    # free-form keyword arguments for the backend; default none
+
+camera:                           # the monocular agent camera
+  hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90
+  width: 224                      # pixels, >= 8; default 224
+  height: 224                     # pixels, >= 8; default 224
+  sensor_height_m: 1.25           # camera height above the agent's base, metres, > 0; default 1.25
+
+history:
+  frames: 8                       # integer >= 0: past frames per sample, spread evenly over the path so far
+  policy: pad                     # pad | repeat: with fewer past steps than frames, list each once (pad)
+                                  #   or repeat some to always give `frames`; default pad
+  storage: embed                  # embed | reference: history images inside each row, or only the indices
+                                  #   of earlier rows; default embed
+
+future_actions: 3                 # integer >= 1: future merged actions each sample predicts; default 3
+
+panorama:
+  enabled: true                   # render a panorama per step; default true
+  format: cubemap                 # cubemap | equirect; default cubemap
+  face_size: 224                  # cubemap face edge, pixels, >= 8; default 224
+  equirect_height: 256            # equirect height, pixels, >= 8 (width is twice this); default 256
+
+depth:
+  encoding: log                   # linear | inverse | log: how metres map to colour levels; default log
+  dmin: 0.1                       # metres, > 0 and < dmax; default 0.1
+  dmax: 10.0                      # metres; default 10.0
+  colormap: turbo                 # turbo | jet | gray; default turbo
+  raw_mm: false                   # also store lossless 16-bit depth in millimetres; default false
+
+images:
+  codec: jpeg                     # jpeg | png | webp for RGB images; default jpeg
+  quality: 90                     # 1..100, for lossy codecs; default 90
+  depth_codec: png                # jpeg | png | webp for depth colour images; default png (lossless, so
+                                  #   they decode back to metres)
+
+tasks:                            # samples to produce; default all (without pano_* when panorama is off)
+  - action
+  - pano_rgb
+  - pano_depth
+  - next_pano_rgb
+  - next_pano_depth
+  - instruction_reasoning
+
+prompts:
+  with_instruction: both          # both | with | without: prompt variants with/without the instruction
+
+output:
+  dir: ../build/demo              # output folder; default build/<name> beside the recipe
+  shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6); default 256MB
+  row_group_bytes: 100MB          # target Parquet row group size; default 100MB
+
+workers: 1                        # integer >= 1: parallel worker processes; default 1
+executor: local                   # local | ray; default local
+on_error: stop                    # stop | skip: on a bad episode, stop the build or skip the episode
+progress: true                    # show progress bars; default true

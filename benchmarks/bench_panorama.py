@@ -1,0 +1,123 @@
+"""Speed of the panorama conversions (against py360convert) and of the depth and image codecs.
+
+    python benchmarks/bench_panorama.py [--repeat 10]
+
+Prints median milliseconds per call; first calls (which build and cache the remap tables) are listed apart.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import py360convert
+
+from dataforge import depth, images, panorama
+from dataforge.panorama import CUBE_FACES
+
+PY360_KEYS = {"left": "L", "front": "F", "right": "R", "back": "B", "up": "U", "down": "D"}
+
+
+def median_ms(fn, repeat):
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def first_ms(fn):
+    start = time.perf_counter()
+    result = fn()
+    return 1e3 * (time.perf_counter() - start), result
+
+
+def synthetic_equirect(height, width):
+    """A smooth colour field over the sphere with a 10-degree checkerboard of edges on top, and a range map."""
+    dirs = panorama.equirect_directions(height, width)
+    lon = np.arctan2(dirs[..., 0], -dirs[..., 2])
+    lat = np.arcsin(dirs[..., 1])
+    checker = ((np.floor(lon / math.radians(10)) + np.floor(lat / math.radians(10))) % 2)[..., None]
+    rgb = (dirs * 0.5 + 0.5) * 200 + 55 * checker
+    distance = 2.0 + 1.5 * np.cos(3 * lon) * np.cos(lat)
+    return rgb.astype(np.uint8), distance.astype(np.float32)
+
+
+def bench_conversions(repeat, height=1024, width=2048, face_size=512):
+    rgb, distance = synthetic_equirect(height, width)
+    print(f"equirect {height}x{width} -> six {face_size}x{face_size} faces (RGB uint8, bilinear)")
+    ours_first, ours = first_ms(lambda: panorama.equirect_to_faces(rgb, face_size, CUBE_FACES))
+    ref_first, ref = first_ms(lambda: py360convert.e2c(rgb, face_size, cube_format="dict"))
+    ours_ms = median_ms(lambda: panorama.equirect_to_faces(rgb, face_size, CUBE_FACES), repeat)
+    ref_ms = median_ms(lambda: py360convert.e2c(rgb, face_size, cube_format="dict"), repeat)
+    print(f"  dataforge.equirect_to_faces  {ours_ms:8.1f} ms   (first call {ours_first:.0f} ms)")
+    print(f"  py360convert.e2c             {ref_ms:8.1f} ms   (first call {ref_first:.0f} ms)")
+    diff = np.stack([np.abs(ours[i].astype(int) - ref[PY360_KEYS[n]]) for i, n in enumerate(CUBE_FACES)])
+    print(f"  |ours - py360| RGB levels: max {diff.max()}, mean {diff.mean():.2f}, "
+          f"99th percentile {np.percentile(diff, 99):.0f} (face pixel centres differ by up to half a pixel)")
+
+    ours_d = panorama.equirect_to_faces(distance, face_size, CUBE_FACES, interpolation="linear")
+    ref_d = py360convert.e2c(distance, face_size, cube_format="dict")
+    rel = np.stack([np.abs(ours_d[i] / ref_d[PY360_KEYS[n]] - 1) for i, n in enumerate(CUBE_FACES)])
+    depth_ms = median_ms(lambda: panorama.equirect_to_faces(distance, face_size, CUBE_FACES), repeat)
+    print(f"  float32 range, nearest: {depth_ms:.1f} ms; linear vs py360 relative difference: "
+          f"max {rel.max():.2e}, mean {rel.mean():.2e}")
+
+    faces_list = [ours[i] for i in range(6)]
+    py360_order = [faces_list[CUBE_FACES.index(n)] for n in ("front", "right", "back", "left", "up", "down")]
+    back_ms = median_ms(lambda: panorama.faces_to_equirect(ours, height, width), repeat)
+    ref_back_ms = median_ms(lambda: py360convert.c2e(py360_order, height, width, cube_format="list"), repeat)
+    back = panorama.faces_to_equirect(ours, height, width)
+    err = np.abs(back.astype(int) - rgb)
+    print(f"six faces -> equirect: dataforge {back_ms:.1f} ms, py360convert.c2e {ref_back_ms:.1f} ms; "
+          f"round trip |x - x'|: mean {err.mean():.2f}, 99th percentile {np.percentile(err, 99):.0f} levels")
+
+
+def bench_depth(repeat):
+    _, distance = synthetic_equirect(512, 1024)
+    smooth = panorama.equirect_to_faces(distance, 224)  # (4, 224, 224), like a panorama's four faces
+    noise = np.random.default_rng(0).uniform(0.3, 9.5, smooth.shape).astype(np.float32)  # worst case for JPEG
+    print("depth 4x224x224 (smooth faces / per-pixel noise)")
+    for mode in ("linear", "inverse", "log"):
+        enc = depth.DepthEncoding(mode, 0.25 if mode != "linear" else 0.0, 10.0, "turbo")
+        timings = []
+        for d in (smooth, noise):
+            rgb = depth.encode_rgb(d, enc)
+            depth.decode_rgb(rgb, enc)  # builds the decoder once
+            jpeg = np.stack([images.decode_image(images.encode_image(x, "jpeg", 95)) for x in rgb])
+            timings.append((median_ms(lambda: depth.encode_rgb(d, enc), repeat),
+                            median_ms(lambda: depth.decode_rgb(rgb, enc), repeat),
+                            median_ms(lambda: depth.decode_rgb(jpeg, enc), repeat)))
+        (e1, l1, j1), (e2, l2, j2) = timings
+        print(f"  {mode:8s} turbo: encode_rgb {e1:4.1f} / {e2:4.1f} ms, decode_rgb lossless {l1:4.1f} / {l2:4.1f} ms, "
+              f"after JPEG q95 {j1:4.1f} / {j2:4.1f} ms")
+    mm = depth.encode_mm(smooth)
+    print(f"  encode_mm {median_ms(lambda: depth.encode_mm(smooth), repeat):.1f} ms, "
+          f"decode_mm {median_ms(lambda: depth.decode_mm(mm), repeat):.1f} ms")
+
+
+def bench_images(repeat):
+    rgb, distance = synthetic_equirect(256, 512)
+    face = panorama.equirect_to_faces(rgb, 224, ("front",))[0]
+    mm = depth.encode_mm(panorama.equirect_to_faces(distance, 224, ("front",))[0])
+    print("image codecs, one 224x224 face")
+    for codec, image in (("jpeg", face), ("webp", face), ("png", face), ("png", mm)):
+        data = images.encode_image(image, codec)
+        label = f"{codec} {'uint16' if image.dtype == np.uint16 else 'RGB'}"
+        print(f"  {label:12s} encode {median_ms(lambda: images.encode_image(image, codec), repeat):5.2f} ms, "
+              f"decode {median_ms(lambda: images.decode_image(data), repeat):5.2f} ms, {len(data) / 1024:6.1f} KiB")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=10)
+    args = parser.parse_args()
+    bench_conversions(args.repeat)
+    bench_depth(args.repeat)
+    bench_images(args.repeat)
+
+
+if __name__ == "__main__":
+    main()

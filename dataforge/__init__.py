@@ -1,7 +1,33 @@
-"""dataforge: offline dataset building for vision-language navigation."""
+"""dataforge: offline dataset building for vision-language navigation.
+
+    import dataforge
+    for episode in dataforge.read_episodes("r2r_ce", "data/R2R_VLNCE_v1-3_preprocessed", split="val_seen"):
+        steps = dataforge.step_samples(episode)       # merged steps: pose, action labels, history indices
+    summary = dataforge.build("recipes/demo.yaml")   # a whole dataset from a recipe
+"""
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
 try:
     __version__ = version("dataforge")
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0+source"
+
+# Public names, imported on first use so that `import dataforge` stays light (no open3d, no pyarrow).
+_EXPORTS = {
+    "read_episodes": "trajectories", "Episode": "trajectories", "replay": "trajectories",
+    "follow_reference_path": "trajectories",
+    "step_samples": "steps", "StepSample": "steps",
+    "ActionSpace": "actions", "merge": "actions", "future_labels": "actions",
+    "history_indices": "history", "reasoning_indices": "history",
+    "load_recipe": "recipe", "Recipe": "recipe",
+    "build": "builder", "ablate": "ablate", "validate": "validate",
+    "load_scene": "scenes", "create_renderer": "render",
+}
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        return getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module 'dataforge' has no attribute {name!r}")

@@ -9,17 +9,19 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import shutil
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import __version__
 from .errors import InputError
 from .recipe import Recipe, load_recipe, recipe_hash
-from .samples import PoseEncoder, Timings, depth_encoding, episode_rows, episode_steps, reasoning_features, \
+from .samples import PoseEncoder, PoseRenderer, Timings, depth_encoding, episode_rows, episode_steps, reasoning_features, \
     step_features, task_info
-from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic
+from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic, write_text_atomic
 from .prompts import REASONING_TASK
 
 log = logging.getLogger(__name__)
@@ -104,7 +106,7 @@ def _renderer_for(recipe: Recipe, scene_id: str):
     from .render import create_renderer
     from .scenes import get_scene, resolve_scene_path
 
-    path = resolve_scene_path(recipe.inputs.scenes_root, scene_id)
+    path = resolve_scene_path(input_location(recipe)[2], scene_id)
     key = (str(path), recipe.inputs.up_axis, recipe.renderer.name,
            json.dumps(recipe.renderer.settings, sort_keys=True))
     if _worker_renderer.get("key") != key:
@@ -121,53 +123,117 @@ def _file_record(path: Path, out_dir: Path, rows: int) -> dict:
             "sha256": file_sha256(path)}
 
 
-def run_shard(recipe: Recipe, plan: ShardPlan, out_dir: Path, on_episode=None) -> tuple[dict, Timings]:
-    """Render, encode and write one shard; returns its manifest record and the time spent per stage.
+def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=None) \
+        -> tuple[list[dict], list[Timings]]:
+    """Render one shard once and write it for every ``(recipe, out_dir)`` variant (they must share
+    ``render_key``); returns per variant its manifest record and its time per stage (the shared render is
+    counted in the first variant's).
 
     ``on_episode(num_samples)`` is called after each episode (progress reporting).
     """
-    timings = Timings()
-    out_dir = Path(out_dir)
-    skipped = []
-    steps_path = out_dir / STEPS_DIR / f"{plan.name}.parquet"
-    reasoning_path = out_dir / REASONING_DIR / f"{plan.name}.parquet"
-    with_reasoning = REASONING_TASK.name in recipe.tasks
-    row_group = recipe.output.row_group_bytes
-    with ShardWriter(steps_path, arrow_schema(step_features(recipe)), row_group) as steps_out, \
-            ShardWriter(reasoning_path, arrow_schema(reasoning_features()), row_group) as reasoning_out:
-        encoder = None
+    timings = [Timings() for _ in variants]
+    first = variants[0][0]
+    writers = [_VariantWriter(recipe, Path(out_dir), plan, t) for (recipe, out_dir), t in zip(variants, timings)]
+    with ExitStack() as stack:
+        for writer in writers:
+            writer.open(stack)
+        renderer = None
         for episode in plan.episodes:
             try:
-                if encoder is None:
-                    encoder = PoseEncoder(recipe, _renderer_for(recipe, plan.scene_id), timings)
-                rows, reasoning = episode_rows(episode, recipe, encoder)
+                if renderer is None:
+                    renderer = PoseRenderer(first, _renderer_for(first, plan.scene_id), timings[0])
+                steps = episode_steps(episode, first)
+                rendered = renderer.render([s.pose for s in steps])
+                episode_parts = [writer.rows(episode, rendered) for writer in writers]
             except InputError as err:
-                if recipe.on_error != "skip":
+                if first.on_error != "skip":
                     raise
-                skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
+                for writer in writers:
+                    writer.skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
                 if on_episode:
                     on_episode(0)
                 continue
-            with timings.stage("write"):
-                for row, nbytes in rows:
-                    steps_out.add(row, nbytes)
-                if with_reasoning:
-                    reasoning_out.add(*reasoning)
+            for writer, parts in zip(writers, episode_parts):
+                writer.write(episode, *parts)
             if on_episode:
-                on_episode(len(rows))
-    record = {
-        "name": plan.name, "index": plan.index, "scene_id": plan.scene_id,
-        "episodes": [str(e.episode_id) for e in plan.episodes if str(e.episode_id) not in
-                     {s["episode_id"] for s in skipped}],
-        "skipped": skipped,
-        "files": {"steps": _file_record(steps_path, out_dir, steps_out.rows),
-                  "reasoning": _file_record(reasoning_path, out_dir, reasoning_out.rows)},
-    }
-    write_json_atomic(out_dir / "meta" / "shards" / f"{plan.name}.json", record)
-    return record, timings
+                on_episode(len(steps))
+    return [writer.finish() for writer in writers], timings
+
+
+class _VariantWriter:
+    """The encoder and the two shard files of one variant of a shard."""
+
+    def __init__(self, recipe: Recipe, out_dir: Path, plan: ShardPlan, timings: Timings):
+        self.recipe, self.out_dir, self.plan, self.timings = recipe, out_dir, plan, timings
+        self.encoder = PoseEncoder(recipe, timings)
+        self.with_reasoning = REASONING_TASK.name in recipe.tasks
+        self.episodes: list[str] = []
+        self.skipped: list[dict] = []
+
+    def open(self, stack: ExitStack) -> None:
+        row_group = self.recipe.output.row_group_bytes
+        self.steps_path = self.out_dir / STEPS_DIR / f"{self.plan.name}.parquet"
+        self.reasoning_path = self.out_dir / REASONING_DIR / f"{self.plan.name}.parquet"
+        self.steps_out = stack.enter_context(
+            ShardWriter(self.steps_path, arrow_schema(step_features(self.recipe)), row_group))
+        self.reasoning_out = stack.enter_context(
+            ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
+
+    def rows(self, episode, rendered):
+        steps = episode_steps(episode, self.recipe)
+        return episode_rows(episode, self.recipe, steps, self.encoder.encode(rendered))
+
+    def write(self, episode, rows, reasoning) -> None:
+        with self.timings.stage("write"):
+            for row, nbytes in rows:
+                self.steps_out.add(row, nbytes)
+            if self.with_reasoning:
+                self.reasoning_out.add(*reasoning)
+        self.episodes.append(str(episode.episode_id))
+
+    def finish(self) -> dict:
+        record = {
+            "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id,
+            "episodes": self.episodes, "skipped": self.skipped,
+            "files": {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
+                      "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)},
+        }
+        write_json_atomic(self.out_dir / "meta" / "shards" / f"{self.plan.name}.json", record)
+        return record
 
 
 # ---------------------------------------------------------------- the build (main process)
+
+def synthetic_cache_dir() -> Path:
+    """Where generated demo houses and episodes are kept: $DATAFORGE_CACHE or ~/.cache/dataforge."""
+    return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "synthetic"
+
+
+def _synthetic_bundle(synthetic) -> tuple[Path, Path]:
+    """(scenes root, episodes dir) of a generated demo bundle, generating it once (atomically) if needed."""
+    from .synthetic import write_demo
+
+    name = f"seed{synthetic.seed}-episodes{synthetic.episodes}-{synthetic.up_axis}up-v{__version__}"
+    root = synthetic_cache_dir() / name
+    if not root.exists():
+        temp = root.with_name(f".{name}.{os.getpid()}.tmp")
+        shutil.rmtree(temp, ignore_errors=True)
+        write_demo(temp, seed=synthetic.seed, num_episodes=synthetic.episodes, up_axis=synthetic.up_axis)
+        try:
+            temp.rename(root)
+        except OSError:  # another build generated it first: same bytes, keep theirs
+            shutil.rmtree(temp, ignore_errors=True)
+    return root / "scenes", root / "episodes"
+
+
+def input_location(recipe: Recipe) -> tuple[str, Path | None, Path | None]:
+    """The reader format, episodes path and scenes root that ``recipe.inputs`` stands for."""
+    inputs = recipe.inputs
+    if inputs.format == "synthetic":
+        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic)
+        return "r2r_ce", episodes_dir, scenes_root
+    return inputs.format, inputs.path, inputs.scenes_root
+
 
 def read_inputs(recipe: Recipe):
     """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``."""
@@ -179,7 +245,8 @@ def read_inputs(recipe: Recipe):
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
     count = 0
-    for episode in read_episodes(inputs.format, inputs.path, **options):
+    reader_format, path, _ = input_location(recipe)
+    for episode in read_episodes(reader_format, path, **options):
         if wanted is not None and str(episode.episode_id) not in wanted:
             continue
         if inputs.limit is not None and count >= inputs.limit:
@@ -188,17 +255,18 @@ def read_inputs(recipe: Recipe):
         yield episode
 
 
-def _plan(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
+def plan_build(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
     """Read and replay every episode (which validates them) and group them into shards."""
     from .scenes import resolve_scene_path
 
     usable, skipped = [], []
+    scenes_root = input_location(recipe)[2]
     scene_checked: dict[str, InputError | None] = {}
     for episode in read_inputs(recipe):
         try:
             if episode.scene_id not in scene_checked:
                 try:
-                    resolve_scene_path(recipe.inputs.scenes_root, episode.scene_id)
+                    resolve_scene_path(scenes_root, episode.scene_id)
                     scene_checked[episode.scene_id] = None
                 except InputError as err:
                     scene_checked[episode.scene_id] = err
@@ -214,7 +282,7 @@ def _plan(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
     return plan_shards(usable, recipe), skipped
 
 
-def _check_output_dir(out_dir: Path, digest: str, overwrite: bool) -> bool:
+def prepare_output_dir(out_dir: Path, digest: str, overwrite: bool) -> bool:
     """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe, to resume."""
     build_file = out_dir / "meta" / "build.json"
     if build_file.exists():
@@ -234,7 +302,13 @@ def _check_output_dir(out_dir: Path, digest: str, overwrite: bool) -> bool:
     return False
 
 
-def _done_records(out_dir: Path, plans: list[ShardPlan]) -> dict[str, dict]:
+def remove_stale_temps(out_dir: Path) -> None:
+    """Delete hidden temporary files that a killed build left (their shards have no record and are redone)."""
+    for temp in list(out_dir.rglob(".*.tmp")):
+        temp.unlink(missing_ok=True)
+
+
+def done_records(out_dir: Path, plans: list[ShardPlan]) -> dict[str, dict]:
     done = {}
     for plan in plans:
         record_file = out_dir / "meta" / "shards" / f"{plan.name}.json"
@@ -267,18 +341,21 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
     recipe = recipe_or_path if isinstance(recipe_or_path, Recipe) else load_recipe(recipe_or_path)
     recipe = recipe.with_overrides(out=out, workers=workers, limit=limit, executor=executor)
     started = time.perf_counter()
-    plans, skipped = _plan(recipe)
+    plans, skipped = plan_build(recipe)
     out_dir = Path(recipe.output.dir)
     digest = recipe_hash(recipe)
-    resuming = _check_output_dir(out_dir, digest, overwrite)
+    resuming = prepare_output_dir(out_dir, digest, overwrite)
     created_here = not resuming and not out_dir.exists()
     write_json_atomic(out_dir / "meta" / "build.json", {"recipe_hash": digest, "dataforge": __version__})
-    done = _done_records(out_dir, plans) if resuming else {}
+    done = {}
+    if resuming:
+        remove_stale_temps(out_dir)
+        done = done_records(out_dir, plans)
     todo = [p for p in plans if p.name not in done]
     timings = Timings()
     try:
-        for record, shard_timings in run_shards(recipe, todo, out_dir, sum(p.num_steps for p in todo),
-                                                progress=progress, address=address):
+        for (record,), (shard_timings,) in run_shards([(recipe, out_dir)], todo, sum(p.num_steps for p in todo),
+                                                      progress=progress, address=address):
             done[record["name"]] = record
             timings.add(shard_timings)
     except InputError:
@@ -286,7 +363,7 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
             shutil.rmtree(out_dir, ignore_errors=True)
         raise
     records = [done[p.name] for p in plans]
-    summary = _finish(recipe, out_dir, records, skipped, digest)
+    summary = finish_dataset(recipe, out_dir, records, skipped, digest)
     seconds = time.perf_counter() - started
     return BuildSummary(out_dir=out_dir, samples=summary["counts"]["steps"], episodes=summary["counts"]["episodes"],
                         shards=len(plans), shards_skipped_done=len(plans) - len(todo), seconds=seconds,
@@ -294,7 +371,8 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
                         skipped_episodes=summary["skipped_episodes"])
 
 
-def _finish(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str) -> dict:
+def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str,
+            variant: dict | None = None) -> dict:
     """Write meta/manifest.json, meta/info.json and the dataset card; returns the manifest."""
     from .card import dataset_card
 
@@ -332,7 +410,9 @@ def _finish(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[di
         "conventions": {"frame": "Habitat: Y up, -Z forward at yaw 0, a left turn is +yaw",
                         "quaternion": "[x, y, z, w]", "units": "metres, radians"},
     }
+    if variant:
+        info["variant"] = variant
     write_json_atomic(out_dir / "meta" / "manifest.json", manifest)
     write_json_atomic(out_dir / "meta" / "info.json", info)
-    (out_dir / "README.md").write_text(dataset_card(info))
+    write_text_atomic(out_dir / "README.md", dataset_card(info))
     return manifest

@@ -10,8 +10,6 @@ import queue
 import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
-from pathlib import Path
-
 from tqdm import tqdm
 
 _progress_queue = None
@@ -27,25 +25,27 @@ def progress_bar(total: int, enabled: bool):
         bar.close()
 
 
-def run_shards(recipe, plans, out_dir: Path, total_samples: int, progress: bool = True, address: str | None = None):
-    """Run ``plans`` on the recipe's executor, yielding ``(record, timings)`` as shards finish."""
+def run_shards(variants, plans, total_samples: int, progress: bool = True, address: str | None = None):
+    """Run ``plans`` for the ``(recipe, out_dir)`` variants on the first recipe's executor, yielding
+    ``(records, timings)`` (one record per variant) as shards finish."""
     if not plans:
         return
+    recipe = variants[0][0]
     if recipe.executor == "ray":
         from .ray_executor import run_ray
-        yield from run_ray(recipe, plans, out_dir, total_samples, progress, address)
+        yield from run_ray(variants, plans, total_samples, progress, address)
     elif recipe.workers == 1 or len(plans) == 1:
-        yield from _run_inline(recipe, plans, out_dir, total_samples, progress)
+        yield from _run_inline(variants, plans, total_samples, progress)
     else:
-        yield from _run_processes(recipe, plans, out_dir, total_samples, progress)
+        yield from _run_processes(variants, plans, total_samples, progress)
 
 
-def _run_inline(recipe, plans, out_dir, total_samples, progress):
+def _run_inline(variants, plans, total_samples, progress):
     from .builder import run_shard
 
     with progress_bar(total_samples, progress) as bar:
         for plan in plans:
-            yield run_shard(recipe, plan, out_dir, on_episode=bar.update)
+            yield run_shard(variants, plan, on_episode=bar.update)
 
 
 def _init_worker(progress_queue):
@@ -57,10 +57,10 @@ def _report(samples: int):
     _progress_queue.put(samples)
 
 
-def _run_in_worker(recipe, plan, out_dir):
+def _run_in_worker(variants, plan):
     from .builder import run_shard
 
-    return run_shard(recipe, plan, out_dir, on_episode=_report)
+    return run_shard(variants, plan, on_episode=_report)
 
 
 def _mp_context():
@@ -70,14 +70,14 @@ def _mp_context():
     return multiprocessing.get_context(method)
 
 
-def _run_processes(recipe, plans, out_dir, total_samples, progress):
+def _run_processes(variants, plans, total_samples, progress):
     context = _mp_context()
     progress_queue = context.Queue()
-    workers = min(recipe.workers, len(plans))
+    workers = min(variants[0][0].workers, len(plans))
     with progress_bar(total_samples, progress) as bar, \
             ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
                                 initargs=(progress_queue,)) as pool:
-        pending = {pool.submit(_run_in_worker, recipe, plan, out_dir) for plan in plans}
+        pending = {pool.submit(_run_in_worker, variants, plan) for plan in plans}
         try:
             while pending:
                 finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)

@@ -163,6 +163,11 @@ def _default_up_axis(siblings, ctx):
     return synthetic.values["up_axis"] if isinstance(synthetic, _Draft) else "y"
 
 
+def _default_turn_step(siblings, ctx):
+    # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
+    return 30.0 if ctx.lookup("inputs.format") == "rxr_ce" else 15.0
+
+
 def _default_tasks(siblings, ctx):
     with_panorama = ctx.lookup("panorama.enabled") is not False
     return tuple(t for t in TASKS if with_panorama or t not in PANORAMA_TASKS)
@@ -223,7 +228,7 @@ class WordingConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class ActionsConfig(Section):
     forward_step_m: float = setting(0.25, gt=0)
-    turn_step_deg: float = setting(15.0, gt=0, le=180)
+    turn_step_deg: float | None = setting(None, gt=0, le=180, auto=_default_turn_step)
     max_merge: int = setting(3, ge=1)
     wording: WordingConfig = setting(factory=WordingConfig)
 

@@ -6,6 +6,7 @@ monocular frame is the front cubemap face when the camera equals a face.
 """
 from __future__ import annotations
 
+import json
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -22,7 +23,7 @@ from .shards import Feature, image, images, structs, value, values
 from .steps import step_samples
 from .history import reasoning_indices
 
-LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.int32()), ("unit", pa.string()), ("text", pa.string())]
+LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.float64()), ("unit", pa.string()), ("text", pa.string())]
 PROMPT_FIELDS = [("task", pa.string()), ("with_instruction", pa.bool_()), ("text", pa.string())]
 
 
@@ -97,8 +98,18 @@ def reasoning_features() -> list[Feature]:
 
 
 @dataclass
+class RenderedPose:
+    """What one pose looks like: ``rgb`` (H, W, 3) uint8 monocular frame, ``pano_rgb`` (F, h, w, 3) uint8 and
+    ``pano_depth`` (F, h, w) float32 metres (faces: z-depth; equirect: range), F = 4 faces or 1 equirect."""
+
+    rgb: np.ndarray
+    pano_rgb: np.ndarray
+    pano_depth: np.ndarray
+
+
+@dataclass
 class EncodedPose:
-    """Encoded images of one pose: the monocular frame, and the panorama's RGB and depth images."""
+    """Encoded images of one pose, as image column values ``{"bytes", "path"}``."""
 
     rgb: dict
     pano_rgb: list[dict]
@@ -110,51 +121,71 @@ class EncodedPose:
         return sum(len(img["bytes"]) for img in [self.rgb, *self.pano_rgb, *self.pano_depth, *self.pano_depth_mm])
 
 
-def _image_value(data: bytes) -> dict:
-    return {"bytes": data, "path": None}
+def render_key(recipe) -> str:
+    """Recipes with the same key cast the same rays for the same poses and can share renders."""
+    d = recipe.to_dict()
+    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera")} |
+                      {"panorama": {k: d["panorama"][k] for k in ("format", "face_size", "equirect_height")}},
+                      sort_keys=True)
+
+
+class PoseRenderer:
+    """Renders the monocular view and the panorama of poses with one renderer and a recipe's view settings."""
+
+    def __init__(self, recipe, renderer, timings: Timings):
+        self.renderer = renderer
+        self.timings = timings
+        cam, self.pano = recipe.camera, recipe.panorama
+        self.camera = Camera(cam.width, cam.height, cam.hfov_deg)
+        self.sensor_height = cam.sensor_height_m
+        self.mono_is_front_face = (self.pano.format == "cubemap"
+                                   and self.camera == Camera(self.pano.face_size, self.pano.face_size, 90.0))
+
+    def render(self, poses) -> list[RenderedPose]:
+        with self.timings.stage("render"):
+            if self.pano.format == "cubemap":
+                panos = [panorama.render_cubemap(self.renderer, pose, self.pano.face_size, self.sensor_height)
+                         for pose in poses]
+            else:
+                h = self.pano.equirect_height
+                panos = [panorama.render_equirect(self.renderer, pose, h, 2 * h, self.sensor_height)
+                         for pose in poses]
+            if self.mono_is_front_face:
+                mono = [rgb[panorama.FACE_NAMES.index("front")] for rgb, _ in panos]
+            else:
+                mono = self.renderer.render([agent_view(p, self.camera, self.sensor_height) for p in poses])[0]
+        return [RenderedPose(m, rgb, depth) for m, (rgb, depth) in zip(mono, panos)]
 
 
 class PoseEncoder:
-    """Renders and encodes poses for one recipe with one renderer."""
+    """Encodes rendered poses with a recipe's image, depth-encoding settings."""
 
-    def __init__(self, recipe, renderer, timings: Timings):
-        self.recipe = recipe
-        self.renderer = renderer
-        self.timings = timings
-        cam = recipe.camera
-        self.camera = Camera(cam.width, cam.height, cam.hfov_deg)
+    def __init__(self, recipe, timings: Timings):
+        self.images = recipe.images
+        self.raw_mm = recipe.depth.raw_mm
         self.encoding = depth_encoding(recipe)
-        pano = recipe.panorama
-        self.mono_is_front_face = (pano.format == "cubemap"
-                                   and self.camera == Camera(pano.face_size, pano.face_size, 90.0))
+        self.timings = timings
 
-    def encode(self, poses) -> list[EncodedPose]:
-        """Render every view of ``poses`` in batches and encode them."""
-        recipe = self.recipe
-        height = recipe.camera.sensor_height_m
-        with self.timings.stage("render"):
-            if recipe.panorama.format == "cubemap":
-                faces = [panorama.render_cubemap(self.renderer, pose, recipe.panorama.face_size, height)
-                         for pose in poses]
-            else:
-                faces = [panorama.render_equirect(self.renderer, pose, recipe.panorama.equirect_height,
-                                                  2 * recipe.panorama.equirect_height, height)
-                         for pose in poses]
-            if self.mono_is_front_face:
-                mono = [rgb[1] for rgb, _ in faces]
-            else:
-                mono = list(self.renderer.render([agent_view(p, self.camera, height) for p in poses])[0])
+    def encode(self, rendered: list[RenderedPose]) -> list[EncodedPose]:
         with self.timings.stage("encode"):
-            return [self._encode_pose(m, rgb, depth) for m, (rgb, depth) in zip(mono, faces)]
+            return [self._encode(r) for r in rendered]
 
-    def _encode_pose(self, mono: np.ndarray, pano_rgb: np.ndarray, pano_depth: np.ndarray) -> EncodedPose:
-        img = self.recipe.images
-        rgb = lambda a: _image_value(encode_image(a, img.codec, img.quality))  # noqa: E731
-        colored = lambda d: _image_value(  # noqa: E731
-            encode_image(depth_codec.encode_rgb(d, self.encoding), img.depth_codec, img.quality))
-        raw = [_image_value(encode_image(depth_codec.encode_mm(d), "png")) for d in pano_depth] \
-            if self.recipe.depth.raw_mm else []
-        return EncodedPose(rgb(mono), [rgb(f) for f in pano_rgb], [colored(d) for d in pano_depth], raw)
+    def _rgb(self, rgb: np.ndarray) -> dict:
+        return _image_value(encode_image(rgb, self.images.codec, self.images.quality))
+
+    def _depth(self, depth: np.ndarray) -> dict:
+        colored = depth_codec.encode_rgb(depth, self.encoding)
+        return _image_value(encode_image(colored, self.images.depth_codec, self.images.quality))
+
+    def _encode(self, r: RenderedPose) -> EncodedPose:
+        raw = [_image_value(encode_image(depth_codec.encode_mm(d), "png")) for d in r.pano_depth] \
+            if self.raw_mm else []
+        return EncodedPose(self._rgb(r.rgb), [self._rgb(f) for f in r.pano_rgb],
+                           [self._depth(d) for d in r.pano_depth], raw)
+
+
+def _image_value(data: bytes) -> dict:
+    return {"bytes": data, "path": None}
 
 
 def depth_encoding(recipe) -> depth_codec.DepthEncoding:
@@ -175,10 +206,9 @@ def action_space(recipe):
                        wording=dict(a.wording))
 
 
-def episode_rows(episode, recipe, encoder: PoseEncoder) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
-    """Rows of one episode: ``[(step_row, image_bytes)]`` and ``(reasoning_row, image_bytes)``."""
-    steps = episode_steps(episode, recipe)
-    encoded = encoder.encode([s.pose for s in steps])
+def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
+    """Rows of one episode from its step samples and their encoded poses: ``[(step_row, image_bytes)]`` and
+    ``(reasoning_row, image_bytes)``."""
     ids = {
         "source": episode.source, "split": episode.split, "scene_id": episode.scene_id,
         "episode_id": str(episode.episode_id), "trajectory_id": str(episode.trajectory_id),

@@ -117,13 +117,18 @@ def fsync_rename(temp: Path, final: Path) -> None:
         os.close(dir_fd)
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write ``data`` as indented, key-sorted JSON, complete or not at all."""
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path``, complete or not at all."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     temp = hidden_temp_path(path)
-    temp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    temp.write_text(text)
     fsync_rename(temp, path)
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write ``data`` as indented, key-sorted JSON, complete or not at all."""
+    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def file_sha256(path: Path) -> str:

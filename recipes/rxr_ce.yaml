@@ -25,7 +25,7 @@ inputs:
 
 actions:
   forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25
-  turn_step_deg: 30               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15, RxR-CE uses 30
+  turn_step_deg: 30               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15, 30 for rxr_ce
   max_merge: 3                    # integer >= 1: at most this many equal primitives merge into one step
   wording:                        # text of a merged step; {amount} is centimetres (forward) or degrees (turns)
     forward: "move forward {amount} cm"

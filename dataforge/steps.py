@@ -1,0 +1,60 @@
+"""Step-wise training samples of an episode: one per merged action, the last one the stop."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dataforge.actions import ActionSpace, MergedAction, future_labels, merge
+from dataforge.errors import InputError
+from dataforge.geometry import Pose
+from dataforge.history import history_indices
+from dataforge.trajectories.episode import Episode
+from dataforge.trajectories.replay import replay
+
+
+@dataclass(frozen=True)
+class StepSample:
+    """One merged step of an episode.
+
+    step: index of the merged step (0 .. num_steps-1). pose: the agent's pose when the step starts.
+    action: the merged action taken now (``action.start`` is its first primitive index).
+    labels: the ``future_actions`` merged actions from this step on (``labels[0] is action``), padded with
+        stop; ``label.to_dict()`` gives {kind, amount, unit, text}.
+    history: indices of earlier merged steps to show, spread uniformly over ``0 .. step-1``.
+    """
+
+    episode_id: str
+    step: int
+    num_steps: int
+    pose: Pose
+    action: MergedAction
+    labels: tuple[MergedAction, ...]
+    history: tuple[int, ...]
+
+
+def step_samples(episode: Episode, action_space: ActionSpace | None = None, future_actions: int = 3,
+                 history_frames: int = 8, history_policy: str = "pad") -> list[StepSample]:
+    """The samples of every merged step of ``episode`` (which needs actions; see follow_reference_path).
+
+    ``action_space`` sets merging and wording (default: the episode's step sizes, default merging and
+    wording); its step sizes must be the episode's, or the labels would misstate distances and angles.
+    Each sample has ``future_actions`` labels and up to ``history_frames`` history indices.
+    """
+    space = action_space or ActionSpace(forward_step_m=episode.forward_step_m,
+                                        turn_step_deg=episode.turn_step_deg)
+    check_space(episode, space)
+    if episode.actions is None:
+        raise InputError("", f"episode {episode.episode_id}.actions",
+                         "missing: no ground truth; generate actions with follow_reference_path")
+    poses = replay(episode)
+    merged = merge(episode.actions, space)
+    return [StepSample(episode_id=episode.episode_id, step=t, num_steps=len(merged), pose=poses[action.start],
+                       action=action, labels=tuple(future_labels(merged, t, future_actions, space)),
+                       history=tuple(history_indices(t, history_frames, history_policy).tolist()))
+            for t, action in enumerate(merged)]
+
+
+def check_space(episode: Episode, space: ActionSpace) -> None:
+    for name, recorded in (("forward_step_m", episode.forward_step_m), ("turn_step_deg", episode.turn_step_deg)):
+        if abs(getattr(space, name) - recorded) > 1e-9:
+            raise InputError("", f"action_space.{name}", f"is {getattr(space, name):g} but episode "
+                                                         f"{episode.episode_id} was recorded with {recorded:g}")

@@ -1,0 +1,197 @@
+"""Checked conversion of parsed JSON values into episode fields.
+
+Every ``as_*`` function raises :class:`FieldError` naming the field relative to its episode; readers prefix
+that with the file and the episode (``episodes[12] (episode_id=457).start_rotation``) via
+:func:`episode_fields`, which turns it into the one user-facing :class:`~dataforge.errors.InputError`.
+"""
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import zlib
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from dataforge.actions import PRIMITIVES
+from dataforge.errors import InputError
+from dataforge.geometry import quaternion_to_yaw
+
+
+class FieldError(ValueError):
+    """A bad value in one field of an episode; ``field`` is relative to the episode, e.g. ``locations[3]``."""
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        self.message = message
+        super().__init__(f"{field}: {message}" if field else message)
+
+
+@contextmanager
+def episode_fields(file, prefix: str):
+    """Turn a :class:`FieldError` raised inside the block into an ``InputError(file, prefix.field, message)``."""
+    try:
+        yield
+    except FieldError as err:
+        field = f"{prefix}.{err.field}" if prefix and err.field else prefix or err.field
+        raise InputError(file, field, err.message) from None
+
+
+def episode_label(index_field: str, record) -> str:
+    """``episodes[12] (episode_id=457)``: where an episode sits in its file, and its id when it has one."""
+    episode_id = record.get("episode_id") if isinstance(record, dict) else None
+    if isinstance(episode_id, (int, str)) and not isinstance(episode_id, bool):
+        return f"{index_field} (episode_id={episode_id})"
+    return index_field
+
+
+def open_bytes(path: Path) -> bytes:
+    """The content of ``path``, gunzipped when its name ends in ``.gz``; InputError when unreadable."""
+    try:
+        if path.suffix == ".gz":
+            with gzip.open(path, "rb") as f:
+                return f.read()
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(path, "", "file not found") from None
+    except (OSError, EOFError, zlib.error) as err:
+        raise InputError(path, "", f"cannot read: {err or type(err).__name__}") from None
+
+
+def decode_json(text: bytes | str, file, field: str = ""):
+    """Parsed JSON; InputError naming ``file`` and ``field`` when it is not valid UTF-8 JSON."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputError(file, field, f"invalid JSON: {err.msg} at line {err.lineno} column {err.colno}") from None
+    except UnicodeDecodeError as err:
+        raise InputError(file, field, f"not UTF-8 text: {err.reason} at byte {err.start}") from None
+    except RecursionError:
+        raise InputError(file, field, "JSON nested too deeply") from None
+
+
+def load_json(path) -> object:
+    """The parsed content of a ``.json`` or ``.json.gz`` file."""
+    path = Path(path)
+    return decode_json(open_bytes(path), path)
+
+
+def required(record, key: str, field: str = ""):
+    """``record[key]``; FieldError when ``record`` is not an object or lacks ``key``."""
+    if not isinstance(record, dict):
+        raise FieldError(field, f"expected an object, got {type_name(record)}")
+    if key not in record:
+        raise FieldError(join(field, key), "missing")
+    return record[key]
+
+
+def join(field: str, key: str) -> str:
+    return f"{field}.{key}" if field else key
+
+
+def type_name(value) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(value), "a number")
+
+
+def is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def as_id(value, field: str) -> str:
+    """An id: an integer or a non-empty string, returned as a string."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    if isinstance(value, str) and value:
+        return value
+    raise FieldError(field, f"expected an integer or a non-empty string, got {type_name(value)}")
+
+
+def as_text(value, field: str) -> str:
+    if not isinstance(value, str):
+        raise FieldError(field, f"expected a string, got {type_name(value)}")
+    return value
+
+
+def as_positive(value, field: str) -> float:
+    if not is_number(value) or not 0 < value < math.inf:
+        raise FieldError(field, f"expected a positive number, got {value!r}")
+    return float(value)
+
+
+def check_step_sizes(forward_step, turn_deg) -> None:
+    """InputError unless a reader's ``forward_step`` (metres) and ``turn_deg`` options are positive numbers."""
+    for name, value in (("forward_step", forward_step), ("turn_deg", turn_deg)):
+        try:
+            as_positive(value, name)
+        except FieldError as err:
+            raise InputError("", name, err.message) from None
+
+
+def as_points(value, field: str) -> np.ndarray:
+    """(N, 3) float64 finite positions in metres from a list of [x, y, z]."""
+    if not isinstance(value, list):
+        raise FieldError(field, f"expected a list of [x, y, z], got {type_name(value)}")
+    for i, point in enumerate(value):
+        if not (isinstance(point, list) and len(point) == 3 and all(is_number(c) for c in point)):
+            raise FieldError(f"{field}[{i}]", f"expected [x, y, z] numbers, got {short(point)}")
+    try:
+        points = np.array(value, dtype=np.float64).reshape(-1, 3)
+    except OverflowError:
+        points = np.full((len(value), 3), np.inf)
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise FieldError(f"{field}[{i}]", f"position is not finite: {short(value[i])}")
+    return points
+
+
+def as_point(value, field: str) -> np.ndarray:
+    """(3,) float64 finite position in metres from [x, y, z]."""
+    if not (isinstance(value, list) and len(value) == 3):
+        raise FieldError(field, f"expected [x, y, z] numbers, got {short(value)}")
+    try:
+        return as_points([value], field)[0]
+    except FieldError as err:
+        raise FieldError(field, err.message) from None
+
+
+def as_yaw(value, field: str) -> float:
+    """Yaw in radians of a unit quaternion [x, y, z, w] that only rotates about +Y."""
+    if not (isinstance(value, list) and len(value) == 4 and all(is_number(c) for c in value)):
+        raise FieldError(field, f"expected a quaternion [x, y, z, w] of numbers, got {short(value)}")
+    try:
+        return quaternion_to_yaw(np.array(value, dtype=np.float64))
+    except (ValueError, OverflowError) as err:
+        raise FieldError(field, str(err)) from None
+
+
+def as_actions(value, field: str) -> tuple[int, ...]:
+    """Primitive action ids (0 stop, 1 forward, 2 left, 3 right)."""
+    if not isinstance(value, list):
+        raise FieldError(field, f"expected a list of action ids, got {type_name(value)}")
+    for i, action in enumerate(value):
+        if not isinstance(action, int) or isinstance(action, bool) or action not in PRIMITIVES:
+            raise FieldError(f"{field}[{i}]", f"unknown action id {short(action)} (expected one of {PRIMITIVES})")
+    return tuple(int(a) for a in value)
+
+
+def as_goals(value, field: str) -> tuple[np.ndarray, float | None]:
+    """(G, 3) goal positions and their common radius (None without goals) from [{position, radius}]."""
+    if not isinstance(value, list):
+        raise FieldError(field, f"expected a list of {{position, radius}} objects, got {type_name(value)}")
+    positions, radii = [], []
+    for i, goal in enumerate(value):
+        positions.append(as_point(required(goal, "position", f"{field}[{i}]"), f"{field}[{i}].position"))
+        radii.append(as_positive(required(goal, "radius", f"{field}[{i}]"), f"{field}[{i}].radius"))
+    if len(set(radii)) > 1:
+        raise FieldError(field, f"goals with different radii {sorted(set(radii))} are not supported")
+    return np.array(positions, dtype=np.float64).reshape(-1, 3), (radii[0] if radii else None)
+
+
+def short(value, limit: int = 60) -> str:
+    """``repr`` of a value cut to ``limit`` characters, for error messages."""
+    text = json.dumps(value) if isinstance(value, (list, dict)) else repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."

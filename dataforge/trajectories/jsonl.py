@@ -1,0 +1,108 @@
+"""Trajectories from anywhere (DAgger rollouts, custom paths) as JSON Lines: one episode per line.
+
+The format is documented in docs/jsonl_format.md. A line gives per-step ``poses`` and/or primitive
+``actions``: actions are inferred from poses alone, and poses dead-reckoned from actions alone at replay.
+"""
+from __future__ import annotations
+
+import gzip
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+
+from dataforge.errors import InputError
+from dataforge.geometry import Pose
+from dataforge.trajectories.episode import Episode
+from dataforge.trajectories.fields import (FieldError, as_actions, as_goals, as_id, as_point, as_points,
+                                           as_text, as_yaw, check_step_sizes, decode_json, episode_fields,
+                                           episode_label, required, type_name)
+from dataforge.trajectories.replay import infer_actions
+
+DEFAULT_GOAL_RADIUS = 3.0
+DEFAULT_SOURCE = "jsonl"
+
+
+def read_jsonl(path, split: str | None = None, forward_step: float = 0.25,
+               turn_deg: float = 15.0) -> Iterator[Episode]:
+    """Stream the episodes of a ``.jsonl`` (or ``.jsonl.gz``) file, one per non-blank line.
+
+    ``split`` is used for lines without one (default: the file name up to its first dot);
+    ``forward_step`` (metres) and ``turn_deg`` are the action space of the trajectories.
+    """
+    check_step_sizes(forward_step, turn_deg)
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "", "file not found")
+    return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg)
+
+
+def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float) -> Iterator[Episode]:
+    seen: set[str] = set()
+    for number, line in numbered_lines(path):
+        if not line.strip():
+            continue
+        record = decode_json(line, path, f"line {number}")
+        with episode_fields(path, episode_label(f"line {number}", record)):
+            episode = line_episode(record, split, forward_step, turn_deg)
+            if episode.episode_id in seen:
+                raise FieldError("episode_id", "duplicate episode id")
+        seen.add(episode.episode_id)
+        yield episode
+
+
+def numbered_lines(path: Path) -> Iterator[tuple[int, bytes]]:
+    """(1-based line number, raw line) of a plain or gzipped file, read lazily."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    number = 0
+    try:
+        with opener(path, "rb") as f:
+            for number, line in enumerate(f, start=1):
+                yield number, line
+    except (OSError, EOFError, zlib.error) as err:
+        raise InputError(path, f"line {number + 1}", f"cannot read: {err or type(err).__name__}") from None
+
+
+def line_episode(record, split: str, forward_step: float, turn_deg: float) -> Episode:
+    """The Episode of one parsed line; FieldError for a bad field."""
+    episode_id = as_id(required(record, "episode_id"), "episode_id")
+    poses = as_poses(record["poses"], "poses") if record.get("poses") is not None else None
+    actions = as_actions(record["actions"], "actions") if record.get("actions") is not None else None
+    if poses is None and actions is None:
+        raise FieldError("actions", "missing: give per-step poses and/or primitive actions")
+    if poses is not None and actions is None:
+        actions = infer_actions(poses, forward_step, turn_deg)
+    if "start_position" in record or poses is None:
+        start = Pose(as_point(required(record, "start_position"), "start_position"),
+                     as_yaw(required(record, "start_rotation"), "start_rotation"))
+    else:
+        start = poses[0]
+    goals, radius = as_goals(record.get("goals") or [], "goals")
+    extra = record.get("extra", {})
+    if not isinstance(extra, dict):
+        raise FieldError("extra", f"expected an object, got {type_name(extra)}")
+    return Episode(
+        episode_id=episode_id,
+        trajectory_id=as_id(record.get("trajectory_id", episode_id), "trajectory_id"),
+        scene_id=as_text(required(record, "scene_id"), "scene_id"),
+        split=as_text(record.get("split", split), "split"),
+        instruction=as_text(required(record, "instruction"), "instruction"),
+        start=start,
+        goals=goals,
+        goal_radius=DEFAULT_GOAL_RADIUS if radius is None else radius,
+        reference_path=as_points(record.get("reference_path") or [], "reference_path"),
+        actions=actions,
+        poses=poses,
+        forward_step_m=forward_step,
+        turn_step_deg=turn_deg,
+        source=as_text(record.get("source", DEFAULT_SOURCE), "source"),
+        extra=extra,
+    )
+
+
+def as_poses(value, field: str) -> tuple[Pose, ...]:
+    """Poses from a non-empty list of {"position": [x, y, z], "rotation": [x, y, z, w]}."""
+    if not isinstance(value, list) or not value:
+        raise FieldError(field, f"expected a non-empty list of {{position, rotation}}, got {type_name(value)}")
+    return tuple(Pose(as_point(required(pose, "position", f"{field}[{i}]"), f"{field}[{i}].position"),
+                      as_yaw(required(pose, "rotation", f"{field}[{i}]"), f"{field}[{i}].rotation"))
+                 for i, pose in enumerate(value))

@@ -1,0 +1,147 @@
+"""R2R-CE episodes (VLN-CE ``{split}.json.gz``) with their ground truth (``{split}_gt.json.gz``).
+
+The episode file is ``{"episodes": [...], "instruction_vocab": ...}``; the ground truth maps
+``str(episode_id)`` to ``{"actions", "locations", "forward_steps"}``. RxR-CE shares this layout, so its
+reader reuses :func:`vlnce_episodes` with its own instruction fields.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from dataforge.actions import FORWARD
+from dataforge.errors import InputError
+from dataforge.geometry import Pose
+from dataforge.trajectories.episode import Episode
+from dataforge.trajectories.fields import (FieldError, as_actions, as_goals, as_id, as_point, as_points,
+                                           as_text, as_yaw, check_step_sizes, episode_fields, episode_label,
+                                           is_number, load_json, required)
+
+DEFAULT_GOAL_RADIUS = 3.0
+InstructionFields = Callable[[object], tuple[str, dict]]
+
+
+def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25,
+                turn_deg: float = 15.0) -> Iterator[Episode]:
+    """Stream the episodes of an R2R-CE split.
+
+    ``path`` is the split's ``.json.gz`` file, or a directory holding ``{split}/{split}.json.gz`` or
+    ``{split}.json.gz`` (``split`` defaults to the file's or the directory's name). The ground truth
+    ``{split}_gt.json.gz`` beside it is loaded when present; episodes missing from it have no actions.
+    """
+    check_step_sizes(forward_step, turn_deg)
+    episodes_file, split = locate_split_file(path, split, "")
+    return vlnce_episodes(episodes_file, split, r2r_instruction, forward_step, turn_deg)
+
+
+def r2r_instruction(value) -> tuple[str, dict]:
+    return as_text(required(value, "instruction_text", "instruction"), "instruction.instruction_text"), {}
+
+
+def locate_split_file(path, split: str | None, suffix: str) -> tuple[Path, str]:
+    """The ``{split}{suffix}.json.gz`` file that ``path`` names or holds, and the split's name."""
+    path = Path(path)
+    if path.is_dir():
+        split = split or path.name
+        name = f"{split}{suffix}.json.gz"
+        candidates = [path / split / name, path / name]
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            raise InputError(path, "", f"no {name} in it or in its {split}/ folder")
+        return found, split
+    if not path.is_file():
+        raise InputError(path, "", "file not found")
+    stem = path.name.split(".")[0]
+    return path, split or (stem[:-len(suffix)] if suffix and stem.endswith(suffix) else stem)
+
+
+def gt_file_of(episodes_file: Path) -> Path:
+    """``val_seen.json.gz`` -> ``val_seen_gt.json.gz`` beside it."""
+    stem, _, extension = episodes_file.name.partition(".")
+    return episodes_file.with_name(f"{stem}_gt.{extension}")
+
+
+def vlnce_episodes(episodes_file: Path, split: str, instruction_fields: InstructionFields,
+                   forward_step: float, turn_deg: float,
+                   keep: Callable[[dict], bool] | None = None, extra: dict | None = None) -> Iterator[Episode]:
+    """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
+
+    ``instruction_fields`` turns the ``instruction`` object into (text, extra); ``keep(extra)`` filters
+    episodes before their ground truth is converted; ``extra`` is added to every episode's extra.
+    """
+    records = episodes_of(episodes_file)
+    gt_file = gt_file_of(episodes_file)
+    gt = ground_truth(gt_file) if gt_file.is_file() else None
+    seen: set[str] = set()
+    for i, record in enumerate(records):
+        label = episode_label(f"episodes[{i}]", record)
+        with episode_fields(episodes_file, label):
+            fields = common_fields(record)
+            text, instruction_extra = instruction_fields(required(record, "instruction"))
+            if fields["episode_id"] in seen:
+                raise FieldError("episode_id", "duplicate episode id")
+        seen.add(fields["episode_id"])
+        if keep is not None and not keep(instruction_extra):
+            continue
+        motion, motion_file, motion_label = {}, episodes_file, label
+        if gt is not None and fields["episode_id"] in gt:
+            motion_file, motion_label = gt_file, f'["{fields["episode_id"]}"]'
+            with episode_fields(gt_file, motion_label):
+                motion = gt_fields(gt[fields["episode_id"]])
+        with episode_fields(motion_file, motion_label):
+            fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
+            episode = Episode(split=split, instruction=text, forward_step_m=forward_step, turn_step_deg=turn_deg,
+                              **fields, **motion)
+        yield episode
+
+
+def episodes_of(episodes_file: Path) -> list:
+    data = load_json(episodes_file)
+    with episode_fields(episodes_file, ""):
+        records = required(data, "episodes")
+        if not isinstance(records, list):
+            raise FieldError("episodes", "expected a list of episodes")
+    return records
+
+
+def ground_truth(gt_file: Path) -> dict:
+    gt = load_json(gt_file)
+    if not isinstance(gt, dict):
+        raise InputError(gt_file, "", "expected an object mapping episode ids to {actions, locations}")
+    return gt
+
+
+def common_fields(record) -> dict:
+    """Episode fields shared by R2R-CE and RxR-CE records, as Episode keyword arguments."""
+    episode_id = as_id(required(record, "episode_id"), "episode_id")
+    trajectory_id = record.get("trajectory_id")
+    goals, radius = as_goals(record.get("goals") or [], "goals")
+    info = record.get("info")
+    extra = {}
+    if isinstance(info, dict) and is_number(info.get("geodesic_distance")):
+        extra["geodesic_distance"] = float(info["geodesic_distance"])
+    scene_id = as_text(required(record, "scene_id"), "scene_id")
+    if not scene_id:
+        raise FieldError("scene_id", "empty")
+    return {
+        "episode_id": episode_id,
+        "trajectory_id": episode_id if trajectory_id is None else as_id(trajectory_id, "trajectory_id"),
+        "scene_id": scene_id,
+        "start": Pose(as_point(required(record, "start_position"), "start_position"),
+                      as_yaw(required(record, "start_rotation"), "start_rotation")),
+        "goals": goals,
+        "goal_radius": DEFAULT_GOAL_RADIUS if radius is None else radius,
+        "reference_path": as_points(record.get("reference_path") or [], "reference_path"),
+        "extra": extra,
+    }
+
+
+def gt_fields(entry) -> dict:
+    """Episode keyword arguments ``actions`` and ``locations`` from a ground-truth entry."""
+    actions = as_actions(required(entry, "actions"), "actions")
+    locations = as_points(required(entry, "locations"), "locations")
+    forward_steps = entry.get("forward_steps")
+    if forward_steps is not None and forward_steps != actions.count(FORWARD):
+        raise FieldError("forward_steps", f"is {forward_steps!r} but the actions hold {actions.count(FORWARD)} "
+                                          "forwards")
+    return {"actions": actions, "locations": locations}

@@ -1,0 +1,94 @@
+# ---------------------------------------------------------------------------------------------------------
+# Trajectory fixtures (prefix traj_): the real R2R-CE val_seen split and small synthetic episode files.
+import pytest
+
+
+@pytest.fixture(scope="session")
+def traj_r2r_ce_dir():
+    """The R2R-CE data directory (holding val_seen/), from DATAFORGE_R2R_CE_DIR or <repo>/../shared/data/r2r_ce;
+    skips when absent."""
+    import os
+    from pathlib import Path
+
+    default = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "r2r_ce"
+    path = Path(os.environ.get("DATAFORGE_R2R_CE_DIR") or default)
+    if not (path / "val_seen" / "val_seen.json.gz").is_file():
+        pytest.skip(f"R2R-CE val_seen not found under {path} (set DATAFORGE_R2R_CE_DIR)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def traj_val_seen(traj_r2r_ce_dir):
+    """All R2R-CE val_seen episodes with their ground truth, read once per session."""
+    from dataforge.trajectories import read_r2r_ce
+
+    return list(read_r2r_ce(traj_r2r_ce_dir, "val_seen"))
+
+
+@pytest.fixture
+def traj_vlnce_episode():
+    """Factory ``make(episode_id=7, turn_deg=30.0, **fields) -> (record, gt_entry)`` of a VLN-CE episode:
+    start (1, 0.5, 2) facing -Z, actions F F L F R F STOP, locations worked out by hand for 0.25 m steps."""
+    import math
+
+    def make(episode_id=7, turn_deg=30.0, **fields):
+        side, ahead = 0.25 * math.sin(math.radians(turn_deg)), 0.25 * math.cos(math.radians(turn_deg))
+        locations = [[1.0, 0.5, 2.0], [1.0, 0.5, 1.75], [1.0, 0.5, 1.5], [1.0 - side, 0.5, 1.5 - ahead],
+                     [1.0 - side, 0.5, 1.25 - ahead]]
+        record = {
+            "episode_id": episode_id, "trajectory_id": 70 + episode_id if isinstance(episode_id, int) else "t",
+            "scene_id": "mp3d/synthScan/synthScan.glb",
+            "start_position": [1.0, 0.5, 2.0], "start_rotation": [0.0, 0.0, 0.0, 1.0],
+            "info": {"geodesic_distance": 1.1},
+            "goals": [{"position": locations[-1], "radius": 3.0}],
+            "instruction": {"instruction_text": "Walk ahead, veer left, then right and stop."},
+            "reference_path": [locations[0], locations[2], locations[-1]],
+        }
+        record.update(fields)
+        gt = {"actions": [1, 1, 2, 1, 3, 1, 0], "locations": locations, "forward_steps": 4}
+        return record, gt
+
+    return make
+
+
+@pytest.fixture
+def traj_write(tmp_path):
+    """``write(relative_path, obj) -> Path``: JSON into tmp_path, gzipped when the name ends in .gz; bytes
+    are written as they are, a list of objects to a .jsonl[.gz] name becomes one JSON object per line."""
+    import gzip
+    import json
+
+    def write(relative_path, obj):
+        path = tmp_path / relative_path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(obj, bytes):
+            data = obj
+        elif ".jsonl" in path.name:
+            data = "".join(json.dumps(line) + "\n" for line in obj).encode()
+        else:
+            data = json.dumps(obj).encode()
+        path.write_bytes(gzip.compress(data) if path.suffix == ".gz" and not isinstance(obj, bytes) else data)
+        return path
+
+    return write
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Scene fixtures (prefix scene_): the procedural demo house and its episodes.
+@pytest.fixture(scope="session")
+def scene_demo(tmp_path_factory):
+    """The demo bundle for seed 0 with 12 episodes, Y-up: (scenes_root, episodes_dir), written once."""
+    from dataforge.synthetic import write_demo
+
+    return write_demo(tmp_path_factory.mktemp("scene_demo"), seed=0, num_episodes=12, up_axis="y")
+
+
+@pytest.fixture(scope="session")
+def scene_demo_episodes(scene_demo):
+    """(episode file content, ground-truth file content) of ``scene_demo``, parsed JSON."""
+    import gzip
+    import json
+
+    _, episodes_dir = scene_demo
+    return tuple(json.loads(gzip.decompress((episodes_dir / "demo" / name).read_bytes()))
+                 for name in ("demo.json.gz", "demo_gt.json.gz"))

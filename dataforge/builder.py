@@ -157,6 +157,8 @@ def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=N
                 writer.write(episode, *parts)
             if on_episode:
                 on_episode(len(steps))
+        for writer in writers:
+            writer.flush()
     return [writer.finish() for writer in writers], timings
 
 
@@ -190,6 +192,11 @@ class _VariantWriter:
             if self.with_reasoning:
                 self.reasoning_out.add(*reasoning)
         self.episodes.append(str(episode.episode_id))
+
+    def flush(self) -> None:
+        with self.timings.stage("write"):
+            self.steps_out.flush()
+            self.reasoning_out.flush()
 
     def finish(self) -> dict:
         record = {

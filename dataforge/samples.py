@@ -170,16 +170,18 @@ class PoseEncoder:
         with self.timings.stage("encode"):
             return [self._encode(r) for r in rendered]
 
+    def _image(self, pixels: np.ndarray, codec: str) -> dict:
+        quality = None if codec == "png" else self.images.quality
+        return _image_value(encode_image(pixels, codec, quality))
+
     def _rgb(self, rgb: np.ndarray) -> dict:
-        return _image_value(encode_image(rgb, self.images.codec, self.images.quality))
+        return self._image(rgb, self.images.codec)
 
     def _depth(self, depth: np.ndarray) -> dict:
-        colored = depth_codec.encode_rgb(depth, self.encoding)
-        return _image_value(encode_image(colored, self.images.depth_codec, self.images.quality))
+        return self._image(depth_codec.encode_rgb(depth, self.encoding), self.images.depth_codec)
 
     def _encode(self, r: RenderedPose) -> EncodedPose:
-        raw = [_image_value(encode_image(depth_codec.encode_mm(d), "png")) for d in r.pano_depth] \
-            if self.raw_mm else []
+        raw = [self._image(depth_codec.encode_mm(d), "png") for d in r.pano_depth] if self.raw_mm else []
         return EncodedPose(self._rgb(r.rgb), [self._rgb(f) for f in r.pano_rgb],
                            [self._depth(d) for d in r.pano_depth], raw)
 

@@ -36,6 +36,22 @@ def _cmd_build(args) -> int:
     return EXIT_OK
 
 
+ABLATE_EXAMPLES = """examples:
+  dataforge ablate recipes/ablations/method.yaml              # the method's five variants in one run
+  dataforge ablate recipes/ablations/depth_format.yaml --limit 4
+Each variant is a normal dataset in <output>/<variant>; <output>/report.md has the table and previews."""
+
+
+def _cmd_ablate(args) -> int:
+    from .ablate import ablate
+
+    report = ablate(args.spec, workers=args.workers, limit=args.limit, overwrite=args.overwrite,
+                    progress=not args.quiet)
+    print(report.markdown())
+    print(f"report: {report.ablation.out_dir / 'report.md'}")
+    return EXIT_OK
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dataforge", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -55,6 +71,14 @@ def _parser() -> argparse.ArgumentParser:
     build.add_argument("--overwrite", action="store_true",
                        help="replace an output folder that holds a build of another recipe")
     build.set_defaults(run=_cmd_build)
+
+    ablate = commands.add_parser("ablate", help="build every variant of an ablation study in one run",
+                                 epilog=ABLATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ablate.add_argument("spec", help="ablation spec YAML (a base recipe plus a grid or list of overrides)")
+    ablate.add_argument("--workers", type=int, help="worker processes (default: the base recipe's workers)")
+    ablate.add_argument("--limit", type=int, help="build only the first N episodes")
+    ablate.add_argument("--overwrite", action="store_true", help="replace variant folders of other recipes")
+    ablate.set_defaults(run=_cmd_ablate)
     return parser
 
 

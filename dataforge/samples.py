@@ -148,7 +148,8 @@ class PoseRenderer:
                          for pose in poses]
             else:
                 h = self.pano.equirect_height
-                panos = [panorama.render_equirect(self.renderer, pose, h, 2 * h, self.sensor_height)
+                panos = [tuple(a[None] for a in panorama.render_equirect(self.renderer, pose, h, 2 * h,
+                                                                          self.sensor_height))
                          for pose in poses]
             if self.mono_is_front_face:
                 mono = [rgb[panorama.FACE_NAMES.index("front")] for rgb, _ in panos]

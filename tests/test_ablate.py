@@ -1,0 +1,110 @@
+"""Ablations: every variant from one base recipe, identical except for the ablated columns."""
+import json
+
+import numpy as np
+import pyarrow.dataset as pads
+import pytest
+import yaml
+
+from dataforge.ablate import ablate, load_ablation
+from dataforge.depth import DepthEncoding, decode_rgb
+from dataforge.errors import InputError
+from dataforge.images import decode_image
+
+
+def write_base(tmp_path, **overrides) -> str:
+    recipe = {
+        "inputs": {"format": "synthetic", "synthetic": {"seed": 3, "episodes": 2}},
+        "camera": {"width": 32, "height": 32},
+        "panorama": {"face_size": 32, "equirect_height": 32},
+        "history": {"frames": 2},
+        **overrides,
+    }
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(recipe))
+    return "base.yaml"
+
+
+def write_spec(tmp_path, spec: dict):
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump({"base": write_base(tmp_path), "output": "out", **spec}))
+    return path
+
+
+def table(out_dir, columns):
+    return pads.dataset(out_dir / "data" / "steps", format="parquet").to_table(columns=columns).to_pylist()
+
+
+@pytest.fixture(scope="module")
+def depth_study(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("ablation")
+    spec = write_spec(tmp_path, {"grid": {"depth.encoding": ["linear", "log"]},
+                                 "variants": [{"name": "equirect", "set": {"panorama.format": "equirect"}}]})
+    return ablate(spec, progress=False, previews=False)
+
+
+def test_every_variant_is_a_dataset_that_names_its_variant(depth_study):
+    names = [r.variant.name for r in depth_study.results]
+    assert names == ["linear", "log", "equirect"]
+    for result in depth_study.results:
+        info = json.loads((result.out_dir / "meta" / "info.json").read_text())
+        assert info["variant"]["name"] == result.variant.name
+        assert info["variant"]["overrides"] == result.variant.overrides
+        assert result.samples > 0
+    # The two depth variants cast the same rays; the equirect one its own.
+    assert depth_study.render_groups == 2
+
+
+def test_variants_share_everything_but_the_ablated_columns(depth_study):
+    linear, log, equirect = (r.out_dir for r in depth_study.results)
+    shared = ["sample_id", "step", "position", "yaw", "actions_text", "history_steps", "rgb", "history"]
+    assert table(linear, shared) == table(log, shared) == table(equirect, shared)
+    assert table(linear, ["pano_rgb"]) == table(log, ["pano_rgb"])
+    assert table(linear, ["pano_depth"]) != table(log, ["pano_depth"])
+    assert table(linear, ["pano_rgb"]) != table(equirect, ["pano_rgb"])
+
+
+def test_depth_variants_decode_back_to_the_same_metres(depth_study):
+    decoded = {}
+    for result in depth_study.results[:2]:
+        info = json.loads((result.out_dir / "meta" / "info.json").read_text())
+        encoding = DepthEncoding.from_dict(info["depth_encoding"])
+        faces = table(result.out_dir, ["pano_depth"])[5]["pano_depth"]
+        decoded[result.variant.name] = (np.stack([decode_rgb(decode_image(f["bytes"]), encoding) for f in faces]),
+                                        encoding)
+    (linear, lin_enc), (log, log_enc) = decoded["linear"], decoded["log"]
+    inside = (linear > lin_enc.dmin) & (linear < lin_enc.dmax) & (log > 0)
+    assert inside.mean() > 0.5
+    # One quantisation step of either encoding, in metres, at that depth.
+    step_linear = (lin_enc.dmax - lin_enc.dmin) / 255
+    step_log = log * np.log(log_enc.dmax / log_enc.dmin) / 255
+    assert np.all(np.abs(linear - log)[inside] <= (step_linear + step_log)[inside] * 1.01)
+
+
+def test_report_lists_every_variant(depth_study):
+    text = depth_study.markdown()
+    for result in depth_study.results:
+        assert f"| {result.variant.name} |" in text
+    assert (depth_study.ablation.out_dir / "report.md").read_text() == text
+
+
+def test_shipped_studies_load():
+    for name, count in [("panorama_format", 2), ("depth_format", 6), ("method", 5)]:
+        assert len(load_ablation(f"recipes/ablations/{name}.yaml").variants) == count
+
+
+@pytest.mark.parametrize("spec, field", [
+    ({"grid": {"depth.encoding": ["linear"]}, "varaints": []}, "varaints"),
+    ({"grid": {"depth.encoding": "log"}}, "grid.depth.encoding"),
+    ({}, "grid"),
+    ({"variants": [{"name": "a", "set": {}}, {"name": "a", "set": {}}]}, "variants"),
+    ({"variants": [{"set": {}}]}, "variants[0].name"),
+])
+def test_bad_specs_name_the_field(tmp_path, spec, field):
+    with pytest.raises(InputError) as err:
+        load_ablation(write_spec(tmp_path, spec))
+    assert err.value.field == field and "spec.yaml" in err.value.file
+
+
+def test_a_bad_override_is_reported_with_its_path(tmp_path):
+    with pytest.raises(InputError, match="depth.dmin"):
+        load_ablation(write_spec(tmp_path, {"grid": {"depth.dmin": [20.0]}}))

@@ -28,8 +28,10 @@ log = logging.getLogger(__name__)
 
 STEPS_DIR = "data/steps"
 REASONING_DIR = "data/reasoning"
-# Rough encoded bytes per pixel, used only to size shards before anything is rendered.
-_BYTES_PER_PIXEL = {"jpeg": 0.35, "webp": 0.3, "png": 1.6}
+# Rough encoded bytes per pixel, used only to size shards before anything is rendered (measured on the demo
+# house; colormapped depth is smooth and compresses far better than RGB).
+_RGB_BYTES_PER_PIXEL = {"jpeg": 0.3, "webp": 0.15, "png": 1.5}
+_DEPTH_BYTES_PER_PIXEL = {"jpeg": 0.1, "webp": 0.05, "png": 0.15}
 
 
 @dataclass
@@ -65,8 +67,8 @@ class BuildSummary:
 
 def estimated_step_bytes(recipe: Recipe) -> int:
     """Estimated encoded bytes of one step row (monocular frame, panoramas now and next, history)."""
-    rgb_bpp = _BYTES_PER_PIXEL[recipe.images.codec]
-    depth_bpp = _BYTES_PER_PIXEL[recipe.images.depth_codec]
+    rgb_bpp = _RGB_BYTES_PER_PIXEL[recipe.images.codec]
+    depth_bpp = _DEPTH_BYTES_PER_PIXEL[recipe.images.depth_codec]
     mono = recipe.camera.width * recipe.camera.height * rgb_bpp
     pano = recipe.panorama
     pano_px = 4 * pano.face_size ** 2 if pano.format == "cubemap" else 2 * pano.equirect_height ** 2
@@ -248,6 +250,8 @@ def read_inputs(recipe: Recipe):
 
     inputs = recipe.inputs
     options = {"split": inputs.split}
+    if inputs.format in ("r2r_ce", "rxr_ce", "jsonl", "synthetic"):
+        options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
     if inputs.format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None

@@ -130,8 +130,9 @@ def _listed_variants(variants, path: Path) -> list[tuple[str, dict]]:
     return listed
 
 
-def load_ablation(spec_path: str | Path) -> Ablation:
-    """Read and validate an ablation spec and every variant recipe it describes (before any work)."""
+def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablation:
+    """Read and validate an ablation spec and every variant recipe it describes (before any work); ``out``
+    replaces the spec's output folder."""
     spec_path = Path(spec_path)
     try:
         data = yaml.safe_load(spec_path.read_text())
@@ -147,8 +148,12 @@ def load_ablation(spec_path: str | Path) -> Ablation:
     base_path = spec_path.parent / data["base"]
     base = load_recipe(base_path)
     name = data.get("name") or spec_path.stem
-    out_dir = (spec_path.parent / data["output"]).resolve() if data.get("output") \
-        else (spec_path.parent / "build" / "ablations" / name).resolve()
+    if out is not None:
+        out_dir = Path(out).resolve()
+    elif data.get("output"):
+        out_dir = (spec_path.parent / data["output"]).resolve()
+    else:
+        out_dir = (spec_path.parent / "build" / "ablations" / name).resolve()
     pairs = (_grid_variants(data["grid"], spec_path) if "grid" in data else []) + \
         (_listed_variants(data["variants"], spec_path) if "variants" in data else [])
     if not pairs:
@@ -162,15 +167,17 @@ def load_ablation(spec_path: str | Path) -> Ablation:
     return Ablation(name, spec_path, base, out_dir, variants)
 
 
-def ablate(spec_path: str | Path, *, workers: int | None = None, limit: int | None = None,
-           overwrite: bool = False, progress: bool = True, previews: bool = True) -> AblationReport:
-    """Build every variant of the spec; returns the report (also written to <output>/report.md)."""
+def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int | None = None,
+           limit: int | None = None, overwrite: bool = False, progress: bool = True,
+           previews: bool = True) -> AblationReport:
+    """Build every variant of the spec (into ``out`` instead of the spec's output when given); returns the
+    report (also written to <output>/report.md)."""
     from .builder import done_records, finish_dataset, plan_build, prepare_output_dir, remove_stale_temps
     from .executors import run_shards
     from .shards import write_json_atomic
 
     started = time.perf_counter()
-    ablation = load_ablation(spec_path)
+    ablation = load_ablation(spec_path, out)
     variants = [Variant(v.name, v.overrides, v.recipe.with_overrides(workers=workers, limit=limit))
                 for v in ablation.variants]
     base = ablation.base.with_overrides(workers=workers, limit=limit)

@@ -146,7 +146,8 @@ def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=N
                     renderer = PoseRenderer(first, _renderer_for(first, plan.scene_id), timings[0])
                 steps = episode_steps(episode, first)
                 rendered = renderer.render([s.pose for s in steps])
-                episode_parts = [writer.rows(episode, rendered) for writer in writers]
+                shared_encodings: dict = {}
+                episode_parts = [writer.rows(episode, rendered, shared_encodings) for writer in writers]
             except InputError as err:
                 if first.on_error != "skip":
                     raise
@@ -183,9 +184,9 @@ class _VariantWriter:
         self.reasoning_out = stack.enter_context(
             ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
 
-    def rows(self, episode, rendered):
+    def rows(self, episode, rendered, shared_encodings: dict):
         steps = episode_steps(episode, self.recipe)
-        return episode_rows(episode, self.recipe, steps, self.encoder.encode(rendered))
+        return episode_rows(episode, self.recipe, steps, self.encoder.encode(rendered, shared_encodings))
 
     def write(self, episode, rows, reasoning) -> None:
         with self.timings.stage("write"):

@@ -159,7 +159,12 @@ class PoseRenderer:
 
 
 class PoseEncoder:
-    """Encodes rendered poses with a recipe's image, depth-encoding settings."""
+    """Encodes rendered poses with a recipe's image and depth-encoding settings.
+
+    ``encode(rendered, shared)`` looks each group of images up in ``shared`` (a dict the caller keeps per
+    batch of rendered poses) by the settings that produce it, so ablation variants that differ only in depth
+    encoding encode their RGB images once.
+    """
 
     def __init__(self, recipe, timings: Timings):
         self.images = recipe.images
@@ -167,24 +172,30 @@ class PoseEncoder:
         self.encoding = depth_encoding(recipe)
         self.timings = timings
 
-    def encode(self, rendered: list[RenderedPose]) -> list[EncodedPose]:
+    def encode(self, rendered: list[RenderedPose], shared: dict | None = None) -> list[EncodedPose]:
+        shared = {} if shared is None else shared
+        img = self.images
         with self.timings.stage("encode"):
-            return [self._encode(r) for r in rendered]
+            rgb = self._shared(shared, ("rgb", img.codec, img.quality),
+                               lambda r: (self._image(r.rgb, img.codec), [self._image(f, img.codec) for f in r.pano_rgb]),
+                               rendered)
+            depth = self._shared(shared, ("depth", repr(self.encoding), img.depth_codec, img.quality),
+                                 lambda r: [self._image(depth_codec.encode_rgb(d, self.encoding), img.depth_codec)
+                                            for d in r.pano_depth], rendered)
+            raw = self._shared(shared, ("mm",), lambda r: [self._image(depth_codec.encode_mm(d), "png")
+                                                           for d in r.pano_depth], rendered) \
+                if self.raw_mm else [[] for _ in rendered]
+        return [EncodedPose(mono, faces, d, mm) for (mono, faces), d, mm in zip(rgb, depth, raw)]
+
+    @staticmethod
+    def _shared(shared: dict, key: tuple, encode_one, rendered: list[RenderedPose]) -> list:
+        if key not in shared:
+            shared[key] = [encode_one(r) for r in rendered]
+        return shared[key]
 
     def _image(self, pixels: np.ndarray, codec: str) -> dict:
         quality = None if codec == "png" else self.images.quality
         return _image_value(encode_image(pixels, codec, quality))
-
-    def _rgb(self, rgb: np.ndarray) -> dict:
-        return self._image(rgb, self.images.codec)
-
-    def _depth(self, depth: np.ndarray) -> dict:
-        return self._image(depth_codec.encode_rgb(depth, self.encoding), self.images.depth_codec)
-
-    def _encode(self, r: RenderedPose) -> EncodedPose:
-        raw = [self._image(depth_codec.encode_mm(d), "png") for d in r.pano_depth] if self.raw_mm else []
-        return EncodedPose(self._rgb(r.rgb), [self._rgb(f) for f in r.pano_rgb],
-                           [self._depth(d) for d in r.pano_depth], raw)
 
 
 def _image_value(data: bytes) -> dict:

@@ -5,6 +5,9 @@ same way and none of them touches trimesh.
 """
 from __future__ import annotations
 
+import logging
+from contextlib import contextmanager
+
 import functools
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -161,6 +164,32 @@ class _RecordingResolver(trimesh.resolvers.FilePathResolver):
             raise
 
 
+class _FailedImages(logging.Handler):
+    """Collects trimesh's "failed to load image" debug records: trimesh drops an undecodable texture and
+    carries on with a flat colour, which would silently give untextured renders."""
+
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.count = 0
+
+    def emit(self, record):
+        if "failed to load image" in record.getMessage():
+            self.count += 1
+
+
+@contextmanager
+def _watch_failed_images():
+    logger = logging.getLogger("trimesh")
+    handler, level = _FailedImages(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG)
+    try:
+        yield handler
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
 def _read_trimesh_scene(path: Path) -> trimesh.Scene:
     if not path.is_file():
         raise InputError(path, "mesh", "mesh file not found")
@@ -168,16 +197,19 @@ def _read_trimesh_scene(path: Path) -> trimesh.Scene:
         raise InputError(path, "mesh", "the mesh file is empty")
     resolver = _RecordingResolver(path)
     try:
-        loaded = trimesh.load(path, force="scene", process=False, resolver=resolver)
+        with _watch_failed_images() as failed_images:
+            loaded = trimesh.load(path, force="scene", process=False, resolver=resolver)
         error = None
     except Exception as err:  # trimesh raises anything from ValueError to IndexError on a broken file
-        loaded, error = None, err
+        loaded, error, failed_images = None, err, None
     if resolver.failed:
         name, reason = resolver.failed[0]
         raise InputError(path, _referenced_file_field(name),
                          f"referenced file {name!r} ({path.parent / name}): {reason}")
     if error is not None:
         raise InputError(path, "mesh", f"cannot read the mesh: {type(error).__name__}: {error}")
+    if failed_images.count:
+        raise InputError(path, "texture", f"{failed_images.count} texture image(s) do not decode")
     return loaded
 
 

@@ -199,6 +199,17 @@ def test_obj_whose_texture_is_missing_raises_input_error(tmp_path):
     assert ".png" in caught.value.message and "file not found" in caught.value.message
 
 
+def test_a_texture_that_does_not_decode_is_an_error_not_a_flat_colour(tmp_path):
+    painted = trimesh.visual.material.SimpleMaterial(name="painted", image=Image.fromarray(CHECKER))
+    textured_box(painted).export(tmp_path / "crate.obj")
+    for texture in tmp_path.glob("*.png"):
+        texture.write_bytes(b"not a png")
+    with pytest.raises(InputError) as caught:
+        load_scene(tmp_path / "crate.obj")
+    assert caught.value.file == str(tmp_path / "crate.obj") and caught.value.field == "texture"
+    assert "do not decode" in caught.value.message
+
+
 def test_gltf_whose_external_image_is_missing_raises_input_error(tmp_path):
     material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(CHECKER))
     files = trimesh.Scene(textured_box(material)).export(file_type="gltf")

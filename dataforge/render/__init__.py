@@ -1,0 +1,124 @@
+"""Renderer protocol and registry.
+
+A renderer is created for one ``Scene`` and turns batches of pinhole ``View``s into RGB and metric depth:
+
+    renderer = create_renderer("raycast", scene)
+    rgb, depth = renderer.render(views)   # (N, H, W, 3) uint8 RGB, (N, H, W) float32 z-depth in metres
+
+Depth is z-depth (distance along the camera's optical axis), 0.0 where a ray hits nothing. All views of one
+call share one ``Camera``. Backends that can cast arbitrary rays (needed for a directly ray-cast equirect
+panorama) also implement ``cast_rays``; see ``RayCaster``.
+
+Backends register by name: the built-ins ("raycast", the default, and "pybullet"), any third-party package that
+declares an entry point in the group ``dataforge.renderers`` (``name = "package.module:RendererClass"``), and
+``register_renderer`` calls. ``create_renderer(name, scene, **settings)`` passes the settings (a recipe's
+``renderer.settings``) to the backend's constructor, e.g. ``threads=2`` for raycast.
+"""
+from __future__ import annotations
+
+import inspect
+from importlib import import_module, metadata
+from typing import Callable, Protocol, Sequence, Union, runtime_checkable
+
+import numpy as np
+
+from ..errors import InputError
+from ..geometry import Camera, View
+from ..scenes import Scene
+
+ENTRY_POINT_GROUP = "dataforge.renderers"
+
+
+@runtime_checkable
+class Renderer(Protocol):
+    """What a backend implements. ``__init__(scene, **settings)`` builds whatever it needs for the scene."""
+
+    name: str
+
+    def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
+        ...
+
+    def close(self) -> None:
+        """Release native resources; the renderer is unusable afterwards."""
+        ...
+
+
+@runtime_checkable
+class RayCaster(Protocol):
+    """Optional capability: shade arbitrary world rays."""
+
+    def cast_rays(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """origins, directions (..., 3) float32 world frame -> RGB (..., 3) uint8 and hit parameter t (...)
+        float32 in units of the direction's length (metres for unit directions), 0 = no hit."""
+        ...
+
+
+def shared_camera(views: Sequence[View]) -> Camera:
+    """The one ``Camera`` of a render call's views; ValueError when there are no views or several cameras."""
+    if not views:
+        raise ValueError("render() needs at least one view")
+    camera = views[0].camera
+    if any(view.camera != camera for view in views):
+        raise ValueError("all views of one render() call must share one Camera")
+    return camera
+
+
+Factory = Callable[..., Renderer]
+
+# Names resolve in this order: register_renderer() calls, the built-ins, then entry points.
+_BUILTINS = {
+    "raycast": "dataforge.render.raycast:RaycastRenderer",
+    "pybullet": "dataforge.render.pybullet_backend:PybulletRenderer",
+}
+_registered: dict[str, Union[Factory, str]] = {}
+
+
+def register_renderer(name: str, factory: Union[Factory, str]) -> None:
+    """Make ``factory`` (a class or callable ``factory(scene, **settings)``, or its "module:attribute" path)
+    available as ``name``, overriding any built-in or entry point of that name."""
+    _registered[name] = factory
+
+
+def available_renderers() -> list[str]:
+    """Sorted names of every renderer that ``create_renderer`` accepts."""
+    return sorted(set(_registered) | set(_BUILTINS) | set(_entry_points()))
+
+
+def create_renderer(name: str, scene: Scene, **settings) -> Renderer:
+    """The renderer ``name`` built for ``scene`` with backend ``settings`` (e.g. ``threads=2`` for raycast).
+
+    Raises InputError (field ``renderer``) for an unknown name or a setting the backend does not take.
+    """
+    factory = _resolve(name)
+    _check_settings(name, factory, settings)
+    return factory(scene, **settings)
+
+
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _resolve(name: str) -> Factory:
+    target = _registered.get(name) or _BUILTINS.get(name)
+    if target is None:
+        entry_point = _entry_points().get(name)
+        if entry_point is None:
+            raise InputError("", "renderer", f"unknown renderer {name!r}; available: "
+                             + ", ".join(available_renderers()))
+        return entry_point.load()
+    if isinstance(target, str):
+        module, _, attribute = target.partition(":")
+        return getattr(import_module(module), attribute)
+    return target
+
+
+def _check_settings(name: str, factory: Factory, settings: dict) -> None:
+    parameters = list(inspect.signature(factory).parameters.values())[1:]  # the first one takes the scene
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return
+    accepted = [p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    for key in settings:
+        if key not in accepted:
+            raise InputError("", f"renderer.{key}", f"renderer {name!r} has no setting {key!r}; it accepts: "
+                             + (", ".join(accepted) or "no settings"))

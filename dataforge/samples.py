@@ -71,14 +71,17 @@ def step_features(recipe) -> list[Feature]:
         image("rgb", "current monocular RGB frame"),
         images("history", "history frames, oldest first (empty when history.storage is reference)"),
         values("history_steps", pa.int32(), "step indices (within the episode) of the history frames"),
-        images("pano_rgb", f"RGB panorama at this step: {pano}"),
-        images("pano_depth", f"colormapped depth panorama at this step (see depth in meta/info.json): {pano}"),
-        images("next_pano_rgb", "RGB panorama at the next step (the stop step repeats its own)"),
-        images("next_pano_depth", "colormapped depth panorama at the next step"),
     ]
-    if recipe.depth.raw_mm:
-        features += [images("pano_depth_mm", "lossless depth panorama, 16-bit PNG, millimetres, 0 = no hit"),
-                     images("next_pano_depth_mm", "lossless depth panorama at the next step")]
+    if recipe.panorama.enabled:
+        features += [
+            images("pano_rgb", f"RGB panorama at this step: {pano}"),
+            images("pano_depth", f"colormapped depth panorama at this step (see depth in meta/info.json): {pano}"),
+            images("next_pano_rgb", "RGB panorama at the next step (the stop step repeats its own)"),
+            images("next_pano_depth", "colormapped depth panorama at the next step"),
+        ]
+        if recipe.depth.raw_mm:
+            features += [images("pano_depth_mm", "lossless depth panorama, 16-bit PNG, millimetres, 0 = no hit"),
+                         images("next_pano_depth_mm", "lossless depth panorama at the next step")]
     features += [
         structs("actions", LABEL_FIELDS, "the next K merged actions: kind (forward/left/right/stop), amount, "
                                          "unit (cm/degrees/null), text"),
@@ -93,7 +96,7 @@ def reasoning_features() -> list[Feature]:
     return _id_features() + [
         images("frames", "N frames sampled uniformly over the whole path"),
         values("frame_steps", pa.int32(), "step indices of the frames"),
-        value("prompt", pa.string(), REASONING_TASK.description),
+        value("prompt", pa.string(), "the instruction-reasoning prompt; its target is `instruction`"),
     ]
 
 
@@ -125,7 +128,8 @@ def render_key(recipe) -> str:
     """Recipes with the same key cast the same rays for the same poses and can share renders."""
     d = recipe.to_dict()
     return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera")} |
-                      {"panorama": {k: d["panorama"][k] for k in ("format", "face_size", "equirect_height")}},
+                      {"panorama": {k: d["panorama"][k] for k in ("enabled", "format", "face_size",
+                                                                 "equirect_height")}},
                       sort_keys=True)
 
 
@@ -138,12 +142,14 @@ class PoseRenderer:
         cam, self.pano = recipe.camera, recipe.panorama
         self.camera = Camera(cam.width, cam.height, cam.hfov_deg)
         self.sensor_height = cam.sensor_height_m
-        self.mono_is_front_face = (self.pano.format == "cubemap"
+        self.mono_is_front_face = (self.pano.enabled and self.pano.format == "cubemap"
                                    and self.camera == Camera(self.pano.face_size, self.pano.face_size, 90.0))
 
     def render(self, poses) -> list[RenderedPose]:
         with self.timings.stage("render"):
-            if self.pano.format == "cubemap":
+            if not self.pano.enabled:
+                panos = [(np.empty((0, 1, 1, 3), np.uint8), np.empty((0, 1, 1), np.float32))] * len(poses)
+            elif self.pano.format == "cubemap":
                 panos = [panorama.render_cubemap(self.renderer, pose, self.pano.face_size, self.sensor_height)
                          for pose in poses]
             else:
@@ -176,15 +182,11 @@ class PoseEncoder:
         shared = {} if shared is None else shared
         img = self.images
         with self.timings.stage("encode"):
-            rgb = self._shared(shared, ("rgb", img.codec, img.quality),
-                               lambda r: (self._image(r.rgb, img.codec), [self._image(f, img.codec) for f in r.pano_rgb]),
-                               rendered)
+            rgb = self._shared(shared, ("rgb", img.codec, img.quality), self._encode_rgb, rendered)
             depth = self._shared(shared, ("depth", repr(self.encoding), img.depth_codec, img.quality),
-                                 lambda r: [self._image(depth_codec.encode_rgb(d, self.encoding), img.depth_codec)
-                                            for d in r.pano_depth], rendered)
-            raw = self._shared(shared, ("mm",), lambda r: [self._image(depth_codec.encode_mm(d), "png")
-                                                           for d in r.pano_depth], rendered) \
-                if self.raw_mm else [[] for _ in rendered]
+                                 self._encode_depth, rendered)
+            raw = self._shared(shared, ("mm",), self._encode_mm, rendered) if self.raw_mm \
+                else [[] for _ in rendered]
         return [EncodedPose(mono, faces, d, mm) for (mono, faces), d, mm in zip(rgb, depth, raw)]
 
     @staticmethod
@@ -192,6 +194,17 @@ class PoseEncoder:
         if key not in shared:
             shared[key] = [encode_one(r) for r in rendered]
         return shared[key]
+
+    def _encode_rgb(self, r: RenderedPose) -> tuple[dict, list[dict]]:
+        codec = self.images.codec
+        return self._image(r.rgb, codec), [self._image(face, codec) for face in r.pano_rgb]
+
+    def _encode_depth(self, r: RenderedPose) -> list[dict]:
+        return [self._image(depth_codec.encode_rgb(d, self.encoding), self.images.depth_codec)
+                for d in r.pano_depth]
+
+    def _encode_mm(self, r: RenderedPose) -> list[dict]:
+        return [self._image(depth_codec.encode_mm(d), "png") for d in r.pano_depth]
 
     def _image(self, pixels: np.ndarray, codec: str) -> dict:
         quality = None if codec == "png" else self.images.quality
@@ -239,14 +252,15 @@ def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[li
             "position": step.pose.position.tolist(), "yaw": step.pose.yaw,
             "rotation": step.pose.quaternion.tolist(),
             "rgb": now.rgb, "history": history, "history_steps": list(step.history),
-            "pano_rgb": now.pano_rgb, "pano_depth": now.pano_depth,
-            "next_pano_rgb": nxt.pano_rgb, "next_pano_depth": nxt.pano_depth,
             "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
             "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
                                     recipe.future_actions, recipe.prompts.with_instruction),
         }
-        if recipe.depth.raw_mm:
-            row["pano_depth_mm"], row["next_pano_depth_mm"] = now.pano_depth_mm, nxt.pano_depth_mm
+        if recipe.panorama.enabled:
+            row.update(pano_rgb=now.pano_rgb, pano_depth=now.pano_depth,
+                       next_pano_rgb=nxt.pano_rgb, next_pano_depth=nxt.pano_depth)
+            if recipe.depth.raw_mm:
+                row.update(pano_depth_mm=now.pano_depth_mm, next_pano_depth_mm=nxt.pano_depth_mm)
         nbytes = now.nbytes + nxt.nbytes + sum(len(h["bytes"]) for h in history)
         rows.append((row, nbytes))
     frame_steps = reasoning_indices(len(steps), recipe.history.frames)

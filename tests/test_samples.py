@@ -134,3 +134,15 @@ def test_next_panorama_is_the_next_steps_panorama(built):
         assert row["next_pano_depth"] == following["pano_depth"]
         assert [h["bytes"] for h in row["history"]] == [by_key[(episode_id, i)]["rgb"]["bytes"]
                                                         for i in row["history_steps"]]
+
+
+def test_without_a_panorama_the_rows_have_no_panorama_columns(tmp_path):
+    recipe = {"inputs": {"format": "synthetic", "synthetic": {"seed": 5, "episodes": 1}},
+              "camera": {"width": 32, "height": 24, "hfov_deg": 79}, "panorama": {"enabled": False},
+              "output": {"dir": "out"}}
+    (tmp_path / "recipe.yaml").write_text(yaml.safe_dump(recipe))
+    build(tmp_path / "recipe.yaml", progress=False)
+    table = pads.dataset(tmp_path / "out" / "data" / "steps", format="parquet").to_table()
+    assert not [c for c in table.column_names if "pano" in c]
+    assert {p["task"] for p in table.column("prompts")[0].as_py()} == {"action"}
+    assert decode_image(table.column("rgb")[0].as_py()["bytes"]).shape == (24, 32, 3)

@@ -32,13 +32,20 @@ def dataset_card(info: dict) -> str:
         f"episodes: {info['counts']['episodes']}, shards: {info['counts']['shards']}",
         f"- panorama: {info['panorama']['format']} ({', '.join(info['panorama']['faces'])}); "
         f"depth: {info['panorama']['depth']}",
-        f"- depth encoding: `{info['depth_encoding']}`",
+        f"- depth encoding: {_depth_text(info['depth_encoding'])}",
         f"- conventions: {info['conventions']['frame']}; quaternions {info['conventions']['quaternion']}",
+        "",
+        "Every row of both tables is in the Hugging Face split `train`; the episodes' own split is the `split` "
+        "column.",
         "",
         "```python",
         "from datasets import load_dataset",
-        "steps = load_dataset(\"<this folder>\", \"steps\", split=\"train\")",
+        "steps = load_dataset(\"<this folder>\", \"steps\", split=\"train\")        # images decode to PIL",
         "reasoning = load_dataset(\"<this folder>\", \"reasoning\", split=\"train\")",
+        "",
+        "import pyarrow.dataset as ds",
+        f"table = ds.dataset(\"<this folder>/{tables['steps']['path'].rsplit('/', 1)[0]}\").to_table(",
+        "    columns=[\"sample_id\", \"rgb\", \"actions_text\"], filter=ds.field(\"episode_id\") == \"1\")",
         "```",
         "",
         "## Tasks",
@@ -53,3 +60,10 @@ def dataset_card(info: dict) -> str:
         for column, feature in tables[table]["features"].items():
             lines.append(f"| {column} | `{feature['dtype']}` | {feature['description']} |")
     return "\n".join(lines) + "\n"
+
+
+def _depth_text(encoding: dict) -> str:
+    """One line on how depth colours map to metres (the palette itself is in meta/info.json)."""
+    return (f"`{encoding['mode']}` from {encoding['dmin']:g} m to {encoding['dmax']:g} m through the "
+            f"`{encoding['colormap']}` palette ({len(encoding['palette'])} colours, listed in meta/info.json "
+            f"`depth_encoding`); black {tuple(encoding['no_hit_rgb'])} = no hit")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import traceback
 
 from . import __version__
 from .errors import InputError
@@ -36,6 +37,25 @@ def _cmd_build(args) -> int:
     return EXIT_OK
 
 
+VALIDATE_EXAMPLES = """examples:
+  dataforge validate build/demo               # every check, every image decoded
+  dataforge validate build/demo --no-images   # files, hashes, schema, rows and episodes only
+Prints one line per problem and exits 1 when there is any, 0 for a sound dataset."""
+
+
+def _cmd_validate(args) -> int:
+    from .validate import validate
+
+    problems = validate(args.dataset, decode_images=not args.no_images, progress=not args.quiet)
+    for problem in problems:
+        print(problem)
+    if problems:
+        print(f"dataforge: validate: {len(problems)} problem(s) in {args.dataset}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"{args.dataset}: ok")
+    return EXIT_OK
+
+
 ABLATE_EXAMPLES = """examples:
   dataforge ablate recipes/ablations/method.yaml              # the method's five variants in one run
   dataforge ablate recipes/ablations/depth_format.yaml --limit 4
@@ -52,11 +72,42 @@ def _cmd_ablate(args) -> int:
     return EXIT_OK
 
 
+PREVIEW_EXAMPLES = """examples:
+  dataforge preview build/demo                          # middle step of the first episode -> preview.png
+  dataforge preview build/demo --sample demo/3/10 -o step10.png
+The sheet shows the history frames and the current frame, the panorama (RGB above depth) at t and t+1,
+the depth colour scale, the instruction and the next actions; every image at its stored size."""
+
+
+def _cmd_preview(args) -> int:
+    from .preview import default_sample_id, preview
+
+    sample_id = args.sample or default_sample_id(args.dataset)
+    print(f"{sample_id} -> {preview(args.dataset, args.output, sample_id)}")
+    return EXIT_OK
+
+
+INSPECT_EXAMPLES = """examples:
+  dataforge inspect build/demo            # counts, bytes per column, splits, scenes and the recipe
+  dataforge inspect build/demo --json | python -m json.tool"""
+
+
+def _cmd_inspect(args) -> int:
+    import json
+
+    from .inspect_dataset import format_report, inspect_dataset
+
+    report = inspect_dataset(args.dataset)
+    print(json.dumps(report, indent=2) if args.json else format_report(report), end="\n" if args.json else "")
+    return EXIT_OK
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dataforge", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"dataforge {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output: -v debug from dataforge, -vv also from the libraries used")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -72,6 +123,12 @@ def _parser() -> argparse.ArgumentParser:
                        help="replace an output folder that holds a build of another recipe")
     build.set_defaults(run=_cmd_build)
 
+    validate = commands.add_parser("validate", help="check a built dataset against its manifest",
+                                   epilog=VALIDATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    validate.add_argument("dataset", help="folder of a built dataset")
+    validate.add_argument("--no-images", action="store_true", help="do not decode every image (faster)")
+    validate.set_defaults(run=_cmd_validate)
+
     ablate = commands.add_parser("ablate", help="build every variant of an ablation study in one run",
                                  epilog=ABLATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ablate.add_argument("spec", help="ablation spec YAML (a base recipe plus a grid or list of overrides)")
@@ -79,12 +136,38 @@ def _parser() -> argparse.ArgumentParser:
     ablate.add_argument("--limit", type=int, help="build only the first N episodes")
     ablate.add_argument("--overwrite", action="store_true", help="replace variant folders of other recipes")
     ablate.set_defaults(run=_cmd_ablate)
+
+    preview = commands.add_parser("preview", help="draw one sample of a built dataset as a PNG contact sheet",
+                                  epilog=PREVIEW_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    preview.add_argument("dataset", help="folder of a built dataset")
+    preview.add_argument("--sample", help="sample id <split>/<episode_id>/<step> (default: the middle step of "
+                                          "the first episode)")
+    preview.add_argument("-o", "--output", default="preview.png", help="PNG to write (default: preview.png)")
+    preview.set_defaults(run=_cmd_preview)
+
+    inspect = commands.add_parser("inspect", help="summarise a built dataset: counts, bytes, splits, scenes, recipe",
+                                  epilog=INSPECT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    inspect.add_argument("dataset", help="folder of a built dataset")
+    inspect.add_argument("--json", action="store_true", help="print the summary as JSON")
+    inspect.set_defaults(run=_cmd_inspect)
+
+    for command in commands.choices.values():  # -v / -q also work after the command's name
+        command.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                             help="more log output (-vv also from the libraries used)")
+        command.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                             help="no progress bar, warnings only")
     return parser
 
 
 def _configure_logging(verbose: int, quiet: bool) -> None:
-    level = logging.WARNING if quiet else [logging.INFO, logging.INFO, logging.DEBUG][min(verbose, 2)]
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    """Warnings only with -q; else info, -v debug from dataforge, -vv debug from every library too."""
+    level = logging.WARNING if quiet else logging.DEBUG if verbose >= 2 else logging.INFO
+    # the handler filters too: a library logger set to DEBUG (scenes.py does so for trimesh) must not leak
+    handler = logging.StreamHandler()
+    handler.setLevel(logging.DEBUG if verbose and not quiet else level)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", handlers=[handler])
+    if verbose and not quiet:
+        logging.getLogger("dataforge").setLevel(logging.DEBUG)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,6 +183,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dataforge: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # noqa: BLE001 - a bug or an environment problem: one line, the traceback on -v
+        if args.verbose:
+            traceback.print_exc()
+        hint = "" if args.verbose else " (run with -v for the traceback)"
+        print(f"dataforge: error: {type(err).__name__}: {' '.join(str(err).split())}{hint}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

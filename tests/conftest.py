@@ -92,3 +92,85 @@ def scene_demo_episodes(scene_demo):
     _, episodes_dir = scene_demo
     return tuple(json.loads(gzip.decompress((episodes_dir / "demo" / name).read_bytes()))
                  for name in ("demo.json.gz", "demo_gt.json.gz"))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Ecosystem fixtures (prefix eco_): small datasets built once per session, to read, preview and inspect.
+ECO_SMALL = {"inputs.synthetic.episodes": 3, "inputs.limit": 2, "panorama.face_size": 40, "camera.width": 48,
+             "camera.height": 36, "history.frames": 4}
+
+
+@pytest.fixture
+def eco_small():
+    """The dotted recipe overrides that make ``eco_cubemap`` small, to build variants of it."""
+    return dict(ECO_SMALL)
+
+
+@pytest.fixture(scope="session")
+def eco_cache(tmp_path_factory):
+    """A session DATAFORGE_CACHE folder, so builds of the demo recipe leave nothing in the home folder."""
+    return tmp_path_factory.mktemp("eco_cache")
+
+
+def _eco_build_demo(tmp_path_factory, cache, name, overrides):
+    from dataforge.builder import build
+    from dataforge.recipe import load_recipe
+    from pathlib import Path
+
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
+    out = tmp_path_factory.mktemp(name) / "dataset"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("DATAFORGE_CACHE", str(cache))
+        build(load_recipe(recipe).with_overrides(out=out, overrides={**ECO_SMALL, **overrides}), progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def eco_cubemap(tmp_path_factory, eco_cache):
+    """The demo recipe built small: 2 episodes, 40 px cube faces, a 48x36 monocular camera, 4 history frames."""
+    return _eco_build_demo(tmp_path_factory, eco_cache, "eco_cubemap", {})
+
+
+@pytest.fixture(scope="session")
+def eco_equirect(tmp_path_factory, eco_cache):
+    """Like ``eco_cubemap`` with a 48x24 equirect panorama and history stored as step references."""
+    return _eco_build_demo(tmp_path_factory, eco_cache, "eco_equirect", {
+        "panorama.format": "equirect", "panorama.equirect_height": 24, "history.storage": "reference"})
+
+
+@pytest.fixture(scope="session")
+def eco_waypoints(tmp_path_factory, scene_demo):
+    """A dataset with two splits (train: 3 episodes, val: 1) in two scenes, read from a waypoints CSV by the
+    custom reader examples/waypoints_reader.py: ``(dataset_dir, recipe_path)``. Scene ``demo/house_0`` holds
+    episodes 1, 2 and 4, scene ``copy/house_copy`` (the same mesh) episode 3, the one of split val."""
+    import csv
+    from pathlib import Path
+
+    from dataforge.builder import build
+    from dataforge.trajectories import read_r2r_ce
+
+    scenes_root, episodes_dir = scene_demo
+    root = tmp_path_factory.mktemp("eco_waypoints")
+    (root / "scenes" / "copy" / "house_copy").mkdir(parents=True)
+    (root / "scenes" / "demo").symlink_to(scenes_root / "demo", target_is_directory=True)
+    (root / "scenes" / "copy" / "house_copy" / "house_copy.glb").symlink_to(
+        scenes_root / "demo" / "house_0" / "house_0.glb")
+    episodes = list(read_r2r_ce(episodes_dir, "demo"))[:4]
+    with open(root / "paths.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["episode_id", "split", "scene_id", "instruction", "waypoints"])
+        for episode in episodes:
+            val = episode.episode_id == "3"
+            writer.writerow([episode.episode_id, "val" if val else "", "copy/house_copy/house_copy.glb" if val
+                             else episode.scene_id, episode.instruction,
+                             "; ".join(" ".join(f"{v:.4f}" for v in p) for p in episode.reference_path)])
+    recipe = root / "recipe.yaml"
+    recipe.write_text(
+        'name: waypoints\n'
+        'inputs: {format: "waypoints_reader:read_waypoints", path: paths.csv, scenes_root: scenes, split: train}\n'
+        'camera: {width: 32, height: 32}\npanorama: {face_size: 32}\nhistory: {frames: 3}\noutput: {dir: out}\n')
+    with pytest.MonkeyPatch.context() as patch:
+        patch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "examples"))
+        patch.chdir(tmp_path_factory.getbasetemp())  # paths in the recipe are relative to its folder, not here
+        build(recipe, progress=False)
+    return root / "out", recipe

@@ -1,0 +1,133 @@
+"""What a built dataset holds: counts, bytes per column (from the Parquet footers), rows per split and scene,
+and the recipe it was built from.
+
+    report = inspect_dataset("build/demo")      # JSON-ready dict
+    print(format_report(report))                # what ``dataforge inspect`` prints
+"""
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import yaml
+
+from .errors import InputError
+
+TABLES = ("steps", "reasoning")
+
+
+def load_meta(dataset_dir, name: str) -> dict:
+    """meta/<name>.json of a finished build; InputError when the folder is not one."""
+    path = Path(dataset_dir) / "meta" / f"{name}.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(path, "", "missing: the folder is not a finished dataforge build") from None
+    except json.JSONDecodeError as err:
+        raise InputError(path, "", f"not valid JSON ({err})") from None
+
+
+def shard_files(dataset_dir, table: str = "steps") -> list[Path]:
+    """The Parquet files of ``table`` in shard order, as listed in meta/manifest.json."""
+    manifest = load_meta(dataset_dir, "manifest")
+    return [Path(dataset_dir) / record["files"][table]["path"]
+            for record in sorted(manifest["shards"], key=lambda r: r["index"])]
+
+
+def column_bytes(files: list[Path]) -> dict[str, dict[str, int]]:
+    """Per top-level column, summed over the files' row groups: ``{"bytes": on disk (compressed),
+    "uncompressed": before compression}``, from the Parquet footers alone."""
+    sizes: dict[str, dict[str, int]] = {}
+    for path in files:
+        metadata = pq.ParquetFile(path).metadata
+        for g in range(metadata.num_row_groups):
+            group = metadata.row_group(g)
+            for c in range(group.num_columns):
+                chunk = group.column(c)
+                entry = sizes.setdefault(chunk.path_in_schema.split(".")[0], {"bytes": 0, "uncompressed": 0})
+                entry["bytes"] += chunk.total_compressed_size
+                entry["uncompressed"] += chunk.total_uncompressed_size
+    return sizes
+
+
+def _table_report(files: list[Path]) -> dict:
+    rows = sum(pq.ParquetFile(p).metadata.num_rows for p in files)
+    columns = column_bytes(files)
+    column_total = sum(c["bytes"] for c in columns.values()) or 1
+    return {
+        "files": len(files), "rows": rows, "bytes": sum(p.stat().st_size for p in files),
+        "columns": {name: {**c, "share": c["bytes"] / column_total, "bytes_per_row": c["bytes"] / rows if rows else 0}
+                    for name, c in sorted(columns.items(), key=lambda kv: -kv[1]["bytes"])},
+    }
+
+
+def _breakdown(files: list[Path]) -> tuple[dict, dict]:
+    """Episodes and step rows per split and per scene."""
+    steps = {"split": Counter(), "scene_id": Counter()}
+    episodes = set()  # distinct (split, scene_id, episode_id)
+    for path in files:
+        table = pq.read_table(path, columns=["split", "scene_id", "episode_id"]).to_pydict()
+        steps["split"].update(table["split"])
+        steps["scene_id"].update(table["scene_id"])
+        episodes.update(zip(table["split"], table["scene_id"], table["episode_id"]))
+    episode_counts = {"split": Counter(e[0] for e in episodes), "scene_id": Counter(e[1] for e in episodes)}
+    per = {key: {value: {"episodes": episode_counts[key][value], "steps": count}
+                 for value, count in sorted(steps[key].items())} for key in steps}
+    return per["split"], per["scene_id"]
+
+
+def inspect_dataset(dataset_dir) -> dict:
+    """A JSON-ready description of the dataset in ``dataset_dir`` (see ``format_report`` for the fields)."""
+    dataset_dir = Path(dataset_dir)
+    info, manifest = load_meta(dataset_dir, "info"), load_meta(dataset_dir, "manifest")
+    files = {table: shard_files(dataset_dir, table) for table in TABLES}
+    splits, scenes = _breakdown(files["steps"])
+    return {
+        "path": str(dataset_dir), "name": info["name"], "dataforge_version": info["dataforge_version"],
+        "recipe_hash": info["recipe_hash"], "content_hash": manifest["content_hash"],
+        "counts": manifest["counts"], "skipped_episodes": len(manifest["skipped_episodes"]),
+        "tables": {table: _table_report(files[table]) for table in TABLES},
+        "splits": splits, "scenes": scenes, "tasks": sorted(info["tasks"]), "recipe": info["recipe"],
+    }
+
+
+def human_bytes(n: float) -> str:
+    """``41_713_852 -> "41.7 MB"`` (powers of 1000, as recipes count them)."""
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if abs(n) < 1000 or unit == "TB":
+            return f"{n:.1f} {unit}" if unit != "B" or (n < 10 and n != int(n)) else f"{n:.0f} {unit}"
+        n /= 1000.0
+
+
+def _rows(header: tuple[str, ...], rows: list[tuple], indent: str = "  ") -> list[str]:
+    """Columns aligned: the first left, the rest right."""
+    cells = [tuple(map(str, header))] + [tuple(map(str, r)) for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    return [indent + "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+            for r in cells]
+
+
+def format_report(report: dict) -> str:
+    """The report as text: identity, counts, bytes per column per table, splits, scenes, the recipe."""
+    counts = report["counts"]
+    total = sum(t["bytes"] for t in report["tables"].values())
+    lines = [f"{report['name']}  ({report['path']})",
+             f"built by dataforge {report['dataforge_version']}; recipe {report['recipe_hash'][:12]}, "
+             f"content {report['content_hash'][:12]}",
+             f"{counts['steps']} step rows, {counts['reasoning']} reasoning rows, {counts['episodes']} episodes, "
+             f"{counts['shards']} shards, {human_bytes(total)}"
+             + (f"; {report['skipped_episodes']} episodes skipped" if report["skipped_episodes"] else ""),
+             f"tasks: {', '.join(report['tasks'])}"]
+    for name, table in report["tables"].items():
+        lines += ["", f"{name}: {table['rows']} rows in {table['files']} files, {human_bytes(table['bytes'])}"]
+        lines += _rows(("column", "on disk", "share", "per row", "uncompressed"),
+                       [(column, human_bytes(c["bytes"]), f"{100 * c['share']:.1f}%", human_bytes(c["bytes_per_row"]),
+                         human_bytes(c["uncompressed"])) for column, c in table["columns"].items()])
+    for title, key in (("split", "splits"), ("scene", "scenes")):
+        lines += [""] + _rows((title, "episodes", "steps"),
+                              [(value, c["episodes"], c["steps"]) for value, c in report[key].items()], indent="")
+    recipe = yaml.safe_dump(report["recipe"], sort_keys=False, default_flow_style=False).rstrip().splitlines()
+    lines += ["", "recipe:"] + ["  " + line for line in recipe]
+    return "\n".join(lines) + "\n"

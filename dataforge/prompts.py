@@ -26,7 +26,8 @@ class Task:
 
 
 _STEP_INPUTS = ("history", "rgb")
-_PANORAMA_FACES = "the four 90-degree views to your left, front, right and back"
+PANORAMA_WORDS = {"cubemap": "the four 90-degree views to your left, front, right and back",
+                  "equirect": "one 360-degree equirectangular image centred on your heading"}
 
 STEP_TASKS = {
     task.name: task for task in (
@@ -34,16 +35,16 @@ STEP_TASKS = {
              "What are your next {k} actions?",
              "the next K merged actions in words", False),
         Task("pano_rgb", _STEP_INPUTS, "pano_rgb",
-             f"Imagine the panorama around you now: {_PANORAMA_FACES}.",
+             "Imagine the panorama around you now: {panorama}.",
              "RGB panorama at this step", True),
         Task("pano_depth", _STEP_INPUTS, "pano_depth",
-             f"Imagine the depth of the panorama around you now: {_PANORAMA_FACES}.",
+             "Imagine the depth of the panorama around you now: {panorama}.",
              "encoded depth panorama at this step", True),
         Task("next_pano_rgb", _STEP_INPUTS, "next_pano_rgb",
-             f"Imagine the panorama around you after your next action: {_PANORAMA_FACES}.",
+             "Imagine the panorama around you after your next action: {panorama}.",
              "RGB panorama at the next step", True),
         Task("next_pano_depth", _STEP_INPUTS, "next_pano_depth",
-             f"Imagine the depth of the panorama around you after your next action: {_PANORAMA_FACES}.",
+             "Imagine the depth of the panorama around you after your next action: {panorama}.",
              "encoded depth panorama at the next step", True),
     )
 }
@@ -57,7 +58,8 @@ def _images(n: int) -> str:
     return " ".join([IMAGE_TOKEN] * n)
 
 
-def step_prompt(task: Task, instruction: str | None, history_frames: int, future_actions: int) -> str:
+def step_prompt(task: Task, instruction: str | None, history_frames: int, future_actions: int,
+                panorama_format: str = "cubemap") -> str:
     """The prompt of a per-step task; ``instruction=None`` gives the variant without the instruction."""
     parts = ["You are a navigation agent in an indoor environment."]
     if instruction is not None:
@@ -65,7 +67,7 @@ def step_prompt(task: Task, instruction: str | None, history_frames: int, future
     if history_frames:
         parts.append(f"These are {history_frames} frames from your past observations: {_images(history_frames)}.")
     parts.append(f"This is your current view: {IMAGE_TOKEN}.")
-    parts.append(task.question.format(k=future_actions))
+    parts.append(task.question.format(k=future_actions, panorama=PANORAMA_WORDS[panorama_format]))
     return " ".join(parts)
 
 
@@ -76,7 +78,7 @@ def reasoning_prompt(num_frames: int) -> str:
 
 
 def step_prompts(tasks: list[str], instruction: str, history_frames: int, future_actions: int,
-                 with_instruction: str) -> list[dict]:
+                 with_instruction: str, panorama_format: str = "cubemap") -> list[dict]:
     """Prompts for every enabled per-step task: ``[{task, with_instruction, text}]``.
 
     with_instruction: "with", "without" or "both"; a task that needs the instruction (action prediction)
@@ -91,6 +93,7 @@ def step_prompts(tasks: list[str], instruction: str, history_frames: int, future
         if not task.has_variant_without_instruction:
             variants = [True]
         for flag in variants:
-            text = step_prompt(task, instruction if flag else None, history_frames, future_actions)
+            text = step_prompt(task, instruction if flag else None, history_frames, future_actions,
+                               panorama_format)
             prompts.append({"task": name, "with_instruction": flag, "text": text})
     return prompts

@@ -254,7 +254,8 @@ def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[li
             "rgb": now.rgb, "history": history, "history_steps": list(step.history),
             "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
             "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
-                                    recipe.future_actions, recipe.prompts.with_instruction),
+                                    recipe.future_actions, recipe.prompts.with_instruction,
+                                    recipe.panorama.format),
         }
         if recipe.panorama.enabled:
             row.update(pano_rgb=now.pano_rgb, pano_depth=now.pano_depth,

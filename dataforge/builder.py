@@ -12,7 +12,7 @@ import logging
 import os
 import shutil
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,10 +24,19 @@ from .samples import PoseEncoder, PoseRenderer, Timings, depth_encoding, episode
 from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic, write_text_atomic
 from .prompts import REASONING_TASK
 
+try:
+    import fcntl
+except ImportError:  # Windows: output folders are not locked
+    fcntl = None
+
 log = logging.getLogger(__name__)
 
 STEPS_DIR = "data/steps"
 REASONING_DIR = "data/reasoning"
+# What a build writes into its output folder; removed in this order, so that a removal cut short still leaves
+# meta/build.json and the folder is still recognised as a build.
+BUILD_OUTPUTS = ("data", "README.md", "meta")
+LOCK_WAIT_S = 10.0  # how long a build waits for another one (or a killed one's last workers) to release a folder
 # Rough encoded bytes per pixel, used only to size shards before anything is rendered (measured on the demo
 # house; colormapped depth is smooth and compresses far better than RGB).
 _RGB_BYTES_PER_PIXEL = {"jpeg": 0.3, "webp": 0.15, "png": 1.5}
@@ -139,11 +148,17 @@ def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=N
     with ExitStack() as stack:
         for writer in writers:
             writer.open(stack)
-        renderer = None
+        renderer = scene_error = None
         for episode in plan.episodes:
             try:
+                if scene_error is not None:  # the shard's one scene did not load: no need to read it again
+                    raise scene_error
                 if renderer is None:
-                    renderer = PoseRenderer(first, _renderer_for(first, plan.scene_id), timings[0])
+                    try:
+                        renderer = PoseRenderer(first, _renderer_for(first, plan.scene_id), timings[0])
+                    except InputError as err:
+                        scene_error = err
+                        raise
                 steps = episode_steps(episode, first)
                 rendered = renderer.render([s.pose for s in steps])
                 shared_encodings: dict = {}
@@ -226,6 +241,7 @@ def _synthetic_bundle(synthetic) -> tuple[Path, Path]:
     name = f"seed{synthetic.seed}-episodes{synthetic.episodes}-{synthetic.up_axis}up-v{__version__}"
     root = synthetic_cache_dir() / name
     if not root.exists():
+        _remove_abandoned_temps(root)
         temp = root.with_name(f".{name}.{os.getpid()}.tmp")
         shutil.rmtree(temp, ignore_errors=True)
         write_demo(temp, seed=synthetic.seed, num_episodes=synthetic.episodes, up_axis=synthetic.up_axis)
@@ -236,28 +252,53 @@ def _synthetic_bundle(synthetic) -> tuple[Path, Path]:
     return root / "scenes", root / "episodes"
 
 
-def input_location(recipe: Recipe) -> tuple[str, Path | None, Path | None]:
-    """The reader format, episodes path and scenes root that ``recipe.inputs`` stands for."""
+def _remove_abandoned_temps(root: Path) -> None:
+    """Delete the ``.<name>.<pid>.tmp`` folders that builds killed while generating ``root`` left behind."""
+    if os.name != "posix":  # os.kill(pid, 0) probes a process only on POSIX
+        return
+    for temp in root.parent.glob(f".{root.name}.*.tmp"):
+        pid = temp.name[len(root.name) + 2:-len(".tmp")]
+        if pid.isdigit() and not _process_alive(int(pid)):
+            shutil.rmtree(temp, ignore_errors=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
+def input_location(recipe: Recipe) -> tuple[str, Path | None, Path]:
+    """The reader format, episodes path and scenes root that ``recipe.inputs`` stands for (without
+    ``inputs.scenes_root``, scene ids are relative to the current folder)."""
     inputs = recipe.inputs
     if inputs.format == "synthetic":
         scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic)
         return "r2r_ce", episodes_dir, scenes_root
-    return inputs.format, inputs.path, inputs.scenes_root
+    return inputs.format, inputs.path, inputs.scenes_root or Path.cwd()
+
+
+BUILT_IN_FORMATS = ("r2r_ce", "rxr_ce", "jsonl")
 
 
 def read_inputs(recipe: Recipe):
-    """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``."""
+    """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``; the
+    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``)."""
     from .trajectories import read_episodes
 
     inputs = recipe.inputs
+    reader_format, path, _ = input_location(recipe)
     options = {"split": inputs.split}
-    if inputs.format in ("r2r_ce", "rxr_ce", "jsonl", "synthetic"):
+    if reader_format in BUILT_IN_FORMATS:
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
-    if inputs.format == "rxr_ce":
+    if reader_format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
     count = 0
-    reader_format, path, _ = input_location(recipe)
     for episode in read_episodes(reader_format, path, **options):
         if wanted is not None and str(episode.episode_id) not in wanted:
             continue
@@ -267,51 +308,103 @@ def read_inputs(recipe: Recipe):
         yield episode
 
 
+def _readable_episodes(recipe: Recipe):
+    """``read_inputs``, its errors naming a file: the recipe's for the reader's own options (its format, ...).
+    A reader stops at the first episode it rejects, so on_error: skip cannot skip that one."""
+    try:
+        yield from read_inputs(recipe)
+    except InputError as err:
+        if not err.file:
+            raise InputError(recipe.source, f"inputs.{err.field}" if err.field else "inputs", err.message) from None
+        if recipe.on_error != "skip":
+            raise
+        raise InputError(err.file, err.field, f"{err.message} (on_error: skip cannot skip an episode that its "
+                                              "reader rejects)") from None
+
+
 def plan_build(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
-    """Read and replay every episode (which validates them) and group them into shards."""
+    """Read and replay every episode (which validates them) and group them into shards. An episode that
+    fails (its scene is missing, it has no actions, ...) stops the planning with an InputError, or with
+    ``on_error: skip`` is left out and listed as ``{"episode_id", "reason"}``."""
     from .scenes import resolve_scene_path
 
     usable, skipped = [], []
-    scenes_root = input_location(recipe)[2]
-    scene_checked: dict[str, InputError | None] = {}
-    for episode in read_inputs(recipe):
+    _, episodes_path, scenes_root = input_location(recipe)
+    scene_errors: dict[str, InputError | None] = {}
+    for episode in _readable_episodes(recipe):
         try:
-            if episode.scene_id not in scene_checked:
+            if episode.scene_id not in scene_errors:
                 try:
                     resolve_scene_path(scenes_root, episode.scene_id)
-                    scene_checked[episode.scene_id] = None
+                    scene_errors[episode.scene_id] = None
                 except InputError as err:
-                    scene_checked[episode.scene_id] = err
-            if scene_checked[episode.scene_id] is not None:
-                raise scene_checked[episode.scene_id]
+                    scene_errors[episode.scene_id] = err
+            if scene_errors[episode.scene_id] is not None:
+                raise scene_errors[episode.scene_id]
             usable.append((episode, len(episode_steps(episode, recipe))))
         except InputError as err:
+            err = _naming_episode(err, episode, episodes_path)
             if recipe.on_error != "skip":
-                raise
+                raise err from None
             skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
     if not usable:
-        raise InputError(recipe.inputs.path or recipe.source, "inputs", "no episodes to build")
+        raise InputError(episodes_path or recipe.source, "inputs", "no episodes to build" +
+                         (f" ({len(skipped)} skipped; see the first: {skipped[0]['reason']})" if skipped else ""))
     return plan_shards(usable, recipe), skipped
 
 
+def _naming_episode(err: InputError, episode, file) -> InputError:
+    """``err`` with a field that names ``episode``, and naming ``file`` when it names no file."""
+    named = err.field.startswith(("episode ", "episodes["))
+    if named and err.file:
+        return err
+    field = err.field if named else f"episode {episode.episode_id}.{err.field}"
+    return InputError(err.file or file, field, err.message)
+
+
+def _naming_file(err: InputError, file) -> InputError:
+    """``err``, naming ``file`` when it names no file (a renderer setting, say, names only its field)."""
+    return err if err.file else InputError(file, err.field, err.message)
+
+
+def _recorded_recipe_hash(build_file: Path) -> str | None:
+    try:
+        return str(json.loads(build_file.read_text())["recipe_hash"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def prepare_output_dir(out_dir: Path, digest: str, overwrite: bool) -> bool:
-    """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe, to resume."""
+    """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe, to resume.
+
+    A folder that holds a build of another recipe is replaced only with ``overwrite``; a folder that is not
+    empty and holds no build (no meta/build.json) is never touched.
+    """
     build_file = out_dir / "meta" / "build.json"
     if build_file.exists():
-        previous = json.loads(build_file.read_text()).get("recipe_hash")
+        previous = _recorded_recipe_hash(build_file)
         if previous == digest and not overwrite:
             return True
         if not overwrite:
-            raise InputError(out_dir, "output.dir", f"holds a dataset built from another recipe ({previous[:12]}); "
-                                                   "pass --overwrite to replace it")
-    if overwrite and out_dir.exists():
-        for sub in ("data", "meta", "README.md"):
-            target = out_dir / sub
-            shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
+            what = "a dataset" if (out_dir / "meta" / "manifest.json").exists() else "an unfinished build"
+            source = f"recipe hash {previous[:12]}" if previous else "unreadable meta/build.json"
+            raise InputError(out_dir, "output.dir", f"holds {what} of another recipe ({source}; this one is "
+                                                    f"{digest[:12]}); pass --overwrite to replace it")
+        remove_build_files(out_dir)
     elif out_dir.exists() and any(out_dir.iterdir()):
-        raise InputError(out_dir, "output.dir", "exists, is not empty and is not a dataforge build; "
-                                                "choose another folder or pass --overwrite")
+        raise InputError(out_dir, "output.dir", "exists, is not empty and holds no dataforge build "
+                                                "(no meta/build.json); choose another folder")
     return False
+
+
+def remove_build_files(out_dir: Path) -> None:
+    """Delete what a build wrote into ``out_dir`` (data/, README.md, meta/), nothing else."""
+    for name in BUILD_OUTPUTS:
+        target = out_dir / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
 
 
 def remove_stale_temps(out_dir: Path) -> None:
@@ -321,17 +414,39 @@ def remove_stale_temps(out_dir: Path) -> None:
 
 
 def done_records(out_dir: Path, plans: list[ShardPlan]) -> dict[str, dict]:
+    """Records of the shards of ``plans`` that an earlier run finished: a readable record of the same episodes,
+    and both files there with the recorded sizes. Every other shard is redone."""
     done = {}
     for plan in plans:
-        record_file = out_dir / "meta" / "shards" / f"{plan.name}.json"
-        if not record_file.exists():
-            continue
-        record = json.loads(record_file.read_text())
-        files_ok = all((out_dir / f["path"]).exists() and (out_dir / f["path"]).stat().st_size == f["bytes"]
-                       for f in record["files"].values())
-        if files_ok:
+        record = _read_record(out_dir / "meta" / "shards" / f"{plan.name}.json")
+        if record is not None and _record_matches(record, plan, out_dir):
             done[plan.name] = record
     return done
+
+
+def _read_record(path: Path) -> dict | None:
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def _record_matches(record: dict, plan: ShardPlan, out_dir: Path) -> bool:
+    try:
+        recorded = record["episodes"] + [s["episode_id"] for s in record["skipped"]]
+        files = list(record["files"].values())
+        sizes_ok = all(_size(out_dir / f["path"]) == f["bytes"] for f in files) and len(files) == 2
+    except (KeyError, TypeError, AttributeError):
+        return False
+    return sizes_ok and sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
+
+
+def _size(path: Path) -> int | None:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return None
 
 
 def dataset_hash(records: list[dict]) -> str:
@@ -343,21 +458,101 @@ def dataset_hash(records: list[dict]) -> str:
     return h.hexdigest()
 
 
+def _outermost_missing(path: Path) -> Path | None:
+    """The outermost folder of ``path`` (itself or a parent) that does not exist; None when ``path`` exists."""
+    missing = None
+    for folder in [path, *path.parents]:
+        if folder.exists():
+            break
+        missing = folder
+    return missing
+
+
+def _remove_created(out_dir: Path, created: Path | None) -> None:
+    """Undo a failed fresh build: remove the folders it created, or what it wrote into a folder that was there."""
+    if created is not None:
+        shutil.rmtree(created, ignore_errors=True)
+    else:
+        remove_build_files(out_dir)
+
+
+@contextmanager
+def output_lock(out_dir: Path):
+    """Create ``out_dir`` if needed and hold an exclusive lock on it while the block runs.
+
+    Forked workers share the lock, so the folder of a killed build stays locked until its last worker is
+    gone. InputError when another build holds it for more than ``LOCK_WAIT_S`` seconds.
+    """
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(out_dir, "output.dir", f"cannot create the folder: {err.strerror or err}") from None
+    if fcntl is None:
+        yield
+        return
+    fd = os.open(out_dir, os.O_RDONLY)
+    try:
+        deadline = time.monotonic() + LOCK_WAIT_S
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise InputError(out_dir, "output.dir", "another dataforge build is writing to this "
+                                                            "folder") from None
+                time.sleep(0.1)
+            except OSError as err:  # a file system without locks (some network mounts)
+                log.warning("cannot lock %s (%s); make sure no other build writes to it", out_dir, err.strerror)
+                break
+        yield
+    finally:
+        os.close(fd)
+
+
 def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None = None, limit: int | None = None,
           executor: str | None = None, address: str | None = None, overwrite: bool = False,
           progress: bool = True) -> BuildSummary:
     """Build the dataset a recipe describes; arguments override the recipe's output.dir, workers, limit and
-    executor. Returns a summary with counts, time per stage and the content hash."""
-    from .executors import run_shards
+    executor. Returns a summary with counts, time per stage and the content hash.
 
+    Every episode is read and checked before anything is written. A rerun on the folder of an interrupted
+    build of the same recipe keeps its finished shards and redoes the rest; bad input found while rendering
+    (a broken mesh, say) raises InputError after removing what this build created.
+    """
     recipe = recipe_or_path if isinstance(recipe_or_path, Recipe) else load_recipe(recipe_or_path)
     recipe = recipe.with_overrides(out=out, workers=workers, limit=limit, executor=executor)
     started = time.perf_counter()
     plans, skipped = plan_build(recipe)
     out_dir = Path(recipe.output.dir)
     digest = recipe_hash(recipe)
-    resuming = prepare_output_dir(out_dir, digest, overwrite)
-    created_here = not resuming and not out_dir.exists()
+    created = _outermost_missing(out_dir)
+    with output_lock(out_dir):
+        resuming = prepare_output_dir(out_dir, digest, overwrite)
+        try:
+            records, timings, todo = _run_plans(recipe, out_dir, plans, digest, resuming,
+                                                progress and recipe.progress, address)
+        except InputError as err:
+            if not resuming:
+                _remove_created(out_dir, created)
+            named = _naming_file(err, recipe.source)
+            if named is err:
+                raise
+            raise named from err
+        summary = finish_dataset(recipe, out_dir, records, skipped, digest)
+    seconds = time.perf_counter() - started
+    return BuildSummary(out_dir=out_dir, samples=summary["counts"]["steps"], episodes=summary["counts"]["episodes"],
+                        shards=len(plans), shards_skipped_done=len(plans) - len(todo), seconds=seconds,
+                        timings=timings.seconds, content_hash=summary["content_hash"],
+                        skipped_episodes=summary["skipped_episodes"])
+
+
+def _run_plans(recipe: Recipe, out_dir: Path, plans: list[ShardPlan], digest: str, resuming: bool,
+               progress: bool, address: str | None) -> tuple[list[dict], Timings, list[ShardPlan]]:
+    """Run the shards of ``plans`` not finished yet; returns every shard's record (in plan order), the time
+    per stage and the shards that ran."""
+    from .executors import run_shards
+
     write_json_atomic(out_dir / "meta" / "build.json", {"recipe_hash": digest, "dataforge": __version__})
     done = {}
     if resuming:
@@ -365,22 +560,11 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
         done = done_records(out_dir, plans)
     todo = [p for p in plans if p.name not in done]
     timings = Timings()
-    try:
-        for (record,), (shard_timings,) in run_shards([(recipe, out_dir)], todo, sum(p.num_steps for p in todo),
-                                                      progress=progress, address=address):
-            done[record["name"]] = record
-            timings.add(shard_timings)
-    except InputError:
-        if created_here:
-            shutil.rmtree(out_dir, ignore_errors=True)
-        raise
-    records = [done[p.name] for p in plans]
-    summary = finish_dataset(recipe, out_dir, records, skipped, digest)
-    seconds = time.perf_counter() - started
-    return BuildSummary(out_dir=out_dir, samples=summary["counts"]["steps"], episodes=summary["counts"]["episodes"],
-                        shards=len(plans), shards_skipped_done=len(plans) - len(todo), seconds=seconds,
-                        timings=timings.seconds, content_hash=summary["content_hash"],
-                        skipped_episodes=summary["skipped_episodes"])
+    for (record,), (shard_timings,) in run_shards([(recipe, out_dir)], todo, sum(p.num_steps for p in todo),
+                                                  progress=progress, address=address):
+        done[record["name"]] = record
+        timings.add(shard_timings)
+    return [done[p.name] for p in plans], timings, todo
 
 
 def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str,

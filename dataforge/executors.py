@@ -2,22 +2,34 @@
 
 Every executor yields ``(record, timings)`` per finished shard and drives one progress bar of samples.
 Shard files are atomic and named by the plan, so a retried or duplicated shard task is harmless.
+Local worker processes die with the build process and stop after their current episode when the build
+fails, so nothing keeps writing into an output folder once its build is gone.
 """
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
+import os
 import queue
+import signal
 import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from tqdm import tqdm
 
 _progress_queue = None
+_abort = None
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+class BuildAborted(Exception):
+    """Raised in a worker between episodes once the build has failed elsewhere."""
 
 
 @contextmanager
 def progress_bar(total: int, enabled: bool):
-    bar = tqdm(total=total, unit="sample", desc="build", disable=not enabled, dynamic_ncols=True,
+    """A tqdm bar of samples on stderr; shown only when ``enabled`` and stderr is a terminal."""
+    bar = tqdm(total=total, unit="sample", desc="build", disable=None if enabled else True, dynamic_ncols=True,
                file=sys.stderr, smoothing=0.1)
     try:
         yield bar
@@ -48,12 +60,25 @@ def _run_inline(variants, plans, total_samples, progress):
             yield run_shard(variants, plan, on_episode=bar.update)
 
 
-def _init_worker(progress_queue):
-    global _progress_queue
-    _progress_queue = progress_queue
+def _init_worker(progress_queue, abort, parent_pid: int):
+    global _progress_queue, _abort
+    _progress_queue, _abort = progress_queue, abort
+    _die_with_parent(parent_pid)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """On Linux, have the kernel kill this worker when the build process dies (even by SIGKILL); otherwise an
+    orphan would go on writing shards into a folder that a rerun is resuming."""
+    if not sys.platform.startswith("linux"):
+        return
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent_pid:  # the build died before prctl took effect
+        os._exit(1)
 
 
 def _report(samples: int):
+    if _abort.is_set():
+        raise BuildAborted()
     _progress_queue.put(samples)
 
 
@@ -72,11 +97,11 @@ def _mp_context():
 
 def _run_processes(variants, plans, total_samples, progress):
     context = _mp_context()
-    progress_queue = context.Queue()
+    progress_queue, abort = context.Queue(), context.Event()
     workers = min(variants[0][0].workers, len(plans))
     with progress_bar(total_samples, progress) as bar, \
             ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                initargs=(progress_queue,)) as pool:
+                                initargs=(progress_queue, abort, os.getpid())) as pool:
         pending = {pool.submit(_run_in_worker, variants, plan) for plan in plans}
         try:
             while pending:
@@ -86,6 +111,7 @@ def _run_processes(variants, plans, total_samples, progress):
                     yield future.result()
             _drain(progress_queue, bar)
         except BaseException:
+            abort.set()
             for future in pending:
                 future.cancel()
             raise

@@ -1,8 +1,10 @@
 """``validate(dir)``: check a built dataset against its manifest.
 
-Checks, per shard: the files exist with the recorded size and sha256, row counts, the schema equals the
-declared features, every image decodes, and every episode is complete (steps 0..num_steps-1 exactly once and
-one reasoning row). Also the dataset content hash and files that the manifest does not list.
+Checks, per shard: the files exist with the recorded size and sha256, row counts, the columns (names and
+types) are the features in meta/info.json, every image decodes, and every episode is complete (steps
+0..num_steps-1 exactly once and one reasoning row). Also the counts and the content hash of the dataset, and
+files under data/ that the manifest does not list (such as a killed build's hidden temporary files).
+Every problem is one line that starts with the file (relative to the dataset folder) it is about.
 """
 from __future__ import annotations
 
@@ -13,112 +15,171 @@ import numpy as np
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from .errors import InputError
 from .shards import file_sha256
 
+MANIFEST = "meta/manifest.json"
+INFO = "meta/info.json"
 IMAGE_COLUMNS_STEPS = ("rgb", "history", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth",
                        "pano_depth_mm", "next_pano_depth_mm")
 IMAGE_COLUMNS_REASONING = ("frames",)
 
 
-def _load_json(path: Path, problems: list[str]):
+def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = True) -> list[str]:
+    """Every problem found in the dataset at ``out_dir``, one line each; empty for a sound dataset.
+    InputError when ``out_dir`` is not a folder."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise InputError(out_dir, "", "no such folder")
+    problems: list[str] = []
+    manifest = _load_json(out_dir, MANIFEST, problems)
+    info = _load_json(out_dir, INFO, problems)
+    if manifest is None or info is None:
+        return problems
     try:
-        return json.loads(path.read_text())
+        tables = {name: info["tables"][name]["features"] for name in ("steps", "reasoning")}
+        with_reasoning = "instruction_reasoning" in info["tasks"]
+        shards = list(manifest["shards"])
+    except (KeyError, TypeError) as err:
+        return [f"{INFO} or {MANIFEST}: malformed, no {err}"]
+    listed: set[str] = set()
+    for i, shard in enumerate(tqdm(shards, desc="validate", unit="shard", disable=None if progress else True)):
+        try:
+            listed.update(f["path"] for f in shard["files"].values())
+            _check_shard(out_dir, shard, tables, with_reasoning, decode_images, problems)
+        except (KeyError, TypeError, AttributeError) as err:
+            problems.append(f"{MANIFEST}: shards[{i}]: malformed record, no {err}")
+    _check_totals(manifest, info, shards, problems)
+    for path in sorted((out_dir / "data").rglob("*")):
+        relative = path.relative_to(out_dir).as_posix()
+        if path.is_file() and relative not in listed:
+            problems.append(f"{relative}: not listed in the manifest (left by an interrupted build?)")
+    return problems
+
+
+def _load_json(out_dir: Path, relative: str, problems: list[str]):
+    try:
+        return json.loads((out_dir / relative).read_text())
     except FileNotFoundError:
-        problems.append(f"{path}: missing")
-    except json.JSONDecodeError as err:
-        problems.append(f"{path}: not valid JSON ({err})")
+        problems.append(f"{relative}: missing")
+    except (OSError, ValueError) as err:
+        problems.append(f"{relative}: not valid JSON ({err})")
     return None
 
 
-def _decode_all(table, columns, where: str, problems: list[str], decode_images: bool) -> None:
+def _check_shard(out_dir: Path, shard: dict, tables: dict, with_reasoning: bool, decode_images: bool,
+                 problems: list[str]) -> None:
+    files = shard["files"]
+    steps = _check_file(out_dir, files["steps"], tables["steps"], IMAGE_COLUMNS_STEPS, problems, decode_images)
+    reasoning = _check_file(out_dir, files["reasoning"], tables["reasoning"], IMAGE_COLUMNS_REASONING, problems,
+                            decode_images)
+    if steps is not None:
+        _check_episodes(files["steps"]["path"], shard["episodes"], steps, problems)
+    if with_reasoning and reasoning is not None and \
+            sorted(reasoning.column("episode_id").to_pylist()) != sorted(shard["episodes"]):
+        problems.append(f"{files['reasoning']['path']}: reasoning rows do not match the shard's episodes")
+
+
+def _check_file(out_dir: Path, record: dict, features: dict, image_columns, problems: list[str],
+                decode_images: bool):
+    """The table of one shard file after checking it against its record; None when it cannot be read."""
+    name = record["path"]
+    path = out_dir / name
+    if not path.is_file():
+        problems.append(f"{name}: missing")
+        return None
+    size = path.stat().st_size
+    if size != record["bytes"]:
+        problems.append(f"{name}: {size} bytes, the manifest says {record['bytes']}")
+    elif file_sha256(path) != record["sha256"]:
+        problems.append(f"{name}: sha256 differs from the manifest (the file changed after the build)")
+    try:
+        table = pq.read_table(path)
+    except Exception as err:  # noqa: BLE001 - any unreadable file is a finding, not a crash
+        problems.append(f"{name}: unreadable Parquet ({' '.join(str(err).split())})")
+        return None
+    if table.num_rows != record["rows"]:
+        problems.append(f"{name}: {table.num_rows} rows, the manifest says {record['rows']}")
+    # meta/info.json lists the features in sorted order, so only names and types can be compared
+    columns = {field.name: _arrow_type_name(field.type) for field in table.schema}
+    declared = {column: feature["dtype"] for column, feature in features.items()}
+    if columns != declared:
+        problems.append(f"{name}: columns differ from {INFO}: {_differences(columns, declared)}")
+    _check_images(table, image_columns, name, problems, decode_images)
+    return table
+
+
+def _arrow_type_name(arrow_type) -> str:
+    """``str(arrow_type)`` as meta/info.json writes it: Parquet calls a list's items "element", Arrow "item"."""
+    return str(arrow_type).replace("<element: ", "<item: ")
+
+
+def _differences(columns: dict, declared: dict) -> str:
+    parts = [f"{c} ({t}) not declared" for c, t in columns.items() if declared.get(c) != t] + \
+            [f"{c} ({t}) missing" for c, t in declared.items() if columns.get(c) != t]
+    return "; ".join(parts)
+
+
+def _check_images(table, columns, where: str, problems: list[str], decode_images: bool) -> None:
     import cv2
 
     for column in columns:
         if column not in table.column_names:
             continue
         for i, value in enumerate(table.column(column).to_pylist()):
-            items = value if isinstance(value, list) else [value]
-            for item in items:
+            for item in value if isinstance(value, list) else [value]:
                 if not item or not item.get("bytes"):
                     problems.append(f"{where}: row {i}: {column}: empty image")
-                    continue
-                if decode_images and cv2.imdecode(np.frombuffer(item["bytes"], np.uint8),
-                                                  cv2.IMREAD_UNCHANGED) is None:
+                elif decode_images and cv2.imdecode(np.frombuffer(item["bytes"], np.uint8),
+                                                    cv2.IMREAD_UNCHANGED) is None:
                     problems.append(f"{where}: row {i}: {column}: image does not decode")
 
 
-def _check_file(out_dir: Path, record: dict, expected_schema_names: list[str], image_columns, problems,
-                decode_images: bool):
-    path = out_dir / record["path"]
-    if not path.exists():
-        problems.append(f"{record['path']}: missing")
-        return None
-    if path.stat().st_size != record["bytes"]:
-        problems.append(f"{record['path']}: {path.stat().st_size} bytes, manifest says {record['bytes']}")
-    if file_sha256(path) != record["sha256"]:
-        problems.append(f"{record['path']}: sha256 differs from the manifest")
-    try:
-        table = pq.read_table(path)
-    except Exception as err:  # noqa: BLE001 - any unreadable file is a finding, not a crash
-        problems.append(f"{record['path']}: unreadable Parquet ({err})")
-        return None
-    if table.num_rows != record["rows"]:
-        problems.append(f"{record['path']}: {table.num_rows} rows, manifest says {record['rows']}")
-    if table.column_names != expected_schema_names:
-        problems.append(f"{record['path']}: columns {table.column_names} differ from meta/info.json")
-    _decode_all(table, image_columns, record["path"], problems, decode_images)
-    return table
-
-
-def _check_episodes(shard: dict, steps, reasoning, with_reasoning: bool, problems: list[str]) -> None:
-    if steps is None:
-        return
+def _check_episodes(where: str, episodes: list[str], steps, problems: list[str]) -> None:
+    """Each episode of the shard has rows for steps 0..num_steps-1, each once; no rows of other episodes."""
     seen: dict[str, list[int]] = {}
     num_steps: dict[str, int] = {}
     for episode_id, step, n in zip(steps.column("episode_id").to_pylist(), steps.column("step").to_pylist(),
                                    steps.column("num_steps").to_pylist()):
         seen.setdefault(episode_id, []).append(step)
         num_steps[episode_id] = n
-    for episode_id in shard["episodes"]:
+    for episode_id in episodes:
         got = sorted(seen.get(episode_id, []))
-        if got != list(range(num_steps.get(episode_id, 0))) or not got:
-            problems.append(f"{shard['name']}: episode {episode_id}: steps {got[:5]}... incomplete")
-    extra = set(seen) - set(shard["episodes"])
+        if not got:
+            problems.append(f"{where}: episode {episode_id}: no rows")
+            continue
+        expected = list(range(num_steps[episode_id]))
+        if got != expected:
+            missing = sorted(set(expected) - set(got))
+            repeated = sorted({s for s in got if got.count(s) > 1})
+            problems.append(f"{where}: episode {episode_id}: {len(got)} rows for {len(expected)} steps"
+                            + (f", missing steps {_some(missing)}" if missing else "")
+                            + (f", repeated steps {_some(repeated)}" if repeated else ""))
+    extra = set(seen) - set(episodes)
     if extra:
-        problems.append(f"{shard['name']}: rows of episodes not in the manifest: {sorted(extra)[:5]}")
-    if with_reasoning and reasoning is not None:
-        reasoning_ids = reasoning.column("episode_id").to_pylist()
-        if sorted(reasoning_ids) != sorted(shard["episodes"]):
-            problems.append(f"{shard['name']}: reasoning rows do not match the shard's episodes")
+        problems.append(f"{where}: rows of episodes the manifest does not list: {_some(sorted(extra))}")
 
 
-def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = True) -> list[str]:
-    """Every problem found in the dataset at ``out_dir``, one line each; empty for a sound dataset."""
+def _check_totals(manifest: dict, info: dict, shards: list[dict], problems: list[str]) -> None:
     from .builder import dataset_hash
 
-    out_dir = Path(out_dir)
-    problems: list[str] = []
-    manifest = _load_json(out_dir / "meta" / "manifest.json", problems)
-    info = _load_json(out_dir / "meta" / "info.json", problems)
-    if manifest is None or info is None:
-        return problems
-    step_columns = list(info["tables"]["steps"]["features"])
-    reasoning_columns = list(info["tables"]["reasoning"]["features"])
-    with_reasoning = "instruction_reasoning" in info["tasks"]
-    listed = set()
-    for shard in tqdm(manifest["shards"], desc="validate", unit="shard", disable=not progress):
-        files = shard["files"]
-        listed.update(f["path"] for f in files.values())
-        steps = _check_file(out_dir, files["steps"], step_columns, IMAGE_COLUMNS_STEPS, problems, decode_images)
-        reasoning = _check_file(out_dir, files["reasoning"], reasoning_columns, IMAGE_COLUMNS_REASONING,
-                                problems, decode_images)
-        _check_episodes(shard, steps, reasoning, with_reasoning, problems)
-    if dataset_hash(manifest["shards"]) != manifest["content_hash"]:
-        problems.append("meta/manifest.json: content_hash does not match the shard hashes")
-    if manifest["content_hash"] != info["content_hash"]:
-        problems.append("meta/info.json: content_hash differs from meta/manifest.json")
-    for path in sorted((out_dir / "data").rglob("*")):
-        relative = str(path.relative_to(out_dir))
-        if path.is_file() and relative not in listed:
-            problems.append(f"{relative}: not listed in the manifest (left by an interrupted build?)")
-    return problems
+    try:
+        if dataset_hash(shards) != manifest["content_hash"]:
+            problems.append(f"{MANIFEST}: content_hash does not match the shard hashes")
+        counts = {"shards": len(shards), "episodes": sum(len(s["episodes"]) for s in shards),
+                  "steps": sum(s["files"]["steps"]["rows"] for s in shards),
+                  "reasoning": sum(s["files"]["reasoning"]["rows"] for s in shards)}
+    except (KeyError, TypeError, AttributeError) as err:
+        problems.append(f"{MANIFEST}: malformed, no {err}")
+        return
+    if manifest.get("counts") != counts:
+        problems.append(f"{MANIFEST}: counts {manifest.get('counts')} differ from the shards' {counts}")
+    if info.get("content_hash") != manifest["content_hash"]:
+        problems.append(f"{INFO}: content_hash differs from {MANIFEST}")
+    if info.get("counts") != manifest.get("counts"):
+        problems.append(f"{INFO}: counts differ from {MANIFEST}")
+
+
+def _some(items: list, limit: int = 5) -> str:
+    """The first ``limit`` items, with an ellipsis when there are more."""
+    return ", ".join(map(str, items[:limit])) + (", ..." if len(items) > limit else "")

@@ -8,13 +8,20 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
-import open3d as o3d
 
 from ..errors import InputError
 from ..geometry import Camera, View
 from ..scenes import Scene
 from . import shared_camera
 from .shading import SceneColors, check_part
+
+try:
+    import open3d as o3d
+except ImportError as err:  # open3d's native library needs system libraries, libusb-1.0 among them
+    _HINT = ("install the system library libusb-1.0 (Debian/Ubuntu: apt-get install libusb-1.0-0)"
+             if "libusb" in str(err) else "install it with pip install open3d-cpu")
+    raise InputError("", "renderer.name", f"the raycast renderer needs open3d, which fails to import ({err}); "
+                                          f"{_HINT}, or use renderer.name: pybullet") from None
 
 _MISS = o3d.t.geometry.RaycastingScene.INVALID_ID
 

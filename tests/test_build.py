@@ -1,0 +1,218 @@
+"""Building a dataset: what a build writes, reruns, output folders it refuses, the error policy, CLI errors.
+
+The helpers here (``small_recipe``, ``r2r_recipe``, ``run_cli``, ``demo_cache``) are shared with
+test_reliability.py, test_validate.py and test_bad_input.py.
+"""
+import fcntl
+import gzip
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pyarrow.dataset as ds
+import pytest
+import yaml
+
+from dataforge import builder, scenes
+from dataforge.builder import build, plan_build
+from dataforge.cli import main
+from dataforge.errors import InputError
+from dataforge.recipe import apply_overrides, load_recipe
+from dataforge.scenes import load_scene
+from dataforge.validate import validate
+
+DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
+# 64 px images and 1 MB shards: one or two episodes per shard, a few hundred ms each
+SMALL = {"camera.width": 64, "camera.height": 64, "panorama.face_size": 64, "history.frames": 2,
+         "inputs.synthetic.episodes": 6, "output.shard_bytes": "1MB"}
+
+
+@pytest.fixture(autouse=True)
+def demo_cache(eco_cache, monkeypatch):
+    """Generated demo houses go to the session's cache folder, for builds here and in subprocesses."""
+    monkeypatch.setenv("DATAFORGE_CACHE", str(eco_cache))
+
+
+def small_recipe(folder: Path, overrides: dict | None = None) -> Path:
+    """recipes/demo.yaml made small (``SMALL``) plus dotted ``overrides``, written to ``folder/recipe.yaml``;
+    its output folder is ``folder/out``."""
+    data = apply_overrides(yaml.safe_load(DEMO_RECIPE.read_text()), {**SMALL, "output.dir": "out", **(overrides or {})})
+    path = folder / "recipe.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def r2r_recipe(folder: Path, episodes_dir: Path, scenes_root: Path, overrides: dict | None = None) -> Path:
+    """``small_recipe`` reading the R2R-CE split "demo" in ``episodes_dir`` with scenes under ``scenes_root``."""
+    inputs = {"format": "r2r_ce", "path": str(episodes_dir), "split": "demo", "scenes_root": str(scenes_root),
+              "up_axis": "y"}
+    return small_recipe(folder, {"inputs": inputs, **(overrides or {})})
+
+
+def run_cli(capsys, *argv) -> tuple[int, list[str], str]:
+    """``dataforge *argv`` in this process: (exit code, stderr lines, stdout)."""
+    code = main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.err.splitlines(), captured.out
+
+
+def demo_split(episodes_dir: Path, folder: Path):
+    """A copy of the demo split in ``folder`` to edit: (episodes dir, episode file content, ground truth)."""
+    target = folder / "episodes"
+    shutil.copytree(episodes_dir, target)
+    contents = [json.loads(gzip.decompress((target / "demo" / name).read_bytes()))
+                for name in ("demo.json.gz", "demo_gt.json.gz")]
+    return target, *contents
+
+
+def write_split(episodes_dir: Path, episodes: dict, ground_truth: dict) -> None:
+    """Write the edited episode file and ground truth of ``demo_split`` back."""
+    for name, content in (("demo.json.gz", episodes), ("demo_gt.json.gz", ground_truth)):
+        (episodes_dir / "demo" / name).write_bytes(gzip.compress(json.dumps(content).encode()))
+
+
+def test_build_writes_shards_that_pyarrow_reads_in_episode_and_step_order(tmp_path):
+    summary = build(small_recipe(tmp_path), limit=3, progress=False)
+    assert summary.episodes == 3 and summary.shards >= 2 and summary.shards_skipped_done == 0
+    table = ds.dataset(tmp_path / "out" / "data" / "steps").to_table(columns=["episode_id", "step", "sample_id"])
+    assert table.num_rows == summary.samples
+    rows = list(zip(table.column("episode_id").to_pylist(), table.column("step").to_pylist()))
+    assert rows == sorted(rows, key=lambda r: (int(r[0]), r[1]))  # demo episode ids count up from 1
+    assert validate(tmp_path / "out", progress=False) == []
+
+
+def test_a_finished_build_run_again_redoes_nothing(tmp_path):
+    recipe = small_recipe(tmp_path)
+    first = build(recipe, limit=2, progress=False)
+    again = build(recipe, limit=2, progress=False)
+    assert again.shards_skipped_done == again.shards == first.shards
+    assert again.content_hash == first.content_hash
+
+
+def test_a_folder_built_from_another_recipe_is_refused_unless_overwrite(tmp_path, capsys):
+    recipe = small_recipe(tmp_path)
+    assert run_cli(capsys, "-q", "build", recipe, "--limit", "1")[0] == 0
+    linear = small_recipe(tmp_path, {"depth.encoding": "linear"})
+    code, err, _ = run_cli(capsys, "-q", "build", linear, "--limit", "1")
+    assert code == 2 and len(err) == 1
+    assert f"{tmp_path / 'out'}: output.dir: holds a dataset of another recipe" in err[0] and "--overwrite" in err[0]
+    code, _, out = run_cli(capsys, "-q", "build", linear, "--limit", "1", "--overwrite")
+    assert code == 0 and json.loads((tmp_path / "out" / "meta" / "info.json").read_text())[
+        "recipe"]["depth"]["encoding"] == "linear"
+
+
+def test_a_folder_that_holds_no_build_is_never_written_to(tmp_path, capsys):
+    (tmp_path / "out" / "data").mkdir(parents=True)
+    (tmp_path / "out" / "data" / "mine.csv").write_text("precious")
+    for extra in ([], ["--overwrite"]):
+        code, err, _ = run_cli(capsys, "-q", "build", small_recipe(tmp_path), "--limit", "1", *extra)
+        assert code == 2 and len(err) == 1 and "holds no dataforge build" in err[0]
+    assert sorted(p.name for p in (tmp_path / "out").rglob("*")) == ["data", "mine.csv"]
+
+
+def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
+    recipe = small_recipe(tmp_path)
+    (tmp_path / "out").mkdir()
+    monkeypatch.setattr(builder, "LOCK_WAIT_S", 0.2)
+    fd = os.open(tmp_path / "out", os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)  # as a running build holds it
+        with pytest.raises(InputError, match="another dataforge build is writing to this folder"):
+            build(recipe, limit=1, progress=False)
+    finally:
+        os.close(fd)
+    assert build(recipe, limit=1, progress=False).episodes == 1
+
+
+def test_the_built_in_readers_get_the_recipes_action_space(tmp_path):
+    plans, _ = plan_build(load_recipe(small_recipe(tmp_path, {"actions.turn_step_deg": 30})))
+    assert {e.turn_step_deg for p in plans for e in p.episodes} == {30.0}
+
+
+# ---------------------------------------------------------------- error policy: on_error stop | skip
+
+@pytest.fixture
+def flawed_recipe(tmp_path, scene_demo):
+    """``flawed_recipe(on_error)``: a recipe of the first five demo episodes, three of them flawed: 2's scene
+    does not exist, 3 has no ground truth, 4's scene mesh is broken (found only when it is rendered)."""
+    scenes_root, episodes_dir = scene_demo
+    scenes_copy = tmp_path / "scenes"
+    shutil.copytree(scenes_root, scenes_copy)
+    broken = scenes_copy / "demo" / "broken" / "broken.glb"
+    broken.parent.mkdir()
+    broken.write_bytes(b"glTF" + bytes(40))
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    episodes["episodes"][1]["scene_id"] = "demo/nowhere/nowhere.glb"
+    del ground_truth["3"]
+    episodes["episodes"][3]["scene_id"] = "demo/broken/broken.glb"
+    write_split(split, episodes, ground_truth)
+    return lambda on_error: r2r_recipe(tmp_path, split, scenes_copy, {"inputs.limit": 5, "on_error": on_error})
+
+
+def test_on_error_stop_ends_the_build_at_the_first_bad_episode_and_writes_nothing(flawed_recipe, capsys):
+    recipe = flawed_recipe("stop")
+    code, err, _ = run_cli(capsys, "build", recipe)
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith("dataforge: error: ") and "episode 2.scene_id: no scene file for" in err[0]
+    assert not (recipe.parent / "out").exists()
+
+
+def test_on_error_skip_lists_each_skipped_episode_with_its_reason(flawed_recipe, capsys):
+    recipe = flawed_recipe("skip")
+    out = recipe.parent / "out"
+    code, _, stdout = run_cli(capsys, "build", recipe, "--workers", "2")
+    assert code == 0 and "skipped 3 episodes" in stdout
+    manifest = json.loads((out / "meta" / "manifest.json").read_text())
+    reasons = {s["episode_id"]: s["reason"] for s in manifest["skipped_episodes"]}
+    assert sorted(reasons) == ["2", "3", "4"]
+    assert "episode 2.scene_id: no scene file for 'demo/nowhere/nowhere.glb'" in reasons["2"]
+    assert "episode 3.actions: missing: no ground truth" in reasons["3"]
+    assert reasons["4"].startswith(f"{recipe.parent / 'scenes' / 'demo' / 'broken' / 'broken.glb'}: mesh: ")
+    assert sorted(e for s in manifest["shards"] for e in s["episodes"]) == ["1", "5"]
+    assert validate(out, progress=False) == []  # every episode it holds is whole
+
+
+def test_with_on_error_skip_a_scene_that_does_not_load_is_read_once_per_shard(tmp_path, scene_demo, monkeypatch):
+    scenes_root, episodes_dir = scene_demo
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "broken.glb").write_bytes(b"glTF" + bytes(40))
+    (tmp_path / "scenes" / "demo").symlink_to(scenes_root / "demo")
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    for episode in episodes["episodes"][1:3]:
+        episode["scene_id"] = "broken.glb"
+    write_split(split, episodes, ground_truth)
+    loads = []
+    monkeypatch.setattr(scenes, "load_scene", lambda path, up_axis: loads.append(path) or load_scene(path, up_axis))
+    recipe = r2r_recipe(tmp_path, split, tmp_path / "scenes", {"inputs.limit": 3, "on_error": "skip",
+                                                              "output.shard_bytes": "1GB"})
+    summary = build(recipe, progress=False)
+    assert [s["episode_id"] for s in summary.skipped_episodes] == ["2", "3"] and summary.episodes == 1
+    assert [Path(p).name for p in loads].count("broken.glb") == 1
+
+
+def test_on_error_skip_cannot_skip_an_episode_its_reader_rejects_and_says_so(tmp_path, scene_demo, capsys):
+    scenes_root, episodes_dir = scene_demo
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    episodes["episodes"][1]["start_rotation"] = [0.0, 0.0, 0.0, 2.0]
+    write_split(split, episodes, ground_truth)
+    code, err, _ = run_cli(capsys, "build", r2r_recipe(tmp_path, split, scenes_root, {"on_error": "skip"}))
+    assert code == 2 and len(err) == 1
+    assert "episodes[1] (episode_id=2).start_rotation" in err[0] and "on_error: skip cannot skip" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------- unexpected errors in the CLI
+
+def test_an_unexpected_error_is_one_line_with_a_hint_and_v_shows_the_traceback(tmp_path, capsys, monkeypatch):
+    def broken_build(*args, **kwargs):
+        raise RuntimeError("renderer crashed\nwith a second line")
+
+    monkeypatch.setattr(builder, "build", broken_build)
+    code, err, _ = run_cli(capsys, "build", small_recipe(tmp_path))
+    assert code == 1
+    assert err == ["dataforge: error: RuntimeError: renderer crashed with a second line "
+                   "(run with -v for the traceback)"]
+    code, err, _ = run_cli(capsys, "build", small_recipe(tmp_path), "-v")
+    assert code == 1 and err[0] == "Traceback (most recent call last):"
+    assert err[-1] == "dataforge: error: RuntimeError: renderer crashed with a second line"

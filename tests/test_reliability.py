@@ -1,0 +1,195 @@
+"""Resume after a crash and determinism: a build killed at any moment and run again ends with the dataset an
+uninterrupted build writes (same content hash), readers never see a partial file, and the worker count does
+not change a byte."""
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+import pytest
+
+from dataforge import __version__
+from dataforge.builder import build, plan_build
+from dataforge.recipe import load_recipe
+from dataforge.validate import validate
+from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+
+EPISODES = 4
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, eco_cache):
+    """The small demo recipe (4 episodes, 1 MB shards) and its uninterrupted one-worker build:
+    (recipe path, output folder, summary)."""
+    folder = tmp_path_factory.mktemp("reference")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("DATAFORGE_CACHE", str(eco_cache))
+        recipe = small_recipe(folder, {"inputs.limit": EPISODES})
+        summary = build(recipe, workers=1, progress=False)
+    assert summary.shards >= 3
+    return recipe, folder / "out", summary
+
+
+def start_build(recipe: Path, out: Path, workers: int, log: Path) -> subprocess.Popen:
+    """``dataforge build`` in a subprocess, as a user would run it."""
+    with log.open("w") as stderr:
+        return subprocess.Popen([sys.executable, "-m", "dataforge.cli", "-q", "build", str(recipe), "--out",
+                                 str(out), "--workers", str(workers)], stdout=subprocess.DEVNULL, stderr=stderr)
+
+
+def process_state(pid: int) -> tuple[str, int] | None:
+    """(state letter, parent pid) of a process from /proc; None when it is gone."""
+    try:
+        state, ppid = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[:2]
+    except (OSError, ValueError):
+        return None
+    return state, int(ppid)
+
+
+def running(pid: int) -> bool:
+    state = process_state(pid)
+    return state is not None and state[0] != "Z"
+
+
+def children(pid: int) -> list[int]:
+    """Pids of the running processes whose parent is ``pid``."""
+    states = {int(path.name): process_state(int(path.name)) for path in Path("/proc").iterdir()
+              if path.name.isdigit()}
+    return [child for child, state in states.items() if state and state[0] != "Z" and state[1] == pid]
+
+
+def hidden_parquet(out: Path) -> list[Path]:
+    return list((out / "data").glob("*/.shard-*.parquet.tmp"))
+
+
+def readers_see_only_whole_files(out: Path) -> None:
+    """pyarrow.dataset lists no hidden file, and every file it lists is whole (its footer is there)."""
+    steps = out / "data" / "steps"
+    files = ds.dataset(steps).files if steps.is_dir() else []
+    assert not any(Path(f).name.startswith(".") for f in files)
+    for f in files:
+        assert pq.read_metadata(f).num_rows > 0
+
+
+KILL_POINTS = {
+    # name: (workers, condition on the output folder that triggers the SIGKILL)
+    "before_any_shard": (1, lambda out: (out / "meta" / "build.json").exists()),
+    "mid_shard": (1, lambda out: bool(hidden_parquet(out))),
+    "after_first_record": (1, lambda out: (out / "meta" / "shards" / "shard-00000.json").exists()),
+    "two_workers_mid_build": (2, lambda out: any((out / "meta" / "shards").glob("shard-*.json"))
+                              and bool(hidden_parquet(out))),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("point", KILL_POINTS)
+def test_a_build_killed_with_sigkill_resumes_to_the_uninterrupted_dataset(reference, tmp_path, point):
+    recipe, _, uninterrupted = reference
+    workers, condition = KILL_POINTS[point]
+    out = tmp_path / "out"
+    process = start_build(recipe, out, workers, tmp_path / "stderr.txt")
+    deadline = time.monotonic() + 60
+    while not condition(out):
+        assert process.poll() is None, f"the build ended before {point}: {(tmp_path / 'stderr.txt').read_text()}"
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    readers_see_only_whole_files(out)
+    workers_pids = children(process.pid)
+    process.send_signal(signal.SIGKILL)
+    assert process.wait() == -signal.SIGKILL
+    assert not (out / "meta" / "manifest.json").exists()
+    assert len(workers_pids) >= (workers if workers > 1 else 0)
+    deadline = time.monotonic() + 2
+    while any(running(pid) for pid in workers_pids) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [pid for pid in workers_pids if running(pid)] == []  # no orphan goes on writing
+
+    records_left = len(list((out / "meta" / "shards").glob("shard-*.json"))) if (out / "meta").exists() else 0
+    resumed = build(recipe, out=out, workers=workers, progress=False)
+    assert resumed.content_hash == uninterrupted.content_hash
+    assert resumed.shards_skipped_done == records_left
+    assert hidden_parquet(out) == [] and validate(out, progress=False) == []
+
+
+def copy_of(reference, tmp_path) -> tuple[Path, Path]:
+    recipe, out, _ = reference
+    shutil.copytree(out, tmp_path / "out")
+    return recipe, tmp_path / "out"
+
+
+def test_a_kill_between_the_two_renames_of_a_shard_redoes_that_shard(reference, tmp_path):
+    recipe, out = copy_of(reference, tmp_path)
+    # the reasoning file is renamed into place first; the kill came before the steps file and the record
+    steps = out / "data" / "steps" / "shard-00001.parquet"
+    steps.rename(steps.with_name(".shard-00001.parquet.tmp"))
+    (out / "meta" / "shards" / "shard-00001.json").unlink()
+    for name in ("manifest.json", "info.json"):
+        (out / "meta" / name).unlink()
+    resumed = build(recipe, out=out, progress=False)
+    assert resumed.shards_skipped_done == resumed.shards - 1
+    assert resumed.content_hash == reference[2].content_hash and validate(out, progress=False) == []
+
+
+def test_a_kill_between_the_last_record_and_the_manifest_only_writes_the_metadata(reference, tmp_path):
+    recipe, out = copy_of(reference, tmp_path)
+    for name in ("meta/manifest.json", "meta/info.json", "README.md"):
+        (out / name).unlink()
+    (out / "meta" / ".manifest.json.tmp").write_text('{"half": ')
+    resumed = build(recipe, out=out, progress=False)
+    assert resumed.shards_skipped_done == resumed.shards
+    assert resumed.content_hash == reference[2].content_hash and validate(out, progress=False) == []
+
+
+def test_a_shard_whose_record_does_not_match_its_files_or_its_episodes_is_redone(reference, tmp_path):
+    recipe, out = copy_of(reference, tmp_path)
+    shard = out / "data" / "reasoning" / "shard-00002.parquet"
+    shard.write_bytes(shard.read_bytes()[:100])
+    (out / "meta" / "shards" / "shard-00000.json").write_text("{not json")
+    record = out / "meta" / "shards" / "shard-00001.json"
+    record.write_text(record.read_text().replace('"episodes": [\n    "2"', '"episodes": [\n    "99"'))
+    assert '"99"' in record.read_text()  # as if the episode file had changed since
+    resumed = build(recipe, out=out, progress=False)
+    assert resumed.shards_skipped_done == resumed.shards - 3
+    assert resumed.content_hash == reference[2].content_hash and validate(out, progress=False) == []
+
+
+def test_an_unfinished_build_of_another_recipe_is_refused_unless_overwrite(reference, tmp_path, capsys):
+    recipe, out = copy_of(reference, tmp_path)
+    (out / "meta" / "manifest.json").unlink()
+    other = small_recipe(tmp_path, {"inputs.limit": EPISODES, "images.quality": 80})
+    code, err, _ = run_cli(capsys, "-q", "build", other, "--out", out)
+    assert code == 2 and len(err) == 1 and "holds an unfinished build of another recipe" in err[0]
+    assert run_cli(capsys, "-q", "build", other, "--out", out, "--overwrite")[0] == 0
+    assert validate(out, progress=False) == []
+
+
+def test_the_worker_count_changes_no_byte_and_no_row_order(reference, tmp_path):
+    recipe, one_worker, uninterrupted = reference
+    two_workers = build(recipe, out=tmp_path / "out", workers=2, progress=False)
+    assert two_workers.content_hash == uninterrupted.content_hash
+    for table in ("steps", "reasoning"):
+        for shard in sorted((one_worker / "data" / table).glob("*.parquet")):
+            ids = [pq.read_table(folder / "data" / table / shard.name, columns=["sample_id"]).column(0).to_pylist()
+                   for folder in (one_worker, tmp_path / "out")]
+            assert ids[0] == ids[1] and len(ids[0]) > 0
+
+
+def test_a_generation_of_the_demo_house_cut_short_is_cleaned_up(tmp_path, monkeypatch):
+    monkeypatch.setenv("DATAFORGE_CACHE", str(tmp_path / "cache"))
+    recipe = load_recipe(small_recipe(tmp_path, {"inputs.synthetic.episodes": 2, "inputs.synthetic.seed": 5}))
+    name = f"seed5-episodes2-yup-v{__version__}"
+    finished = subprocess.Popen(["true"])
+    finished.wait()
+    dead = tmp_path / "cache" / "synthetic" / f".{name}.{finished.pid}.tmp"
+    alive = tmp_path / "cache" / "synthetic" / f".{name}.{os.getppid()}.tmp"  # a generation still running
+    for temp in (dead, alive):
+        (temp / "scenes").mkdir(parents=True)
+    plans, _ = plan_build(recipe)
+    assert sum(len(p.episodes) for p in plans) == 2
+    assert not dead.exists() and alive.exists()
+    assert (tmp_path / "cache" / "synthetic" / name / "scenes").is_dir()

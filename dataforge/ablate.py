@@ -19,6 +19,7 @@ from __future__ import annotations
 import difflib
 import itertools
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -167,14 +168,27 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablat
     return Ablation(name, spec_path, base, out_dir, variants)
 
 
+def _finish_variant(ablation: Ablation, v: Variant, plans, records: dict, skipped,
+                    timings: Timings) -> VariantResult:
+    from .builder import finish_dataset
+
+    out_dir = Path(v.recipe.output.dir)
+    ordered = [records[p.name] for p in plans]
+    manifest = finish_dataset(v.recipe, out_dir, ordered, skipped, recipe_hash(v.recipe),
+                              variant={"ablation": ablation.name, "name": v.name, "overrides": v.overrides})
+    nbytes = sum(f["bytes"] for r in ordered for f in r["files"].values())
+    return VariantResult(v, out_dir, manifest["counts"]["steps"], nbytes, sum(timings.seconds.values()),
+                         manifest["content_hash"])
+
+
 def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int | None = None,
            limit: int | None = None, overwrite: bool = False, progress: bool = True,
            previews: bool = True) -> AblationReport:
     """Build every variant of the spec (into ``out`` instead of the spec's output when given); returns the
     report (also written to <output>/report.md)."""
-    from .builder import done_records, finish_dataset, plan_build, prepare_output_dir, remove_stale_temps
+    from .builder import (done_records, input_fingerprint, output_lock, plan_build, prepare_output_dir,
+                          remove_stale_temps, write_build_file)
     from .executors import run_shards
-    from .shards import write_json_atomic
 
     started = time.perf_counter()
     ablation = load_ablation(spec_path, out)
@@ -182,35 +196,31 @@ def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int
                 for v in ablation.variants]
     base = ablation.base.with_overrides(workers=workers, limit=limit)
     plans, skipped = plan_build(base)
+    inputs = input_fingerprint(base)
     groups: dict[str, list[Variant]] = {}
     for v in variants:
         groups.setdefault(render_key(v.recipe), []).append(v)
     timings = {v.name: Timings() for v in variants}
     records = {v.name: {} for v in variants}
-    for v in variants:
-        out = Path(v.recipe.output.dir)
-        digest = recipe_hash(v.recipe)
-        if prepare_output_dir(out, digest, overwrite):
-            records[v.name] = done_records(out, plans)
-            remove_stale_temps(out)
-        write_json_atomic(out / "meta" / "build.json", {"recipe_hash": digest})
-    for group in groups.values():
-        todo = [p for p in plans if any(p.name not in records[v.name] for v in group)]
-        pairs = [(v.recipe, Path(v.recipe.output.dir)) for v in group]
-        for shard_records, shard_timings in run_shards(pairs, todo, sum(p.num_steps for p in todo),
-                                                       progress=progress):
-            for v, record, t in zip(group, shard_records, shard_timings):
-                records[v.name][record["name"]] = record
-                timings[v.name].add(t)
-    results = []
-    for v in variants:
-        out = Path(v.recipe.output.dir)
-        ordered = [records[v.name][p.name] for p in plans]
-        manifest = finish_dataset(v.recipe, out, ordered, skipped, recipe_hash(v.recipe),
-                           variant={"ablation": ablation.name, "name": v.name, "overrides": v.overrides})
-        nbytes = sum(f["bytes"] for r in ordered for f in r["files"].values())
-        results.append(VariantResult(v, out, manifest["counts"]["steps"], nbytes,
-                                     sum(timings[v.name].seconds.values()), manifest["content_hash"]))
+    with ExitStack() as locks:
+        for v in variants:
+            out_dir = Path(v.recipe.output.dir)
+            locks.enter_context(output_lock(out_dir))
+            digest = recipe_hash(v.recipe)
+            if prepare_output_dir(out_dir, digest, overwrite, inputs):
+                remove_stale_temps(out_dir)
+                records[v.name] = done_records(out_dir, plans)
+            write_build_file(out_dir, digest, inputs)
+        for group in groups.values():
+            todo = [p for p in plans if any(p.name not in records[v.name] for v in group)]
+            pairs = [(v.recipe, Path(v.recipe.output.dir)) for v in group]
+            for shard_records, shard_timings in run_shards(pairs, todo, sum(p.num_steps for p in todo),
+                                                           progress=progress):
+                for v, record, t in zip(group, shard_records, shard_timings):
+                    records[v.name][record["name"]] = record
+                    timings[v.name].add(t)
+        results = [_finish_variant(ablation, v, plans, records[v.name], skipped, timings[v.name])
+                   for v in variants]
     report = AblationReport(ablation, results, time.perf_counter() - started, len(groups))
     if previews:
         from .preview import panorama_preview

@@ -367,23 +367,51 @@ def _naming_file(err: InputError, file) -> InputError:
     return err if err.file else InputError(file, err.field, err.message)
 
 
-def _recorded_recipe_hash(build_file: Path) -> str | None:
+def input_fingerprint(recipe: Recipe) -> str:
+    """sha256 over the episode files the build reads (a file, or a folder's files named after the split), so a
+    resumed build notices input files that changed since the interrupted run. The recipe hash covers the rest."""
+    _, path, _ = input_location(recipe)
+    if path is None or not Path(path).exists():
+        return ""
+    path = Path(path)
+    files = [path] if path.is_file() else sorted(
+        f for f in path.rglob("*") if f.is_file() and f.name.startswith(recipe.inputs.split))
+    digest = hashlib.sha256()
+    for file in files:
+        digest.update(str(file.relative_to(path) if file != path else file.name).encode())
+        digest.update(file_sha256(file).encode())
+    return digest.hexdigest()
+
+
+def _recorded_build(build_file: Path) -> dict:
     try:
-        return str(json.loads(build_file.read_text())["recipe_hash"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
+        recorded = json.loads(build_file.read_text())
+        return recorded if isinstance(recorded, dict) else {}
+    except (OSError, ValueError):
+        return {}
 
 
-def prepare_output_dir(out_dir: Path, digest: str, overwrite: bool) -> bool:
-    """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe, to resume.
+def write_build_file(out_dir: Path, digest: str, inputs: str) -> None:
+    """meta/build.json: what the folder is being built from (recipe hash, input fingerprint)."""
+    write_json_atomic(out_dir / "meta" / "build.json",
+                      {"recipe_hash": digest, "inputs": inputs, "dataforge": __version__})
+
+
+def prepare_output_dir(out_dir: Path, digest: str, overwrite: bool, inputs: str = "") -> bool:
+    """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe and these inputs,
+    to resume.
 
     A folder that holds a build of another recipe is replaced only with ``overwrite``; a folder that is not
     empty and holds no build (no meta/build.json) is never touched.
     """
     build_file = out_dir / "meta" / "build.json"
     if build_file.exists():
-        previous = _recorded_recipe_hash(build_file)
+        recorded = _recorded_build(build_file)
+        previous = str(recorded.get("recipe_hash", "")) or None
         if previous == digest and not overwrite:
+            if recorded.get("inputs", "") != inputs:
+                raise InputError(out_dir, "inputs", "the episode files changed since this folder was built; "
+                                                    "pass --overwrite to rebuild it from the new files")
             return True
         if not overwrite:
             what = "a dataset" if (out_dir / "meta" / "manifest.json").exists() else "an unfinished build"
@@ -526,12 +554,14 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
     plans, skipped = plan_build(recipe)
     out_dir = Path(recipe.output.dir)
     digest = recipe_hash(recipe)
+    inputs = input_fingerprint(recipe)
     created = _outermost_missing(out_dir)
     with output_lock(out_dir):
-        resuming = prepare_output_dir(out_dir, digest, overwrite)
+        resuming = prepare_output_dir(out_dir, digest, overwrite, inputs)
         try:
-            records, timings, todo = _run_plans(recipe, out_dir, plans, digest, resuming,
-                                                progress and recipe.progress, address)
+            write_build_file(out_dir, digest, inputs)
+            records, timings, todo = _run_plans(recipe, out_dir, plans, resuming, progress and recipe.progress,
+                                                address)
         except InputError as err:
             if not resuming:
                 _remove_created(out_dir, created)
@@ -547,13 +577,12 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
                         skipped_episodes=summary["skipped_episodes"])
 
 
-def _run_plans(recipe: Recipe, out_dir: Path, plans: list[ShardPlan], digest: str, resuming: bool,
-               progress: bool, address: str | None) -> tuple[list[dict], Timings, list[ShardPlan]]:
+def _run_plans(recipe: Recipe, out_dir: Path, plans: list[ShardPlan], resuming: bool, progress: bool,
+               address: str | None) -> tuple[list[dict], Timings, list[ShardPlan]]:
     """Run the shards of ``plans`` not finished yet; returns every shard's record (in plan order), the time
     per stage and the shards that ran."""
     from .executors import run_shards
 
-    write_json_atomic(out_dir / "meta" / "build.json", {"recipe_hash": digest, "dataforge": __version__})
     done = {}
     if resuming:
         remove_stale_temps(out_dir)

@@ -87,7 +87,9 @@ class RecipeError(InputError):
         super().__init__(file, self.problems[0].path, self.problems[0].message)
 
     def lines(self) -> list[str]:
-        return [": ".join(part for part in (self.file, p.path, p.message) if part) for p in self.problems]
+        """One line per problem (a key or value with a line break in it is shown escaped)."""
+        return ["\\n".join(": ".join(part for part in (self.file, p.path, p.message) if part).splitlines())
+                for p in self.problems]
 
     def __str__(self) -> str:
         return "\n".join(self.lines())

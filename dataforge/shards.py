@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
@@ -101,8 +102,9 @@ def column_codecs(schema: pa.Schema) -> dict[str, str]:
 
 
 def hidden_temp_path(path: Path) -> Path:
-    """The hidden name a file is written under before it is renamed to ``path``."""
-    return path.with_name(f".{path.name}.tmp")
+    """A hidden name, unique to this writer, that a file is written under before it is renamed to ``path``:
+    two attempts at the same shard (a Ray retry racing its first try) never rename each other's half file."""
+    return path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
 
 
 def fsync_rename(temp: Path, final: Path) -> None:

@@ -322,9 +322,8 @@ json_values = st.recursive(
     max_leaves=6)
 
 
-# Keys without line breaks: RecipeError puts a key into its message as it is, so a key holding a line break
-# (possible in YAML, as a quoted key) still breaks the one-line-per-problem rule (reported to recipe.py).
-keys = st.text(st.characters(blacklist_categories=("Cc", "Zl", "Zp")), max_size=10)
+# Any key, line breaks included (possible in YAML as a quoted key): each problem must still be one line.
+keys = st.text(st.characters(blacklist_categories=("Cs",)), max_size=10)
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])

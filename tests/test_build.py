@@ -216,3 +216,15 @@ def test_an_unexpected_error_is_one_line_with_a_hint_and_v_shows_the_traceback(t
     code, err, _ = run_cli(capsys, "build", small_recipe(tmp_path), "-v")
     assert code == 1 and err[0] == "Traceback (most recent call last):"
     assert err[-1] == "dataforge: error: RuntimeError: renderer crashed with a second line"
+
+
+def test_a_resume_refuses_episode_files_that_changed_since_the_interrupted_build(tmp_path, scene_demo, capsys):
+    scenes_root, episodes_dir = scene_demo
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    recipe = r2r_recipe(tmp_path, split, scenes_root, {"inputs.limit": 2})
+    assert run_cli(capsys, "build", recipe)[0] == 0
+    episodes["episodes"][0]["instruction"]["instruction_text"] = "Walk somewhere else entirely."
+    write_split(split, episodes, ground_truth)
+    code, err, _ = run_cli(capsys, "build", recipe)
+    assert code == 2 and len(err) == 1 and "inputs: the episode files changed" in err[0]
+    assert run_cli(capsys, "build", recipe, "--overwrite")[0] == 0

@@ -64,7 +64,7 @@ def children(pid: int) -> list[int]:
 
 
 def hidden_parquet(out: Path) -> list[Path]:
-    return list((out / "data").glob("*/.shard-*.parquet.tmp"))
+    return list((out / "data").glob("*/.shard-*.parquet.*.tmp"))
 
 
 def readers_see_only_whole_files(out: Path) -> None:
@@ -126,7 +126,7 @@ def test_a_kill_between_the_two_renames_of_a_shard_redoes_that_shard(reference, 
     recipe, out = copy_of(reference, tmp_path)
     # the reasoning file is renamed into place first; the kill came before the steps file and the record
     steps = out / "data" / "steps" / "shard-00001.parquet"
-    steps.rename(steps.with_name(".shard-00001.parquet.tmp"))
+    steps.rename(steps.with_name(".shard-00001.parquet.4242-0badc0de.tmp"))
     (out / "meta" / "shards" / "shard-00001.json").unlink()
     for name in ("manifest.json", "info.json"):
         (out / "meta" / name).unlink()

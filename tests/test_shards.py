@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 from PIL import Image
 
-from dataforge.shards import (ShardWriter, arrow_schema, column_codecs, hidden_temp_path, image, images, structs,
+from dataforge.shards import (ShardWriter, arrow_schema, column_codecs, image, images, structs,
                               value, values, write_json_atomic)
 
 FEATURES = [
@@ -73,7 +73,8 @@ def test_a_failed_shard_leaves_nothing_behind(tmp_path):
     with pytest.raises(RuntimeError):
         with ShardWriter(path, arrow_schema(FEATURES), row_group_bytes=1) as writer:
             writer.add(row(0), nbytes=1)
-            assert hidden_temp_path(path).exists() and hidden_temp_path(path).name.startswith(".")
+            [temp] = tmp_path.iterdir()
+            assert temp.name.startswith(".shard.parquet.") and temp.name.endswith(".tmp")
             raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
 

@@ -562,6 +562,7 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
             write_build_file(out_dir, digest, inputs)
             records, timings, todo = _run_plans(recipe, out_dir, plans, resuming, progress and recipe.progress,
                                                 address)
+            _check_not_empty(recipe, records)
         except InputError as err:
             if not resuming:
                 _remove_created(out_dir, created)
@@ -575,6 +576,14 @@ def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None 
                         shards=len(plans), shards_skipped_done=len(plans) - len(todo), seconds=seconds,
                         timings=timings.seconds, content_hash=summary["content_hash"],
                         skipped_episodes=summary["skipped_episodes"])
+
+
+def _check_not_empty(recipe: Recipe, records: list[dict]) -> None:
+    """With on_error: skip, a build in which every episode failed is an error, not an empty dataset."""
+    if not any(r["files"]["steps"]["rows"] for r in records):
+        reasons = [s["reason"] for r in records for s in r["skipped"]]
+        raise InputError(recipe.source, "inputs", "every episode failed" +
+                         (f"; the first: {reasons[0]}" if reasons else ""))
 
 
 def _run_plans(recipe: Recipe, out_dir: Path, plans: list[ShardPlan], resuming: bool, progress: bool,

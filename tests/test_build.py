@@ -191,6 +191,20 @@ def test_with_on_error_skip_a_scene_that_does_not_load_is_read_once_per_shard(tm
     assert [Path(p).name for p in loads].count("broken.glb") == 1
 
 
+def test_on_error_skip_with_every_episode_failing_is_an_error_not_an_empty_dataset(tmp_path, scene_demo, capsys):
+    scenes_root, episodes_dir = scene_demo
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "broken.glb").write_bytes(b"glTF" + bytes(40))
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    for episode in episodes["episodes"]:
+        episode["scene_id"] = "broken.glb"
+    write_split(split, episodes, ground_truth)
+    recipe = r2r_recipe(tmp_path, split, tmp_path / "scenes", {"inputs.limit": 2, "on_error": "skip"})
+    code, err, _ = run_cli(capsys, "build", recipe)
+    assert code == 2 and len(err) == 1 and "inputs: every episode failed; the first:" in err[0]
+    assert "broken.glb" in err[0] and not (tmp_path / "out").exists()
+
+
 def test_on_error_skip_cannot_skip_an_episode_its_reader_rejects_and_says_so(tmp_path, scene_demo, capsys):
     scenes_root, episodes_dir = scene_demo
     split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)

@@ -10,6 +10,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import time
 from contextlib import ExitStack, contextmanager
@@ -285,9 +286,11 @@ def input_location(recipe: Recipe) -> tuple[str, Path | None, Path]:
 BUILT_IN_FORMATS = ("r2r_ce", "rxr_ce", "jsonl")
 
 
-def read_inputs(recipe: Recipe):
+def read_inputs(recipe: Recipe, on_invalid=None):
     """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``; the
-    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``)."""
+    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
+    when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
+    stopping the reading."""
     from .trajectories import read_episodes
 
     inputs = recipe.inputs
@@ -295,6 +298,8 @@ def read_inputs(recipe: Recipe):
     options = {"split": inputs.split}
     if reader_format in BUILT_IN_FORMATS:
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
+        if on_invalid is not None:
+            options["on_invalid"] = on_invalid
     if reader_format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
@@ -308,18 +313,25 @@ def read_inputs(recipe: Recipe):
         yield episode
 
 
-def _readable_episodes(recipe: Recipe):
+def _readable_episodes(recipe: Recipe, skipped: list[dict]):
     """``read_inputs``, its errors naming a file: the recipe's for the reader's own options (its format, ...).
-    A reader stops at the first episode it rejects, so on_error: skip cannot skip that one."""
+    With on_error: skip, episodes that a built-in reader rejects are appended to ``skipped``; a custom reader
+    stops at the first one, which then cannot be skipped."""
+    def skip(err: InputError) -> None:
+        # fields read `episodes[3] (episode_id=457).start_rotation` or, in ground truth, `["457"].actions[0]`
+        found = re.search(r'\(episode_id=([^)]*)\)|^\["([^"]*)"\]', err.field)
+        episode_id = next(g for g in found.groups() if g is not None) if found else err.field
+        skipped.append({"episode_id": episode_id, "reason": err.one_line()})
+
     try:
-        yield from read_inputs(recipe)
+        yield from read_inputs(recipe, on_invalid=skip if recipe.on_error == "skip" else None)
     except InputError as err:
         if not err.file:
             raise InputError(recipe.source, f"inputs.{err.field}" if err.field else "inputs", err.message) from None
-        if recipe.on_error != "skip":
+        if recipe.on_error != "skip" or recipe.inputs.format in BUILT_IN_FORMATS:
             raise
-        raise InputError(err.file, err.field, f"{err.message} (on_error: skip cannot skip an episode that its "
-                                              "reader rejects)") from None
+        raise InputError(err.file, err.field, f"{err.message} (on_error: skip cannot skip an episode that a "
+                                              "custom reader rejects)") from None
 
 
 def plan_build(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
@@ -331,7 +343,7 @@ def plan_build(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
     usable, skipped = [], []
     _, episodes_path, scenes_root = input_location(recipe)
     scene_errors: dict[str, InputError | None] = {}
-    for episode in _readable_episodes(recipe):
+    for episode in _readable_episodes(recipe, skipped):
         try:
             if episode.scene_id not in scene_errors:
                 try:

@@ -205,15 +205,22 @@ def test_on_error_skip_with_every_episode_failing_is_an_error_not_an_empty_datas
     assert "broken.glb" in err[0] and not (tmp_path / "out").exists()
 
 
-def test_on_error_skip_cannot_skip_an_episode_its_reader_rejects_and_says_so(tmp_path, scene_demo, capsys):
+def test_on_error_skip_also_skips_episodes_that_the_reader_rejects(tmp_path, scene_demo, capsys):
     scenes_root, episodes_dir = scene_demo
     split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
     episodes["episodes"][1]["start_rotation"] = [0.0, 0.0, 0.0, 2.0]
+    ground_truth["3"]["actions"][0] = 7
     write_split(split, episodes, ground_truth)
-    code, err, _ = run_cli(capsys, "build", r2r_recipe(tmp_path, split, scenes_root, {"on_error": "skip"}))
-    assert code == 2 and len(err) == 1
-    assert "episodes[1] (episode_id=2).start_rotation" in err[0] and "on_error: skip cannot skip" in err[0]
-    assert not (tmp_path / "out").exists()
+    recipe = r2r_recipe(tmp_path, split, scenes_root, {"inputs.limit": 3, "on_error": "skip"})
+    summary = build(recipe, progress=False)
+    assert [s["episode_id"] for s in summary.skipped_episodes] == ["2", "3"]
+    assert "episodes[1] (episode_id=2).start_rotation" in summary.skipped_episodes[0]["reason"]
+    assert "actions[0]" in summary.skipped_episodes[1]["reason"]
+    assert summary.episodes == 3  # the limit counts the episodes that are read fine
+    (tmp_path / "stop").mkdir()
+    code, err, _ = run_cli(capsys, "build", r2r_recipe(tmp_path / "stop", split, scenes_root))
+    assert code == 2 and len(err) == 1 and "episodes[1] (episode_id=2).start_rotation" in err[0]
+    assert not (tmp_path / "stop" / "out").exists()
 
 
 # ---------------------------------------------------------------- unexpected errors in the CLI

@@ -307,6 +307,17 @@ def test_malformed_jsonl_line_names_line_episode_and_field(traj_write, lines, fi
     assert Path(err.value.file) == file and err.value.field == field and message in err.value.message
 
 
+def test_on_invalid_receives_each_malformed_line_and_the_reading_goes_on(traj_write):
+    good = [as_pose([0, 0, 0], 0)]
+    lines = [json.dumps(jsonl_line("a", poses=good)), json.dumps(jsonl_line("b")), '{"episode_id": "c"',
+             json.dumps(jsonl_line("d", poses=good))]
+    rejected = []
+    file = traj_write("mixed.jsonl", "\n".join(lines).encode())
+    episodes = list(read_jsonl(file, on_invalid=rejected.append))
+    assert [e.episode_id for e in episodes] == ["a", "d"]
+    assert [err.field for err in rejected] == ["line 2 (episode_id=b).actions", "line 3"]
+
+
 def test_corrupt_gzipped_jsonl_is_an_input_error(traj_write):
     with pytest.raises(InputError, match="cannot read"):
         list(read_jsonl(traj_write("bad.jsonl.gz", b"plain text")))

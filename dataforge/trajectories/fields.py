@@ -10,6 +10,7 @@ import gzip
 import json
 import math
 import zlib
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -18,6 +19,10 @@ import numpy as np
 from dataforge.actions import PRIMITIVES
 from dataforge.errors import InputError
 from dataforge.geometry import quaternion_to_yaw
+
+
+# A reader's ``on_invalid(error)``: receives the InputError of a malformed episode, which is then left out.
+InvalidHandler = Callable[[InputError], None]
 
 
 class FieldError(ValueError):

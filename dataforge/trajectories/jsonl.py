@@ -13,39 +13,47 @@ from pathlib import Path
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (FieldError, as_actions, as_goals, as_id, as_point, as_points,
-                                           as_text, as_yaw, check_step_sizes, decode_json, episode_fields,
-                                           episode_label, required, type_name)
+from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
+                                           as_points, as_text, as_yaw, check_step_sizes, decode_json,
+                                           episode_fields, episode_label, required, type_name)
 from dataforge.trajectories.replay import infer_actions
 
 DEFAULT_GOAL_RADIUS = 3.0
 DEFAULT_SOURCE = "jsonl"
 
 
-def read_jsonl(path, split: str | None = None, forward_step: float = 0.25,
-               turn_deg: float = 15.0) -> Iterator[Episode]:
+def read_jsonl(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
+               on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     """Stream the episodes of a ``.jsonl`` (or ``.jsonl.gz``) file, one per non-blank line.
 
     ``split`` is used for lines without one (default: the file name up to its first dot);
     ``forward_step`` (metres) and ``turn_deg`` are the action space of the trajectories.
+    ``on_invalid(error)``, when given, receives the InputError of a malformed line, which is then left out.
     """
     check_step_sizes(forward_step, turn_deg)
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "", "file not found")
-    return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg)
+    return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg, on_invalid)
 
 
-def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float) -> Iterator[Episode]:
+def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float,
+                   on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     seen: set[str] = set()
     for number, line in numbered_lines(path):
         if not line.strip():
             continue
-        record = decode_json(line, path, f"line {number}")
-        with episode_fields(path, episode_label(f"line {number}", record)):
-            episode = line_episode(record, split, forward_step, turn_deg)
-            if episode.episode_id in seen:
-                raise FieldError("episode_id", "duplicate episode id")
+        try:
+            record = decode_json(line, path, f"line {number}")
+            with episode_fields(path, episode_label(f"line {number}", record)):
+                episode = line_episode(record, split, forward_step, turn_deg)
+                if episode.episode_id in seen:
+                    raise FieldError("episode_id", "duplicate episode id")
+        except InputError as err:
+            if on_invalid is None:
+                raise
+            on_invalid(err)
+            continue
         seen.add(episode.episode_id)
         yield episode
 

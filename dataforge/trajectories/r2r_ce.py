@@ -13,25 +13,26 @@ from dataforge.actions import FORWARD
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (FieldError, as_actions, as_goals, as_id, as_point, as_points,
-                                           as_text, as_yaw, check_step_sizes, episode_fields, episode_label,
-                                           is_number, load_json, required)
+from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
+                                           as_points, as_text, as_yaw, check_step_sizes, episode_fields,
+                                           episode_label, is_number, load_json, required)
 
 DEFAULT_GOAL_RADIUS = 3.0
 InstructionFields = Callable[[object], tuple[str, dict]]
 
 
-def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25,
-                turn_deg: float = 15.0) -> Iterator[Episode]:
+def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
+                on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     """Stream the episodes of an R2R-CE split.
 
     ``path`` is the split's ``.json.gz`` file, or a directory holding ``{split}/{split}.json.gz`` or
     ``{split}.json.gz`` (``split`` defaults to the file's or the directory's name). The ground truth
     ``{split}_gt.json.gz`` beside it is loaded when present; episodes missing from it have no actions.
+    ``on_invalid(error)``: see :func:`vlnce_episodes`.
     """
     check_step_sizes(forward_step, turn_deg)
     episodes_file, split = locate_split_file(path, split, "")
-    return vlnce_episodes(episodes_file, split, r2r_instruction, forward_step, turn_deg)
+    return vlnce_episodes(episodes_file, split, r2r_instruction, forward_step, turn_deg, on_invalid=on_invalid)
 
 
 def r2r_instruction(value) -> tuple[str, dict]:
@@ -63,36 +64,54 @@ def gt_file_of(episodes_file: Path) -> Path:
 
 def vlnce_episodes(episodes_file: Path, split: str, instruction_fields: InstructionFields,
                    forward_step: float, turn_deg: float,
-                   keep: Callable[[dict], bool] | None = None, extra: dict | None = None) -> Iterator[Episode]:
+                   keep: Callable[[dict], bool] | None = None, extra: dict | None = None,
+                   on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
 
     ``instruction_fields`` turns the ``instruction`` object into (text, extra); ``keep(extra)`` filters
     episodes before their ground truth is converted; ``extra`` is added to every episode's extra.
+    ``on_invalid(error)``, when given, receives the InputError of a malformed episode, which is then left out
+    (file-level problems always raise).
     """
     records = episodes_of(episodes_file)
     gt_file = gt_file_of(episodes_file)
     gt = ground_truth(gt_file) if gt_file.is_file() else None
     seen: set[str] = set()
     for i, record in enumerate(records):
-        label = episode_label(f"episodes[{i}]", record)
-        with episode_fields(episodes_file, label):
-            fields = common_fields(record)
-            text, instruction_extra = instruction_fields(required(record, "instruction"))
-            if fields["episode_id"] in seen:
-                raise FieldError("episode_id", "duplicate episode id")
-        seen.add(fields["episode_id"])
-        if keep is not None and not keep(instruction_extra):
+        try:
+            episode = _vlnce_episode(record, f"episodes[{i}]", seen, episodes_file, split, instruction_fields,
+                                     forward_step, turn_deg, keep, extra, gt, gt_file)
+        except InputError as err:
+            if on_invalid is None:
+                raise
+            on_invalid(err)
             continue
-        motion, motion_file, motion_label = {}, episodes_file, label
-        if gt is not None and fields["episode_id"] in gt:
-            motion_file, motion_label = gt_file, f'["{fields["episode_id"]}"]'
-            with episode_fields(gt_file, motion_label):
-                motion = gt_fields(gt[fields["episode_id"]])
-        with episode_fields(motion_file, motion_label):
-            fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
-            episode = Episode(split=split, instruction=text, forward_step_m=forward_step, turn_step_deg=turn_deg,
-                              **fields, **motion)
-        yield episode
+        if episode is not None:
+            yield episode
+
+
+def _vlnce_episode(record, index_field: str, seen: set[str], episodes_file: Path, split: str,
+                   instruction_fields: InstructionFields, forward_step: float, turn_deg: float,
+                   keep, extra, gt, gt_file: Path) -> Episode | None:
+    """One record as an Episode (None when ``keep`` leaves it out)."""
+    label = episode_label(index_field, record)
+    with episode_fields(episodes_file, label):
+        fields = common_fields(record)
+        text, instruction_extra = instruction_fields(required(record, "instruction"))
+        if fields["episode_id"] in seen:
+            raise FieldError("episode_id", "duplicate episode id")
+    seen.add(fields["episode_id"])
+    if keep is not None and not keep(instruction_extra):
+        return None
+    motion, motion_file, motion_label = {}, episodes_file, label
+    if gt is not None and fields["episode_id"] in gt:
+        motion_file, motion_label = gt_file, f'["{fields["episode_id"]}"]'
+        with episode_fields(gt_file, motion_label):
+            motion = gt_fields(gt[fields["episode_id"]])
+    with episode_fields(motion_file, motion_label):
+        fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
+        return Episode(split=split, instruction=text, forward_step_m=forward_step, turn_step_deg=turn_deg,
+                       **fields, **motion)
 
 
 def episodes_of(episodes_file: Path) -> list:

@@ -6,7 +6,7 @@ from collections.abc import Iterable, Iterator
 
 from dataforge.errors import InputError
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import as_id, as_text, check_step_sizes, is_number, required
+from dataforge.trajectories.fields import InvalidHandler, as_id, as_text, check_step_sizes, is_number, required
 from dataforge.trajectories.r2r_ce import locate_split_file, vlnce_episodes
 
 LANGUAGES = ("en-US", "en-IN", "hi-IN", "te-IN")
@@ -14,12 +14,14 @@ ROLES = ("guide", "follower")
 
 
 def read_rxr_ce(path, split: str | None = None, role: str = "guide", languages: Iterable[str] | str | None = None,
-                forward_step: float = 0.25, turn_deg: float = 30.0) -> Iterator[Episode]:
+                forward_step: float = 0.25, turn_deg: float = 30.0,
+                on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     """Stream the episodes of an RxR-CE split for one annotation ``role`` ("guide" or "follower").
 
     ``path`` is the ``{split}_{role}.json.gz`` file or a directory holding it (directly or in ``{split}/``).
     ``languages`` keeps only instructions in those of en-US, en-IN, hi-IN, te-IN (None keeps all).
     ``extra`` carries role, language, instruction_id, annotator_id and edit_distance (when given).
+    ``on_invalid(error)``: see :func:`dataforge.trajectories.r2r_ce.vlnce_episodes`.
     """
     if role not in ROLES:
         raise InputError("", "role", f"unknown role {role!r}; expected one of {ROLES}")
@@ -28,7 +30,7 @@ def read_rxr_ce(path, split: str | None = None, role: str = "guide", languages: 
     episodes_file, split = locate_split_file(path, split, f"_{role}")
     keep = None if wanted is None else (lambda extra: extra["language"] in wanted)
     return vlnce_episodes(episodes_file, split, rxr_instruction, forward_step, turn_deg, keep,
-                          extra={"role": role})
+                          extra={"role": role}, on_invalid=on_invalid)
 
 
 def language_filter(languages) -> frozenset[str] | None:

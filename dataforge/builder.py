@@ -20,8 +20,8 @@ from pathlib import Path
 from . import __version__
 from .errors import InputError
 from .recipe import Recipe, load_recipe, recipe_hash
-from .samples import PoseEncoder, PoseRenderer, Timings, depth_encoding, episode_rows, episode_steps, reasoning_features, \
-    step_features, task_info
+from .samples import (PoseEncoder, PoseRenderer, Timings, action_space, depth_encoding, episode_rows, episode_steps,
+                      reasoning_features, step_features, task_info)
 from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic, write_text_atomic
 from .prompts import REASONING_TASK
 
@@ -113,21 +113,64 @@ def plan_shards(episodes_with_steps: list[tuple[object, int]], recipe: Recipe) -
 _worker_renderer: dict = {}
 
 
+def _scene_for(recipe: Recipe, scene_id: str):
+    """The loaded scene of ``scene_id`` (cached per process)."""
+    from .scenes import get_scene, resolve_scene_path
+
+    return get_scene(resolve_scene_path(input_location(recipe)[2], scene_id), recipe.inputs.up_axis)
+
+
 def _renderer_for(recipe: Recipe, scene_id: str):
     """The worker's renderer for ``scene_id``: one scene is kept loaded per worker process."""
     from .render import create_renderer
-    from .scenes import get_scene, resolve_scene_path
 
-    path = resolve_scene_path(input_location(recipe)[2], scene_id)
-    key = (str(path), recipe.inputs.up_axis, recipe.renderer.name,
+    key = (scene_id, str(input_location(recipe)[2]), recipe.inputs.up_axis, recipe.renderer.name,
            json.dumps(recipe.renderer.settings, sort_keys=True))
     if _worker_renderer.get("key") != key:
         if "renderer" in _worker_renderer:
             _worker_renderer.pop("renderer").close()
-        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, get_scene(path, recipe.inputs.up_axis),
+        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, _scene_for(recipe, scene_id),
                                                        **recipe.renderer.settings)
         _worker_renderer["key"] = key
     return _worker_renderer["renderer"]
+
+
+@dataclass
+class Trajectory:
+    """One episode's worth of rows: the episode itself, or one of its recovery rollouts."""
+
+    episode: object
+    rollout: object = None
+
+    def steps(self, recipe: Recipe):
+        """The step samples under ``recipe``'s label and history settings (oracle-labelled for a rollout)."""
+        if self.rollout is None:
+            return episode_steps(self.episode, recipe)
+        from .recovery import recovery_step_samples
+        return recovery_step_samples(self.rollout, action_space(recipe), recipe.future_actions,
+                                     recipe.history.frames, recipe.history.policy)
+
+
+def recovery_config(recipe: Recipe):
+    """The recovery package's config for ``recipe.recovery``."""
+    from .recovery import AgentBody, RecoveryConfig
+
+    r, agent = recipe.recovery, recipe.recovery.agent
+    return RecoveryConfig(beta=r.beta, deviations=r.deviations, rollouts=r.rollouts, seed=r.seed,
+                          max_steps=r.max_steps, max_burst=r.max_burst, stop_radius=r.stop_radius_m,
+                          agent=AgentBody(agent.radius_m, agent.height_m, agent.max_climb_m, agent.slide))
+
+
+def trajectories(recipe: Recipe, episode, scene_id: str) -> tuple[list[Trajectory], object]:
+    """The trajectories whose rows ``episode`` gives: itself (unless recovery drops the oracle rows) and its
+    recovery rollouts; plus the rollouts' counts (None without recovery)."""
+    if not recipe.recovery.enabled:
+        return [Trajectory(episode)], None
+    from .recovery import recovery_rollouts
+
+    rollouts, stats = recovery_rollouts(episode, _scene_for(recipe, scene_id), recovery_config(recipe))
+    own = [Trajectory(episode)] if recipe.recovery.keep_oracle else []
+    return own + [Trajectory(r.episode, r) for r in rollouts], stats
 
 
 def _file_record(path: Path, out_dir: Path, rows: int) -> dict:
@@ -160,10 +203,15 @@ def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=N
                     except InputError as err:
                         scene_error = err
                         raise
-                steps = episode_steps(episode, first)
-                rendered = renderer.render([s.pose for s in steps])
-                shared_encodings: dict = {}
-                episode_parts = [writer.rows(episode, rendered, shared_encodings) for writer in writers]
+                made, stats = trajectories(first, episode, plan.scene_id)
+                rows_per_writer, samples = [[] for _ in writers], 0
+                for trajectory in made:
+                    steps = trajectory.steps(first)
+                    rendered = renderer.render([s.pose for s in steps])
+                    shared_encodings: dict = {}
+                    for writer, rows in zip(writers, rows_per_writer):
+                        rows.append((trajectory, *writer.rows(trajectory, rendered, shared_encodings)))
+                    samples += len(steps)
             except InputError as err:
                 if first.on_error != "skip":
                     raise
@@ -172,10 +220,10 @@ def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=N
                 if on_episode:
                     on_episode(0)
                 continue
-            for writer, parts in zip(writers, episode_parts):
-                writer.write(episode, *parts)
+            for writer, rows in zip(writers, rows_per_writer):
+                writer.write(episode, rows, stats)
             if on_episode:
-                on_episode(len(steps))
+                on_episode(samples)
         for writer in writers:
             writer.flush()
     return [writer.finish() for writer in writers], timings
@@ -188,8 +236,10 @@ class _VariantWriter:
         self.recipe, self.out_dir, self.plan, self.timings = recipe, out_dir, plan, timings
         self.encoder = PoseEncoder(recipe, timings)
         self.with_reasoning = REASONING_TASK.name in recipe.tasks
-        self.episodes: list[str] = []
+        self.sources: list[str] = []  # the plan's episodes that were done
+        self.episodes: list[str] = []  # the episodes whose rows are in the shard (with their rollouts)
         self.skipped: list[dict] = []
+        self.recovery = None
 
     def open(self, stack: ExitStack) -> None:
         row_group = self.recipe.output.row_group_bytes
@@ -200,17 +250,22 @@ class _VariantWriter:
         self.reasoning_out = stack.enter_context(
             ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
 
-    def rows(self, episode, rendered, shared_encodings: dict):
-        steps = episode_steps(episode, self.recipe)
-        return episode_rows(episode, self.recipe, steps, self.encoder.encode(rendered, shared_encodings))
+    def rows(self, trajectory: Trajectory, rendered, shared_encodings: dict):
+        steps = trajectory.steps(self.recipe)
+        return episode_rows(trajectory.episode, self.recipe, steps, self.encoder.encode(rendered, shared_encodings))
 
-    def write(self, episode, rows, reasoning) -> None:
+    def write(self, source, made: list, recovery_stats) -> None:
+        """Write the rows of the plan's episode ``source``: ``made`` [(trajectory, step rows, reasoning row)]."""
         with self.timings.stage("write"):
-            for row, nbytes in rows:
-                self.steps_out.add(row, nbytes)
-            if self.with_reasoning:
-                self.reasoning_out.add(*reasoning)
-        self.episodes.append(str(episode.episode_id))
+            for trajectory, rows, reasoning in made:
+                for row, nbytes in rows:
+                    self.steps_out.add(row, nbytes)
+                if self.with_reasoning:
+                    self.reasoning_out.add(*reasoning)
+                self.episodes.append(str(trajectory.episode.episode_id))
+        self.sources.append(str(source.episode_id))
+        if recovery_stats is not None:
+            self.recovery = recovery_stats if self.recovery is None else self.recovery + recovery_stats
 
     def flush(self) -> None:
         with self.timings.stage("write"):
@@ -220,10 +275,12 @@ class _VariantWriter:
     def finish(self) -> dict:
         record = {
             "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id,
-            "episodes": self.episodes, "skipped": self.skipped,
+            "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped,
             "files": {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
                       "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)},
         }
+        if self.recipe.recovery.enabled:
+            record["recovery"] = self.recovery.to_dict() if self.recovery is not None else {}
         write_json_atomic(self.out_dir / "meta" / "shards" / f"{self.plan.name}.json", record)
         return record
 
@@ -334,6 +391,13 @@ def _readable_episodes(recipe: Recipe, skipped: list[dict]):
                                               "custom reader rejects)") from None
 
 
+def _rows_per_episode(recipe: Recipe) -> int:
+    """How many trajectories' rows an episode gives: itself and its recovery rollouts (an estimate for shard
+    sizes and progress: a rollout's length differs from the episode's, and dropped rollouts give none)."""
+    recovery = recipe.recovery
+    return (recovery.keep_oracle + recovery.rollouts) if recovery.enabled else 1
+
+
 def plan_build(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
     """Read and replay every episode (which validates them) and group them into shards. An episode that
     fails (its scene is missing, it has no actions, ...) stops the planning with an InputError, or with
@@ -353,7 +417,7 @@ def plan_build(recipe: Recipe) -> tuple[list[ShardPlan], list[dict]]:
                     scene_errors[episode.scene_id] = err
             if scene_errors[episode.scene_id] is not None:
                 raise scene_errors[episode.scene_id]
-            usable.append((episode, len(episode_steps(episode, recipe))))
+            usable.append((episode, len(episode_steps(episode, recipe)) * _rows_per_episode(recipe)))
         except InputError as err:
             err = _naming_episode(err, episode, episodes_path)
             if recipe.on_error != "skip":
@@ -474,7 +538,7 @@ def _read_record(path: Path) -> dict | None:
 
 def _record_matches(record: dict, plan: ShardPlan, out_dir: Path) -> bool:
     try:
-        recorded = record["episodes"] + [s["episode_id"] for s in record["skipped"]]
+        recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
         sizes_ok = all(_size(out_dir / f["path"]) == f["bytes"] for f in files) and len(files) == 2
     except (KeyError, TypeError, AttributeError):
@@ -617,6 +681,20 @@ def _run_plans(recipe: Recipe, out_dir: Path, plans: list[ShardPlan], resuming: 
     return [done[p.name] for p in plans], timings, todo
 
 
+def _recovery_totals(records: list[dict]) -> dict:
+    """The shards' recovery counts added up (``dropped`` per reason)."""
+    totals: dict = {}
+    for record in records:
+        for key, value in record.get("recovery", {}).items():
+            if isinstance(value, dict):
+                merged = totals.setdefault(key, {})
+                for reason, count in value.items():
+                    merged[reason] = merged.get(reason, 0) + count
+            else:
+                totals[key] = totals.get(key, 0) + value
+    return totals
+
+
 def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str,
             variant: dict | None = None) -> dict:
     """Write meta/manifest.json, meta/info.json and the dataset card; returns the manifest."""
@@ -658,6 +736,9 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
     }
     if variant:
         info["variant"] = variant
+    if recipe.recovery.enabled:
+        totals = _recovery_totals(records)
+        manifest["recovery"] = info["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": totals}
     write_json_atomic(out_dir / "meta" / "manifest.json", manifest)
     write_json_atomic(out_dir / "meta" / "info.json", info)
     write_text_atomic(out_dir / "README.md", dataset_card(info))

@@ -46,6 +46,7 @@ Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
 Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth", "instruction_reasoning"]
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
+Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
@@ -290,6 +291,37 @@ class PromptsConfig(Section):
     with_instruction: Literal["both", "with", "without"] = setting("both")
 
 
+def _rxr_or(rxr_value: float, default: float):
+    """An ``auto`` default that is ``rxr_value`` for RxR-CE episodes and ``default`` otherwise."""
+    return lambda siblings, ctx: rxr_value if ctx.lookup("inputs.format") == "rxr_ce" else default
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentConfig(Section):
+    """The agent's body for collision-aware recovery rollouts: a cylinder (R2R-CE 0.1 m x 1.5 m; RxR-CE
+    0.18 m x 0.88 m)."""
+
+    radius_m: float | None = setting(None, gt=0, auto=_rxr_or(0.18, 0.1))
+    height_m: float | None = setting(None, gt=0, auto=_rxr_or(0.88, 1.5))
+    max_climb_m: float = setting(0.2, gt=0, check=_less_than("height_m"))
+    slide: bool = setting(True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RecoveryConfig(Section):
+    enabled: bool = setting(False)
+    keep_oracle: bool = setting(True)  # keep the reference episodes' rows next to the recovery rollouts
+    beta: float = setting(0.2, ge=0, le=1)
+    deviations: tuple[Deviation, ...] = setting(("wrong_turn", "skipped_turn", "extra_forward"), min_items=1,
+                                                unique=True, canonical=True)
+    rollouts: int = setting(2, ge=1)
+    seed: int = setting(0, ge=0)
+    max_steps: int = setting(500, ge=1)
+    max_burst: int = setting(2, ge=1)
+    stop_radius_m: float = setting(0.5, gt=0)
+    agent: AgentConfig = setting(factory=AgentConfig)
+
+
 @dataclass(frozen=True, kw_only=True)
 class OutputConfig(Section):
     dir: PathValue | None = setting(None, content=False,
@@ -313,6 +345,7 @@ class Recipe(Section):
     tasks: tuple[Task, ...] | None = setting(None, min_items=1, unique=True, canonical=True, auto=_default_tasks,
                                              check=_tasks_need_panorama)
     prompts: PromptsConfig = setting(factory=PromptsConfig)
+    recovery: RecoveryConfig = setting(factory=RecoveryConfig)
     output: OutputConfig = setting(factory=OutputConfig)
     workers: int = setting(1, ge=1, content=False)
     executor: Literal["local", "ray"] = setting("local", content=False)

@@ -127,7 +127,7 @@ class EncodedPose:
 def render_key(recipe) -> str:
     """Recipes with the same key cast the same rays for the same poses and can share renders."""
     d = recipe.to_dict()
-    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera")} |
+    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery")} |
                       {"panorama": {k: d["panorama"][k] for k in ("enabled", "format", "face_size",
                                                                  "equirect_height")}},
                       sort_keys=True)

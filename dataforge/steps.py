@@ -17,8 +17,9 @@ class StepSample:
 
     step: index of the merged step (0 .. num_steps-1). pose: the agent's pose when the step starts.
     action: the merged action taken now (``action.start`` is its first primitive index).
-    labels: the ``future_actions`` merged actions from this step on (``labels[0] is action``), padded with
-        stop; ``label.to_dict()`` gives {kind, amount, unit, text}.
+    labels: the ``future_actions`` merged actions from this step on, padded with stop; ``label.to_dict()``
+        gives {kind, amount, unit, text}. For an episode's own actions ``labels[0] is action``; a recovery
+        rollout's labels are the oracle's plan from the pose (``dataforge.recovery.recovery_step_samples``).
     history: indices of earlier merged steps to show, spread uniformly over ``0 .. step-1``.
     """
 

@@ -82,6 +82,22 @@ tasks:                            # samples to produce; default all (without pan
 prompts:
   with_instruction: both          # both | with | without: prompt variants with/without the instruction
 
+recovery:                         # DAgger-style recovery data: perturbed rollouts labelled by an oracle
+  enabled: false                  # also make recovery rollouts of every episode; default false
+  keep_oracle: true               # keep the episodes' own (oracle) rows next to their rollouts; default true
+  beta: 0.2                       # probability per step of starting a deviation, 0..1; default 0.2
+  deviations: [wrong_turn, skipped_turn, extra_forward]   # the kinds of deviation to draw from; default all
+  rollouts: 2                     # integer >= 1: rollouts per episode; default 2
+  seed: 0                         # integer >= 0: with the episode id and rollout index, seeds each rollout
+  max_steps: 500                  # primitives a rollout may take; one that has not stopped by then is dropped
+  max_burst: 2                    # longest deviation, in primitive steps; default 2
+  stop_radius_m: 0.5              # the oracle stops within this distance of the goal, metres; default 0.5
+  agent:                          # the agent's cylinder for collision checks against the scene mesh
+    radius_m: 0.18                # metres; default 0.1 (0.18 for rxr_ce)
+    height_m: 0.88                # metres; default 1.5 (0.88 for rxr_ce)
+    max_climb_m: 0.2              # the largest step up or down it takes, metres, < height_m; default 0.2
+    slide: true                   # a blocked forward step slides along the obstacle (as Habitat) or stays
+
 output:
   dir: ../build/rxr_ce            # output folder; default build/<name> beside the recipe
   shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6); default 256MB

@@ -151,7 +151,7 @@ def test_a_shard_whose_record_does_not_match_its_files_or_its_episodes_is_redone
     shard.write_bytes(shard.read_bytes()[:100])
     (out / "meta" / "shards" / "shard-00000.json").write_text("{not json")
     record = out / "meta" / "shards" / "shard-00001.json"
-    record.write_text(record.read_text().replace('"episodes": [\n    "2"', '"episodes": [\n    "99"'))
+    record.write_text(record.read_text().replace('"sources": [\n    "2"', '"sources": [\n    "99"'))
     assert '"99"' in record.read_text()  # as if the episode file had changed since
     resumed = build(recipe, out=out, progress=False)
     assert resumed.shards_skipped_done == resumed.shards - 3

@@ -1,0 +1,286 @@
+"""Collision-aware motion of a cylindrical agent in a scene mesh, by ray casts (open3d / Embree).
+
+The agent is a vertical cylinder of ``radius`` and ``height`` standing on the floor. Geometry blocks it where it
+comes closer than ``radius`` horizontally at a height above ``max_climb`` over its feet and up to its head
+(anything lower is a step it climbs onto). The floor under the agent comes from a ray cast down from
+``max_climb`` above its feet: a move that finds no floor within ``max_climb`` of its height (a drop into
+nothing) or climbs or drops more than ``max_climb`` between two samples is blocked. A blocked forward step
+stays put, or slides along the obstacle when ``slide`` is set, like Habitat's agent without and with sliding.
+Turning never collides. All queries are vectorised over agents and samples.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import open3d as o3d
+
+from dataforge.actions import FORWARD, LEFT, RIGHT, STOP
+from dataforge.errors import InputError
+from dataforge.geometry import Pose
+from dataforge.scenes import Scene
+
+HEIGHT_SPACING = 0.1   # metres between the heights at which clearance is measured
+BISECTIONS = 6         # halvings that locate the contact point of a blocked step (to ~1 mm)
+TOLERANCE = 1e-5       # metres of float32 noise allowed in clearance and height comparisons
+
+
+@dataclass(frozen=True)
+class AgentBody:
+    """The agent's cylinder: ``radius`` and ``height`` metres, ``max_climb`` metres it steps up or down at
+    once, and whether a blocked step ``slide``s along the obstacle (Habitat's default) or stays put."""
+
+    radius: float = 0.1
+    height: float = 1.5
+    max_climb: float = 0.2
+    slide: bool = True
+
+    def __post_init__(self):
+        for name in ("radius", "height", "max_climb"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+                raise InputError("", f"recovery.agent.{name}", f"must be a positive number, got {value!r}")
+        if self.max_climb >= self.height:
+            raise InputError("", "recovery.agent.max_climb", f"must be less than the height ({self.height:g} m), "
+                                                             f"got {self.max_climb:g}")
+        if not isinstance(self.slide, bool):
+            raise InputError("", "recovery.agent.slide", f"must be true or false, got {self.slide!r}")
+
+    @property
+    def heights(self) -> np.ndarray:
+        """(H,) heights above the feet, from ``max_climb`` to ``height``, at most HEIGHT_SPACING apart."""
+        count = math.ceil((self.height - self.max_climb) / HEIGHT_SPACING - 1e-9) + 1
+        return np.linspace(self.max_climb, self.height, count)
+
+
+R2R_CE_AGENT = AgentBody(radius=0.1, height=1.5)    # VLN-CE R2R task config
+RXR_CE_AGENT = AgentBody(radius=0.18, height=0.88)  # VLN-CE RxR task config
+
+
+class Sweep(NamedTuple):
+    """Straight moves of N agents, sampled along the way.
+
+    clear: (N,) bool, nothing blocks the whole move. end: (N, 3) the end point on the floor (where clear).
+    free: (N,) fraction of the move to the last sample before the first blocked one (0 = none), blocked:
+    (N,) fraction at that first blocked sample (nan where clear), obstacle: (N, 3) the nearest geometry at
+    it when geometry blocked it, nan when it is clear or the floor blocked it.
+    free_floor: (N,) floor height at the ``free`` fraction.
+    """
+
+    clear: np.ndarray
+    end: np.ndarray
+    free: np.ndarray
+    blocked: np.ndarray
+    obstacle: np.ndarray
+    free_floor: np.ndarray
+
+
+class Collider:
+    """Clearance, floor heights and collision-checked motion of ``body`` in ``scene``.
+
+    The ray-casting structure is built once per scene and shared by every Collider of it. ``threads``: CPU
+    threads per query (0 = all cores; the default 1 suits builds, which run one worker per core).
+    """
+
+    def __init__(self, scene: Scene, body: AgentBody = R2R_CE_AGENT, threads: int = 1):
+        self.body = body
+        self.threads = int(threads)
+        self._scene = raycasting_scene(scene)
+        self._heights = body.heights
+
+    # ------------------------------------------------------------------ queries
+
+    def clearance(self, positions) -> tuple[np.ndarray, np.ndarray]:
+        """Horizontal distance (N,) metres from each agent's axis to the nearest geometry at body height
+        (inf where the nearest geometry at every sampled height is below the climb height or above the head),
+        and that geometry point (N, 3) (nan where inf). ``positions`` (N, 3) are the agents' feet."""
+        feet = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        queries = feet[:, None, :] + self._heights[None, :, None] * np.array([0.0, 1.0, 0.0])
+        closest = self._scene.compute_closest_points(
+            o3d.core.Tensor(queries.reshape(-1, 3).astype(np.float32)), nthreads=self.threads)["points"]
+        closest = closest.numpy().astype(np.float64).reshape(queries.shape)
+        offset = closest - feet[:, None, :]
+        in_body = (offset[..., 1] > self.body.max_climb + TOLERANCE) & (offset[..., 1] <= self.body.height)
+        distance = np.where(in_body, np.hypot(offset[..., 0], offset[..., 2]), np.inf)
+        nearest = distance.argmin(axis=1)
+        rows = np.arange(len(feet))
+        found = distance[rows, nearest]
+        return found, np.where(np.isfinite(found)[:, None], closest[rows, nearest], np.nan)
+
+    def floor_heights(self, points) -> np.ndarray:
+        """(N,) height of the floor under each point (N, 3) within ``max_climb`` above or below it, nan where
+        there is none."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        lift = self.body.max_climb + 1e-3
+        rays = np.zeros((len(points), 6), np.float32)
+        rays[:, :3] = points + [0.0, lift, 0.0]
+        rays[:, 4] = -1.0
+        t = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)["t_hit"].numpy()
+        return np.where(t <= 2.0 * lift, points[:, 1] + lift - t, np.nan)
+
+    def line_of_sight(self, starts, ends) -> np.ndarray:
+        """(N,) bool: rays from ``starts`` (N, 3) to ``ends`` (N, 3) at every body height hit nothing. A quick
+        necessary condition for :meth:`sweep` being clear."""
+        starts, ends = (a.reshape(-1, 3) for a in np.broadcast_arrays(np.asarray(starts, np.float64),
+                                                                       np.asarray(ends, np.float64)))
+        lift = self._heights[None, :, None] * np.array([0.0, 1.0, 0.0])
+        rays = np.concatenate(np.broadcast_arrays(starts[:, None, :] + lift, (ends - starts)[:, None, :]), axis=2)
+        t = self._scene.cast_rays(o3d.core.Tensor(rays.reshape(-1, 6).astype(np.float32)),
+                                  nthreads=self.threads)["t_hit"].numpy()
+        return (t.reshape(len(starts), len(self._heights)) >= 1.0).all(axis=1)
+
+    def sweep(self, starts, ends, spacing: float | None = None, climb_run: float | None = None) -> Sweep:
+        """Move N agents in straight lines from ``starts`` (N, 3) (feet on the floor) toward ``ends`` (N, 3),
+        sampled at most ``spacing`` metres apart (default half the radius, so nothing thinner than the agent
+        slips between samples). The floor is looked for around the height interpolated between start and
+        end; give the start's height as the end's when the floor ahead is unknown.
+
+        A sample is blocked when it finds no floor, the floor changes by more than ``max_climb`` since the
+        previous sample (or, with ``climb_run``, over the last ``climb_run`` metres, so that a long line is
+        walkable in steps of that length), or geometry is nearer than the radius (or than the start's own
+        clearance, so an agent that starts touching something may still move away from it).
+        """
+        starts, ends = np.broadcast_arrays(np.asarray(starts, np.float64).reshape(-1, 3),
+                                           np.asarray(ends, np.float64).reshape(-1, 3))
+        spacing = self.body.radius / 2 if spacing is None else spacing
+        lengths = np.hypot(*(ends - starts)[:, [0, 2]].T)
+        counts = np.maximum(np.ceil(lengths / spacing - 1e-9), 1).astype(np.int64)
+        line = np.repeat(np.arange(len(starts)), counts)
+        first = np.cumsum(counts) - counts
+        index = np.arange(line.size) - first[line]
+        fraction = (index + 1) / counts[line]
+        points = starts[line] + fraction[:, None] * (ends - starts)[line]
+        floors = self.floor_heights(points)
+        previous = np.where(index == 0, starts[line, 1], np.roll(floors, 1))
+        ok, obstacle = self._standable(points, floors, previous, self._limit(starts)[line])
+        if climb_run is not None:
+            lag = np.floor(climb_run / np.maximum(lengths / counts, 1e-9) + 1e-9).astype(np.int64)
+            back = index - np.maximum(lag, 1)[line]
+            run_start = np.where(back < 0, starts[line, 1], floors[first[line] + np.maximum(back, 0)])
+            ok &= np.abs(floors - run_start) <= self.body.max_climb + TOLERANCE
+        blocked_at = _first_false(ok, first, counts)            # sample index, -1 where all are ok
+        clear = blocked_at < 0
+        last = first + counts - 1
+        end = points[last].copy()
+        end[:, 1] = floors[last]
+        free_index = np.where(clear, last, blocked_at - 1)
+        starts_free = free_index < first
+        free = np.where(starts_free, 0.0, fraction[np.maximum(free_index, 0)])
+        free_floor = np.where(starts_free, starts[:, 1], floors[np.maximum(free_index, 0)])
+        blocked = np.where(clear, np.nan, fraction[np.maximum(blocked_at, 0)])
+        obstacle_at = np.where(clear[:, None], np.nan, obstacle[np.maximum(blocked_at, 0)])
+        return Sweep(clear, end, free, blocked, obstacle_at, free_floor)
+
+    # ------------------------------------------------------------------ motion
+
+    def forward(self, positions, yaws, step: float) -> np.ndarray:
+        """(N, 3) where N agents at ``positions`` (N, 3) facing ``yaws`` (N,) radians end up after one forward
+        step of ``step`` metres: the full step, else the slide along the obstacle (``body.slide``), else
+        where they were."""
+        positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        yaws = np.asarray(yaws, dtype=np.float64).reshape(-1)
+        ends = positions + step * np.stack([-np.sin(yaws), np.zeros_like(yaws), -np.cos(yaws)], axis=1)
+        ends[:, 1] = positions[:, 1]
+        sweep = self.sweep(positions, ends)
+        moved = np.where(sweep.clear[:, None], sweep.end, positions)
+        blocked = np.flatnonzero(~sweep.clear)
+        if self.body.slide and blocked.size:
+            moved[blocked] = self._slide(positions[blocked], ends[blocked], Sweep(*(a[blocked] for a in sweep)))
+        return moved
+
+    def step(self, pose: Pose, action: int, forward_step: float, turn_deg: float) -> Pose:
+        """The pose after one primitive ``action`` (STOP keeps the pose)."""
+        if action == FORWARD:
+            return Pose(self.forward(pose.position[None], [pose.yaw], forward_step)[0], pose.yaw)
+        if action in (LEFT, RIGHT):
+            return Pose(pose.position, pose.yaw + math.radians(turn_deg if action == LEFT else -turn_deg))
+        if action == STOP:
+            return pose
+        raise ValueError(f"unknown action id {action}")
+
+    # ------------------------------------------------------------------ internals
+
+    def _limit(self, feet: np.ndarray) -> np.ndarray:
+        """(N,) clearance a move from ``feet`` must keep: the radius, or less for an agent already nearer."""
+        start, _ = self.clearance(feet)
+        radius = self.body.radius
+        return np.where(start >= radius - TOLERANCE, radius, start) - TOLERANCE
+
+    def _standable(self, points, floors, previous_floors, limits) -> tuple[np.ndarray, np.ndarray]:
+        """(M,) bool whether an agent fits on the floor at each sample, and (M, 3) the geometry that blocks it
+        (nan where the floor does, or nothing)."""
+        has_floor = np.isfinite(floors)
+        ok = has_floor & (np.abs(floors - previous_floors) <= self.body.max_climb + TOLERANCE)
+        obstacle = np.full(points.shape, np.nan)
+        if ok.any():
+            feet = points[ok].copy()
+            feet[:, 1] = floors[ok]
+            distance, nearest = self.clearance(feet)
+            hit = distance < limits[ok]
+            index = np.flatnonzero(ok)
+            obstacle[index[hit]] = nearest[hit]
+            ok[index[hit]] = False
+        return ok, obstacle
+
+    def _slide(self, starts, ends, sweep: Sweep) -> np.ndarray:
+        """(N, 3) ends of blocked steps that slide: up to the contact point, then along the obstacle."""
+        limits = self._limit(starts)
+        low, high, low_floor, obstacle = sweep.free, sweep.blocked, sweep.free_floor, sweep.obstacle
+        for _ in range(BISECTIONS):
+            middle = (low + high) / 2
+            points = starts + middle[:, None] * (ends - starts)
+            floors = self.floor_heights(points)
+            ok, hit = self._standable(points, floors, low_floor, limits)
+            low, low_floor = np.where(ok, middle, low), np.where(ok, floors, low_floor)
+            high = np.where(ok, high, middle)
+            obstacle = np.where((~ok & np.isfinite(hit[:, 0]))[:, None], hit, obstacle)
+        contact = starts + low[:, None] * (ends - starts)
+        contact[:, 1] = low_floor
+        walls = np.flatnonzero(np.isfinite(obstacle[:, 0]))  # a step blocked by the floor does not slide
+        away = (contact[walls] - obstacle[walls])[:, [0, 2]]
+        normal = away / np.linalg.norm(away, axis=1, keepdims=True)
+        rest = (ends[walls] - contact[walls])[:, [0, 2]]
+        into = np.minimum(np.einsum("ij,ij->i", rest, normal), 0.0)
+        along = rest - into[:, None] * normal
+        moving = np.linalg.norm(along, axis=1) > 1e-3
+        slides, along = walls[moving], along[moving]
+        if slides.size:
+            targets = contact[slides].copy()
+            targets[:, [0, 2]] += along
+            slid = self.sweep(contact[slides], targets)
+            contact[slides] = np.where(slid.clear[:, None], slid.end, contact[slides])
+        return contact
+
+
+def _first_false(ok: np.ndarray, first: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(N,) index of the first False in each run ``ok[first[i]:first[i] + counts[i]]``, -1 where none."""
+    bad = np.flatnonzero(~ok)
+    if bad.size == 0:
+        return np.full(len(first), -1, dtype=np.int64)
+    runs = np.searchsorted(first, bad, side="right") - 1
+    result = np.full(len(first), -1, dtype=np.int64)
+    unique_runs, where = np.unique(runs, return_index=True)
+    result[unique_runs] = bad[where]
+    return result
+
+
+_SCENES: list[tuple[weakref.ref, o3d.t.geometry.RaycastingScene]] = []
+_SCENE_CACHE_SIZE = 2
+
+
+def raycasting_scene(scene: Scene) -> o3d.t.geometry.RaycastingScene:
+    """The open3d ray-casting structure of ``scene``'s parts, built once per Scene object (the last two are
+    kept, as scenes.get_scene keeps two scenes)."""
+    for ref, built in _SCENES:
+        if ref() is scene:
+            return built
+    built = o3d.t.geometry.RaycastingScene()
+    for part in scene.parts:
+        built.add_triangles(o3d.core.Tensor(np.ascontiguousarray(part.vertices, dtype=np.float32)),
+                            o3d.core.Tensor(np.ascontiguousarray(part.faces, dtype=np.uint32)))
+    _SCENES.insert(0, (weakref.ref(scene), built))
+    del _SCENES[_SCENE_CACHE_SIZE:]
+    return built

@@ -1,0 +1,247 @@
+"""Build throughput on the demo house: samples/s, time per stage, the floor, and worker scaling.
+
+    python benchmarks/bench_build.py [--face 224] [--limit 8] [--workers 1 2] [--executor local]
+
+Each build runs in a fresh child process (``dataforge.builder.build``, no progress bar) on a recipe derived
+from recipes/demo.yaml; samples/s is the build's own wall time (planning included, interpreter start and
+imports not). The floor is the same poses rendered and encoded in a tight loop without the builder: the
+panorama faces in one render call per pose, each face's RGB and colour-mapped depth encoded once.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import yaml
+
+from memory_sampler import TreeSampler
+
+from dataforge import depth as depth_codec
+from dataforge.builder import input_location, plan_build
+from dataforge.geometry import Camera, agent_view
+from dataforge.images import encode_image
+from dataforge.panorama import render_cubemap
+from dataforge.recipe import load_recipe
+from dataforge.render import create_renderer
+from dataforge.samples import depth_encoding, episode_steps
+from dataforge.scenes import get_scene, resolve_scene_path
+
+DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
+FULL_FACE = 224
+_DEFAULTS = load_recipe(DEMO_RECIPE).output
+DEFAULT_SHARD_BYTES, DEFAULT_ROW_GROUP_BYTES = _DEFAULTS.shard_bytes, _DEFAULTS.row_group_bytes
+
+# Runs one build and prints its summary as JSON; with ray_workers, Ray is started first (and timed apart);
+# with floor, the floor of the same poses is measured right after, under the same machine load.
+_CHILD = r"""
+import json, sys, time
+args = json.loads(sys.argv[1])
+sys.path.insert(0, args["benchmarks"])
+ray_start = None
+if args["ray_workers"]:
+    from dataforge.ray_executor import connect
+    started = time.perf_counter()
+    connect(None, args["ray_workers"])
+    ray_start = time.perf_counter() - started
+from dataforge.builder import build
+cpu = time.process_time()
+s = build(args["recipe"], out=args["out"], limit=args["limit"], workers=args["workers"],
+          executor=args["executor"], overwrite=True, progress=False)
+cpu = time.process_time() - cpu
+floor = None
+if args["floor"]:
+    from bench_build import floor_seconds
+    floor = floor_seconds(args["recipe"], args["limit"])
+print(json.dumps({"samples": s.samples, "episodes": s.episodes, "shards": s.shards, "seconds": s.seconds,
+                  "cpu_seconds": cpu, "timings": s.timings, "content_hash": s.content_hash,
+                  "ray_start_seconds": ray_start, "floor": floor}))
+"""
+
+
+@contextmanager
+def bench_dir(name: str, keep: bool = False):
+    """A fresh folder for benchmark files under $DATAFORGE_BENCH_DIR (default: the system temp folder),
+    removed on exit unless ``keep`` (then its path is printed on stderr)."""
+    parent = Path(os.environ.get("DATAFORGE_BENCH_DIR") or tempfile.gettempdir())
+    parent.mkdir(parents=True, exist_ok=True)
+    root = Path(tempfile.mkdtemp(prefix=f"dataforge-bench-{name}-", dir=parent))
+    try:
+        yield root
+    finally:
+        if keep:
+            print(f"benchmark files kept in {root}", file=sys.stderr)
+        else:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+def write_recipe(path: Path, *, face: int, out: Path, episodes: int = 24, shard_bytes: int | str | None = None,
+                 row_group_bytes: int | str | None = None, workers: int = 1) -> Path:
+    """recipes/demo.yaml with ``face`` px panorama faces and camera, ``episodes`` demo episodes, and the given
+    output sizes and workers (None keeps the demo's), written to ``path``."""
+    recipe = yaml.safe_load(DEMO_RECIPE.read_text())
+    recipe["inputs"]["synthetic"]["episodes"] = episodes
+    recipe["panorama"]["face_size"] = face
+    recipe["camera"].update(width=face, height=face)
+    recipe["output"]["dir"] = str(out)
+    for key, size in (("shard_bytes", shard_bytes), ("row_group_bytes", row_group_bytes)):
+        if size is not None:
+            recipe["output"][key] = size
+    recipe.update(workers=workers, progress=False)
+    path.write_text(yaml.safe_dump(recipe, sort_keys=False))
+    return path
+
+
+def prepare_inputs(recipe_path: Path) -> None:
+    """Generate (once, into the cache) the demo bundle a recipe reads, so that no timed build pays for it."""
+    input_location(load_recipe(recipe_path))
+
+
+def build_in_child(recipe: Path, out: Path, *, limit: int | None = None, workers: int | None = None,
+                   executor: str | None = None, ray_workers: int | None = None, floor: bool = False):
+    """Build ``recipe`` into ``out`` in a child process; returns (its summary dict, PeakMemory of its process
+    tree). ``ray_workers``: start a local Ray with that many CPUs before the (timed) build. ``floor``: then
+    measure ``floor_seconds`` (summary["floor"]); "cpu_seconds" is the build's CPU time in the child process
+    itself, all of it with one worker (the inline executor)."""
+    args = dict(recipe=str(recipe), out=str(out), limit=limit, workers=workers, executor=executor,
+                ray_workers=ray_workers, floor=floor, benchmarks=str(Path(__file__).parent))
+    started, machine_busy = time.perf_counter(), machine_busy_seconds()
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, json.dumps(args)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    with TreeSampler(child.pid) as sampler:
+        stdout, stderr = child.communicate()
+    if child.returncode:
+        raise RuntimeError(f"benchmark build of {recipe} failed:\n{stderr}")
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    wall = time.perf_counter() - started
+    own = sampler.peak.cpu_seconds / wall
+    summary["cores_used"] = {"build": own, "others": max(0.0, (machine_busy_seconds() - machine_busy) / wall - own)}
+    return summary, sampler.peak
+
+
+def machine_busy_seconds() -> float:
+    """CPU seconds all processes on this machine have run since boot (Linux /proc/stat)."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = fields[3] + fields[4]  # idle, iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def steps_bytes_per_row(out: Path) -> float:
+    """Encoded bytes per row of a built dataset's steps table, from its manifest."""
+    manifest = json.loads((out / "meta" / "manifest.json").read_text())
+    files = [shard["files"]["steps"] for shard in manifest["shards"]]
+    return sum(f["bytes"] for f in files) / sum(f["rows"] for f in files)
+
+
+def floor_seconds(recipe_path: Path, limit: int | None = None) -> dict:
+    """Seconds to render and to encode the build's poses directly: {"render", "encode"} wall time, "cpu" (CPU
+    time of both), and "poses"."""
+    recipe = load_recipe(recipe_path).with_overrides(limit=limit)
+    plans, _ = plan_build(recipe)
+    scenes_root = input_location(recipe)[2]
+    pano, cam = recipe.panorama, recipe.camera
+    camera = Camera(cam.width, cam.height, cam.hfov_deg)
+    mono_is_front_face = camera == Camera(pano.face_size, pano.face_size, 90.0)
+    encoding = depth_encoding(recipe)
+    images = recipe.images
+    rgb_quality = None if images.codec == "png" else images.quality
+    depth_quality = None if images.depth_codec == "png" else images.quality
+    render = encode = cpu = 0.0
+    poses = 0
+    for plan in plans:
+        scene = get_scene(resolve_scene_path(scenes_root, plan.scene_id), recipe.inputs.up_axis)
+        renderer = create_renderer(recipe.renderer.name, scene, **recipe.renderer.settings)
+        for episode in plan.episodes:
+            for step in episode_steps(episode, recipe):
+                started, cpu_started = time.perf_counter(), time.process_time()
+                rgb, depth = render_cubemap(renderer, step.pose, pano.face_size, cam.sensor_height_m)
+                mono = None if mono_is_front_face else \
+                    renderer.render([agent_view(step.pose, camera, cam.sensor_height_m)])[0][0]
+                rendered = time.perf_counter()
+                for face in rgb if mono is None else [*rgb, mono]:
+                    encode_image(face, images.codec, rgb_quality)
+                for face in depth:
+                    encode_image(depth_codec.encode_rgb(face, encoding), images.depth_codec, depth_quality)
+                    if recipe.depth.raw_mm:
+                        encode_image(depth_codec.encode_mm(face), "png")
+                render += rendered - started
+                encode += time.perf_counter() - rendered
+                cpu += time.process_time() - cpu_started
+                poses += 1
+        renderer.close()
+    return {"render": render, "encode": encode, "cpu": cpu, "poses": poses}
+
+
+def per_sample_ms(summary: dict) -> dict:
+    """Milliseconds per sample: each stage (summed over workers), and the rest of the build's wall time."""
+    samples = summary["samples"]
+    stages = {name: 1e3 * secs / samples for name, secs in summary["timings"].items()}
+    stages["other"] = max(0.0, 1e3 * summary["seconds"] / samples - sum(stages.values()))
+    return stages
+
+
+def throughput(face: int, limit: int, workers_list, root: Path, *, executor: str = "local",
+               shard_bytes: int | str | None = None, episodes: int = 24, floor: bool = False) -> dict:
+    """{workers: (summary, PeakMemory)} of building the first ``limit`` demo episodes at ``face`` px; with
+    the Ray executor, Ray is started before each build (its start-up time is in the summary). ``floor``:
+    measure the floor after the one-worker build."""
+    root.mkdir(parents=True, exist_ok=True)
+    recipe = write_recipe(root / f"{executor}-{face}.yaml", face=face, episodes=episodes, out=root / "unused",
+                          shard_bytes=shard_bytes)
+    prepare_inputs(recipe)
+    results = {}
+    for workers in workers_list:
+        results[workers] = build_in_child(recipe, root / f"{executor}-{face}-{workers}", limit=limit,
+                                          workers=workers, executor=executor,
+                                          ray_workers=workers if executor == "ray" else None,
+                                          floor=floor and workers == 1 and executor == "local")
+    hashes = {summary["content_hash"] for summary, _ in results.values()}
+    if len(hashes) != 1:
+        raise RuntimeError(f"builds with different workers gave different datasets: {hashes}")
+    return results
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--face", type=int, default=FULL_FACE, help="panorama face and camera size, pixels")
+    parser.add_argument("--limit", type=int, default=8, help="demo episodes to build")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--executor", choices=["local", "ray"], default="local")
+    parser.add_argument("--shard-bytes", default="16MB", help="shard size; the default gives ~1 episode a "
+                                                              "shard at 224 px, so that workers share the work")
+    parser.add_argument("--floor", action="store_true", help="also time the floor (render + encode only) after "
+                                                             "the one-worker build")
+    args = parser.parse_args()
+    if args.floor and 1 not in args.workers:
+        parser.error("--floor needs a one-worker build (--workers 1 ...)")
+    with bench_dir("build") as root:
+        results = throughput(args.face, args.limit, args.workers, root, executor=args.executor,
+                             shard_bytes=args.shard_bytes, floor=args.floor)
+    base = None
+    for workers, (summary, peak) in results.items():
+        rate = summary["samples"] / summary["seconds"]
+        base = base or rate
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in per_sample_ms(summary).items())
+        ray = f", Ray start {summary['ray_start_seconds']:.1f} s" if summary["ray_start_seconds"] else ""
+        cores = summary["cores_used"]
+        print(f"{args.face} px {args.executor} {workers} workers: {summary['samples']} samples, "
+              f"{summary['shards']} shards in {summary['seconds']:.1f} s = {rate:.1f} samples/s "
+              f"(x{rate / base:.2f}){ray}; ms/sample: {stages}; peak PSS {peak.tree_pss / 2**20:.0f} MiB; "
+              f"cores busy: this build {cores['build']:.1f}, other processes {cores['others']:.1f}")
+    if args.floor:
+        summary = results[1][0]
+        floor = summary["floor"]
+        print(f"floor over {floor['poses']} poses: render {floor['render']:.1f} s + encode {floor['encode']:.1f} s;"
+              f" 1-worker build / floor = {summary['seconds'] / (floor['render'] + floor['encode']):.2f} (wall), "
+              f"{summary['cpu_seconds'] / floor['cpu']:.2f} (CPU)")
+
+
+if __name__ == "__main__":
+    main()

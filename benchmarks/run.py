@@ -1,0 +1,255 @@
+"""The dataforge benchmark suite: one table of build speed, scaling, memory, renderers and panoramas.
+
+    python benchmarks/run.py            # about 6 minutes on 2 idle cores
+    python benchmarks/run.py --quick    # about 3 minutes, smaller builds
+
+Builds run the demo house (recipes/demo.yaml at the sizes each row names) in fresh child processes (see
+bench_build.py); progress goes to stderr, the table to stdout. Each speed row says how many cores the build
+and every other process kept busy: with other work on the machine, speed and scaling figures mean little,
+and a missed target reads "busy" instead of NO. Files go to a temporary folder (under $DATAFORGE_BENCH_DIR
+if set), removed at the end unless --keep.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench_build import DEMO_RECIPE, FULL_FACE, bench_dir, per_sample_ms, steps_bytes_per_row, throughput
+from bench_memory import memory_growth
+
+GIB, MIB = 2 ** 30, 2 ** 20
+BUSY_CORES = 0.25  # other processes' load above which speed verdicts are withheld
+# Estimated bytes of one demo episode: about 15 MB at 224 px, 60 MB at 448 px.
+ONE_EPISODE_SHARDS = {224: "16MB", 448: "64MB"}
+
+
+@dataclass(frozen=True)
+class Sizes:
+    limit_224: int       # episodes at 224 px, one a shard: local 1 and 2 workers, floor
+    memory_limit: int    # episodes of the 224 px 2-worker memory build: two shards of ...
+    memory_shard: str    # ... this size, each one row group of about the default 100 MB
+    limit_448: int       # episodes at 448 px, one a shard: the floor and ...
+    workers_448: tuple   # ... builds with these numbers of workers
+    ray_limit: int       # episodes at 224 px, one a shard: Ray 1 and 2 workers
+    memory_episodes: tuple[int, int]
+    memory_face: int
+    render_repeat: int
+    panorama_repeat: int
+
+
+FULL = Sizes(limit_224=10, memory_limit=16, memory_shard="120MB", limit_448=2, workers_448=(1, 2), ray_limit=10,
+             memory_episodes=(100, 1000), memory_face=16, render_repeat=3, panorama_repeat=10)
+QUICK = Sizes(limit_224=4, memory_limit=4, memory_shard="30MB", limit_448=1, workers_448=(1,), ray_limit=4,
+              memory_episodes=(30, 300), memory_face=16, render_repeat=1, panorama_repeat=3)
+
+
+class Table:
+    """Rows of (measurement, value, target, verdict), echoed to stderr as they come."""
+
+    def __init__(self):
+        self.rows: list[tuple[str, str, str, str]] = []
+        self.started = time.perf_counter()
+
+    def add(self, measurement: str, value: str, target: str = "", verdict: bool | str | None = None) -> None:
+        if isinstance(verdict, bool):
+            verdict = "yes" if verdict else "NO"
+        self.rows.append((measurement, value, target, verdict or ""))
+        print(f"[{time.perf_counter() - self.started:4.0f} s] {measurement}: {value}", file=sys.stderr, flush=True)
+
+    def print(self) -> None:
+        header = ("measurement", "value", "target", "met")
+        widths = [max(len(row[i]) for row in [header, *self.rows]) for i in range(4)]
+        line = "  ".join("{:<%d}" % w for w in widths)
+        print(line.format(*header))
+        print(line.format(*("-" * w for w in widths)))
+        for row in self.rows:
+            print(line.format(*row).rstrip())
+
+
+def rate(summary: dict) -> float:
+    return summary["samples"] / summary["seconds"]
+
+
+def cores(summary: dict) -> str:
+    used = summary["cores_used"]
+    return f"cores busy: build {used['build']:.1f}, others {used['others']:.1f}"
+
+
+def speed_verdict(ok: bool, *summaries) -> bool | str:
+    """``ok``; a miss while other processes loaded the machine during any of the builds reads "busy"."""
+    busy = any(s["cores_used"]["others"] > BUSY_CORES for s in summaries)
+    return "busy" if busy and not ok else ok
+
+
+def local_builds(table: Table, face: int, limit: int, workers_list, root) -> dict:
+    """Local builds at ``face`` px (one episode a shard) with each number of workers, the stage breakdown
+    and the floor of the one-worker build."""
+    results = throughput(face, limit, workers_list, root, shard_bytes=ONE_EPISODE_SHARDS[face], floor=True)
+    one = results[1][0]
+    where = f"{face} px, {one['episodes']} episodes"
+    for workers, (summary, _) in results.items():
+        target, verdict = ("", None)
+        if face == FULL_FACE and workers == 2:
+            target, verdict = ">= 30", speed_verdict(rate(summary) >= 30, summary)
+        table.add(f"{where}: samples/s, {workers} worker{'s' * (workers > 1)}",
+                  f"{rate(summary):.1f} ({summary['seconds']:.1f} s; {cores(summary)})", target, verdict)
+    stages = per_sample_ms(one)
+    table.add(f"{where}: ms/sample render / encode / write / other",
+              " / ".join(f"{stages[k]:.1f}" for k in ("render", "encode", "write", "other")))
+    floor = one["floor"]
+    table.add(f"{where}: floor ms/sample render / encode",
+              f"{1e3 * floor['render'] / floor['poses']:.1f} / {1e3 * floor['encode'] / floor['poses']:.1f}")
+    wall, cpu = one["seconds"] / (floor["render"] + floor["encode"]), one["cpu_seconds"] / floor["cpu"]
+    table.add(f"{where}: build / floor, 1 worker, wall (CPU)", f"{wall:.2f} ({cpu:.2f})", "<= 1.3",
+              speed_verdict(wall <= 1.3 and cpu <= 1.3, one))
+    return results
+
+
+def speedup(table: Table, label: str, results: dict) -> None:
+    (one, _), (two, _) = results[1], results[2]
+    gain = rate(two) / rate(one)
+    table.add(f"{label}: 2 vs 1 workers speed-up", f"{gain:.2f}x ({rate(one):.1f} -> {rate(two):.1f} samples/s; "
+              f"2 workers {cores(two)})", ">= 1.7x", speed_verdict(gain >= 1.7, one, two))
+
+
+def shipped_demo_balance(table: Table) -> None:
+    """The most that 2 workers can gain on recipes/demo.yaml as shipped: a shard is the unit of work."""
+    from dataforge.builder import plan_build
+    from dataforge.recipe import load_recipe
+
+    plans, _ = plan_build(load_recipe(DEMO_RECIPE))
+    sizes = sorted((plan.num_steps for plan in plans), reverse=True)
+    loads = [0, 0]
+    for size in sizes:  # largest first, each to the less loaded worker
+        loads[loads.index(min(loads))] += size
+    table.add("recipes/demo.yaml as shipped: 2-worker speed-up bound by its shards",
+              f"{sum(sizes) / max(loads):.2f}x ({len(sizes)} shards of {', '.join(map(str, sizes))} samples)")
+
+
+def peak(table: Table, label: str, memory, target: bool = True) -> None:
+    table.add(f"{label}: peak memory", f"PSS {memory.tree_pss / GIB:.2f} GiB, RSS {memory.tree_rss / GIB:.2f} "
+              f"GiB, largest process {memory.process_rss / GIB:.2f} GiB ({memory.processes} processes)",
+              "<= 1.5 GB" if target else "", memory.tree_pss <= 1.5e9 if target else None)
+
+
+def memory_build(table: Table, sizes: Sizes, root) -> None:
+    """Peak memory of a 2-worker build at 224 px whose two shards each fill a row group of nearly the default
+    100 MB (the speed builds' one-episode shards hold only 10 MB row groups)."""
+    summary, memory = throughput(FULL_FACE, sizes.memory_limit, (2,), root, shard_bytes=sizes.memory_shard)[2]
+    out = root / f"local-{FULL_FACE}-2"
+    row_group = summary["samples"] / summary["shards"] * steps_bytes_per_row(out)
+    peak(table, f"{FULL_FACE} px, 2 workers, {summary['shards']} shards of one {row_group / 1e6:.0f} MB row group",
+         memory)
+
+
+def memory_growth_rows(table: Table, sizes: Sizes, root, full_bytes_per_row: float) -> None:
+    few, many = sizes.memory_episodes
+    results, (shard_bytes, row_group_bytes) = memory_growth(sizes.memory_episodes, sizes.memory_face, 2, root,
+                                                            full_bytes_per_row)
+    (s_few, m_few), (s_many, m_many) = results[few], results[many]
+    growth = m_many.tree_pss / m_few.tree_pss - 1
+    table.add(f"{few} vs {many} episodes, 2 workers, {sizes.memory_face} px (shards {shard_bytes / 1e6:.1f} MB, "
+              f"row groups {row_group_bytes / 1e6:.1f} MB: as many rows as the 224 px defaults): peak PSS",
+              f"{m_few.tree_pss / MIB:.0f} vs {m_many.tree_pss / MIB:.0f} MiB ({100 * growth:+.1f} %; "
+              f"{s_few['shards']} vs {s_many['shards']} shards)", "within 10 %", abs(growth) <= 0.10)
+    growth = m_many.process_rss / m_few.process_rss - 1
+    table.add(f"{few} vs {many} episodes: largest process RSS",
+              f"{m_few.process_rss / MIB:.0f} vs {m_many.process_rss / MIB:.0f} MiB ({100 * growth:+.1f} %)")
+
+
+def ray_rows(table: Table, sizes: Sizes, root) -> None:
+    if importlib.util.find_spec("ray") is None:
+        table.add("Ray executor", "skipped: Ray is not installed (pip install 'dataforge[ray]')")
+        return
+    results = throughput(FULL_FACE, sizes.ray_limit, (1, 2), root, executor="ray",
+                         shard_bytes=ONE_EPISODE_SHARDS[FULL_FACE])
+    speedup(table, f"Ray, {FULL_FACE} px, {sizes.ray_limit} episodes (Ray started beforehand)", results)
+    table.add("Ray local start-up (ray_executor.connect), 1 / 2 CPUs",
+              " / ".join(f"{results[w][0]['ray_start_seconds']:.1f} s" for w in (1, 2)))
+    peak(table, "Ray, 2 workers, Ray's own processes included", results[2][1], target=False)
+
+
+def renderer_rows(table: Table, repeat: int) -> None:
+    from bench_render import SENSOR_HEIGHT, demo_house, median_ms
+
+    from dataforge.panorama import cubemap_views
+    from dataforge.render import create_renderer
+
+    scene, poses = demo_house()
+    cubemaps = [cubemap_views(pose, FULL_FACE, SENSOR_HEIGHT) for pose in poses] * repeat
+    ms = {}
+    for backend in ("raycast", "pybullet"):
+        renderer = create_renderer(backend, scene)
+        ms[backend] = (median_ms(renderer.render, [[views[1]] for views in cubemaps]),
+                       median_ms(renderer.render, cubemaps) / len(cubemaps[0]))
+        renderer.close()
+    table.add(f"raycast vs pybullet, ms per {FULL_FACE}x{FULL_FACE} view (demo house, 1 thread)",
+              f"{ms['raycast'][0]:.1f} vs {ms['pybullet'][0]:.1f} alone, {ms['raycast'][1]:.1f} vs "
+              f"{ms['pybullet'][1]:.1f} in a 4-face cubemap call")
+
+
+def panorama_rows(table: Table, repeat: int) -> None:
+    import py360convert
+    from bench_panorama import PY360_KEYS, median_ms, synthetic_equirect
+
+    from dataforge.panorama import CUBE_FACES, equirect_to_faces
+
+    rgb, distance = synthetic_equirect(1024, 2048)
+    face = 512
+    ours_ms = median_ms(lambda: equirect_to_faces(rgb, face, CUBE_FACES), repeat)
+    ref_ms = median_ms(lambda: py360convert.e2c(rgb, face, cube_format="dict"), repeat)
+    ours, ref = equirect_to_faces(rgb, face, CUBE_FACES), py360convert.e2c(rgb, face, cube_format="dict")
+    diff = np.stack([np.abs(ours[i].astype(int) - ref[PY360_KEYS[n]]) for i, n in enumerate(CUBE_FACES)])
+    ours_d = equirect_to_faces(distance, face, CUBE_FACES, interpolation="linear")
+    ref_d = py360convert.e2c(distance, face, cube_format="dict")
+    rel = max(float(np.max(np.abs(ours_d[i] / ref_d[PY360_KEYS[n]] - 1))) for i, n in enumerate(CUBE_FACES))
+    table.add("equirect 1024x2048 -> 6 faces of 512 px, bilinear: ours vs py360convert.e2c",
+              f"{ours_ms:.1f} vs {ref_ms:.1f} ms ({ref_ms / ours_ms:.1f}x faster)")
+    # The two sample face pixels up to half a pixel apart at the face edges: a smooth field agrees within 1 %,
+    # colours within 1 level on average (the test pattern's sharp edges differ more, locally).
+    table.add("  same faces: RGB |ours - py360| mean / 99th pct / max; smooth range max rel. diff",
+              f"{diff.mean():.2f} / {np.percentile(diff, 99):.0f} / {diff.max()} levels; {rel:.1e}",
+              "mean <= 1 level, <= 1 %", bool(diff.mean() <= 1.0 and rel <= 0.01))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smaller builds (about 3 minutes)")
+    parser.add_argument("--keep", action="store_true", help="keep the built datasets and print their folder")
+    args = parser.parse_args()
+    sizes = QUICK if args.quick else FULL
+    table = Table()
+    try:
+        with bench_dir("run", keep=args.keep) as root:
+            run_all(table, sizes, root)
+    finally:  # what was measured, even when a part failed
+        import open3d
+
+        print(f"dataforge benchmarks{' --quick' if args.quick else ''}: {os.cpu_count()} CPUs, Python "
+              f"{platform.python_version()}, open3d {open3d.__version__}; {time.perf_counter() - table.started:.0f} s")
+        table.print()
+
+
+def run_all(table: Table, sizes: Sizes, root) -> None:
+    local = local_builds(table, FULL_FACE, sizes.limit_224, (1, 2), root)
+    speedup(table, f"local, {FULL_FACE} px, {sizes.limit_224} episodes", local)
+    shipped_demo_balance(table)
+    memory_build(table, sizes, root / "memory-224")
+    large = local_builds(table, 448, sizes.limit_448, sizes.workers_448, root)
+    if 2 in large:
+        speedup(table, f"local, 448 px, {sizes.limit_448} episodes", large)
+    peak(table, f"448 px, {max(large)} worker{'s' * (max(large) > 1)}, one-episode shards", large[max(large)][1])
+    ray_rows(table, sizes, root)
+    memory_growth_rows(table, sizes, root / "memory", steps_bytes_per_row(root / f"local-{FULL_FACE}-1"))
+    renderer_rows(table, sizes.render_repeat)
+    panorama_rows(table, sizes.panorama_repeat)
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,154 @@
+"""Shards as Ray tasks, on an existing cluster or on a local Ray started for the build.
+
+    dataforge build recipe.yaml --executor ray                  # local Ray with `workers` CPUs
+    dataforge build recipe.yaml --executor ray --address auto   # the cluster `ray start` runs on this machine
+
+Each shard is one task of one CPU that calls ``builder.run_shard`` and writes its files straight into
+``output.dir``, so on a multi-node cluster that folder must be shared (NFS, a mounted bucket) and dataforge
+installed on every node. Shard files are atomic and named by the plan, so Ray may rerun a task whose worker
+died (``max_retries``) without harm. On an existing cluster every free CPU takes shards; ``workers`` only
+sizes a local Ray.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+from .errors import InputError
+
+MAX_RETRIES = 3  # reruns of a shard task whose worker process or node died (not of errors it raised)
+POLL_SECONDS = 0.25
+CANCEL_WAIT_SECONDS = 10.0
+INSTALL_HINT = "pip install 'dataforge[ray]'"
+
+
+def run_ray(variants, plans, total_samples: int, progress: bool = True, address: str | None = None):
+    """Run ``plans`` for the ``(recipe, out_dir)`` variants as Ray tasks, yielding ``(records, timings)`` per
+    finished shard (in finishing order) and driving one progress bar of samples, updated per episode.
+
+    ``address`` is a Ray cluster address ("auto", "host:port", "ray://host:10001"); None uses $RAY_ADDRESS if
+    set, else starts a local Ray with ``workers`` CPUs and shuts it down afterwards.
+    """
+    from .executors import progress_bar
+
+    ray = _import_ray()
+    started_here = connect(address, variants[0][0].workers)
+    try:
+        counter = _progress_counter(ray).remote()
+        shard_task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES)(_run_shard_task)
+        variants_ref = ray.put(variants)
+        # Largest shards first, so that the last tasks to start are short and no worker idles long at the end.
+        by_size = sorted(plans, key=lambda plan: -plan.num_steps)
+        pending = [shard_task.remote(variants_ref, plan, counter) for plan in by_size]
+        with progress_bar(total_samples, progress) as bar:
+            try:
+                while pending:
+                    finished, pending = ray.wait(pending, num_returns=len(pending), timeout=POLL_SECONDS)
+                    bar.update(ray.get(counter.total.remote()) - bar.n)
+                    for ref in finished:
+                        result = _result(ray, ref)
+                        _check_visible(result[0], variants)
+                        yield result
+                bar.update(ray.get(counter.total.remote()) - bar.n)
+                _remove_dead_attempts(variants)
+            except BaseException:
+                for ref in pending:
+                    ray.cancel(ref, force=True)
+                if pending:  # let the killed tasks go before the caller cleans up the folder they wrote to
+                    ray.wait(pending, num_returns=len(pending), timeout=CANCEL_WAIT_SECONDS)
+                raise
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise InputError("", "executor", f"executor 'ray' needs Ray, which is not installed: {INSTALL_HINT}") \
+            from None
+    return ray
+
+
+def connect(address: str | None = None, workers: int = 1) -> bool:
+    """Connect this process to Ray unless it already is: to the cluster at ``address`` (or $RAY_ADDRESS), else
+    to a new local Ray with ``workers`` CPUs, started quietly. True when a local Ray was started, which the
+    caller shuts down (``ray.shutdown()``)."""
+    ray = _import_ray()
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if ray.is_initialized():
+        return False
+    if address is None:
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report from a throwaway instance
+        # "local": a fresh instance even when `ray start` left a cluster on this machine. Errors come back as
+        # exceptions; Ray's start-up notices and worker output would only tear the progress bar.
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                 logging_level=logging.ERROR, object_store_memory=_LOCAL_OBJECT_STORE_BYTES)
+        return True
+    try:
+        ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
+    except (ConnectionError, ValueError, RuntimeError) as err:
+        raise InputError("", "address", f"cannot connect to the Ray cluster at {address!r}: {err}") from None
+    return False
+
+
+# Tasks exchange only recipes, plans and shard records; Ray's default (30 % of RAM) would reserve gigabytes.
+_LOCAL_OBJECT_STORE_BYTES = 128 * 1024 * 1024
+
+
+def _run_shard_task(variants, plan, counter):
+    from .builder import run_shard
+
+    counter.reset.remote(plan.name)  # a retried task counts its episodes afresh
+    return run_shard(variants, plan, on_episode=lambda samples: counter.add.remote(plan.name, samples))
+
+
+def _progress_counter(ray):
+    """A Ray actor class counting samples done per shard (0 CPUs: it never takes a shard's slot)."""
+
+    @ray.remote(num_cpus=0)
+    class ProgressCounter:
+        def __init__(self):
+            self.samples: dict[str, int] = {}
+
+        def reset(self, shard: str) -> None:
+            self.samples[shard] = 0
+
+        def add(self, shard: str, samples: int) -> None:
+            self.samples[shard] = self.samples.get(shard, 0) + samples
+
+        def total(self) -> int:
+            return sum(self.samples.values())
+
+    return ProgressCounter
+
+
+def _result(ray, ref):
+    """A finished task's ``(records, timings)``; an InputError raised in the task is re-raised as it is."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as err:
+        if isinstance(err.cause, InputError):
+            raise err.cause from None
+        raise
+
+
+def _remove_dead_attempts(variants) -> None:
+    """Delete the temporary files of attempts whose worker died (Ray reran those shards): with every task
+    finished, no temporary file in the output folders is still being written."""
+    from .builder import remove_stale_temps
+
+    for _, out_dir in variants:
+        remove_stale_temps(Path(out_dir))
+
+
+def _check_visible(records: list[dict], variants) -> None:
+    """Fail early when a worker wrote shard files this machine cannot see (output.dir not shared)."""
+    for record, (_, out_dir) in zip(records, variants):
+        for file in record["files"].values():
+            if not (Path(out_dir) / file["path"]).is_file():
+                raise InputError(out_dir, "output.dir",
+                                 f"{file['path']} was written by a Ray worker but is not visible here; on a "
+                                 "multi-node cluster output.dir must be a folder shared by every node")

@@ -206,12 +206,11 @@ def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=N
                 made, stats = trajectories(first, episode, plan.scene_id)
                 rows_per_writer, samples = [[] for _ in writers], 0
                 for trajectory in made:
-                    steps = trajectory.steps(first)
-                    rendered = renderer.render([s.pose for s in steps])
-                    shared_encodings: dict = {}
-                    for writer, rows in zip(writers, rows_per_writer):
-                        rows.append((trajectory, *writer.rows(trajectory, rendered, shared_encodings)))
-                    samples += len(steps)
+                    poses = [step.pose for step in trajectory.steps(first)]
+                    encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses)
+                    for writer, rows, mine in zip(writers, rows_per_writer, encoded):
+                        rows.append((trajectory, *writer.rows(trajectory, mine)))
+                    samples += len(poses)
             except InputError as err:
                 if first.on_error != "skip":
                     raise
@@ -227,6 +226,20 @@ def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=N
         for writer in writers:
             writer.flush()
     return [writer.finish() for writer in writers], timings
+
+
+RENDER_CHUNK = 8  # poses rendered at a time: an episode's raw renders are never all held at once
+
+
+def _render_and_encode(renderer: PoseRenderer, encoders: list[PoseEncoder], poses: list) -> list[list]:
+    """Each encoder's encoded poses, rendering ``RENDER_CHUNK`` poses at a time (each render shared by all)."""
+    encoded: list[list] = [[] for _ in encoders]
+    for start in range(0, len(poses), RENDER_CHUNK):
+        rendered = renderer.render(poses[start:start + RENDER_CHUNK])
+        shared: dict = {}
+        for encoder, mine in zip(encoders, encoded):
+            mine.extend(encoder.encode(rendered, shared))
+    return encoded
 
 
 class _VariantWriter:
@@ -250,9 +263,8 @@ class _VariantWriter:
         self.reasoning_out = stack.enter_context(
             ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
 
-    def rows(self, trajectory: Trajectory, rendered, shared_encodings: dict):
-        steps = trajectory.steps(self.recipe)
-        return episode_rows(trajectory.episode, self.recipe, steps, self.encoder.encode(rendered, shared_encodings))
+    def rows(self, trajectory: Trajectory, encoded: list):
+        return episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded)
 
     def write(self, source, made: list, recovery_stats) -> None:
         """Write the rows of the plan's episode ``source``: ``made`` [(trajectory, step rows, reasoning row)]."""

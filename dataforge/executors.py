@@ -95,8 +95,20 @@ def _mp_context():
     return multiprocessing.get_context(method)
 
 
+def _preload_renderer(recipe) -> None:
+    """Import the renderer backend before forking, so that every worker does not pay for it (open3d takes
+    about a second); importing starts no threads, and renderers are still created inside the workers."""
+    from .render import renderer_factory
+    renderer_factory(recipe.renderer.name)
+
+
 def _run_processes(variants, plans, total_samples, progress):
     context = _mp_context()
+    if context.get_start_method() == "fork":
+        _preload_renderer(variants[0][0])
+    # Largest shards first, so that the last shard to finish is a small one (shard files are named by the
+    # plan, so the order of work changes no output).
+    plans = sorted(plans, key=lambda plan: (-plan.num_steps, plan.index))
     progress_queue, abort = context.Queue(), context.Event()
     workers = min(variants[0][0].workers, len(plans))
     with progress_bar(total_samples, progress) as bar, \

@@ -52,6 +52,22 @@ def yaw_of_direction(direction) -> float:
     return wrap_angle(math.atan2(-float(direction[0]), -float(direction[2])))
 
 
+_ROWS_PER_PRODUCT = 4096
+
+
+def rotate_rows(vectors: np.ndarray, rotation: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(..., N, 3) row vectors rotated by (..., 3, 3) ``rotation`` (``v @ rotation.T``), in the dtype of
+    ``vectors``. Computed in slices of rows: one large product would start OpenBLAS threads that spin against
+    the other worker processes of a build."""
+    vectors = np.asarray(vectors)
+    transposed = np.swapaxes(np.asarray(rotation), -1, -2).astype(vectors.dtype)
+    if out is None:
+        out = np.empty(np.broadcast_shapes(vectors.shape, transposed.shape[:-2] + (1, 3)), vectors.dtype)
+    for i in range(0, vectors.shape[-2], _ROWS_PER_PRODUCT):
+        np.matmul(vectors[..., i:i + _ROWS_PER_PRODUCT, :], transposed, out=out[..., i:i + _ROWS_PER_PRODUCT, :])
+    return out
+
+
 def rotation_y(angle: float) -> np.ndarray:
     """(3, 3) rotation matrix about +Y by ``angle`` radians (counter-clockwise seen from above = left)."""
     c, s = math.cos(angle), math.sin(angle)
@@ -147,7 +163,8 @@ class View:
 
     def world_rays(self) -> tuple[np.ndarray, np.ndarray]:
         """Origins (H, W, 3) and directions (H, W, 3) float32 in the world frame; t along them is z-depth."""
-        dirs = self.camera.ray_directions() @ self.rotation.T.astype(np.float32)
+        dirs = rotate_rows(self.camera.ray_directions().reshape(-1, 3), self.rotation).reshape(
+            self.camera.height, self.camera.width, 3)
         origins = np.broadcast_to(self.origin.astype(np.float32), dirs.shape)
         return origins, dirs
 

@@ -50,11 +50,16 @@ def decode_image(data: bytes) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
 
 
+# PNG row filters cost 2/3 of the encode time of our smooth colormapped depth for ~15% smaller files;
+# the option exists from OpenCV 4.10 on.
+_PNG_NO_FILTER = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE] if hasattr(cv2, "IMWRITE_PNG_FILTER") else []
+
+
 def _params(codec: str, quality: int | None) -> list[int]:
     if codec == "png":
         if quality is not None:
             raise ValueError("png is lossless and takes no quality")
-        return [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION]
+        return [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION, *_PNG_NO_FILTER]
     if quality is None:
         quality = DEFAULT_QUALITY[codec]
     if isinstance(quality, bool) or not isinstance(quality, (int, np.integer)) or not 1 <= quality <= 100:

@@ -26,7 +26,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from .geometry import UP, Camera, Pose, View, agent_view, rotation_y
+from .geometry import UP, Camera, Pose, View, agent_view, rotate_rows, rotation_y
 from .render import RayCaster, Renderer
 
 FACE_NAMES = ("left", "front", "right", "back")
@@ -80,7 +80,8 @@ def equirect_directions(height: int, width: int) -> np.ndarray:
 
 def equirect_rays(pose: Pose, height: int, width: int, sensor_height: float) -> tuple[np.ndarray, np.ndarray]:
     """World origins (H, W, 3) and unit directions (H, W, 3) float32 of the equirect seen from the sensor."""
-    dirs = equirect_directions(height, width) @ rotation_y(pose.yaw).T.astype(np.float32)
+    dirs = rotate_rows(equirect_directions(height, width).reshape(-1, 3), rotation_y(pose.yaw)).reshape(
+        height, width, 3)
     origin = (pose.position + UP * sensor_height).astype(np.float32)
     return np.broadcast_to(origin, dirs.shape), dirs
 

@@ -108,6 +108,7 @@ class RenderedPose:
     rgb: np.ndarray
     pano_rgb: np.ndarray
     pano_depth: np.ndarray
+    rgb_is_face: int | None = None  # the pano face that ``rgb`` is, so it is encoded once
 
 
 @dataclass
@@ -161,7 +162,8 @@ class PoseRenderer:
                 mono = [rgb[panorama.FACE_NAMES.index("front")] for rgb, _ in panos]
             else:
                 mono = self.renderer.render([agent_view(p, self.camera, self.sensor_height) for p in poses])[0]
-        return [RenderedPose(m, rgb, depth) for m, (rgb, depth) in zip(mono, panos)]
+        face = panorama.FACE_NAMES.index("front") if self.mono_is_front_face else None
+        return [RenderedPose(m, rgb, depth, face) for m, (rgb, depth) in zip(mono, panos)]
 
 
 class PoseEncoder:
@@ -197,7 +199,8 @@ class PoseEncoder:
 
     def _encode_rgb(self, r: RenderedPose) -> tuple[dict, list[dict]]:
         codec = self.images.codec
-        return self._image(r.rgb, codec), [self._image(face, codec) for face in r.pano_rgb]
+        faces = [self._image(face, codec) for face in r.pano_rgb]
+        return (self._image(r.rgb, codec) if r.rgb_is_face is None else faces[r.rgb_is_face]), faces
 
     def _encode_depth(self, r: RenderedPose) -> list[dict]:
         return [self._image(depth_codec.encode_rgb(d, self.encoding), self.images.depth_codec)

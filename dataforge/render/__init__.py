@@ -90,7 +90,7 @@ def create_renderer(name: str, scene: Scene, **settings) -> Renderer:
 
     Raises InputError (field ``renderer``) for an unknown name or a setting the backend does not take.
     """
-    factory = _resolve(name)
+    factory = renderer_factory(name)
     _check_settings(name, factory, settings)
     return factory(scene, **settings)
 
@@ -99,7 +99,8 @@ def _entry_points() -> dict[str, metadata.EntryPoint]:
     return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
-def _resolve(name: str) -> Factory:
+def renderer_factory(name: str) -> Factory:
+    """The class (or factory) registered as ``name``, its module imported; InputError for an unknown name."""
     target = _registered.get(name) or _BUILTINS.get(name)
     if target is None:
         entry_point = _entry_points().get(name)

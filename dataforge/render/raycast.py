@@ -10,7 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import Camera, View
+from ..geometry import Camera, View, rotate_rows
 from ..scenes import Scene
 from . import shared_camera
 from .shading import SceneColors, check_part
@@ -56,8 +56,7 @@ class RaycastRenderer:
         directions = self._directions(camera)
         rays = self._rays(len(views) * len(directions)).reshape(len(views), len(directions), 6)
         rays[..., :3] = np.stack([view.origin for view in views])[:, None, :]
-        to_world = np.stack([view.rotation.T for view in views]).astype(np.float32)
-        np.matmul(directions, to_world, out=rays[..., 3:])  # row vectors: d_world = d_camera R^T
+        rotate_rows(directions, np.stack([view.rotation for view in views]), out=rays[..., 3:])
         rgb, depth = self._cast(rays.reshape(-1, 6))
         shape = (len(views), camera.height, camera.width)
         return rgb.reshape(shape + (3,)), depth.reshape(shape)

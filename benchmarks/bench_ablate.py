@@ -41,12 +41,24 @@ def main() -> None:
     print(f"{'variant':<20} {'samples':>8} {'own build (s)':>14}")
     for name, (seconds, samples) in separate.items():
         print(f"{name:<20} {samples:>8} {seconds:>14.2f}")
-    one = min(seconds for seconds, _ in separate.values())
-    total = sum(seconds for seconds, _ in separate.values())
-    print(f"one by one: {total:.2f} s for {len(separate)} variants; cheapest single variant {one:.2f} s")
-    print(f"in one run: {together:.2f} s ({report.render_groups} distinct renders)")
-    print(f"ratio one-run / one variant: {together / one:.2f}x (target <= 2.5x); "
-          f"one-run / one-by-one: {together / total:.2f}x")
+    times = [seconds for seconds, _ in separate.values()]
+    total, cheapest, mean = sum(times), min(times), sum(times) / len(times)
+    base = build_seconds_of_base(spec, separate)
+    print(f"one by one: {total:.2f} s for {len(separate)} variants (mean {mean:.2f} s, cheapest {cheapest:.2f} s)")
+    print(f"in one run: {together:.2f} s ({report.render_groups} distinct renders); "
+          f"{together / total:.2f}x the one-by-one total")
+    print(f"one run / one variant's build (target <= 2.5x): {together / base:.2f}x the base recipe's variant, "
+          f"{together / mean:.2f}x the mean variant, {together / cheapest:.2f}x the cheapest")
+
+
+def build_seconds_of_base(spec, separate) -> float:
+    """Build time of the variant whose recipe is the base recipe's (no effective override), else the mean."""
+    base = spec.base.to_dict()
+    for variant in spec.variants:
+        if {k: v for k, v in variant.recipe.to_dict().items() if k != "output"} == \
+                {k: v for k, v in base.items() if k != "output"}:
+            return separate[variant.name][0]
+    return sum(seconds for seconds, _ in separate.values()) / len(separate)
 
 
 if __name__ == "__main__":

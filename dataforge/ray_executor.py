@@ -99,8 +99,13 @@ _LOCAL_OBJECT_STORE_BYTES = 128 * 1024 * 1024
 
 
 def _run_shard_task(variants, plan, counter):
+    import cv2
+
     from .builder import run_shard
 
+    # One Ray worker per CPU: OpenCV's own thread pool would only make the workers compete for the cores.
+    # (Ray workers are fresh processes; in a forked local worker this call can deadlock on the parent's pool.)
+    cv2.setNumThreads(1)
     counter.reset.remote(plan.name)  # a retried task counts its episodes afresh
     return run_shard(variants, plan, on_episode=lambda samples: counter.add.remote(plan.name, samples))
 

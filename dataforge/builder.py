@@ -141,9 +141,19 @@ class Trajectory:
 
     episode: object
     rollout: object = None
+    _steps: dict = field(default_factory=dict, repr=False)
 
     def steps(self, recipe: Recipe):
-        """The step samples under ``recipe``'s label and history settings (oracle-labelled for a rollout)."""
+        """The step samples under ``recipe``'s label and history settings (oracle-labelled for a rollout),
+        made once per distinct settings: the render and every variant's rows ask for them, and labelling a
+        rollout re-plans the oracle from each pose."""
+        key = json.dumps([recipe.to_dict()["actions"], recipe.future_actions, recipe.history.frames,
+                          recipe.history.policy], sort_keys=True)
+        if key not in self._steps:
+            self._steps[key] = self._make_steps(recipe)
+        return self._steps[key]
+
+    def _make_steps(self, recipe: Recipe):
         if self.rollout is None:
             return episode_steps(self.episode, recipe)
         from .recovery import recovery_step_samples

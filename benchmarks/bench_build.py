@@ -39,18 +39,18 @@ FULL_FACE = 224
 _DEFAULTS = load_recipe(DEMO_RECIPE).output
 DEFAULT_SHARD_BYTES, DEFAULT_ROW_GROUP_BYTES = _DEFAULTS.shard_bytes, _DEFAULTS.row_group_bytes
 
-# Runs one build and prints its summary as JSON; with ray_workers, Ray is started first (and timed apart);
-# with floor, the floor of the same poses is measured right after, under the same machine load.
+# Runs one build and prints its summary as JSON; with floor, the floor of the same poses is measured right
+# after, under the same machine load. With ray_workers, Ray is started first and each of its workers imports
+# dataforge and the renderer (timed apart): a local build's timer starts with those imports done too (the
+# child imports them, and forked workers inherit them), so both executors' timers hold only the build.
 _CHILD = r"""
 import json, sys, time
 args = json.loads(sys.argv[1])
 sys.path.insert(0, args["benchmarks"])
-ray_start = None
+ray_start = warmed = None
 if args["ray_workers"]:
-    from dataforge.ray_executor import connect
-    started = time.perf_counter()
-    connect(None, args["ray_workers"])
-    ray_start = time.perf_counter() - started
+    from bench_build import start_ray
+    ray_start, warmed = start_ray(args["ray_workers"], args["recipe"])
 from dataforge.builder import build
 cpu = time.process_time()
 s = build(args["recipe"], out=args["out"], limit=args["limit"], workers=args["workers"],
@@ -62,8 +62,33 @@ if args["floor"]:
     floor = floor_seconds(args["recipe"], args["limit"])
 print(json.dumps({"samples": s.samples, "episodes": s.episodes, "shards": s.shards, "seconds": s.seconds,
                   "cpu_seconds": cpu, "timings": s.timings, "content_hash": s.content_hash,
-                  "ray_start_seconds": ray_start, "floor": floor}))
+                  "ray_start_seconds": ray_start, "ray_workers_warmed": warmed, "floor": floor}))
 """
+
+
+def start_ray(workers: int, recipe_path) -> tuple[dict, int]:
+    """Start a local Ray with ``workers`` CPUs and have each worker import what a shard task imports; returns
+    the seconds of both steps ({"start", "warm_up"}) and the number of distinct workers warmed."""
+    import ray
+
+    from dataforge.ray_executor import connect
+
+    started = time.perf_counter()
+    connect(None, workers)
+    connected = time.perf_counter()
+    warm_up = ray.remote(num_cpus=1)(_import_shard_modules)
+    renderer = load_recipe(recipe_path).renderer.name
+    pids = ray.get([warm_up.remote(renderer) for _ in range(workers)])
+    return {"start": connected - started, "warm_up": time.perf_counter() - connected}, len(set(pids))
+
+
+def _import_shard_modules(renderer: str) -> int:
+    """In a Ray worker: import the builder and the renderer backend, as a forked local worker inherits them."""
+    from dataforge.builder import shard_work  # noqa: F401
+    from dataforge.render import renderer_factory
+
+    renderer_factory(renderer)
+    return os.getpid()
 
 
 @contextmanager
@@ -191,7 +216,8 @@ def throughput(face: int, limit: int, workers_list, root: Path, *, executor: str
                shard_bytes: int | str | None = None, episodes: int = 24, floor: bool = False,
                repeats: int = 1) -> dict:
     """{workers: (summary, PeakMemory)} of building the first ``limit`` demo episodes at ``face`` px; with
-    the Ray executor, Ray is started before each build (its start-up time is in the summary). ``floor``:
+    the Ray executor, Ray is started and its workers warmed before each build (timed apart, in the summary).
+    ``floor``:
     measure the floor after the first one-worker build.
 
     ``repeats`` > 1 runs the worker counts that many times in alternating order (1 2 2 1 ...) and keeps each
@@ -222,6 +248,15 @@ def throughput(face: int, limit: int, workers_list, root: Path, *, executor: str
                                                 build_cpu_seconds=floor_run["cpu_seconds"]))
         results[workers] = (summary, peak)
     return results
+
+
+def ray_start_text(summary: dict) -> str:
+    """How long the Ray start before a build took ("" for a local build)."""
+    start = summary["ray_start_seconds"]
+    if not start:
+        return ""
+    return (f"Ray start {start['start']:.1f} s + worker warm-up {start['warm_up']:.1f} s "
+            f"({summary['ray_workers_warmed']} workers)")
 
 
 def run_seconds(summary: dict) -> str:
@@ -255,7 +290,8 @@ def main():
         rate = summary["samples"] / summary["seconds"]
         base = base or rate
         stages = ", ".join(f"{k} {v:.1f}" for k, v in per_sample_ms(summary).items())
-        ray = f", Ray start {summary['ray_start_seconds']:.1f} s" if summary["ray_start_seconds"] else ""
+        ray = ray_start_text(summary)
+        ray = f", {ray}" if ray else ""
         cores = summary["cores_used"]
         print(f"{args.face} px {args.executor} {workers} workers: {summary['samples']} samples, "
               f"{summary['shards']} shards in {run_seconds(summary)} = {rate:.1f} samples/s "

@@ -8,8 +8,9 @@ bench_build.py); progress goes to stderr, the table to stdout. Each speed row sa
 and every other process kept busy: with other work on the machine, speed and scaling figures mean little,
 and a missed target reads "busy" instead of NO. The 224 px builds run twice per worker count, in alternating
 order, and the faster run counts (the row lists both): this machine's speed drifts by tens of percent over a
-minute, which single runs would report as scaling. Files go to a temporary folder (under $DATAFORGE_BENCH_DIR
-if set), removed at the end unless --keep.
+minute, which single runs would report as scaling. Just before each speed-up, the machine's own 2 vs 1
+process speed-up on a fixed numpy load is measured (bench_machine.py): no build can scale better than that.
+Files go to a temporary folder (under $DATAFORGE_BENCH_DIR if set), removed at the end unless --keep.
 """
 from __future__ import annotations
 
@@ -23,8 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench_build import (DEMO_RECIPE, FULL_FACE, bench_dir, per_sample_ms, run_seconds, steps_bytes_per_row,
-                         throughput)
+from bench_build import (DEMO_RECIPE, FULL_FACE, bench_dir, per_sample_ms, ray_start_text, run_seconds,
+                         steps_bytes_per_row, throughput)
+from bench_machine import parallel_speedups, summary_text
 from bench_memory import memory_growth
 
 GIB, MIB = 2 ** 30, 2 ** 20
@@ -42,6 +44,7 @@ class Sizes:
     workers_448: tuple   # ... builds with these numbers of workers
     ray_limit: int       # episodes at 224 px, one a shard: Ray 1 and 2 workers
     build_repeats: int   # runs of each 224 px worker count (local and Ray), alternating; the fastest counts
+    machine_pairs: int   # 1 vs 2 process measurements of the machine itself before each speed-up
     memory_episodes: tuple[int, int]
     memory_face: int
     render_repeat: int
@@ -49,10 +52,10 @@ class Sizes:
 
 
 FULL = Sizes(limit_224=10, memory_limit=16, memory_shard="120MB", limit_448=4, workers_448=(1, 2), ray_limit=10,
-             build_repeats=2,
+             build_repeats=2, machine_pairs=3,
              memory_episodes=(100, 1000), memory_face=16, render_repeat=3, panorama_repeat=10)
 QUICK = Sizes(limit_224=4, memory_limit=4, memory_shard="30MB", limit_448=1, workers_448=(1,), ray_limit=4,
-              build_repeats=1,
+              build_repeats=1, machine_pairs=1,
               memory_episodes=(30, 300), memory_face=16, render_repeat=1, panorama_repeat=3)
 
 
@@ -123,12 +126,13 @@ def local_builds(table: Table, face: int, limit: int, workers_list, root, repeat
     return results
 
 
-def speedup(table: Table, label: str, results: dict) -> None:
+def speedup(table: Table, label: str, results: dict, machine: list[float]) -> None:
+    """The 2 vs 1 workers row; ``machine``: the machine's own 2 vs 1 process speed-ups measured just before."""
     (one, _), (two, _) = results[1], results[2]
     gain = rate(two) / rate(one)
     table.add(f"{label}: 2 vs 1 workers speed-up", f"{gain:.2f}x ({rate(one):.1f} -> {rate(two):.1f} samples/s; "
-              f"{run_seconds(one)} -> {run_seconds(two)}; 2 workers {cores(two)})", ">= 1.7x",
-              table.speed_verdict(gain >= 1.7, one, two))
+              f"{run_seconds(one)} -> {run_seconds(two)}; 2 workers {cores(two)}; the machine itself just "
+              f"before: {summary_text(machine)})", ">= 1.7x", table.speed_verdict(gain >= 1.7, one, two))
 
 
 def shipped_demo_balance(table: Table) -> None:
@@ -180,11 +184,13 @@ def ray_rows(table: Table, sizes: Sizes, root) -> None:
     if importlib.util.find_spec("ray") is None:
         table.add("Ray executor", "skipped: Ray is not installed (pip install 'dataforge[ray]')")
         return
+    machine = parallel_speedups(sizes.machine_pairs)
     results = throughput(FULL_FACE, sizes.ray_limit, (1, 2), root, executor="ray",
                          shard_bytes=ONE_EPISODE_SHARDS[FULL_FACE], repeats=sizes.build_repeats)
-    speedup(table, f"Ray, {FULL_FACE} px, {sizes.ray_limit} episodes (Ray started beforehand)", results)
-    table.add("Ray local start-up (ray_executor.connect), 1 / 2 CPUs",
-              " / ".join(f"{results[w][0]['ray_start_seconds']:.1f} s" for w in (1, 2)))
+    speedup(table, f"Ray, {FULL_FACE} px, {sizes.ray_limit} episodes (Ray started, workers warmed beforehand)",
+            results, machine)
+    for workers in (1, 2):
+        table.add(f"Ray before the {workers}-worker build, timed apart", ray_start_text(results[workers][0]))
     peak(table, "Ray, 2 workers, Ray's own processes included", results[2][1], target=False)
 
 
@@ -250,13 +256,15 @@ def main():
 
 
 def run_all(table: Table, sizes: Sizes, root) -> None:
+    machine = parallel_speedups(sizes.machine_pairs)
     local = local_builds(table, FULL_FACE, sizes.limit_224, (1, 2), root, sizes.build_repeats)
-    speedup(table, f"local, {FULL_FACE} px, {sizes.limit_224} episodes", local)
+    speedup(table, f"local, {FULL_FACE} px, {sizes.limit_224} episodes", local, machine)
     shipped_demo_balance(table)
     memory_build(table, sizes, root / "memory-224")
+    machine = parallel_speedups(sizes.machine_pairs)
     large = local_builds(table, 448, sizes.limit_448, sizes.workers_448, root)
     if 2 in large:
-        speedup(table, f"local, 448 px, {sizes.limit_448} episodes", large)
+        speedup(table, f"local, 448 px, {sizes.limit_448} episodes", large, machine)
     peak(table, f"448 px, {max(large)} worker{'s' * (max(large) > 1)}, one-episode shards", large[max(large)][1])
     ray_rows(table, sizes, root)
     memory_growth_rows(table, sizes, root / "memory", steps_bytes_per_row(root / f"local-{FULL_FACE}-1"))

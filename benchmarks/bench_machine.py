@@ -2,7 +2,7 @@
 
     python benchmarks/bench_machine.py [--pairs 5]
 
-A fixed numpy load (sorting a 2.4 MB array, about 1.5 s) runs in one process, then in two processes at once;
+A fixed numpy load (sorting a 2.4 MB array, about a second) runs in one process, then in two processes at once;
 the speed-up is twice the one-process time over the two-process time. Perfectly parallel work with nothing
 shared gives 2.0 on two idle cores. On a virtual machine whose cores the host also gives to others, the
 figure drifts from one pair to the next, and a build's 2 vs 1 workers speed-up cannot be better than it.
@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-SORTS = 700
+SORTS = 400
 
 
 def fixed_load(_=None) -> float:

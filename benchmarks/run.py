@@ -1,7 +1,7 @@
 """The dataforge benchmark suite: one table of build speed, scaling, memory, renderers and panoramas.
 
-    python benchmarks/run.py            # about 7 minutes on 2 idle cores
-    python benchmarks/run.py --quick    # about 2 minutes, smaller builds; speed targets not judged
+    python benchmarks/run.py            # about 8 minutes on 2 cores
+    python benchmarks/run.py --quick    # about 3 minutes, smaller builds; speed targets not judged
 
 Builds run the demo house (recipes/demo.yaml at the sizes each row names) in fresh child processes (see
 bench_build.py); progress goes to stderr, the table to stdout. Each speed row says how many cores the build
@@ -239,7 +239,7 @@ def panorama_rows(table: Table, repeat: int) -> None:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="smaller builds, about 2 minutes; speed targets are not judged")
+    parser.add_argument("--quick", action="store_true", help="smaller builds, about 3 minutes; speed targets are not judged")
     parser.add_argument("--keep", action="store_true", help="keep the built datasets and print their folder")
     args = parser.parse_args()
     sizes = QUICK if args.quick else FULL

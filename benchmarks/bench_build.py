@@ -217,8 +217,7 @@ def throughput(face: int, limit: int, workers_list, root: Path, *, executor: str
                repeats: int = 1) -> dict:
     """{workers: (summary, PeakMemory)} of building the first ``limit`` demo episodes at ``face`` px; with
     the Ray executor, Ray is started and its workers warmed before each build (timed apart, in the summary).
-    ``floor``:
-    measure the floor after the first one-worker build.
+    ``floor``: measure the floor after the first one-worker build.
 
     ``repeats`` > 1 runs the worker counts that many times in alternating order (1 2 2 1 ...) and keeps each
     count's fastest build, its summary listing every run's seconds ("runs"): a shared machine's speed drifts

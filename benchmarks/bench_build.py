@@ -73,22 +73,22 @@ def start_ray(workers: int, recipe_path) -> tuple[dict, int]:
 
     from dataforge.ray_executor import connect
 
+    def import_shard_modules(renderer: str) -> int:
+        """In a Ray worker: import the builder and the renderer backend, as a forked local worker inherits
+        them. (Nested, so that Ray ships it by value: workers cannot import this benchmark module.)"""
+        from dataforge.builder import shard_work  # noqa: F401
+        from dataforge.render import renderer_factory
+
+        renderer_factory(renderer)
+        return os.getpid()
+
     started = time.perf_counter()
     connect(None, workers)
     connected = time.perf_counter()
-    warm_up = ray.remote(num_cpus=1)(_import_shard_modules)
+    warm_up = ray.remote(num_cpus=1)(import_shard_modules)
     renderer = load_recipe(recipe_path).renderer.name
     pids = ray.get([warm_up.remote(renderer) for _ in range(workers)])
     return {"start": connected - started, "warm_up": time.perf_counter() - connected}, len(set(pids))
-
-
-def _import_shard_modules(renderer: str) -> int:
-    """In a Ray worker: import the builder and the renderer backend, as a forked local worker inherits them."""
-    from dataforge.builder import shard_work  # noqa: F401
-    from dataforge.render import renderer_factory
-
-    renderer_factory(renderer)
-    return os.getpid()
 
 
 @contextmanager

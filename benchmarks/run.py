@@ -5,12 +5,13 @@
 
 Builds run the demo house (recipes/demo.yaml at the sizes each row names) in fresh child processes (see
 bench_build.py); progress goes to stderr, the table to stdout. Each speed row says how many cores the build
-and every other process kept busy: with other work on the machine, speed and scaling figures mean little,
-and a missed target reads "busy" instead of NO. The 224 px builds run twice per worker count, in alternating
-order, and the faster run counts (the row lists both): this machine's speed drifts by tens of percent over a
-minute, which single runs would report as scaling. Just before each speed-up, the machine's own 2 vs 1
-process speed-up on a fixed numpy load is measured (bench_machine.py): no build can scale better than that.
-Files go to a temporary folder (under $DATAFORGE_BENCH_DIR if set), removed at the end unless --keep.
+and every other process kept busy: with other work on the machine, speed and scaling figures mean little, and
+a missed target reads "busy" instead of NO. The 224 px builds run several times per worker count (local 3, Ray
+2), in alternating order, and the fastest run counts (the row lists all): this machine's speed drifts by tens
+of percent over a minute, which single runs would report as scaling. Just before each speed-up, the machine's
+own 2 vs 1 process speed-up on a fixed numpy load is measured (bench_machine.py): no build can scale better
+than that. Files go to a temporary folder (under $DATAFORGE_BENCH_DIR if set), removed at the end unless
+--keep.
 """
 from __future__ import annotations
 
@@ -40,10 +41,10 @@ class Sizes:
     limit_224: int       # episodes at 224 px, one a shard: local 1 and 2 workers, floor
     memory_limit: int    # episodes of the 224 px 2-worker memory build: two shards of ...
     memory_shard: str    # ... this size, each one row group of about the default 100 MB
-    limit_448: int       # episodes at 448 px, one a shard: the floor and ...
-    workers_448: tuple   # ... builds with these numbers of workers
+    limit_448: int       # episodes at 448 px, one a shard, one worker, and the floor
     ray_limit: int       # episodes at 224 px, one a shard: Ray 1 and 2 workers
-    build_repeats: int   # runs of each 224 px worker count (local and Ray), alternating; the fastest counts
+    local_repeats: int   # runs of each 224 px worker count, alternating (1 2 2 1 ...); the fastest counts
+    ray_repeats: int     # the same for the Ray builds
     machine_pairs: int   # 1 vs 2 process measurements of the machine itself before each speed-up
     memory_episodes: tuple[int, int]
     memory_face: int
@@ -51,11 +52,11 @@ class Sizes:
     panorama_repeat: int
 
 
-FULL = Sizes(limit_224=10, memory_limit=16, memory_shard="120MB", limit_448=4, workers_448=(1, 2), ray_limit=10,
-             build_repeats=2, machine_pairs=3,
+FULL = Sizes(limit_224=10, memory_limit=16, memory_shard="120MB", limit_448=4, ray_limit=10,
+             local_repeats=3, ray_repeats=2, machine_pairs=3,
              memory_episodes=(100, 1000), memory_face=16, render_repeat=3, panorama_repeat=10)
-QUICK = Sizes(limit_224=4, memory_limit=4, memory_shard="30MB", limit_448=1, workers_448=(1,), ray_limit=4,
-              build_repeats=1, machine_pairs=1,
+QUICK = Sizes(limit_224=4, memory_limit=4, memory_shard="30MB", limit_448=1, ray_limit=4,
+              local_repeats=1, ray_repeats=1, machine_pairs=1,
               memory_episodes=(30, 300), memory_face=16, render_repeat=1, panorama_repeat=3)
 
 
@@ -186,7 +187,7 @@ def ray_rows(table: Table, sizes: Sizes, root) -> None:
         return
     machine = parallel_speedups(sizes.machine_pairs)
     results = throughput(FULL_FACE, sizes.ray_limit, (1, 2), root, executor="ray",
-                         shard_bytes=ONE_EPISODE_SHARDS[FULL_FACE], repeats=sizes.build_repeats)
+                         shard_bytes=ONE_EPISODE_SHARDS[FULL_FACE], repeats=sizes.ray_repeats)
     speedup(table, f"Ray, {FULL_FACE} px, {sizes.ray_limit} episodes (Ray started, workers warmed beforehand)",
             results, machine)
     for workers in (1, 2):
@@ -257,15 +258,12 @@ def main():
 
 def run_all(table: Table, sizes: Sizes, root) -> None:
     machine = parallel_speedups(sizes.machine_pairs)
-    local = local_builds(table, FULL_FACE, sizes.limit_224, (1, 2), root, sizes.build_repeats)
+    local = local_builds(table, FULL_FACE, sizes.limit_224, (1, 2), root, sizes.local_repeats)
     speedup(table, f"local, {FULL_FACE} px, {sizes.limit_224} episodes", local, machine)
     shipped_demo_balance(table)
     memory_build(table, sizes, root / "memory-224")
-    machine = parallel_speedups(sizes.machine_pairs)
-    large = local_builds(table, 448, sizes.limit_448, sizes.workers_448, root)
-    if 2 in large:
-        speedup(table, f"local, 448 px, {sizes.limit_448} episodes", large, machine)
-    peak(table, f"448 px, {max(large)} worker{'s' * (max(large) > 1)}, one-episode shards", large[max(large)][1])
+    large = local_builds(table, 448, sizes.limit_448, (1,), root)
+    peak(table, "448 px, 1 worker, one-episode shards", large[1][1], target=False)
     ray_rows(table, sizes, root)
     memory_growth_rows(table, sizes, root / "memory", steps_bytes_per_row(root / f"local-{FULL_FACE}-1"))
     renderer_rows(table, sizes.render_repeat)

@@ -25,9 +25,11 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from memory_sampler import resident_bytes
+
 from dataforge.geometry import Pose
 from dataforge.panorama import cubemap_views
-from dataforge.render import create_renderer
+from dataforge.render import create_renderer, renderer_factory
 from dataforge.scenes import load_scene
 
 ROOM = (4.0, 3.0, 4.0)  # metres: x, y (height), z
@@ -72,9 +74,8 @@ def room_poses(rooms: int, per_room: int = 3) -> list[Pose]:
 
 
 def rss_mib() -> float:
-    """This process's resident memory now, MiB (Linux /proc/self/statm)."""
-    pages = int(Path("/proc/self/statm").read_text().split()[1])
-    return pages * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+    """This process's resident memory now, MiB."""
+    return resident_bytes(os.getpid()) / 2 ** 20
 
 
 def timed(function, *args):
@@ -93,6 +94,7 @@ def main():
         path = Path(tmp) / "rooms.glb"
         triangles = write_rooms(path, args.rooms, args.subdivisions, args.texture)
         megabytes = path.stat().st_size / 1e6
+        renderer_factory("raycast")  # imports open3d, which is not the scene's cost
         gc.collect()
         base_rss = rss_mib()
         scene, load_s = timed(load_scene, path)

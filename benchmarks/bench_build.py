@@ -25,14 +25,15 @@ import yaml
 from memory_sampler import TreeSampler
 
 from dataforge import depth as depth_codec
-from dataforge.builder import input_location, plan_build
+from dataforge.inputs import resolve_inputs
+from dataforge.planning import plan_build
 from dataforge.geometry import Camera, agent_view
 from dataforge.images import encode_image
 from dataforge.panorama import render_cubemap
 from dataforge.recipe import load_recipe
 from dataforge.render import create_renderer
 from dataforge.samples import depth_encoding, episode_steps
-from dataforge.scenes import get_scene, resolve_scene_path
+from dataforge.scenes import get_scene
 
 DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
 FULL_FACE = 224
@@ -71,12 +72,12 @@ def start_ray(workers: int, recipe_path) -> tuple[dict, int]:
     the seconds of both steps ({"start", "warm_up"}) and the number of distinct workers warmed."""
     import ray
 
-    from dataforge.ray_executor import connect
+    from dataforge.executors.ray_cluster import connect
 
     def import_shard_modules(renderer: str) -> int:
         """In a Ray worker: import the builder and the renderer backend, as a forked local worker inherits
         them. (Nested, so that Ray ships it by value: workers cannot import this benchmark module.)"""
-        from dataforge.builder import shard_work  # noqa: F401
+        from dataforge.worker import shard_work  # noqa: F401
         from dataforge.render import renderer_factory
 
         renderer_factory(renderer)
@@ -126,7 +127,7 @@ def write_recipe(path: Path, *, face: int, out: Path, episodes: int = 24, shard_
 
 def prepare_inputs(recipe_path: Path) -> None:
     """Generate (once, into the cache) the demo bundle a recipe reads, so that no timed build pays for it."""
-    input_location(load_recipe(recipe_path))
+    resolve_inputs(load_recipe(recipe_path))
 
 
 def build_in_child(recipe: Path, out: Path, *, limit: int | None = None, workers: int | None = None,
@@ -169,8 +170,7 @@ def floor_seconds(recipe_path: Path, limit: int | None = None) -> dict:
     """Seconds to render and to encode the build's poses directly: {"render", "encode"} wall time, "cpu" (CPU
     time of both), and "poses"."""
     recipe = load_recipe(recipe_path).with_overrides(limit=limit)
-    plans, _ = plan_build(recipe)
-    scenes_root = input_location(recipe)[2]
+    plans = plan_build(recipe).shards
     pano, cam = recipe.panorama, recipe.camera
     camera = Camera(cam.width, cam.height, cam.hfov_deg)
     mono_is_front_face = camera == Camera(pano.face_size, pano.face_size, 90.0)
@@ -181,7 +181,7 @@ def floor_seconds(recipe_path: Path, limit: int | None = None) -> dict:
     render = encode = cpu = 0.0
     poses = 0
     for plan in plans:
-        scene = get_scene(resolve_scene_path(scenes_root, plan.scene_id), recipe.inputs.up_axis)
+        scene = get_scene(plan.scene_path, recipe.inputs.up_axis)
         renderer = create_renderer(recipe.renderer.name, scene, **recipe.renderer.settings)
         for episode in plan.episodes:
             for step in episode_steps(episode, recipe):

@@ -35,7 +35,7 @@ PARTS = [
     ("  ParquetWriter.write_table", "pyarrow/parquet/core.py", "write_table", "cum"),
     ("write: file sha256", "dataforge/shards.py", "file_sha256", "cum"),
     ("write: fsync + rename", "dataforge/shards.py", "fsync_rename", "cum"),
-    ("plan: plan_build (read + replay all)", "dataforge/builder.py", "plan_build", "cum"),
+    ("plan: plan_build (read + replay all)", "dataforge/planning.py", "plan_build", "cum"),
 ]
 
 

@@ -138,11 +138,10 @@ def speedup(table: Table, label: str, results: dict, machine: list[float]) -> No
 
 def shipped_demo_balance(table: Table) -> None:
     """The most that 2 workers can gain on recipes/demo.yaml as shipped: a shard is the unit of work."""
-    from dataforge.builder import plan_build
+    from dataforge.planning import plan_build
     from dataforge.recipe import load_recipe
 
-    plans, _ = plan_build(load_recipe(DEMO_RECIPE))
-    sizes = sorted((plan.num_steps for plan in plans), reverse=True)
+    sizes = sorted((plan.num_steps for plan in plan_build(load_recipe(DEMO_RECIPE)).shards), reverse=True)
     loads = [0, 0]
     for size in sizes:  # largest first, each to the less loaded worker
         loads[loads.index(min(loads))] += size

@@ -19,15 +19,15 @@ from __future__ import annotations
 import difflib
 import itertools
 import time
-from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
 from .errors import InputError
-from .recipe import Recipe, load_recipe, recipe_hash
-from .samples import Timings, render_key
+from .recipe import Recipe, load_recipe
+from .samples import render_key
+from .shards import write_text_atomic
 
 SPEC_KEYS = ("base", "name", "output", "grid", "variants")
 VARIANT_KEYS = ("name", "set")
@@ -168,65 +168,28 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablat
     return Ablation(name, spec_path, base, out_dir, variants)
 
 
-def _finish_variant(ablation: Ablation, v: Variant, plans, records: dict, skipped,
-                    timings: Timings) -> VariantResult:
-    from .builder import finish_dataset
-
-    out_dir = Path(v.recipe.output.dir)
-    ordered = [records[p.name] for p in plans]
-    manifest = finish_dataset(v.recipe, out_dir, ordered, skipped, recipe_hash(v.recipe),
-                              variant={"ablation": ablation.name, "name": v.name, "overrides": v.overrides})
-    nbytes = sum(f["bytes"] for r in ordered for f in r["files"].values())
-    return VariantResult(v, out_dir, manifest["counts"]["steps"], nbytes, sum(timings.seconds.values()),
-                         manifest["content_hash"])
-
-
 def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int | None = None,
-           limit: int | None = None, overwrite: bool = False, progress: bool = True,
-           previews: bool = True) -> AblationReport:
-    """Build every variant of the spec (into ``out`` instead of the spec's output when given); returns the
-    report (also written to <output>/report.md)."""
-    from .builder import (done_records, input_fingerprint, output_lock, plan_build, prepare_output_dir,
-                          remove_stale_temps, write_build_file)
-    from .executors import run_shards
+           limit: int | None = None, executor: str | None = None, address: str | None = None,
+           overwrite: bool = False, progress: bool = True, previews: bool = True) -> AblationReport:
+    """Build every variant of the spec (into ``out`` instead of the spec's output when given) through
+    ``builder.build_variants``, as ``build`` does one recipe; returns the report (also written to
+    <output>/report.md)."""
+    from .builder import build_variants
 
     started = time.perf_counter()
     ablation = load_ablation(spec_path, out)
-    variants = [Variant(v.name, v.overrides, v.recipe.with_overrides(workers=workers, limit=limit))
-                for v in ablation.variants]
-    base = ablation.base.with_overrides(workers=workers, limit=limit)
-    plans, skipped = plan_build(base)
-    inputs = input_fingerprint(base)
-    groups: dict[str, list[Variant]] = {}
-    for v in variants:
-        groups.setdefault(render_key(v.recipe), []).append(v)
-    timings = {v.name: Timings() for v in variants}
-    records = {v.name: {} for v in variants}
-    with ExitStack() as locks:
-        for v in variants:
-            out_dir = Path(v.recipe.output.dir)
-            locks.enter_context(output_lock(out_dir))
-            digest = recipe_hash(v.recipe)
-            if prepare_output_dir(out_dir, digest, overwrite, inputs):
-                remove_stale_temps(out_dir)
-                records[v.name] = done_records(out_dir, plans)
-            write_build_file(out_dir, digest, inputs)
-        for group in groups.values():
-            todo = [p for p in plans if any(p.name not in records[v.name] for v in group)]
-            pairs = [(v.recipe, Path(v.recipe.output.dir)) for v in group]
-            for shard_records, shard_timings in run_shards(pairs, todo, sum(p.num_steps for p in todo),
-                                                           progress=progress):
-                for v, record, t in zip(group, shard_records, shard_timings):
-                    records[v.name][record["name"]] = record
-                    timings[v.name].add(t)
-        results = [_finish_variant(ablation, v, plans, records[v.name], skipped, timings[v.name])
-                   for v in variants]
-    report = AblationReport(ablation, results, time.perf_counter() - started, len(groups))
+    recipes = [v.recipe.with_overrides(workers=workers, limit=limit, executor=executor) for v in ablation.variants]
+    labels = [{"ablation": ablation.name, "name": v.name, "overrides": v.overrides} for v in ablation.variants]
+    summaries = build_variants(recipes, labels=labels, address=address, overwrite=overwrite, progress=progress)
+    results = [VariantResult(v, s.out_dir, s.samples, s.bytes, sum(s.timings.values()), s.content_hash)
+               for v, s in zip(ablation.variants, summaries)]
+    report = AblationReport(ablation, results, time.perf_counter() - started,
+                            len({render_key(recipe) for recipe in recipes}))
     if previews:
         from .preview import panorama_preview
         for r in results:
             image_path = ablation.out_dir / "previews" / f"{r.variant.name}.png"
             panorama_preview(r.out_dir, image_path)
             report.previews[r.variant.name] = str(image_path.relative_to(ablation.out_dir))
-    (ablation.out_dir / "report.md").write_text(report.markdown())
+    write_text_atomic(ablation.out_dir / "report.md", report.markdown())
     return report

@@ -65,8 +65,8 @@ Each variant is a normal dataset in <output>/<variant>; <output>/report.md has t
 def _cmd_ablate(args) -> int:
     from .ablate import ablate
 
-    report = ablate(args.spec, workers=args.workers, limit=args.limit, overwrite=args.overwrite,
-                    progress=not args.quiet)
+    report = ablate(args.spec, workers=args.workers, limit=args.limit, executor=args.executor,
+                    address=args.address, overwrite=args.overwrite, progress=not args.quiet)
     print(report.markdown())
     print(f"report: {report.ablation.out_dir / 'report.md'}")
     return EXIT_OK
@@ -134,6 +134,8 @@ def _parser() -> argparse.ArgumentParser:
     ablate.add_argument("spec", help="ablation spec YAML (a base recipe plus a grid or list of overrides)")
     ablate.add_argument("--workers", type=int, help="worker processes (default: the base recipe's workers)")
     ablate.add_argument("--limit", type=int, help="build only the first N episodes")
+    ablate.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the base recipe's)")
+    ablate.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
     ablate.add_argument("--overwrite", action="store_true", help="replace variant folders of other recipes")
     ablate.set_defaults(run=_cmd_ablate)
 

@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from .errors import InputError
+from .metadata import dataset_hash
 from .shards import file_sha256
 
 MANIFEST = "meta/manifest.json"
@@ -161,8 +162,6 @@ def _check_episodes(where: str, episodes: list[str], steps, problems: list[str])
 
 
 def _check_totals(manifest: dict, info: dict, shards: list[dict], problems: list[str]) -> None:
-    from .builder import dataset_hash
-
     try:
         if dataset_hash(shards) != manifest["content_hash"]:
             problems.append(f"{MANIFEST}: content_hash does not match the shard hashes")

@@ -108,3 +108,62 @@ def test_bad_specs_name_the_field(tmp_path, spec, field):
 def test_a_bad_override_is_reported_with_its_path(tmp_path):
     with pytest.raises(InputError, match="depth.dmin"):
         load_ablation(write_spec(tmp_path, {"grid": {"depth.dmin": [20.0]}}))
+
+
+# ---------------------------------------------------------------- ablate keeps every promise of build
+
+class FailingRenderer:
+    """A backend whose scene turns out to be broken only when it renders, as a corrupt mesh would."""
+
+    name = "failing"
+
+    def __init__(self, scene):
+        pass
+
+    def render(self, views):
+        raise InputError("scenes/house.glb", "mesh", "broken mesh")
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def failing_renderer(monkeypatch):
+    from dataforge import render
+
+    monkeypatch.setattr(render, "_registered", {"failing": FailingRenderer})
+
+
+def test_bad_input_found_while_rendering_removes_every_variant_folder(tmp_path, failing_renderer):
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({
+        "inputs": {"format": "synthetic", "synthetic": {"seed": 3, "episodes": 2}}, "renderer": {"name": "failing"},
+        "camera": {"width": 32, "height": 32}, "panorama": {"face_size": 32}}))
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"base": "base.yaml", "grid": {"depth.encoding": ["linear", "log"]}}))
+    with pytest.raises(InputError, match="broken mesh"):
+        ablate(spec, progress=False, previews=False, out=tmp_path / "study")
+    assert not (tmp_path / "study").exists()
+
+
+def test_a_study_in_which_every_episode_failed_is_an_error(tmp_path, failing_renderer):
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({
+        "inputs": {"format": "synthetic", "synthetic": {"seed": 3, "episodes": 2}}, "on_error": "skip",
+        "renderer": {"name": "failing"}, "camera": {"width": 32, "height": 32}, "panorama": {"face_size": 32}}))
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"base": "base.yaml", "output": "study", "grid": {"depth.encoding": ["log"]}}))
+    with pytest.raises(InputError, match="every episode failed; the first: scenes/house.glb: mesh: broken mesh"):
+        ablate(spec, progress=False, previews=False)
+    assert not (tmp_path / "study").exists()
+
+
+def test_the_ray_address_reaches_the_executor(tmp_path, monkeypatch):
+    from dataforge.executors import ray_cluster
+
+    def connect(address, workers):
+        raise InputError("", "address", f"no cluster at {address}")
+
+    monkeypatch.setattr(ray_cluster, "connect", connect)
+    spec = write_spec(tmp_path, {"grid": {"depth.encoding": ["log"]}})
+    with pytest.raises(InputError, match="no cluster at 10.0.0.1:6379"):
+        ablate(spec, executor="ray", address="10.0.0.1:6379", progress=False, previews=False)
+    assert not (tmp_path / "out").exists()

@@ -14,8 +14,9 @@ import pyarrow.dataset as ds
 import pytest
 import yaml
 
-from dataforge import builder, scenes
-from dataforge.builder import build, plan_build
+from dataforge import builder, output_folder, scenes
+from dataforge.builder import build
+from dataforge.planning import plan_build
 from dataforge.cli import main
 from dataforge.errors import InputError
 from dataforge.recipe import apply_overrides, load_recipe
@@ -114,7 +115,7 @@ def test_a_folder_that_holds_no_build_is_never_written_to(tmp_path, capsys):
 def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
     recipe = small_recipe(tmp_path)
     (tmp_path / "out").mkdir()
-    monkeypatch.setattr(builder, "LOCK_WAIT_S", 0.2)
+    monkeypatch.setattr(output_folder, "LOCK_WAIT_S", 0.2)
     fd = os.open(tmp_path / "out", os.O_RDONLY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)  # as a running build holds it
@@ -126,8 +127,8 @@ def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
 
 
 def test_the_built_in_readers_get_the_recipes_action_space(tmp_path):
-    plans, _ = plan_build(load_recipe(small_recipe(tmp_path, {"actions.turn_step_deg": 30})))
-    assert {e.turn_step_deg for p in plans for e in p.episodes} == {30.0}
+    plan = plan_build(load_recipe(small_recipe(tmp_path, {"actions.turn_step_deg": 30})))
+    assert {e.turn_step_deg for p in plan.shards for e in p.episodes} == {30.0}
 
 
 # ---------------------------------------------------------------- error policy: on_error stop | skip
@@ -252,11 +253,11 @@ def test_a_resume_refuses_episode_files_that_changed_since_the_interrupted_build
 
 
 def test_workers_take_shards_scene_by_scene_biggest_scene_and_shard_first():
-    from dataforge.builder import ShardPlan
-    from dataforge.executors import work_order
+    from dataforge.executors.scheduling import work_order
+    from dataforge.planning import ShardPlan
 
     def plan(index, scene, steps):
-        return ShardPlan(index, scene, [], steps)
+        return ShardPlan(index, scene, Path(scene), [], steps)
 
     plans = [plan(0, "a", 30), plan(1, "a", 10), plan(2, "b", 50), plan(3, "c", 40), plan(4, "c", 35),
              plan(5, "c", 40)]

@@ -86,7 +86,7 @@ def test_a_shard_whose_worker_is_killed_is_rerun_and_the_dataset_is_unchanged(sm
     """Ray reruns the task of a worker killed mid-shard (SIGKILL: nothing in it can clean up); the rerun
     writes the same files and the dead attempt's temporary files are removed."""
     import ray
-    from dataforge.ray_executor import connect
+    from dataforge.executors.ray_cluster import connect
 
     recipe = small_demo()
     local = build(recipe, out=tmp_path / "local", limit=3, workers=1, progress=False)

@@ -14,7 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from dataforge import __version__
-from dataforge.builder import build, plan_build
+from dataforge.builder import build
+from dataforge.planning import plan_build
 from dataforge.recipe import load_recipe
 from dataforge.validate import validate
 from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
@@ -189,7 +190,6 @@ def test_a_generation_of_the_demo_house_cut_short_is_cleaned_up(tmp_path, monkey
     alive = tmp_path / "cache" / "synthetic" / f".{name}.{os.getppid()}.tmp"  # a generation still running
     for temp in (dead, alive):
         (temp / "scenes").mkdir(parents=True)
-    plans, _ = plan_build(recipe)
-    assert sum(len(p.episodes) for p in plans) == 2
+    assert sum(len(p.episodes) for p in plan_build(recipe).shards) == 2
     assert not dead.exists() and alive.exists()
     assert (tmp_path / "cache" / "synthetic" / name / "scenes").is_dir()

@@ -8,7 +8,8 @@ import pyarrow.dataset as pads
 import pytest
 import yaml
 
-from dataforge.builder import build, input_location
+from dataforge.builder import build
+from dataforge.inputs import resolve_inputs
 from dataforge.depth import DepthEncoding, decode_rgb
 from dataforge.images import decode_image
 from dataforge.recipe import load_recipe
@@ -37,7 +38,7 @@ def built(tmp_path_factory):
 
 def raw_episode(recipe, episode_id: str):
     """The episode and its gt straight from the R2R-CE files, without dataforge's readers."""
-    _, episodes_dir, _ = input_location(recipe)
+    episodes_dir = resolve_inputs(recipe).episodes_path
     episodes = json.load(gzip.open(episodes_dir / "demo" / "demo.json.gz"))["episodes"]
     gt = json.load(gzip.open(episodes_dir / "demo" / "demo_gt.json.gz"))[episode_id]
     return next(e for e in episodes if str(e["episode_id"]) == episode_id), gt
@@ -106,7 +107,7 @@ def test_faces_equal_a_fresh_render_of_the_same_pose(built):
 
     recipe, rows, info = built
     row = rows[len(rows) // 2]
-    scene = load_scene(resolve_scene_path(input_location(recipe)[2], row["scene_id"]), up_axis="y")
+    scene = load_scene(resolve_scene_path(resolve_inputs(recipe).scenes_root, row["scene_id"]), up_axis="y")
     renderer = create_renderer("raycast", scene)
     eye = np.array(row["position"]) + [0.0, 1.25, 0.0]
     views = [View(eye, rotation_y(row["yaw"] + FACE_YAW_OFFSETS[name]), Camera(48, 48, 90.0))

@@ -35,21 +35,28 @@ class FieldError(ValueError):
 
 
 @contextmanager
-def episode_fields(file, prefix: str):
-    """Turn a :class:`FieldError` raised inside the block into an ``InputError(file, prefix.field, message)``."""
+def episode_fields(file, prefix: str, episode_id: str | None = None):
+    """Turn a :class:`FieldError` raised inside the block into an ``InputError(file, prefix.field, message)``
+    of the episode ``episode_id`` (None: not known, or not about one episode)."""
     try:
         yield
     except FieldError as err:
         field = f"{prefix}.{err.field}" if prefix and err.field else prefix or err.field
-        raise InputError(file, field, err.message) from None
+        raise InputError(file, field, err.message, episode_id=episode_id) from None
+
+
+def record_id(record) -> str | None:
+    """The episode id a record carries, as text; None when it has no usable one."""
+    episode_id = record.get("episode_id") if isinstance(record, dict) else None
+    if isinstance(episode_id, (int, str)) and not isinstance(episode_id, bool):
+        return str(episode_id)
+    return None
 
 
 def episode_label(index_field: str, record) -> str:
     """``episodes[12] (episode_id=457)``: where an episode sits in its file, and its id when it has one."""
-    episode_id = record.get("episode_id") if isinstance(record, dict) else None
-    if isinstance(episode_id, (int, str)) and not isinstance(episode_id, bool):
-        return f"{index_field} (episode_id={episode_id})"
-    return index_field
+    episode_id = record_id(record)
+    return index_field if episode_id is None else f"{index_field} (episode_id={episode_id})"
 
 
 def open_bytes(path: Path) -> bytes:

@@ -15,7 +15,7 @@ from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
                                            as_points, as_text, as_yaw, check_step_sizes, decode_json,
-                                           episode_fields, episode_label, required, type_name)
+                                           episode_fields, episode_label, record_id, required, type_name)
 from dataforge.trajectories.replay import infer_actions
 
 DEFAULT_GOAL_RADIUS = 3.0
@@ -45,7 +45,7 @@ def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float,
             continue
         try:
             record = decode_json(line, path, f"line {number}")
-            with episode_fields(path, episode_label(f"line {number}", record)):
+            with episode_fields(path, episode_label(f"line {number}", record), record_id(record)):
                 episode = line_episode(record, split, forward_step, turn_deg)
                 if episode.episode_id in seen:
                     raise FieldError("episode_id", "duplicate episode id")

@@ -15,7 +15,7 @@ from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
                                            as_points, as_text, as_yaw, check_step_sizes, episode_fields,
-                                           episode_label, is_number, load_json, required)
+                                           episode_label, is_number, load_json, record_id, required)
 
 DEFAULT_GOAL_RADIUS = 3.0
 InstructionFields = Callable[[object], tuple[str, dict]]
@@ -94,8 +94,8 @@ def _vlnce_episode(record, index_field: str, seen: set[str], episodes_file: Path
                    instruction_fields: InstructionFields, forward_step: float, turn_deg: float,
                    keep, extra, gt, gt_file: Path) -> Episode | None:
     """One record as an Episode (None when ``keep`` leaves it out)."""
-    label = episode_label(index_field, record)
-    with episode_fields(episodes_file, label):
+    label, episode_id = episode_label(index_field, record), record_id(record)
+    with episode_fields(episodes_file, label, episode_id):
         fields = common_fields(record)
         text, instruction_extra = instruction_fields(required(record, "instruction"))
         if fields["episode_id"] in seen:
@@ -106,9 +106,9 @@ def _vlnce_episode(record, index_field: str, seen: set[str], episodes_file: Path
     motion, motion_file, motion_label = {}, episodes_file, label
     if gt is not None and fields["episode_id"] in gt:
         motion_file, motion_label = gt_file, f'["{fields["episode_id"]}"]'
-        with episode_fields(gt_file, motion_label):
+        with episode_fields(gt_file, motion_label, episode_id):
             motion = gt_fields(gt[fields["episode_id"]])
-    with episode_fields(motion_file, motion_label):
+    with episode_fields(motion_file, motion_label, episode_id):
         fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
         return Episode(split=split, instruction=text, forward_step_m=forward_step, turn_step_deg=turn_deg,
                        **fields, **motion)

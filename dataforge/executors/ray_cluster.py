@@ -3,7 +3,7 @@
     dataforge build recipe.yaml --executor ray                  # local Ray with `workers` CPUs
     dataforge build recipe.yaml --executor ray --address auto   # the cluster `ray start` runs on this machine
 
-Each shard is one task of one CPU that runs ``builder.shard_work`` and writes its files straight into
+Each shard is one task of one CPU that runs ``worker.shard_work`` and writes its files straight into
 ``output.dir``, so on a multi-node cluster that folder must be shared (NFS, a mounted bucket) and dataforge
 installed on every node. Shard files are atomic and named by the plan, so Ray may rerun a task whose worker
 died (``max_retries``) without harm. On an existing cluster every free CPU takes shards; ``workers`` only
@@ -15,7 +15,9 @@ import logging
 import os
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
+from ..worker import shard_work
+from .scheduling import progress_bar, work_order
 
 MAX_RETRIES = 3  # reruns of a shard task whose worker process or node died (not of errors it raised)
 POLL_SECONDS = 0.25
@@ -30,8 +32,6 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
     ``address`` is a Ray cluster address ("auto", "host:port", "ray://host:10001"); None uses $RAY_ADDRESS if
     set, else starts a local Ray with ``workers`` CPUs and shuts it down afterwards.
     """
-    from .executors import progress_bar, work_order
-
     ray = _import_ray()
     started_here = connect(address, variants[0][0].workers)
     try:
@@ -54,7 +54,6 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
                                 yield value
                         if task.is_finished():
                             pending.remove(task)
-                _remove_dead_attempts(variants)
             except BaseException:
                 for task in pending:
                     ray.cancel(task, force=True)
@@ -105,8 +104,6 @@ def _shard_task(variants, plan):
     """Yields the samples of each episode done, then the shard's ``(records, timings)``."""
     import cv2
 
-    from .builder import shard_work
-
     # One Ray worker per CPU: OpenCV's own thread pool would only make the workers compete for the cores.
     # (Ray workers are fresh processes; in a forked local worker this call can deadlock on the parent's pool.)
     cv2.setNumThreads(1)
@@ -131,15 +128,6 @@ def _result(ray, ref):
         if isinstance(err.cause, InputError):
             raise err.cause from None
         raise
-
-
-def _remove_dead_attempts(variants) -> None:
-    """Delete the temporary files of attempts whose worker died (Ray reran those shards): with every task
-    finished, no temporary file in the output folders is still being written."""
-    from .builder import remove_stale_temps
-
-    for _, out_dir in variants:
-        remove_stale_temps(Path(out_dir))
 
 
 def _check_visible(records: list[dict], variants) -> None:

@@ -1,7 +1,5 @@
-"""Where shards run: in this process, in local worker processes, or as Ray tasks.
+"""Shards in this process or in local worker processes.
 
-Every executor yields ``(record, timings)`` per finished shard and drives one progress bar of samples.
-Shard files are atomic and named by the plan, so a retried or duplicated shard task is harmless.
 Local worker processes die with the build process and stop after their current episode when the build
 fails, so nothing keeps writing into an output folder once its build is gone.
 """
@@ -13,10 +11,10 @@ import os
 import queue
 import signal
 import sys
-from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from contextlib import contextmanager
-from tqdm import tqdm
+
+from ..worker import run_shard
+from .scheduling import progress_bar, work_order
 
 _progress_queue = None
 _abort = None
@@ -27,50 +25,15 @@ class BuildAborted(Exception):
     """Raised in a worker between episodes once the build has failed elsewhere."""
 
 
-@contextmanager
-def progress_bar(total: int, enabled: bool):
-    """A tqdm bar of samples on stderr; shown only when ``enabled`` and stderr is a terminal."""
-    bar = tqdm(total=total, unit="sample", desc="build", disable=None if enabled else True, dynamic_ncols=True,
-               file=sys.stderr, smoothing=0.1)
-    try:
-        yield bar
-    finally:
-        bar.close()
-
-
-def run_shards(variants, plans, total_samples: int, progress: bool = True, address: str | None = None):
-    """Run ``plans`` for the ``(recipe, out_dir)`` variants on the first recipe's executor, yielding
-    ``(records, timings)`` (one record per variant) as shards finish."""
-    if not plans:
-        return
-    recipe = variants[0][0]
-    if recipe.executor == "ray":
-        from .ray_executor import run_ray
-        yield from run_ray(variants, plans, total_samples, progress, address)
-    elif recipe.workers == 1 or len(plans) == 1:
+def run_local(variants, plans, total_samples: int, progress: bool = True):
+    """Run ``plans`` in this process (one worker, or one shard) or in ``workers`` forked worker processes."""
+    if variants[0][0].workers == 1 or len(plans) == 1:
         yield from _run_inline(variants, plans, total_samples, progress)
     else:
         yield from _run_processes(variants, plans, total_samples, progress)
 
 
-def work_order(plans: list) -> list:
-    """The order in which workers take shards: scene by scene, the scene with the most steps first, and within
-    a scene the largest shard first (shard files are named by the plan, so the order changes no output).
-
-    Consecutive shards share their scene, so a worker loads each scene (seconds for a textured MP3D mesh)
-    about once, not once per shard; and the last shards to start are small ones, so no worker idles long at
-    the end.
-    """
-    scene_steps = Counter()
-    for plan in plans:
-        scene_steps[plan.scene_id] += plan.num_steps
-    return sorted(plans, key=lambda plan: (-scene_steps[plan.scene_id], plan.scene_id, -plan.num_steps,
-                                           plan.index))
-
-
 def _run_inline(variants, plans, total_samples, progress):
-    from .builder import run_shard
-
     with progress_bar(total_samples, progress) as bar:
         for plan in plans:
             yield run_shard(variants, plan, on_episode=bar.update)
@@ -99,8 +62,6 @@ def _report(samples: int):
 
 
 def _run_in_worker(variants, plan):
-    from .builder import run_shard
-
     return run_shard(variants, plan, on_episode=_report)
 
 
@@ -114,7 +75,7 @@ def _mp_context():
 def _preload_renderer(recipe) -> None:
     """Import the renderer backend before forking, so that every worker does not pay for it (open3d takes
     about a second); importing starts no threads, and renderers are still created inside the workers."""
-    from .render import renderer_factory
+    from ..render import renderer_factory
     renderer_factory(recipe.renderer.name)
 
 

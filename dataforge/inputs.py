@@ -1,0 +1,144 @@
+"""What a recipe's ``inputs`` stand for: the reader, the episodes path and the scenes root (generating the
+demo bundle into its cache when asked for), the episodes themselves, and a fingerprint of the files read.
+
+Inputs are resolved once, when the build is planned: workers get the resolved ``Inputs``, never the recipe's
+``inputs`` section to resolve again.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import __version__
+from .errors import InputError
+from .recipe import Recipe
+from .shards import file_sha256
+
+BUILT_IN_FORMATS = ("r2r_ce", "rxr_ce", "jsonl")
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """A recipe's inputs, resolved: the reader format, the episodes path (None for a custom reader that needs
+    none) and the folder scene ids are relative to."""
+
+    format: str
+    episodes_path: Path | None
+    scenes_root: Path
+
+
+def synthetic_cache_dir() -> Path:
+    """Where generated demo houses and episodes are kept: $DATAFORGE_CACHE or ~/.cache/dataforge."""
+    return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "synthetic"
+
+
+def _synthetic_bundle(synthetic) -> tuple[Path, Path]:
+    """(scenes root, episodes dir) of a generated demo bundle, generating it once (atomically) if needed."""
+    from .synthetic import write_demo
+
+    name = f"seed{synthetic.seed}-episodes{synthetic.episodes}-{synthetic.up_axis}up-v{__version__}"
+    root = synthetic_cache_dir() / name
+    if not root.exists():
+        _remove_abandoned_temps(root)
+        temp = root.with_name(f".{name}.{os.getpid()}.tmp")
+        shutil.rmtree(temp, ignore_errors=True)
+        write_demo(temp, seed=synthetic.seed, num_episodes=synthetic.episodes, up_axis=synthetic.up_axis)
+        try:
+            temp.rename(root)
+        except OSError:  # another build generated it first: same bytes, keep theirs
+            shutil.rmtree(temp, ignore_errors=True)
+    return root / "scenes", root / "episodes"
+
+
+def _remove_abandoned_temps(root: Path) -> None:
+    """Delete the ``.<name>.<pid>.tmp`` folders that builds killed while generating ``root`` left behind."""
+    if os.name != "posix":  # os.kill(pid, 0) probes a process only on POSIX
+        return
+    for temp in root.parent.glob(f".{root.name}.*.tmp"):
+        pid = temp.name[len(root.name) + 2:-len(".tmp")]
+        if pid.isdigit() and not _process_alive(int(pid)):
+            shutil.rmtree(temp, ignore_errors=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
+def resolve_inputs(recipe: Recipe) -> Inputs:
+    """The ``Inputs`` that ``recipe.inputs`` stands for (without ``inputs.scenes_root``, scene ids are relative
+    to the current folder); generates the demo bundle for ``format: synthetic`` the first time."""
+    inputs = recipe.inputs
+    if inputs.format == "synthetic":
+        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic)
+        return Inputs("r2r_ce", episodes_dir, scenes_root)
+    return Inputs(inputs.format, inputs.path, inputs.scenes_root or Path.cwd())
+
+
+def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
+    """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``; the
+    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
+    when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
+    stopping the reading."""
+    from .trajectories import read_episodes
+
+    inputs = recipe.inputs
+    options = {"split": inputs.split}
+    if resolved.format in BUILT_IN_FORMATS:
+        options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
+        if on_invalid is not None:
+            options["on_invalid"] = on_invalid
+    if resolved.format == "rxr_ce":
+        options.update(role=inputs.role, languages=inputs.languages)
+    wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
+    count = 0
+    for episode in read_episodes(resolved.format, resolved.episodes_path, **options):
+        if wanted is not None and str(episode.episode_id) not in wanted:
+            continue
+        if inputs.limit is not None and count >= inputs.limit:
+            return
+        count += 1
+        yield episode
+
+
+def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict]):
+    """``read_inputs``, its errors naming a file: the recipe's for the reader's own options (its format, ...).
+    With on_error: skip, episodes that a built-in reader rejects are appended to ``skipped`` as
+    ``{"episode_id", "reason"}``; a custom reader stops at the first one, which then cannot be skipped."""
+    def skip(err: InputError) -> None:
+        skipped.append({"episode_id": err.episode_id if err.episode_id is not None else err.field,
+                        "reason": err.one_line()})
+
+    try:
+        yield from read_inputs(recipe, resolved, on_invalid=skip if recipe.on_error == "skip" else None)
+    except InputError as err:
+        if not err.file:
+            raise InputError(recipe.source, f"inputs.{err.field}" if err.field else "inputs", err.message) from None
+        if recipe.on_error != "skip" or resolved.format in BUILT_IN_FORMATS:
+            raise
+        raise InputError(err.file, err.field, f"{err.message} (on_error: skip cannot skip an episode that a "
+                                              "custom reader rejects)", err.episode_id) from None
+
+
+def input_fingerprint(recipe: Recipe, resolved: Inputs) -> str:
+    """sha256 over the episode files the build reads (a file, or a folder's files named after the split), so a
+    resumed build notices input files that changed since the interrupted run. The recipe hash covers the rest."""
+    path = resolved.episodes_path
+    if path is None or not Path(path).exists():
+        return ""
+    path = Path(path)
+    files = [path] if path.is_file() else sorted(
+        f for f in path.rglob("*") if f.is_file() and f.name.startswith(recipe.inputs.split))
+    digest = hashlib.sha256()
+    for file in files:
+        digest.update(str(file.relative_to(path) if file != path else file.name).encode())
+        digest.update(file_sha256(file).encode())
+    return digest.hexdigest()

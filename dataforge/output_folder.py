@@ -1,0 +1,211 @@
+"""A dataset's output folder: its layout, the lock a build holds on it, what a rerun resumes, and cleaning up.
+
+A shard's files are complete or absent (written under hidden temporary names, then renamed), and a shard is
+done once its record ``meta/shards/<name>.json`` exists, so a rerun after a crash redoes exactly the shards
+without a record. ``meta/build.json`` says what recipe and inputs the folder is being built from.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from . import __version__
+from .errors import InputError
+from .shards import write_json_atomic
+
+try:
+    import fcntl
+except ImportError:  # Windows: output folders are not locked
+    fcntl = None
+
+log = logging.getLogger(__name__)
+
+STEPS_DIR = "data/steps"
+REASONING_DIR = "data/reasoning"
+SHARD_RECORDS_DIR = "meta/shards"
+BUILD_FILE = "meta/build.json"
+MANIFEST_FILE = "meta/manifest.json"
+INFO_FILE = "meta/info.json"
+CARD_FILE = "README.md"
+# What a build writes into its output folder; removed in this order, so that a removal cut short still leaves
+# meta/build.json and the folder is still recognised as a build.
+BUILD_OUTPUTS = ("data", CARD_FILE, "meta")
+LOCK_WAIT_S = 10.0  # how long a build waits for another one (or a killed one's last workers) to release a folder
+
+
+def shard_record_path(out_dir: Path, shard_name: str) -> Path:
+    return Path(out_dir) / SHARD_RECORDS_DIR / f"{shard_name}.json"
+
+
+def _recorded_build(build_file: Path) -> dict:
+    try:
+        recorded = json.loads(build_file.read_text())
+        return recorded if isinstance(recorded, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def write_build_file(out_dir: Path, digest: str, inputs: str) -> None:
+    """meta/build.json: what the folder is being built from (recipe hash, input fingerprint)."""
+    write_json_atomic(out_dir / BUILD_FILE, {"recipe_hash": digest, "inputs": inputs, "dataforge": __version__})
+
+
+def prepare_output_dir(out_dir: Path, digest: str, overwrite: bool, inputs: str = "") -> bool:
+    """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe and these inputs,
+    to resume.
+
+    A folder that holds a build of another recipe is replaced only with ``overwrite``; a folder that is not
+    empty and holds no build (no meta/build.json) is never touched.
+    """
+    build_file = out_dir / BUILD_FILE
+    if build_file.exists():
+        recorded = _recorded_build(build_file)
+        previous = str(recorded.get("recipe_hash", "")) or None
+        if previous == digest and not overwrite:
+            if recorded.get("inputs", "") != inputs:
+                raise InputError(out_dir, "inputs", "the episode files changed since this folder was built; "
+                                                    "pass --overwrite to rebuild it from the new files")
+            return True
+        if not overwrite:
+            what = "a dataset" if (out_dir / MANIFEST_FILE).exists() else "an unfinished build"
+            source = f"recipe hash {previous[:12]}" if previous else "unreadable meta/build.json"
+            raise InputError(out_dir, "output.dir", f"holds {what} of another recipe ({source}; this one is "
+                                                    f"{digest[:12]}); pass --overwrite to replace it")
+        remove_build_files(out_dir)
+    elif out_dir.exists() and any(out_dir.iterdir()):
+        raise InputError(out_dir, "output.dir", "exists, is not empty and holds no dataforge build "
+                                                "(no meta/build.json); choose another folder")
+    return False
+
+
+def remove_build_files(out_dir: Path) -> None:
+    """Delete what a build wrote into ``out_dir`` (data/, README.md, meta/), nothing else."""
+    for name in BUILD_OUTPUTS:
+        target = out_dir / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
+
+
+def remove_stale_temps(out_dir: Path) -> None:
+    """Delete hidden temporary files that a killed build left (their shards have no record and are redone)."""
+    for temp in list(Path(out_dir).rglob(".*.tmp")):
+        temp.unlink(missing_ok=True)
+
+
+def done_records(out_dir: Path, plans: list) -> dict[str, dict]:
+    """Records of the shards of ``plans`` that an earlier run finished: a readable record of the same episodes,
+    and both files there with the recorded sizes. Every other shard is redone."""
+    done = {}
+    for plan in plans:
+        record = _read_record(shard_record_path(out_dir, plan.name))
+        if record is not None and _record_matches(record, plan, out_dir):
+            done[plan.name] = record
+    return done
+
+
+def _read_record(path: Path) -> dict | None:
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def _record_matches(record: dict, plan, out_dir: Path) -> bool:
+    try:
+        recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
+        files = list(record["files"].values())
+        sizes_ok = all(_size(out_dir / f["path"]) == f["bytes"] for f in files) and len(files) == 2
+    except (KeyError, TypeError, AttributeError):
+        return False
+    return sizes_ok and sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
+
+
+def _size(path: Path) -> int | None:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return None
+
+
+class OutputFolder:
+    """One build's hold on its output folder: created (and locked) on ``open``; ``resuming`` tells whether it
+    holds an earlier run of the same recipe; ``discard`` undoes a fresh build that failed."""
+
+    def __init__(self, out_dir: Path):
+        self.path = Path(out_dir)
+        self.resuming = False
+        self._created = _outermost_missing(self.path)
+
+    def prepare(self, digest: str, inputs: str, overwrite: bool) -> None:
+        """Check the folder may take this build, record what it is built from, and drop a killed run's
+        temporary files."""
+        self.resuming = prepare_output_dir(self.path, digest, overwrite, inputs)
+        if self.resuming:
+            remove_stale_temps(self.path)
+        write_build_file(self.path, digest, inputs)
+
+    def done(self, plans: list) -> dict[str, dict]:
+        """The finished shards' records (none unless resuming)."""
+        return done_records(self.path, plans) if self.resuming else {}
+
+    def discard(self) -> None:
+        """Undo a failed fresh build: remove the folders it created, or what it wrote into a folder that was
+        there. A resumed build keeps its finished shards."""
+        if self.resuming:
+            return
+        if self._created is not None:
+            shutil.rmtree(self._created, ignore_errors=True)
+        else:
+            remove_build_files(self.path)
+
+
+def _outermost_missing(path: Path) -> Path | None:
+    """The outermost folder of ``path`` (itself or a parent) that does not exist; None when ``path`` exists."""
+    missing = None
+    for folder in [path, *path.parents]:
+        if folder.exists():
+            break
+        missing = folder
+    return missing
+
+
+@contextmanager
+def output_lock(out_dir: Path):
+    """Create ``out_dir`` if needed and hold an exclusive lock on it while the block runs.
+
+    Forked workers share the lock, so the folder of a killed build stays locked until its last worker is
+    gone. InputError when another build holds it for more than ``LOCK_WAIT_S`` seconds.
+    """
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(out_dir, "output.dir", f"cannot create the folder: {err.strerror or err}") from None
+    if fcntl is None:
+        yield
+        return
+    fd = os.open(out_dir, os.O_RDONLY)
+    try:
+        deadline = time.monotonic() + LOCK_WAIT_S
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise InputError(out_dir, "output.dir", "another dataforge build is writing to this "
+                                                            "folder") from None
+                time.sleep(0.1)
+            except OSError as err:  # a file system without locks (some network mounts)
+                log.warning("cannot lock %s (%s); make sure no other build writes to it", out_dir, err.strerror)
+                break
+        yield
+    finally:
+        os.close(fd)

@@ -1,0 +1,226 @@
+"""A shard, inside a worker: render its episodes once and write them for every variant of the build.
+
+Executors run ``shard_work`` (or ``run_shard``) and nothing else of the build; everything a shard needs is in
+its ``ShardPlan`` (the episodes, the resolved scene file) and the variants' recipes.
+"""
+from __future__ import annotations
+
+import json
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InputError
+from .output_folder import REASONING_DIR, STEPS_DIR, shard_record_path
+from .planning import ShardPlan
+from .prompts import REASONING_TASK
+from .recipe import Recipe
+from .samples import (PoseEncoder, PoseRenderer, Timings, action_space, episode_rows, episode_steps,
+                      reasoning_features, step_features)
+from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic
+
+RENDER_CHUNK = 8  # poses rendered at a time: an episode's raw renders are never all held at once
+
+_worker_renderer: dict = {}
+
+
+def _scene(recipe: Recipe, plan: ShardPlan):
+    """The loaded scene of ``plan`` (cached per process)."""
+    from .scenes import get_scene
+
+    return get_scene(plan.scene_path, recipe.inputs.up_axis)
+
+
+def _renderer(recipe: Recipe, plan: ShardPlan):
+    """The worker's renderer for ``plan``'s scene: one scene is kept loaded per worker process."""
+    from .render import create_renderer
+
+    key = (str(plan.scene_path), recipe.inputs.up_axis, recipe.renderer.name,
+           json.dumps(recipe.renderer.settings, sort_keys=True))
+    if _worker_renderer.get("key") != key:
+        if "renderer" in _worker_renderer:
+            _worker_renderer.pop("renderer").close()
+        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, _scene(recipe, plan),
+                                                       **recipe.renderer.settings)
+        _worker_renderer["key"] = key
+    return _worker_renderer["renderer"]
+
+
+@dataclass
+class Trajectory:
+    """One episode's worth of rows: the episode itself, or one of its recovery rollouts."""
+
+    episode: object
+    rollout: object = None
+    _steps: dict = field(default_factory=dict, repr=False)
+
+    def steps(self, recipe: Recipe):
+        """The step samples under ``recipe``'s label and history settings (oracle-labelled for a rollout),
+        made once per distinct settings: the render and every variant's rows ask for them, and labelling a
+        rollout re-plans the oracle from each pose."""
+        key = json.dumps([recipe.to_dict()["actions"], recipe.future_actions, recipe.history.frames,
+                          recipe.history.policy], sort_keys=True)
+        if key not in self._steps:
+            self._steps[key] = self._make_steps(recipe)
+        return self._steps[key]
+
+    def _make_steps(self, recipe: Recipe):
+        if self.rollout is None:
+            return episode_steps(self.episode, recipe)
+        from .recovery import recovery_step_samples
+        return recovery_step_samples(self.rollout, action_space(recipe), recipe.future_actions,
+                                     recipe.history.frames, recipe.history.policy)
+
+
+def recovery_config(recipe: Recipe):
+    """The recovery package's config for ``recipe.recovery``."""
+    from .recovery import AgentBody, RecoveryConfig
+
+    r, agent = recipe.recovery, recipe.recovery.agent
+    return RecoveryConfig(beta=r.beta, deviations=r.deviations, rollouts=r.rollouts, seed=r.seed,
+                          max_steps=r.max_steps, max_burst=r.max_burst, stop_radius=r.stop_radius_m,
+                          agent=AgentBody(agent.radius_m, agent.height_m, agent.max_climb_m, agent.slide))
+
+
+def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Trajectory], object]:
+    """The trajectories whose rows ``episode`` gives: itself (unless recovery drops the oracle rows) and its
+    recovery rollouts; plus the rollouts' counts (None without recovery)."""
+    if not recipe.recovery.enabled:
+        return [Trajectory(episode)], None
+    from .recovery import recovery_rollouts
+
+    rollouts, stats = recovery_rollouts(episode, _scene(recipe, plan), recovery_config(recipe))
+    own = [Trajectory(episode)] if recipe.recovery.keep_oracle else []
+    return own + [Trajectory(r.episode, r) for r in rollouts], stats
+
+
+def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=None) \
+        -> tuple[list[dict], list[Timings]]:
+    """Render one shard once and write it for every ``(recipe, out_dir)`` variant (they must share
+    ``render_key``); returns per variant its manifest record and its time per stage (the shared render is
+    counted in the first variant's).
+
+    ``on_episode(num_samples)`` is called after each episode (progress reporting).
+    """
+    work = shard_work(variants, plan)
+    while True:
+        try:
+            samples = next(work)
+        except StopIteration as done:
+            return done.value
+        if on_episode:
+            on_episode(samples)
+
+
+def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
+    """``run_shard`` as a generator: yields the number of samples written after each of the plan's episodes
+    (0 for a skipped one) and returns ``(records, timings)``. Closing it early leaves no shard file."""
+    timings = [Timings() for _ in variants]
+    first = variants[0][0]
+    writers = [_VariantWriter(recipe, Path(out_dir), plan, t) for (recipe, out_dir), t in zip(variants, timings)]
+    with ExitStack() as stack:
+        for writer in writers:
+            writer.open(stack)
+        renderer = scene_error = None
+        for episode in plan.episodes:
+            try:
+                if scene_error is not None:  # the shard's one scene did not load: no need to read it again
+                    raise scene_error
+                if renderer is None:
+                    try:
+                        renderer = PoseRenderer(first, _renderer(first, plan), timings[0])
+                    except InputError as err:
+                        scene_error = err
+                        raise
+                made, stats = trajectories(first, episode, plan)
+                rows_per_writer, samples = [[] for _ in writers], 0
+                for trajectory in made:
+                    poses = [step.pose for step in trajectory.steps(first)]
+                    encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses)
+                    for writer, rows, mine in zip(writers, rows_per_writer, encoded):
+                        rows.append((trajectory, *writer.rows(trajectory, mine)))
+                    samples += len(poses)
+            except InputError as err:
+                if first.on_error != "skip":
+                    raise
+                for writer in writers:
+                    writer.skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
+                yield 0
+                continue
+            for writer, rows in zip(writers, rows_per_writer):
+                writer.write(episode, rows, stats)
+            yield samples
+        for writer in writers:
+            writer.flush()
+    return [writer.finish() for writer in writers], timings
+
+
+def _render_and_encode(renderer: PoseRenderer, encoders: list[PoseEncoder], poses: list) -> list[list]:
+    """Each encoder's encoded poses, rendering ``RENDER_CHUNK`` poses at a time (each render shared by all)."""
+    encoded: list[list] = [[] for _ in encoders]
+    for start in range(0, len(poses), RENDER_CHUNK):
+        rendered = renderer.render(poses[start:start + RENDER_CHUNK])
+        shared: dict = {}
+        for encoder, mine in zip(encoders, encoded):
+            mine.extend(encoder.encode(rendered, shared))
+    return encoded
+
+
+def _file_record(path: Path, out_dir: Path, rows: int) -> dict:
+    return {"path": str(path.relative_to(out_dir)), "rows": rows, "bytes": path.stat().st_size,
+            "sha256": file_sha256(path)}
+
+
+class _VariantWriter:
+    """The encoder and the two shard files of one variant of a shard."""
+
+    def __init__(self, recipe: Recipe, out_dir: Path, plan: ShardPlan, timings: Timings):
+        self.recipe, self.out_dir, self.plan, self.timings = recipe, out_dir, plan, timings
+        self.encoder = PoseEncoder(recipe, timings)
+        self.with_reasoning = REASONING_TASK.name in recipe.tasks
+        self.sources: list[str] = []  # the plan's episodes that were done
+        self.episodes: list[str] = []  # the episodes whose rows are in the shard (with their rollouts)
+        self.skipped: list[dict] = []
+        self.recovery = None
+
+    def open(self, stack: ExitStack) -> None:
+        row_group = self.recipe.output.row_group_bytes
+        self.steps_path = self.out_dir / STEPS_DIR / f"{self.plan.name}.parquet"
+        self.reasoning_path = self.out_dir / REASONING_DIR / f"{self.plan.name}.parquet"
+        self.steps_out = stack.enter_context(
+            ShardWriter(self.steps_path, arrow_schema(step_features(self.recipe)), row_group))
+        self.reasoning_out = stack.enter_context(
+            ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
+
+    def rows(self, trajectory: Trajectory, encoded: list):
+        return episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded)
+
+    def write(self, source, made: list, recovery_stats) -> None:
+        """Write the rows of the plan's episode ``source``: ``made`` [(trajectory, step rows, reasoning row)]."""
+        with self.timings.stage("write"):
+            for trajectory, rows, reasoning in made:
+                for row, nbytes in rows:
+                    self.steps_out.add(row, nbytes)
+                if self.with_reasoning:
+                    self.reasoning_out.add(*reasoning)
+                self.episodes.append(str(trajectory.episode.episode_id))
+        self.sources.append(str(source.episode_id))
+        if recovery_stats is not None:
+            self.recovery = recovery_stats if self.recovery is None else self.recovery + recovery_stats
+
+    def flush(self) -> None:
+        with self.timings.stage("write"):
+            self.steps_out.flush()
+            self.reasoning_out.flush()
+
+    def finish(self) -> dict:
+        record = {
+            "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id,
+            "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped,
+            "files": {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
+                      "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)},
+        }
+        if self.recipe.recovery.enabled:
+            record["recovery"] = self.recovery.to_dict() if self.recovery is not None else {}
+        write_json_atomic(shard_record_path(self.out_dir, self.plan.name), record)
+        return record

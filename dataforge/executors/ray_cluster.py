@@ -6,14 +6,22 @@
 Each shard is one task of one CPU that runs ``worker.shard_work`` and writes its files straight into
 ``output.dir``, so on a multi-node cluster that folder must be shared (NFS, a mounted bucket) and dataforge
 installed on every node. Shard files are atomic and named by the plan, so Ray may rerun a task whose worker
-died (``max_retries``) without harm. On an existing cluster every free CPU takes shards; ``workers`` only
-sizes a local Ray.
+or node died (``max_retries``) without harm. On an existing cluster every free CPU takes shards; ``workers``
+only sizes a local Ray.
+
+The driver looks at the cluster's nodes every ``NODE_CHECK_SECONDS``: a node that is gone is logged with the
+shards that were running there (Ray reruns them elsewhere), and when no alive node has had a CPU for
+``$DATAFORGE_RAY_NODE_WAIT_S`` seconds the build stops with ``ClusterLost``, keeping its finished shards for a
+rerun to resume. Where each shard ran is logged at debug level (``-v``); it is in no output file, so the
+dataset's bytes do not depend on the cluster.
 """
 from __future__ import annotations
 
 import logging
 import os
+import time
 from pathlib import Path
+from typing import NamedTuple
 
 from ..errors import InputError
 from ..worker import shard_work
@@ -21,8 +29,30 @@ from .scheduling import progress_bar, work_order
 
 MAX_RETRIES = 3  # reruns of a shard task whose worker process or node died (not of errors it raised)
 POLL_SECONDS = 0.25
+NODE_CHECK_SECONDS = 2.0
+# How long the build waits for a CPU when no alive node has one (the nodes died, or an autoscaler is still
+# starting them: cloud nodes take minutes) before it stops with ClusterLost.
+NODE_WAIT_ENV = "DATAFORGE_RAY_NODE_WAIT_S"
+DEFAULT_NODE_WAIT_S = 600.0
 CANCEL_WAIT_SECONDS = 10.0
 INSTALL_HINT = "pip install 'dataforge[ray]'"
+
+log = logging.getLogger(__name__)
+
+
+class ClusterLost(RuntimeError):
+    """No alive node of the Ray cluster has had a CPU for the node wait: the build cannot go on. Not an
+    InputError, so a fresh build's finished shards are kept for a rerun to resume."""
+
+
+class Node(NamedTuple):
+    """A Ray node, as a shard task reports where it runs."""
+
+    id: str
+    ip: str
+
+    def __str__(self) -> str:
+        return f"{self.ip} ({self.id[:8]})"
 
 
 def run_ray(variants, plans, total_samples: int, progress: bool = True, address: str | None = None):
@@ -33,36 +63,99 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
     set, else starts a local Ray with ``workers`` CPUs and shuts it down afterwards.
     """
     ray = _import_ray()
+    nodes = NodeWatch(node_wait_seconds())
     started_here = connect(address, variants[0][0].workers)
     try:
-        # A streaming generator task reports each episode's samples as it goes, with no extra process (an
-        # actor counting them cost a worker's start-up). Its yields are one per episode, the same in every
-        # attempt, so a rerun after a worker died replays them without counting any twice.
+        # A streaming generator task reports where it runs and each episode's samples as it goes, with no extra
+        # process (an actor counting them cost a worker's start-up). Its yields are the same in every attempt,
+        # and Ray delivers each index once, so a rerun after a worker or node died counts nothing twice.
         shard_task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, num_returns="streaming")(_shard_task)
         variants_ref = ray.put(variants)
-        pending = [shard_task.remote(variants_ref, plan) for plan in work_order(plans)]
+        pending = [_ShardRun(plan, shard_task.remote(variants_ref, plan)) for plan in work_order(plans)]
         with progress_bar(total_samples, progress) as bar:
             try:
                 while pending:
-                    ready, _ = ray.wait(pending, num_returns=len(pending), timeout=POLL_SECONDS)
-                    for task in ready:
-                        for value in _ready_values(ray, task):
-                            if isinstance(value, int):
+                    ready, _ = ray.wait([run.task for run in pending], num_returns=len(pending),
+                                        timeout=POLL_SECONDS)
+                    for run in [run for run in pending if run.task in ready]:
+                        for value in _ready_values(ray, run.task):
+                            if isinstance(value, Node):
+                                run.node = value
+                                log.debug("%s started on node %s", run.plan.name, value)
+                            elif isinstance(value, int):
                                 bar.update(value)
                             else:
-                                _check_visible(value[0], variants)
-                                yield value
-                        if task.is_finished():
-                            pending.remove(task)
+                                records, timings, node = value
+                                log.debug("%s done on node %s", run.plan.name, node)
+                                _check_visible(records, variants)
+                                yield records, timings
+                        if run.task.is_finished():
+                            pending.remove(run)
+                    nodes.check(ray.nodes, pending)
             except BaseException:
-                for task in pending:
-                    ray.cancel(task, force=True)
+                for run in pending:
+                    ray.cancel(run.task, force=True)
                 if pending:  # let the killed tasks go before the caller cleans up the folder they wrote to
-                    ray.wait(pending, num_returns=len(pending), timeout=CANCEL_WAIT_SECONDS)
+                    ray.wait([run.task for run in pending], num_returns=len(pending), timeout=CANCEL_WAIT_SECONDS)
                 raise
     finally:
         if started_here:
             ray.shutdown()
+
+
+class _ShardRun:
+    """A shard's task and the node its first attempt started on (None until it reports)."""
+
+    def __init__(self, plan, task):
+        self.plan, self.task, self.node = plan, task, None
+
+
+def node_wait_seconds() -> float:
+    """``$DATAFORGE_RAY_NODE_WAIT_S``, else ``DEFAULT_NODE_WAIT_S``."""
+    text = os.environ.get(NODE_WAIT_ENV, "").strip()
+    if not text:
+        return DEFAULT_NODE_WAIT_S
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = -1.0
+    if not seconds > 0:
+        raise InputError("", NODE_WAIT_ENV, f"must be a number of seconds > 0, not {text!r}")
+    return seconds
+
+
+class NodeWatch:
+    """The driver's view of the cluster's nodes, refreshed at most every ``NODE_CHECK_SECONDS``: logs each
+    node that is gone (with the shards it was running) once, and raises ClusterLost once no alive node has
+    had a CPU for ``wait_seconds``."""
+
+    def __init__(self, wait_seconds: float, clock=time.monotonic):
+        self.wait_seconds, self.clock = wait_seconds, clock
+        self.alive: dict[str, str] | None = None  # node id -> ip, as last seen
+        self._next_check = 0.0
+        self._no_cpu_since: float | None = None
+
+    def check(self, list_nodes, pending: list[_ShardRun]) -> None:
+        """``list_nodes()``: the nodes as ``ray.nodes()`` gives them."""
+        now = self.clock()
+        if now < self._next_check:
+            return
+        self._next_check = now + NODE_CHECK_SECONDS
+        nodes = list_nodes()
+        alive = {node["NodeID"]: node["NodeManagerAddress"] for node in nodes if node["Alive"]}
+        for node_id in sorted(set(self.alive or {}) - set(alive)):
+            running = [run.plan.name for run in pending if run.node is not None and run.node.id == node_id]
+            log.warning("Ray node %s is gone%s", Node(node_id, self.alive[node_id]),
+                        f"; Ray reruns its shards on the other nodes: {', '.join(running)}" if running else "")
+        self.alive = alive
+        if sum(node["Resources"].get("CPU", 0) for node in nodes if node["Alive"]) >= 1:
+            self._no_cpu_since = None
+            return
+        self._no_cpu_since = now if self._no_cpu_since is None else self._no_cpu_since
+        if now - self._no_cpu_since >= self.wait_seconds:
+            raise ClusterLost(f"no node of the Ray cluster has had a free CPU for {self.wait_seconds:g} s "
+                              f"({len(alive)} nodes alive, {len(pending)} shards not done); the finished "
+                              f"shards are kept: rerun the build to resume ({NODE_WAIT_ENV} sets the wait)")
 
 
 def _import_ray():
@@ -101,13 +194,18 @@ _LOCAL_OBJECT_STORE_BYTES = 128 * 1024 * 1024
 
 
 def _shard_task(variants, plan):
-    """Yields the samples of each episode done, then the shard's ``(records, timings)``."""
+    """Yields the Node it runs on, the samples of each episode done, then the shard's ``(records, timings,
+    node)``."""
     import cv2
+    import ray
 
     # One Ray worker per CPU: OpenCV's own thread pool would only make the workers compete for the cores.
     # (Ray workers are fresh processes; in a forked local worker this call can deadlock on the parent's pool.)
     cv2.setNumThreads(1)
-    yield (yield from shard_work(variants, plan))
+    node = Node(ray.get_runtime_context().get_node_id(), ray.util.get_node_ip_address())
+    yield node
+    records, timings = yield from shard_work(variants, plan)
+    yield records, timings, node
 
 
 def _ready_values(ray, task):

@@ -17,7 +17,7 @@ from pathlib import Path
 from .errors import InputError
 from .inputs import input_fingerprint
 from .metadata import finish_dataset
-from .output_folder import OutputFolder, output_lock, remove_stale_temps
+from .output_folder import OutputFolder
 from .planning import BuildPlan, plan_build
 from .recipe import Recipe, load_recipe, recipe_hash
 from .samples import Timings, render_key
@@ -68,12 +68,12 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     first = recipes[0]
     plan = plan_build(first)
     inputs = input_fingerprint(first, plan.inputs)
-    folders = [OutputFolder(Path(recipe.output.dir)) for recipe in recipes]
+    folders = [OutputFolder(recipe.output.dir, recipe.output.storage_options) for recipe in recipes]
     prepared: list[OutputFolder] = []  # a folder that another build holds is never cleaned up by this one
     with ExitStack() as locks:
         try:
             for recipe, folder in zip(recipes, folders):
-                locks.enter_context(output_lock(folder.path))
+                locks.enter_context(folder.lock())
                 folder.prepare(recipe_hash(recipe), inputs, overwrite)
                 prepared.append(folder)
             records, timings, already_done = _run(recipes, folders, plan, progress and first.progress, address)
@@ -84,7 +84,7 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
             if err.file:
                 raise
             raise InputError(first.source, err.field, err.message, err.episode_id) from err
-        manifests = [finish_dataset(recipe, folder.path, [done[p.name] for p in plan.shards], plan.skipped,
+        manifests = [finish_dataset(recipe, folder.storage, [done[p.name] for p in plan.shards], plan.skipped,
                                     recipe_hash(recipe), variant=label)
                      for recipe, folder, done, label in zip(recipes, folders, records,
                                                            labels or [None] * len(recipes))]
@@ -127,7 +127,7 @@ def _run(recipes: list[Recipe], folders: list[OutputFolder], plan: BuildPlan, pr
                 records[i][record["name"]] = record
                 timings[i].add(t)
         for i in members:  # an attempt whose worker died (and was rerun) left its temporary files
-            remove_stale_temps(folders[i].path)
+            folders[i].remove_stale_temps()
     return records, timings, already_done
 
 

@@ -19,6 +19,7 @@ BUILD_EXAMPLES = """examples:
   dataforge build recipes/demo.yaml                 # the embedded demo house, no downloads
   dataforge build recipes/r2r_ce.yaml --workers 2   # R2R-CE with two worker processes
   dataforge build recipes/demo.yaml --limit 4 --out /tmp/demo4 --overwrite
+  dataforge build recipes/demo.yaml --out s3://bucket/vln/demo   # object storage (AWS_* variables)
 A rerun on the same folder resumes: finished shards are kept, the rest is rebuilt."""
 
 
@@ -40,6 +41,7 @@ def _cmd_build(args) -> int:
 VALIDATE_EXAMPLES = """examples:
   dataforge validate build/demo               # every check, every image decoded
   dataforge validate build/demo --no-images   # files, hashes, schema, rows and episodes only
+  dataforge validate s3://bucket/vln/demo     # on object storage (AWS_ENDPOINT_URL and friends)
 Prints one line per problem and exits 1 when there is any, 0 for a sound dataset."""
 
 
@@ -114,7 +116,7 @@ def _parser() -> argparse.ArgumentParser:
     build = commands.add_parser("build", help="build a dataset from a recipe", epilog=BUILD_EXAMPLES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     build.add_argument("recipe", help="recipe YAML file")
-    build.add_argument("--out", help="output folder (default: the recipe's output.dir)")
+    build.add_argument("--out", help="output folder or s3://bucket/prefix (default: the recipe's output.dir)")
     build.add_argument("--workers", type=int, help="worker processes (default: the recipe's workers)")
     build.add_argument("--limit", type=int, help="build only the first N episodes")
     build.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the recipe's)")
@@ -125,7 +127,7 @@ def _parser() -> argparse.ArgumentParser:
 
     validate = commands.add_parser("validate", help="check a built dataset against its manifest",
                                    epilog=VALIDATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    validate.add_argument("dataset", help="folder of a built dataset")
+    validate.add_argument("dataset", help="folder of a built dataset, or its s3://bucket/prefix")
     validate.add_argument("--no-images", action="store_true", help="do not decode every image (faster)")
     validate.set_defaults(run=_cmd_validate)
 
@@ -141,7 +143,7 @@ def _parser() -> argparse.ArgumentParser:
 
     preview = commands.add_parser("preview", help="draw one sample of a built dataset as a PNG contact sheet",
                                   epilog=PREVIEW_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    preview.add_argument("dataset", help="folder of a built dataset")
+    preview.add_argument("dataset", help="folder of a built dataset, or its s3://bucket/prefix")
     preview.add_argument("--sample", help="sample id <split>/<episode_id>/<step> (default: the middle step of "
                                           "the first episode)")
     preview.add_argument("-o", "--output", default="preview.png", help="PNG to write (default: preview.png)")
@@ -149,7 +151,7 @@ def _parser() -> argparse.ArgumentParser:
 
     inspect = commands.add_parser("inspect", help="summarise a built dataset: counts, bytes, splits, scenes, recipe",
                                   epilog=INSPECT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    inspect.add_argument("dataset", help="folder of a built dataset")
+    inspect.add_argument("dataset", help="folder of a built dataset, or its s3://bucket/prefix")
     inspect.add_argument("--json", action="store_true", help="print the summary as JSON")
     inspect.set_defaults(run=_cmd_inspect)
 

@@ -14,29 +14,35 @@ import pyarrow.parquet as pq
 import yaml
 
 from .errors import InputError
+from .storage import open_storage
 
 TABLES = ("steps", "reasoning")
 
 
-def load_meta(dataset_dir, name: str) -> dict:
-    """meta/<name>.json of a finished build; InputError when the folder is not one."""
-    path = Path(dataset_dir) / "meta" / f"{name}.json"
+def load_meta(dataset_dir, name: str, storage_options: dict | None = None) -> dict:
+    """meta/<name>.json of a finished build (a folder or an object store URI); InputError when the folder is
+    not one."""
+    storage = open_storage(dataset_dir, storage_options)
+    relative = f"meta/{name}.json"
     try:
-        return json.loads(path.read_text())
+        return json.loads(storage.read_text(relative))
     except FileNotFoundError:
-        raise InputError(path, "", "missing: the folder is not a finished dataforge build") from None
+        raise InputError(f"{storage}/{relative}", "", "missing: the folder is not a finished dataforge build") \
+            from None
     except json.JSONDecodeError as err:
-        raise InputError(path, "", f"not valid JSON ({err})") from None
+        raise InputError(f"{storage}/{relative}", "", f"not valid JSON ({err})") from None
 
 
-def shard_files(dataset_dir, table: str = "steps") -> list[Path]:
-    """The Parquet files of ``table`` in shard order, as listed in meta/manifest.json."""
-    manifest = load_meta(dataset_dir, "manifest")
-    return [Path(dataset_dir) / record["files"][table]["path"]
+def shard_files(dataset_dir, table: str = "steps", storage_options: dict | None = None) -> list:
+    """The Parquet files of ``table`` in shard order, as listed in meta/manifest.json: paths in a local
+    folder, open pyarrow files in an object store."""
+    storage = open_storage(dataset_dir, storage_options)
+    manifest = load_meta(dataset_dir, "manifest", storage_options)
+    return [storage.open_input(record["files"][table]["path"])
             for record in sorted(manifest["shards"], key=lambda r: r["index"])]
 
 
-def column_bytes(files: list[Path]) -> dict[str, dict[str, int]]:
+def column_bytes(files: list) -> dict[str, dict[str, int]]:
     """Per top-level column, summed over the files' row groups: ``{"bytes": on disk (compressed),
     "uncompressed": before compression}``, from the Parquet footers alone."""
     sizes: dict[str, dict[str, int]] = {}
@@ -52,18 +58,23 @@ def column_bytes(files: list[Path]) -> dict[str, dict[str, int]]:
     return sizes
 
 
-def _table_report(files: list[Path]) -> dict:
+def _size(file) -> int:
+    """Bytes of a shard file: a path, or an open pyarrow file."""
+    return file.stat().st_size if isinstance(file, Path) else file.size()
+
+
+def _table_report(files: list) -> dict:
     rows = sum(pq.ParquetFile(p).metadata.num_rows for p in files)
     columns = column_bytes(files)
     column_total = sum(c["bytes"] for c in columns.values()) or 1
     return {
-        "files": len(files), "rows": rows, "bytes": sum(p.stat().st_size for p in files),
+        "files": len(files), "rows": rows, "bytes": sum(_size(p) for p in files),
         "columns": {name: {**c, "share": c["bytes"] / column_total, "bytes_per_row": c["bytes"] / rows if rows else 0}
                     for name, c in sorted(columns.items(), key=lambda kv: -kv[1]["bytes"])},
     }
 
 
-def _breakdown(files: list[Path]) -> tuple[dict, dict]:
+def _breakdown(files: list) -> tuple[dict, dict]:
     """Episodes and step rows per split and per scene."""
     steps = {"split": Counter(), "scene_id": Counter()}
     episodes = set()  # distinct (split, scene_id, episode_id)
@@ -78,11 +89,12 @@ def _breakdown(files: list[Path]) -> tuple[dict, dict]:
     return per["split"], per["scene_id"]
 
 
-def inspect_dataset(dataset_dir) -> dict:
-    """A JSON-ready description of the dataset in ``dataset_dir`` (see ``format_report`` for the fields)."""
-    dataset_dir = Path(dataset_dir)
-    info, manifest = load_meta(dataset_dir, "info"), load_meta(dataset_dir, "manifest")
-    files = {table: shard_files(dataset_dir, table) for table in TABLES}
+def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
+    """A JSON-ready description of the dataset in ``dataset_dir`` (a folder or an object store URI; see
+    ``format_report`` for the fields)."""
+    dataset_dir = str(open_storage(dataset_dir, storage_options))
+    info, manifest = (load_meta(dataset_dir, name, storage_options) for name in ("info", "manifest"))
+    files = {table: shard_files(dataset_dir, table, storage_options) for table in TABLES}
     splits, scenes = _breakdown(files["steps"])
     return {
         "path": str(dataset_dir), "name": info["name"], "dataforge_version": info["dataforge_version"],

@@ -3,13 +3,11 @@ meta/info.json (what the dataset is) and the dataset card."""
 from __future__ import annotations
 
 import hashlib
-from pathlib import Path
 
 from . import __version__
 from .output_folder import CARD_FILE, INFO_FILE, MANIFEST_FILE, REASONING_DIR, STEPS_DIR
 from .recipe import Recipe
 from .samples import depth_encoding, reasoning_features, step_features, task_info
-from .shards import write_json_atomic, write_text_atomic
 
 
 def dataset_hash(records: list[dict]) -> str:
@@ -35,9 +33,10 @@ def _recovery_totals(records: list[dict]) -> dict:
     return totals
 
 
-def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str,
+def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[dict], digest: str,
                    variant: dict | None = None) -> dict:
-    """Write meta/manifest.json, meta/info.json and the dataset card; returns the manifest."""
+    """Write meta/info.json, the dataset card and meta/manifest.json into ``storage`` (the dataset folder),
+    the manifest last: a folder with a manifest is a finished dataset. Returns the manifest."""
     from .card import dataset_card
 
     all_skipped = skipped + [s for r in records for s in r["skipped"]]
@@ -79,7 +78,7 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
     if recipe.recovery.enabled:
         totals = _recovery_totals(records)
         manifest["recovery"] = info["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": totals}
-    write_json_atomic(out_dir / MANIFEST_FILE, manifest)
-    write_json_atomic(out_dir / INFO_FILE, info)
-    write_text_atomic(out_dir / CARD_FILE, dataset_card(info))
+    storage.write_json_atomic(INFO_FILE, info)
+    storage.write_text_atomic(CARD_FILE, dataset_card(info))
+    storage.write_json_atomic(MANIFEST_FILE, manifest)
     return manifest

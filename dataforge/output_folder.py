@@ -1,8 +1,10 @@
 """A dataset's output folder: its layout, the lock a build holds on it, what a rerun resumes, and cleaning up.
 
-A shard's files are complete or absent (written under hidden temporary names, then renamed), and a shard is
-done once its record ``meta/shards/<name>.json`` exists, so a rerun after a crash redoes exactly the shards
-without a record. ``meta/build.json`` says what recipe and inputs the folder is being built from.
+A shard's files are complete or absent (written under hidden temporary names, then renamed; uploaded whole
+to an object store), and a shard is done once its record ``meta/shards/<name>.json`` exists, so a rerun after
+a crash redoes exactly the shards without a record. ``meta/build.json`` says what recipe and inputs the folder
+is being built from. Every read and write goes through a ``storage`` (a local folder or an object store
+prefix); an object store prefix has no lock.
 """
 from __future__ import annotations
 
@@ -11,12 +13,12 @@ import logging
 import os
 import shutil
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from . import __version__
 from .errors import InputError
-from .shards import write_json_atomic
+from .storage import open_storage
 
 try:
     import fcntl
@@ -38,123 +40,127 @@ BUILD_OUTPUTS = ("data", CARD_FILE, "meta")
 LOCK_WAIT_S = 10.0  # how long a build waits for another one (or a killed one's last workers) to release a folder
 
 
-def shard_record_path(out_dir: Path, shard_name: str) -> Path:
-    return Path(out_dir) / SHARD_RECORDS_DIR / f"{shard_name}.json"
+def shard_record_name(shard_name: str) -> str:
+    """A shard's record, relative to the dataset folder."""
+    return f"{SHARD_RECORDS_DIR}/{shard_name}.json"
 
 
-def _recorded_build(build_file: Path) -> dict:
+def _recorded_build(storage) -> dict:
     try:
-        recorded = json.loads(build_file.read_text())
+        recorded = json.loads(storage.read_text(BUILD_FILE))
         return recorded if isinstance(recorded, dict) else {}
     except (OSError, ValueError):
         return {}
 
 
-def write_build_file(out_dir: Path, digest: str, inputs: str) -> None:
+def write_build_file(storage, digest: str, inputs: str) -> None:
     """meta/build.json: what the folder is being built from (recipe hash, input fingerprint)."""
-    write_json_atomic(out_dir / BUILD_FILE, {"recipe_hash": digest, "inputs": inputs, "dataforge": __version__})
+    storage.write_json_atomic(BUILD_FILE, {"recipe_hash": digest, "inputs": inputs, "dataforge": __version__})
 
 
-def prepare_output_dir(out_dir: Path, digest: str, overwrite: bool, inputs: str = "") -> bool:
-    """Prepare ``out_dir``; True when it already holds (part of) a build of this recipe and these inputs,
-    to resume.
+def prepare_output_dir(storage, digest: str, overwrite: bool, inputs: str = "") -> bool:
+    """Prepare the folder ``storage``; True when it already holds (part of) a build of this recipe and these
+    inputs, to resume.
 
     A folder that holds a build of another recipe is replaced only with ``overwrite``; a folder that is not
     empty and holds no build (no meta/build.json) is never touched.
     """
-    build_file = out_dir / BUILD_FILE
-    if build_file.exists():
-        recorded = _recorded_build(build_file)
+    if storage.exists(BUILD_FILE):
+        recorded = _recorded_build(storage)
         previous = str(recorded.get("recipe_hash", "")) or None
         if previous == digest and not overwrite:
             if recorded.get("inputs", "") != inputs:
-                raise InputError(out_dir, "inputs", "the episode files changed since this folder was built; "
+                raise InputError(storage, "inputs", "the episode files changed since this folder was built; "
                                                     "pass --overwrite to rebuild it from the new files")
             return True
         if not overwrite:
-            what = "a dataset" if (out_dir / MANIFEST_FILE).exists() else "an unfinished build"
+            what = "a dataset" if storage.exists(MANIFEST_FILE) else "an unfinished build"
             source = f"recipe hash {previous[:12]}" if previous else "unreadable meta/build.json"
-            raise InputError(out_dir, "output.dir", f"holds {what} of another recipe ({source}; this one is "
+            raise InputError(storage, "output.dir", f"holds {what} of another recipe ({source}; this one is "
                                                     f"{digest[:12]}); pass --overwrite to replace it")
-        remove_build_files(out_dir)
-    elif out_dir.exists() and any(out_dir.iterdir()):
-        raise InputError(out_dir, "output.dir", "exists, is not empty and holds no dataforge build "
+        remove_build_files(storage)
+    elif not storage.is_empty():
+        raise InputError(storage, "output.dir", "exists, is not empty and holds no dataforge build "
                                                 "(no meta/build.json); choose another folder")
     return False
 
 
-def remove_build_files(out_dir: Path) -> None:
-    """Delete what a build wrote into ``out_dir`` (data/, README.md, meta/), nothing else."""
+def remove_build_files(storage) -> None:
+    """Delete what a build wrote into the folder (data/, README.md, meta/), nothing else."""
     for name in BUILD_OUTPUTS:
-        target = out_dir / name
-        if target.is_dir():
-            shutil.rmtree(target)
-        else:
-            target.unlink(missing_ok=True)
+        storage.remove(name)
 
 
-def remove_stale_temps(out_dir: Path) -> None:
-    """Delete hidden temporary files that a killed build left (their shards have no record and are redone)."""
-    for temp in list(Path(out_dir).rglob(".*.tmp")):
-        temp.unlink(missing_ok=True)
+def remove_stale_temps(storage) -> None:
+    """Delete hidden temporary files that a killed build left (their shards have no record and are redone).
+    An object store holds none: files are staged on local disk."""
+    if storage.is_local:
+        for temp in list(storage.root.rglob(".*.tmp")):
+            temp.unlink(missing_ok=True)
 
 
-def done_records(out_dir: Path, plans: list) -> dict[str, dict]:
+def done_records(storage, plans: list) -> dict[str, dict]:
     """Records of the shards of ``plans`` that an earlier run finished: a readable record of the same episodes,
     and both files there with the recorded sizes. Every other shard is redone."""
     done = {}
     for plan in plans:
-        record = _read_record(shard_record_path(out_dir, plan.name))
-        if record is not None and _record_matches(record, plan, out_dir):
+        record = _read_record(storage, shard_record_name(plan.name))
+        if record is not None and _record_matches(record, plan, storage):
             done[plan.name] = record
     return done
 
 
-def _read_record(path: Path) -> dict | None:
+def _read_record(storage, relative: str) -> dict | None:
     try:
-        record = json.loads(path.read_text())
+        record = json.loads(storage.read_text(relative))
     except (OSError, ValueError):
         return None
     return record if isinstance(record, dict) else None
 
 
-def _record_matches(record: dict, plan, out_dir: Path) -> bool:
+def _record_matches(record: dict, plan, storage) -> bool:
     try:
         recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
-        sizes_ok = all(_size(out_dir / f["path"]) == f["bytes"] for f in files) and len(files) == 2
+        sizes_ok = all(storage.size(f["path"]) == f["bytes"] for f in files) and len(files) == 2
     except (KeyError, TypeError, AttributeError):
         return False
     return sizes_ok and sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
 
 
-def _size(path: Path) -> int | None:
-    try:
-        return path.stat().st_size
-    except OSError:
-        return None
-
-
 class OutputFolder:
-    """One build's hold on its output folder: created (and locked) on ``open``; ``resuming`` tells whether it
-    holds an earlier run of the same recipe; ``discard`` undoes a fresh build that failed."""
+    """One build's hold on its output folder (a local folder or an object store prefix): ``lock`` while the
+    build runs; ``resuming`` tells whether it holds an earlier run of the same recipe; ``discard`` undoes a
+    fresh build that failed."""
 
-    def __init__(self, out_dir: Path):
-        self.path = Path(out_dir)
+    def __init__(self, location, storage_options: dict | None = None):
+        self.storage = open_storage(location, storage_options)
+        self.path = self.storage.root if self.storage.is_local else str(self.storage)
         self.resuming = False
-        self._created = _outermost_missing(self.path)
+        self._created = _outermost_missing(self.path) if self.storage.is_local else None
+
+    def lock(self):
+        """A local folder's lock (``output_lock``); an object store has none (one writer per prefix is the
+        user's to ensure), so only its bucket is checked."""
+        if self.storage.is_local:
+            return output_lock(self.path)
+        self.storage.check_bucket()
+        return nullcontext()
 
     def prepare(self, digest: str, inputs: str, overwrite: bool) -> None:
         """Check the folder may take this build, record what it is built from, and drop a killed run's
         temporary files."""
-        self.resuming = prepare_output_dir(self.path, digest, overwrite, inputs)
+        self.resuming = prepare_output_dir(self.storage, digest, overwrite, inputs)
         if self.resuming:
-            remove_stale_temps(self.path)
-        write_build_file(self.path, digest, inputs)
+            remove_stale_temps(self.storage)
+        write_build_file(self.storage, digest, inputs)
+
+    def remove_stale_temps(self) -> None:
+        remove_stale_temps(self.storage)
 
     def done(self, plans: list) -> dict[str, dict]:
         """The finished shards' records (none unless resuming)."""
-        return done_records(self.path, plans) if self.resuming else {}
+        return done_records(self.storage, plans) if self.resuming else {}
 
     def discard(self) -> None:
         """Undo a failed fresh build: remove the folders it created, or what it wrote into a folder that was
@@ -164,7 +170,7 @@ class OutputFolder:
         if self._created is not None:
             shutil.rmtree(self._created, ignore_errors=True)
         else:
-            remove_build_files(self.path)
+            remove_build_files(self.storage)
 
 
 def _outermost_missing(path: Path) -> Path | None:

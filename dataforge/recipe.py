@@ -37,6 +37,7 @@ from .errors import InputError
 # ---------------------------------------------------------------- value types beyond the builtins
 
 PathValue = NewType("PathValue", Path)  # a string in YAML, resolved against the recipe's folder
+Location = NewType("Location", str)  # a PathValue, or a URI such as s3://bucket/prefix kept as it is
 ByteSize = NewType("ByteSize", int)  # bytes: an integer or a string such as "256MB" or "1GiB"
 CustomReader = NewType("CustomReader", str)  # "package.module:function" returning episodes
 JSONMapping = NewType("JSONMapping", dict)  # free-form mapping of JSON values (str keys)
@@ -324,8 +325,10 @@ class RecoveryConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class OutputConfig(Section):
-    dir: PathValue | None = setting(None, content=False,
-                                    auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
+    dir: Location | None = setting(None, content=False,
+                                   auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
+    # keyword arguments of pyarrow.fs.S3FileSystem for an s3:// dir (endpoint_override, region, ...)
+    storage_options: JSONMapping = setting(factory=dict, content=False)
     shard_bytes: ByteSize = setting(256_000_000, gt=0)
     row_group_bytes: ByteSize = setting(100_000_000, gt=0)
 
@@ -728,7 +731,7 @@ def _accepts(hint: Any, value: Any) -> bool:
     return isinstance(value, _KINDS[hint]) and (hint is bool or not isinstance(value, bool))
 
 
-_KINDS = {bool: bool, int: int, float: (int, float), str: str, PathValue: str, CustomReader: str}
+_KINDS = {bool: bool, int: int, float: (int, float), str: str, PathValue: str, Location: str, CustomReader: str}
 
 
 def _mismatch(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
@@ -746,7 +749,8 @@ def _literal_options(hint: Any) -> list:
 
 
 _DESCRIPTIONS = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
-                 PathValue: "a path", ByteSize: "a size (bytes, or a string such as '256MB')",
+                 PathValue: "a path", Location: "a path or a URI such as 's3://bucket/prefix'",
+                 ByteSize: "a size (bytes, or a string such as '256MB')",
                  CustomReader: "a custom reader 'package.module:function'", JSONMapping: "a mapping",
                  type(None): "null"}
 
@@ -820,6 +824,12 @@ def _to_path(value, path, ctx) -> Path:
     return Path(os.path.abspath(ctx.base_dir / Path(value).expanduser()))
 
 
+def _to_location(value, path, ctx) -> Path | str:
+    from .storage import is_uri
+
+    return value.strip().rstrip("/") if is_uri(value.strip()) else _to_path(value, path, ctx)
+
+
 def _to_custom_reader(value, path, ctx) -> str:
     if not _CUSTOM_READER.match(value):
         raise ValueError(f"expected {_describe(ReaderFormat)}, got {value!r}")
@@ -856,6 +866,7 @@ _SCALARS: dict[Any, Callable[[Any, str, _Context], Any]] = {
     str: lambda v, p, c: v,
     float: _to_float,
     PathValue: _to_path,
+    Location: _to_location,
     ByteSize: lambda v, p, c: parse_size(v),
     CustomReader: _to_custom_reader,
     JSONMapping: _to_json_mapping,

@@ -128,9 +128,14 @@ def write_text_atomic(path: Path, text: str) -> None:
     fsync_rename(temp, path)
 
 
+def json_text(data: Any) -> str:
+    """``data`` as the indented, key-sorted JSON of every metadata file."""
+    return json.dumps(data, indent=2, sort_keys=True) + "\n"
+
+
 def write_json_atomic(path: Path, data: Any) -> None:
     """Write ``data`` as indented, key-sorted JSON, complete or not at all."""
-    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+    write_text_atomic(path, json_text(data))
 
 
 def file_sha256(path: Path) -> str:

@@ -17,7 +17,7 @@ from tqdm import tqdm
 
 from .errors import InputError
 from .metadata import dataset_hash
-from .shards import file_sha256
+from .storage import open_storage
 
 MANIFEST = "meta/manifest.json"
 INFO = "meta/info.json"
@@ -26,15 +26,17 @@ IMAGE_COLUMNS_STEPS = ("rgb", "history", "pano_rgb", "pano_depth", "next_pano_rg
 IMAGE_COLUMNS_REASONING = ("frames",)
 
 
-def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = True) -> list[str]:
-    """Every problem found in the dataset at ``out_dir``, one line each; empty for a sound dataset.
+def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = True,
+             storage_options: dict | None = None) -> list[str]:
+    """Every problem found in the dataset at ``out_dir`` (a folder, or an object store URI such as
+    ``s3://bucket/prefix`` with ``storage_options`` as in a recipe), one line each; empty for a sound dataset.
     InputError when ``out_dir`` is not a folder."""
-    out_dir = Path(out_dir)
-    if not out_dir.is_dir():
-        raise InputError(out_dir, "", "no such folder")
+    storage = open_storage(out_dir, storage_options)
+    if not storage.is_folder():
+        raise InputError(storage, "", "no such folder")
     problems: list[str] = []
-    manifest = _load_json(out_dir, MANIFEST, problems)
-    info = _load_json(out_dir, INFO, problems)
+    manifest = _load_json(storage, MANIFEST, problems)
+    info = _load_json(storage, INFO, problems)
     if manifest is None or info is None:
         return problems
     try:
@@ -47,20 +49,19 @@ def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = T
     for i, shard in enumerate(tqdm(shards, desc="validate", unit="shard", disable=None if progress else True)):
         try:
             listed.update(f["path"] for f in shard["files"].values())
-            _check_shard(out_dir, shard, tables, with_reasoning, decode_images, problems)
+            _check_shard(storage, shard, tables, with_reasoning, decode_images, problems)
         except (KeyError, TypeError, AttributeError) as err:
             problems.append(f"{MANIFEST}: shards[{i}]: malformed record, no {err}")
     _check_totals(manifest, info, shards, problems)
-    for path in sorted((out_dir / "data").rglob("*")):
-        relative = path.relative_to(out_dir).as_posix()
-        if path.is_file() and relative not in listed:
+    for relative in storage.list_files("data"):
+        if relative not in listed:
             problems.append(f"{relative}: not listed in the manifest (left by an interrupted build?)")
     return problems
 
 
-def _load_json(out_dir: Path, relative: str, problems: list[str]):
+def _load_json(storage, relative: str, problems: list[str]):
     try:
-        return json.loads((out_dir / relative).read_text())
+        return json.loads(storage.read_text(relative))
     except FileNotFoundError:
         problems.append(f"{relative}: missing")
     except (OSError, ValueError) as err:
@@ -68,11 +69,11 @@ def _load_json(out_dir: Path, relative: str, problems: list[str]):
     return None
 
 
-def _check_shard(out_dir: Path, shard: dict, tables: dict, with_reasoning: bool, decode_images: bool,
+def _check_shard(storage, shard: dict, tables: dict, with_reasoning: bool, decode_images: bool,
                  problems: list[str]) -> None:
     files = shard["files"]
-    steps = _check_file(out_dir, files["steps"], tables["steps"], IMAGE_COLUMNS_STEPS, problems, decode_images)
-    reasoning = _check_file(out_dir, files["reasoning"], tables["reasoning"], IMAGE_COLUMNS_REASONING, problems,
+    steps = _check_file(storage, files["steps"], tables["steps"], IMAGE_COLUMNS_STEPS, problems, decode_images)
+    reasoning = _check_file(storage, files["reasoning"], tables["reasoning"], IMAGE_COLUMNS_REASONING, problems,
                             decode_images)
     if steps is not None:
         _check_episodes(files["steps"]["path"], shard["episodes"], steps, problems)
@@ -81,21 +82,20 @@ def _check_shard(out_dir: Path, shard: dict, tables: dict, with_reasoning: bool,
         problems.append(f"{files['reasoning']['path']}: reasoning rows do not match the shard's episodes")
 
 
-def _check_file(out_dir: Path, record: dict, features: dict, image_columns, problems: list[str],
+def _check_file(storage, record: dict, features: dict, image_columns, problems: list[str],
                 decode_images: bool):
     """The table of one shard file after checking it against its record; None when it cannot be read."""
     name = record["path"]
-    path = out_dir / name
-    if not path.is_file():
+    if not storage.is_file(name):
         problems.append(f"{name}: missing")
         return None
-    size = path.stat().st_size
+    size = storage.size(name)
     if size != record["bytes"]:
         problems.append(f"{name}: {size} bytes, the manifest says {record['bytes']}")
-    elif file_sha256(path) != record["sha256"]:
+    elif storage.sha256(name) != record["sha256"]:
         problems.append(f"{name}: sha256 differs from the manifest (the file changed after the build)")
     try:
-        table = pq.read_table(path)
+        table = pq.read_table(storage.open_input(name))
     except Exception as err:  # noqa: BLE001 - any unreadable file is a finding, not a crash
         problems.append(f"{name}: unreadable Parquet ({' '.join(str(err).split())})")
         return None

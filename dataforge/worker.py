@@ -11,13 +11,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
-from .output_folder import REASONING_DIR, STEPS_DIR, shard_record_path
+from .output_folder import REASONING_DIR, STEPS_DIR, shard_record_name
 from .planning import ShardPlan
 from .prompts import REASONING_TASK
 from .recipe import Recipe
 from .samples import (PoseEncoder, PoseRenderer, Timings, action_space, episode_rows, episode_steps,
                       reasoning_features, step_features)
-from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic
+from .shards import ShardWriter, arrow_schema, file_sha256
+from .storage import open_storage
 
 RENDER_CHUNK = 8  # poses rendered at a time: an episode's raw renders are never all held at once
 
@@ -117,7 +118,7 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
     (0 for a skipped one) and returns ``(records, timings)``. Closing it early leaves no shard file."""
     timings = [Timings() for _ in variants]
     first = variants[0][0]
-    writers = [_VariantWriter(recipe, Path(out_dir), plan, t) for (recipe, out_dir), t in zip(variants, timings)]
+    writers = [_VariantWriter(recipe, out_dir, plan, t) for (recipe, out_dir), t in zip(variants, timings)]
     with ExitStack() as stack:
         for writer in writers:
             writer.open(stack)
@@ -166,16 +167,26 @@ def _render_and_encode(renderer: PoseRenderer, encoders: list[PoseEncoder], pose
     return encoded
 
 
-def _file_record(path: Path, out_dir: Path, rows: int) -> dict:
-    return {"path": str(path.relative_to(out_dir)), "rows": rows, "bytes": path.stat().st_size,
-            "sha256": file_sha256(path)}
+def unseen_files(variants: list[tuple[Recipe, Path]], records: list[dict]) -> list[tuple[object, str]]:
+    """``(out_dir, path)`` of each file of the shard ``records`` (one per variant) that this process does not
+    see in its variant's folder."""
+    unseen = []
+    for record, (recipe, out_dir) in zip(records, variants):
+        storage = open_storage(out_dir, recipe.output.storage_options)
+        unseen += [(out_dir, f["path"]) for f in record["files"].values() if not storage.is_file(f["path"])]
+    return unseen
+
+
+def _file_record(staged: Path, relative: str, rows: int) -> dict:
+    return {"path": relative, "rows": rows, "bytes": staged.stat().st_size, "sha256": file_sha256(staged)}
 
 
 class _VariantWriter:
     """The encoder and the two shard files of one variant of a shard."""
 
-    def __init__(self, recipe: Recipe, out_dir: Path, plan: ShardPlan, timings: Timings):
-        self.recipe, self.out_dir, self.plan, self.timings = recipe, out_dir, plan, timings
+    def __init__(self, recipe: Recipe, out_dir, plan: ShardPlan, timings: Timings):
+        self.recipe, self.plan, self.timings = recipe, plan, timings
+        self.storage = open_storage(out_dir, recipe.output.storage_options)
         self.encoder = PoseEncoder(recipe, timings)
         self.with_reasoning = REASONING_TASK.name in recipe.tasks
         self.sources: list[str] = []  # the plan's episodes that were done
@@ -185,12 +196,13 @@ class _VariantWriter:
 
     def open(self, stack: ExitStack) -> None:
         row_group = self.recipe.output.row_group_bytes
-        self.steps_path = self.out_dir / STEPS_DIR / f"{self.plan.name}.parquet"
-        self.reasoning_path = self.out_dir / REASONING_DIR / f"{self.plan.name}.parquet"
+        self.files = {"steps": f"{STEPS_DIR}/{self.plan.name}.parquet",
+                      "reasoning": f"{REASONING_DIR}/{self.plan.name}.parquet"}
+        self.staged = {kind: self.storage.staging_path(relative) for kind, relative in self.files.items()}
         self.steps_out = stack.enter_context(
-            ShardWriter(self.steps_path, arrow_schema(step_features(self.recipe)), row_group))
+            ShardWriter(self.staged["steps"], arrow_schema(step_features(self.recipe)), row_group))
         self.reasoning_out = stack.enter_context(
-            ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
+            ShardWriter(self.staged["reasoning"], arrow_schema(reasoning_features()), row_group))
 
     def rows(self, trajectory: Trajectory, encoded: list):
         return episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded)
@@ -214,13 +226,17 @@ class _VariantWriter:
             self.reasoning_out.flush()
 
     def finish(self) -> dict:
+        """Publish the shard's files, then its record (which makes the shard done); returns the record."""
+        rows = {"steps": self.steps_out.rows, "reasoning": self.reasoning_out.rows}
         record = {
             "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id,
             "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped,
-            "files": {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
-                      "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)},
+            "files": {kind: _file_record(self.staged[kind], relative, rows[kind])
+                      for kind, relative in self.files.items()},
         }
         if self.recipe.recovery.enabled:
             record["recovery"] = self.recovery.to_dict() if self.recovery is not None else {}
-        write_json_atomic(shard_record_path(self.out_dir, self.plan.name), record)
+        for kind, relative in self.files.items():
+            self.storage.publish(self.staged[kind], relative)
+        self.storage.write_json_atomic(shard_record_name(self.plan.name), record)
         return record

@@ -99,7 +99,10 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
     slide: true                   # a blocked forward step slides along the obstacle (as Habitat) or stays
 
 output:
-  dir: ../build/rxr_ce            # output folder; default build/<name> beside the recipe
+  dir: ../build/rxr_ce            # output folder, or an object store prefix (s3://bucket/prefix); default
+                                  #   build/<name> beside the recipe
+  storage_options: {}             # s3:// only: pyarrow.fs.S3FileSystem keywords (endpoint_override, region,
+                                  #   ...); default {}: the AWS_* environment variables
   shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6); default 256MB
   row_group_bytes: 100MB          # target Parquet row group size; default 100MB
 

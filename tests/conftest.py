@@ -174,3 +174,28 @@ def eco_waypoints(tmp_path_factory, scene_demo):
         patch.chdir(tmp_path_factory.getbasetemp())  # paths in the recipe are relative to its folder, not here
         build(recipe, progress=False)
     return root / "out", recipe
+
+
+@pytest.fixture
+def eco_tiny_recipe(tmp_path, monkeypatch):
+    """``make(episodes) -> recipe path``: the demo recipe at 32 px with 2 history frames and one episode per
+    shard (many shards, seconds each), its demo bundle cached under tmp_path."""
+    from pathlib import Path
+
+    import yaml
+
+    monkeypatch.setenv("DATAFORGE_CACHE", str(tmp_path / "cache"))
+
+    def make(episodes: int) -> Path:
+        recipe = yaml.safe_load((Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml").read_text())
+        recipe["inputs"]["synthetic"]["episodes"] = episodes
+        recipe["panorama"]["face_size"] = 32
+        recipe["camera"].update(width=32, height=32)
+        recipe["history"]["frames"] = 2
+        recipe["output"]["shard_bytes"] = 1
+        recipe["progress"] = False
+        path = tmp_path / "tiny.yaml"
+        path.write_text(yaml.safe_dump(recipe))
+        return path
+
+    return make

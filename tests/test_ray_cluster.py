@@ -15,12 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-import yaml
 
 from dataforge.builder import build
 from dataforge.validate import validate
 
-DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
 HEAD_IP, NODE2_IP = "127.0.0.2", "127.0.0.3"  # loopback addresses that Ray does not rewrite to the host's address
 NODE_START_S = 180  # a node's start on a loaded 2-core machine (its agents import Ray: seconds each)
 needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed")
@@ -119,20 +117,6 @@ def ray_cluster():
         cluster.stop()
 
 
-def _small_recipe(tmp_path: Path, episodes: int) -> Path:
-    """The demo recipe at 32 px, one episode per shard."""
-    recipe = yaml.safe_load(DEMO_RECIPE.read_text())
-    recipe["inputs"]["synthetic"]["episodes"] = episodes
-    recipe["panorama"]["face_size"] = 32
-    recipe["camera"].update(width=32, height=32)
-    recipe["history"]["frames"] = 2
-    recipe["output"]["shard_bytes"] = 1
-    recipe["progress"] = False
-    path = tmp_path / "small.yaml"
-    path.write_text(yaml.safe_dump(recipe))
-    return path
-
-
 class _Lines:
     """The lines a process writes to a pipe, read by a thread."""
 
@@ -169,12 +153,11 @@ def _wait_for(condition, what: str, process: subprocess.Popen, timeout_s: float 
 @linux_only
 @pytest.mark.slow
 def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_local_one(
-        ray_cluster, tmp_path, monkeypatch):
+        ray_cluster, eco_tiny_recipe, tmp_path):
     """Node 2 dies (its raylet and its running shard task killed) once it has finished a shard and started
     another: the build finishes on the head, the shard it was running is redone there, and the dataset is
     the local executor's, with no partial file."""
-    monkeypatch.setenv("DATAFORGE_CACHE", str(tmp_path / "cache"))
-    recipe = _small_recipe(tmp_path, episodes=6)
+    recipe = eco_tiny_recipe(6)
     out = tmp_path / "on_cluster"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     driver = subprocess.Popen([sys.executable, "-m", "dataforge.cli", "-v", "build", str(recipe), "--executor",

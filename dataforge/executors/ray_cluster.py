@@ -20,11 +20,10 @@ from __future__ import annotations
 import logging
 import os
 import time
-from pathlib import Path
 from typing import NamedTuple
 
 from ..errors import InputError
-from ..worker import shard_work
+from ..worker import shard_work, unseen_files
 from .scheduling import progress_bar, work_order
 
 MAX_RETRIES = 3  # reruns of a shard task whose worker process or node died (not of errors it raised)
@@ -230,9 +229,9 @@ def _result(ray, ref):
 
 def _check_visible(records: list[dict], variants) -> None:
     """Fail early when a worker wrote shard files this machine cannot see (output.dir not shared)."""
-    for record, (_, out_dir) in zip(records, variants):
-        for file in record["files"].values():
-            if not (Path(out_dir) / file["path"]).is_file():
-                raise InputError(out_dir, "output.dir",
-                                 f"{file['path']} was written by a Ray worker but is not visible here; on a "
-                                 "multi-node cluster output.dir must be a folder shared by every node")
+    unseen = unseen_files(variants, records)
+    if unseen:
+        out_dir, path = unseen[0]
+        raise InputError(out_dir, "output.dir", f"{path} was written by a Ray worker but is not visible here; on "
+                                                "a multi-node cluster output.dir must be a folder shared by every "
+                                                "node or an object store (s3://bucket/prefix)")

@@ -1,0 +1,274 @@
+"""Where a dataset's files live: a local folder, or a prefix of an object store (``s3://bucket/prefix``, any
+``pyarrow.fs`` file system).
+
+    storage = open_storage("s3://bucket/datasets/r2r")      # or a local path
+    storage.write_text_atomic("meta/info.json", text)
+    storage.publish(local_file, "data/steps/shard-00000.parquet")
+
+Paths inside a storage are relative, with forward slashes. Both keep a file complete or absent:
+``LocalStorage`` writes under a hidden temporary name, fsyncs and renames; ``ObjectStorage`` uploads a file
+that is complete on local disk in one request (a single PUT; above the store's part size, a multipart upload
+that S3 shows only once completed). Object stores have no rename and no lock: nothing is ever staged in the
+store, and one writer at a time per prefix is the user's to ensure.
+
+Object store settings come from the standard variables (``AWS_ENDPOINT_URL``, ``AWS_ACCESS_KEY_ID``,
+``AWS_SECRET_ACCESS_KEY``, ``AWS_DEFAULT_REGION``, ...) or from ``options``, the keyword arguments of the
+scheme's ``pyarrow.fs`` class (``output.storage_options`` in a recipe), which take precedence.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+
+from .errors import InputError
+from .shards import json_text, write_text_atomic
+
+_URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")
+_BLOCK_BYTES = 1 << 20
+_SECRET_OPTIONS = {"access_key", "secret_key", "session_token"}
+MIN_PYARROW_FOR_S3 = 21  # S3FileSystem(allow_delayed_open=...)
+
+
+def is_uri(location) -> bool:
+    """True for ``scheme://...`` (an object store), False for a local path (``C:\\`` included)."""
+    return isinstance(location, str) and bool(_URI.match(location)) and not location.startswith("file://")
+
+
+def open_storage(location, options: dict | None = None):
+    """The storage at ``location``: a local folder (a path) or an object store prefix (a URI). An object
+    store is opened once per process (a forked worker opens its own: the S3 client is not fork-safe)."""
+    if not is_uri(location):
+        return LocalStorage(Path(location))
+    key = (os.getpid(), location, json.dumps(options or {}, sort_keys=True))
+    if key not in _opened:
+        _opened[key] = ObjectStorage(location, options)
+    return _opened[key]
+
+
+_opened: dict[tuple, "ObjectStorage"] = {}
+
+
+def _file_sha256(stream) -> str:
+    h = hashlib.sha256()
+    for block in iter(lambda: stream.read(_BLOCK_BYTES), b""):
+        h.update(block)
+    return h.hexdigest()
+
+
+class LocalStorage:
+    """A local folder (or a shared mount)."""
+
+    is_local = True
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def __str__(self) -> str:
+        return str(self.root)
+
+    def path(self, relative: str) -> Path:
+        return self.root / relative
+
+    def staging_path(self, relative: str) -> Path:
+        """Where a file is written before ``publish``: its final place (a local file is renamed into place by
+        its writer)."""
+        return self.path(relative)
+
+    def publish(self, staged: Path, relative: str) -> None:
+        """Nothing to do: ``staging_path`` is the final place."""
+
+    def exists(self, relative: str = "") -> bool:
+        return self.path(relative).exists()
+
+    def is_folder(self) -> bool:
+        return self.root.is_dir()
+
+    def is_file(self, relative: str) -> bool:
+        return self.path(relative).is_file()
+
+    def size(self, relative: str) -> int | None:
+        try:
+            return self.path(relative).stat().st_size
+        except OSError:
+            return None
+
+    def read_bytes(self, relative: str) -> bytes:
+        return self.path(relative).read_bytes()
+
+    def read_text(self, relative: str) -> str:
+        return self.path(relative).read_text()
+
+    def write_text_atomic(self, relative: str, text: str) -> None:
+        write_text_atomic(self.path(relative), text)
+
+    def write_json_atomic(self, relative: str, data) -> None:
+        self.write_text_atomic(relative, json_text(data))
+
+    def sha256(self, relative: str) -> str:
+        with open(self.path(relative), "rb") as f:
+            return _file_sha256(f)
+
+    def open_input(self, relative: str) -> Path:
+        """What pyarrow reads the file from: its path."""
+        return self.path(relative)
+
+    def list_files(self, relative: str = "") -> list[str]:
+        """Every file under ``relative``, recursively, sorted."""
+        return sorted(p.relative_to(self.root).as_posix() for p in self.path(relative).rglob("*") if p.is_file())
+
+    def is_empty(self) -> bool:
+        return not self.root.exists() or not any(self.root.iterdir())
+
+    def remove(self, relative: str) -> None:
+        target = self.path(relative)
+        if target.is_dir():
+            shutil.rmtree(target)
+        else:
+            target.unlink(missing_ok=True)
+
+
+class ObjectStorage:
+    """A prefix of an object store, through ``pyarrow.fs``."""
+
+    is_local = False
+
+    def __init__(self, uri: str, options: dict | None = None):
+        self.uri = uri.rstrip("/")
+        self.fs, self.base = _filesystem(self.uri, options or {})
+        self.base = self.base.rstrip("/")
+        self._staging: Path | None = None
+
+    def __str__(self) -> str:
+        return self.uri
+
+    def key(self, relative: str) -> str:
+        return f"{self.base}/{relative}" if relative else self.base
+
+    def staging_path(self, relative: str) -> Path:
+        """A local file to write ``relative`` into before ``publish`` uploads it (one folder per process)."""
+        if self._staging is None:
+            self._staging = Path(tempfile.mkdtemp(prefix="dataforge-upload-"))
+        return self._staging / relative
+
+    def publish(self, staged: Path, relative: str) -> None:
+        """Upload the complete local file ``staged`` as ``relative`` and delete it."""
+        with open(staged, "rb") as source, self.fs.open_output_stream(self.key(relative)) as target:
+            target.upload(source)
+        staged.unlink()
+
+    def _info(self, relative: str):
+        import pyarrow.fs as pafs
+
+        info = self.fs.get_file_info(self.key(relative))
+        return info if info.type == pafs.FileType.File else None
+
+    def exists(self, relative: str = "") -> bool:
+        return self.is_file(relative) or bool(self.list_files(relative))
+
+    def is_folder(self) -> bool:
+        """True when some file is under the prefix (a store has no empty folders)."""
+        return not self.is_empty()
+
+    def is_file(self, relative: str) -> bool:
+        return self._info(relative) is not None
+
+    def size(self, relative: str) -> int | None:
+        info = self._info(relative)
+        return None if info is None else info.size
+
+    def read_bytes(self, relative: str) -> bytes:
+        if self._info(relative) is None:
+            raise FileNotFoundError(f"{self.uri}/{relative}")
+        with self.fs.open_input_stream(self.key(relative)) as f:
+            return f.read()
+
+    def read_text(self, relative: str) -> str:
+        return self.read_bytes(relative).decode("utf-8")
+
+    def write_text_atomic(self, relative: str, text: str) -> None:
+        with self.fs.open_output_stream(self.key(relative)) as f:
+            f.write(text.encode("utf-8"))
+
+    def write_json_atomic(self, relative: str, data) -> None:
+        self.write_text_atomic(relative, json_text(data))
+
+    def check_bucket(self) -> None:
+        """InputError unless the bucket exists and can be listed with these credentials."""
+        import pyarrow.fs as pafs
+
+        bucket = self.base.split("/", 1)[0]
+        try:
+            found = self.fs.get_file_info(bucket).type == pafs.FileType.Directory
+        except OSError as err:
+            raise InputError(self.uri, "output.dir", f"cannot reach the bucket: {' '.join(str(err).split())}") \
+                from None
+        if not found:
+            raise InputError(self.uri, "output.dir", f"bucket {bucket!r} does not exist")
+
+    def sha256(self, relative: str) -> str:
+        with self.fs.open_input_stream(self.key(relative)) as f:
+            return _file_sha256(f)
+
+    def open_input(self, relative: str):
+        """A seekable pyarrow file (ranged reads, so a Parquet footer is read alone)."""
+        return self.fs.open_input_file(self.key(relative))
+
+    def list_files(self, relative: str = "") -> list[str]:
+        import pyarrow.fs as pafs
+
+        selector = pafs.FileSelector(self.key(relative), recursive=True, allow_not_found=True)
+        start = len(self.base) + 1
+        return sorted(info.path[start:] for info in self.fs.get_file_info(selector)
+                      if info.type == pafs.FileType.File)
+
+    def is_empty(self) -> bool:
+        return not self.list_files()
+
+    def remove(self, relative: str) -> None:
+        if self.is_file(relative):
+            self.fs.delete_file(self.key(relative))
+        for name in self.list_files(relative):
+            self.fs.delete_file(self.key(name))
+
+
+def _filesystem(uri: str, options: dict):
+    """``(pyarrow file system, path inside it)`` for ``uri``; S3 takes its endpoint from $AWS_ENDPOINT_URL."""
+    import pyarrow.fs as pafs
+
+    scheme = uri.split("://", 1)[0].lower()
+    secrets = sorted(set(options) & _SECRET_OPTIONS)
+    if secrets:
+        raise InputError(uri, f"output.storage_options.{secrets[0]}", "credentials belong in the environment "
+                         "(AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, ...): the recipe is copied into meta/info.json")
+    try:
+        if scheme == "s3":
+            _check_pyarrow_version(uri)
+            # allow_delayed_open: a file smaller than a part goes up in one PutObject, not a multipart upload
+            options = {"allow_delayed_open": True, **_s3_environment(), **options}
+            return pafs.S3FileSystem(**options), uri.split("://", 1)[1]
+        if options:
+            raise InputError(uri, "output.storage_options", f"only s3:// takes storage options here; put "
+                                                             f"{scheme} settings in the URI or the environment")
+        return pafs.FileSystem.from_uri(uri)
+    except (TypeError, ValueError, OSError, ImportError) as err:
+        raise InputError(uri, "output.dir", f"cannot open the object store: {' '.join(str(err).split())}") \
+            from None
+
+
+def _check_pyarrow_version(uri: str) -> None:
+    import pyarrow
+
+    if int(pyarrow.__version__.split(".")[0]) < MIN_PYARROW_FOR_S3:
+        raise InputError(uri, "output.dir", f"writing to S3 needs pyarrow >= {MIN_PYARROW_FOR_S3} (this is "
+                                            f"{pyarrow.__version__}): pip install -U pyarrow")
+
+
+def _s3_environment() -> dict:
+    """S3FileSystem keywords from the environment that pyarrow does not read by itself."""
+    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
+    return {"endpoint_override": endpoint} if endpoint else {}

@@ -70,7 +70,7 @@ def test_a_build_into_s3_is_the_local_build_and_validates_resumes_and_loads(s3, 
     local_files = sorted(p.relative_to(local.out_dir).as_posix() for p in local.out_dir.rglob("*") if p.is_file())
     assert store.list_files() == local_files   # no staging or temporary file in the store
     for name in local_files:
-        if name not in ("meta/info.json", "README.md"):   # these two name the output folder
+        if name != "meta/info.json":   # its recipe names the output folder
             assert store.read_bytes(name) == (local.out_dir / name).read_bytes(), name
 
     checked = _cli("validate", uri)

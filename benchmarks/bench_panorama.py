@@ -103,10 +103,10 @@ def bench_images(repeat):
     face = panorama.equirect_to_faces(rgb, 224, ("front",))[0]
     mm = depth.encode_mm(panorama.equirect_to_faces(distance, 224, ("front",))[0])
     print("image codecs, one 224x224 face")
-    for codec, image in (("jpeg", face), ("webp", face), ("png", face), ("png", mm)):
-        data = images.encode_image(image, codec)
+    for codec, quality, image in (("jpeg", 95, face), ("webp", 90, face), ("png", None, face), ("png", None, mm)):
+        data = images.encode_image(image, codec, quality)
         label = f"{codec} {'uint16' if image.dtype == np.uint16 else 'RGB'}"
-        print(f"  {label:12s} encode {median_ms(lambda: images.encode_image(image, codec), repeat):5.2f} ms, "
+        print(f"  {label:12s} encode {median_ms(lambda: images.encode_image(image, codec, quality), repeat):5.2f} ms, "
               f"decode {median_ms(lambda: images.decode_image(data), repeat):5.2f} ms, {len(data) / 1024:6.1f} KiB")
 
 

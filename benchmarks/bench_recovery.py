@@ -13,9 +13,8 @@ import argparse
 import tempfile
 import time
 
-from dataforge.actions import ActionSpace
-from dataforge.recovery import (R2R_CE_AGENT, Collider, Oracle, RecoveryConfig, RecoveryStats,
-                                recovery_rollouts, recovery_step_samples)
+from dataforge.recipe import ActionsConfig, RecoveryConfig
+from dataforge.recovery import Collider, Oracle, RecoveryStats, recovery_rollouts, recovery_step_samples
 from dataforge.scenes import load_scene, resolve_scene_path
 from dataforge.synthetic import write_demo
 from dataforge.trajectories import read_episodes
@@ -31,7 +30,8 @@ def oracle_walks(scene, episodes, threads):
     """Primitive steps of the oracle walking every episode alone."""
     steps = 0
     for episode in episodes:
-        oracle = Oracle(episode, Collider(scene, R2R_CE_AGENT, threads=threads), stop_radius=0.5)
+        config = RecoveryConfig()
+        oracle = Oracle(episode, Collider(scene, config.agent, threads=threads), config.stop_radius_m)
         pose, progress = episode.start, 0
         while steps < 10 ** 6:
             action, progress = oracle.act(pose, progress)
@@ -68,7 +68,7 @@ def main():
           f"{dict(stats.dropped) or 0})")
 
     rollouts = [r for rs, _ in results for r in rs]
-    samples, seconds = timed(lambda: sum(len(recovery_step_samples(r, ActionSpace(), 3)) for r in rollouts))
+    samples, seconds = timed(lambda: sum(len(recovery_step_samples(r, ActionsConfig(), 3)) for r in rollouts))
     print(f"  step samples        {samples / seconds:8.0f} samples/s ({samples} merged steps labelled with 3 "
           f"oracle actions in {seconds:.2f} s)")
 

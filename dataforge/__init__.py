@@ -18,9 +18,9 @@ _EXPORTS = {
     "read_episodes": "trajectories", "Episode": "trajectories", "replay": "trajectories",
     "follow_reference_path": "trajectories",
     "step_samples": "steps", "StepSample": "steps",
-    "ActionSpace": "actions", "merge": "actions", "future_labels": "actions",
+    "merge": "actions", "future_labels": "actions",
     "history_indices": "history", "reasoning_indices": "history",
-    "load_recipe": "recipe", "Recipe": "recipe",
+    "load_recipe": "recipe", "Recipe": "recipe", "ActionsConfig": "recipe",
     "build": "builder", "ablate": "ablate", "validate": "validate",
     "load_scene": "scenes", "create_renderer": "render",
 }

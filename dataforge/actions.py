@@ -2,17 +2,15 @@
 
 Primitive ids are the Habitat VLN-CE ones: STOP=0, FORWARD=1, LEFT=2, RIGHT=3. A run of equal primitives is
 merged into chunks of at most ``max_merge`` (7 forwards of 0.25 m -> 75, 75, 25 cm); every STOP stands alone.
+Step sizes, merging and wording are a ``recipe.ActionsConfig`` (``recipe.actions``), called ``space`` here.
 """
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-from types import MappingProxyType
+from dataclasses import dataclass
 
 import numpy as np
 
-from dataforge.errors import InputError
+from dataforge.recipe import ActionsConfig, Recipe
 
 STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
 PRIMITIVES = (STOP, FORWARD, LEFT, RIGHT)
@@ -20,61 +18,18 @@ KINDS = {STOP: "stop", FORWARD: "forward", LEFT: "left", RIGHT: "right"}
 UNITS = {"forward": "cm", "left": "degrees", "right": "degrees", "stop": None}
 
 
-DEFAULT_WORDING = MappingProxyType({
-    "forward": "move forward {amount} cm",
-    "left": "turn left {amount} degrees",
-    "right": "turn right {amount} degrees",
-    "stop": "stop",
-})
+def step_amount(space: ActionsConfig, kind: str, count: int) -> float | None:
+    """Size of ``count`` primitives of ``kind``: centimetres for forward, degrees for turns, None for stop."""
+    if kind == "forward":
+        return round(count * space.forward_step_m * 100.0, 6)
+    if kind in ("left", "right"):
+        return round(count * space.turn_step_deg, 6)
+    return None
 
 
-@dataclass(frozen=True)
-class ActionSpace:
-    """Step sizes of the primitive actions, how many merge into one step, and how a step is worded.
-
-    ``wording`` maps a kind (forward, left, right, stop) to a ``str.format`` template whose ``{amount}`` is
-    centimetres for forward and degrees for turns (stop has none); kinds left out keep their default.
-    """
-
-    forward_step_m: float = 0.25
-    turn_step_deg: float = 15.0
-    max_merge: int = 3
-    wording: Mapping[str, str] = field(default_factory=lambda: DEFAULT_WORDING)
-
-    def __post_init__(self):
-        for name in ("forward_step_m", "turn_step_deg"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
-                raise InputError("", f"action_space.{name}", f"must be a positive number, got {value!r}")
-        if isinstance(self.max_merge, bool) or not isinstance(self.max_merge, int) or self.max_merge < 1:
-            raise InputError("", "action_space.max_merge", f"must be an integer >= 1, got {self.max_merge!r}")
-        if not isinstance(self.wording, Mapping):
-            raise InputError("", "action_space.wording", f"expected a mapping of kind to template, got "
-                                                         f"{type(self.wording).__name__}")
-        unknown = set(self.wording) - set(DEFAULT_WORDING)
-        if unknown:
-            raise InputError("", "action_space.wording", f"unknown kinds {sorted(unknown)}; expected some of "
-                                                         f"{list(DEFAULT_WORDING)}")
-        wording = {**DEFAULT_WORDING, **self.wording}
-        for kind, template in wording.items():
-            try:
-                template.format(amount=0)
-            except (AttributeError, IndexError, KeyError, ValueError) as err:
-                raise InputError("", f"action_space.wording.{kind}", "not a format string with at most an "
-                                 f"{{amount}} field: {template!r} ({err})") from None
-        object.__setattr__(self, "wording", MappingProxyType(wording))
-
-    def amount(self, kind: str, count: int) -> float | None:
-        """Size of ``count`` primitives of ``kind``: centimetres for forward, degrees for turns, None for stop."""
-        if kind == "forward":
-            return round(count * self.forward_step_m * 100.0, 6)
-        if kind in ("left", "right"):
-            return round(count * self.turn_step_deg, 6)
-        return None
-
-    def describe(self, kind: str, amount: float | None) -> str:
-        """The instruction text of one merged step, e.g. ``"turn left 45 degrees"``."""
-        return self.wording[kind].format(amount="" if amount is None else f"{amount:g}")
+def step_text(space: ActionsConfig, kind: str, amount: float | None) -> str:
+    """The instruction text of one merged step in ``space.wording``, e.g. ``"turn left 45 degrees"``."""
+    return space.wording[kind].format(amount="" if amount is None else f"{amount:g}")
 
 
 @dataclass(frozen=True)
@@ -96,7 +51,7 @@ class MergedAction:
         return {"kind": self.kind, "amount": self.amount, "unit": self.unit, "text": self.text}
 
 
-def merge(actions, space: ActionSpace = ActionSpace()) -> list[MergedAction]:
+def merge(actions, space: ActionsConfig = ActionsConfig()) -> list[MergedAction]:
     """Merge primitive ``actions`` (sequence of ids) into steps of at most ``space.max_merge`` equal primitives.
 
     Every STOP is its own step. The merged steps cover the primitives in order without gaps.
@@ -116,13 +71,13 @@ def merge(actions, space: ActionSpace = ActionSpace()) -> list[MergedAction]:
     merged = []
     for start, count in zip(starts.tolist(), counts.tolist()):
         kind = KINDS[int(a[start])]
-        amount = space.amount(kind, count)
-        merged.append(MergedAction(kind, count, amount, UNITS[kind], start, space.describe(kind, amount)))
+        amount = step_amount(space, kind, count)
+        merged.append(MergedAction(kind, count, amount, UNITS[kind], start, step_text(space, kind, amount)))
     return merged
 
 
-def future_labels(merged: list[MergedAction], t: int, k: int = 3,
-                  space: ActionSpace = ActionSpace()) -> list[MergedAction]:
+def future_labels(merged: list[MergedAction], t: int, k: int = Recipe.future_actions,
+                  space: ActionsConfig = ActionsConfig()) -> list[MergedAction]:
     """The ``k`` merged actions from step ``t`` on (``t`` included: the action to take now, then the next ones).
 
     Past the end the list is padded with stop: the last step when it is a stop, else a stop worded by ``space``.
@@ -135,6 +90,6 @@ def future_labels(merged: list[MergedAction], t: int, k: int = 3,
             stop = merged[-1]
         else:
             end = merged[-1].start + merged[-1].count if merged else 0
-            stop = MergedAction("stop", 1, None, None, end, space.describe("stop", None))
+            stop = MergedAction("stop", 1, None, None, end, step_text(space, "stop", None))
         labels += [stop] * (k - len(labels))
     return labels

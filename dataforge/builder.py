@@ -161,16 +161,6 @@ class Trajectory:
                                      recipe.history.frames, recipe.history.policy)
 
 
-def recovery_config(recipe: Recipe):
-    """The recovery package's config for ``recipe.recovery``."""
-    from .recovery import AgentBody, RecoveryConfig
-
-    r, agent = recipe.recovery, recipe.recovery.agent
-    return RecoveryConfig(beta=r.beta, deviations=r.deviations, rollouts=r.rollouts, seed=r.seed,
-                          max_steps=r.max_steps, max_burst=r.max_burst, stop_radius=r.stop_radius_m,
-                          agent=AgentBody(agent.radius_m, agent.height_m, agent.max_climb_m, agent.slide))
-
-
 def trajectories(recipe: Recipe, episode, scene_id: str) -> tuple[list[Trajectory], object]:
     """The trajectories whose rows ``episode`` gives: itself (unless recovery drops the oracle rows) and its
     recovery rollouts; plus the rollouts' counts (None without recovery)."""
@@ -178,7 +168,7 @@ def trajectories(recipe: Recipe, episode, scene_id: str) -> tuple[list[Trajector
         return [Trajectory(episode)], None
     from .recovery import recovery_rollouts
 
-    rollouts, stats = recovery_rollouts(episode, _scene_for(recipe, scene_id), recovery_config(recipe))
+    rollouts, stats = recovery_rollouts(episode, _scene_for(recipe, scene_id), recipe.recovery)
     own = [Trajectory(episode)] if recipe.recovery.keep_oracle else []
     return own + [Trajectory(r.episode, r) for r in rollouts], stats
 

@@ -21,6 +21,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .recipe import DepthConfig
+
 MODES = ("linear", "inverse", "log")
 COLORMAPS = {"turbo": cv2.COLORMAP_TURBO, "jet": cv2.COLORMAP_JET, "gray": None}
 NO_HIT_RGB = (0, 0, 0)
@@ -29,17 +31,14 @@ MAX_MM = 65535
 
 @dataclass(frozen=True)
 class DepthEncoding:
-    """How depth in metres maps to [0, 1] and to colours.
-
-    The defaults match the VLN-CE depth sensor (linear over 0-10 m). "turbo" is the default colormap: it is
-    jet's successor, perceptually smoother and with no near-black ends, so it reads well and stays far from
-    the black that marks no hit.
+    """How depth in metres maps to [0, 1] and to colours: a recipe's ``depth`` section (``from_config``), or
+    what a dataset recorded (``from_dict``). Its checks guard recorded data; a recipe's bounds are its own.
     """
 
-    mode: str = "linear"
-    dmin: float = 0.0
-    dmax: float = 10.0
-    colormap: str = "turbo"
+    mode: str
+    dmin: float
+    dmax: float
+    colormap: str
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -67,7 +66,12 @@ class DepthEncoding:
                 "palette": palette(self.colormap).tolist(), "no_hit_rgb": list(NO_HIT_RGB)}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "DepthEncoding":
+    def from_config(cls, config: DepthConfig) -> DepthEncoding:
+        """The encoding of a recipe's ``depth`` section."""
+        return cls(config.encoding, config.dmin, config.dmax, config.colormap)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DepthEncoding:
         """Inverse of ``to_dict``; a recorded palette must be the one this OpenCV has for the colormap."""
         enc = cls(data["mode"], data["dmin"], data["dmax"], data["colormap"])
         if "palette" in data and not np.array_equal(np.asarray(data["palette"]), palette(enc.colormap)):

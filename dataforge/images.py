@@ -8,16 +8,16 @@ import cv2
 import numpy as np
 
 CODECS = ("jpeg", "png", "webp")
-DEFAULT_QUALITY = {"jpeg": 95, "webp": 90}
 PNG_COMPRESSION = 3  # zlib level; on rendered faces ~2x faster than 6 and ~30x than 9, files ~20 % larger
 _EXTENSIONS = {"jpeg": ".jpg", "png": ".png", "webp": ".webp"}
 _QUALITY_FLAGS = {"jpeg": cv2.IMWRITE_JPEG_QUALITY, "webp": cv2.IMWRITE_WEBP_QUALITY}
 
 
-def encode_image(image: np.ndarray, codec: str = "png", quality: int | None = None) -> bytes:
+def encode_image(image: np.ndarray, codec: str, quality: int | None = None) -> bytes:
     """(H, W, 3) uint8 RGB -> bytes in ``codec``; (H, W) uint16 (depth in mm) -> 16-bit greyscale PNG.
 
-    ``quality`` 1-100 applies to "jpeg" (default 95) and "webp" (default 90); PNG is lossless and takes none.
+    ``quality`` 1-100 is needed by "jpeg" and "webp" (a recipe's ``images.quality``); PNG is lossless and takes
+    none.
     """
     if codec not in CODECS:
         raise ValueError(f"codec must be one of {CODECS}, got {codec!r}")
@@ -60,8 +60,6 @@ def _params(codec: str, quality: int | None) -> list[int]:
         if quality is not None:
             raise ValueError("png is lossless and takes no quality")
         return [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION, *_PNG_NO_FILTER]
-    if quality is None:
-        quality = DEFAULT_QUALITY[codec]
     if isinstance(quality, bool) or not isinstance(quality, (int, np.integer)) or not 1 <= quality <= 100:
         raise ValueError(f"{codec} quality must be an integer 1-100, got {quality!r}")
     return [_QUALITY_FLAGS[codec], int(quality)]

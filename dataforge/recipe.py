@@ -51,6 +51,7 @@ Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
 TASKS: tuple[str, ...] = typing.get_args(Task)
+DEVIATIONS: tuple[str, ...] = typing.get_args(Deviation)
 PANORAMA_TASKS = ("pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth")
 
 _CUSTOM_READER = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
@@ -113,7 +114,8 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
     canonical: sort a list of Literal values into the Literal's order. required: must be given.
     required_unless=(sibling, values): must be given unless the sibling field has one of ``values``.
     only=(sibling, values): may be given only when the sibling has one of ``values``; None otherwise.
-    auto(siblings, ctx): the default when absent or null, computed once explicit values are known.
+    auto(siblings, ctx): the default when absent or null, computed once explicit values are known; an auto that
+    returns None keeps the declared default (which is also what a section built directly in Python holds).
     check(value, siblings, ctx): yields messages, or (path suffix, message) pairs, for cross-field rules.
     content=False: the field does not change the built data, so ``recipe_hash`` ignores it.
     """
@@ -166,9 +168,9 @@ def _default_up_axis(siblings, ctx):
     return synthetic.values["up_axis"] if isinstance(synthetic, _Draft) else "y"
 
 
-def _default_turn_step(siblings, ctx):
-    # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
-    return 30.0 if ctx.lookup("inputs.format") == "rxr_ce" else 15.0
+def _on_rxr_ce(value: float):
+    """An ``auto`` default: ``value`` for RxR-CE episodes, the field's declared default otherwise."""
+    return lambda siblings, ctx: value if ctx.lookup("inputs.format") == "rxr_ce" else None
 
 
 def _default_tasks(siblings, ctx):
@@ -231,7 +233,8 @@ class WordingConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class ActionsConfig(Section):
     forward_step_m: float = setting(0.25, gt=0)
-    turn_step_deg: float | None = setting(None, gt=0, le=180, auto=_default_turn_step)
+    # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
+    turn_step_deg: float = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))
     max_merge: int = setting(3, ge=1)
     wording: WordingConfig = setting(factory=WordingConfig)
 
@@ -272,6 +275,10 @@ class PanoramaConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class DepthConfig(Section):
+    """How depth panoramas become images (``depth.DepthEncoding.from_config``). "turbo" is the default colormap:
+    jet's successor, perceptually smoother and with no near-black ends, so it reads well and stays far from the
+    black that marks no hit."""
+
     encoding: Literal["linear", "inverse", "log"] = setting("log")
     dmin: float = setting(0.1, gt=0, check=_less_than("dmax"))
     dmax: float = setting(10.0, gt=0)
@@ -291,29 +298,33 @@ class PromptsConfig(Section):
     with_instruction: Literal["both", "with", "without"] = setting("both")
 
 
-def _rxr_or(rxr_value: float, default: float):
-    """An ``auto`` default that is ``rxr_value`` for RxR-CE episodes and ``default`` otherwise."""
-    return lambda siblings, ctx: rxr_value if ctx.lookup("inputs.format") == "rxr_ce" else default
-
-
 @dataclass(frozen=True, kw_only=True)
 class AgentConfig(Section):
-    """The agent's body for collision-aware recovery rollouts: a cylinder (R2R-CE 0.1 m x 1.5 m; RxR-CE
-    0.18 m x 0.88 m)."""
+    """The agent's body for collision-aware recovery rollouts (``dataforge.recovery.motion``): a vertical
+    cylinder of ``radius_m`` and ``height_m``, stepping up or down at most ``max_climb_m`` at once, that
+    ``slide``s along what blocks it (Habitat's default) or stays put. The defaults are VLN-CE's R2R task
+    config; RxR-CE episodes get its RxR one."""
 
-    radius_m: float | None = setting(None, gt=0, auto=_rxr_or(0.18, 0.1))
-    height_m: float | None = setting(None, gt=0, auto=_rxr_or(0.88, 1.5))
+    radius_m: float = setting(0.1, gt=0, auto=_on_rxr_ce(0.18))
+    height_m: float = setting(1.5, gt=0, auto=_on_rxr_ce(0.88))
     max_climb_m: float = setting(0.2, gt=0, check=_less_than("height_m"))
     slide: bool = setting(True)
 
 
 @dataclass(frozen=True, kw_only=True)
 class RecoveryConfig(Section):
+    """How recovery rollouts are made (``dataforge.recovery``).
+
+    beta: probability per step of starting a deviation; deviations: the kinds to draw from; rollouts: per
+    episode; seed: with the episode id and rollout index, seeds each rollout; max_steps: primitive actions a
+    rollout may take, its STOP included; max_burst: longest deviation, steps; stop_radius_m: metres from the
+    goal within which the oracle stops; agent: the body that moves.
+    """
+
     enabled: bool = setting(False)
     keep_oracle: bool = setting(True)  # keep the reference episodes' rows next to the recovery rollouts
     beta: float = setting(0.2, ge=0, le=1)
-    deviations: tuple[Deviation, ...] = setting(("wrong_turn", "skipped_turn", "extra_forward"), min_items=1,
-                                                unique=True, canonical=True)
+    deviations: tuple[Deviation, ...] = setting(DEVIATIONS, min_items=1, unique=True, canonical=True)
     rollouts: int = setting(2, ge=1)
     seed: int = setting(0, ge=0)
     max_steps: int = setting(500, ge=1)
@@ -611,7 +622,8 @@ def _resolve_absent(f: dataclasses.Field, section: type | None, values: dict, pa
     elif section is not None:
         values[f.name] = _section(section, {}, path, ctx)
     elif "auto" in rules:
-        values[f.name] = rules["auto"](values, ctx)
+        value = rules["auto"](values, ctx)
+        values[f.name] = f.default if value is None else value
 
 
 def _check_field(f: dataclasses.Field, given: bool, values: dict, path: str, ctx: _Context) -> None:

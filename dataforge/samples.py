@@ -219,8 +219,7 @@ def _image_value(data: bytes) -> dict:
 
 
 def depth_encoding(recipe) -> depth_codec.DepthEncoding:
-    d = recipe.depth
-    return depth_codec.DepthEncoding(mode=d.encoding, dmin=d.dmin, dmax=d.dmax, colormap=d.colormap)
+    return depth_codec.DepthEncoding.from_config(recipe.depth)
 
 
 def episode_steps(episode, recipe):
@@ -230,10 +229,8 @@ def episode_steps(episode, recipe):
 
 
 def action_space(recipe):
-    from .actions import ActionSpace
-    a = recipe.actions
-    return ActionSpace(forward_step_m=a.forward_step_m, turn_step_deg=a.turn_step_deg, max_merge=a.max_merge,
-                       wording=dict(a.wording))
+    """``recipe.actions``: the stages take the recipe's section (kept while builder.py still calls this)."""
+    return recipe.actions
 
 
 def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:

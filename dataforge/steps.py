@@ -1,12 +1,14 @@
 """Step-wise training samples of an episode: one per merged action, the last one the stop."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
-from dataforge.actions import ActionSpace, MergedAction, future_labels, merge
+from dataforge.actions import MergedAction, future_labels, merge
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.history import history_indices
+from dataforge.recipe import ActionsConfig, HistoryConfig, Recipe
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.replay import replay
 
@@ -32,16 +34,17 @@ class StepSample:
     history: tuple[int, ...]
 
 
-def step_samples(episode: Episode, action_space: ActionSpace | None = None, future_actions: int = 3,
-                 history_frames: int = 8, history_policy: str = "pad") -> list[StepSample]:
+def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
+                 future_actions: int = Recipe.future_actions, history_frames: int = HistoryConfig.frames,
+                 history_policy: str = HistoryConfig.policy) -> list[StepSample]:
     """The samples of every merged step of ``episode`` (which needs actions; see follow_reference_path).
 
-    ``action_space`` sets merging and wording (default: the episode's step sizes, default merging and
-    wording); its step sizes must be the episode's, or the labels would misstate distances and angles.
-    Each sample has ``future_actions`` labels and up to ``history_frames`` history indices.
+    ``action_space`` (``recipe.actions``) sets merging and wording (default: the episode's step sizes, the
+    recipe's default merging and wording); its step sizes must be the episode's, or the labels would misstate
+    distances and angles. Each sample has ``future_actions`` labels and up to ``history_frames`` history
+    indices (defaults: the recipe's).
     """
-    space = action_space or ActionSpace(forward_step_m=episode.forward_step_m,
-                                        turn_step_deg=episode.turn_step_deg)
+    space = action_space or episode_action_space(episode)
     check_space(episode, space)
     if episode.actions is None:
         raise InputError("", f"episode {episode.episode_id}.actions",
@@ -54,8 +57,14 @@ def step_samples(episode: Episode, action_space: ActionSpace | None = None, futu
             for t, action in enumerate(merged)]
 
 
-def check_space(episode: Episode, space: ActionSpace) -> None:
+def episode_action_space(episode: Episode) -> ActionsConfig:
+    """The default actions settings with ``episode``'s own step sizes."""
+    return dataclasses.replace(ActionsConfig(), forward_step_m=episode.forward_step_m,
+                               turn_step_deg=episode.turn_step_deg)
+
+
+def check_space(episode: Episode, space: ActionsConfig) -> None:
     for name, recorded in (("forward_step_m", episode.forward_step_m), ("turn_step_deg", episode.turn_step_deg)):
         if abs(getattr(space, name) - recorded) > 1e-9:
-            raise InputError("", f"action_space.{name}", f"is {getattr(space, name):g} but episode "
-                                                         f"{episode.episode_id} was recorded with {recorded:g}")
+            raise InputError("", f"actions.{name}", f"is {getattr(space, name):g} but episode "
+                                                    f"{episode.episode_id} was recorded with {recorded:g}")

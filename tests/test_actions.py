@@ -2,8 +2,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dataforge.actions import FORWARD, KINDS, LEFT, RIGHT, STOP, ActionSpace, future_labels, merge
-from dataforge.errors import InputError
+from dataforge.actions import FORWARD, KINDS, LEFT, RIGHT, STOP, future_labels, merge
+from dataforge.recipe import ActionsConfig, RecipeError, WordingConfig, recipe_from_dict
 
 
 def texts(merged):
@@ -31,25 +31,25 @@ def test_every_stop_stands_alone():
     assert [(m.kind, m.count) for m in merge([STOP, STOP])] == [("stop", 1), ("stop", 1)]
 
 
-def test_action_space_sets_step_sizes_merge_length_and_wording():
-    space = ActionSpace(forward_step_m=0.2, turn_step_deg=30, max_merge=2,
-                        wording={"forward": "forward {amount}cm", "stop": "halt"})
+def test_the_actions_settings_set_step_sizes_merge_length_and_wording():
+    space = ActionsConfig(forward_step_m=0.2, turn_step_deg=30, max_merge=2,
+                          wording=WordingConfig(forward="forward {amount}cm", stop="halt"))
     merged = merge([FORWARD] * 3 + [RIGHT] * 3 + [STOP], space)
     assert texts(merged) == ["forward 40cm", "forward 20cm", "turn right 60 degrees", "turn right 30 degrees",
                              "halt"]
 
 
-@pytest.mark.parametrize("settings_, field", [
-    ({"forward_step_m": 0}, "action_space.forward_step_m"),
-    ({"turn_step_deg": float("nan")}, "action_space.turn_step_deg"),
-    ({"max_merge": 0}, "action_space.max_merge"),
-    ({"wording": {"jump": "jump"}}, "action_space.wording"),
-    ({"wording": {"left": "turn {angle}"}}, "action_space.wording.left"),
+@pytest.mark.parametrize("actions, field", [
+    ({"forward_step_m": 0}, "actions.forward_step_m"),
+    ({"turn_step_deg": float("nan")}, "actions.turn_step_deg"),
+    ({"max_merge": 0}, "actions.max_merge"),
+    ({"wording": {"jump": "jump"}}, "actions.wording.jump"),
+    ({"wording": {"left": "turn {angle}"}}, "actions.wording.left"),
 ])
-def test_bad_action_space_names_the_setting(settings_, field):
-    with pytest.raises(InputError) as err:
-        ActionSpace(**settings_)
-    assert err.value.field == field
+def test_bad_actions_settings_are_refused_by_the_recipe_naming_the_key(actions, field):
+    with pytest.raises(RecipeError) as err:
+        recipe_from_dict({"inputs": {"format": "synthetic"}, "actions": actions}, ".")
+    assert {p.path for p in err.value.problems} == {field}
 
 
 def test_unknown_action_id_is_rejected():
@@ -67,7 +67,7 @@ def test_future_labels_start_with_the_current_action_and_pad_with_stop():
 
 
 def test_future_labels_of_a_trajectory_without_stop_pad_with_a_worded_stop():
-    space = ActionSpace(wording={"stop": "halt"})
+    space = ActionsConfig(wording=WordingConfig(stop="halt"))
     labels = future_labels(merge([FORWARD, FORWARD], space), 0, k=2, space=space)
     assert [(m.kind, m.text, m.start) for m in labels] == [("forward", "move forward 50 cm", 0), ("stop", "halt", 2)]
 
@@ -80,7 +80,7 @@ def test_future_labels_reject_a_step_outside_the_trajectory():
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.sampled_from([FORWARD, LEFT, RIGHT, STOP]), max_size=60), st.integers(1, 5))
 def test_merged_steps_cover_the_primitives_in_order(actions, max_merge):
-    merged = merge(actions, ActionSpace(max_merge=max_merge))
+    merged = merge(actions, ActionsConfig(max_merge=max_merge))
     assert sum(m.count for m in merged) == len(actions)
     position = 0
     for m in merged:

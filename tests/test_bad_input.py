@@ -286,13 +286,13 @@ def test_a_failed_build_into_an_empty_folder_leaves_it_empty(split, broken_scene
 
 def test_a_renderer_setting_the_backend_does_not_take_names_the_recipe(split, capsys):
     recipe = split(overrides={"renderer.settings": {"sharpness": 3}})
-    assert_refused(capsys, recipe, recipe, "renderer.sharpness", "renderer 'raycast' has no setting 'sharpness'",
-                   "--workers", "2")
+    assert_refused(capsys, recipe, recipe, "renderer.settings.sharpness",
+                   "renderer 'raycast' has no setting 'sharpness'", "--workers", "2")
 
 
 def test_an_unknown_renderer_names_the_recipe(split, capsys):
     recipe = split(overrides={"renderer.name": "mitsuba"})
-    assert_refused(capsys, recipe, recipe, "renderer", "unknown renderer 'mitsuba'")
+    assert_refused(capsys, recipe, recipe, "renderer.name", "unknown renderer 'mitsuba'")
 
 
 def test_open3d_failing_to_load_libusb_is_one_line_with_the_fix(split, tmp_path):

@@ -6,6 +6,7 @@ import pytest
 
 from dataforge import depth
 from dataforge.depth import DepthEncoding
+from dataforge.recipe import DepthConfig
 from dataforge.images import decode_image, encode_image
 
 ENCODINGS = [DepthEncoding(mode, 0.25, 12.0, colormap)
@@ -65,7 +66,7 @@ def test_normalize_follows_the_documented_formulas(enc):
 
 
 def test_log_and_inverse_steps_are_finer_near_the_camera():
-    linear, inverse, log = (DepthEncoding(m, 0.25, 12.0) for m in ("linear", "inverse", "log"))
+    linear, inverse, log = (DepthEncoding(m, 0.25, 12.0, "turbo") for m in ("linear", "inverse", "log"))
     near, far = np.array([0.5]), np.array([10.0])
     assert half_step_in_metres(near, inverse) < half_step_in_metres(near, log) < half_step_in_metres(near, linear)
     assert half_step_in_metres(far, linear) < half_step_in_metres(far, log) < half_step_in_metres(far, inverse)
@@ -74,7 +75,7 @@ def test_log_and_inverse_steps_are_finer_near_the_camera():
 
 
 def test_no_hit_is_nan_when_normalised_and_zero_metres_when_decoded():
-    enc = DepthEncoding()
+    enc = DepthEncoding("linear", 0.0, 10.0, "turbo")
     n = depth.normalize(np.array([0.0, -1.0, np.nan, np.inf, 5.0]), enc)
     np.testing.assert_array_equal(np.isnan(n), [True, True, True, True, False])
     np.testing.assert_array_equal(depth.denormalize(n, enc), [0, 0, 0, 0, 5.0])
@@ -114,7 +115,7 @@ def test_decoding_needs_only_the_recorded_dict():
 
 
 def test_from_dict_rejects_a_palette_this_opencv_does_not_have():
-    record = DepthEncoding().to_dict()
+    record = DepthEncoding.from_config(DepthConfig()).to_dict()
     record["palette"][3] = [1, 2, 3]
     with pytest.raises(ValueError, match="palette"):
         DepthEncoding.from_dict(record)
@@ -150,11 +151,17 @@ def test_millimetre_round_trip():
 ])
 def test_invalid_parameters_raise_value_error(kwargs, message):
     with pytest.raises(ValueError, match=message):
-        DepthEncoding(**kwargs)
+        DepthEncoding(**{"mode": "linear", "dmin": 0.0, "dmax": 10.0, "colormap": "turbo", **kwargs})
+
+
+def test_a_recipe_depth_section_gives_its_encoding():
+    assert DepthEncoding.from_config(DepthConfig()) == DepthEncoding("log", 0.1, 10.0, "turbo")
+    assert DepthEncoding.from_config(DepthConfig(encoding="inverse", dmin=0.5, dmax=20.0, colormap="gray")) == \
+        DepthEncoding("inverse", 0.5, 20.0, "gray")
 
 
 def test_bad_arrays_raise_value_error():
     with pytest.raises(ValueError, match="uint8"):
-        depth.decode_rgb(np.zeros((4, 4, 3), np.float32), DepthEncoding())
+        depth.decode_rgb(np.zeros((4, 4, 3), np.float32), DepthEncoding.from_config(DepthConfig()))
     with pytest.raises(ValueError, match="uint16"):
         depth.decode_mm(np.zeros((4, 4), np.int32))

@@ -45,10 +45,10 @@ def test_sixteen_bit_png_round_trips_depth_millimetres():
     np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(data))), mm)
 
 
-@pytest.mark.parametrize("codec", ["jpeg", "png", "webp"])
-def test_same_input_gives_the_same_bytes(codec):
+@pytest.mark.parametrize("codec, quality", [("jpeg", 90), ("png", None), ("webp", 90)])
+def test_same_input_gives_the_same_bytes(codec, quality):
     rgb = smooth_rgb()
-    assert encode_image(rgb, codec) == encode_image(rgb.copy(), codec)
+    assert encode_image(rgb, codec, quality) == encode_image(rgb.copy(), codec, quality)
 
 
 def test_decode_accepts_grey_and_rgba_files():
@@ -63,6 +63,7 @@ def test_decode_accepts_grey_and_rgba_files():
 @pytest.mark.parametrize("image, codec, quality, message", [
     (smooth_rgb(), "bmp", None, "codec"),
     (smooth_rgb(), "jpeg", 0, "quality"),
+    (smooth_rgb(), "jpeg", None, "quality"),
     (smooth_rgb(), "webp", 101, "quality"),
     (smooth_rgb(), "jpeg", 90.5, "quality"),
     (smooth_rgb(), "jpeg", True, "quality"),

@@ -1,8 +1,10 @@
 """Recipes: defaults, round trips, hashing, overrides and one precise message per mistake."""
 from __future__ import annotations
 
+import ast
 import json
 import pickle
+import re
 from pathlib import Path
 
 import pytest
@@ -350,3 +352,52 @@ def test_with_overrides_takes_command_line_values(tmp_path, monkeypatch):
     assert recipe_hash(run) != recipe_hash(recipe)  # limit changes what gets built
     with pytest.raises(RecipeError, match="demo.yaml: workers: must be >= 1, got 0"):
         recipe.with_overrides(workers=0)
+
+
+# ---------------------------------------------------------------- key paths named in dataforge's own text
+
+SECTIONS = sorted({path.split(".")[0] for path in schema_paths() if "." in path})
+SECTION = rf"(?<![\w.])(?:{'|'.join(SECTIONS)})"
+KEY_MENTION = re.compile(SECTION + r"(?:\.[a-z_]+)+(?![\w(.])")  # "depth.dmin"; not "renderer.render(" (a call)
+KEY_BEFORE_PLACEHOLDER = re.compile(SECTION + r"(?:\.[a-z_]+)*\.$")  # f"recovery.agent.{name}"
+
+
+def key_mentions():
+    """(file:line, mention) of every dotted recipe-looking path in the string literals, docstrings and f-string
+    parts of the dataforge package; a mention ending in "." stands before an f-string placeholder."""
+    for file in sorted((Path(__file__).resolve().parents[1] / "dataforge").rglob("*.py")):
+        for node in ast.walk(ast.parse(file.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                for match in KEY_MENTION.finditer(node.value):
+                    yield f"{file.name}:{node.lineno}", match.group(0)
+            if isinstance(node, ast.JoinedStr):
+                for part, after in zip(node.values, node.values[1:]):
+                    match = isinstance(part, ast.Constant) and isinstance(after, ast.FormattedValue) and \
+                        KEY_BEFORE_PLACEHOLDER.search(part.value)
+                    if match:
+                        yield f"{file.name}:{node.lineno}", match.group(0)
+
+
+def is_free_form(key: str) -> bool:
+    try:
+        apply_overrides({}, {f"{key}.any_name": None})
+    except RecipeError:
+        return False
+    return True
+
+
+def test_every_recipe_key_named_in_a_message_or_docstring_exists():
+    mentions = list(key_mentions())
+    assert len(mentions) > 20  # the scan finds them: messages name recipe keys throughout
+    wrong = []
+    for where, mention in mentions:
+        key = mention.rstrip(".")
+        try:  # a recipe key, or a key below the free-form renderer.settings
+            apply_overrides({}, {key: None})
+        except RecipeError as err:
+            wrong.append(f"{where}: {mention}: {err.problems[0].message}")
+            continue
+        if mention.endswith(".") and not any(p.startswith(mention) for p in schema_paths()) and \
+                not is_free_form(key):
+            wrong.append(f"{where}: {mention}: {key} has no keys below it")
+    assert wrong == []

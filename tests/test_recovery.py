@@ -11,11 +11,12 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from dataforge.actions import FORWARD, KINDS, LEFT, RIGHT, STOP, ActionSpace, future_labels, merge
+from dataforge.actions import FORWARD, KINDS, LEFT, RIGHT, STOP, future_labels, merge
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
-from dataforge.recovery import (DEVIATIONS, RXR_CE_AGENT, AgentBody, Collider, Oracle, RecoveryConfig,
-                                RecoveryStats, recovery_rollouts, recovery_step_samples, rollout_rng)
+from dataforge.recipe import DEVIATIONS, ActionsConfig, AgentConfig, RecipeError, RecoveryConfig, recipe_from_dict
+from dataforge.recovery import (Collider, Oracle, RecoveryStats, recovery_rollouts, recovery_step_samples,
+                                rollout_rng)
 from dataforge.scenes import MeshPart, Scene, load_scene, resolve_scene_path
 from dataforge.synthetic import make_house
 from dataforge.synthetic.layout import rect_distances
@@ -45,20 +46,20 @@ def walk(collider, position, yaw, steps):
 
 
 def test_a_blocked_step_stays_put_a_radius_or_more_from_the_wall():
-    collider = Collider(box_scene(WALL), AgentBody(radius=0.1, height=1.5, slide=False))
+    collider = Collider(box_scene(WALL), AgentConfig(radius_m=0.1, height_m=1.5, slide=False))
     xs = walk(collider, (0.0, 0.0, 0.0), FACING_PLUS_X, 6)[:, 0]
     np.testing.assert_allclose(xs, [0.0, 0.25, 0.5, 0.75, 0.75, 0.75, 0.75], atol=1e-6)
 
 
 def test_a_step_straight_into_a_wall_slides_up_to_contact():
-    collider = Collider(box_scene(WALL), AgentBody(radius=0.1, height=1.5, slide=True))
+    collider = Collider(box_scene(WALL), AgentConfig(radius_m=0.1, height_m=1.5, slide=True))
     end = walk(collider, (0.0, 0.0, 0.3), FACING_PLUS_X, 6)[-1]
     assert 0.898 <= end[0] <= 0.9 and end[2] == pytest.approx(0.3) and end[1] == pytest.approx(0.0, abs=1e-6)
 
 
 @pytest.mark.parametrize("slide", [True, False])
 def test_a_step_at_45_degrees_slides_along_the_wall_or_stops(slide):
-    collider = Collider(box_scene(WALL), AgentBody(radius=0.18, height=0.88, slide=slide))
+    collider = Collider(box_scene(WALL), AgentConfig(radius_m=0.18, height_m=0.88, slide=slide))
     path = walk(collider, (0.5, 0.0, 0.0), -math.pi / 4, 8)   # heading (+x, -z) diagonally
     assert np.all(path[:, 0] <= 1.0 - 0.18 + 1e-6)
     if slide:  # against the wall only the tangential 0.25 * sin(45 degrees) of each step is left
@@ -75,7 +76,7 @@ def test_the_agent_climbs_a_low_step_but_not_a_high_one():
     up = walk(Collider(box_scene(low_step)), (0.0, 0.0, 0.0), FACING_PLUS_X, 8)
     assert up[-1, 1] == pytest.approx(0.15, abs=1e-5) and up[-1, 0] == pytest.approx(2.0)
     assert np.all(up[up[:, 0] < 1.0, 1] == pytest.approx(0.0, abs=1e-5))
-    blocked = walk(Collider(box_scene(high_step), AgentBody(slide=False)), (0.0, 0.0, 0.0), FACING_PLUS_X, 8)
+    blocked = walk(Collider(box_scene(high_step), AgentConfig(slide=False)), (0.0, 0.0, 0.0), FACING_PLUS_X, 8)
     assert blocked[-1, 0] == pytest.approx(0.75) and blocked[-1, 1] == pytest.approx(0.0, abs=1e-5)
 
 
@@ -87,7 +88,7 @@ def test_the_agent_walks_up_stairs_of_risers_below_max_climb():
 
 
 def test_the_agent_does_not_step_off_the_edge_of_the_floor():
-    collider = Collider(box_scene(), AgentBody(slide=False))
+    collider = Collider(box_scene(), AgentConfig(slide=False))
     path = walk(collider, (4.0, 0.0, 0.0), FACING_PLUS_X, 8)
     assert path[-1, 0] == pytest.approx(5.0) and np.isfinite(collider.floor_heights(path)).all()
 
@@ -175,7 +176,7 @@ def test_the_oracle_reaches_the_goal_from_poses_just_after_a_deviation(demo, per
               if r.episode.actions[i - 1] != r.labels[i - 1]][::12]
     reached = 0
     for r, i in starts:
-        oracle = Oracle(by_id[r.episode.extra["recovery_of"]], Collider(scene), stop_radius=0.5)
+        oracle = Oracle(by_id[r.episode.extra["recovery_of"]], Collider(scene), stop_radius_m=0.5)
         pose, progress, actions = r.episode.poses[i], r.progress[i], []
         while len(actions) < 500:
             action, progress = oracle.act(pose, progress)
@@ -194,7 +195,7 @@ def test_labels_are_the_oracles_action_at_each_recorded_pose(demo, perturbed):
     by_id = {e.episode_id: e for e in episodes}
     for r in rollouts[:4]:
         episode = r.episode
-        fresh = Oracle(by_id[episode.extra["recovery_of"]], Collider(scene), stop_radius=0.5)
+        fresh = Oracle(by_id[episode.extra["recovery_of"]], Collider(scene), stop_radius_m=0.5)
         for i, pose in enumerate(episode.poses):
             action, progress = fresh.act(pose, r.progress[i])
             assert action == r.labels[i]
@@ -213,13 +214,13 @@ def test_step_samples_merge_what_was_done_and_label_it_with_the_oracles_plan(dem
     scene, episodes, _, _ = demo
     rollouts, _ = perturbed
     by_id = {e.episode_id: e for e in episodes}
-    space = ActionSpace(max_merge=3)
+    space = ActionsConfig(max_merge=3)
     disagreements = 0
     for r in rollouts[:2]:
         samples = recovery_step_samples(r, space, future_actions=3, history_frames=4)
         merged = merge(r.episode.actions, space)
         assert [s.action for s in samples] == merged and samples[-1].action.kind == "stop"
-        fresh = Oracle(by_id[r.episode.extra["recovery_of"]], Collider(scene), stop_radius=0.5)
+        fresh = Oracle(by_id[r.episode.extra["recovery_of"]], Collider(scene), stop_radius_m=0.5)
         for s in samples[::2]:
             start = s.action.start
             assert s.pose == r.episode.poses[start] and s.episode_id == r.episode.episode_id
@@ -252,12 +253,14 @@ def test_each_deviation_kind_does_what_its_name_says(demo, kind):
 
 def test_a_wider_rxr_ce_agent_turning_30_degrees_reaches_every_goal_and_keeps_clear(demo):
     scene, episodes, _, _ = demo
-    config = RecoveryConfig(beta=0.2, rollouts=1, seed=2, agent=RXR_CE_AGENT)
+    rxr_agent = recipe_from_dict({"inputs": {"format": "rxr_ce", "path": "x"}}, ".").recovery.agent
+    assert (rxr_agent.radius_m, rxr_agent.height_m) == (0.18, 0.88)  # VLN-CE's RxR task config
+    config = RecoveryConfig(beta=0.2, rollouts=1, seed=2, agent=rxr_agent)
     for episode in episodes[6:9]:
         rxr = dataclasses.replace(episode, actions=None, locations=None, turn_step_deg=30.0)
         (rollout,), stats = recovery_rollouts(rxr, scene, config)
-        clearance, _ = Collider(scene, RXR_CE_AGENT).clearance([p.position for p in rollout.episode.poses])
-        assert clearance.min() >= 0.18 - 1e-4
+        clearance, _ = Collider(scene, rxr_agent).clearance([p.position for p in rollout.episode.poses])
+        assert clearance.min() >= rxr_agent.radius_m - 1e-4
         turned = np.degrees(np.diff([p.yaw for p in rollout.episode.poses]))
         assert set(np.round(np.abs(turned[np.abs(turned) > 1]))) <= {30.0, 330.0}
 
@@ -307,18 +310,18 @@ def test_rollouts_are_recovery_episodes_with_their_own_ids(demo, perturbed):
     assert len({r.episode.episode_id for r in rollouts}) == len(rollouts)
 
 
-@pytest.mark.parametrize("make, field", [
-    (lambda: RecoveryConfig(beta=1.5), "recovery.beta"),
-    (lambda: RecoveryConfig(deviations=("wrong_turn", "moonwalk")), "recovery.deviations"),
-    (lambda: RecoveryConfig(rollouts=0), "recovery.rollouts"),
-    (lambda: RecoveryConfig(stop_radius=-1.0), "recovery.stop_radius"),
-    (lambda: AgentBody(radius=0.0), "recovery.agent.radius"),
-    (lambda: AgentBody(height=0.2, max_climb=0.3), "recovery.agent.max_climb"),
+@pytest.mark.parametrize("recovery, field", [
+    ({"beta": 1.5}, "recovery.beta"),
+    ({"deviations": ["wrong_turn", "moonwalk"]}, "recovery.deviations[1]"),
+    ({"rollouts": 0}, "recovery.rollouts"),
+    ({"stop_radius_m": -1.0}, "recovery.stop_radius_m"),
+    ({"agent": {"radius_m": 0.0}}, "recovery.agent.radius_m"),
+    ({"agent": {"height_m": 0.2, "max_climb_m": 0.3}}, "recovery.agent.max_climb_m"),
 ])
-def test_bad_settings_raise_input_error_naming_the_field(make, field):
-    with pytest.raises(InputError) as err:
-        make()
-    assert err.value.field == field
+def test_bad_settings_are_refused_by_the_recipe_naming_the_key(recovery, field):
+    with pytest.raises(RecipeError) as err:
+        recipe_from_dict({"inputs": {"format": "synthetic"}, "recovery": recovery}, ".")
+    assert {p.path for p in err.value.problems} == {field}
 
 
 def test_an_episode_without_a_goal_is_an_input_error(demo):

@@ -58,7 +58,7 @@ def test_the_oracle_ends_where_the_ground_truth_does_on_val_seen(traj_val_seen):
     episodes = traj_val_seen[::7][:100]   # a deterministic spread over the split
     gaps, to_goal, climbed, steps = [], [], [], []
     for episode in episodes:
-        actions, end = walk_unperturbed(Oracle(episode, Collider(stand_in_scene(episode)), stop_radius=0.5),
+        actions, end = walk_unperturbed(Oracle(episode, Collider(stand_in_scene(episode)), stop_radius_m=0.5),
                                         episode.start)
         gaps.append(np.linalg.norm(end.position - episode.locations[-1]))
         to_goal.append(np.linalg.norm(end.position - episode.goal) if actions[-1] == 0 else np.inf)

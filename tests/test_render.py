@@ -13,7 +13,8 @@ import pytest
 
 from dataforge.errors import InputError
 from dataforge.geometry import Camera, View, rotation_x, rotation_y
-from dataforge.render import RayCaster, Renderer, available_renderers, create_renderer, register_renderer
+from dataforge.render import (RayCaster, Renderer, available_renderers, check_renderer_settings, create_renderer,
+                              register_renderer)
 from dataforge.render import pybullet_backend
 from dataforge.render.shading import sample_texture
 from dataforge.scenes import MeshPart, Scene
@@ -359,18 +360,47 @@ def test_registry_creates_built_in_backends_by_name():
 def test_unknown_renderer_lists_the_available_ones():
     with pytest.raises(InputError) as err:
         create_renderer("habitat", box_room())
-    assert err.value.field == "renderer"
+    assert err.value.field == "renderer.name"
     assert "unknown renderer 'habitat'" in str(err.value) and "pybullet, raycast" in str(err.value)
 
 
 def test_unknown_setting_names_the_field_and_the_accepted_ones():
     with pytest.raises(InputError) as err:
         create_renderer("raycast", box_room(), thread=2)
-    assert err.value.field == "renderer.thread" and "accepts: threads" in str(err.value)
+    assert err.value.field == "renderer.settings.thread" and "accepts: threads" in str(err.value)
 
 
-@pytest.mark.parametrize("backend, settings, field", [("raycast", {"threads": -1}, "renderer.threads"),
-                                                      ("pybullet", {"near": 1.0, "far": 0.5}, "renderer.near")])
+@pytest.mark.parametrize("name, settings, field, message", [
+    ("raycast", {"threads": 2, "thread": 2}, "renderer.settings.thread", "accepts: threads"),
+    ("pybullet", {"shadows": True}, "renderer.settings.shadows", "accepts: near, far, double_sided"),
+    ("habitat", {}, "renderer.name", "unknown renderer 'habitat'; available: pybullet, raycast"),
+])
+def test_renderer_settings_are_checked_against_the_backend(name, settings, field, message):
+    with pytest.raises(InputError) as err:
+        check_renderer_settings(name, settings)
+    assert err.value.field == field and message in err.value.message
+
+
+def test_checking_renderer_settings_creates_no_renderer(monkeypatch):
+    from dataforge import render
+
+    created = []
+
+    class Toy:
+        def __init__(self, scene, grey=7):
+            created.append(grey)
+
+    monkeypatch.setattr(render, "_registered", {"toy": Toy, "any": lambda scene, **settings: created.append(1)})
+    check_renderer_settings("toy", {"grey": 3})
+    check_renderer_settings("any", {"whatever": 1})  # a factory taking **settings takes every setting
+    check_renderer_settings("raycast", {"threads": 2})
+    check_renderer_settings("pybullet", {"near": 0.05, "far": 50.0, "double_sided": False})
+    assert created == []
+
+
+@pytest.mark.parametrize("backend, settings, field", [("raycast", {"threads": -1}, "renderer.settings.threads"),
+                                                      ("pybullet", {"near": 1.0, "far": 0.5},
+                                                       "renderer.settings.near")])
 def test_bad_setting_values_name_the_field(backend, settings, field):
     with pytest.raises(InputError) as err:
         create_renderer(backend, box_room(), **settings)

@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dataforge.actions import FORWARD, LEFT, RIGHT, STOP, ActionSpace
+from dataforge.actions import FORWARD, LEFT, RIGHT, STOP
+from dataforge.recipe import ActionsConfig
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.steps import step_samples
@@ -159,6 +160,6 @@ def test_step_samples_follow_the_episode_action_space_and_reject_a_different_one
     ep = episode(actions=(LEFT,) * 3 + (STOP,), turn_step_deg=30.0)
     assert step_samples(ep)[0].action.text == "turn left 90 degrees"
     with pytest.raises(InputError, match="turn_step_deg"):
-        step_samples(ep, action_space=ActionSpace(turn_step_deg=15.0))
+        step_samples(ep, action_space=ActionsConfig(turn_step_deg=15.0))
     with pytest.raises(InputError, match="follow_reference_path"):
         step_samples(dataclasses.replace(ep, actions=None))

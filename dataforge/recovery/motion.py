@@ -1,26 +1,25 @@
 """Collision-aware motion of a cylindrical agent in a scene mesh, by ray casts (open3d / Embree).
 
-The agent is a vertical cylinder of ``radius`` and ``height`` standing on the floor. Geometry blocks it where it
-comes closer than ``radius`` horizontally at a height above ``max_climb`` over its feet and up to its head
-(anything lower is a step it climbs onto). The floor under the agent comes from a ray cast down from
-``max_climb`` above its feet: a move that finds no floor within ``max_climb`` of its height (a drop into
-nothing) or climbs or drops more than ``max_climb`` between two samples is blocked. A blocked forward step
-stays put, or slides along the obstacle when ``slide`` is set, like Habitat's agent without and with sliding.
+The agent (``recipe.AgentConfig``) is a vertical cylinder of ``radius_m`` and ``height_m`` standing on the floor.
+Geometry blocks it where it comes closer than ``radius_m`` horizontally at a height above ``max_climb_m`` over its
+feet and up to its head (anything lower is a step it climbs onto). The floor under the agent comes from a ray
+cast down from ``max_climb_m`` above its feet: a move that finds no floor within ``max_climb_m`` of its height (a
+drop into nothing) or climbs or drops more than ``max_climb_m`` between two samples is blocked. A blocked forward
+step stays put, or slides along the obstacle when ``slide`` is set, like Habitat's agent without and with sliding.
 Turning never collides. All queries are vectorised over agents and samples.
 """
 from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import open3d as o3d
 
 from dataforge.actions import FORWARD, LEFT, RIGHT, STOP
-from dataforge.errors import InputError
 from dataforge.geometry import Pose
+from dataforge.recipe import AgentConfig
 from dataforge.scenes import Scene
 
 HEIGHT_SPACING = 0.1   # metres between the heights at which clearance is measured
@@ -28,36 +27,11 @@ BISECTIONS = 6         # halvings that locate the contact point of a blocked ste
 TOLERANCE = 1e-5       # metres of float32 noise allowed in clearance and height comparisons
 
 
-@dataclass(frozen=True)
-class AgentBody:
-    """The agent's cylinder: ``radius`` and ``height`` metres, ``max_climb`` metres it steps up or down at
-    once, and whether a blocked step ``slide``s along the obstacle (Habitat's default) or stays put."""
-
-    radius: float = 0.1
-    height: float = 1.5
-    max_climb: float = 0.2
-    slide: bool = True
-
-    def __post_init__(self):
-        for name in ("radius", "height", "max_climb"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
-                raise InputError("", f"recovery.agent.{name}", f"must be a positive number, got {value!r}")
-        if self.max_climb >= self.height:
-            raise InputError("", "recovery.agent.max_climb", f"must be less than the height ({self.height:g} m), "
-                                                             f"got {self.max_climb:g}")
-        if not isinstance(self.slide, bool):
-            raise InputError("", "recovery.agent.slide", f"must be true or false, got {self.slide!r}")
-
-    @property
-    def heights(self) -> np.ndarray:
-        """(H,) heights above the feet, from ``max_climb`` to ``height``, at most HEIGHT_SPACING apart."""
-        count = math.ceil((self.height - self.max_climb) / HEIGHT_SPACING - 1e-9) + 1
-        return np.linspace(self.max_climb, self.height, count)
-
-
-R2R_CE_AGENT = AgentBody(radius=0.1, height=1.5)    # VLN-CE R2R task config
-RXR_CE_AGENT = AgentBody(radius=0.18, height=0.88)  # VLN-CE RxR task config
+def body_heights(body: AgentConfig) -> np.ndarray:
+    """(H,) heights above the feet at which ``body`` meets geometry, from ``max_climb_m`` to ``height_m``, at
+    most HEIGHT_SPACING apart."""
+    count = math.ceil((body.height_m - body.max_climb_m) / HEIGHT_SPACING - 1e-9) + 1
+    return np.linspace(body.max_climb_m, body.height_m, count)
 
 
 class Sweep(NamedTuple):
@@ -85,11 +59,11 @@ class Collider:
     threads per query (0 = all cores; the default 1 suits builds, which run one worker per core).
     """
 
-    def __init__(self, scene: Scene, body: AgentBody = R2R_CE_AGENT, threads: int = 1):
+    def __init__(self, scene: Scene, body: AgentConfig = AgentConfig(), threads: int = 1):
         self.body = body
         self.threads = int(threads)
         self._scene = raycasting_scene(scene)
-        self._heights = body.heights
+        self._heights = body_heights(body)
 
     # ------------------------------------------------------------------ queries
 
@@ -103,7 +77,7 @@ class Collider:
             o3d.core.Tensor(queries.reshape(-1, 3).astype(np.float32)), nthreads=self.threads)["points"]
         closest = closest.numpy().astype(np.float64).reshape(queries.shape)
         offset = closest - feet[:, None, :]
-        in_body = (offset[..., 1] > self.body.max_climb + TOLERANCE) & (offset[..., 1] <= self.body.height)
+        in_body = (offset[..., 1] > self.body.max_climb_m + TOLERANCE) & (offset[..., 1] <= self.body.height_m)
         distance = np.where(in_body, np.hypot(offset[..., 0], offset[..., 2]), np.inf)
         nearest = distance.argmin(axis=1)
         rows = np.arange(len(feet))
@@ -111,10 +85,10 @@ class Collider:
         return found, np.where(np.isfinite(found)[:, None], closest[rows, nearest], np.nan)
 
     def floor_heights(self, points) -> np.ndarray:
-        """(N,) height of the floor under each point (N, 3) within ``max_climb`` above or below it, nan where
+        """(N,) height of the floor under each point (N, 3) within ``max_climb_m`` above or below it, nan where
         there is none."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        lift = self.body.max_climb + 1e-3
+        lift = self.body.max_climb_m + 1e-3
         rays = np.zeros((len(points), 6), np.float32)
         rays[:, :3] = points + [0.0, lift, 0.0]
         rays[:, 4] = -1.0
@@ -138,14 +112,14 @@ class Collider:
         slips between samples). The floor is looked for around the height interpolated between start and
         end; give the start's height as the end's when the floor ahead is unknown.
 
-        A sample is blocked when it finds no floor, the floor changes by more than ``max_climb`` since the
+        A sample is blocked when it finds no floor, the floor changes by more than ``max_climb_m`` since the
         previous sample (or, with ``climb_run``, over the last ``climb_run`` metres, so that a long line is
         walkable in steps of that length), or geometry is nearer than the radius (or than the start's own
         clearance, so an agent that starts touching something may still move away from it).
         """
         starts, ends = np.broadcast_arrays(np.asarray(starts, np.float64).reshape(-1, 3),
                                            np.asarray(ends, np.float64).reshape(-1, 3))
-        spacing = self.body.radius / 2 if spacing is None else spacing
+        spacing = self.body.radius_m / 2 if spacing is None else spacing
         lengths = np.hypot(*(ends - starts)[:, [0, 2]].T)
         counts = np.maximum(np.ceil(lengths / spacing - 1e-9), 1).astype(np.int64)
         line = np.repeat(np.arange(len(starts)), counts)
@@ -160,7 +134,7 @@ class Collider:
             lag = np.floor(climb_run / np.maximum(lengths / counts, 1e-9) + 1e-9).astype(np.int64)
             back = index - np.maximum(lag, 1)[line]
             run_start = np.where(back < 0, starts[line, 1], floors[first[line] + np.maximum(back, 0)])
-            ok &= np.abs(floors - run_start) <= self.body.max_climb + TOLERANCE
+            ok &= np.abs(floors - run_start) <= self.body.max_climb_m + TOLERANCE
         blocked_at = _first_false(ok, first, counts)            # sample index, -1 where all are ok
         clear = blocked_at < 0
         last = first + counts - 1
@@ -206,14 +180,14 @@ class Collider:
     def _limit(self, feet: np.ndarray) -> np.ndarray:
         """(N,) clearance a move from ``feet`` must keep: the radius, or less for an agent already nearer."""
         start, _ = self.clearance(feet)
-        radius = self.body.radius
+        radius = self.body.radius_m
         return np.where(start >= radius - TOLERANCE, radius, start) - TOLERANCE
 
     def _standable(self, points, floors, previous_floors, limits) -> tuple[np.ndarray, np.ndarray]:
         """(M,) bool whether an agent fits on the floor at each sample, and (M, 3) the geometry that blocks it
         (nan where the floor does, or nothing)."""
         has_floor = np.isfinite(floors)
-        ok = has_floor & (np.abs(floors - previous_floors) <= self.body.max_climb + TOLERANCE)
+        ok = has_floor & (np.abs(floors - previous_floors) <= self.body.max_climb_m + TOLERANCE)
         obstacle = np.full(points.shape, np.nan)
         if ok.any():
             feet = points[ok].copy()

@@ -12,7 +12,7 @@ earlier point.
 
 Toward its target it picks the heading (of those a whole number of turn steps away) nearest the direction of
 the target whose forward step is free, and turns toward it one step at a time or goes forward. It stops within
-``stop_radius`` of the goal, and stops early only when it has no way on. The action and the new progress are
+``stop_radius_m`` of the goal, and stops early only when it has no way on. The action and the new progress are
 a function of the pose and the progress alone.
 """
 from __future__ import annotations
@@ -70,7 +70,7 @@ def floor_grid(collider: Collider, area: np.ndarray, height: float) -> FloorGrid
     free = np.isfinite(floors)
     centres[free, 1] = floors[free]
     clearance, _ = collider.clearance(centres[free])
-    free[np.flatnonzero(free)[clearance < collider.body.radius]] = False
+    free[np.flatnonzero(free)[clearance < collider.body.radius_m]] = False
     free = free.reshape(shape)
     return FloorGrid(centres.reshape(*shape, 3), free, _cell_graph(free))
 
@@ -79,9 +79,9 @@ class Oracle:
     """The expert of ``episode`` moving with ``collider``'s body; step sizes are the episode's. ``progress``
     arguments are indices into ``points``, the resampled path; a walk starts at progress 0."""
 
-    def __init__(self, episode: Episode, collider: Collider, stop_radius: float = 0.5):
+    def __init__(self, episode: Episode, collider: Collider, stop_radius_m: float):
         self.collider = collider
-        self.stop_radius = float(stop_radius)
+        self.stop_radius_m = float(stop_radius_m)
         self.forward_step = episode.forward_step_m
         self.turn_deg = episode.turn_step_deg
         self.goal = np.asarray(episode.goal, dtype=np.float64)
@@ -92,7 +92,7 @@ class Oracle:
     def act(self, pose: Pose, progress: int = 0) -> tuple[int, int]:
         """The expert's primitive action at ``pose`` (STOP=0 FORWARD=1 LEFT=2 RIGHT=3) and its progress after
         deciding, whichever action is then taken."""
-        if np.linalg.norm(pose.position - self.goal) <= self.stop_radius:
+        if np.linalg.norm(pose.position - self.goal) <= self.stop_radius_m:
             return STOP, progress
         target, progress = self.target(pose.position, progress)
         if target is None:
@@ -147,7 +147,7 @@ class Oracle:
         """The index among ``candidates`` of the cheapest path point reachable in a straight line (ties: the
         farthest along the path), or None."""
         distance = np.linalg.norm(self.points[candidates] - position, axis=1)
-        # a point at the agent's feet gives no direction; the goal is within stop_radius > this anyway
+        # a point at the agent's feet gives no direction; the goal is within stop_radius_m > this anyway
         keep = distance >= self.forward_step / 2
         candidates, cost = candidates[keep], np.round(distance[keep] + self.cost_after[candidates[keep]], 6)
         order = candidates[np.lexsort((-candidates, cost))]
@@ -207,7 +207,7 @@ class Oracle:
     def _floor_grid(self, position: np.ndarray) -> FloorGrid:
         """The free floor cells over the path and the agent on the agent's floor level; made once per level,
         and again larger when the agent comes near its edge."""
-        level = round(position[1] / self.collider.body.max_climb)
+        level = round(position[1] / self.collider.body.max_climb_m)
         grid = self._grids.get(level)
         if grid is None or not grid.covers(position):
             area = [self.points[:, [0, 2]], position[None, [0, 2]]]
@@ -219,7 +219,7 @@ class Oracle:
     def _reachable(self, position: np.ndarray, points: np.ndarray) -> np.ndarray:
         """(N,) bool: the agent at ``position`` walks straight to each of ``points`` (N, 3) unblocked."""
         return self.collider.sweep(np.broadcast_to(position, points.shape), points,
-                                   spacing=self.collider.body.radius, climb_run=self.forward_step).clear
+                                   spacing=self.collider.body.radius_m, climb_run=self.forward_step).clear
 
 
 def resample_path(waypoints: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:

@@ -18,61 +18,22 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from dataforge.actions import FORWARD, LEFT, RIGHT, STOP, ActionSpace, future_labels, merge
+from dataforge.actions import FORWARD, LEFT, RIGHT, STOP, future_labels, merge
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
-from dataforge.recovery.motion import R2R_CE_AGENT, AgentBody, Collider
+from dataforge.recipe import ActionsConfig, HistoryConfig, Recipe, RecoveryConfig
+from dataforge.recovery.motion import Collider
 from dataforge.recovery.oracle import Oracle
 from dataforge.scenes import Scene
-from dataforge.steps import StepSample, step_samples
+from dataforge.steps import StepSample, episode_action_space, step_samples
 from dataforge.trajectories.episode import Episode
 
-DEVIATIONS = ("wrong_turn", "skipped_turn", "extra_forward")
 TURNS = (LEFT, RIGHT)
-
-
-@dataclass(frozen=True)
-class RecoveryConfig:
-    """How recovery rollouts are made.
-
-    beta: probability per step of starting a deviation. deviations: the kinds to draw from (see the module).
-    rollouts: rollouts per episode. seed: with the episode id and rollout index, seeds each rollout.
-    max_steps: primitive actions a rollout may take, its STOP included. max_burst: longest deviation, steps.
-    stop_radius: metres from the goal within which the oracle stops. agent: the body that moves.
-    """
-
-    beta: float = 0.2
-    deviations: tuple[str, ...] = DEVIATIONS
-    rollouts: int = 2
-    seed: int = 0
-    max_steps: int = 500
-    max_burst: int = 2
-    stop_radius: float = 0.5
-    agent: AgentBody = R2R_CE_AGENT
-
-    def __post_init__(self):
-        object.__setattr__(self, "deviations", tuple(self.deviations))
-        if isinstance(self.beta, bool) or not isinstance(self.beta, (int, float)) or not 0 <= self.beta <= 1:
-            raise InputError("", "recovery.beta", f"must be a probability in [0, 1], got {self.beta!r}")
-        unknown = [kind for kind in self.deviations if kind not in DEVIATIONS]
-        if unknown or not self.deviations:
-            raise InputError("", "recovery.deviations", f"expected some of {list(DEVIATIONS)}, got "
-                                                        f"{list(self.deviations)}")
-        for name, low in (("rollouts", 1), ("max_steps", 1), ("max_burst", 1), ("seed", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise InputError("", f"recovery.{name}", f"must be an integer >= {low}, got {value!r}")
-        if isinstance(self.stop_radius, bool) or not isinstance(self.stop_radius, (int, float)) \
-                or not 0 < self.stop_radius < math.inf:
-            raise InputError("", "recovery.stop_radius", f"must be a positive number, got {self.stop_radius!r}")
-        if not isinstance(self.agent, AgentBody):
-            raise InputError("", "recovery.agent", f"expected an AgentBody, got {type(self.agent).__name__}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,7 +87,7 @@ def recovery_rollouts(episode: Episode, scene: Scene,
     their counts. Step sizes are the episode's; the collision structure is built once per scene."""
     if episode.goal is None:
         raise InputError("", f"episode {episode.episode_id}.goals", "no goal or reference path to recover toward")
-    oracle = Oracle(episode, Collider(scene, config.agent), config.stop_radius)
+    oracle = Oracle(episode, Collider(scene, config.agent), config.stop_radius_m)
     rollouts, stats = [], RecoveryStats(episodes=1)
     for index in range(config.rollouts):
         stats.attempted += 1
@@ -147,14 +108,15 @@ def recovery_rollouts(episode: Episode, scene: Scene,
     return rollouts, stats
 
 
-def recovery_step_samples(rollout: Rollout, action_space: ActionSpace | None = None, future_actions: int = 3,
-                          history_frames: int = 8, history_policy: str = "pad") -> list[StepSample]:
+def recovery_step_samples(rollout: Rollout, action_space: ActionsConfig | None = None,
+                          future_actions: int = Recipe.future_actions, history_frames: int = HistoryConfig.frames,
+                          history_policy: str = HistoryConfig.policy) -> list[StepSample]:
     """The step samples of ``rollout``, as ``steps.step_samples`` makes them from the primitives actually
     taken (merged steps, poses, history), but labelled by the oracle: each sample's ``labels`` are the first
     ``future_actions`` merged actions of the oracle's own plan from the sample's pose (no perturbation),
     padded with stop. So ``labels[0]`` is what the expert would do, and ``action`` what the agent did."""
     episode = rollout.episode
-    space = action_space or ActionSpace(forward_step_m=episode.forward_step_m, turn_step_deg=episode.turn_step_deg)
+    space = action_space or episode_action_space(episode)
     samples = step_samples(episode, space, future_actions, history_frames, history_policy)
     plans = OraclePlans(rollout, future_actions * space.max_merge + 1)  # surely completes future_actions steps
     return [dataclasses.replace(sample, labels=tuple(future_labels(merge(plans(sample.action.start), space), 0,
@@ -214,7 +176,7 @@ def perturbed_walk(oracle: Oracle, start: Pose, config: RecoveryConfig, rng: np.
         labels.append(label)
         kinds.append(kind)
         if action == STOP:
-            at_goal = np.linalg.norm(pose.position - oracle.goal) <= oracle.stop_radius
+            at_goal = np.linalg.norm(pose.position - oracle.goal) <= oracle.stop_radius_m
             return ((poses, actions, labels, progress, kinds), None) if at_goal else (None, "no_route")
         pose = oracle.step(pose, action)
     return None, "max_steps"

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import inspect
 from importlib import import_module, metadata
-from typing import Callable, Protocol, Sequence, Union, runtime_checkable
+from typing import Any, Callable, Mapping, Protocol, Sequence, Union, runtime_checkable
 
 import numpy as np
 
@@ -88,11 +88,18 @@ def available_renderers() -> list[str]:
 def create_renderer(name: str, scene: Scene, **settings) -> Renderer:
     """The renderer ``name`` built for ``scene`` with backend ``settings`` (e.g. ``threads=2`` for raycast).
 
-    Raises InputError (field ``renderer``) for an unknown name or a setting the backend does not take.
+    Raises InputError (see ``check_renderer_settings``) for an unknown name or a setting the backend does not take.
     """
     factory = renderer_factory(name)
     _check_settings(name, factory, settings)
     return factory(scene, **settings)
+
+
+def check_renderer_settings(name: str, settings: Mapping[str, Any]) -> None:
+    """Check a recipe's ``renderer.name`` and ``renderer.settings`` against the backend's factory without creating
+    a renderer (the backend's module is imported). Raises InputError with field ``renderer.name`` for an unknown
+    name and ``renderer.settings.<key>`` for a setting the factory does not take."""
+    _check_settings(name, renderer_factory(name), settings)
 
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:
@@ -105,7 +112,7 @@ def renderer_factory(name: str) -> Factory:
     if target is None:
         entry_point = _entry_points().get(name)
         if entry_point is None:
-            raise InputError("", "renderer", f"unknown renderer {name!r}; available: "
+            raise InputError("", "renderer.name", f"unknown renderer {name!r}; available: "
                              + ", ".join(available_renderers()))
         return entry_point.load()
     if isinstance(target, str):
@@ -114,12 +121,12 @@ def renderer_factory(name: str) -> Factory:
     return target
 
 
-def _check_settings(name: str, factory: Factory, settings: dict) -> None:
+def _check_settings(name: str, factory: Factory, settings: Mapping[str, Any]) -> None:
     parameters = list(inspect.signature(factory).parameters.values())[1:]  # the first one takes the scene
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
         return
     accepted = [p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
     for key in settings:
         if key not in accepted:
-            raise InputError("", f"renderer.{key}", f"renderer {name!r} has no setting {key!r}; it accepts: "
-                             + (", ".join(accepted) or "no settings"))
+            raise InputError("", f"renderer.settings.{key}", f"renderer {name!r} has no setting {key!r}; it "
+                             "accepts: " + (", ".join(accepted) or "no settings"))

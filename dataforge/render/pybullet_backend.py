@@ -55,7 +55,7 @@ class PybulletRenderer:
             check_part(scene, index)
         self.near, self.far = float(near), float(far)
         if not 0.0 < self.near < self.far:
-            raise InputError("", "renderer.near", f"need 0 < near < far, got near={near}, far={far}")
+            raise InputError("", "renderer.settings.near", f"need 0 < near < far, got near={near}, far={far}")
         self.double_sided = bool(double_sided)
         self._client = p.connect(p.DIRECT)
         self._vertices = (np.concatenate([part.vertices for part in scene.parts]).astype(np.float32)

@@ -45,7 +45,8 @@ class RaycastRenderer:
             check_part(scene, index)
         self.threads = int(threads)
         if self.threads < 0:
-            raise InputError("", "renderer.threads", f"expected 0 (all cores) or a positive count, got {threads}")
+            raise InputError("", "renderer.settings.threads",
+                             f"expected 0 (all cores) or a positive count, got {threads}")
         self._scene = o3d.t.geometry.RaycastingScene(nthreads=self.threads)
         for part in scene.parts:
             self._scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(part.vertices, dtype=np.float32)),

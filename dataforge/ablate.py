@@ -16,21 +16,43 @@ of each pose and differ only in how it is encoded.
 """
 from __future__ import annotations
 
-import difflib
 import itertools
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
-from .errors import InputError
-from .recipe import Recipe, load_recipe, recipe_hash
+from .recipe import (PLAIN_NAME, JSONMapping, PathValue, Recipe, RecipeError, Section, load_recipe, read_yaml,
+                     recipe_hash, section_from_dict, setting)
 from .samples import Timings, render_key
 
-SPEC_KEYS = ("base", "name", "output", "grid", "variants")
-VARIANT_KEYS = ("name", "set")
+
+def _grid_lists(grid, siblings, ctx):
+    if not grid:
+        yield "must map dotted recipe keys to lists of values"
+    for key, options in grid.items():
+        if not isinstance(options, list) or not options:
+            yield f".{key}", "must be a non-empty list of values"
+
+
+@dataclass(frozen=True, kw_only=True)
+class VariantSpec(Section):
+    """A named variant of an ablation spec: the dotted recipe keys it ``set``s on the base recipe."""
+
+    name: str = setting(required=True, pattern=PLAIN_NAME)
+    set: JSONMapping = setting(factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AblationSpec(Section):
+    """An ablation spec file (see the module docstring), validated like a recipe."""
+
+    base: PathValue = setting(required=True)  # the base recipe, relative to the spec's folder
+    name: str | None = setting(None, pattern=PLAIN_NAME, auto=lambda s, ctx: ctx.default_name)
+    output: PathValue | None = setting(None, auto=lambda s, ctx: Path(ctx.base_dir, "build", "ablations",
+                                                                      ctx.lookup("name") or ctx.default_name))
+    grid: JSONMapping | None = setting(None, check=_grid_lists)  # dotted recipe key -> values
+    variants: tuple[VariantSpec, ...] | None = setting(None, min_items=1)
 
 
 @dataclass
@@ -91,81 +113,35 @@ def _slug(value) -> str:
     return str(value).replace("/", "-").replace(" ", "")
 
 
-def _spec_error(path: Path, field_path: str, message: str) -> InputError:
-    return InputError(path, field_path, message)
-
-
-def _check_keys(data: dict, allowed: tuple[str, ...], path: Path, prefix: str) -> None:
-    for key in data:
-        if key not in allowed:
-            close = difflib.get_close_matches(str(key), allowed, n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else f"; allowed: {', '.join(allowed)}"
-            raise _spec_error(path, f"{prefix}{key}", f"unknown key{hint}")
-
-
-def _grid_variants(grid, path: Path) -> list[tuple[str, dict]]:
-    if not isinstance(grid, dict) or not grid:
-        raise _spec_error(path, "grid", "must be a mapping of dotted recipe keys to lists of values")
-    for key, options in grid.items():
-        if not isinstance(options, list) or not options:
-            raise _spec_error(path, f"grid.{key}", "must be a non-empty list of values")
-    keys = list(grid)
-    return [("-".join(_slug(v) for v in combo), dict(zip(keys, combo)))
-            for combo in itertools.product(*(grid[k] for k in keys))]
-
-
-def _listed_variants(variants, path: Path) -> list[tuple[str, dict]]:
-    if not isinstance(variants, list):
-        raise _spec_error(path, "variants", "must be a list of {name, set} mappings")
-    listed = []
-    for i, item in enumerate(variants):
-        if not isinstance(item, dict):
-            raise _spec_error(path, f"variants[{i}]", "must be a mapping with name and set")
-        _check_keys(item, VARIANT_KEYS, path, f"variants[{i}].")
-        if not isinstance(item.get("name"), str) or not item["name"]:
-            raise _spec_error(path, f"variants[{i}].name", "must be a non-empty string")
-        overrides = item.get("set", {})
-        if not isinstance(overrides, dict):
-            raise _spec_error(path, f"variants[{i}].set", "must be a mapping of dotted recipe keys to values")
-        listed.append((item["name"], overrides))
-    return listed
+def _variants(spec: AblationSpec) -> list[tuple[str, dict]]:
+    """(name, overrides) of every variant: the grid's combinations in the order written, then the listed ones."""
+    grid = spec.grid or {}
+    combos = [] if not grid else itertools.product(*grid.values())
+    return [("-".join(_slug(v) for v in combo), dict(zip(grid, combo))) for combo in combos] + \
+        [(v.name, dict(v.set)) for v in spec.variants or ()]
 
 
 def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablation:
     """Read and validate an ablation spec and every variant recipe it describes (before any work); ``out``
-    replaces the spec's output folder."""
+    replaces the spec's output folder. RecipeError (one line per problem, naming the spec and the key)."""
     spec_path = Path(spec_path)
-    try:
-        data = yaml.safe_load(spec_path.read_text())
-    except FileNotFoundError:
-        raise _spec_error(spec_path, "", "file not found") from None
-    except yaml.YAMLError as err:
-        raise _spec_error(spec_path, "", f"invalid YAML: {str(err).splitlines()[0]}") from None
+    source = str(spec_path)
+    data = read_yaml(spec_path, "ablation spec")
     if not isinstance(data, dict):
-        raise _spec_error(spec_path, "", "an ablation spec must be a mapping")
-    _check_keys(data, SPEC_KEYS, spec_path, "")
-    if not isinstance(data.get("base"), str):
-        raise _spec_error(spec_path, "base", "required: the base recipe's path, relative to this file")
-    base_path = spec_path.parent / data["base"]
-    base = load_recipe(base_path)
-    name = data.get("name") or spec_path.stem
-    if out is not None:
-        out_dir = Path(out).resolve()
-    elif data.get("output"):
-        out_dir = (spec_path.parent / data["output"]).resolve()
-    else:
-        out_dir = (spec_path.parent / "build" / "ablations" / name).resolve()
-    pairs = (_grid_variants(data["grid"], spec_path) if "grid" in data else []) + \
-        (_listed_variants(data["variants"], spec_path) if "variants" in data else [])
+        raise RecipeError(source, [("", "an ablation spec must be a mapping with base and a grid or variants")])
+    spec = section_from_dict(AblationSpec, data, spec_path.parent, source)
+    pairs = _variants(spec)
     if not pairs:
-        raise _spec_error(spec_path, "grid", "a spec needs a grid or a list of variants")
+        raise RecipeError(source, [("grid", "a spec needs a grid or a list of variants")])
     names = [n for n, _ in pairs]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise _spec_error(spec_path, "variants", f"variant names must be unique: {', '.join(duplicates)}")
-    variants = [Variant(n, o, load_recipe(base_path, overrides=o).with_overrides(out=out_dir / n))
+        raise RecipeError(source, [("variants", f"variant names must be unique: {', '.join(duplicates)}")])
+    out_dir = Path(out).resolve() if out is not None else spec.output
+    base = load_recipe(spec.base)
+    variants = [Variant(n, o, load_recipe(spec.base, overrides=o).with_overrides(out=out_dir / n))
                 for n, o in pairs]
-    return Ablation(name, spec_path, base, out_dir, variants)
+    return Ablation(spec.name, spec_path, base, out_dir, variants)
 
 
 def _finish_variant(ablation: Ablation, v: Variant, plans, records: dict, skipped,

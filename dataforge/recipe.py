@@ -55,7 +55,7 @@ DEVIATIONS: tuple[str, ...] = typing.get_args(Deviation)
 PANORAMA_TASKS = ("pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth")
 
 _CUSTOM_READER = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
-_PLAIN_NAME = (re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$"), "a plain name (letters, digits, '.', '_', '-')")
+PLAIN_NAME = (re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$"), "a plain name (letters, digits, '.', '_', '-')")
 _SIZE = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*([A-Za-z]*)\s*$")
 _SIZE_UNITS = {"": 1, "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
                "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40}
@@ -343,7 +343,7 @@ class OutputConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class Recipe(Section):
-    name: str | None = setting(None, pattern=_PLAIN_NAME, auto=lambda s, ctx: ctx.default_name)
+    name: str | None = setting(None, pattern=PLAIN_NAME, auto=lambda s, ctx: ctx.default_name)
     inputs: InputsConfig = setting()
     actions: ActionsConfig = setting(factory=ActionsConfig)
     renderer: RendererConfig = setting(factory=RendererConfig)
@@ -391,7 +391,8 @@ _INVALID = object()  # marks a value that already produced a problem
 
 
 class _Context:
-    def __init__(self, base_dir: Path, default_name: str):
+    def __init__(self, root: type, base_dir: Path, default_name: str):
+        self.root_cls = root  # the section type at the top of the file: Recipe, or another (an ablation spec)
         self.base_dir = base_dir
         self.default_name = default_name
         self.problems: list[Problem] = []
@@ -403,8 +404,8 @@ class _Context:
         self.problems.append(Problem(path, message))
 
     def lookup(self, dotted: str) -> Any:
-        """A value anywhere in the recipe being validated, or None when absent or invalid."""
-        node: Any = _Draft(Recipe, self.root)
+        """A value anywhere in the file being validated, or None when absent or invalid."""
+        node: Any = _Draft(self.root_cls, self.root)
         for part in dotted.split("."):
             node = node.values.get(part) if isinstance(node, _Draft) else None
         return None if node is _INVALID or isinstance(node, _Draft) else node
@@ -414,31 +415,44 @@ def load_recipe(path: str | os.PathLike, overrides: Mapping[str, Any] | None = N
     """Read and validate a recipe YAML file, after applying dotted ``overrides`` (see ``apply_overrides``).
     Raises RecipeError listing every problem."""
     source = str(path)
-    file = Path(path).expanduser()
-    try:
-        text = file.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise RecipeError(source, [("", f"cannot read the recipe: {getattr(err, 'strerror', None) or err}")])
-    data = _parse_yaml(text, source)
+    data = read_yaml(path)
     if overrides:
         data = apply_overrides(_top_mapping(data, source), overrides, source=source)
-    return recipe_from_dict(data, file.parent, source=source)
+    return recipe_from_dict(data, Path(path).expanduser().parent, source=source)
+
+
+def read_yaml(path: str | os.PathLike, what: str = "recipe") -> Any:
+    """The YAML file at ``path`` as plain Python, read as recipes are (duplicate keys refused, 1e-3 a number);
+    RecipeError naming ``path`` (and the line and column) when it cannot be read or parsed; ``what`` names the
+    kind of file in the message."""
+    try:
+        text = Path(path).expanduser().read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise RecipeError(str(path), [("", f"cannot read the {what}: {getattr(err, 'strerror', None) or err}")])
+    return _parse_yaml(text, str(path))
 
 
 def recipe_from_dict(data: Mapping[str, Any], base_dir: str | os.PathLike, source: str = "<recipe>") -> Recipe:
     """Validate a recipe already read into plain Python (YAML/JSON types); relative paths resolve against
     ``base_dir``; ``source`` names the file in messages and gives the default name (its stem)."""
-    data = _top_mapping(data, source)
+    recipe = section_from_dict(Recipe, _top_mapping(data, source), base_dir, source)
+    return dataclasses.replace(recipe, source=source)
+
+
+def section_from_dict(cls: type, data: Mapping[str, Any], base_dir: str | os.PathLike, source: str):
+    """Validate ``data`` into the section type ``cls`` (a Recipe, or a file of another kind declared with
+    Section and ``setting``) by the rules above; relative paths resolve against ``base_dir``; ``source`` names
+    the file in messages and gives the default name (its stem). Raises RecipeError listing every problem."""
     default_name = Path(source).stem if not source.startswith("<") else "recipe"
-    ctx = _Context(Path(os.path.abspath(Path(base_dir).expanduser())), default_name)
-    draft = _section(Recipe, data, "", ctx, values=ctx.root)
+    ctx = _Context(cls, Path(os.path.abspath(Path(base_dir).expanduser())), default_name)
+    draft = _section(cls, data, "", ctx, values=ctx.root)
     for resolve in ctx.deferred:  # resolving a section may queue more; the loop picks them up
         resolve()
     for check in ctx.checks:
         check()
     if ctx.problems:
         raise RecipeError(source, ctx.problems)
-    return dataclasses.replace(_build(draft), source=source)
+    return _build(draft)
 
 
 def recipe_hash(recipe: Recipe) -> str:
@@ -492,7 +506,7 @@ def _schema_problem(parts: list[str]) -> Problem | None:
                 return None  # free-form below this point
             return Problem(".".join(parts), f"{'.'.join(parts[:i])} holds a value, not a section")
         if part not in _field_names(cls):
-            return Problem(".".join(parts[:i + 1]), _unknown_key_message(part, _field_names(cls)))
+            return Problem(".".join(parts[:i + 1]), _unknown_key_message(part, _field_names(cls), Recipe))
         hint = _hints(cls)[part]
     return None
 
@@ -582,7 +596,7 @@ def _section(cls: type, data: Any, path: str, ctx: _Context, values: dict | None
     names = _field_names(cls)
     for key in data:
         if key not in names:
-            ctx.report(_join(path, str(key)), _unknown_key_message(str(key), names))
+            ctx.report(_join(path, str(key)), _unknown_key_message(str(key), names, ctx.root_cls))
     values = {} if values is None else values
     for f in _fields(cls):
         _field(f, _hints(cls)[f.name], data, values, _join(path, f.name), ctx)
@@ -789,21 +803,24 @@ def _got(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _unknown_key_message(key: str, names: list[str]) -> str:
+def _unknown_key_message(key: str, names: list[str], root: type) -> str:
     close = difflib.get_close_matches(key, names, n=1)
     if close:
         return f"unknown key; did you mean {close[0]!r}?"
-    elsewhere = [p for p in schema_paths() if p.rsplit(".", 1)[-1] == key] or \
-        [p for p in schema_paths() if p.rsplit(".", 1)[-1] in difflib.get_close_matches(key, _leaf_names(), n=1)]
+    paths = schema_paths(root)
+    leaves = sorted({p.rsplit(".", 1)[-1] for p in paths})
+    elsewhere = [p for p in paths if p.rsplit(".", 1)[-1] == key] or \
+        [p for p in paths if p.rsplit(".", 1)[-1] in difflib.get_close_matches(key, leaves, n=1)]
     if elsewhere:
         return f"unknown key; did you mean {elsewhere[0]!r}?"
     return f"unknown key; expected one of: {', '.join(names)}"
 
 
 @functools.cache
-def schema_paths() -> tuple[str, ...]:
-    """Every dotted key of the recipe format, sections included, in declaration order."""
-    return _paths_below(Recipe, "")
+def schema_paths(root: type | None = None) -> tuple[str, ...]:
+    """Every dotted key of the recipe format (or of the section type ``root``), sections included, in
+    declaration order."""
+    return _paths_below(root or Recipe, "")
 
 
 def _paths_below(cls: type, prefix: str) -> tuple[str, ...]:
@@ -814,10 +831,6 @@ def _paths_below(cls: type, prefix: str) -> tuple[str, ...]:
         if section is not None:
             paths.extend(_paths_below(section, paths[-1]))
     return tuple(paths)
-
-
-def _leaf_names() -> list[str]:
-    return sorted({p.rsplit(".", 1)[-1] for p in schema_paths()})
 
 
 def _to_float(value, path, ctx) -> float:
@@ -877,7 +890,7 @@ _SCALARS: dict[Any, Callable[[Any, str, _Context], Any]] = {
 def _build(value: Any) -> Any:
     if isinstance(value, _Draft):
         return value.cls(**{k: _build(v) for k, v in value.values.items()})
-    return value
+    return tuple(_build(v) for v in value) if isinstance(value, tuple) else value
 
 
 def _plain(value: Any, content_only: bool = False) -> Any:

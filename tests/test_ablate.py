@@ -9,6 +9,7 @@ import yaml
 from dataforge.ablate import ablate, load_ablation
 from dataforge.depth import DepthEncoding, decode_rgb
 from dataforge.errors import InputError
+from dataforge.recipe import RecipeError
 from dataforge.images import decode_image
 
 
@@ -92,17 +93,55 @@ def test_shipped_studies_load():
         assert len(load_ablation(f"recipes/ablations/{name}.yaml").variants) == count
 
 
-@pytest.mark.parametrize("spec, field", [
-    ({"grid": {"depth.encoding": ["linear"]}, "varaints": []}, "varaints"),
-    ({"grid": {"depth.encoding": "log"}}, "grid.depth.encoding"),
-    ({}, "grid"),
-    ({"variants": [{"name": "a", "set": {}}, {"name": "a", "set": {}}]}, "variants"),
-    ({"variants": [{"set": {}}]}, "variants[0].name"),
+@pytest.mark.parametrize("spec, field, message", [
+    ({"grid": {"depth.encoding": ["linear"]}, "varaints": []}, "varaints", "unknown key; did you mean 'variants'?"),
+    ({"grid": {"depth.encoding": "log"}}, "grid.depth.encoding", "must be a non-empty list of values"),
+    ({"grid": {}}, "grid", "must map dotted recipe keys to lists of values"),
+    ({"grid": [["depth.encoding", "log"]]}, "grid", "expected a mapping or null, got a list"),
+    ({}, "grid", "a spec needs a grid or a list of variants"),
+    ({"variants": [{"name": "a", "set": {}}, {"name": "a", "set": {}}]}, "variants",
+     "variant names must be unique: a"),
+    ({"variants": [{"set": {}}]}, "variants[0].name", "required key is missing"),
+    ({"variants": [{"name": "../up", "set": {}}]}, "variants[0].name", "must be a plain name"),
+    ({"variants": [{"name": "a", "sets": {}}]}, "variants[0].sets", "unknown key; did you mean 'set'?"),
+    ({"variants": [{"name": "a", "set": ["depth.encoding", "log"]}]}, "variants[0].set", "expected a mapping"),
+    ({"variants": {"name": "a"}}, "variants", "expected a list or null, got a mapping"),
+    ({"base": 3, "grid": {"depth.encoding": ["log"]}}, "base", "expected a path, got 3"),
 ])
-def test_bad_specs_name_the_field(tmp_path, spec, field):
-    with pytest.raises(InputError) as err:
+def test_bad_specs_are_one_line_naming_the_spec_and_the_key(tmp_path, spec, field, message):
+    with pytest.raises(RecipeError) as err:
         load_ablation(write_spec(tmp_path, spec))
-    assert err.value.field == field and "spec.yaml" in err.value.file
+    assert [(p.path, message in p.message) for p in err.value.problems] == [(field, True)], str(err.value)
+    assert str(err.value) == f"{tmp_path / 'spec.yaml'}: {field}: {err.value.problems[0].message}"
+
+
+def test_every_problem_of_a_spec_is_reported_at_once(tmp_path):
+    with pytest.raises(RecipeError) as err:
+        load_ablation(write_spec(tmp_path, {"nmae": "x", "grid": {"depth.encoding": []},
+                                            "variants": [{"set": {}}, {"name": "b", "set": 1}]}))
+    assert sorted(p.path for p in err.value.problems) == ["grid.depth.encoding", "nmae", "variants[0].name",
+                                                          "variants[1].set"]
+    assert "nmae: unknown key; did you mean 'name'?" in str(err.value)
+
+
+def test_a_spec_with_a_duplicate_key_is_refused_like_a_recipe(tmp_path):
+    write_base(tmp_path)
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("base: base.yaml\ngrid: {depth.encoding: [log]}\ngrid: {depth.encoding: [linear]}\n")
+    with pytest.raises(RecipeError, match=r"spec.yaml: line 3, column 1: invalid YAML: duplicate key 'grid'"):
+        load_ablation(spec)
+
+
+def test_spec_paths_resolve_against_its_folder_and_the_name_defaults_to_its_stem(tmp_path):
+    write_base(tmp_path)
+    (tmp_path / "studies").mkdir()
+    spec = tmp_path / "studies" / "colours.yaml"
+    spec.write_text("base: ../base.yaml\nvariants: [{name: jet, set: {depth.colormap: jet}}]\n")
+    ablation = load_ablation(spec)
+    assert ablation.name == "colours" and ablation.base.source == str(tmp_path / "base.yaml")
+    assert ablation.out_dir == tmp_path / "studies" / "build" / "ablations" / "colours"
+    assert ablation.variants[0].recipe.output.dir == ablation.out_dir / "jet"
+    assert ablation.variants[0].recipe.depth.colormap == "jet"
 
 
 def test_a_bad_override_is_reported_with_its_path(tmp_path):

@@ -219,21 +219,13 @@ def _image_value(data: bytes) -> dict:
 
 
 def depth_encoding(recipe) -> depth_codec.DepthEncoding:
-    d = recipe.depth
-    return depth_codec.DepthEncoding(mode=d.encoding, dmin=d.dmin, dmax=d.dmax, colormap=d.colormap)
+    return depth_codec.DepthEncoding.from_config(recipe.depth)
 
 
 def episode_steps(episode, recipe):
     """The merged step samples of ``episode`` under ``recipe``'s action, history and label settings."""
-    return step_samples(episode, action_space=action_space(recipe), future_actions=recipe.future_actions,
+    return step_samples(episode, action_space=recipe.actions, future_actions=recipe.future_actions,
                         history_frames=recipe.history.frames, history_policy=recipe.history.policy)
-
-
-def action_space(recipe):
-    from .actions import ActionSpace
-    a = recipe.actions
-    return ActionSpace(forward_step_m=a.forward_step_m, turn_step_deg=a.turn_step_deg, max_merge=a.max_merge,
-                       wording=dict(a.wording))
 
 
 def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:

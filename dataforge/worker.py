@@ -15,8 +15,8 @@ from .output_folder import REASONING_DIR, STEPS_DIR, shard_record_path
 from .planning import ShardPlan
 from .prompts import REASONING_TASK
 from .recipe import Recipe
-from .samples import (PoseEncoder, PoseRenderer, Timings, action_space, episode_rows, episode_steps,
-                      reasoning_features, step_features)
+from .samples import (PoseEncoder, PoseRenderer, Timings, episode_rows, episode_steps, reasoning_features,
+                      step_features)
 from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic
 
 RENDER_CHUNK = 8  # poses rendered at a time: an episode's raw renders are never all held at once
@@ -68,18 +68,8 @@ class Trajectory:
         if self.rollout is None:
             return episode_steps(self.episode, recipe)
         from .recovery import recovery_step_samples
-        return recovery_step_samples(self.rollout, action_space(recipe), recipe.future_actions,
+        return recovery_step_samples(self.rollout, recipe.actions, recipe.future_actions,
                                      recipe.history.frames, recipe.history.policy)
-
-
-def recovery_config(recipe: Recipe):
-    """The recovery package's config for ``recipe.recovery``."""
-    from .recovery import AgentBody, RecoveryConfig
-
-    r, agent = recipe.recovery, recipe.recovery.agent
-    return RecoveryConfig(beta=r.beta, deviations=r.deviations, rollouts=r.rollouts, seed=r.seed,
-                          max_steps=r.max_steps, max_burst=r.max_burst, stop_radius=r.stop_radius_m,
-                          agent=AgentBody(agent.radius_m, agent.height_m, agent.max_climb_m, agent.slide))
 
 
 def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Trajectory], object]:
@@ -89,7 +79,7 @@ def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Traject
         return [Trajectory(episode)], None
     from .recovery import recovery_rollouts
 
-    rollouts, stats = recovery_rollouts(episode, _scene(recipe, plan), recovery_config(recipe))
+    rollouts, stats = recovery_rollouts(episode, _scene(recipe, plan), recipe.recovery)
     own = [Trajectory(episode)] if recipe.recovery.keep_oracle else []
     return own + [Trajectory(r.episode, r) for r in rollouts], stats
 

@@ -126,6 +126,20 @@ def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
     assert build(recipe, limit=1, progress=False).episodes == 1
 
 
+def test_a_renderer_setting_typo_is_refused_before_any_episode_is_read(tmp_path, capsys, monkeypatch):
+    from dataforge import inputs
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("episodes were read")
+
+    monkeypatch.setattr(inputs, "read_inputs", no_reading)
+    recipe = small_recipe(tmp_path, {"on_error": "skip", "renderer.settings": {"thraeds": 2}})
+    code, err, _ = run_cli(capsys, "build", str(recipe))
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith(f"dataforge: error: {recipe}: renderer.settings.thraeds: ")
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_built_in_readers_get_the_recipes_action_space(tmp_path):
     plan = plan_build(load_recipe(small_recipe(tmp_path, {"actions.turn_step_deg": 30})))
     assert {e.turn_step_deg for p in plan.shards for e in p.episodes} == {30.0}

@@ -18,10 +18,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import __version__
+from .description import REASONING_DIR, STEPS_DIR, DatasetDescription
 from .errors import InputError
 from .recipe import Recipe, load_recipe, recipe_hash
-from .samples import (PoseEncoder, PoseRenderer, Timings, action_space, depth_encoding, episode_rows, episode_steps,
-                      reasoning_features, step_features, task_info)
+from .samples import (PoseEncoder, PoseRenderer, Timings, action_space, episode_rows, episode_steps,
+                      reasoning_features, step_features)
 from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic, write_text_atomic
 from .prompts import REASONING_TASK
 
@@ -32,8 +33,6 @@ except ImportError:  # Windows: output folders are not locked
 
 log = logging.getLogger(__name__)
 
-STEPS_DIR = "data/steps"
-REASONING_DIR = "data/reasoning"
 # What a build writes into its output folder; removed in this order, so that a removal cut short still leaves
 # meta/build.json and the folder is still recognised as a build.
 BUILD_OUTPUTS = ("data", "README.md", "meta")
@@ -744,35 +743,12 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
         "skipped_episodes": all_skipped,
         "shards": records,
     }
-    info = {
-        "dataforge_version": __version__,
-        "name": recipe.name,
-        "recipe": recipe.to_dict(),
-        "recipe_hash": digest,
-        "content_hash": manifest["content_hash"],
-        "counts": manifest["counts"],
-        "tables": {
-            "steps": {"path": f"{STEPS_DIR}/*.parquet",
-                      "features": {f.name: f.to_info() for f in step_features(recipe)}},
-            "reasoning": {"path": f"{REASONING_DIR}/*.parquet",
-                          "features": {f.name: f.to_info() for f in reasoning_features()}},
-        },
-        "tasks": task_info(recipe),
-        "panorama": {"format": recipe.panorama.format,
-                     "faces": ["left", "front", "right", "back"] if recipe.panorama.format == "cubemap" else
-                     ["equirect"],
-                     "depth": "z-depth per face" if recipe.panorama.format == "cubemap" else
-                     "euclidean range along each pixel's ray"},
-        "depth_encoding": depth_encoding(recipe).to_dict(),
-        "conventions": {"frame": "Habitat: Y up, -Z forward at yaw 0, a left turn is +yaw",
-                        "quaternion": "[x, y, z, w]", "units": "metres, radians"},
-    }
-    if variant:
-        info["variant"] = variant
+    recovery = None
     if recipe.recovery.enabled:
-        totals = _recovery_totals(records)
-        manifest["recovery"] = info["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": totals}
+        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
+    description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
+                                               variant=variant, recovery=recovery)
     write_json_atomic(out_dir / "meta" / "manifest.json", manifest)
-    write_json_atomic(out_dir / "meta" / "info.json", info)
-    write_text_atomic(out_dir / "README.md", dataset_card(info))
+    description.write(out_dir)
+    write_text_atomic(out_dir / "README.md", dataset_card(description))
     return manifest

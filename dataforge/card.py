@@ -2,38 +2,36 @@
 ``datasets.load_dataset(<folder>)`` finds both tables."""
 from __future__ import annotations
 
+from .depth import NO_HIT_RGB, DepthEncoding
+from .description import DEFAULT_TABLE, INFO, DatasetDescription
 
-def dataset_card(info: dict) -> str:
-    """Markdown card for a built dataset, from its meta/info.json content."""
-    tables = info["tables"]
-    lines = [
-        "---",
-        "configs:",
-        "- config_name: steps",
-        "  default: true",
-        "  data_files:",
-        "  - split: train",
-        f"    path: {tables['steps']['path']}",
-        "- config_name: reasoning",
-        "  data_files:",
-        "  - split: train",
-        f"    path: {tables['reasoning']['path']}",
+
+def dataset_card(description: DatasetDescription) -> str:
+    """Markdown card for a built dataset, from its description."""
+    d = description
+    counts, panorama, conventions = d.counts, d.panorama, d.conventions
+    tables = {name: d.tables[name] for name in d.table_names}
+    lines = ["---", "configs:"]
+    for name, table in tables.items():
+        lines += [f"- config_name: {name}"] + (["  default: true"] if name == DEFAULT_TABLE else []) + ["  data_files:"]
+        for split, path in table.data_files.items():
+            lines += [f"  - split: {split}", f"    path: {path}"]
+    lines += [
         "tags:",
         "- vision-language-navigation",
         "- dataforge",
         "---",
         "",
-        f"# {info['name']}",
+        f"# {d.name}",
         "",
-        f"Built by dataforge {info['dataforge_version']} from a recipe with hash `{info['recipe_hash'][:16]}`; "
-        f"content hash `{info['content_hash'][:16]}`.",
+        f"Built by dataforge {d.dataforge_version} from a recipe with hash `{d.recipe_hash[:16]}`; "
+        f"content hash `{d.content_hash[:16]}`.",
         "",
-        f"- step rows: {info['counts']['steps']}, instruction-reasoning rows: {info['counts']['reasoning']}, "
-        f"episodes: {info['counts']['episodes']}, shards: {info['counts']['shards']}",
-        f"- panorama: {info['panorama']['format']} ({', '.join(info['panorama']['faces'])}); "
-        f"depth: {info['panorama']['depth']}",
-        f"- depth encoding: {_depth_text(info['depth_encoding'])}",
-        f"- conventions: {info['conventions']['frame']}; quaternions {info['conventions']['quaternion']}",
+        f"- step rows: {counts.steps}, instruction-reasoning rows: {counts.reasoning}, "
+        f"episodes: {counts.episodes}, shards: {counts.shards}",
+        f"- panorama: {panorama.format} ({', '.join(panorama.faces)}); depth: {panorama.depth}",
+        f"- depth encoding: {_depth_text(d.depth_encoding)}",
+        f"- conventions: {conventions.frame}; quaternions {conventions.quaternion}",
         "",
         "Every row of both tables is in the Hugging Face split `train`; the episodes' own split is the `split` "
         "column.",
@@ -44,7 +42,7 @@ def dataset_card(info: dict) -> str:
         "reasoning = load_dataset(\"<this folder>\", \"reasoning\", split=\"train\")",
         "",
         "import pyarrow.dataset as ds",
-        f"table = ds.dataset(\"<this folder>/{tables['steps']['path'].rsplit('/', 1)[0]}\").to_table(",
+        f"table = ds.dataset(\"<this folder>/{tables['steps'].path.rsplit('/', 1)[0]}\").to_table(",
         "    columns=[\"sample_id\", \"rgb\", \"actions_text\"], filter=ds.field(\"episode_id\") == \"1\")",
         "```",
         "",
@@ -53,17 +51,17 @@ def dataset_card(info: dict) -> str:
         "| task | inputs | target |",
         "| --- | --- | --- |",
     ]
-    for name, task in info["tasks"].items():
-        lines.append(f"| {name} | {', '.join(task['inputs'])} | {task['target']} |")
-    for table in ("steps", "reasoning"):
-        lines += ["", f"## Columns of `{table}`", "", "| column | type | description |", "| --- | --- | --- |"]
-        for column, feature in tables[table]["features"].items():
-            lines.append(f"| {column} | `{feature['dtype']}` | {feature['description']} |")
+    for name, task in d.tasks.items():
+        lines.append(f"| {name} | {', '.join(task.inputs)} | {task.target} |")
+    for name, table in tables.items():
+        lines += ["", f"## Columns of `{name}`", "", "| column | type | description |", "| --- | --- | --- |"]
+        for column, feature in table.features.items():
+            lines.append(f"| {column} | `{feature.dtype}` | {feature.description} |")
     return "\n".join(lines) + "\n"
 
 
-def _depth_text(encoding: dict) -> str:
+def _depth_text(encoding: DepthEncoding) -> str:
     """One line on how depth colours map to metres (the palette itself is in meta/info.json)."""
-    return (f"`{encoding['mode']}` from {encoding['dmin']:g} m to {encoding['dmax']:g} m through the "
-            f"`{encoding['colormap']}` palette ({len(encoding['palette'])} colours, listed in meta/info.json "
-            f"`depth_encoding`); black {tuple(encoding['no_hit_rgb'])} = no hit")
+    return (f"`{encoding.mode}` from {encoding.dmin:g} m to {encoding.dmax:g} m through the "
+            f"`{encoding.colormap}` palette ({encoding.levels} colours, listed in {INFO} "
+            f"`depth_encoding`); black {NO_HIT_RGB} = no hit")

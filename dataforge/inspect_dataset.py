@@ -6,27 +6,13 @@ and the recipe it was built from.
 """
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import yaml
 
-from .errors import InputError
-
-TABLES = ("steps", "reasoning")
-
-
-def load_meta(dataset_dir, name: str) -> dict:
-    """meta/<name>.json of a finished build; InputError when the folder is not one."""
-    path = Path(dataset_dir) / "meta" / f"{name}.json"
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(path, "", "missing: the folder is not a finished dataforge build") from None
-    except json.JSONDecodeError as err:
-        raise InputError(path, "", f"not valid JSON ({err})") from None
+from .description import DatasetDescription, load_meta
 
 
 def shard_files(dataset_dir, table: str = "steps") -> list[Path]:
@@ -81,15 +67,15 @@ def _breakdown(files: list[Path]) -> tuple[dict, dict]:
 def inspect_dataset(dataset_dir) -> dict:
     """A JSON-ready description of the dataset in ``dataset_dir`` (see ``format_report`` for the fields)."""
     dataset_dir = Path(dataset_dir)
-    info, manifest = load_meta(dataset_dir, "info"), load_meta(dataset_dir, "manifest")
-    files = {table: shard_files(dataset_dir, table) for table in TABLES}
+    description, manifest = DatasetDescription.read(dataset_dir), load_meta(dataset_dir, "manifest")
+    files = {table: shard_files(dataset_dir, table) for table in description.table_names}
     splits, scenes = _breakdown(files["steps"])
     return {
-        "path": str(dataset_dir), "name": info["name"], "dataforge_version": info["dataforge_version"],
-        "recipe_hash": info["recipe_hash"], "content_hash": manifest["content_hash"],
+        "path": str(dataset_dir), "name": description.name, "dataforge_version": description.dataforge_version,
+        "recipe_hash": description.recipe_hash, "content_hash": manifest["content_hash"],
         "counts": manifest["counts"], "skipped_episodes": len(manifest["skipped_episodes"]),
-        "tables": {table: _table_report(files[table]) for table in TABLES},
-        "splits": splits, "scenes": scenes, "tasks": sorted(info["tasks"]), "recipe": info["recipe"],
+        "tables": {table: _table_report(table_files) for table, table_files in files.items()},
+        "splits": splits, "scenes": scenes, "tasks": sorted(description.tasks), "recipe": description.recipe,
     }
 
 

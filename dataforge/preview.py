@@ -1,6 +1,6 @@
 """Contact sheets: one step sample of a built dataset drawn as one PNG, to see what a model is given.
 
-``contact_sheet(row, info)`` lays the sample out top to bottom, every image at its stored size (no scaling):
+``contact_sheet(row, description)`` lays the sample out top to bottom, every image at its stored size (no scaling):
 
     header       sample id, scene, step t of n, position (m) and heading (degrees)
     instruction  the instruction
@@ -37,16 +37,17 @@ import numpy as np
 import pyarrow.parquet as pq
 from PIL import Image, ImageDraw, ImageFont
 
+from .depth import DepthEncoding, palette
+from .description import DatasetDescription
 from .errors import InputError
 from .images import decode_image, encode_image
-from .inspect_dataset import load_meta, shard_files
+from .inspect_dataset import shard_files
 
 MARGIN, GAP, SECTION = 12, 6, 24
 LINE, CAPTION = 20, 16
 MIN_TEXT_WIDTH = 480
 TEXT_PX, CAPTION_PX = 14, 11  # font sizes
 BACKGROUND, TEXT, MUTED, HIGHLIGHT = (28, 28, 28), (235, 235, 235), (165, 165, 165), (255, 160, 0)
-PANORAMA_COLUMNS = ("pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth")
 
 Box = tuple[int, int, int, int]  # x, y, width, height in pixels
 
@@ -251,14 +252,15 @@ def _group_width(images: list[np.ndarray]) -> int:
 
 # ---------------------------------------------------------------- sheets
 
-def contact_sheet(row: dict, info: dict) -> tuple[np.ndarray, dict[str, Box]]:
-    """The contact sheet of a step ``row`` (history filled in, see ``step_row``) of the dataset whose
-    meta/info.json is ``info``: (H, W, 3) uint8 RGB and the box of every image on it, by name: "history[i]",
+def contact_sheet(row: dict, description: DatasetDescription) -> tuple[np.ndarray, dict[str, Box]]:
+    """The contact sheet of a step ``row`` (history filled in, see ``step_row``) of the dataset that
+    ``description`` describes: (H, W, 3) uint8 RGB and the box of every image on it, by name: "history[i]",
     "rgb", "pano_rgb[j]", "pano_depth[j]", "next_pano_rgb[j]", "next_pano_depth[j]", "depth_legend"."""
     history, now = decoded(row, "history"), decoded(row, "rgb")[0]
-    panos = {column: decoded(row, column) for column in PANORAMA_COLUMNS}
-    has_pano = all(panos.values())
-    half = _group_width(panos["pano_rgb"]) if has_pano else 0
+    has_pano = description.panorama.enabled
+    panos = {f"{prefix}_{kind}": decoded(row, f"{prefix}_{kind}") for prefix in ("pano", "next_pano")
+             for kind in ("rgb", "depth")}  # now and next step, each RGB and colour-mapped depth
+    half = _group_width(panos["pano_rgb"])
     strip = _group_width(history + [now])
     sheet = _Sheet(2 * MARGIN + max(strip, 2 * half + SECTION if has_pano else 0, MIN_TEXT_WIDTH))
 
@@ -273,7 +275,7 @@ def contact_sheet(row: dict, info: dict) -> tuple[np.ndarray, dict[str, Box]]:
                      + [("rgb", f"now t={t}", now, xs[-1])])
     sheet.frames.append("rgb")
     if has_pano:
-        faces = info["panorama"]["faces"]
+        faces = description.panorama.faces
         after = min(t + 1, n - 1)
         for kind in ("rgb", "depth"):
             items = []
@@ -283,26 +285,26 @@ def contact_sheet(row: dict, info: dict) -> tuple[np.ndarray, dict[str, Box]]:
                     caption = f"{kind} t={step} {face}" if j == 0 else face
                     items.append((f"{prefix}_{kind}[{j}]", caption, image, x))
             sheet.add_images(items)
-        sheet.add_legend(*_legend(info["depth_encoding"]))
+        sheet.add_legend(*_legend(description.depth_encoding))
     actions = [f"{i + 1}. {a['text']}" for i, a in enumerate(row["actions"])]
     sheet.add_text("next actions: " + (" | ".join(actions) or "none"))
     return sheet.draw()
 
 
-def _legend(encoding: dict) -> tuple[str, np.ndarray, str]:
+def _legend(encoding: DepthEncoding) -> tuple[str, np.ndarray, str]:
     """(label, colour bar (8, L, 3) uint8 from dmin at the left to dmax, text after it)."""
-    bar = np.repeat(np.asarray(encoding["palette"], np.uint8)[None], 8, axis=0)
-    return (f"depth ({encoding['mode']}, {encoding['colormap']}): {encoding['dmin']:g} m", bar,
-            f"{encoding['dmax']:g} m    black = no hit")
+    bar = np.repeat(palette(encoding.colormap)[None], 8, axis=0)
+    return (f"depth ({encoding.mode}, {encoding.colormap}): {encoding.dmin:g} m", bar,
+            f"{encoding.dmax:g} m    black = no hit")
 
 
-def panorama_sheet(row: dict, info: dict) -> tuple[np.ndarray, dict[str, Box]]:
+def panorama_sheet(row: dict, description: DatasetDescription) -> tuple[np.ndarray, dict[str, Box]]:
     """A step row's RGB panorama images above its depth images, under a one-line title:
     (H, W, 3) uint8 RGB and the boxes "pano_rgb[j]", "pano_depth[j]"."""
     rgb, depth = decoded(row, "pano_rgb"), decoded(row, "pano_depth")
     if not rgb:
         raise ValueError(f"sample {row['sample_id']} has no panorama")
-    faces = info["panorama"]["faces"]
+    faces = description.panorama.faces
     sheet = _Sheet(2 * MARGIN + _group_width(rgb))
     sheet.add_text(row["sample_id"])
     xs = _xs([image.shape[1] for image in rgb], MARGIN)
@@ -323,14 +325,14 @@ def preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
     """Write the contact sheet of step sample ``sample_id`` (default: the middle step of the first episode)
     of the dataset in ``dataset_dir`` to the PNG ``out_png``; returns its path."""
     sample_id = sample_id or default_sample_id(dataset_dir)
-    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), load_meta(dataset_dir, "info"))[0], out_png)
+    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), DatasetDescription.read(dataset_dir))[0], out_png)
 
 
 def panorama_preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
     """Write one sample's panorama, RGB above depth, to the PNG ``out_png`` (default sample as ``preview``)."""
-    info = load_meta(dataset_dir, "info")
-    if not info["recipe"]["panorama"]["enabled"]:
+    description = DatasetDescription.read(dataset_dir)
+    if not description.panorama.enabled:
         raise InputError(dataset_dir, "panorama.enabled", "the dataset was built without panoramas")
     sample_id = sample_id or default_sample_id(dataset_dir)
     row = read_rows(dataset_dir, [sample_id], columns=["sample_id", "pano_rgb", "pano_depth"])[sample_id]
-    return _write_png(panorama_sheet(row, info)[0], out_png)
+    return _write_png(panorama_sheet(row, description)[0], out_png)

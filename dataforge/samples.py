@@ -61,8 +61,6 @@ def _id_features() -> list[Feature]:
 
 def step_features(recipe) -> list[Feature]:
     """The columns of a per-step row, declared once for the schema, meta/info.json and the dataset card."""
-    pano = "4 cubemap faces: left, front, right, back" if recipe.panorama.format == "cubemap" \
-        else "1 equirectangular image (2:1, centre column = heading)"
     features = _id_features() + [
         value("step", pa.int32(), "index of this merged step in the episode, from 0"),
         values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
@@ -71,23 +69,32 @@ def step_features(recipe) -> list[Feature]:
         image("rgb", "current monocular RGB frame"),
         images("history", "history frames, oldest first (empty when history.storage is reference)"),
         values("history_steps", pa.int32(), "step indices (within the episode) of the history frames"),
-    ]
-    if recipe.panorama.enabled:
-        features += [
-            images("pano_rgb", f"RGB panorama at this step: {pano}"),
-            images("pano_depth", f"colormapped depth panorama at this step (see depth in meta/info.json): {pano}"),
-            images("next_pano_rgb", "RGB panorama at the next step (the stop step repeats its own)"),
-            images("next_pano_depth", "colormapped depth panorama at the next step"),
-        ]
-        if recipe.depth.raw_mm:
-            features += [images("pano_depth_mm", "lossless depth panorama, 16-bit PNG, millimetres, 0 = no hit"),
-                         images("next_pano_depth_mm", "lossless depth panorama at the next step")]
-    features += [
+    ] + panorama_features(recipe) + [
         structs("actions", LABEL_FIELDS, "the next K merged actions: kind (forward/left/right/stop), amount, "
                                          "unit (cm/degrees/null), text"),
         value("actions_text", pa.string(), "the next K merged actions in words, comma separated"),
         structs("prompts", PROMPT_FIELDS, "one prompt per enabled task and instruction variant"),
     ]
+    return features
+
+
+def panorama_features(recipe) -> list[Feature]:
+    """The step columns that hold one image per panorama face (per equirect), in the face order; none when
+    the recipe has no panorama."""
+    if not recipe.panorama.enabled:
+        return []
+    faces = panorama.FACE_NAMES
+    pano = f"{len(faces)} cubemap faces: {', '.join(faces)}" if recipe.panorama.format == "cubemap" \
+        else "1 equirectangular image (2:1, centre column = heading)"
+    features = [
+        images("pano_rgb", f"RGB panorama at this step: {pano}"),
+        images("pano_depth", f"colormapped depth panorama at this step (see depth in meta/info.json): {pano}"),
+        images("next_pano_rgb", "RGB panorama at the next step (the stop step repeats its own)"),
+        images("next_pano_depth", "colormapped depth panorama at the next step"),
+    ]
+    if recipe.depth.raw_mm:
+        features += [images("pano_depth_mm", "lossless depth panorama, 16-bit PNG, millimetres, 0 = no hit"),
+                     images("next_pano_depth_mm", "lossless depth panorama at the next step")]
     return features
 
 

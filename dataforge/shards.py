@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 HF_IMAGE = {"_type": "Image"}
+HF_IMAGES = {"feature": HF_IMAGE, "_type": "Sequence"}
 
 
 @dataclass(frozen=True)
@@ -30,9 +31,6 @@ class Feature:
     arrow_type: pa.DataType
     hf: Any
     description: str
-
-    def to_info(self) -> dict:
-        return {"dtype": str(self.arrow_type), "hf": self.hf, "description": self.description}
 
 
 def value(name: str, arrow_type: pa.DataType, description: str) -> Feature:
@@ -54,7 +52,7 @@ def image(name: str, description: str) -> Feature:
 
 def images(name: str, description: str) -> Feature:
     """A list-of-encoded-images column (history frames, panorama faces)."""
-    return Feature(name, pa.list_(IMAGE_TYPE), {"feature": HF_IMAGE, "_type": "Sequence"}, description)
+    return Feature(name, pa.list_(IMAGE_TYPE), HF_IMAGES, description)
 
 
 def structs(name: str, fields: list[tuple[str, pa.DataType]], description: str) -> Feature:

@@ -1,9 +1,10 @@
 """``validate(dir)``: check a built dataset against its manifest.
 
 Checks, per shard: the files exist with the recorded size and sha256, row counts, the columns (names and
-types) are the features in meta/info.json, every image decodes, and every episode is complete (steps
-0..num_steps-1 exactly once and one reasoning row). Also the counts and the content hash of the dataset, and
-files under data/ that the manifest does not list (such as a killed build's hidden temporary files).
+types) are the features in meta/info.json, every image decodes, every panorama column has one image per
+face, and every episode is complete (steps 0..num_steps-1 exactly once and one reasoning row). Also the counts
+and the content hash of the dataset, and files under data/ that the manifest does not list (such as a killed
+build's hidden temporary files).
 Every problem is one line that starts with the file (relative to the dataset folder) it is about.
 """
 from __future__ import annotations
@@ -15,14 +16,11 @@ import numpy as np
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from .description import INFO, DatasetDescription, TableInfo
 from .errors import InputError
 from .shards import file_sha256
 
 MANIFEST = "meta/manifest.json"
-INFO = "meta/info.json"
-IMAGE_COLUMNS_STEPS = ("rgb", "history", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth",
-                       "pano_depth_mm", "next_pano_depth_mm")
-IMAGE_COLUMNS_REASONING = ("frames",)
 
 
 def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = True) -> list[str]:
@@ -37,19 +35,21 @@ def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = T
     if manifest is None or info is None:
         return problems
     try:
-        tables = {name: info["tables"][name]["features"] for name in ("steps", "reasoning")}
-        with_reasoning = "instruction_reasoning" in info["tasks"]
+        description = DatasetDescription.from_dict(info, INFO)
+    except InputError as err:
+        return [err.one_line()]
+    try:
         shards = list(manifest["shards"])
     except (KeyError, TypeError) as err:
-        return [f"{INFO} or {MANIFEST}: malformed, no {err}"]
+        return [f"{MANIFEST}: malformed, no {err}"]
     listed: set[str] = set()
     for i, shard in enumerate(tqdm(shards, desc="validate", unit="shard", disable=None if progress else True)):
         try:
             listed.update(f["path"] for f in shard["files"].values())
-            _check_shard(out_dir, shard, tables, with_reasoning, decode_images, problems)
+            _check_shard(out_dir, shard, description, decode_images, problems)
         except (KeyError, TypeError, AttributeError) as err:
             problems.append(f"{MANIFEST}: shards[{i}]: malformed record, no {err}")
-    _check_totals(manifest, info, shards, problems)
+    _check_totals(manifest, description, shards, problems)
     for path in sorted((out_dir / "data").rglob("*")):
         relative = path.relative_to(out_dir).as_posix()
         if path.is_file() and relative not in listed:
@@ -67,21 +67,27 @@ def _load_json(out_dir: Path, relative: str, problems: list[str]):
     return None
 
 
-def _check_shard(out_dir: Path, shard: dict, tables: dict, with_reasoning: bool, decode_images: bool,
+def _check_shard(out_dir: Path, shard: dict, description: DatasetDescription, decode_images: bool,
                  problems: list[str]) -> None:
     files = shard["files"]
-    steps = _check_file(out_dir, files["steps"], tables["steps"], IMAGE_COLUMNS_STEPS, problems, decode_images)
-    reasoning = _check_file(out_dir, files["reasoning"], tables["reasoning"], IMAGE_COLUMNS_REASONING, problems,
-                            decode_images)
+    tables = {}
+    for name, record in files.items():
+        if name not in description.tables:
+            problems.append(f"{record['path']}: of a table {name!r} that {INFO} does not describe")
+            continue
+        tables[name] = _check_file(out_dir, record, description.tables[name], problems, decode_images)
+    steps, reasoning = tables.get("steps"), tables.get("reasoning")
     if steps is not None:
+        for column in description.panorama.columns:
+            _check_image_counts(steps, column, len(description.panorama.faces), files["steps"]["path"], problems)
         _check_episodes(files["steps"]["path"], shard["episodes"], steps, problems)
+    with_reasoning = any(task.table == "reasoning" for task in description.tasks.values())
     if with_reasoning and reasoning is not None and \
             sorted(reasoning.column("episode_id").to_pylist()) != sorted(shard["episodes"]):
         problems.append(f"{files['reasoning']['path']}: reasoning rows do not match the shard's episodes")
 
 
-def _check_file(out_dir: Path, record: dict, features: dict, image_columns, problems: list[str],
-                decode_images: bool):
+def _check_file(out_dir: Path, record: dict, table_info: TableInfo, problems: list[str], decode_images: bool):
     """The table of one shard file after checking it against its record; None when it cannot be read."""
     name = record["path"]
     path = out_dir / name
@@ -102,10 +108,10 @@ def _check_file(out_dir: Path, record: dict, features: dict, image_columns, prob
         problems.append(f"{name}: {table.num_rows} rows, the manifest says {record['rows']}")
     # meta/info.json lists the features in sorted order, so only names and types can be compared
     columns = {field.name: _arrow_type_name(field.type) for field in table.schema}
-    declared = {column: feature["dtype"] for column, feature in features.items()}
+    declared = {column: feature.dtype for column, feature in table_info.features.items()}
     if columns != declared:
         problems.append(f"{name}: columns differ from {INFO}: {_differences(columns, declared)}")
-    _check_images(table, image_columns, name, problems, decode_images)
+    _check_images(table, table_info.image_columns, name, problems, decode_images)
     return table
 
 
@@ -135,6 +141,15 @@ def _check_images(table, columns, where: str, problems: list[str], decode_images
                     problems.append(f"{where}: row {i}: {column}: image does not decode")
 
 
+def _check_image_counts(table, column: str, faces: int, where: str, problems: list[str]) -> None:
+    """Each row of a panorama ``column`` holds one image per face."""
+    if column not in table.column_names:
+        return
+    for i, value in enumerate(table.column(column).to_pylist()):
+        if len(value) != faces:
+            problems.append(f"{where}: row {i}: {column}: {len(value)} images for {faces} panorama faces")
+
+
 def _check_episodes(where: str, episodes: list[str], steps, problems: list[str]) -> None:
     """Each episode of the shard has rows for steps 0..num_steps-1, each once; no rows of other episodes."""
     seen: dict[str, list[int]] = {}
@@ -160,7 +175,7 @@ def _check_episodes(where: str, episodes: list[str], steps, problems: list[str])
         problems.append(f"{where}: rows of episodes the manifest does not list: {_some(sorted(extra))}")
 
 
-def _check_totals(manifest: dict, info: dict, shards: list[dict], problems: list[str]) -> None:
+def _check_totals(manifest: dict, description: DatasetDescription, shards: list[dict], problems: list[str]) -> None:
     from .builder import dataset_hash
 
     try:
@@ -174,9 +189,9 @@ def _check_totals(manifest: dict, info: dict, shards: list[dict], problems: list
         return
     if manifest.get("counts") != counts:
         problems.append(f"{MANIFEST}: counts {manifest.get('counts')} differ from the shards' {counts}")
-    if info.get("content_hash") != manifest["content_hash"]:
+    if description.content_hash != manifest["content_hash"]:
         problems.append(f"{INFO}: content_hash differs from {MANIFEST}")
-    if info.get("counts") != manifest.get("counts"):
+    if description.counts.to_dict() != manifest.get("counts"):
         problems.append(f"{INFO}: counts differ from {MANIFEST}")
 
 

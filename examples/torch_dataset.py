@@ -43,7 +43,7 @@ class TaskDataset(torch.utils.data.Dataset):
         manifest = json.loads((dataset_dir / "meta" / "manifest.json").read_text())
         self.files = [dataset_dir / shard["files"][table]["path"]
                       for shard in sorted(manifest["shards"], key=lambda s: s["index"])]
-        self.image_target = info["tables"][table]["features"][self.target]["dtype"] != "string"
+        self.image_target = holds_images(info["tables"][table]["features"][self.target])
         self.items: list[tuple[int, int, int, str, str | None]] = []  # file, row group, row, prompt, text target
         self.rgb_at: dict[tuple[str, str, int], tuple[int, int, int]] = {}  # (split, episode, step) -> place
         for f, path in enumerate(self.files):
@@ -73,7 +73,7 @@ class TaskDataset(torch.utils.data.Dataset):
         images = [image for column in self.inputs for image in self._images(row, column)]
         if len(images) != prompt.count(IMAGE_TOKEN):
             raise ValueError(f"{row['sample_id']}: {len(images)} images for {prompt.count(IMAGE_TOKEN)} {IMAGE_TOKEN}")
-        target = _tensor([_decode(image) for image in row[self.target]]) if self.image_target else text_target
+        target = _tensor(self._images(row, self.target)) if self.image_target else text_target
         return prompt, _tensor(images), target
 
     def row_group_order(self, seed: int = 0) -> list[int]:
@@ -98,6 +98,14 @@ class TaskDataset(torch.utils.data.Dataset):
             return [_decode(self._row_group(f, g)[r]["rgb"]) for f, g, r in places]
         value = row[column]
         return [_decode(image) for image in (value if isinstance(value, list) else [value])]
+
+
+def holds_images(feature: dict) -> bool:
+    """Whether a column of meta/info.json ``tables.<table>.features`` holds an image or a list of images, read
+    off its Hugging Face feature: ``{"_type": "Image"}``, or a ``Sequence`` of those."""
+    hf = feature["hf"]
+    return isinstance(hf, dict) and (hf.get("_type") == "Image" or
+                                     (hf.get("_type") == "Sequence" and hf["feature"].get("_type") == "Image"))
 
 
 def _decode(image: dict) -> np.ndarray:

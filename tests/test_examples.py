@@ -10,6 +10,7 @@ import pyarrow.dataset as ds
 import pytest
 
 from dataforge.depth import DepthEncoding, decode_rgb
+from dataforge.description import DatasetDescription
 from dataforge.errors import InputError
 from dataforge.images import decode_image
 from dataforge.trajectories import read_episodes
@@ -87,6 +88,17 @@ def test_torch_dataset_yields_prompt_images_target_per_task(eco_cubemap, eco_equ
     assert len(batches) == len(pano)
     with pytest.raises(ValueError, match="no task"):
         example.TaskDataset(eco_cubemap, "flying")
+
+
+def test_torch_dataset_finds_the_image_columns_that_the_description_derives(eco_cubemap):
+    pytest.importorskip("torch")
+    example = load_example("torch_dataset")
+    description = DatasetDescription.read(eco_cubemap)
+    for name, table in info_of(eco_cubemap)["tables"].items():
+        found = tuple(column for column, feature in table["features"].items() if example.holds_images(feature))
+        assert set(found) == set(description.tables[name].image_columns)
+    assert set(description.tables["steps"].image_columns) >= {"rgb", "history", "pano_rgb", "next_pano_depth"}
+    assert description.tables["reasoning"].image_columns == ("frames",)
 
 
 # ---------------------------------------------------------------- waypoints_reader.py (a custom reader)

@@ -1,21 +1,18 @@
 """Contact sheets: the documented layout, every panel showing its stored image, and the CLI."""
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dataforge.cli import main
+from dataforge.depth import palette as depth_palette
+from dataforge.description import DatasetDescription
 from dataforge.errors import InputError
 from dataforge.images import decode_image
 from dataforge import preview as preview_module
 from dataforge.preview import (CAPTION, GAP, LINE, MARGIN, MIN_TEXT_WIDTH, SECTION, contact_sheet,
                                default_sample_id, font_file, panorama_preview, panorama_sheet, preview, read_rows,
                                sheet_font, step_row, text_script, text_width, wrap_text)
-
-
-def info_of(dataset_dir):
-    return json.loads((dataset_dir / "meta" / "info.json").read_text())
 
 
 def text_lines(*texts, width):
@@ -58,7 +55,7 @@ def test_cubemap_sheet_has_the_documented_layout_and_shows_every_image(eco_cubem
     out = preview(eco_cubemap, tmp_path / "sheets" / "sheet.png")
     sheet = decode_image(out.read_bytes())
     row = step_row(eco_cubemap, sample_id)
-    rendered, boxes = contact_sheet(row, info_of(eco_cubemap))
+    rendered, boxes = contact_sheet(row, DatasetDescription.read(eco_cubemap))
     np.testing.assert_array_equal(sheet, rendered)
 
     n_history = len(row["history"])
@@ -76,7 +73,7 @@ def test_cubemap_sheet_has_the_documented_layout_and_shows_every_image(eco_cubem
     assert boxes["pano_depth[2]"][1] == boxes["pano_rgb[2]"][1] + 40 + GAP + CAPTION
     assert boxes["pano_rgb[0]"][1] == boxes["rgb"][1] + 36 + GAP + CAPTION
     legend = boxes["depth_legend"]
-    palette = np.asarray(info_of(eco_cubemap)["depth_encoding"]["palette"], np.uint8)
+    palette = depth_palette(DatasetDescription.read(eco_cubemap).depth_encoding.colormap)
     np.testing.assert_array_equal(sheet[legend[1], legend[0]], palette[0])  # dmin at the left
 
 
@@ -90,7 +87,7 @@ def test_equirect_sheet_fills_in_history_stored_as_references(eco_equirect, eco_
     # the same poses and camera as the cubemap build, whose history is embedded
     assert row["history"] == step_row(eco_cubemap, sample_id)["history"]
 
-    sheet, boxes = contact_sheet(row, info_of(eco_equirect))
+    sheet, boxes = contact_sheet(row, DatasetDescription.read(eco_equirect))
     assert_panels_show(sheet, boxes, step_sources(row))
     assert boxes["pano_rgb[0]"][2:] == (48, 24) and "pano_rgb[1]" not in boxes
     assert boxes["next_pano_depth[0]"][0] == MARGIN + 48 + SECTION
@@ -101,7 +98,7 @@ def test_the_last_step_shows_its_own_panorama_as_the_next_one(eco_cubemap):
     first = read_rows(eco_cubemap, ["demo/1/0"])["demo/1/0"]
     last = step_row(eco_cubemap, f"demo/1/{first['num_steps'] - 1}")
     assert last["next_pano_rgb"] == last["pano_rgb"] and last["actions"][0]["kind"] == "stop"
-    sheet, boxes = contact_sheet(last, info_of(eco_cubemap))
+    sheet, boxes = contact_sheet(last, DatasetDescription.read(eco_cubemap))
     assert_panels_show(sheet, boxes, step_sources(last))
 
 
@@ -110,7 +107,7 @@ def test_panorama_preview_puts_rgb_faces_above_depth_faces(eco_cubemap, tmp_path
     image = decode_image(out.read_bytes())
     sample_id = default_sample_id(eco_cubemap)
     row = read_rows(eco_cubemap, [sample_id])[sample_id]
-    sheet, boxes = panorama_sheet(row, info_of(eco_cubemap))
+    sheet, boxes = panorama_sheet(row, DatasetDescription.read(eco_cubemap))
     np.testing.assert_array_equal(image, sheet)
     width = 2 * MARGIN + 4 * 40 + 3 * GAP
     title_lines = len(wrap_text(sample_id, width - 2 * MARGIN))
@@ -141,7 +138,7 @@ def test_cli_preview_writes_the_chosen_sample(eco_cubemap, tmp_path, capsys):
     out = tmp_path / "step3.png"
     assert main(["preview", str(eco_cubemap), "--sample", "demo/2/3", "-o", str(out)]) == 0
     assert capsys.readouterr().out.strip() == f"demo/2/3 -> {out}"
-    sheet, _ = contact_sheet(step_row(eco_cubemap, "demo/2/3"), info_of(eco_cubemap))
+    sheet, _ = contact_sheet(step_row(eco_cubemap, "demo/2/3"), DatasetDescription.read(eco_cubemap))
     np.testing.assert_array_equal(decode_image(out.read_bytes()), sheet)
     assert main(["preview", str(tmp_path), "-o", str(out)]) == 2
     assert "meta/manifest.json" in capsys.readouterr().err
@@ -157,7 +154,7 @@ def test_without_a_panorama_the_sheet_has_the_frames_and_text_only(eco_small, ec
                                           "tasks": ["action"]})
     dataset_dir = build(recipe, progress=False).out_dir
     row = step_row(dataset_dir, default_sample_id(dataset_dir))
-    sheet, boxes = contact_sheet(row, info_of(dataset_dir))
+    sheet, boxes = contact_sheet(row, DatasetDescription.read(dataset_dir))
     assert set(boxes) == {"rgb"} | {f"history[{i}]" for i in range(4)}
     assert_panels_show(sheet, boxes, step_sources(row))
     width = 2 * MARGIN + MIN_TEXT_WIDTH

@@ -1,0 +1,415 @@
+"""What a built dataset holds, typed: ``DatasetDescription``, the content of meta/info.json.
+
+The writer makes it from the recipe (``DatasetDescription.for_build``) and writes it; every reader (validate,
+inspect, preview, the dataset card, exports) reads it back instead of looking keys up in the JSON:
+
+    description = DatasetDescription.read("build/demo")
+    description.tables["steps"].image_columns         # ("rgb", "history", "pano_rgb", ...)
+    description.tasks["action"].target                # "actions_text"
+    description.panorama.faces                        # ("left", "front", "right", "back")
+    description.depth_encoding.dmax                   # metres
+
+Columns are the features the writer declares (``samples.step_features``, ``reasoning_features``); whether a
+column holds an image or a list of images is read off its Hugging Face feature, never listed.
+
+meta/info.json is ``to_dict()`` as indented, key-sorted JSON, readable without dataforge:
+
+    name, dataforge_version, recipe (the recipe as loaded), recipe_hash, content_hash (as in meta/manifest.json)
+    counts       {shards, episodes, steps, reasoning}
+    tables       {table: {path (glob relative to the dataset folder), features: {column: {dtype, hf, description}}}}
+    tasks        {task: {inputs: [column], target: column, description, table (absent: "steps")}}
+    panorama     {format, faces: [name per image], depth (what a depth pixel measures),
+                  columns: [step columns holding one image per face, in the order of faces]}
+    depth_encoding  see ``depth.DepthEncoding.to_dict`` (with the palette, so depth decodes without dataforge)
+    conventions  {frame, quaternion, units}
+    variant      {ablation, name, overrides}, only in a variant of ``dataforge ablate``
+    recovery     {config, counts}, only when recovery trajectories were built
+
+The JSON sorts the features by name; a description made by ``for_build`` keeps the order the writer declared
+(the Parquet schema's), and equality does not depend on that order.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping
+
+from .depth import DepthEncoding
+from .errors import InputError
+from .shards import HF_IMAGE, HF_IMAGES, Feature, write_json_atomic
+
+INFO = "meta/info.json"
+DEFAULT_TABLE = "steps"  # the Hugging Face config that ``load_dataset(<folder>)`` loads without a config name
+STEPS_DIR = "data/steps"
+REASONING_DIR = "data/reasoning"
+PANORAMA_DEPTH = {"cubemap": "z-depth per face", "equirect": "euclidean range along each pixel's ray"}
+EQUIRECT_FACES = ("equirect",)
+
+
+@dataclass(frozen=True)
+class FeatureInfo:
+    """One column as recorded: its Arrow type as text (``str(pa.DataType)``), its Hugging Face feature (JSON
+    form) and what it holds."""
+
+    name: str
+    dtype: str
+    hf: Any
+    description: str
+
+    @classmethod
+    def of(cls, feature: Feature) -> "FeatureInfo":
+        return cls(feature.name, str(feature.arrow_type), feature.hf, feature.description)
+
+    @property
+    def is_image(self) -> bool:
+        """One encoded image per row (``{"bytes", "path"}``)."""
+        return self.hf == HF_IMAGE
+
+    @property
+    def is_image_list(self) -> bool:
+        """A list of encoded images per row."""
+        return self.hf == HF_IMAGES
+
+    def to_dict(self) -> dict:
+        return {"dtype": self.dtype, "hf": self.hf, "description": self.description}
+
+    @classmethod
+    def _parse(cls, name: str, o: "_Object") -> "FeatureInfo":
+        return o.done(cls(name, o.get("dtype", str), o.get("hf"), o.get("description", str)))
+
+
+@dataclass(frozen=True)
+class TableInfo:
+    """One table: the glob of its Parquet files and its columns by name."""
+
+    path: str
+    features: dict[str, FeatureInfo]
+
+    @classmethod
+    def of(cls, path: str, features: Iterable[Feature]) -> "TableInfo":
+        return cls(path, {f.name: FeatureInfo.of(f) for f in features})
+
+    @property
+    def image_columns(self) -> tuple[str, ...]:
+        """The columns holding an image or a list of images."""
+        return tuple(name for name, f in self.features.items() if f.is_image or f.is_image_list)
+
+    @property
+    def data_files(self) -> dict[str, str]:
+        """Hugging Face split -> file glob: every row is in split ``train`` (an episode's own split is the
+        ``split`` column)."""
+        return {"train": self.path}
+
+    def to_dict(self) -> dict:
+        return {"path": self.path, "features": {name: f.to_dict() for name, f in self.features.items()}}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "TableInfo":
+        features = {name: FeatureInfo._parse(name, feature) for name, feature in o.obj("features").items()}
+        return o.done(cls(o.get("path", str), features))
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """A training task: the columns of ``table`` it reads and the column that is its target."""
+
+    inputs: tuple[str, ...]
+    target: str
+    description: str
+    table: str = "steps"
+
+    def to_dict(self) -> dict:
+        data = {"inputs": list(self.inputs), "target": self.target, "description": self.description}
+        return data if self.table == "steps" else {**data, "table": self.table}
+
+    @classmethod
+    def from_dict(cls, data: Mapping, source: str = INFO, path: str = "") -> "TaskInfo":
+        """The task in ``data`` (as ``samples.task_info`` and meta/info.json write it)."""
+        return cls._parse(_Object(data, str(source), path))
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "TaskInfo":
+        return o.done(cls(o.strings("inputs"), o.get("target", str), o.get("description", str),
+                          o.get("table", str, "steps")))
+
+
+@dataclass(frozen=True)
+class PanoramaInfo:
+    """The panorama of each step: ``format`` "cubemap" or "equirect", the name of each of its images in
+    order, what a depth pixel measures, and the step columns holding one image per face (none when the build
+    has no panorama)."""
+
+    format: str
+    faces: tuple[str, ...]
+    depth: str
+    columns: tuple[str, ...]
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.columns)
+
+    def to_dict(self) -> dict:
+        return {"format": self.format, "faces": list(self.faces), "depth": self.depth, "columns": list(self.columns)}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "PanoramaInfo":
+        return o.done(cls(o.get("format", str), o.strings("faces"), o.get("depth", str), o.strings("columns")))
+
+
+@dataclass(frozen=True)
+class Counts:
+    """Shards, episodes, step rows and instruction-reasoning rows of a build (as in meta/manifest.json)."""
+
+    shards: int
+    episodes: int
+    steps: int
+    reasoning: int
+
+    def to_dict(self) -> dict:
+        return {"shards": self.shards, "episodes": self.episodes, "steps": self.steps, "reasoning": self.reasoning}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "Counts":
+        return o.done(cls(o.get("shards", int), o.get("episodes", int), o.get("steps", int),
+                          o.get("reasoning", int)))
+
+
+@dataclass(frozen=True)
+class Conventions:
+    """The frame, quaternion order and units of every pose column."""
+
+    frame: str = "Habitat: Y up, -Z forward at yaw 0, a left turn is +yaw"
+    quaternion: str = "[x, y, z, w]"
+    units: str = "metres, radians"
+
+    def to_dict(self) -> dict:
+        return {"frame": self.frame, "quaternion": self.quaternion, "units": self.units}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "Conventions":
+        return o.done(cls(o.get("frame", str), o.get("quaternion", str), o.get("units", str)))
+
+
+@dataclass(frozen=True)
+class Variant:
+    """Which variant of an ablation (``dataforge ablate``) this build is: its name and recipe overrides."""
+
+    ablation: str
+    name: str
+    overrides: dict[str, Any]
+
+    def to_dict(self) -> dict:
+        return {"ablation": self.ablation, "name": self.name, "overrides": self.overrides}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "Variant":
+        return o.done(cls(o.get("ablation", str), o.get("name", str), o.get("overrides", dict)))
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """The recipe's ``recovery`` section and the build's recovery counts (trajectories kept, dropped per
+    reason)."""
+
+    config: dict[str, Any]
+    counts: dict[str, Any]
+
+    def to_dict(self) -> dict:
+        return {"config": self.config, "counts": self.counts}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "Recovery":
+        return o.done(cls(o.get("config", dict), o.get("counts", dict)))
+
+
+@dataclass(frozen=True)
+class DatasetDescription:
+    """Everything a reader needs to know about a built dataset besides its rows (see the module docstring)."""
+
+    name: str
+    dataforge_version: str
+    recipe: dict[str, Any]
+    recipe_hash: str
+    content_hash: str
+    counts: Counts
+    tables: dict[str, TableInfo]
+    tasks: dict[str, TaskInfo]
+    panorama: PanoramaInfo
+    depth_encoding: DepthEncoding
+    conventions: Conventions = field(default_factory=Conventions)
+    variant: Variant | None = None
+    recovery: Recovery | None = None
+
+    @classmethod
+    def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
+                  variant: Mapping | None = None, recovery: Mapping | None = None) -> "DatasetDescription":
+        """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
+        ``{ablation, name, overrides}`` and ``recovery`` ``{config, counts}`` as plain mappings."""
+        from . import __version__
+        from .panorama import FACE_NAMES
+        from .samples import depth_encoding, panorama_features, reasoning_features, step_features, task_info
+
+        pano = recipe.panorama
+        return cls(
+            name=recipe.name, dataforge_version=__version__, recipe=recipe.to_dict(), recipe_hash=recipe_hash,
+            content_hash=content_hash, counts=Counts(**counts),
+            tables={"steps": TableInfo.of(f"{STEPS_DIR}/*.parquet", step_features(recipe)),
+                    "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features())},
+            tasks={name: TaskInfo.from_dict(task, path=f"tasks.{name}") for name, task in task_info(recipe).items()},
+            panorama=PanoramaInfo(pano.format, FACE_NAMES if pano.format == "cubemap" else EQUIRECT_FACES,
+                                  PANORAMA_DEPTH[pano.format], tuple(f.name for f in panorama_features(recipe))),
+            depth_encoding=depth_encoding(recipe),
+            variant=Variant(**variant) if variant else None,
+            recovery=Recovery(**recovery) if recovery else None,
+        )
+
+    @property
+    def table_names(self) -> tuple[str, ...]:
+        """The tables in the order to show them: DEFAULT_TABLE first, then the others by name."""
+        return tuple(sorted(self.tables, key=lambda name: (name != DEFAULT_TABLE, name)))
+
+    def to_dict(self) -> dict:
+        """The JSON form written to meta/info.json."""
+        data = {
+            "name": self.name, "dataforge_version": self.dataforge_version, "recipe": self.recipe,
+            "recipe_hash": self.recipe_hash, "content_hash": self.content_hash, "counts": self.counts.to_dict(),
+            "tables": {name: table.to_dict() for name, table in self.tables.items()},
+            "tasks": {name: task.to_dict() for name, task in self.tasks.items()},
+            "panorama": self.panorama.to_dict(), "depth_encoding": self.depth_encoding.to_dict(),
+            "conventions": self.conventions.to_dict(),
+        }
+        optional = {"variant": self.variant, "recovery": self.recovery}
+        return data | {key: value.to_dict() for key, value in optional.items() if value is not None}
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str | Path = INFO) -> "DatasetDescription":
+        """The description in ``data`` (parsed meta/info.json). A missing, mistyped or unknown key, or a task
+        or panorama column that its table lacks, is an InputError naming ``source`` and the key's path."""
+        o = _Object(data, str(source), "")
+        tables = {name: TableInfo._parse(table) for name, table in o.obj("tables").items()}
+        tasks = {name: TaskInfo._parse(task) for name, task in o.obj("tasks").items()}
+        description = cls(
+            name=o.get("name", str), dataforge_version=o.get("dataforge_version", str), recipe=o.get("recipe", dict),
+            recipe_hash=o.get("recipe_hash", str), content_hash=o.get("content_hash", str),
+            counts=Counts._parse(o.obj("counts")), tables=tables, tasks=tasks,
+            panorama=PanoramaInfo._parse(o.obj("panorama")), depth_encoding=_depth_encoding(o),
+            conventions=Conventions._parse(o.obj("conventions")),
+            variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
+        )
+        _check_columns(description, o)
+        return o.done(description)
+
+    @classmethod
+    def read(cls, dataset_dir) -> "DatasetDescription":
+        """The description of the build in ``dataset_dir``; InputError naming its meta/info.json when the folder
+        is not a finished build or the file is malformed."""
+        return cls.from_dict(load_meta(dataset_dir, "info"), Path(dataset_dir) / INFO)
+
+    def write(self, dataset_dir) -> None:
+        """Write meta/info.json of ``dataset_dir``, complete or not at all."""
+        write_json_atomic(Path(dataset_dir) / INFO, self.to_dict())
+
+
+def load_meta(dataset_dir, name: str) -> dict:
+    """The JSON of meta/<name>.json of a finished build; InputError when the folder is not one."""
+    path = Path(dataset_dir) / "meta" / f"{name}.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(path, "", "missing: the folder is not a finished dataforge build") from None
+    except json.JSONDecodeError as err:
+        raise InputError(path, "", f"not valid JSON ({err})") from None
+
+
+def _depth_encoding(o: "_Object") -> DepthEncoding:
+    encoding = o.get("depth_encoding", dict)
+    try:
+        return DepthEncoding.from_dict(encoding)
+    except KeyError as err:
+        raise o.error(f"depth_encoding.{err.args[0]}", "missing") from None
+    except (TypeError, ValueError) as err:
+        raise o.error("depth_encoding", str(err)) from None
+
+
+def _optional(o: "_Object", key: str, kind):
+    section = o.obj(key, optional=True)
+    return None if section is None else kind._parse(section)
+
+
+def _check_columns(description: DatasetDescription, o: "_Object") -> None:
+    """Every task reads columns of a table it names; every panorama column is an image list of ``steps``."""
+    for name, task in description.tasks.items():
+        key = f"tasks.{name}"
+        if task.table not in description.tables:
+            raise o.error(f"{key}.table", f"no table {task.table!r}")
+        features = description.tables[task.table].features
+        for column in (*task.inputs, task.target):
+            if column not in features:
+                raise o.error(key, f"no column {column!r} in table {task.table!r}")
+    steps = description.tables.get("steps")
+    for column in description.panorama.columns:
+        if steps is None or column not in steps.features or not steps.features[column].is_image_list:
+            raise o.error("panorama.columns", f"{column!r} is not an image-list column of table 'steps'")
+
+
+_REQUIRED = object()  # marks a key without a default
+_KINDS = {str: "a string", int: "an integer", dict: "an object", list: "a list", object: "a JSON value"}
+
+
+class _Object:
+    """One JSON object of meta/info.json being read: typed look-ups by key; a missing or mistyped key, or one
+    that this version does not know, is an InputError naming the file and the key's full path."""
+
+    def __init__(self, data: Any, source: str, path: str):
+        if not isinstance(data, dict):
+            raise InputError(source, path, f"expected an object, got {_json_type(data)}")
+        self.data, self.source, self.path = data, source, path
+        self._read: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def error(self, name: str, message: str) -> InputError:
+        return InputError(self.source, self.key(name), message)
+
+    def get(self, name: str, kind: type = object, default: Any = _REQUIRED) -> Any:
+        """The value at ``name``, which must be of ``kind`` (a key of _KINDS); ``default`` when it is absent
+        and a default is given."""
+        self._read.add(name)
+        if name not in self.data:
+            if default is _REQUIRED:
+                raise self.error(name, "missing")
+            return default
+        value = self.data[name]
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise self.error(name, f"expected {_KINDS[kind]}, got {_json_type(value)}")
+        return value
+
+    def obj(self, name: str, optional: bool = False) -> "_Object | None":
+        value = self.get(name, dict, None if optional else _REQUIRED)
+        return None if value is None else _Object(value, self.source, self.key(name))
+
+    def strings(self, name: str) -> tuple[str, ...]:
+        items = self.get(name, list)
+        for i, item in enumerate(items):
+            if not isinstance(item, str):
+                raise self.error(f"{name}[{i}]", f"expected a string, got {_json_type(item)}")
+        return tuple(items)
+
+    def items(self) -> Iterator[tuple[str, "_Object"]]:
+        """Every key with its value, each an object."""
+        for name in self.data:
+            yield name, self.obj(name)
+
+    def done(self, result):
+        """``result``, once every key of the object was read; a key left over is unknown to this version."""
+        unknown = sorted(set(self.data) - self._read)
+        if unknown:
+            raise self.error(unknown[0], "unknown key (written by a newer dataforge?)")
+        return result
+
+
+def _json_type(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null",
+            int: "an integer", float: "a number"}.get(type(value), type(value).__name__)

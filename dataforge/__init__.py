@@ -21,7 +21,7 @@ _EXPORTS = {
     "ActionSpace": "actions", "merge": "actions", "future_labels": "actions",
     "history_indices": "history", "reasoning_indices": "history",
     "load_recipe": "recipe", "Recipe": "recipe",
-    "build": "builder", "ablate": "ablate", "validate": "validate",
+    "build": "builder", "ablate": "ablate", "validate": "validate", "DatasetDescription": "description",
     "load_scene": "scenes", "create_renderer": "render",
 }
 __all__ = sorted(_EXPORTS) + ["__version__"]

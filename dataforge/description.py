@@ -246,6 +246,7 @@ class DatasetDescription:
                   variant: Mapping | None = None, recovery: Mapping | None = None) -> "DatasetDescription":
         """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
         ``{ablation, name, overrides}`` and ``recovery`` ``{config, counts}`` as plain mappings."""
+        # imported here: the writer's modules load trimesh and the renderers, which a reader never needs
         from . import __version__
         from .panorama import FACE_NAMES
         from .samples import depth_encoding, panorama_features, reasoning_features, step_features, task_info

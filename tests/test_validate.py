@@ -103,6 +103,21 @@ def test_an_image_that_does_not_decode_is_named(dataset, capsys):
     assert run_cli(capsys, "-q", "validate", dataset, "--no-images")[0] == 0  # checks all but decoding
 
 
+def test_a_panorama_short_of_a_face_is_named(dataset, capsys):
+    relative = "data/steps/shard-00000.parquet"
+    rows = pq.read_table(dataset / relative).to_pylist()
+    rows[2]["next_pano_rgb"] = rows[2]["next_pano_rgb"][:3]
+    rewrite_shard(dataset, relative, pa.Table.from_pylist(rows, schema=pq.read_schema(dataset / relative)))
+    assert validate_cli(capsys, dataset) == (1, [f"{relative}: row 2: next_pano_rgb: 3 images for 4 panorama faces"])
+
+
+def test_a_malformed_info_json_is_named_with_its_key(dataset, capsys):
+    info = json.loads((dataset / "meta" / "info.json").read_text())
+    info["counts"]["steps"] = "many"
+    (dataset / "meta" / "info.json").write_text(json.dumps(info))
+    assert validate_cli(capsys, dataset) == (1, ["meta/info.json: counts.steps: expected an integer, got a string"])
+
+
 def test_a_folder_that_does_not_exist_is_bad_input(tmp_path, capsys):
     code, err, _ = run_cli(capsys, "validate", tmp_path / "nowhere")
     assert code == 2 and err == [f"dataforge: error: {tmp_path / 'nowhere'}: no such folder"]

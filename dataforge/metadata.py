@@ -5,10 +5,9 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from . import __version__
-from .output_folder import CARD_FILE, INFO_FILE, MANIFEST_FILE, REASONING_DIR, STEPS_DIR
+from .description import DatasetDescription
+from .output_folder import CARD_FILE, MANIFEST_FILE
 from .recipe import Recipe
-from .samples import depth_encoding, reasoning_features, step_features, task_info
 from .shards import write_json_atomic, write_text_atomic
 
 
@@ -51,35 +50,12 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
         "skipped_episodes": all_skipped,
         "shards": records,
     }
-    info = {
-        "dataforge_version": __version__,
-        "name": recipe.name,
-        "recipe": recipe.to_dict(),
-        "recipe_hash": digest,
-        "content_hash": manifest["content_hash"],
-        "counts": manifest["counts"],
-        "tables": {
-            "steps": {"path": f"{STEPS_DIR}/*.parquet",
-                      "features": {f.name: f.to_info() for f in step_features(recipe)}},
-            "reasoning": {"path": f"{REASONING_DIR}/*.parquet",
-                          "features": {f.name: f.to_info() for f in reasoning_features()}},
-        },
-        "tasks": task_info(recipe),
-        "panorama": {"format": recipe.panorama.format,
-                     "faces": ["left", "front", "right", "back"] if recipe.panorama.format == "cubemap" else
-                     ["equirect"],
-                     "depth": "z-depth per face" if recipe.panorama.format == "cubemap" else
-                     "euclidean range along each pixel's ray"},
-        "depth_encoding": depth_encoding(recipe).to_dict(),
-        "conventions": {"frame": "Habitat: Y up, -Z forward at yaw 0, a left turn is +yaw",
-                        "quaternion": "[x, y, z, w]", "units": "metres, radians"},
-    }
-    if variant:
-        info["variant"] = variant
+    recovery = None
     if recipe.recovery.enabled:
-        totals = _recovery_totals(records)
-        manifest["recovery"] = info["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": totals}
+        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
+    description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
+                                               variant=variant, recovery=recovery)
     write_json_atomic(out_dir / MANIFEST_FILE, manifest)
-    write_json_atomic(out_dir / INFO_FILE, info)
-    write_text_atomic(out_dir / CARD_FILE, dataset_card(info))
+    description.write(out_dir)
+    write_text_atomic(out_dir / CARD_FILE, dataset_card(description))
     return manifest

@@ -25,12 +25,9 @@ except ImportError:  # Windows: output folders are not locked
 
 log = logging.getLogger(__name__)
 
-STEPS_DIR = "data/steps"
-REASONING_DIR = "data/reasoning"
 SHARD_RECORDS_DIR = "meta/shards"
 BUILD_FILE = "meta/build.json"
 MANIFEST_FILE = "meta/manifest.json"
-INFO_FILE = "meta/info.json"
 CARD_FILE = "README.md"
 # What a build writes into its output folder; removed in this order, so that a removal cut short still leaves
 # meta/build.json and the folder is still recognised as a build.

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
-from .output_folder import REASONING_DIR, STEPS_DIR, shard_record_path
+from .description import REASONING_DIR, STEPS_DIR
+from .output_folder import shard_record_path
 from .planning import ShardPlan
 from .prompts import REASONING_TASK
 from .recipe import Recipe

@@ -362,10 +362,15 @@ KEY_MENTION = re.compile(SECTION + r"(?:\.[a-z_]+)+(?![\w(.])")  # "depth.dmin";
 KEY_BEFORE_PLACEHOLDER = re.compile(SECTION + r"(?:\.[a-z_]+)*\.$")  # f"recovery.agent.{name}"
 
 
+NOT_RECIPE_KEYS = {"description.py"}  # its key paths are meta/info.json's ("panorama.columns"), not a recipe's
+
+
 def key_mentions():
     """(file:line, mention) of every dotted recipe-looking path in the string literals, docstrings and f-string
     parts of the dataforge package; a mention ending in "." stands before an f-string placeholder."""
     for file in sorted((Path(__file__).resolve().parents[1] / "dataforge").rglob("*.py")):
+        if file.name in NOT_RECIPE_KEYS:
+            continue
         for node in ast.walk(ast.parse(file.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Constant) and isinstance(node.value, str):
                 for match in KEY_MENTION.finditer(node.value):

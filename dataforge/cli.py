@@ -102,21 +102,38 @@ def _cmd_inspect(args) -> int:
     return EXIT_OK
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with bad arguments reported as every other bad input is: one line, exit code 2."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"dataforge: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+def _at_least_one(text: str) -> int:
+    """An argument that counts something: a whole number >= 1."""
+    try:
+        number = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {number}")
+    return number
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dataforge", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="dataforge", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"dataforge {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output: -v debug from dataforge, -vv also from the libraries used")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     build = commands.add_parser("build", help="build a dataset from a recipe", epilog=BUILD_EXAMPLES,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     build.add_argument("recipe", help="recipe YAML file")
     build.add_argument("--out", help="output folder (default: the recipe's output.dir)")
-    build.add_argument("--workers", type=int, help="worker processes (default: the recipe's workers)")
-    build.add_argument("--limit", type=int, help="build only the first N episodes")
+    build.add_argument("--workers", type=_at_least_one, help="worker processes (default: the recipe's workers)")
+    build.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
     build.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the recipe's)")
     build.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
     build.add_argument("--overwrite", action="store_true",
@@ -132,8 +149,8 @@ def _parser() -> argparse.ArgumentParser:
     ablate = commands.add_parser("ablate", help="build every variant of an ablation study in one run",
                                  epilog=ABLATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ablate.add_argument("spec", help="ablation spec YAML (a base recipe plus a grid or list of overrides)")
-    ablate.add_argument("--workers", type=int, help="worker processes (default: the base recipe's workers)")
-    ablate.add_argument("--limit", type=int, help="build only the first N episodes")
+    ablate.add_argument("--workers", type=_at_least_one, help="worker processes (default: the base recipe's workers)")
+    ablate.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
     ablate.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the base recipe's)")
     ablate.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
     ablate.add_argument("--overwrite", action="store_true", help="replace variant folders of other recipes")

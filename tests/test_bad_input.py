@@ -343,3 +343,20 @@ def test_any_recipe_data_gives_a_recipe_or_a_recipe_error_with_one_line_per_prob
         assert all(line.startswith("fuzz.yaml: ") and "\n" not in line for line in lines)
     else:
         assert isinstance(recipe, Recipe)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--workers", "0"], "argument --workers: must be >= 1, got 0"),
+    (["--workers", "-1"], "argument --workers: must be >= 1, got -1"),
+    (["--limit", "0"], "argument --limit: must be >= 1, got 0"),
+    (["--limit", "abc"], "argument --limit: expected a whole number, got 'abc'"),
+    (["--executor", "slurm"], "argument --executor: invalid choice: 'slurm'"),
+])
+def test_a_bad_command_line_argument_is_one_line_naming_the_argument(tmp_path, capsys, argv, message):
+    recipe = small_recipe(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        run_cli(capsys, "build", recipe, *argv)
+    err = capsys.readouterr().err.splitlines()
+    assert exit_.value.code == 2 and len(err) == 1
+    assert err[0].startswith(f"dataforge: error: {message}") and err[0].endswith("(see dataforge build --help)")
+    assert not (tmp_path / "out").exists()

@@ -338,7 +338,7 @@ class OutputConfig(Section):
     dir: PathValue | None = setting(None, content=False,
                                     auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
     shard_bytes: ByteSize = setting(256_000_000, gt=0)
-    row_group_bytes: ByteSize = setting(100_000_000, gt=0)
+    row_group_bytes: ByteSize = setting(4_000_000, gt=0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -2,7 +2,10 @@
 
 Images are ``struct<bytes: binary, path: string>`` with the Hugging Face ``datasets`` feature metadata, so
 ``datasets`` decodes them to PIL images; image bytes are stored uncompressed (they are already JPEG/PNG/WebP),
-every other column with zstd. A file is written under a hidden temporary name (dot prefix), fsynced and
+every other column with zstd. Row groups are small (``output.row_group_bytes``, a few MB) so that a shuffled
+read decodes a few MB, not a whole shard; the id columns (``ID_COLUMNS``) alone carry statistics and a page
+index, so that a filter on them (pyarrow, DuckDB, Polars) skips the row groups that cannot hold the id: rows
+are in episode and step order within a shard. A file is written under a hidden temporary name (dot prefix), fsynced and
 renamed into place, so no reader ever sees a partial shard.
 """
 from __future__ import annotations
@@ -21,6 +24,7 @@ import pyarrow.parquet as pq
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 HF_IMAGE = {"_type": "Image"}
 HF_IMAGES = {"feature": HF_IMAGE, "_type": "Sequence"}
+ID_COLUMNS = ("sample_id", "episode_id", "step")  # the columns written with min/max statistics
 
 
 @dataclass(frozen=True)
@@ -160,7 +164,8 @@ class ShardWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = pq.ParquetWriter(
             self._temp, self.schema, compression=column_codecs(self.schema),
-            use_dictionary=False, write_statistics=False)
+            use_dictionary=False, write_statistics=[c for c in ID_COLUMNS if c in self.schema.names],
+            write_page_index=True)
         return self
 
     def add(self, row: dict, nbytes: int) -> None:

@@ -101,7 +101,7 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
 output:
   dir: ../build/demo              # output folder; default build/<name> beside the recipe
   shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6); default 256MB
-  row_group_bytes: 100MB          # target Parquet row group size; default 100MB
+  row_group_bytes: 4MB            # Parquet row group size: small, for shuffled reads; default 4MB
 
 workers: 1                        # integer >= 1: parallel worker processes; default 1
 executor: local                   # local | ray; default local

@@ -59,7 +59,7 @@ def test_minimal_recipe_gets_the_method_defaults(tmp_path):
     assert (recipe.images.codec, recipe.images.quality, recipe.images.depth_codec) == ("jpeg", 90, "png")
     assert recipe.tasks == TASKS and recipe.prompts.with_instruction == "both"
     assert recipe.output.dir == tmp_path / "build" / "mini"
-    assert (recipe.output.shard_bytes, recipe.output.row_group_bytes) == (256_000_000, 100_000_000)
+    assert (recipe.output.shard_bytes, recipe.output.row_group_bytes) == (256_000_000, 4_000_000)
     assert (recipe.workers, recipe.executor, recipe.on_error, recipe.progress) == (1, "local", "stop", True)
 
 

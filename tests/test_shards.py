@@ -55,6 +55,24 @@ def test_written_shard_is_read_by_pyarrow_with_one_row_group_per_budget(tmp_path
     assert json.loads(table.schema.metadata[b"huggingface"])["info"]["features"]["rgb"] == {"_type": "Image"}
 
 
+def test_only_the_id_columns_carry_statistics_so_a_filter_on_them_skips_row_groups(tmp_path):
+    path = tmp_path / "shard.parquet"
+    with ShardWriter(path, arrow_schema(FEATURES), row_group_bytes=1) as writer:  # one row per group
+        for i in range(3):
+            writer.add(row(i), nbytes=1)
+    meta = pq.ParquetFile(path).metadata
+    group = meta.row_group(1)
+    stats = {group.column(c).path_in_schema: group.column(c).statistics for c in range(group.num_columns)}
+    assert (stats["sample_id"].min, stats["sample_id"].max) == ("s1", "s1")
+    assert stats["rgb.bytes"] is None and stats["position.list.element"] is None
+    assert group.column(0).has_column_index and group.column(0).has_offset_index  # the page index
+
+    import pyarrow.dataset as pads
+    fragment = next(pads.dataset(path).get_fragments())
+    kept = fragment.split_by_row_group(filter=pads.field("sample_id") == "s2")
+    assert [g.row_groups[0].id for g in kept] == [2]
+
+
 def test_datasets_decodes_images_and_lists_of_images(tmp_path):
     datasets = pytest.importorskip("datasets")
     path = tmp_path / "shard.parquet"

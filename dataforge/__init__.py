@@ -22,6 +22,7 @@ _EXPORTS = {
     "history_indices": "history", "reasoning_indices": "history",
     "load_recipe": "recipe", "Recipe": "recipe", "ActionsConfig": "recipe",
     "build": "builder", "ablate": "ablate", "validate": "validate", "DatasetDescription": "description",
+    "open": "reader", "Dataset": "reader",
     "load_scene": "scenes", "create_renderer": "render",
 }
 __all__ = sorted(_EXPORTS) + ["__version__"]

@@ -1,0 +1,108 @@
+"""A PyTorch ``Dataset`` over ``dataforge.open`` and a collate that batches rows whose history lengths differ:
+
+    from dataforge.torch_reader import TorchDataset
+    data = TorchDataset(dataforge.open("build/demo"), columns=["rgb", "history", "actions_text"])
+    loader = torch.utils.data.DataLoader(data, batch_size=16, shuffle=True, num_workers=4,
+                                         collate_fn=data.collate)
+    batch = next(iter(loader))
+    batch["rgb"]           # (B, 3, H, W) uint8
+    batch["history"]       # (B, N, 3, H, W) uint8, N = the recipe's history.frames; zeros where padded
+    batch["history_mask"]  # (B, N) bool, True where a frame is real (frames oldest first, padding last)
+    batch["pano_depth_mm"] # (B, F, H, W) int32 millimetres (or float32 metres with depth_unit="m")
+    batch["actions_text"]  # list of B strings; numbers become tensors, everything else lists
+
+Early steps have fewer than N history frames (``history.policy: pad``), which PyTorch's default collate
+cannot stack. Each DataLoader worker reads with its own file handles (``dataforge.reader``).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+try:
+    import torch
+except ImportError:  # torch is optional: only this module needs it
+    raise ImportError("dataforge.torch_reader needs the package torch (pip install torch)") from None
+
+from .reader import Dataset
+
+HISTORY = "history"
+DEPTH_UNITS = {"mm": None, "m": 1e-3}  # 16-bit depth PNG values are millimetres
+
+
+class TorchDataset(torch.utils.data.Dataset):
+    """Decoded rows of ``dataset`` (only ``columns`` when given), with ``collate`` for its history length."""
+
+    def __init__(self, dataset: Dataset, columns: Sequence[str] | None = None, depth_unit: str = "mm"):
+        unknown = sorted(set(columns or ()) - set(dataset.info.features))
+        if unknown:
+            raise ValueError(f"no column {unknown} in {dataset.table}; it has {sorted(dataset.info.features)}")
+        self.dataset, self.columns = dataset, list(columns) if columns else None
+        recipe = dataset.description.recipe
+        frame = (recipe["camera"]["height"], recipe["camera"]["width"], 3)  # history frames are rgb frames
+        self.collate = HistoryCollate(recipe["history"]["frames"], frame, depth_unit)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> dict:
+        row = self.dataset.get(index, decode_images=True)
+        return row if self.columns is None else {c: row[c] for c in self.columns}
+
+
+class HistoryCollate:
+    """Batches decoded rows: images to tensors channel-first, ``history`` padded to ``frames`` with
+    ``history_mask`` (frames of ``frame_shape`` (H, W, 3)); 16-bit depth (int32 mm) stays int32 or becomes
+    float32 metres (``depth_unit="m"``)."""
+
+    def __init__(self, frames: int, frame_shape: tuple[int, int, int], depth_unit: str = "mm"):
+        if depth_unit not in DEPTH_UNITS:
+            raise ValueError(f"depth_unit must be one of {sorted(DEPTH_UNITS)}, got {depth_unit!r}")
+        self.frames, self.frame_shape, self.scale = frames, tuple(frame_shape), DEPTH_UNITS[depth_unit]
+
+    def __call__(self, rows: list[dict]) -> dict:
+        batch = {}
+        for key in rows[0]:
+            values = [row[key] for row in rows]
+            if key == HISTORY:
+                batch[HISTORY], batch["history_mask"] = self._history(values)
+            else:
+                batch[key] = self._stack(values)
+        return batch
+
+    def _history(self, histories: list[list[np.ndarray]]):
+        """(B, frames, ...) frames, zero after each row's own, and the (B, frames) bool mask of real ones."""
+        longest = max(len(h) for h in histories)
+        if longest > self.frames:
+            raise ValueError(f"a row has {longest} history frames, more than the {self.frames} to pad to")
+        padded = np.zeros((len(histories), self.frames) + self.frame_shape, np.uint8)
+        mask = np.zeros((len(histories), self.frames), bool)
+        for b, frames in enumerate(histories):
+            if frames:
+                padded[b, :len(frames)] = np.stack(frames)
+            mask[b, :len(frames)] = True
+        return _channels_first(torch.from_numpy(padded)), torch.from_numpy(mask)
+
+    def _stack(self, values: list):
+        first = values[0]
+        if isinstance(first, list) and first and isinstance(first[0], np.ndarray):  # a list of images
+            return self._images(np.stack([np.stack(v) for v in values]))
+        if isinstance(first, np.ndarray):
+            return self._images(np.stack(values))
+        if isinstance(first, (bool, int, float)) or (isinstance(first, list) and first
+                                                      and isinstance(first[0], (int, float))
+                                                      and all(len(v) == len(first) for v in values)):
+            return torch.tensor(values)
+        return values
+
+    def _images(self, stacked: np.ndarray) -> torch.Tensor:
+        if stacked.dtype == np.uint8:  # (..., H, W, 3) RGB
+            return _channels_first(torch.from_numpy(stacked))
+        depth = torch.from_numpy(stacked)  # (..., H, W) int32 millimetres
+        return depth if self.scale is None else depth.to(torch.float32) * self.scale
+
+
+def _channels_first(images: torch.Tensor) -> torch.Tensor:
+    """(..., H, W, C) -> (..., C, H, W), contiguous."""
+    return images.movedim(-1, -3).contiguous()

@@ -1,9 +1,54 @@
-"""The dataset card (README.md) written next to the data, with the Hugging Face ``configs`` header so that
-``datasets.load_dataset(<folder>)`` finds both tables."""
+"""The dataset card (README.md) written next to the data. Its YAML header is the Hugging Face metadata:
+``configs`` (both tables, each split's files) so that ``datasets.load_dataset(<folder>)`` finds them, and
+licence, task and size categories and ``dataset_info`` features, so that the Hub shows and filters it."""
 from __future__ import annotations
+
+import yaml
 
 from .depth import NO_HIT_RGB, DepthEncoding
 from .description import DEFAULT_TABLE, INFO, DatasetDescription
+
+
+# The Hugging Face size bucket of a row count: (upper bound, name), the first bound above the count.
+SIZE_CATEGORIES = ((1_000, "n<1K"), (10_000, "1K<n<10K"), (100_000, "10K<n<100K"), (1_000_000, "100K<n<1M"),
+                   (10_000_000, "1M<n<10M"), (100_000_000, "10M<n<100M"), (float("inf"), "n>100M"))
+TASK_CATEGORIES = ("robotics", "image-text-to-text")
+
+
+def card_header(description: DatasetDescription) -> dict:
+    """The card's YAML metadata: licence (the recipe's ``license``), task and size categories, the tables as
+    Hugging Face configs (each split's files) and their features (``dataset_info``)."""
+    d = description
+    tables = {name: d.tables[name] for name in d.table_names}
+    return {
+        "pretty_name": d.name,
+        "license": d.recipe["license"],
+        "task_categories": list(TASK_CATEGORIES),
+        "size_categories": [size_category(d.counts.steps)],
+        "tags": ["vision-language-navigation", "dataforge"],
+        "configs": [{"config_name": name, **({"default": True} if name == DEFAULT_TABLE else {}),
+                     "data_files": [{"split": split, "path": path} for split, path in table.data_files.items()]}
+                    for name, table in tables.items()],
+        "dataset_info": [{"config_name": name, "features": [card_feature(column, f.hf)
+                                                            for column, f in table.features.items()]}
+                         for name, table in tables.items()],
+    }
+
+
+def size_category(rows: int) -> str:
+    return next(name for bound, name in SIZE_CATEGORIES if rows < bound)
+
+
+def card_feature(name: str | None, hf) -> dict:
+    """A column's Hugging Face feature (JSON form) in the card's ``dataset_info`` form: ``dtype`` (with
+    ``image``), ``sequence`` for a list, ``list`` of named fields for a list of structs."""
+    named = {"name": name} if name is not None else {}
+    if isinstance(hf, list):  # a list of structs, written [{field: feature}]
+        return {**named, "list": [card_feature(key, sub) for key, sub in hf[0].items()]}
+    if hf["_type"] == "Sequence":
+        inner = card_feature(None, hf["feature"])
+        return {**named, "sequence": inner["dtype"] if set(inner) == {"dtype"} else inner}
+    return {**named, "dtype": "image" if hf["_type"] == "Image" else hf["dtype"]}
 
 
 def dataset_card(description: DatasetDescription) -> str:
@@ -11,15 +56,10 @@ def dataset_card(description: DatasetDescription) -> str:
     d = description
     counts, panorama, conventions = d.counts, d.panorama, d.conventions
     tables = {name: d.tables[name] for name in d.table_names}
-    lines = ["---", "configs:"]
-    for name, table in tables.items():
-        lines += [f"- config_name: {name}"] + (["  default: true"] if name == DEFAULT_TABLE else []) + ["  data_files:"]
-        for split, path in table.data_files.items():
-            lines += [f"  - split: {split}", f"    path: {path}"]
-    lines += [
-        "tags:",
-        "- vision-language-navigation",
-        "- dataforge",
+    splits = list(tables[DEFAULT_TABLE].data_files)
+    lines = [
+        "---",
+        yaml.safe_dump(card_header(d), sort_keys=False, width=1000).rstrip(),
         "---",
         "",
         f"# {d.name}",
@@ -33,13 +73,14 @@ def dataset_card(description: DatasetDescription) -> str:
         f"- depth encoding: {_depth_text(d.depth_encoding)}",
         f"- conventions: {conventions.frame}; quaternions {conventions.quaternion}",
         "",
-        "Every row of both tables is in the Hugging Face split `train`; the episodes' own split is the `split` "
-        "column.",
+        (f"Hugging Face splits: {', '.join(f'`{s}`' for s in splits)}, one per episode split; "
+         if splits != ["train"] else "Every row of both tables is in the Hugging Face split `train`; ") +
+        "the episodes' own split is the `split` column.",
         "",
         "```python",
         "from datasets import load_dataset",
-        "steps = load_dataset(\"<this folder>\", \"steps\", split=\"train\")        # images decode to PIL",
-        "reasoning = load_dataset(\"<this folder>\", \"reasoning\", split=\"train\")",
+        f"steps = load_dataset(\"<this folder>\", \"steps\", split=\"{splits[0]}\")        # images decode to PIL",
+        f"reasoning = load_dataset(\"<this folder>\", \"reasoning\", split=\"{splits[0]}\")",
         "",
         "import pyarrow.dataset as ds",
         f"table = ds.dataset(\"<this folder>/{tables['steps'].path.rsplit('/', 1)[0]}\").to_table(",

@@ -81,14 +81,18 @@ class FeatureInfo:
 
 @dataclass(frozen=True)
 class TableInfo:
-    """One table: the glob of its Parquet files and its columns by name."""
+    """One table: the glob of its Parquet files, its columns by name and, in a build of several splits
+    (``inputs.splits``), each split's files."""
 
     path: str
     features: dict[str, FeatureInfo]
+    split_files: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     @classmethod
-    def of(cls, path: str, features: Iterable[Feature]) -> "TableInfo":
-        return cls(path, {f.name: FeatureInfo.of(f) for f in features})
+    def of(cls, path: str, features: Iterable[Feature],
+           split_files: Mapping[str, Iterable[str]] | None = None) -> "TableInfo":
+        return cls(path, {f.name: FeatureInfo.of(f) for f in features},
+                   {split: tuple(files) for split, files in (split_files or {}).items()})
 
     @property
     def image_columns(self) -> tuple[str, ...]:
@@ -96,18 +100,26 @@ class TableInfo:
         return tuple(name for name, f in self.features.items() if f.is_image or f.is_image_list)
 
     @property
-    def data_files(self) -> dict[str, str]:
-        """Hugging Face split -> file glob: every row is in split ``train`` (an episode's own split is the
-        ``split`` column)."""
+    def data_files(self) -> dict[str, str | list[str]]:
+        """Hugging Face split -> its files: each split of a several-split build is one, listing its files;
+        otherwise every row is in split ``train`` (the file glob). Rows keep the episode's split in the
+        ``split`` column either way."""
+        if self.split_files:
+            return {split: list(files) for split, files in self.split_files.items() if files}
         return {"train": self.path}
 
     def to_dict(self) -> dict:
-        return {"path": self.path, "features": {name: f.to_dict() for name, f in self.features.items()}}
+        data = {"path": self.path, "features": {name: f.to_dict() for name, f in self.features.items()}}
+        return data | ({"split_files": {s: list(f) for s, f in self.split_files.items()}} if self.split_files else {})
 
     @classmethod
     def _parse(cls, o: "_Object") -> "TableInfo":
         features = {name: FeatureInfo._parse(name, feature) for name, feature in o.obj("features").items()}
-        return o.done(cls(o.get("path", str), features))
+        splits = o.obj("split_files", optional=True)
+        split_files = {split: splits.strings(split) for split in splits.data} if splits is not None else {}
+        if splits is not None:
+            splits.done(None)
+        return o.done(cls(o.get("path", str), features, split_files))
 
 
 @dataclass(frozen=True)
@@ -243,9 +255,12 @@ class DatasetDescription:
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
-                  variant: Mapping | None = None, recovery: Mapping | None = None) -> "DatasetDescription":
+                  variant: Mapping | None = None, recovery: Mapping | None = None,
+                  split_files: Mapping[str, Mapping[str, Iterable[str]]] | None = None) -> "DatasetDescription":
         """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
-        ``{ablation, name, overrides}`` and ``recovery`` ``{config, counts}`` as plain mappings."""
+        ``{ablation, name, overrides}`` and ``recovery`` ``{config, counts}`` as plain mappings;
+        ``split_files`` {table: {split: [file]}} in a build of several splits."""
+        split_files = split_files or {}
         # imported here: the writer's modules load trimesh and the renderers, which a reader never needs
         from . import __version__
         from .panorama import FACE_NAMES
@@ -255,8 +270,9 @@ class DatasetDescription:
         return cls(
             name=recipe.name, dataforge_version=__version__, recipe=recipe.to_dict(), recipe_hash=recipe_hash,
             content_hash=content_hash, counts=Counts(**counts),
-            tables={"steps": TableInfo.of(f"{STEPS_DIR}/*.parquet", step_features(recipe)),
-                    "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features())},
+            tables={"steps": TableInfo.of(f"{STEPS_DIR}/*.parquet", step_features(recipe), split_files.get("steps")),
+                    "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features(),
+                                              split_files.get("reasoning"))},
             tasks={name: TaskInfo.from_dict(task, path=f"tasks.{name}") for name, task in task_info(recipe).items()},
             panorama=PanoramaInfo(pano.format, FACE_NAMES if pano.format == "cubemap" else EQUIRECT_FACES,
                                   PANORAMA_DEPTH[pano.format], tuple(f.name for f in panorama_features(recipe))),

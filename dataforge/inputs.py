@@ -84,14 +84,20 @@ def resolve_inputs(recipe: Recipe) -> Inputs:
 
 
 def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
-    """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``; the
+    """Episodes of the recipe's inputs (streamed), split after split (``inputs.split_names``), honouring
+    ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the
     built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
     when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
     stopping the reading."""
+    for split in recipe.inputs.split_names:
+        yield from _split_episodes(recipe, resolved, split, on_invalid)
+
+
+def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
     from .trajectories import read_episodes
 
     inputs = recipe.inputs
-    options = {"split": inputs.split}
+    options = {"split": split}
     if resolved.format in BUILT_IN_FORMATS:
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
         if on_invalid is not None:
@@ -136,7 +142,7 @@ def input_fingerprint(recipe: Recipe, resolved: Inputs) -> str:
         return ""
     path = Path(path)
     files = [path] if path.is_file() else sorted(
-        f for f in path.rglob("*") if f.is_file() and f.name.startswith(recipe.inputs.split))
+        f for f in path.rglob("*") if f.is_file() and f.name.startswith(recipe.inputs.split_names))
     digest = hashlib.sha256()
     for file in files:
         digest.update(str(file.relative_to(path) if file != path else file.name).encode())

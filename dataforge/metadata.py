@@ -34,6 +34,16 @@ def _recovery_totals(records: list[dict]) -> dict:
     return totals
 
 
+def _split_files(recipe: Recipe, records: list[dict]) -> dict | None:
+    """{table: {split: [file]}} of a build of several splits (``inputs.splits``), in shard order; None
+    otherwise. Every split is listed, also one whose episodes were all skipped (with no files)."""
+    if not recipe.inputs.splits:
+        return None
+    ordered = sorted(records, key=lambda r: r["index"])
+    return {table: {split: [r["files"][table]["path"] for r in ordered if r["split"] == split]
+                    for split in recipe.inputs.splits} for table in ("steps", "reasoning")}
+
+
 def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str,
                    variant: dict | None = None) -> dict:
     """Write meta/manifest.json, meta/info.json and the dataset card; returns the manifest."""
@@ -54,7 +64,8 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
     if recipe.recovery.enabled:
         recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
-                                               variant=variant, recovery=recovery)
+                                               variant=variant, recovery=recovery,
+                                               split_files=_split_files(recipe, records))
     write_json_atomic(out_dir / MANIFEST_FILE, manifest)
     description.write(out_dir)
     write_text_atomic(out_dir / CARD_FILE, dataset_card(description))

@@ -22,9 +22,10 @@ _DEPTH_BYTES_PER_PIXEL = {"jpeg": 0.1, "webp": 0.05, "png": 0.15}
 
 @dataclass
 class ShardPlan:
-    """The episodes of one shard, all of one scene, and that scene's mesh file."""
+    """The episodes of one shard, all of one split and one scene, and that scene's mesh file."""
 
     index: int
+    split: str
     scene_id: str
     scene_path: Path
     episodes: list
@@ -58,24 +59,27 @@ def estimated_step_bytes(recipe: Recipe) -> int:
 
 def plan_shards(episodes_with_steps: list[tuple[object, int]], scene_paths: dict[str, Path],
                 recipe: Recipe) -> list[ShardPlan]:
-    """Group episodes by scene (scenes in sorted order, episodes in file order), then cut each scene's
-    episodes into shards of at most ``output.shard_bytes`` (estimated)."""
-    by_scene: dict[str, list[tuple[object, int]]] = {}
+    """Group episodes by split (in the order read) and scene (sorted; episodes in file order), then cut each
+    group into shards of at most ``output.shard_bytes`` (estimated): a shard holds one split, so that each
+    split is a list of files (a Hugging Face split)."""
+    by_group: dict[tuple[str, str], list[tuple[object, int]]] = {}
     for episode, steps in episodes_with_steps:
-        by_scene.setdefault(episode.scene_id, []).append((episode, steps))
+        by_group.setdefault((episode.split, episode.scene_id), []).append((episode, steps))
+    splits = list(dict.fromkeys(split for split, _ in by_group))
     budget = recipe.output.shard_bytes
     step_bytes = estimated_step_bytes(recipe)
     plans: list[ShardPlan] = []
-    for scene_id in sorted(by_scene):
+    for split, scene_id in sorted(by_group, key=lambda key: (splits.index(key[0]), key[1])):
         current: list = []
         steps_in_current = 0
-        for episode, steps in by_scene[scene_id]:
+        for episode, steps in by_group[(split, scene_id)]:
             if current and (steps_in_current + steps) * step_bytes > budget:
-                plans.append(ShardPlan(len(plans), scene_id, scene_paths[scene_id], current, steps_in_current))
+                plans.append(ShardPlan(len(plans), split, scene_id, scene_paths[scene_id], current,
+                                       steps_in_current))
                 current, steps_in_current = [], 0
             current.append(episode)
             steps_in_current += steps
-        plans.append(ShardPlan(len(plans), scene_id, scene_paths[scene_id], current, steps_in_current))
+        plans.append(ShardPlan(len(plans), split, scene_id, scene_paths[scene_id], current, steps_in_current))
     return plans
 
 

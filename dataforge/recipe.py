@@ -200,6 +200,8 @@ class InputsConfig(Section):
     format: ReaderFormat = setting(required=True)
     path: PathValue | None = setting(None, required_unless=("format", ("synthetic",)))
     split: str | None = setting(None, auto=lambda s, ctx: "demo" if s.get("format") == "synthetic" else "val_seen")
+    # several splits in one build (each its own Hugging Face split); when given, ``split`` is not read
+    splits: tuple[str, ...] | None = setting(None, min_items=1, unique=True)
     role: Literal["guide", "follower"] | None = setting(None, only=("format", ("rxr_ce",)),
                                                         auto=lambda s, ctx: "guide")
     languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
@@ -209,6 +211,11 @@ class InputsConfig(Section):
     limit: int | None = setting(None, ge=1)
     episode_ids: tuple[int | str, ...] | None = setting(None, min_items=1, unique=True)
     synthetic: SyntheticConfig | None = setting(None, only=("format", ("synthetic",)))
+
+    @property
+    def split_names(self) -> tuple[str, ...]:
+        """The episode splits the build reads, in this order: ``splits``, or the one ``split``."""
+        return self.splits or (self.split,)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -344,6 +351,9 @@ class OutputConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class Recipe(Section):
     name: str | None = setting(None, pattern=PLAIN_NAME, auto=lambda s, ctx: ctx.default_name)
+    # the dataset card's licence: a Hugging Face licence id; the sources' terms decide it (R2R-CE, RxR-CE and
+    # MP3D are for research under their own terms: "other")
+    license: str = setting("unknown", pattern=(re.compile(r"^[a-z0-9][a-z0-9.-]*$"), "a Hugging Face licence id"))
     inputs: InputsConfig = setting()
     actions: ActionsConfig = setting(factory=ActionsConfig)
     renderer: RendererConfig = setting(factory=RendererConfig)

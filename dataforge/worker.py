@@ -206,7 +206,8 @@ class _VariantWriter:
 
     def finish(self) -> dict:
         record = {
-            "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id,
+            "name": self.plan.name, "index": self.plan.index, "split": self.plan.split,
+            "scene_id": self.plan.scene_id,
             "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped,
             "files": {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
                       "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)},

@@ -271,9 +271,43 @@ def test_workers_take_shards_scene_by_scene_biggest_scene_and_shard_first():
     from dataforge.planning import ShardPlan
 
     def plan(index, scene, steps):
-        return ShardPlan(index, scene, Path(scene), [], steps)
+        return ShardPlan(index, "demo", scene, Path(scene), [], steps)
 
     plans = [plan(0, "a", 30), plan(1, "a", 10), plan(2, "b", 50), plan(3, "c", 40), plan(4, "c", 35),
              plan(5, "c", 40)]
     # scene c has 115 steps, b 50, a 40; ties between equal shards go by index
     assert [p.index for p in work_order(plans)] == [3, 5, 4, 2, 0, 1]
+
+
+@pytest.mark.slow
+def test_several_splits_in_one_build_are_each_a_hugging_face_split(tmp_path, scene_demo):
+    import dataforge
+    from dataforge.description import DatasetDescription
+
+    scenes_root, episodes_dir = scene_demo
+    episodes = tmp_path / "episodes"
+    for split in ("train", "val_seen"):  # the demo split copied under two names
+        (episodes / split).mkdir(parents=True)
+        for suffix in (".json.gz", "_gt.json.gz"):
+            shutil.copy(episodes_dir / "demo" / f"demo{suffix}", episodes / split / f"{split}{suffix}")
+    recipe = r2r_recipe(tmp_path, episodes, scenes_root, {"inputs.splits": ["train", "val_seen"],
+                                                          "inputs.limit": 1, "license": "other"})
+    build(recipe, progress=False)
+    out = tmp_path / "out"
+    steps = DatasetDescription.read(out).tables["steps"]
+    assert list(steps.data_files) == ["train", "val_seen"]
+    for split, files in steps.data_files.items():
+        rows = ds.dataset([out / f for f in files]).to_table(columns=["split"]).column("split").to_pylist()
+        assert rows and set(rows) == {split}
+        assert len(dataforge.open(out, split=split)) == len(rows)
+
+    header = yaml.safe_load((out / "README.md").read_text().split("---")[1])
+    assert header["license"] == "other" and header["size_categories"] == ["n<1K"]
+    steps_config = next(c for c in header["configs"] if c["config_name"] == "steps")
+    assert [s["split"] for s in steps_config["data_files"]] == ["train", "val_seen"]
+    features = {f["name"]: f for f in header["dataset_info"][0]["features"]}
+    assert features["rgb"] == {"name": "rgb", "dtype": "image"} and features["history"]["sequence"] == "image"
+    assert features["step"]["dtype"] == "int32"
+    datasets = pytest.importorskip("datasets")
+    val = datasets.load_dataset(str(out), "steps", split="val_seen")
+    assert set(val["split"]) == {"val_seen"}

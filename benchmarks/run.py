@@ -182,7 +182,7 @@ def memory_growth_rows(table: Table, sizes: Sizes, root, full_bytes_per_row: flo
 
 def ray_rows(table: Table, sizes: Sizes, root) -> None:
     if importlib.util.find_spec("ray") is None:
-        table.add("Ray executor", "skipped: Ray is not installed (pip install 'dataforge[ray]')")
+        table.add("Ray executor", "skipped: Ray is not installed (pip install 'vln-dataforge[ray]')")
         return
     machine = parallel_speedups(sizes.machine_pairs)
     results = throughput(FULL_FACE, sizes.ray_limit, (1, 2), root, executor="ray",

@@ -8,8 +8,10 @@
 from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
+DISTRIBUTION = "vln-dataforge"  # the name on the package index; "dataforge" there is an unrelated project
+
 try:
-    __version__ = version("dataforge")
+    __version__ = version(DISTRIBUTION)
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0+source"
 

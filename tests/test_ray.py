@@ -76,7 +76,7 @@ def test_without_ray_the_error_says_how_to_install_it(small_demo, tmp_path, monk
 
     code = main(["build", str(recipe), "--executor", "ray", "--limit", "1", "--out", str(tmp_path / "b")])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and err.count("\n") == 0 and "pip install 'dataforge[ray]'" in err
+    assert code == 2 and err.count("\n") == 0 and "pip install 'vln-dataforge[ray]'" in err
 
 
 @needs_ray

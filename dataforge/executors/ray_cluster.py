@@ -22,7 +22,7 @@ from .scheduling import progress_bar, work_order
 MAX_RETRIES = 3  # reruns of a shard task whose worker process or node died (not of errors it raised)
 POLL_SECONDS = 0.25
 CANCEL_WAIT_SECONDS = 10.0
-INSTALL_HINT = "pip install 'dataforge[ray]'"
+INSTALL_HINT = "pip install 'vln-dataforge[ray]'"
 
 
 def run_ray(variants, plans, total_samples: int, progress: bool = True, address: str | None = None):

@@ -6,11 +6,14 @@
 # Leave a key out to get its default. Relative paths are relative to this file's folder (recipes/); "~" works.
 
 name: demo                        # dataset name; default: this file's name without .yaml
+license: unknown                  # Hugging Face licence id for the card; default unknown
 
 inputs:
   format: synthetic               # required: r2r_ce | rxr_ce | jsonl | synthetic | "package.module:function"
   # path: ../data/...             # episodes file or folder; required except for synthetic
   split: demo                     # split name; default "demo" for synthetic, "val_seen" otherwise
+  # splits: [train, val_seen]     # several splits in one build, each a Hugging Face split (split is then
+                                  #   not read); limit counts per split; default none
   # role: guide                   # rxr_ce only: guide | follower; default guide
   # languages: [en-US, en-IN, hi-IN, te-IN]  # rxr_ce only: instruction languages to keep; default all four
   # scenes_root: ../data/scene_datasets      # folder the episodes' scene_id paths are relative to; default none

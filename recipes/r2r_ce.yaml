@@ -9,12 +9,16 @@
 # Relative paths are relative to this file's folder (recipes/); "~" works.
 
 name: r2r_ce                      # dataset name; default: this file's name without .yaml
+license: other                    # Hugging Face licence id for the card (R2R-CE, RxR-CE, MP3D: research
+                                  #   terms); default unknown
 
 inputs:
   format: r2r_ce                  # required: r2r_ce | rxr_ce | jsonl | synthetic | "package.module:function"
   path: ../data/R2R_VLNCE_v1-3_preprocessed  # episodes: a {split}.json.gz file or the folder holding
                                   #   {split}/{split}.json.gz; required except for synthetic
   split: val_seen                 # train | val_seen | val_unseen | ...; default val_seen
+  # splits: [train, val_seen]     # several splits in one build, each a Hugging Face split (split is then
+                                  #   not read); limit counts per split; default none
   # role / languages: rxr_ce only
   scenes_root: ../data/scene_datasets  # folder the episodes' scene_id (mp3d/<scan>/<scan>.glb) is relative to
   up_axis: z                      # y | z: the scene meshes' up axis; default z for r2r_ce/rxr_ce (MP3D is Z-up)

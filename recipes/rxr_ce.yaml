@@ -9,12 +9,16 @@
 # Relative paths are relative to this file's folder (recipes/); "~" works.
 
 name: rxr_ce                      # dataset name; default: this file's name without .yaml
+license: other                    # Hugging Face licence id for the card (R2R-CE, RxR-CE, MP3D: research
+                                  #   terms); default unknown
 
 inputs:
   format: rxr_ce                  # required: r2r_ce | rxr_ce | jsonl | synthetic | "package.module:function"
   path: ../data/RxR_VLNCE_v0      # episodes: a {split}_{role}.json.gz file or the folder holding
                                   #   {split}/{split}_{role}.json.gz; required except for synthetic
   split: val_seen                 # train | val_seen | val_unseen | ...; default val_seen
+  # splits: [train, val_seen]     # several splits in one build, each a Hugging Face split (split is then
+                                  #   not read); limit counts per split; default none
   role: guide                     # rxr_ce only: guide | follower annotations; default guide
   languages: [en-US, en-IN, hi-IN, te-IN]  # rxr_ce only: instruction languages to keep; default all four
   scenes_root: ../data/scene_datasets  # folder the episodes' scene_id (mp3d/<scan>/<scan>.glb) is relative to

@@ -84,9 +84,9 @@ def resolve_inputs(recipe: Recipe) -> Inputs:
 
 
 def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
-    """Episodes of the recipe's inputs (streamed), split after split (``inputs.split_names``), honouring
-    ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the
-    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
+    """Episodes of the recipe's inputs (streamed), split after split (``InputsConfig.split_names``),
+    honouring ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the built-in
+    readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
     when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
     stopping the reading."""
     for split in recipe.inputs.split_names:

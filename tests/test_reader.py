@@ -89,4 +89,5 @@ def test_torch_collate_gives_depth_as_int32_or_float_metres():
     rows = [{"history": [], "pano_depth_mm": depth}]
     assert HistoryCollate(2, (2, 2, 3))(rows)["pano_depth_mm"].dtype == torch.int32
     metres = HistoryCollate(2, (2, 2, 3), depth_unit="m")(rows)["pano_depth_mm"]
-    assert metres.dtype == torch.float32 and metres.shape == (1, 4, 2, 2) and float(metres[0, 0, 0, 0]) == pytest.approx(1.5)
+    assert metres.dtype == torch.float32 and metres.shape == (1, 4, 2, 2)
+    assert float(metres[0, 0, 0, 0]) == pytest.approx(1.5)

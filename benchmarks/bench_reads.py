@@ -57,8 +57,6 @@ def measure(dataset: str, reader: str, reads: int) -> dict:
     (random rows: a row group read and sliced), "filter" (``sample_id`` lookups through a pyarrow.dataset
     filter) or "dataforge" (random ``ds[i]`` and ``ds.lookup`` through ``dataforge.open``). Run it in a fresh
     process, so that the peak is this reader's alone."""
-    import resource
-
     import pyarrow.parquet as pq
 
     files = sorted((Path(dataset) / "data" / "steps").glob("*.parquet"))
@@ -86,8 +84,17 @@ def measure(dataset: str, reader: str, reads: int) -> dict:
         figures["open_ms"] = (time.perf_counter() - start) * 1e3
         figures["row"] = timed(ds.__getitem__, rng.sample(range(len(ds)), min(reads, len(ds))))
         figures["lookup"] = timed(ds.lookup, ids)
-    figures["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    figures["peak_rss_mb"] = peak_rss_mb()
     return figures
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory (VmHWM, Linux). Not ``ru_maxrss``: Linux carries that over an
+    exec from the forked parent, so a child would report at least its parent's peak."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmHWM in /proc/self/status (Linux only)")
 
 
 def timed(call, items) -> tuple[float, float]:

@@ -294,6 +294,7 @@ def test_several_splits_in_one_build_are_each_a_hugging_face_split(tmp_path, sce
                                                           "inputs.limit": 1, "license": "other"})
     build(recipe, progress=False)
     out = tmp_path / "out"
+    assert validate(out, progress=False) == []
     steps = DatasetDescription.read(out).tables["steps"]
     assert list(steps.data_files) == ["train", "val_seen"]
     for split, files in steps.data_files.items():

@@ -14,9 +14,15 @@ def test_column_bytes_account_for_every_byte_but_the_footer(eco_waypoints):
     for table in ("steps", "reasoning"):
         for path in shard_files(dataset_dir, table):
             columns = column_bytes([path])
-            footer = pq.ParquetFile(path).metadata.serialized_size
-            # a Parquet file is "PAR1", the column chunks, the footer, its 4-byte length and "PAR1"
-            assert sum(c["bytes"] for c in columns.values()) + footer + 12 == path.stat().st_size
+            metadata = pq.ParquetFile(path).metadata
+            chunks = [metadata.row_group(g).column(c) for g in range(metadata.num_row_groups)
+                      for c in range(metadata.num_columns)]
+            end = max((c.dictionary_page_offset or c.data_page_offset) + c.total_compressed_size for c in chunks)
+            # a Parquet file is "PAR1", the column chunks back to back, the page index (of the id columns),
+            # the footer, its 4-byte length and "PAR1"
+            assert sum(c["bytes"] for c in columns.values()) + 4 == end
+            page_index = path.stat().st_size - 8 - metadata.serialized_size - end
+            assert 0 < page_index < metadata.serialized_size
             assert set(columns) == set(pq.read_schema(path).names)
 
 

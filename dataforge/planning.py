@@ -59,7 +59,7 @@ def estimated_step_bytes(recipe: Recipe) -> int:
 
 def plan_shards(episodes_with_steps: list[tuple[object, int]], scene_paths: dict[str, Path],
                 recipe: Recipe) -> list[ShardPlan]:
-    """Group episodes by split (in the order read) and scene (sorted; episodes in file order), then cut each
+    """Group episodes by scene (sorted) and split (in the order read; episodes in file order), then cut each
     group into shards of at most ``output.shard_bytes`` (estimated): a shard holds one split, so that each
     split is a list of files (a Hugging Face split)."""
     by_group: dict[tuple[str, str], list[tuple[object, int]]] = {}
@@ -69,7 +69,7 @@ def plan_shards(episodes_with_steps: list[tuple[object, int]], scene_paths: dict
     budget = recipe.output.shard_bytes
     step_bytes = estimated_step_bytes(recipe)
     plans: list[ShardPlan] = []
-    for split, scene_id in sorted(by_group, key=lambda key: (splits.index(key[0]), key[1])):
+    for split, scene_id in sorted(by_group, key=lambda key: (key[1], splits.index(key[0]))):
         current: list = []
         steps_in_current = 0
         for episode, steps in by_group[(split, scene_id)]:

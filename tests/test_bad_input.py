@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from dataforge.builder import build
 from dataforge.errors import InputError
 from dataforge.recipe import Recipe, RecipeError, recipe_from_dict, schema_paths
-from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 DELETE = object()
 

@@ -1,10 +1,5 @@
-"""Building a dataset: what a build writes, reruns, output folders it refuses, the error policy, CLI errors.
-
-The helpers here (``small_recipe``, ``r2r_recipe``, ``run_cli``, ``demo_cache``) are shared with
-test_reliability.py, test_validate.py and test_bad_input.py.
-"""
+"""Building a dataset: what a build writes, reruns, output folders it refuses, the error policy, CLI errors."""
 import fcntl
-import gzip
 import json
 import os
 import shutil
@@ -12,66 +7,15 @@ from pathlib import Path
 
 import pyarrow.dataset as ds
 import pytest
-import yaml
 
 from dataforge import builder, output_folder, scenes
 from dataforge.builder import build
 from dataforge.planning import plan_build
-from dataforge.cli import main
 from dataforge.errors import InputError
-from dataforge.recipe import apply_overrides, load_recipe
+from dataforge.recipe import load_recipe
 from dataforge.scenes import load_scene
 from dataforge.validate import validate
-
-DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
-# 64 px images and 1 MB shards: one or two episodes per shard, a few hundred ms each
-SMALL = {"camera.width": 64, "camera.height": 64, "panorama.face_size": 64, "history.frames": 2,
-         "inputs.synthetic.episodes": 6, "output.shard_bytes": "1MB"}
-
-
-@pytest.fixture(autouse=True)
-def demo_cache(eco_cache, monkeypatch):
-    """Generated demo houses go to the session's cache folder, for builds here and in subprocesses."""
-    monkeypatch.setenv("DATAFORGE_CACHE", str(eco_cache))
-
-
-def small_recipe(folder: Path, overrides: dict | None = None) -> Path:
-    """recipes/demo.yaml made small (``SMALL``) plus dotted ``overrides``, written to ``folder/recipe.yaml``;
-    its output folder is ``folder/out``."""
-    data = apply_overrides(yaml.safe_load(DEMO_RECIPE.read_text()), {**SMALL, "output.dir": "out", **(overrides or {})})
-    path = folder / "recipe.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def r2r_recipe(folder: Path, episodes_dir: Path, scenes_root: Path, overrides: dict | None = None) -> Path:
-    """``small_recipe`` reading the R2R-CE split "demo" in ``episodes_dir`` with scenes under ``scenes_root``."""
-    inputs = {"format": "r2r_ce", "path": str(episodes_dir), "split": "demo", "scenes_root": str(scenes_root),
-              "up_axis": "y"}
-    return small_recipe(folder, {"inputs": inputs, **(overrides or {})})
-
-
-def run_cli(capsys, *argv) -> tuple[int, list[str], str]:
-    """``dataforge *argv`` in this process: (exit code, stderr lines, stdout)."""
-    code = main([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return code, captured.err.splitlines(), captured.out
-
-
-def demo_split(episodes_dir: Path, folder: Path):
-    """A copy of the demo split in ``folder`` to edit: (episodes dir, episode file content, ground truth)."""
-    target = folder / "episodes"
-    shutil.copytree(episodes_dir, target)
-    contents = [json.loads(gzip.decompress((target / "demo" / name).read_bytes()))
-                for name in ("demo.json.gz", "demo_gt.json.gz")]
-    return target, *contents
-
-
-def write_split(episodes_dir: Path, episodes: dict, ground_truth: dict) -> None:
-    """Write the edited episode file and ground truth of ``demo_split`` back."""
-    for name, content in (("demo.json.gz", episodes), ("demo_gt.json.gz", ground_truth)):
-        (episodes_dir / "demo" / name).write_bytes(gzip.compress(json.dumps(content).encode()))
-
+from build_helpers import demo_cache, demo_split, r2r_recipe, run_cli, small_recipe, write_split  # noqa: F401
 
 def test_build_writes_shards_that_pyarrow_reads_in_episode_and_step_order(tmp_path):
     summary = build(small_recipe(tmp_path), limit=3, progress=False)

@@ -18,7 +18,7 @@ from dataforge.builder import build
 from dataforge.planning import plan_build
 from dataforge.recipe import load_recipe
 from dataforge.validate import validate
-from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 EPISODES = 4
 

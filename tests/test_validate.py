@@ -9,7 +9,7 @@ import pytest
 from dataforge.builder import build
 from dataforge.metadata import dataset_hash
 from dataforge.shards import file_sha256
-from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""Scene meshes as plain arrays in the Habitat frame (Y up), loaded with trimesh and cached per process.
+"""Scene meshes as plain arrays in the Habitat frame (Y up), loaded (glTF by ``gltf``, the rest by trimesh) and
+cached per process.
 
 A ``Scene`` is a list of ``MeshPart``s, one per material, so every renderer backend shades the same data the
 same way and none of them touches trimesh.
@@ -18,6 +19,7 @@ import numpy as np
 import trimesh
 
 from .errors import InputError
+from .gltf import read_gltf, referenced_file_field
 
 
 @dataclass
@@ -31,6 +33,10 @@ class MeshPart:
         ((0, 0) is the bottom-left corner of the image; values outside [0, 1] repeat).
     vertex_colors: (V, 3) uint8 RGB.
     color: (3,) uint8 RGB flat material colour (always set; the fallback).
+    texture_mips: the file's own mip levels of ``texture`` below level 0 (KTX2 textures carry them), each
+        (H, W, 3) uint8 RGB half the size of the one before; None when the file has none.
+    texture_sampler: the glTF sampler object of ``texture`` (magFilter, minFilter, wrapS, wrapT as the glTF
+        spec numbers them; {} = the defaults: linear filtering, repeat); None when the file is not glTF.
     """
 
     vertices: np.ndarray
@@ -40,6 +46,8 @@ class MeshPart:
     uv: np.ndarray | None = None
     texture: np.ndarray | None = None
     name: str = ""
+    texture_mips: list[np.ndarray] | None = None
+    texture_sampler: dict | None = None
 
 
 @dataclass
@@ -63,7 +71,7 @@ class Scene:
 UP_AXES = ("y", "z")
 SCENE_CACHE_SIZE = 2  # decoded mp3d / HM3D textures take hundreds of MB per scene
 SCENE_DATASETS_PREFIX = ("data", "scene_datasets")
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff", ".webp", ".gif", ".ktx", ".ktx2"}
+GLTF_SUFFIXES = {".glb", ".gltf"}
 
 DEFAULT_RGB = np.asarray(trimesh.visual.color.DEFAULT_COLOR[:3], dtype=np.uint8)
 
@@ -75,24 +83,24 @@ def load_scene(path, up_axis: str = "y") -> Scene:
     """Load a glb / gltf / obj(+mtl) / ply mesh into a ``Scene`` in the Habitat frame (Y up).
 
     Scene-graph transforms are applied; geometry that shares a material is merged into one ``MeshPart``.
-    ``up_axis="z"`` rotates a Z-up file (Matterport mp3d glb) into Y-up as Habitat does.
-    Raises InputError (field "mesh", "material" or "texture") for a missing, empty or corrupt mesh and for a
-    file the mesh refers to that is missing.
+    ``up_axis="z"`` rotates a Z-up file (Matterport mp3d glb) into Y-up as Habitat does. glTF files are read
+    by ``dataforge.gltf`` (its SUPPORTED_EXTENSIONS: Draco, meshopt, KTX2 / Basis textures, ...), the other
+    formats by trimesh.
+    Raises InputError (field "mesh", "material" or "texture", or a glTF extension's name) for a missing, empty
+    or corrupt mesh, for a file the mesh refers to that is missing, and for a glTF extension that is required
+    but not supported or whose decoder package is not installed.
     """
     rotation = _up_axis_rotation(path, up_axis)
-    tri_scene = _read_trimesh_scene(Path(path))
+    _check_mesh_file(Path(path))
+    gltf = Path(path).suffix.lower() in GLTF_SUFFIXES
+    surfaces = _gltf_surfaces(Path(path)) if gltf else _trimesh_surfaces(Path(path))
     groups: dict[tuple, _PartBuilder] = {}
-    for node in tri_scene.graph.nodes_geometry:
-        transform, geometry_name = tri_scene.graph[node]
-        mesh = tri_scene.geometry[geometry_name]
-        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            continue
-        _check_indices(path, mesh)
-        surface = _colour_source(mesh)
+    for surface in surfaces:
+        _check_indices(path, surface.vertices, surface.faces)
         if surface.key not in groups:
             groups[surface.key] = _PartBuilder(surface.kind, surface.material)
-        matrix = rotation @ np.asarray(transform)[:3, :3]
-        world = surface.vertices @ matrix.T + rotation @ np.asarray(transform)[:3, 3]
+        matrix = rotation @ surface.transform[:3, :3]
+        world = surface.vertices @ matrix.T + rotation @ surface.transform[:3, 3]
         # a mirroring transform flips the winding; reverse it so faces stay front-facing
         faces = surface.faces[:, ::-1] if np.linalg.det(matrix) < 0 else surface.faces
         groups[surface.key].add(world, faces, **surface.attributes)
@@ -137,7 +145,8 @@ def resolve_scene_path(scenes_root, scene_id: str) -> Path:
 def _cached_scene(path: str, up_axis: str, mtime_ns: int) -> Scene:
     scene = load_scene(path, up_axis)
     for part in scene.parts:
-        for array in (part.vertices, part.faces, part.color, part.vertex_colors, part.uv, part.texture):
+        for array in (part.vertices, part.faces, part.color, part.vertex_colors, part.uv, part.texture,
+                      *(part.texture_mips or ())):
             if array is not None:
                 array.setflags(write=False)
     return scene
@@ -190,11 +199,14 @@ def _watch_failed_images():
         logger.setLevel(level)
 
 
-def _read_trimesh_scene(path: Path) -> trimesh.Scene:
+def _check_mesh_file(path: Path) -> None:
     if not path.is_file():
         raise InputError(path, "mesh", "mesh file not found")
     if path.stat().st_size == 0:
         raise InputError(path, "mesh", "the mesh file is empty")
+
+
+def _read_trimesh_scene(path: Path) -> trimesh.Scene:
     resolver = _RecordingResolver(path)
     try:
         with _watch_failed_images() as failed_images:
@@ -204,7 +216,7 @@ def _read_trimesh_scene(path: Path) -> trimesh.Scene:
         loaded, error, failed_images = None, err, None
     if resolver.failed:
         name, reason = resolver.failed[0]
-        raise InputError(path, _referenced_file_field(name),
+        raise InputError(path, referenced_file_field(name),
                          f"referenced file {name!r} ({path.parent / name}): {reason}")
     if error is not None:
         raise InputError(path, "mesh", f"cannot read the mesh: {type(error).__name__}: {error}")
@@ -213,55 +225,101 @@ def _read_trimesh_scene(path: Path) -> trimesh.Scene:
     return loaded
 
 
-def _referenced_file_field(name: str) -> str:
-    suffix = PurePosixPath(name.strip()).suffix.lower()
-    if suffix in IMAGE_SUFFIXES:
-        return "texture"
-    return "material" if suffix == ".mtl" else "mesh"
-
-
-def _check_indices(path, mesh: trimesh.Trimesh) -> None:
-    faces = np.asarray(mesh.faces)
-    if faces.min() < 0 or faces.max() >= len(mesh.vertices):
+def _check_indices(path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise InputError(path, "mesh", "face indices out of range of the vertex list")
-    if not np.all(np.isfinite(mesh.vertices)):
+    if not np.all(np.isfinite(vertices)):
         raise InputError(path, "mesh", "non-finite vertex coordinates")
 
 
+class _Material(NamedTuple):
+    """What a part takes from its material: ``rgb`` (3,) uint8 base colour, ``levels`` the texture's (H, W, 3)
+    uint8 RGB levels (level 0 first; None when untextured), ``sampler`` its glTF sampler (None: not glTF)."""
+
+    name: str
+    rgb: np.ndarray
+    levels: list | None = None
+    sampler: dict | None = None
+
+
 class _Surface(NamedTuple):
-    """One geometry's triangles and where its colour comes from ("texture", "vertex" or "flat")."""
+    """One geometry's triangles in its node's frame (``transform`` (4, 4) to the file's world frame) and where
+    its colour comes from (``kind`` "texture", "vertex" or "flat"; ``material`` None: no material)."""
 
     key: tuple
     kind: str
-    material: object
+    material: _Material | None
     vertices: np.ndarray
     faces: np.ndarray
+    transform: np.ndarray
     attributes: dict
 
 
-def _colour_source(mesh: trimesh.Trimesh) -> _Surface:
-    """Texture beats vertex colours beats the flat material colour, as documented on ``MeshPart``."""
+def _gltf_surfaces(path: Path):
+    """The surfaces of a glTF file; the colour source follows the same order as ``_trimesh_surface``'s."""
+    primitives, materials = read_gltf(path)
+    for primitive in primitives:
+        material = None if primitive.material is None else materials[primitive.material]
+        attributes = {}
+        if material is not None and material.texture is not None and primitive.uv is not None:
+            kind, attributes = "texture", {"uv": primitive.uv}
+        elif primitive.colors is not None:
+            colours = primitive.colors if material is None else _tint(primitive.colors, material.rgb)
+            kind, attributes = "vertex", {"vertex_colors": colours}
+        else:
+            kind = "flat"
+        own = None
+        if material is not None:
+            texture = material.texture if kind == "texture" else None
+            own = _Material(material.name, material.rgb, texture and texture.levels, texture and texture.sampler)
+        yield _Surface((kind, primitive.material), kind, own, primitive.positions, primitive.faces,
+                       primitive.transform, attributes)
+
+
+def _trimesh_surfaces(path: Path):
+    tri_scene = _read_trimesh_scene(path)
+    materials: dict[tuple, _Material] = {}
+    for node in tri_scene.graph.nodes_geometry:
+        transform, geometry_name = tri_scene.graph[node]
+        mesh = tri_scene.geometry[geometry_name]
+        if isinstance(mesh, trimesh.Trimesh) and len(mesh.faces):
+            yield _trimesh_surface(mesh, np.asarray(transform, dtype=np.float64), materials)
+
+
+def _trimesh_surface(mesh: trimesh.Trimesh, transform: np.ndarray, materials: dict) -> _Surface:
+    """Texture beats vertex colours beats the flat material colour, as documented on ``MeshPart``.
+    ``materials`` caches each trimesh material's conversion, so a texture is decoded once."""
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     visual = mesh.visual
     if isinstance(visual, trimesh.visual.TextureVisuals) and visual.material is not None:
         material = visual.material
         if _material_image(material) is not None and visual.uv is not None and len(visual.uv) == len(vertices):
-            return _Surface(("texture", id(material)), "texture", material, vertices, faces, {"uv": visual.uv})
-        colours = visual.vertex_attributes.get("color")
-        if colours is not None and len(colours) == len(vertices):
-            return _Surface(("vertex", id(material)), "vertex", material, vertices, faces,
-                            {"vertex_colors": _tint(np.asarray(colours)[:, :3], _base_colour(material))})
-        return _Surface(("flat", id(material)), "flat", material, vertices, faces, {})
+            kind, attributes = "texture", {"uv": visual.uv}
+        else:
+            colours = visual.vertex_attributes.get("color")
+            kind, attributes = "flat", {}
+            if colours is not None and len(colours) == len(vertices):
+                kind = "vertex"
+                attributes = {"vertex_colors": _tint(np.asarray(colours)[:, :3], _base_colour(material))}
+        key = (kind, id(material))
+        if key not in materials:
+            materials[key] = _trimesh_material(material, kind == "texture")
+        return _Surface(key, kind, materials[key], vertices, faces, transform, attributes)
     kind = getattr(visual, "kind", None)
     if kind == "vertex":
-        return _Surface(("vertex", None), "vertex", None, vertices, faces,
+        return _Surface(("vertex", None), "vertex", None, vertices, faces, transform,
                         {"vertex_colors": np.asarray(visual.vertex_colors)[:, :3]})
     if kind == "face":  # unmerge so each corner carries its face's colour
         corners = np.repeat(np.asarray(visual.face_colors)[:, :3], 3, axis=0)
         return _Surface(("vertex", None), "vertex", None, vertices[faces].reshape(-1, 3),
-                        np.arange(3 * len(faces)).reshape(-1, 3), {"vertex_colors": corners})
-    return _Surface(("flat", None), "flat", None, vertices, faces, {})
+                        np.arange(3 * len(faces)).reshape(-1, 3), transform, {"vertex_colors": corners})
+    return _Surface(("flat", None), "flat", None, vertices, faces, transform, {})
+
+
+def _trimesh_material(material, textured: bool) -> _Material:
+    levels = [np.asarray(_material_image(material).convert("RGB"))] if textured else None
+    return _Material(material.name or "", _base_colour(material), levels)
 
 
 def _base_colour(material) -> np.ndarray:
@@ -293,14 +351,14 @@ def _mean_rgb(pixels: np.ndarray) -> np.ndarray:
 class _PartBuilder:
     """Collects the triangles of one material across scene-graph nodes, then concatenates them."""
 
-    def __init__(self, kind: str, material):
+    def __init__(self, kind: str, material: _Material | None):
         if material is None:
             self.name, self.colour = ("vertex_colors" if kind == "vertex" else "default"), DEFAULT_RGB
+            levels, self.sampler = None, None
         else:
-            self.name, self.colour = material.name or "", _base_colour(material)
-        self.texture = None
-        if kind == "texture":
-            self.texture = _tint(np.asarray(_material_image(material).convert("RGB")), self.colour)
+            self.name, self.colour = material.name, material.rgb
+            levels, self.sampler = (material.levels, material.sampler) if kind == "texture" else (None, None)
+        self.levels = None if levels is None else [_tint(level, self.colour) for level in levels]
         self.vertices, self.faces, self.uv, self.vertex_colors = [], [], [], []
         self.count = 0
 
@@ -315,8 +373,9 @@ class _PartBuilder:
 
     def build(self) -> MeshPart:
         vertex_colors = np.concatenate(self.vertex_colors).astype(np.uint8) if self.vertex_colors else None
-        if self.texture is not None:
-            colour = _mean_rgb(self.texture)
+        texture = None if self.levels is None else self.levels[0]
+        if texture is not None:
+            colour = _mean_rgb(texture)
         elif vertex_colors is not None:
             colour = _mean_rgb(vertex_colors)
         else:
@@ -327,6 +386,8 @@ class _PartBuilder:
             color=np.round(colour).astype(np.uint8),
             vertex_colors=vertex_colors,
             uv=np.concatenate(self.uv).astype(np.float32) if self.uv else None,
-            texture=self.texture,
+            texture=texture,
             name=self.name,
+            texture_mips=self.levels[1:] if self.levels is not None and len(self.levels) > 1 else None,
+            texture_sampler=self.sampler,
         )

@@ -7,6 +7,7 @@ same way and none of them touches trimesh.
 from __future__ import annotations
 
 import logging
+import re
 from contextlib import contextmanager
 
 import functools
@@ -71,6 +72,10 @@ class Scene:
 UP_AXES = ("y", "z")
 SCENE_CACHE_SIZE = 2  # decoded mp3d / HM3D textures take hundreds of MB per scene
 SCENE_DATASETS_PREFIX = ("data", "scene_datasets")
+SCENE_FILE_SUFFIXES = (".basis.glb", ".glb")  # HM3D's habitat file first, its plain glb second
+HM3D_FOLDER = re.compile(r"(\d{5})-(\w+)")     # "00800-TEEsavR23oF" holds TEEsavR23oF.basis.glb
+SCENE_SEARCH_DEPTH = 3  # <root>/hm3d/<split>/<nnnnn>-<id>/
+_SCENE_INDEXES: dict[str, dict[str, list[Path]]] = {}
 GLTF_SUFFIXES = {".glb", ".gltf"}
 
 DEFAULT_RGB = np.asarray(trimesh.visual.color.DEFAULT_COLOR[:3], dtype=np.uint8)
@@ -125,9 +130,13 @@ def get_scene(path, up_axis: str = "y") -> Scene:
 
 
 def resolve_scene_path(scenes_root, scene_id: str) -> Path:
-    """Path of the file for an episode's ``scene_id`` (e.g. "mp3d/<scan>/<scan>.glb") under ``scenes_root``.
+    """Path of the file for an episode's ``scene_id`` under ``scenes_root``.
 
-    Tries the id as given, then without a leading "data/scene_datasets/" (as some episode files write it).
+    Tries the id as a path ("mp3d/<scan>/<scan>.glb", "hm3d/<split>/<nnnnn>-<id>/<id>.basis.glb"), then
+    without a leading "data/scene_datasets/" (as some episode files write it), then looks the bare scene name
+    up (``scene_name``: "TEEsavR23oF" for "00800-TEEsavR23oF", for a bare "TEEsavR23oF" or for a path of
+    another layout) among the folders up to ``SCENE_SEARCH_DEPTH`` levels below the root: a folder
+    "<nnnnn>-<id>" (HM3D) or "<id>" (MP3D) holding "<id>.basis.glb" or "<id>.glb", in that order.
     """
     root = Path(scenes_root)
     parts = PurePosixPath(scene_id).parts
@@ -137,8 +146,58 @@ def resolve_scene_path(scenes_root, scene_id: str) -> Path:
     for candidate in candidates:
         if candidate.is_file():
             return candidate
+    name = scene_name(scene_id)
+    found = _scene_index(root).get(name) or _scene_index(root, rebuild=True).get(name, [])
+    if len(found) > 1:
+        raise InputError(root, "scene_id", f"scene {scene_id!r} is ambiguous: "
+                                           + ", ".join(str(path) for path in found))
+    if found:
+        return found[0]
     tried = ", ".join(str(c) for c in candidates)
-    raise InputError(root, "scene_id", f"no scene file for {scene_id!r}; tried {tried}")
+    raise InputError(root, "scene_id", f"no scene file for {scene_id!r}; tried {tried}, and no folder {name} or "
+                                       f"<nnnnn>-{name} holding {name}.basis.glb or {name}.glb within "
+                                       f"{SCENE_SEARCH_DEPTH} levels of the scenes root")
+
+
+def scene_name(scene_id: str) -> str:
+    """The bare scene name of a scene id: its file name without ".basis.glb" / ".glb" and without HM3D's
+    "<nnnnn>-" folder prefix ("hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb" -> "TEEsavR23oF")."""
+    name = PurePosixPath(scene_id).name
+    for suffix in SCENE_FILE_SUFFIXES:
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+            break
+    match = HM3D_FOLDER.fullmatch(name)
+    return match[2] if match else name
+
+
+def _scene_index(root: Path, rebuild: bool = False) -> dict[str, list[Path]]:
+    """Scene name -> the scene files found for it below ``root`` (see ``resolve_scene_path``), built once per
+    root and again when a name is missing (files may have been added since)."""
+    key = str(root.resolve())
+    if rebuild or key not in _SCENE_INDEXES:
+        index: dict[str, list[Path]] = {}
+        for folder in _folders(root, SCENE_SEARCH_DEPTH):
+            match = HM3D_FOLDER.fullmatch(folder.name)
+            name = match[2] if match else folder.name
+            scene_file = next((folder / f"{name}{suffix}" for suffix in SCENE_FILE_SUFFIXES
+                               if (folder / f"{name}{suffix}").is_file()), None)
+            if scene_file is not None:
+                index.setdefault(name, []).append(scene_file)
+        _SCENE_INDEXES[key] = index
+    return _SCENE_INDEXES[key]
+
+
+def _folders(root: Path, depth: int):
+    """The folders 1..``depth`` levels below ``root`` (symbolic links followed), in sorted order."""
+    try:
+        children = sorted(entry for entry in root.iterdir() if entry.is_dir() and not entry.name.startswith("."))
+    except OSError:
+        return
+    for child in children:
+        yield child
+        if depth > 1:
+            yield from _folders(child, depth - 1)
 
 
 @functools.lru_cache(maxsize=SCENE_CACHE_SIZE)

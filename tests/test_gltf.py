@@ -1,19 +1,27 @@
 """glTF extensions: a textured room written plainly and with KTX2 textures, Draco or meshopt geometry and a texture
 transform (each made here with the real encoder), rendered and compared with the plain room."""
+import gzip
+import json
 import sys
+from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
+
+import dataforge
 
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.panorama import cubemap_views
+from dataforge.recipe import load_recipe
 from dataforge.render import create_renderer
 from dataforge.scenes import load_scene
 from gltf_room import GlbWriter, ktx2_bytes, png_bytes, room_glb, room_texture
 
 pytest.importorskip("DracoPy")
 basisu = pytest.importorskip("opengl_basisu")
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 FACES = ("left", "front", "right", "back", "up", "down")
 VIEWS = cubemap_views(Pose(np.array([0.4, 0.0, 0.3]), 0.3), 128, 1.25, FACES)
 
@@ -155,3 +163,30 @@ def test_ktx2_data_that_do_not_decode_are_a_texture_error(tmp_path, ktx2):
     with pytest.raises(InputError) as caught:
         load_scene(path)
     assert caught.value.field == "texture" and "images[0]" in caught.value.message
+
+
+@pytest.mark.slow
+def test_the_hm3d_recipe_builds_from_basis_glb_scenes_named_by_bare_ids(tmp_path, ktx2):
+    scene_dir = tmp_path / "scene_datasets" / "hm3d" / "train" / "00800-TEEsavR23oF"
+    scene_dir.mkdir(parents=True)
+    write(scene_dir / "TEEsavR23oF.basis.glb", room_glb(ktx2["etc1s"], ktx2=True))
+    episodes, gt = [], {}
+    for number, scene_id in enumerate(["TEEsavR23oF", "hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"]):
+        episodes.append({"episode_id": number, "scene_id": scene_id, "start_position": [0.0, 0.0, 1.0],
+                         "start_rotation": [0.0, 0.0, 0.0, 1.0], "instruction": {"instruction_text": "walk ahead"},
+                         "goals": [{"position": [0.0, 0.0, 0.5], "radius": 3.0}]})
+        gt[str(number)] = {"actions": [1, 2, 1, 0], "locations": [[0.0, 0.0, 1.0], [0.0, 0.0, 0.75], [-0.06, 0.0, 0.51]]}
+    split_dir = tmp_path / "scalevln" / "train"
+    split_dir.mkdir(parents=True)
+    (split_dir / "train.json.gz").write_bytes(gzip.compress(json.dumps({"episodes": episodes}).encode()))
+    (split_dir / "train_gt.json.gz").write_bytes(gzip.compress(json.dumps(gt).encode()))
+
+    recipe = load_recipe(RECIPES / "hm3d.yaml", {
+        "inputs.path": str(tmp_path / "scalevln"), "inputs.scenes_root": str(tmp_path / "scene_datasets"),
+        "inputs.up_axis": "y",   # the test room is written Y-up, as glTF defines; HM3D's scans are Z-up
+        "camera.width": 32, "camera.height": 32, "panorama.face_size": 32, "workers": 1,
+        "output.dir": str(tmp_path / "out")})
+    summary = dataforge.build(recipe, progress=False)
+    assert summary.episodes == 2 and summary.skipped_episodes == []
+    rows = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
+    assert {row["scene_id"] for row in rows} == {episode["scene_id"] for episode in episodes}

@@ -235,3 +235,34 @@ def test_resolve_scene_path_accepts_ids_with_and_without_the_habitat_prefix(tmp_
     assert caught.value.field == "scene_id"
     assert str(tmp_path / "data/scene_datasets/mp3d/xyz/xyz.glb") in caught.value.message
     assert str(tmp_path / "mp3d/xyz/xyz.glb") in caught.value.message
+
+
+def test_hm3d_scene_ids_resolve_as_paths_folder_names_or_bare_ids(tmp_path):
+    def scene_file(relative):
+        path = tmp_path / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"x")
+        return path
+
+    train = scene_file("hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb")
+    scene_file("hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.glb")   # HM3D's full-resolution glb beside it
+    plain_only = scene_file("hm3d/val/00829-QaLdnwvtxbs/QaLdnwvtxbs.glb")
+    scan = scene_file("mp3d/17DRP5sb8fy/17DRP5sb8fy.glb")
+    for scene_id in ["hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb",
+                     "data/scene_datasets/hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb",
+                     "TEEsavR23oF", "00800-TEEsavR23oF",
+                     "hm3d-train-habitat-v0.2/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"]:   # another layout
+        assert resolve_scene_path(tmp_path, scene_id) == train, scene_id
+    assert resolve_scene_path(tmp_path, "QaLdnwvtxbs") == plain_only
+    assert resolve_scene_path(tmp_path, "17DRP5sb8fy") == scan
+    assert resolve_scene_path(tmp_path / "hm3d", "TEEsavR23oF") == train   # a root one level further down
+
+    later = scene_file("hm3d/minival/00802-wcojb4TFT35/wcojb4TFT35.basis.glb")   # added after the first look-up
+    assert resolve_scene_path(tmp_path, "wcojb4TFT35") == later
+    with pytest.raises(InputError) as caught:
+        resolve_scene_path(tmp_path, "00999-nowhere0000")
+    assert caught.value.field == "scene_id" and "no folder nowhere0000 or <nnnnn>-nowhere0000" in caught.value.message
+    scene_file("twice/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb")
+    scene_file("twice/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb")
+    with pytest.raises(InputError, match="'TEEsavR23oF' is ambiguous: .*train/00800-TEEsavR23oF.*val/00800"):
+        resolve_scene_path(tmp_path / "twice", "TEEsavR23oF")

@@ -15,7 +15,9 @@ from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
                                            as_points, as_text, as_yaw, check_step_sizes, episode_fields,
-                                           episode_label, is_number, load_json, required)
+                                           episode_label, is_number, required)
+from dataforge.trajectories.jsonstream import array_items
+from dataforge.trajectories.split_index import SplitIndex
 
 DEFAULT_GOAL_RADIUS = 3.0
 InstructionFields = Callable[[object], tuple[str, dict]]
@@ -73,61 +75,52 @@ def vlnce_episodes(episodes_file: Path, split: str, instruction_fields: Instruct
     ``on_invalid(error)``, when given, receives the InputError of a malformed episode, which is then left out
     (file-level problems always raise).
     """
-    records = episodes_of(episodes_file)
     gt_file = gt_file_of(episodes_file)
-    gt = ground_truth(gt_file) if gt_file.is_file() else None
-    seen: set[str] = set()
-    for i, record in enumerate(records):
-        try:
-            episode = _vlnce_episode(record, f"episodes[{i}]", seen, episodes_file, split, instruction_fields,
-                                     forward_step, turn_deg, keep, extra, gt, gt_file)
-        except InputError as err:
-            if on_invalid is None:
-                raise
-            on_invalid(err)
-            continue
-        if episode is not None:
-            yield episode
+    index = SplitIndex(gt_file if gt_file.is_file() else None)
+    try:
+        for i, record in enumerate(episode_records(episodes_file)):
+            try:
+                episode = _vlnce_episode(record, f"episodes[{i}]", index, episodes_file, split, instruction_fields,
+                                         forward_step, turn_deg, keep, extra, gt_file)
+            except InputError as err:
+                if on_invalid is None:
+                    raise
+                on_invalid(err)
+                continue
+            if episode is not None:
+                yield episode
+    finally:
+        index.close()
 
 
-def _vlnce_episode(record, index_field: str, seen: set[str], episodes_file: Path, split: str,
+def _vlnce_episode(record, index_field: str, index: SplitIndex, episodes_file: Path, split: str,
                    instruction_fields: InstructionFields, forward_step: float, turn_deg: float,
-                   keep, extra, gt, gt_file: Path) -> Episode | None:
+                   keep, extra, gt_file: Path) -> Episode | None:
     """One record as an Episode (None when ``keep`` leaves it out)."""
     label = episode_label(index_field, record)
     with episode_fields(episodes_file, label):
         fields = common_fields(record)
         text, instruction_extra = instruction_fields(required(record, "instruction"))
-        if fields["episode_id"] in seen:
+        if not index.first_sighting(fields["episode_id"]):
             raise FieldError("episode_id", "duplicate episode id")
-    seen.add(fields["episode_id"])
     if keep is not None and not keep(instruction_extra):
         return None
     motion, motion_file, motion_label = {}, episodes_file, label
-    if gt is not None and fields["episode_id"] in gt:
+    entry = index.ground_truth(fields["episode_id"]) if index.has_ground_truth else None
+    if entry is not None:
         motion_file, motion_label = gt_file, f'["{fields["episode_id"]}"]'
         with episode_fields(gt_file, motion_label):
-            motion = gt_fields(gt[fields["episode_id"]])
+            motion = gt_fields(entry)
     with episode_fields(motion_file, motion_label):
         fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
         return Episode(split=split, instruction=text, forward_step_m=forward_step, turn_step_deg=turn_deg,
                        **fields, **motion)
 
 
-def episodes_of(episodes_file: Path) -> list:
-    data = load_json(episodes_file)
+def episode_records(episodes_file: Path):
+    """The records of the file's "episodes" list, streamed (see ``jsonstream``)."""
     with episode_fields(episodes_file, ""):
-        records = required(data, "episodes")
-        if not isinstance(records, list):
-            raise FieldError("episodes", "expected a list of episodes")
-    return records
-
-
-def ground_truth(gt_file: Path) -> dict:
-    gt = load_json(gt_file)
-    if not isinstance(gt, dict):
-        raise InputError(gt_file, "", "expected an object mapping episode ids to {actions, locations}")
-    return gt
+        yield from array_items(episodes_file, "episodes", "episodes")
 
 
 def common_fields(record) -> dict:

@@ -1,0 +1,61 @@
+"""What a streaming read of a VLN-CE split must look up across episodes, kept on disk instead of in memory.
+
+Two things: the ground truth by episode id, and the ids seen so far (duplicates are an error). R2R-CE's
+``{split}_gt.json.gz`` is an object keyed by episode id whose order is not the episodes' order (val_seen's
+starts "457", "731", "135" where the episodes start 1, 2, 3), so the two files cannot be walked side by side.
+Instead one streaming pass copies each ground-truth entry's JSON text, unparsed, into a temporary SQLite
+table keyed by episode id; entries are parsed when their episode asks for them. Memory stays flat in the number
+of episodes; the temporary file (in the system's temporary folder, ``TMPDIR``) takes about the ground truth's
+uncompressed size and is removed by ``close``.
+"""
+from __future__ import annotations
+
+import json
+import sqlite3
+import tempfile
+from pathlib import Path
+
+from dataforge.errors import InputError
+from dataforge.trajectories.fields import FieldError
+from dataforge.trajectories.jsonstream import object_members
+
+GT_SHAPE = "expected an object mapping episode ids to {actions, locations}"
+
+
+class SplitIndex:
+    """The ground truth of ``gt_file`` (None: the split has none) by episode id, and the ids seen so far."""
+
+    def __init__(self, gt_file: Path | None):
+        self._folder = tempfile.TemporaryDirectory(prefix="dataforge-split-")
+        self._db = sqlite3.connect(Path(self._folder.name) / "index.sqlite")
+        self._db.executescript("PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;"
+                               "CREATE TABLE gt (id TEXT PRIMARY KEY, entry TEXT) WITHOUT ROWID;"
+                               "CREATE TABLE seen (id TEXT PRIMARY KEY) WITHOUT ROWID;")
+        self.has_ground_truth = gt_file is not None
+        if gt_file is not None:
+            try:
+                with self._db:  # one transaction; a key given twice keeps its last entry, as json.load does
+                    self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file))
+            except FieldError:
+                self.close()
+                raise InputError(gt_file, "", GT_SHAPE) from None
+            except BaseException:
+                self.close()
+                raise
+
+    def ground_truth(self, episode_id: str):
+        """The parsed ground-truth entry of ``episode_id``, None when it has none."""
+        row = self._db.execute("SELECT entry FROM gt WHERE id = ?", (episode_id,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def first_sighting(self, episode_id: str) -> bool:
+        """Record ``episode_id``; False when it was recorded before."""
+        try:
+            self._db.execute("INSERT INTO seen VALUES (?)", (episode_id,))
+        except sqlite3.IntegrityError:
+            return False
+        return True
+
+    def close(self) -> None:
+        self._db.close()
+        self._folder.cleanup()

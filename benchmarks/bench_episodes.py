@@ -1,0 +1,165 @@
+"""Reading and replaying augmented-size VLN-CE episode files: peak memory and episodes/s against their size.
+
+    python benchmarks/bench_episodes.py [--episodes 50000 500000] [--baseline 50000]
+
+Writes R2R-CE style splits of N episodes ({split}.json.gz and {split}_gt.json.gz, the ground truth in a
+shuffled order as R2R-CE's own is; about 60 actions and 35 logged locations per episode, as R2R-CE's train
+split averages) into the benchmark folder, once per N, then in a fresh child process per N reads every
+record of the file with the streaming parser, looking its ground truth up in the on-disk index
+(``--episodes``), and reads every episode with ``read_episodes("r2r_ce", ...)`` and replays it to poses
+(``--full``: that path is bound by checking each field and making each Pose, about 1 ms per episode on an
+idle core), printing the child's peak RSS and episodes per second. ``--baseline`` also times the old way,
+``json.load`` of both files. Memory flat in N is the target: the streaming read holds one chunk of the file
+and one episode at a time.
+"""
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+FORWARDS, TURNS = 35, 25  # per episode
+
+
+def bench_dir() -> Path:
+    folder = ROOT / "build" / "bench" / "episodes"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def episode_record(number: int, rng: np.random.Generator) -> dict:
+    start = np.round(rng.uniform(-10, 10, 3), 4).tolist()
+    return {"episode_id": number, "trajectory_id": number // 3, "scene_id": f"hm3d/train/{number % 800:05d}-"
+            f"scene{number % 800:04d}/scene{number % 800:04d}.basis.glb", "start_position": start,
+            "start_rotation": [0.0, 0.0, 0.0, 1.0], "info": {"geodesic_distance": 9.5},
+            "goals": [{"position": start, "radius": 3.0}],
+            "instruction": {"instruction_text": "Walk past the kitchen island, turn left at the hallway and stop "
+                                                f"next to the second door on your right ({number})."},
+            "reference_path": [start] * 5}
+
+
+def gt_entry(record: dict, rng: np.random.Generator) -> dict:
+    actions = [1] * FORWARDS + [2] * TURNS
+    rng.shuffle(actions)
+    start = np.asarray(record["start_position"])
+    steps = np.cumsum(np.vstack([np.zeros(3), rng.normal(0, 0.02, (FORWARDS, 3))]), axis=0)
+    return {"actions": actions + [0], "locations": np.round(start + steps, 5).tolist(), "forward_steps": FORWARDS}
+
+
+TEMPLATES = 100  # distinct episodes, repeated under new ids: writing 500K episodes one by one takes minutes
+
+
+def write_split(folder: Path, count: int) -> Path:
+    """``folder/train/train.json.gz`` of ``count`` episodes and its gt, written once, entry by entry (episode
+    k is template k % TEMPLATES under its own id)."""
+    split = folder / "train"
+    episodes_file, gt_file = split / "train.json.gz", split / "train_gt.json.gz"
+    if gt_file.is_file():
+        return split
+    split.mkdir(parents=True, exist_ok=True)
+    records = [episode_record(k, np.random.default_rng(k)) for k in range(TEMPLATES)]
+    gt_texts = [json.dumps(gt_entry(r, np.random.default_rng(k))) for k, r in enumerate(records)]
+    episode_texts = [json.dumps({**r, "episode_id": -1}).split("-1", 1) for r in records]
+    with gzip.open(episodes_file.with_suffix(".tmp"), "wt", compresslevel=1) as out:
+        out.write('{"episodes": [')
+        for number in range(count):
+            head, tail = episode_texts[number % TEMPLATES]
+            out.write((", " if number else "") + head + str(number) + tail)
+        out.write('], "instruction_vocab": {"word_list": ["walk", "stop"]}}')
+    episodes_file.with_suffix(".tmp").rename(episodes_file)
+    with gzip.open(gt_file.with_suffix(".tmp"), "wt", compresslevel=1) as out:
+        out.write("{")
+        for k, number in enumerate(np.random.default_rng(0).permutation(count).tolist()):
+            out.write((", " if k else "") + f'"{number}": ' + gt_texts[number % TEMPLATES])
+        out.write("}")
+    gt_file.with_suffix(".tmp").rename(gt_file)
+    return split
+
+
+STREAM = """
+import resource, sys, time
+from pathlib import Path
+from dataforge.trajectories.jsonstream import array_items
+from dataforge.trajectories.split_index import SplitIndex
+started = time.perf_counter()
+split = Path(sys.argv[1])
+index = SplitIndex(split / "train_gt.json.gz")
+indexed = time.perf_counter() - started
+count = 0
+for record in array_items(split / "train.json.gz", "episodes", "episodes"):
+    episode_id = str(record["episode_id"])
+    assert index.first_sighting(episode_id) and index.ground_truth(episode_id) is not None
+    count += 1
+index.close()
+print(count, indexed, time.perf_counter() - started, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+CHILD = """
+import resource, sys, time
+from dataforge.trajectories import read_episodes, replay
+started = time.perf_counter()
+count = poses = 0
+for episode in read_episodes("r2r_ce", sys.argv[1]):
+    poses += len(replay(episode))
+    count += 1
+seconds = time.perf_counter() - started
+print(count, poses, seconds, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+BASELINE = """
+import gzip, json, resource, sys, time
+started = time.perf_counter()
+episodes = json.load(gzip.open(sys.argv[1] + "/train.json.gz"))["episodes"]
+gt = json.load(gzip.open(sys.argv[1] + "/train_gt.json.gz"))
+seconds = time.perf_counter() - started
+print(len(episodes), len(gt), seconds, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+
+def run_child(code: str, split: Path) -> list[str]:
+    result = subprocess.run([sys.executable, "-c", code, str(split)], capture_output=True, text=True, check=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    return result.stdout.split()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--episodes", type=int, nargs="+", default=[50_000, 500_000],
+                        help="sizes whose files are streamed (records and ground-truth look-ups)")
+    parser.add_argument("--full", type=int, nargs="*", default=[5_000, 50_000],
+                        help="sizes read into Episodes and replayed to poses")
+    parser.add_argument("--baseline", type=int, nargs="*", default=[50_000],
+                        help="sizes at which json.load of both files is timed too")
+    args = parser.parse_args()
+    for count in sorted(set(args.episodes) | set(args.full) | set(args.baseline)):
+        started = time.perf_counter()
+        split = write_split(bench_dir() / f"n{count}", count)
+        sizes = [(split / name).stat().st_size / 1e6 for name in ("train.json.gz", "train_gt.json.gz")]
+        print(f"{count} episodes: {sizes[0]:.1f} + {sizes[1]:.1f} MB gzipped (written in "
+              f"{time.perf_counter() - started:.0f} s)")
+        if count in args.episodes:
+            read, indexed, seconds, rss = run_child(STREAM, split)
+            assert int(read) == count, (read, count)
+            print(f"  stream records + gt look-ups: {float(seconds):6.1f} s ({float(indexed):.1f} s indexing the "
+                  f"gt), {count / float(seconds):7.0f} episodes/s, peak RSS {int(rss) / 2 ** 20:5.0f} MiB")
+        if count in args.full:
+            read, poses, seconds, rss = run_child(CHILD, split)
+            assert int(read) == count, (read, count)
+            print(f"  read_episodes + replay:       {float(seconds):6.1f} s, {count / float(seconds):7.0f} "
+                  f"episodes/s, peak RSS {int(rss) / 2 ** 20:5.0f} MiB")
+        if count in args.baseline:
+            _, _, seconds, rss = run_child(BASELINE, split)
+            print(f"  json.load of both files:      {float(seconds):6.1f} s (no Episode made), peak RSS "
+                  f"{int(rss) / 2 ** 20:5.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()

@@ -190,3 +190,17 @@ def test_the_hm3d_recipe_builds_from_basis_glb_scenes_named_by_bare_ids(tmp_path
     assert summary.episodes == 2 and summary.skipped_episodes == []
     rows = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
     assert {row["scene_id"] for row in rows} == {episode["scene_id"] for episode in episodes}
+
+
+def test_quantised_positions_are_scaled_by_their_node_as_khr_mesh_quantization_has_it(tmp_path):
+    writer = GlbWriter()
+    positions = np.array([[0, 0, 0], [1000, 0, 0], [0, 2000, 0], [0, 0, -3000]], np.int16)
+    view = writer.view(np.pad(positions, ((0, 0), (0, 1))).tobytes(), byteStride=8)   # padded to 4-byte rows
+    writer.json["accessors"].append({"componentType": 5122, "count": 4, "type": "VEC3", "bufferView": view})
+    writer.json["meshes"].append({"primitives": [{"attributes": {"POSITION": 0}, "mode": 5}]})   # a strip
+    writer.json["nodes"].append({"mesh": 0, "scale": [0.001, 0.001, 0.001], "translation": [1.0, 0.0, 0.0]})
+    writer.json["scenes"][0]["nodes"].append(0)
+    writer.use("KHR_mesh_quantization")
+    (part,) = load_scene(write(tmp_path / "quantised.glb", writer.glb())).parts
+    np.testing.assert_allclose(part.vertices, [[1, 0, 0], [2, 0, 0], [1, 2, 0], [1, 0, -3]], atol=1e-6)
+    assert part.faces.tolist() == [[0, 1, 2], [2, 1, 3]]   # the strip's second triangle keeps its winding

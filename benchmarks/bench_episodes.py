@@ -4,7 +4,7 @@
 
 Writes R2R-CE style splits of N episodes ({split}.json.gz and {split}_gt.json.gz, the ground truth in a
 shuffled order as R2R-CE's own is; about 60 actions and 35 logged locations per episode, as R2R-CE's train
-split averages) into the benchmark folder, once per N, then in a fresh child process per N reads every
+split averages) into ``bench_dir()``, once per N, then in a fresh child process per N reads every
 record of the file with the streaming parser, looking its ground truth up in the on-disk index
 (``--episodes``), and reads every episode with ``read_episodes("r2r_ce", ...)`` and replays it to poses
 (``--full``: that path is bound by checking each field and making each Pose, about 1 ms per episode on an
@@ -20,6 +20,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,7 +31,9 @@ FORWARDS, TURNS = 35, 25  # per episode
 
 
 def bench_dir() -> Path:
-    folder = ROOT / "build" / "bench" / "episodes"
+    """The splits' folder, kept between runs (they take minutes to write): under $DATAFORGE_BENCH_DIR (default:
+    the system temp folder), never in the checkout, whose files a Ray build ships to its workers."""
+    folder = Path(os.environ.get("DATAFORGE_BENCH_DIR") or tempfile.gettempdir()) / "dataforge-bench-episodes"
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 

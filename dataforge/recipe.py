@@ -8,7 +8,22 @@
 Validation is generic: it walks the dataclass field types (bool, int, float, str, Literal, ``tuple[X, ...]``,
 ``X | Y``, nested sections) and the few rules each field carries (see ``setting``), and reports every problem
 at once in a ``RecipeError``, one ``<file>: <dotted.path>: <message>`` line each. Paths in a recipe are
-relative to the recipe's folder; ``~`` is expanded.
+relative to the recipe's folder; ``~`` is expanded. The sections are the configs the stages take
+(``recipe.depth`` for ``depth.DepthEncoding.from_config``, ``recipe.actions`` for merging, ``recipe.recovery``
+for rollouts), so each setting's default, bound and key path is declared here once. Other files use the same
+machinery: ``read_yaml`` and ``section_from_dict`` (ablation specs, ``ablate.AblationSpec``).
+
+Why not pydantic (measured with pydantic 2.13.4 on a faithful prototype of this schema: extra="forbid", strict
+types, the same rules): it takes 365 code lines against this module's 485 for the schema and the validator
+(loading, overrides and the hash are shared; it would still need about 25 more for the overrides' key check
+and the hash's content flags), but 99 of them turn pydantic's errors back into these messages (error-type
+table, every bound of a field, union members merged, "did you mean", rule errors located below the field) and
+depend on pydantic's error types and location tags. On the 84 bad recipes of tests/test_recipe.py and
+tests/test_bad_input.py it gives the same key paths for 83 and the same text for 73 (the others say "got 0"
+for "got 0.0", "a list" for "a list or null"); the one it misses is a cross-field rule (depth.dmin < dmax)
+that pydantic skips when another key of the same section is bad, so not every problem is reported at once.
+Importing it takes 441 ms of CPU against 229 ms (median of 5 fresh interpreters, dataforge's package and
+PyYAML included in both), and it adds a compiled dependency. So the in-house validator stays.
 """
 from __future__ import annotations
 
@@ -718,7 +733,7 @@ def _convert(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
     if not _accepts(hint, value):
         return _mismatch(hint, value, path, ctx)
     try:
-        return _SCALARS[hint](value, path, ctx)
+        return _SCALARS[hint].convert(value, path, ctx)
     except ValueError as err:
         ctx.report(path, str(err))
         return _INVALID
@@ -741,20 +756,14 @@ def _accepts(hint: Any, value: Any) -> bool:
     """Whether ``value`` has the Python shape ``hint`` reads (before content checks)."""
     if _union_args(hint):
         return any(_accepts(m, value) for m in _union_args(hint))
-    if hint is type(None):
-        return value is None
-    if (isinstance(hint, type) and dataclasses.is_dataclass(hint)) or hint is JSONMapping:
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return isinstance(value, Mapping)
     if typing.get_origin(hint) is tuple:
         return isinstance(value, (list, tuple))
     if typing.get_origin(hint) is Literal:
         return any(type(value) is type(option) for option in typing.get_args(hint))
-    if hint is ByteSize:
-        return isinstance(value, (int, str)) and not isinstance(value, bool)
-    return isinstance(value, _KINDS[hint]) and (hint is bool or not isinstance(value, bool))
-
-
-_KINDS = {bool: bool, int: int, float: (int, float), str: str, PathValue: str, CustomReader: str}
+    kinds = _SCALARS[hint].kinds
+    return isinstance(value, kinds) and (bool in kinds or not isinstance(value, bool))
 
 
 def _mismatch(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
@@ -771,12 +780,6 @@ def _literal_options(hint: Any) -> list:
     return list(typing.get_args(hint)) if typing.get_origin(hint) is Literal else []
 
 
-_DESCRIPTIONS = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
-                 PathValue: "a path", ByteSize: "a size (bytes, or a string such as '256MB')",
-                 CustomReader: "a custom reader 'package.module:function'", JSONMapping: "a mapping",
-                 type(None): "null"}
-
-
 def _describe(hint: Any) -> str:
     if _union_args(hint):
         parts = [_describe(m) for m in _union_args(hint)]
@@ -787,7 +790,7 @@ def _describe(hint: Any) -> str:
         return "a list"
     if dataclasses.is_dataclass(hint):
         return "a mapping"
-    return _DESCRIPTIONS[hint]
+    return _SCALARS[hint].description
 
 
 def _got(value: Any) -> str:
@@ -874,16 +877,26 @@ def _non_json(value: Any, path: str):
         yield path, f"expected a plain value (string, number, true/false, null, list or mapping), got {_got(value)}"
 
 
-_SCALARS: dict[Any, Callable[[Any, str, _Context], Any]] = {
-    type(None): lambda v, p, c: None,
-    bool: lambda v, p, c: v,
-    int: lambda v, p, c: v,
-    str: lambda v, p, c: v,
-    float: _to_float,
-    PathValue: _to_path,
-    ByteSize: lambda v, p, c: parse_size(v),
-    CustomReader: _to_custom_reader,
-    JSONMapping: _to_json_mapping,
+class _Scalar(NamedTuple):
+    kinds: tuple[type, ...]  # the Python types that YAML gives for it (a bool is none of int or float)
+    description: str  # in "expected <description>, got ..."
+    convert: Callable[[Any, str, _Context], Any]  # (value, path, ctx) -> value; ValueError is the message
+
+
+def _same(value, path, ctx):
+    return value
+
+
+_SCALARS = {
+    type(None): _Scalar((type(None),), "null", _same),
+    bool: _Scalar((bool,), "true or false", _same),
+    int: _Scalar((int,), "an integer", _same),
+    float: _Scalar((int, float), "a number", _to_float),
+    str: _Scalar((str,), "a string", _same),
+    PathValue: _Scalar((str,), "a path", _to_path),
+    ByteSize: _Scalar((int, str), "a size (bytes, or a string such as '256MB')", lambda v, p, c: parse_size(v)),
+    CustomReader: _Scalar((str,), "a custom reader 'package.module:function'", _to_custom_reader),
+    JSONMapping: _Scalar((Mapping,), "a mapping", _to_json_mapping),
 }
 
 

@@ -138,6 +138,31 @@ def test_a_recipe_file_that_does_not_exist_is_one_line(tmp_path, capsys):
                                  "No such file or directory"]
 
 
+SPEC_CASES = {
+    # case: (spec text after "base: recipe.yaml", field, message fragment)
+    "misspelt key": ("varaints: [{name: a, set: {}}]\n", "varaints", "unknown key; did you mean 'variants'?"),
+    "grid value not a list": ("grid: {depth.encoding: log}\n", "grid.depth.encoding", "must be a non-empty list"),
+    "variant without a name": ("variants: [{set: {depth.colormap: jet}}]\n", "variants[0].name",
+                               "required key is missing"),
+    "duplicate key": ("grid: {depth.encoding: [log]}\ngrid: {depth.encoding: [linear]}\n", "line 3, column 1",
+                      "duplicate key 'grid'"),
+    "unknown recipe key": ("grid: {depth.encodnig: [log]}\n", "depth.encodnig", "did you mean 'encoding'?"),
+}
+
+
+@pytest.mark.parametrize("case", SPEC_CASES)
+def test_a_bad_ablation_spec_is_one_line_naming_its_file_and_field(case, small_data, tmp_path, capsys):
+    text, field, message = SPEC_CASES[case]
+    (tmp_path / "recipe.yaml").write_text(yaml.safe_dump(small_data))
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("base: recipe.yaml\n" + text)
+    file = tmp_path / "recipe.yaml" if case == "unknown recipe key" else spec  # the base recipe gets the key
+    code, err, stdout = run_cli(capsys, "ablate", spec)
+    assert code == 2 and len(err) == 1, err
+    assert err[0].startswith(f"dataforge: error: {file}: {field}: ") and message in err[0], err
+    assert not (tmp_path / "build").exists() and stdout == ""
+
+
 # ---------------------------------------------------------------- episode files (R2R-CE)
 
 EPISODE = "episodes[0] (episode_id=1)"

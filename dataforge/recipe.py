@@ -249,7 +249,7 @@ class WordingConfig(Section):
 class ActionsConfig(Section):
     forward_step_m: float = setting(0.25, gt=0)
     # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
-    turn_step_deg: float = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))
+    turn_step_deg: float | None = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))  # null: the default
     max_merge: int = setting(3, ge=1)
     wording: WordingConfig = setting(factory=WordingConfig)
 
@@ -320,8 +320,8 @@ class AgentConfig(Section):
     ``slide``s along what blocks it (Habitat's default) or stays put. The defaults are VLN-CE's R2R task
     config; RxR-CE episodes get its RxR one."""
 
-    radius_m: float = setting(0.1, gt=0, auto=_on_rxr_ce(0.18))
-    height_m: float = setting(1.5, gt=0, auto=_on_rxr_ce(0.88))
+    radius_m: float | None = setting(0.1, gt=0, auto=_on_rxr_ce(0.18))  # null: the default
+    height_m: float | None = setting(1.5, gt=0, auto=_on_rxr_ce(0.88))
     max_climb_m: float = setting(0.2, gt=0, check=_less_than("height_m"))
     slide: bool = setting(True)
 

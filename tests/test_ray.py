@@ -64,7 +64,7 @@ def test_an_input_error_inside_a_ray_task_comes_back_as_one_line(small_demo, tmp
     code = main(["build", str(recipe), "--executor", "ray", "--limit", "1", "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip()
     assert code == 2
-    assert err.count("\n") == 0 and "renderer.rays_per_pixel" in err and "no setting" in err
+    assert err.count("\n") == 0 and "renderer.settings.rays_per_pixel" in err and "no setting" in err
 
 
 def test_without_ray_the_error_says_how_to_install_it(small_demo, tmp_path, monkeypatch, capsys):

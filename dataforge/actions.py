@@ -1,7 +1,9 @@
 """Primitive VLN-CE actions, merging runs of them into labelled steps, and future-action labels.
 
-Primitive ids are the Habitat VLN-CE ones: STOP=0, FORWARD=1, LEFT=2, RIGHT=3. A run of equal primitives is
-merged into chunks of at most ``max_merge`` (7 forwards of 0.25 m -> 75, 75, 25 cm); every STOP stands alone.
+Primitive ids are the Habitat VLN-CE ones: STOP=0, FORWARD=1, LEFT=2, RIGHT=3, and RxR-CE's LOOK_UP=4,
+LOOK_DOWN=5 (habitat-lab's v1 action space: the sensors pitch ``TILT_ANGLE`` degrees about their x axis, the
+body stays). A run of equal primitives is merged into chunks of at most ``max_merge`` (7 forwards of 0.25 m ->
+75, 75, 25 cm; looks merge as turns do); every STOP stands alone.
 """
 from __future__ import annotations
 
@@ -14,16 +16,21 @@ import numpy as np
 
 from dataforge.errors import InputError
 
-STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
-PRIMITIVES = (STOP, FORWARD, LEFT, RIGHT)
-KINDS = {STOP: "stop", FORWARD: "forward", LEFT: "left", RIGHT: "right"}
-UNITS = {"forward": "cm", "left": "degrees", "right": "degrees", "stop": None}
+STOP, FORWARD, LEFT, RIGHT, LOOK_UP, LOOK_DOWN = 0, 1, 2, 3, 4, 5
+PRIMITIVES = (STOP, FORWARD, LEFT, RIGHT, LOOK_UP, LOOK_DOWN)
+LOOKS = (LOOK_UP, LOOK_DOWN)
+KINDS = {STOP: "stop", FORWARD: "forward", LEFT: "left", RIGHT: "right", LOOK_UP: "look_up",
+         LOOK_DOWN: "look_down"}
+UNITS = {"forward": "cm", "left": "degrees", "right": "degrees", "look_up": "degrees", "look_down": "degrees",
+         "stop": None}
 
 
 DEFAULT_WORDING = MappingProxyType({
     "forward": "move forward {amount} cm",
     "left": "turn left {amount} degrees",
     "right": "turn right {amount} degrees",
+    "look_up": "look up {amount} degrees",
+    "look_down": "look down {amount} degrees",
     "stop": "stop",
 })
 
@@ -32,18 +39,23 @@ DEFAULT_WORDING = MappingProxyType({
 class ActionSpace:
     """Step sizes of the primitive actions, how many merge into one step, and how a step is worded.
 
-    ``wording`` maps a kind (forward, left, right, stop) to a ``str.format`` template whose ``{amount}`` is
-    centimetres for forward and degrees for turns (stop has none); kinds left out keep their default.
+    ``tilt_step_deg`` is the pitch of one LOOK_UP / LOOK_DOWN; None for an action space without them (R2R-CE).
+    ``wording`` maps a kind (forward, left, right, look_up, look_down, stop) to a ``str.format`` template whose
+    ``{amount}`` is centimetres for forward and degrees for turns and looks (stop has none); kinds left out keep
+    their default.
     """
 
     forward_step_m: float = 0.25
     turn_step_deg: float = 15.0
+    tilt_step_deg: float | None = None
     max_merge: int = 3
     wording: Mapping[str, str] = field(default_factory=lambda: DEFAULT_WORDING)
 
     def __post_init__(self):
-        for name in ("forward_step_m", "turn_step_deg"):
+        for name in ("forward_step_m", "turn_step_deg", "tilt_step_deg"):
             value = getattr(self, name)
+            if value is None and name == "tilt_step_deg":
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
                 raise InputError("", f"action_space.{name}", f"must be a positive number, got {value!r}")
         if isinstance(self.max_merge, bool) or not isinstance(self.max_merge, int) or self.max_merge < 1:
@@ -65,11 +77,16 @@ class ActionSpace:
         object.__setattr__(self, "wording", MappingProxyType(wording))
 
     def amount(self, kind: str, count: int) -> float | None:
-        """Size of ``count`` primitives of ``kind``: centimetres for forward, degrees for turns, None for stop."""
+        """Size of ``count`` primitives of ``kind``: centimetres for forward, degrees for turns and looks, None
+        for stop. ValueError for a look in an action space without a tilt step."""
         if kind == "forward":
             return round(count * self.forward_step_m * 100.0, 6)
         if kind in ("left", "right"):
             return round(count * self.turn_step_deg, 6)
+        if kind in ("look_up", "look_down"):
+            if self.tilt_step_deg is None:
+                raise ValueError(f"{kind} in an action space without a tilt step (tilt_step_deg is None)")
+            return round(count * self.tilt_step_deg, 6)
         return None
 
     def describe(self, kind: str, amount: float | None) -> str:
@@ -81,7 +98,7 @@ class ActionSpace:
 class MergedAction:
     """One merged step: ``count`` equal primitives starting at primitive index ``start``.
 
-    ``amount`` is in ``unit`` ("cm" for forward, "degrees" for turns); both are None for stop.
+    ``amount`` is in ``unit`` ("cm" for forward, "degrees" for turns and looks); both are None for stop.
     """
 
     kind: str

@@ -282,7 +282,7 @@ class _VariantWriter:
         self.steps_out = stack.enter_context(
             ShardWriter(self.steps_path, arrow_schema(step_features(self.recipe)), row_group))
         self.reasoning_out = stack.enter_context(
-            ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
+            ShardWriter(self.reasoning_path, arrow_schema(reasoning_features(self.recipe)), row_group))
 
     def rows(self, trajectory: Trajectory, encoded: list):
         return episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded)
@@ -378,10 +378,12 @@ BUILT_IN_FORMATS = ("r2r_ce", "rxr_ce", "jsonl")
 
 def read_inputs(recipe: Recipe, on_invalid=None):
     """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``; the
-    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
+    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
+    ``tilt_step_deg`` where looks exist), the optional instruction fields ``inputs.extra_columns`` asks for and,
     when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
     stopping the reading."""
     from .trajectories import read_episodes
+    from .trajectories.r2r_ce import OPTIONAL_INSTRUCTION_FIELDS
 
     inputs = recipe.inputs
     reader_format, path, _ = input_location(recipe)
@@ -390,6 +392,10 @@ def read_inputs(recipe: Recipe, on_invalid=None):
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
         if on_invalid is not None:
             options["on_invalid"] = on_invalid
+    if reader_format in ("rxr_ce", "jsonl"):
+        options["tilt_deg"] = recipe.actions.tilt_step_deg
+    if reader_format in ("r2r_ce", "rxr_ce"):
+        options["instruction_fields"] = [c for c in inputs.extra_columns if c in OPTIONAL_INSTRUCTION_FIELDS]
     if reader_format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
@@ -755,7 +761,7 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
             "steps": {"path": f"{STEPS_DIR}/*.parquet",
                       "features": {f.name: f.to_info() for f in step_features(recipe)}},
             "reasoning": {"path": f"{REASONING_DIR}/*.parquet",
-                          "features": {f.name: f.to_info() for f in reasoning_features()}},
+                          "features": {f.name: f.to_info() for f in reasoning_features(recipe)}},
         },
         "tasks": task_info(recipe),
         "panorama": {"format": recipe.panorama.format,

@@ -82,18 +82,26 @@ def rotation_x(angle: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Pose:
-    """Agent pose: ``position`` (3,) metres of the agent's base on the floor, ``yaw`` radians about +Y."""
+    """Agent pose: ``position`` (3,) metres of the agent's base on the floor, ``yaw`` radians about +Y, and
+    ``pitch`` radians (positive up) that LOOK_UP / LOOK_DOWN have tilted the agent's sensors by.
+
+    The body never tilts (``quaternion`` is the yaw alone); as in Habitat, the pitch turns the sensor about its
+    own x axis, after the yaw. Views that follow it (the monocular camera: ``sensor_view``) add it to their
+    pitch; the panorama stays level.
+    """
 
     position: np.ndarray
     yaw: float
+    pitch: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "position", np.asarray(self.position, dtype=np.float64).reshape(3))
         object.__setattr__(self, "yaw", wrap_angle(float(self.yaw)))
+        object.__setattr__(self, "pitch", wrap_angle(float(self.pitch)))
 
     @property
     def quaternion(self) -> np.ndarray:
-        """(4,) [x, y, z, w]."""
+        """(4,) [x, y, z, w] of the body (the yaw; the pitch is the sensors')."""
         return yaw_to_quaternion(self.yaw)
 
     @property
@@ -103,10 +111,10 @@ class Pose:
 
     def __eq__(self, other):
         return (isinstance(other, Pose) and np.array_equal(self.position, other.position)
-                and self.yaw == other.yaw)
+                and self.yaw == other.yaw and self.pitch == other.pitch)
 
     def __hash__(self):
-        return hash((tuple(self.position.tolist()), self.yaw))
+        return hash((tuple(self.position.tolist()), self.yaw, self.pitch))
 
 
 @dataclass(frozen=True)
@@ -172,6 +180,13 @@ class View:
 def agent_view(pose: Pose, camera: Camera, sensor_height: float, yaw_offset: float = 0.0,
                pitch: float = 0.0) -> View:
     """The view of a camera mounted ``sensor_height`` metres above the agent's base, turned ``yaw_offset``
-    radians left of the heading and pitched ``pitch`` radians up."""
+    radians left of the heading and pitched ``pitch`` radians up from level (``pose.pitch`` is not added:
+    panorama faces stay level)."""
     rotation = rotation_y(pose.yaw + yaw_offset) @ rotation_x(pitch)
     return View(pose.position + UP * sensor_height, rotation, camera)
+
+
+def sensor_view(pose: Pose, camera: Camera, sensor_height: float, mount_pitch: float = 0.0) -> View:
+    """The agent's own camera: looking along the heading, pitched by the agent's looks (``pose.pitch``) plus
+    ``mount_pitch`` radians up at which the camera is mounted."""
+    return agent_view(pose, camera, sensor_height, 0.0, pose.pitch + mount_pitch)

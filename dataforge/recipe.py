@@ -43,6 +43,10 @@ JSONMapping = NewType("JSONMapping", dict)  # free-form mapping of JSON values (
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
 Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
+Role = Literal["guide", "follower"]
+# Episode fields a build can carry as columns (Episode.extra; declared as columns in samples.EXTRA_FEATURES).
+ExtraColumn = Literal["role", "language", "instruction_id", "annotator_id", "edit_distance", "timed_instruction",
+                      "instruction_tokens", "geodesic_distance"]
 Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth", "instruction_reasoning"]
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
@@ -50,6 +54,15 @@ Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
+EXTRA_COLUMNS: tuple[str, ...] = typing.get_args(ExtraColumn)
+# What each built-in reader puts in Episode.extra (the synthetic episodes are R2R-CE files); jsonl and custom
+# readers may carry any of them.
+READER_COLUMNS = {"r2r_ce": ("instruction_tokens", "geodesic_distance"),
+                  "synthetic": ("instruction_tokens", "geodesic_distance"),
+                  "rxr_ce": EXTRA_COLUMNS}
+# Kept by default: RxR's small per-instruction fields; the lists (timed_instruction, instruction_tokens) only
+# when asked, since each row would repeat them.
+RXR_DEFAULT_COLUMNS = ("role", "language", "instruction_id", "annotator_id", "edit_distance")
 TASKS: tuple[str, ...] = typing.get_args(Task)
 PANORAMA_TASKS = ("pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth")
 
@@ -166,9 +179,23 @@ def _default_up_axis(siblings, ctx):
     return synthetic.values["up_axis"] if isinstance(synthetic, _Draft) else "y"
 
 
-def _default_turn_step(siblings, ctx):
-    # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
-    return 30.0 if ctx.lookup("inputs.format") == "rxr_ce" else 15.0
+def _rxr_or(rxr_value, default):
+    """An ``auto`` default that is ``rxr_value`` for RxR-CE episodes and ``default`` otherwise."""
+    return lambda siblings, ctx: rxr_value if ctx.lookup("inputs.format") == "rxr_ce" else default
+
+
+def _tilt_needs_looks(tilt, siblings, ctx):
+    reader = ctx.lookup("inputs.format")
+    if reader in ("r2r_ce", "synthetic"):
+        yield (f"{reader} episodes have no LOOK_UP / LOOK_DOWN (R2R-CE's action space, VLN-CE vlnce_task.yaml); "
+               "leave it out")
+
+
+def _columns_the_reader_has(columns, siblings, ctx):
+    offered = READER_COLUMNS.get(siblings.get("format"))
+    for i, column in enumerate(columns):
+        if offered is not None and column not in offered:
+            yield f"[{i}]", f"{siblings['format']} episodes have no {column}; they have {', '.join(offered)}"
 
 
 def _default_tasks(siblings, ctx):
@@ -198,8 +225,8 @@ class InputsConfig(Section):
     format: ReaderFormat = setting(required=True)
     path: PathValue | None = setting(None, required_unless=("format", ("synthetic",)))
     split: str | None = setting(None, auto=lambda s, ctx: "demo" if s.get("format") == "synthetic" else "val_seen")
-    role: Literal["guide", "follower"] | None = setting(None, only=("format", ("rxr_ce",)),
-                                                        auto=lambda s, ctx: "guide")
+    role: Literal["guide", "follower", "*"] | tuple[Role, ...] | None = setting(
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=lambda s, ctx: "guide")
     languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
                                                      unique=True, canonical=True, auto=lambda s, ctx: RXR_LANGUAGES)
     scenes_root: PathValue | None = setting(None)
@@ -207,16 +234,21 @@ class InputsConfig(Section):
     limit: int | None = setting(None, ge=1)
     episode_ids: tuple[int | str, ...] | None = setting(None, min_items=1, unique=True)
     synthetic: SyntheticConfig | None = setting(None, only=("format", ("synthetic",)))
+    extra_columns: tuple[ExtraColumn, ...] | None = setting(
+        None, unique=True, canonical=True, check=_columns_the_reader_has,
+        auto=lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ())
 
 
 @dataclass(frozen=True, kw_only=True)
 class WordingConfig(Section):
-    """str.format templates of a merged step; ``{amount}`` is centimetres (forward) or degrees (turns).
+    """str.format templates of a merged step; ``{amount}`` is centimetres (forward) or degrees (turns, looks).
     Reads like a mapping kind -> template: ``dict(wording)``, ``wording["left"]``."""
 
     forward: str = setting("move forward {amount} cm", check=_template_check(frozenset({"amount"})))
     left: str = setting("turn left {amount} degrees", check=_template_check(frozenset({"amount"})))
     right: str = setting("turn right {amount} degrees", check=_template_check(frozenset({"amount"})))
+    look_up: str = setting("look up {amount} degrees", check=_template_check(frozenset({"amount"})))
+    look_down: str = setting("look down {amount} degrees", check=_template_check(frozenset({"amount"})))
     stop: str = setting("stop", check=_template_check(frozenset()))
 
     def keys(self) -> tuple[str, ...]:
@@ -231,7 +263,9 @@ class WordingConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class ActionsConfig(Section):
     forward_step_m: float = setting(0.25, gt=0)
-    turn_step_deg: float | None = setting(None, gt=0, le=180, auto=_default_turn_step)
+    # RxR-CE turns and looks 30 degrees (TURN_ANGLE, TILT_ANGLE); R2R-CE and the rest turn 15 and have no looks.
+    turn_step_deg: float | None = setting(None, gt=0, le=180, auto=_rxr_or(30.0, 15.0))
+    tilt_step_deg: float | None = setting(None, gt=0, le=90, auto=_rxr_or(30.0, None), check=_tilt_needs_looks)
     max_merge: int = setting(3, ge=1)
     wording: WordingConfig = setting(factory=WordingConfig)
 
@@ -248,6 +282,7 @@ class CameraConfig(Section):
     width: int = setting(224, ge=8)
     height: int = setting(224, ge=8)
     sensor_height_m: float = setting(1.25, gt=0)
+    pitch_deg: float = setting(0.0, ge=-90, le=90)  # mounted pitch, positive up; looks add to it
 
     def pinhole(self):
         """The ``geometry.Camera`` of these intrinsics."""
@@ -291,20 +326,16 @@ class PromptsConfig(Section):
     with_instruction: Literal["both", "with", "without"] = setting("both")
 
 
-def _rxr_or(rxr_value: float, default: float):
-    """An ``auto`` default that is ``rxr_value`` for RxR-CE episodes and ``default`` otherwise."""
-    return lambda siblings, ctx: rxr_value if ctx.lookup("inputs.format") == "rxr_ce" else default
-
-
 @dataclass(frozen=True, kw_only=True)
 class AgentConfig(Section):
     """The agent's body for collision-aware recovery rollouts: a cylinder (R2R-CE 0.1 m x 1.5 m; RxR-CE
-    0.18 m x 0.88 m)."""
+    0.18 m x 0.88 m) that slides along what blocks it in R2R-CE (``ALLOW_SLIDING: True``) and stops in RxR-CE
+    (``ALLOW_SLIDING: False``)."""
 
     radius_m: float | None = setting(None, gt=0, auto=_rxr_or(0.18, 0.1))
     height_m: float | None = setting(None, gt=0, auto=_rxr_or(0.88, 1.5))
     max_climb_m: float = setting(0.2, gt=0, check=_less_than("height_m"))
-    slide: bool = setting(True)
+    slide: bool | None = setting(None, auto=_rxr_or(False, True))
 
 
 @dataclass(frozen=True, kw_only=True)

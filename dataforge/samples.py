@@ -7,6 +7,7 @@ monocular frame is the front cubemap face when the camera equals a face.
 from __future__ import annotations
 
 import json
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -16,7 +17,8 @@ import pyarrow as pa
 
 from . import depth as depth_codec
 from . import panorama
-from .geometry import Camera, agent_view
+from .errors import InputError
+from .geometry import Camera, sensor_view
 from .images import encode_image
 from .prompts import REASONING_TASK, STEP_TASKS, reasoning_prompt, step_prompts
 from .shards import Feature, image, images, structs, value, values
@@ -25,6 +27,24 @@ from .history import reasoning_indices
 
 LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.float64()), ("unit", pa.string()), ("text", pa.string())]
 PROMPT_FIELDS = [("task", pa.string()), ("with_instruction", pa.bool_()), ("text", pa.string())]
+TIMED_WORD_FIELDS = [("word", pa.string()), ("start_time", pa.float64()), ("end_time", pa.float64())]
+
+# Episode fields that ``inputs.extra_columns`` carries into every row of both tables (null where an episode
+# lacks one): VLN-CE's RxR instruction fields (habitat_extensions/task.py, ExtendedInstructionData), the
+# annotation role it read the episode under, and R2R-CE's tokens and geodesic distance.
+EXTRA_FEATURES = {feature.name: feature for feature in (
+    value("role", pa.string(), "annotation role the instruction was read under (RxR-CE): guide or follower"),
+    value("language", pa.string(), "language of the instruction (RxR-CE: en-US, en-IN, hi-IN, te-IN)"),
+    value("instruction_id", pa.string(), "id of the instruction in its dataset (RxR-CE)"),
+    value("annotator_id", pa.string(), "id of the annotator who wrote or spoke the instruction (RxR-CE)"),
+    value("edit_distance", pa.float64(), "the annotation's edit_distance as RxR-CE gives it; null when absent"),
+    structs("timed_instruction", TIMED_WORD_FIELDS, "the instruction's words with the start and end time in "
+                                                    "seconds of each in the annotator's speech (RxR-CE)"),
+    values("instruction_tokens", pa.int64(), "the instruction as token ids into the split's vocabulary "
+                                             "(VLN-CE instruction_tokens)"),
+    value("geodesic_distance", pa.float64(), "geodesic distance from the start to the goal in metres "
+                                             "(VLN-CE info.geodesic_distance)"),
+)}
 
 
 @dataclass
@@ -46,7 +66,7 @@ class Timings:
             self.seconds[name] = self.seconds.get(name, 0.0) + secs
 
 
-def _id_features() -> list[Feature]:
+def _id_features(recipe) -> list[Feature]:
     return [
         value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps) or <split>/<episode_id>"),
         value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
@@ -56,18 +76,24 @@ def _id_features() -> list[Feature]:
         value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
         value("instruction", pa.string(), "the navigation instruction"),
         value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
-    ]
+    ] + [EXTRA_FEATURES[name] for name in recipe.inputs.extra_columns]
 
 
 def step_features(recipe) -> list[Feature]:
     """The columns of a per-step row, declared once for the schema, meta/info.json and the dataset card."""
     pano = "4 cubemap faces: left, front, right, back" if recipe.panorama.format == "cubemap" \
         else "1 equirectangular image (2:1, centre column = heading)"
-    features = _id_features() + [
+    features = _id_features(recipe) + [
         value("step", pa.int32(), "index of this merged step in the episode, from 0"),
         values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
         value("yaw", pa.float64(), "heading in radians about +Y; 0 looks along -Z, a left turn is +yaw"),
         values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+    ]
+    if recipe.actions.tilt_step_deg is not None:
+        features.append(value("pitch", pa.float64(), "sensor pitch in radians from the agent's looks, positive "
+                                                     "up, 0 = level; the monocular camera is mounted "
+                                                     "camera.pitch_deg above it, the panorama stays level"))
+    features += [
         image("rgb", "current monocular RGB frame"),
         images("history", "history frames, oldest first (empty when history.storage is reference)"),
         values("history_steps", pa.int32(), "step indices (within the episode) of the history frames"),
@@ -83,17 +109,17 @@ def step_features(recipe) -> list[Feature]:
             features += [images("pano_depth_mm", "lossless depth panorama, 16-bit PNG, millimetres, 0 = no hit"),
                          images("next_pano_depth_mm", "lossless depth panorama at the next step")]
     features += [
-        structs("actions", LABEL_FIELDS, "the next K merged actions: kind (forward/left/right/stop), amount, "
-                                         "unit (cm/degrees/null), text"),
+        structs("actions", LABEL_FIELDS, "the next K merged actions: kind (forward/left/right/look_up/"
+                                         "look_down/stop), amount, unit (cm/degrees/null), text"),
         value("actions_text", pa.string(), "the next K merged actions in words, comma separated"),
         structs("prompts", PROMPT_FIELDS, "one prompt per enabled task and instruction variant"),
     ]
     return features
 
 
-def reasoning_features() -> list[Feature]:
+def reasoning_features(recipe) -> list[Feature]:
     """The columns of a per-episode instruction-reasoning row."""
-    return _id_features() + [
+    return _id_features(recipe) + [
         images("frames", "N frames sampled uniformly over the whole path"),
         values("frame_steps", pa.int32(), "step indices of the frames"),
         value("prompt", pa.string(), "the instruction-reasoning prompt; its target is `instruction`"),
@@ -143,6 +169,7 @@ class PoseRenderer:
         cam, self.pano = recipe.camera, recipe.panorama
         self.camera = Camera(cam.width, cam.height, cam.hfov_deg)
         self.sensor_height = cam.sensor_height_m
+        self.mount_pitch = math.radians(cam.pitch_deg)
         self.mono_is_front_face = (self.pano.enabled and self.pano.format == "cubemap"
                                    and self.camera == Camera(self.pano.face_size, self.pano.face_size, 90.0))
 
@@ -158,12 +185,15 @@ class PoseRenderer:
                 panos = [tuple(a[None] for a in panorama.render_equirect(self.renderer, pose, h, 2 * h,
                                                                           self.sensor_height))
                          for pose in poses]
-            if self.mono_is_front_face:
-                mono = [rgb[panorama.FACE_NAMES.index("front")] for rgb, _ in panos]
-            else:
-                mono = self.renderer.render([agent_view(p, self.camera, self.sensor_height) for p in poses])[0]
-        face = panorama.FACE_NAMES.index("front") if self.mono_is_front_face else None
-        return [RenderedPose(m, rgb, depth, face) for m, (rgb, depth) in zip(mono, panos)]
+            front = panorama.FACE_NAMES.index("front")
+            # the level front face is the monocular frame of a pose whose camera is level too
+            faces = [front if self.mono_is_front_face and pose.pitch + self.mount_pitch == 0.0 else None
+                     for pose in poses]
+            views = [sensor_view(pose, self.camera, self.sensor_height, self.mount_pitch)
+                     for pose, face in zip(poses, faces) if face is None]
+            frames = iter(self.renderer.render(views)[0] if views else ())
+            mono = [rgb[face] if face is not None else next(frames) for (rgb, _), face in zip(panos, faces)]
+        return [RenderedPose(m, rgb, depth, face) for m, (rgb, depth), face in zip(mono, panos, faces)]
 
 
 class PoseEncoder:
@@ -232,8 +262,8 @@ def episode_steps(episode, recipe):
 def action_space(recipe):
     from .actions import ActionSpace
     a = recipe.actions
-    return ActionSpace(forward_step_m=a.forward_step_m, turn_step_deg=a.turn_step_deg, max_merge=a.max_merge,
-                       wording=dict(a.wording))
+    return ActionSpace(forward_step_m=a.forward_step_m, turn_step_deg=a.turn_step_deg,
+                       tilt_step_deg=a.tilt_step_deg, max_merge=a.max_merge, wording=dict(a.wording))
 
 
 def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
@@ -243,6 +273,7 @@ def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[li
         "source": episode.source, "split": episode.split, "scene_id": episode.scene_id,
         "episode_id": str(episode.episode_id), "trajectory_id": str(episode.trajectory_id),
         "instruction": episode.instruction, "num_steps": len(steps),
+        **extra_values(episode, recipe.inputs.extra_columns),
     }
     embed_history = recipe.history.storage == "embed"
     rows = []
@@ -254,6 +285,7 @@ def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[li
             **ids, "sample_id": f"{episode.split}/{episode.episode_id}/{t}", "step": t,
             "position": step.pose.position.tolist(), "yaw": step.pose.yaw,
             "rotation": step.pose.quaternion.tolist(),
+            **({"pitch": step.pose.pitch} if recipe.actions.tilt_step_deg is not None else {}),
             "rgb": now.rgb, "history": history, "history_steps": list(step.history),
             "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
             "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
@@ -272,6 +304,22 @@ def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[li
     reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
                  "frame_steps": list(frame_steps), "prompt": reasoning_prompt(len(frames))}
     return rows, (reasoning, sum(len(f["bytes"]) for f in frames))
+
+
+def extra_values(episode, columns) -> dict:
+    """``episode.extra``'s values of the extra ``columns`` (None where it lacks one); InputError naming the
+    field when a value does not fit its column's type (a custom reader's ``extra``)."""
+    row = {}
+    for name in columns:
+        item = episode.extra.get(name)
+        arrow_type = EXTRA_FEATURES[name].arrow_type
+        try:
+            pa.array([item], type=arrow_type)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, OverflowError):
+            raise InputError("", f"episode {episode.episode_id}.extra.{name}",
+                             f"{str(item)[:60]!r} does not fit the column's type {arrow_type}") from None
+        row[name] = item
+    return row
 
 
 def task_info(recipe) -> dict:

@@ -40,8 +40,7 @@ def step_samples(episode: Episode, action_space: ActionSpace | None = None, futu
     wording); its step sizes must be the episode's, or the labels would misstate distances and angles.
     Each sample has ``future_actions`` labels and up to ``history_frames`` history indices.
     """
-    space = action_space or ActionSpace(forward_step_m=episode.forward_step_m,
-                                        turn_step_deg=episode.turn_step_deg)
+    space = action_space or recorded_space(episode)
     check_space(episode, space)
     if episode.actions is None:
         raise InputError("", f"episode {episode.episode_id}.actions",
@@ -54,8 +53,21 @@ def step_samples(episode: Episode, action_space: ActionSpace | None = None, futu
             for t, action in enumerate(merged)]
 
 
+def recorded_space(episode: Episode) -> ActionSpace:
+    """The action space ``episode`` was recorded in, with default merging and wording."""
+    return ActionSpace(forward_step_m=episode.forward_step_m, turn_step_deg=episode.turn_step_deg,
+                       tilt_step_deg=episode.tilt_step_deg)
+
+
 def check_space(episode: Episode, space: ActionSpace) -> None:
-    for name, recorded in (("forward_step_m", episode.forward_step_m), ("turn_step_deg", episode.turn_step_deg)):
-        if abs(getattr(space, name) - recorded) > 1e-9:
-            raise InputError("", f"action_space.{name}", f"is {getattr(space, name):g} but episode "
-                                                         f"{episode.episode_id} was recorded with {recorded:g}")
+    """InputError unless ``space`` has the step sizes ``episode`` was recorded with (one recorded in an action
+    space without looks, ``tilt_step_deg`` None, fits a space with any tilt step)."""
+    sizes = [("forward_step_m", episode.forward_step_m), ("turn_step_deg", episode.turn_step_deg)]
+    if episode.tilt_step_deg is not None:
+        sizes.append(("tilt_step_deg", episode.tilt_step_deg))
+    for name, recorded in sizes:
+        used = getattr(space, name)
+        if used is None or abs(used - recorded) > 1e-9:
+            raise InputError("", f"action_space.{name}", f"is {'none' if used is None else format(used, 'g')} "
+                                                         f"but episode {episode.episode_id} was recorded with "
+                                                         f"{recorded:g}")

@@ -11,13 +11,18 @@ inputs:
   format: synthetic               # required: r2r_ce | rxr_ce | jsonl | synthetic | "package.module:function"
   # path: ../data/...             # episodes file or folder; required except for synthetic
   split: demo                     # split name; default "demo" for synthetic, "val_seen" otherwise
-  # role: guide                   # rxr_ce only: guide | follower; default guide
+  # role: guide                   # rxr_ce only: guide | follower | [guide, follower] | "*" (both); default guide
   # languages: [en-US, en-IN, hi-IN, te-IN]  # rxr_ce only: instruction languages to keep; default all four
   # scenes_root: ../data/scene_datasets      # folder the episodes' scene_id paths are relative to; default none
   up_axis: y                      # y | z: the scene meshes' up axis; default z for r2r_ce/rxr_ce (MP3D is
                                   #   Z-up), for synthetic the synthetic.up_axis below, y otherwise
   limit: null                     # integer >= 1: build only the first N episodes; null = all
   episode_ids: null               # list of episode ids to keep (integers or strings); null = all
+  extra_columns: []               # episode fields carried as columns of every row (null where an episode lacks
+                                  #   one): role, language, instruction_id, annotator_id, edit_distance,
+                                  #   timed_instruction, instruction_tokens (the two lists repeat in each row),
+                                  #   geodesic_distance; r2r_ce/synthetic have only the last two; default none,
+                                  #   rxr_ce [role, language, instruction_id, annotator_id, edit_distance]
   synthetic:                      # synthetic only
     seed: 0                       # integer: random seed of the house and its trajectories; default 0
     episodes: 24                  # integer >= 1: number of episodes; default 24
@@ -26,11 +31,16 @@ inputs:
 actions:
   forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25
   turn_step_deg: 15               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15 (30 for rxr_ce)
+  tilt_step_deg: null             # degrees per LOOK_UP/LOOK_DOWN primitive (ids 4, 5), in (0, 90]: the camera
+                                  #   pitches, the body stays; default 30 for rxr_ce, none otherwise (r2r_ce and
+                                  #   synthetic have no looks; jsonl refuses them without it)
   max_merge: 3                    # integer >= 1: at most this many equal primitives merge into one step
   wording:                        # text of a merged step; {amount} is centimetres (forward) or degrees (turns)
     forward: "move forward {amount} cm"
     left: "turn left {amount} degrees"
     right: "turn right {amount} degrees"
+    look_up: "look up {amount} degrees"      # {amount}: degrees of LOOK_UP, merged as turns are
+    look_down: "look down {amount} degrees"
     stop: "stop"                  # no placeholder
 
 renderer:
@@ -42,6 +52,8 @@ camera:                           # the monocular agent camera
   width: 224                      # pixels, >= 8; default 224
   height: 224                     # pixels, >= 8; default 224
   sensor_height_m: 1.25           # camera height above the agent's base, metres, > 0; default 1.25
+  pitch_deg: 0                    # camera pitch, degrees, positive up, -90..90 (e.g. -30 for a look-down
+                                  #   camera); the agent's looks add to it; the panorama stays level; default 0
 
 history:
   frames: 8                       # integer >= 0: past frames per sample, spread evenly over the path so far
@@ -96,7 +108,8 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
     radius_m: 0.1                 # metres; default 0.1 (0.18 for rxr_ce)
     height_m: 1.5                 # metres; default 1.5 (0.88 for rxr_ce)
     max_climb_m: 0.2              # the largest step up or down it takes, metres, < height_m; default 0.2
-    slide: true                   # a blocked forward step slides along the obstacle (as Habitat) or stays
+    slide: true                   # a blocked forward step slides along the obstacle or stays (Habitat's
+                                  #   ALLOW_SLIDING); default true, false for rxr_ce
 
 output:
   dir: ../build/demo              # output folder; default build/<name> beside the recipe

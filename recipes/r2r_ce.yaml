@@ -5,7 +5,9 @@
 # Needs the data on disk (not downloaded by dataforge), laid out as VLN-CE expects:
 #   data/R2R_VLNCE_v1-3_preprocessed/{split}/{split}.json.gz (+ {split}_gt.json.gz), from the VLN-CE repo
 #   data/scene_datasets/mp3d/{scan}/{scan}.glb, Matterport3D habitat meshes (needs the MP3D licence)
-# Sensor settings are VLN-CE's R2R ones. Every key is listed; leave one out to get the default shown.
+# Sensor and motion settings are VLN-CE's R2R ones: habitat_extensions/config/vlnce_task.yaml of
+# github.com/jacobkrantz/VLN-CE, over habitat-lab v0.1.7's habitat/config/default.py for what it leaves out.
+# Every key is listed; leave one out to get the default shown.
 # Relative paths are relative to this file's folder (recipes/); "~" works.
 
 name: r2r_ce                      # dataset name; default: this file's name without .yaml
@@ -16,6 +18,9 @@ inputs:
                                   #   {split}/{split}.json.gz; required except for synthetic
   split: val_seen                 # train | val_seen | val_unseen | ...; default val_seen
   # role / languages: rxr_ce only
+  extra_columns: []               # episode fields carried as columns of every row: instruction_tokens
+                                  #   (VLN-CE's token ids, 200 a row, repeated in each step row),
+                                  #   geodesic_distance (info.geodesic_distance); default none
   scenes_root: ../data/scene_datasets  # folder the episodes' scene_id (mp3d/<scan>/<scan>.glb) is relative to
   up_axis: z                      # y | z: the scene meshes' up axis; default z for r2r_ce/rxr_ce (MP3D is Z-up)
   limit: null                     # integer >= 1: build only the first N episodes; null = all
@@ -23,13 +28,17 @@ inputs:
   # synthetic: synthetic only
 
 actions:
-  forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25
-  turn_step_deg: 15               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15 (R2R-CE)
+  forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25 (FORWARD_STEP_SIZE: 0.25)
+  turn_step_deg: 15               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15 (TURN_ANGLE: 15)
+  # tilt_step_deg: none: R2R-CE has no LOOK_UP/LOOK_DOWN (POSSIBLE_ACTIONS: [STOP, MOVE_FORWARD, TURN_LEFT,
+  #   TURN_RIGHT]); an action 4 or 5 in its ground truth is refused
   max_merge: 3                    # integer >= 1: at most this many equal primitives merge into one step
   wording:                        # text of a merged step; {amount} is centimetres (forward) or degrees (turns)
     forward: "move forward {amount} cm"
     left: "turn left {amount} degrees"
     right: "turn right {amount} degrees"
+    look_up: "look up {amount} degrees"      # {amount}: degrees of LOOK_UP, merged as turns are
+    look_down: "look down {amount} degrees"
     stop: "stop"                  # no placeholder
 
 renderer:
@@ -37,10 +46,12 @@ renderer:
   settings: {}                    # free-form keyword arguments for the backend; default none
 
 camera:                           # the monocular agent camera
-  hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90
-  width: 224                      # pixels, >= 8; default 224
+  hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90 (RGB_SENSOR.HFOV)
+  width: 224                      # pixels, >= 8; default 224 (RGB_SENSOR.WIDTH; its DEPTH_SENSOR is 256x256)
   height: 224                     # pixels, >= 8; default 224
   sensor_height_m: 1.25           # camera height above the agent's base, metres, > 0; default 1.25
+                                  #   (habitat-lab's SIMULATOR_SENSOR.POSITION [0, 1.25, 0])
+  pitch_deg: 0                    # camera pitch, degrees, positive up, -90..90; the panorama stays level
 
 history:
   frames: 8                       # integer >= 0: past frames per sample, spread evenly over the path so far
@@ -89,13 +100,16 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
   rollouts: 2                     # integer >= 1: rollouts per episode; default 2
   seed: 0                         # integer >= 0: with the episode id and rollout index, seeds each rollout
   max_steps: 500                  # primitives a rollout may take; one that has not stopped by then is dropped
+                                  #   (ENVIRONMENT.MAX_EPISODE_STEPS: 500)
   max_burst: 2                    # longest deviation, in primitive steps; default 2
   stop_radius_m: 0.5              # the oracle stops within this distance of the goal, metres; default 0.5
+                                  #   (VLN-CE's oracle GOAL_RADIUS, habitat_extensions/config/default.py)
   agent:                          # the agent's cylinder for collision checks against the scene mesh
-    radius_m: 0.1                 # metres; default 0.1 (0.18 for rxr_ce)
-    height_m: 1.5                 # metres; default 1.5 (0.88 for rxr_ce)
+    radius_m: 0.1                 # metres; default 0.1 (habitat-lab's AGENT_0.RADIUS; 0.18 for rxr_ce)
+    height_m: 1.5                 # metres; default 1.5 (habitat-lab's AGENT_0.HEIGHT; 0.88 for rxr_ce)
     max_climb_m: 0.2              # the largest step up or down it takes, metres, < height_m; default 0.2
-    slide: true                   # a blocked forward step slides along the obstacle (as Habitat) or stays
+    slide: true                   # a blocked forward step slides along the obstacle or stays; default true
+                                  #   (HABITAT_SIM_V0.ALLOW_SLIDING: True)
 
 output:
   dir: ../build/r2r_ce            # output folder; default build/<name> beside the recipe

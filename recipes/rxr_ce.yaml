@@ -5,7 +5,10 @@
 # Needs the data on disk (not downloaded by dataforge), laid out as VLN-CE expects:
 #   data/RxR_VLNCE_v0/{split}/{split}_{role}.json.gz (+ {split}_{role}_gt.json.gz), from the VLN-CE repo
 #   data/scene_datasets/mp3d/{scan}/{scan}.glb, Matterport3D habitat meshes (needs the MP3D licence)
-# Sensor settings are VLN-CE's RxR ones. Every key is listed; leave one out to get the default shown.
+# Sensor and motion settings are VLN-CE's RxR ones: habitat_extensions/config/rxr_vlnce_english_task.yaml of
+# github.com/jacobkrantz/VLN-CE (the Hindi and Telugu tasks are the same but for LANGUAGES), over habitat-lab
+# v0.1.7's habitat/config/default.py for what it leaves out. Every key is listed; leave one out to get the
+# default shown.
 # Relative paths are relative to this file's folder (recipes/); "~" works.
 
 name: rxr_ce                      # dataset name; default: this file's name without .yaml
@@ -15,22 +18,36 @@ inputs:
   path: ../data/RxR_VLNCE_v0      # episodes: a {split}_{role}.json.gz file or the folder holding
                                   #   {split}/{split}_{role}.json.gz; required except for synthetic
   split: val_seen                 # train | val_seen | val_unseen | ...; default val_seen
-  role: guide                     # rxr_ce only: guide | follower annotations; default guide
+  role: guide                     # rxr_ce only: guide | follower | [guide, follower] (read in that order)
+                                  #   | "*" (both, as VLN-CE's DATASET.ROLES); default guide; episode ids
+                                  #   must be unique across the roles' files
   languages: [en-US, en-IN, hi-IN, te-IN]  # rxr_ce only: instruction languages to keep; default all four
+                                  #   (VLN-CE's English task keeps [en-US, en-IN])
   scenes_root: ../data/scene_datasets  # folder the episodes' scene_id (mp3d/<scan>/<scan>.glb) is relative to
   up_axis: z                      # y | z: the scene meshes' up axis; default z for r2r_ce/rxr_ce (MP3D is Z-up)
   limit: null                     # integer >= 1: build only the first N episodes; null = all
   episode_ids: null               # list of episode ids to keep (integers or strings); null = all
   # synthetic: synthetic only
+  extra_columns: [role, language, instruction_id, annotator_id, edit_distance]  # episode fields carried as
+                                  #   columns of every row, null where an episode lacks one; add
+                                  #   timed_instruction (the words with their times) and instruction_tokens
+                                  #   for the lists (repeated in each step row), geodesic_distance
 
 actions:
-  forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25
+  forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25 (the task sets none:
+                                  #   habitat-lab's FORWARD_STEP_SIZE 0.25)
   turn_step_deg: 30               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15, 30 for rxr_ce
+                                  #   (TURN_ANGLE: 30)
+  tilt_step_deg: 30               # degrees per LOOK_UP/LOOK_DOWN primitive (ids 4, 5), in (0, 90]: the camera
+                                  #   pitches about its x axis, the body stays (TILT_ANGLE: 30,
+                                  #   ACTION_SPACE_CONFIG: v1); default 30 for rxr_ce
   max_merge: 3                    # integer >= 1: at most this many equal primitives merge into one step
   wording:                        # text of a merged step; {amount} is centimetres (forward) or degrees (turns)
     forward: "move forward {amount} cm"
     left: "turn left {amount} degrees"
     right: "turn right {amount} degrees"
+    look_up: "look up {amount} degrees"      # {amount}: degrees of LOOK_UP, merged as turns are
+    look_down: "look down {amount} degrees"
     stop: "stop"                  # no placeholder
 
 renderer:
@@ -38,10 +55,13 @@ renderer:
   settings: {}                    # free-form keyword arguments for the backend; default none
 
 camera:                           # the monocular agent camera
-  hfov_deg: 79                    # horizontal field of view, degrees, 0 < x < 180; default 90, RxR-CE 79
-  width: 640                      # pixels, >= 8; default 224, RxR-CE 640
-  height: 480                     # pixels, >= 8; default 224, RxR-CE 480
-  sensor_height_m: 0.88           # camera height above the agent's base, metres, > 0; default 1.25, RxR-CE 0.88
+  hfov_deg: 79                    # horizontal field of view, degrees, 0 < x < 180; default 90 (RGB_SENSOR.HFOV: 79)
+  width: 640                      # pixels, >= 8; default 224 (RGB_SENSOR.WIDTH: 640)
+  height: 480                     # pixels, >= 8; default 224 (RGB_SENSOR.HEIGHT: 480)
+  sensor_height_m: 0.88           # camera height above the agent's base, metres, > 0; default 1.25
+                                  #   (RGB_SENSOR.POSITION: [0, 0.88, 0])
+  pitch_deg: 0                    # camera pitch, degrees, positive up, -90..90; the looks add to it; the
+                                  #   panorama stays level; default 0
 
 history:
   frames: 8                       # integer >= 0: past frames per sample, spread evenly over the path so far
@@ -61,7 +81,8 @@ panorama:
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log
   dmin: 0.1                       # metres, > 0 and < dmax; default 0.1
-  dmax: 10.0                      # metres; default 10.0
+  dmax: 10.0                      # metres; default 10.0 (the encoding's range; VLN-CE's RxR depth sensor
+                                  #   clips to MIN_DEPTH 0.5, MAX_DEPTH 5.0: set dmin/dmax to match it)
   colormap: turbo                 # turbo | jet | gray; default turbo
   raw_mm: false                   # also store lossless 16-bit depth in millimetres; default false
 
@@ -90,13 +111,16 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
   rollouts: 2                     # integer >= 1: rollouts per episode; default 2
   seed: 0                         # integer >= 0: with the episode id and rollout index, seeds each rollout
   max_steps: 500                  # primitives a rollout may take; one that has not stopped by then is dropped
+                                  #   (ENVIRONMENT.MAX_EPISODE_STEPS: 500)
   max_burst: 2                    # longest deviation, in primitive steps; default 2
   stop_radius_m: 0.5              # the oracle stops within this distance of the goal, metres; default 0.5
+                                  #   (VLN-CE's oracle GOAL_RADIUS, habitat_extensions/config/default.py)
   agent:                          # the agent's cylinder for collision checks against the scene mesh
-    radius_m: 0.18                # metres; default 0.1 (0.18 for rxr_ce)
-    height_m: 0.88                # metres; default 1.5 (0.88 for rxr_ce)
+    radius_m: 0.18                # metres; default 0.1, 0.18 for rxr_ce (AGENT_0.RADIUS: 0.18)
+    height_m: 0.88                # metres; default 1.5, 0.88 for rxr_ce (AGENT_0.HEIGHT: 0.88)
     max_climb_m: 0.2              # the largest step up or down it takes, metres, < height_m; default 0.2
-    slide: true                   # a blocked forward step slides along the obstacle (as Habitat) or stays
+    slide: false                  # a blocked forward step slides along the obstacle or stays; default true,
+                                  #   false for rxr_ce (HABITAT_SIM_V0.ALLOW_SLIDING: False)
 
 output:
   dir: ../build/rxr_ce            # output folder; default build/<name> beside the recipe

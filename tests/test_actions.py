@@ -2,7 +2,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dataforge.actions import FORWARD, KINDS, LEFT, RIGHT, STOP, ActionSpace, future_labels, merge
+from dataforge.actions import (FORWARD, KINDS, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, ActionSpace, future_labels,
+                               merge)
 from dataforge.errors import InputError
 
 
@@ -53,8 +54,28 @@ def test_bad_action_space_names_the_setting(settings_, field):
 
 
 def test_unknown_action_id_is_rejected():
-    with pytest.raises(ValueError, match="unknown action id 4"):
-        merge([FORWARD, 4, STOP])
+    with pytest.raises(ValueError, match="unknown action id 6"):
+        merge([FORWARD, 6, STOP])
+
+
+def test_looks_merge_as_turns_do_in_tilt_steps():
+    # RxR-CE (VLN-CE rxr_vlnce_english_task.yaml): TURN_ANGLE 30, TILT_ANGLE 30
+    space = ActionSpace(turn_step_deg=30, tilt_step_deg=30)
+    merged = merge([LOOK_UP] * 4 + [LEFT, LOOK_DOWN, STOP], space)
+    assert texts(merged) == ["look up 90 degrees", "look up 30 degrees", "turn left 30 degrees",
+                             "look down 30 degrees", "stop"]
+    assert merged[0].to_dict() == {"kind": "look_up", "amount": 90.0, "unit": "degrees",
+                                   "text": "look up 90 degrees"}
+    worded = ActionSpace(tilt_step_deg=15, wording={"look_down": "tilt down {amount}"})
+    assert texts(merge([LOOK_DOWN, STOP], worded)) == ["tilt down 15", "stop"]
+
+
+def test_a_look_needs_an_action_space_with_a_tilt_step():
+    with pytest.raises(ValueError, match="without a tilt step"):
+        merge([LOOK_UP, STOP])
+    with pytest.raises(InputError) as err:
+        ActionSpace(tilt_step_deg=0)
+    assert err.value.field == "action_space.tilt_step_deg"
 
 
 def test_future_labels_start_with_the_current_action_and_pad_with_stop():
@@ -78,9 +99,9 @@ def test_future_labels_reject_a_step_outside_the_trajectory():
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.sampled_from([FORWARD, LEFT, RIGHT, STOP]), max_size=60), st.integers(1, 5))
+@given(st.lists(st.sampled_from([FORWARD, LEFT, RIGHT, LOOK_UP, LOOK_DOWN, STOP]), max_size=60), st.integers(1, 5))
 def test_merged_steps_cover_the_primitives_in_order(actions, max_merge):
-    merged = merge(actions, ActionSpace(max_merge=max_merge))
+    merged = merge(actions, ActionSpace(max_merge=max_merge, tilt_step_deg=30))
     assert sum(m.count for m in merged) == len(actions)
     position = 0
     for m in merged:

@@ -42,13 +42,17 @@ def test_minimal_recipe_gets_the_method_defaults(tmp_path):
     assert recipe.source == str(tmp_path / "mini.yaml")
     assert recipe.inputs.split == "demo" and recipe.inputs.up_axis == "y"
     assert recipe.inputs.synthetic.seed == 0 and recipe.inputs.synthetic.episodes == 24
-    assert recipe.inputs.role is None and recipe.inputs.languages is None
+    assert recipe.inputs.role is None and recipe.inputs.languages is None and recipe.inputs.extra_columns == ()
     assert (recipe.actions.forward_step_m, recipe.actions.turn_step_deg, recipe.actions.max_merge) == (0.25, 15.0, 3)
+    assert recipe.actions.tilt_step_deg is None  # no looks outside RxR-CE
     assert dict(recipe.actions.wording) == {"forward": "move forward {amount} cm", "left": "turn left {amount} degrees",
-                                            "right": "turn right {amount} degrees", "stop": "stop"}
+                                            "right": "turn right {amount} degrees",
+                                            "look_up": "look up {amount} degrees",
+                                            "look_down": "look down {amount} degrees", "stop": "stop"}
     assert recipe.renderer.name == "raycast" and recipe.renderer.settings == {}
     assert recipe.camera.pinhole().focal == pytest.approx(112.0)  # 224 px at 90 degrees HFOV
-    assert recipe.camera.sensor_height_m == 1.25
+    assert recipe.camera.sensor_height_m == 1.25 and recipe.camera.pitch_deg == 0.0
+    assert recipe.recovery.agent.slide is True
     assert (recipe.history.frames, recipe.history.policy, recipe.history.storage) == (8, "pad", "embed")
     assert recipe.future_actions == 3
     assert (recipe.panorama.format, recipe.panorama.face_size, recipe.panorama.equirect_height) == ("cubemap", 224, 256)
@@ -77,6 +81,10 @@ def test_format_dependent_defaults(tmp_path):
     assert (r2r.inputs.up_axis, r2r.inputs.split, r2r.inputs.role) == ("z", "val_seen", None)
     assert r2r.inputs.synthetic is None
     assert (rxr.inputs.up_axis, rxr.inputs.role, rxr.inputs.languages) == ("z", "guide", RXR_LANGUAGES)
+    # VLN-CE rxr_vlnce_english_task.yaml: TURN_ANGLE 30, TILT_ANGLE 30, ALLOW_SLIDING False, RADIUS 0.18
+    assert (rxr.actions.turn_step_deg, rxr.actions.tilt_step_deg, rxr.recovery.agent.slide) == (30.0, 30.0, False)
+    assert rxr.inputs.extra_columns == ("role", "language", "instruction_id", "annotator_id", "edit_distance")
+    assert (r2r.actions.tilt_step_deg, r2r.recovery.agent.slide, r2r.inputs.extra_columns) == (None, True, ())
     assert jsonl.inputs.up_axis == "y"
     assert z_up_house.inputs.up_axis == "z"  # the loader follows the axis the house is generated with
     assert r2r.name == "recipe"  # no file name to take the stem of
@@ -112,6 +120,8 @@ def test_shipped_recipes_match_their_benchmarks_and_document_every_key():
     camera = rxr.camera
     assert (camera.sensor_height_m, camera.width, camera.height, camera.hfov_deg) == (0.88, 640, 480, 79)
     assert rxr.actions.turn_step_deg == 30 and rxr.inputs.role == "guide"
+    assert (rxr.actions.tilt_step_deg, rxr.recovery.agent.radius_m, rxr.recovery.agent.slide) == (30, 0.18, False)
+    assert (r2r.recovery.agent.radius_m, r2r.recovery.agent.height_m, r2r.recovery.agent.slide) == (0.1, 1.5, True)
     assert r2r.inputs.scenes_root == RECIPES.parent / "data" / "scene_datasets"
     for name, skip in (("demo", "-"), ("r2r_ce", "inputs.synthetic."), ("rxr_ce", "inputs.synthetic.")):
         text = (RECIPES / f"{name}.yaml").read_text()
@@ -123,14 +133,14 @@ def test_shipped_recipes_match_their_benchmarks_and_document_every_key():
 
 EVERY_SECTION_CHANGED = {
     "name": "ablation-1",
-    "inputs": {"format": "rxr_ce", "path": "/data/rxr", "split": "val_unseen", "role": "follower",
+    "inputs": {"format": "rxr_ce", "path": "/data/rxr", "split": "val_unseen", "role": ["follower", "guide"],
                "languages": ["hi-IN"], "scenes_root": "/data/scenes", "up_axis": "y", "limit": 5,
-               "episode_ids": [3, "abc"]},
-    "actions": {"forward_step_m": 0.5, "turn_step_deg": 30, "max_merge": 2,
+               "episode_ids": [3, "abc"], "extra_columns": ["timed_instruction", "language"]},
+    "actions": {"forward_step_m": 0.5, "turn_step_deg": 30, "tilt_step_deg": 15, "max_merge": 2,
                 "wording": {"forward": "go {amount} cm", "left": "left {amount:.0f}", "right": "right {amount}",
-                            "stop": "halt"}},
+                            "look_up": "up {amount}", "look_down": "down {amount}", "stop": "halt"}},
     "renderer": {"name": "pybullet", "settings": {"shadows": False, "tiles": [2, 2], "light": {"dir": [0, 1, 0]}}},
-    "camera": {"hfov_deg": 79, "width": 640, "height": 480, "sensor_height_m": 0.88},
+    "camera": {"hfov_deg": 79, "width": 640, "height": 480, "sensor_height_m": 0.88, "pitch_deg": -30},
     "history": {"frames": 0, "policy": "repeat", "storage": "reference"},
     "future_actions": 5,
     "panorama": {"enabled": True, "format": "equirect", "face_size": 128, "equirect_height": 512},
@@ -160,6 +170,8 @@ def test_every_section_round_trips_through_to_dict(tmp_path, data):
 def test_every_section_changed_reads_as_written(tmp_path):
     recipe = recipe_from_dict(EVERY_SECTION_CHANGED, tmp_path)
     assert recipe.inputs.episode_ids == (3, "abc")
+    assert recipe.inputs.role == ("follower", "guide")  # read in the order given, as VLN-CE's ROLES
+    assert recipe.inputs.extra_columns == ("language", "timed_instruction")
     assert recipe.output.shard_bytes == 2**30
     assert recipe.depth.dmax == 20.0 and isinstance(recipe.depth.dmax, float)
     assert recipe.renderer.settings["light"] == {"dir": [0, 1, 0]}
@@ -171,7 +183,8 @@ def test_hash_ignores_key_order_and_run_settings_but_not_content(tmp_path):
     assert recipe_hash(recipe_from_dict(reversed_keys(EVERY_SECTION_CHANGED), tmp_path)) == base
     run_only = {"output.dir": "/elsewhere", "workers": 7, "executor": "local", "progress": True}
     assert recipe_hash(recipe_from_dict(apply_overrides(EVERY_SECTION_CHANGED, run_only), tmp_path)) == base
-    for key, value in {"depth.encoding": "log", "camera.width": 320, "inputs.limit": None, "name": "other",
+    for key, value in {"depth.encoding": "log", "camera.width": 320, "camera.pitch_deg": 0, "inputs.role": "*",
+                       "actions.tilt_step_deg": 30, "inputs.extra_columns": [], "inputs.limit": None, "name": "other",
                        "output.shard_bytes": "2GiB", "on_error": "stop", "renderer.settings.shadows": True}.items():
         changed = recipe_from_dict(apply_overrides(EVERY_SECTION_CHANGED, {key: value}), tmp_path)
         assert recipe_hash(changed) != base, key
@@ -223,6 +236,20 @@ BAD_RECIPES = [
     ("inputs: {format: r2r_ce, path: x, role: guide}\n", "inputs.role",
      "only valid with inputs.format 'rxr_ce', not 'r2r_ce'"),
     ("inputs: {format: r2r_ce, path: x, languages: [en-US]}\n", "inputs.languages", "only valid with"),
+    ("inputs: {format: rxr_ce, path: x, role: all}\n", "inputs.role", "expected one of 'guide', 'follower', '*'"),
+    ("inputs: {format: rxr_ce, path: x, role: [guide, leader]}\n", "inputs.role[1]",
+     "expected one of 'guide', 'follower', got 'leader'"),
+    ("inputs: {format: rxr_ce, path: x, role: [guide, guide]}\n", "inputs.role[1]", "listed twice"),
+    ("inputs: {format: r2r_ce, path: x, extra_columns: [language]}\n", "inputs.extra_columns[0]",
+     "r2r_ce episodes have no language; they have instruction_tokens, geodesic_distance"),
+    ("inputs: {format: rxr_ce, path: x, extra_columns: [langauge]}\n", "inputs.extra_columns[0]",
+     "did you mean 'language'?"),
+    ("inputs: {format: r2r_ce, path: x}\nactions: {tilt_step_deg: 30}\n", "actions.tilt_step_deg",
+     "r2r_ce episodes have no LOOK_UP / LOOK_DOWN"),
+    ("inputs: {format: rxr_ce, path: x}\nactions: {tilt_step_deg: 120}\n", "actions.tilt_step_deg",
+     "must be > 0 and <= 90"),
+    (SYNTH + "camera: {pitch_deg: 95}\n", "camera.pitch_deg", "must be >= -90 and <= 90, got 95"),
+    (SYNTH + "actions: {wording: {look_up: look up}}\n", "actions.wording.look_up", "must contain {amount}"),
     ("inputs: {format: jsonl, path: x, synthetic: {seed: 1}}\n", "inputs.synthetic",
      "only valid with inputs.format 'synthetic'"),
     ("inputs: {path: x}\n", "inputs.format", "required key is missing"),

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dataforge.actions import FORWARD, LEFT, STOP
+from dataforge.actions import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP
 from dataforge.errors import InputError
 from dataforge.trajectories import (Episode, read_episodes, read_jsonl, read_r2r_ce, read_rxr_ce, replay,
                                     pose_arrays)
@@ -28,12 +28,15 @@ def r2r_split(traj_write, records, gt=None, split="val_seen", folder="r2r"):
 
 def rxr_instruction(language, instruction_id):
     return {"instruction_id": instruction_id, "instruction_text": f"text in {language}", "language": language,
-            "annotator_id": f"a{instruction_id}", "edit_distance": 0.1, "timed_instruction": []}
+            "annotator_id": f"a{instruction_id}", "edit_distance": 0.1,
+            "timed_instruction": [{"word": "text", "start_time": 0.5, "end_time": 0.9}, {"word": "in"}]}
 
 
-def rxr_split(traj_write, traj_vlnce_episode, role="guide"):
+def rxr_split(traj_write, traj_vlnce_episode, role="guide", first_id=1):
+    """An RxR-CE split as VLN-CE lays it out (rxr/val_seen/val_seen_<role>.json.gz + _gt): four episodes from
+    ``first_id`` on, in en-US, hi-IN, te-IN, en-IN; returns the rxr/ folder."""
     records, gt = [], {}
-    for episode_id, language in enumerate(["en-US", "hi-IN", "te-IN", "en-IN"], start=1):
+    for episode_id, language in enumerate(["en-US", "hi-IN", "te-IN", "en-IN"], start=first_id):
         record, entry = traj_vlnce_episode(episode_id, turn_deg=30.0,
                                            instruction=rxr_instruction(language, 100 + episode_id))
         records.append(record)
@@ -223,6 +226,106 @@ def test_rxr_ce_rejects_unknown_options(tmp_path, options, field):
     assert err.value.field == field
 
 
+def test_rxr_ce_reads_both_roles_into_one_build_recording_each_role(traj_write, traj_vlnce_episode):
+    rxr_split(traj_write, traj_vlnce_episode, role="guide")
+    root = rxr_split(traj_write, traj_vlnce_episode, role="follower", first_id=11)
+    both = list(read_rxr_ce(root, "val_seen", role="*"))  # VLN-CE's ROLES: "*", guide first
+    assert [(ep.episode_id, ep.extra["role"]) for ep in both] == [
+        ("1", "guide"), ("2", "guide"), ("3", "guide"), ("4", "guide"),
+        ("11", "follower"), ("12", "follower"), ("13", "follower"), ("14", "follower")]
+    listed = read_rxr_ce(root, "val_seen", role=["follower", "guide"], languages=["te-IN"])
+    assert [(ep.episode_id, ep.extra["role"]) for ep in listed] == [("13", "follower"), ("3", "guide")]
+
+
+def test_rxr_ce_roles_must_not_share_episode_ids(traj_write, traj_vlnce_episode):
+    rxr_split(traj_write, traj_vlnce_episode, role="guide")
+    root = rxr_split(traj_write, traj_vlnce_episode, role="follower", first_id=4)
+    with pytest.raises(InputError) as err:
+        list(read_rxr_ce(root, "val_seen", role="*"))
+    assert Path(err.value.file).name == "val_seen_follower.json.gz"
+    assert err.value.field == "episodes[0] (episode_id=4).episode_id"
+    assert "val_seen_guide.json.gz has it too" in err.value.message
+
+
+def test_rxr_ce_reads_several_roles_from_a_folder_only(traj_write, traj_vlnce_episode):
+    root = rxr_split(traj_write, traj_vlnce_episode, role="follower")
+    file = root / "val_seen" / "val_seen_follower.json.gz"
+    for role, message in (("*", "2 roles cannot be read from one file"),
+                          ("guide", "this is a follower file, but the role to read is 'guide'")):
+        with pytest.raises(InputError) as err:
+            read_rxr_ce(file, role=role)
+        assert (err.value.field, Path(err.value.file)) == ("role", file) and message in err.value.message
+
+
+def test_rxr_ce_keeps_the_timed_instruction_and_tokens_when_asked(traj_write, traj_vlnce_episode):
+    record, gt = traj_vlnce_episode(1, instruction={**rxr_instruction("en-US", 9), "instruction_tokens": [4, 7]})
+    traj_write("rxr/val_seen/val_seen_guide.json.gz", {"episodes": [record]})
+    root = traj_write("rxr/val_seen/val_seen_guide_gt.json.gz", {"1": gt}).parents[1]
+    (plain,) = read_rxr_ce(root, "val_seen")
+    assert "timed_instruction" not in plain.extra and "instruction_tokens" not in plain.extra
+    (ep,) = read_rxr_ce(root, "val_seen", instruction_fields=["timed_instruction", "instruction_tokens"])
+    assert ep.extra["timed_instruction"] == [{"word": "text", "start_time": 0.5, "end_time": 0.9},
+                                             {"word": "in", "start_time": None, "end_time": None}]
+    assert ep.extra["instruction_tokens"] == [4, 7]
+    with pytest.raises(InputError) as err:
+        read_rxr_ce(root, "val_seen", instruction_fields=["timed_instructions"])
+    assert err.value.field == "instruction_fields"
+
+
+@pytest.mark.parametrize("field, value, where", [
+    ("timed_instruction", [{"word": "go", "start_time": "0.5"}], "timed_instruction[0].start_time"),
+    ("timed_instruction", [{"start_time": 0.5}], "timed_instruction[0].word"),
+    ("instruction_tokens", ["go", "left"], "instruction_tokens"),
+])
+def test_rxr_ce_bad_optional_instruction_field_names_it(traj_write, traj_vlnce_episode, field, value, where):
+    record, _ = traj_vlnce_episode(2, instruction={**rxr_instruction("en-US", 9), field: value})
+    file = traj_write("rxr3/val_seen_guide.json.gz", {"episodes": [record]})
+    with pytest.raises(InputError) as err:
+        list(read_rxr_ce(file, instruction_fields=[field]))
+    assert err.value.field == f"episodes[0] (episode_id=2).instruction.{where}"
+
+
+def test_rxr_ce_looks_pitch_the_sensors_and_leave_the_body(traj_write, traj_vlnce_episode):
+    # LOOK_UP / LOOK_DOWN (4, 5) are in RxR-CE's action space (VLN-CE rxr_vlnce_english_task.yaml, TILT_ANGLE
+    # 30) and its recollection trainer steps whatever ids the gt file holds: they replay as sensor pitch
+    record, gt = traj_vlnce_episode(1, instruction=rxr_instruction("en-US", 9))
+    gt["actions"] = [FORWARD, LOOK_UP, LOOK_UP, FORWARD, LEFT, FORWARD, LOOK_DOWN, RIGHT, FORWARD, STOP]
+    traj_write("rxr/val_seen/val_seen_guide.json.gz", {"episodes": [record]})
+    root = traj_write("rxr/val_seen/val_seen_guide_gt.json.gz", {"1": gt}).parents[1]
+    (ep,) = read_rxr_ce(root, "val_seen")
+    poses = replay(ep)
+    assert [round(math.degrees(p.pitch)) for p in poses] == [0, 0, 30, 60, 60, 60, 60, 30, 30, 30]
+    positions, yaws = pose_arrays(poses)
+    np.testing.assert_allclose(positions[-1], ep.locations[-1])  # the looks moved nothing
+    np.testing.assert_allclose(positions[1:4], [ep.locations[1]] * 3)
+    np.testing.assert_allclose(np.degrees(yaws[5]), 30.0)
+    with pytest.raises(InputError) as err:
+        list(read_rxr_ce(root, "val_seen", tilt_deg=None))
+    assert err.value.field == '["1"].actions[1]' and "look_up (4) in an action space without looks" in \
+        err.value.message
+
+
+def test_r2r_ce_refuses_looks_naming_the_gt_file_and_action(tmp_path, traj_write, traj_vlnce_episode):
+    record, gt = traj_vlnce_episode(7, turn_deg=15.0)
+    gt["actions"] = [1, 1, 2, 5, 1, 3, 1, 0]
+    r2r_split(traj_write, [record], {"7": gt})
+    with pytest.raises(InputError) as err:
+        list(read_r2r_ce(tmp_path / "r2r", "val_seen"))
+    assert Path(err.value.file).name == "val_seen_gt.json.gz" and err.value.field == '["7"].actions[3]'
+    assert err.value.message.startswith("look_down (5) in an action space without looks")
+
+
+def test_r2r_ce_keeps_instruction_tokens_when_asked(tmp_path, traj_write, traj_vlnce_episode):
+    record, gt = traj_vlnce_episode(7, turn_deg=15.0)
+    record["instruction"]["instruction_tokens"] = [12, 5, 0, 0]
+    r2r_split(traj_write, [record], {"7": gt})
+    (ep,) = read_r2r_ce(tmp_path / "r2r", "val_seen", instruction_fields=["instruction_tokens"])
+    assert ep.extra == {"geodesic_distance": 1.1, "instruction_tokens": [12, 5, 0, 0]}
+    with pytest.raises(InputError) as err:
+        read_r2r_ce(tmp_path / "r2r", "val_seen", instruction_fields=["timed_instruction"])
+    assert err.value.field == "instruction_fields" and "['instruction_tokens']" in err.value.message
+
+
 def test_rxr_ce_instruction_needs_its_fields(traj_write, traj_vlnce_episode):
     instruction = rxr_instruction("en-US", 5)
     del instruction["language"]
@@ -273,6 +376,21 @@ def test_jsonl_poses_and_actions_must_agree(traj_write):
         list(read_jsonl(traj_write("bad.jsonl", [jsonl_line(poses=poses, actions=[LEFT, STOP])])))
     assert err.value.field == "line 1 (episode_id=a).poses[1]"
     assert "does not follow from the previous pose by action 2 (left)" in err.value.message
+
+
+def test_jsonl_looks_need_a_tilt_step_and_keep_the_body_still(traj_write):
+    poses = [as_pose([0, 0, 0], 0), as_pose([0, 0, 0], 0), as_pose([0, 0, -0.25], 0)]
+    line = jsonl_line(poses=poses, actions=[LOOK_DOWN, FORWARD, STOP])
+    (ep,) = read_jsonl(traj_write("looks.jsonl", [line]), tilt_deg=30.0)
+    assert [round(math.degrees(p.pitch)) for p in replay(ep)] == [0, -30, -30]
+    with pytest.raises(InputError) as err:
+        list(read_jsonl(traj_write("no_tilt.jsonl", [line])))
+    assert err.value.field == "line 1 (episode_id=a).actions[0]"
+    moved = jsonl_line(poses=[poses[0], poses[2]], actions=[LOOK_UP, STOP])
+    with pytest.raises(InputError) as err:
+        list(read_jsonl(traj_write("moved.jsonl", [moved]), tilt_deg=30.0))
+    assert err.value.field == "line 1 (episode_id=a).poses[1]"
+    assert "does not follow from the previous pose by action 4 (look_up)" in err.value.message
 
 
 def test_jsonl_documented_example_parses(traj_write):

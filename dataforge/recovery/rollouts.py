@@ -30,7 +30,7 @@ from dataforge.geometry import Pose
 from dataforge.recovery.motion import R2R_CE_AGENT, AgentBody, Collider
 from dataforge.recovery.oracle import Oracle
 from dataforge.scenes import Scene
-from dataforge.steps import StepSample, step_samples
+from dataforge.steps import StepSample, recorded_space, step_samples
 from dataforge.trajectories.episode import Episode
 
 DEVIATIONS = ("wrong_turn", "skipped_turn", "extra_forward")
@@ -154,7 +154,7 @@ def recovery_step_samples(rollout: Rollout, action_space: ActionSpace | None = N
     ``future_actions`` merged actions of the oracle's own plan from the sample's pose (no perturbation),
     padded with stop. So ``labels[0]`` is what the expert would do, and ``action`` what the agent did."""
     episode = rollout.episode
-    space = action_space or ActionSpace(forward_step_m=episode.forward_step_m, turn_step_deg=episode.turn_step_deg)
+    space = action_space or recorded_space(episode)
     samples = step_samples(episode, space, future_actions, history_frames, history_policy)
     plans = OraclePlans(rollout, future_actions * space.max_merge + 1)  # surely completes future_actions steps
     return [dataclasses.replace(sample, labels=tuple(future_labels(merge(plans(sample.action.start), space), 0,

@@ -7,7 +7,7 @@ from pathlib import PurePosixPath
 
 import numpy as np
 
-from dataforge.actions import FORWARD, KINDS, PRIMITIVES, STOP
+from dataforge.actions import FORWARD, KINDS, LOOKS, PRIMITIVES, STOP
 from dataforge.geometry import Pose, wrap_angle
 from dataforge.trajectories.fields import FieldError
 from dataforge.trajectories.replay import (POSITION_TOL_M, YAW_TOL_DEG, pose_arrays, transition_actions,
@@ -24,11 +24,14 @@ class Episode:
 
     goals: (G, 3) float64 goal positions (G may be 0), reached within ``goal_radius`` metres.
     reference_path: (P, 3) float64 waypoints from the start to the goal (P may be 0).
-    actions: primitive action ids (0 stop, 1 forward, 2 left, 3 right) ending with the one STOP, or None.
+    actions: primitive action ids (0 stop, 1 forward, 2 left, 3 right, 4 look up, 5 look down; looks only with
+        a ``tilt_step_deg``) ending with the one STOP, or None.
     locations: (F + 1, 3) float64 positions logged at the start and after each of the F forwards
         (R2R-CE / RxR-CE ground truth), or None.
-    poses: explicit pose before each action (``len == len(actions)``), or None.
-    forward_step_m, turn_step_deg: the primitive action space ``actions`` were recorded in.
+    poses: explicit body pose (level: the sensors' pitch comes from the looks) before each action
+        (``len == len(actions)``), or None.
+    forward_step_m, turn_step_deg, tilt_step_deg: the primitive action space ``actions`` were recorded in
+        (``tilt_step_deg`` None: one without LOOK_UP / LOOK_DOWN, as R2R-CE's).
     source: where the actions come from ("oracle" ground truth, "follower", "jsonl", ...).
     extra: dataset-specific metadata (RxR language, instruction_id, annotator_id, ...).
 
@@ -49,6 +52,7 @@ class Episode:
     poses: tuple[Pose, ...] | None = None
     forward_step_m: float = 0.25
     turn_step_deg: float = 15.0
+    tilt_step_deg: float | None = None
     source: str = "oracle"
     extra: dict = field(default_factory=dict)
 
@@ -61,7 +65,7 @@ class Episode:
             object.__setattr__(self, "actions", tuple(int(a) for a in self.actions))
         if self.poses is not None:
             object.__setattr__(self, "poses", tuple(self.poses))
-        check_actions(self.actions)
+        check_actions(self.actions, self.tilt_step_deg)
         check_locations(self)
         check_poses(self)
 
@@ -90,8 +94,9 @@ def read_only_points(points) -> np.ndarray:
     return array
 
 
-def check_actions(actions) -> None:
-    """FieldError unless ``actions`` (or None) are known ids ending with their only STOP."""
+def check_actions(actions, tilt_step_deg: float | None = None) -> None:
+    """FieldError unless ``actions`` (or None) are known ids ending with their only STOP, with looks only in
+    an action space that has a ``tilt_step_deg``."""
     if actions is None:
         return
     if not actions:
@@ -99,6 +104,9 @@ def check_actions(actions) -> None:
     for i, action in enumerate(actions):
         if action not in PRIMITIVES:
             raise FieldError(f"actions[{i}]", f"unknown action id {action} (expected one of {PRIMITIVES})")
+        if action in LOOKS and tilt_step_deg is None:
+            raise FieldError(f"actions[{i}]", f"{KINDS[action]} ({action}) in an action space without looks "
+                                              "(R2R-CE has none; give a tilt step: actions.tilt_step_deg)")
     if actions[-1] != STOP:
         raise FieldError(f"actions[{len(actions) - 1}]", f"the last action is {actions[-1]}; expected STOP (0)")
     if STOP in actions[:-1]:
@@ -146,9 +154,17 @@ def check_poses(episode: Episode) -> None:
     if moved > POSITION_TOL_M or turned > YAW_TOL_DEG:
         raise FieldError("poses[0]", f"is {moved:.3f} m and {turned:.1f} degrees from the start pose; expected "
                                      "the start pose")
+    tilted = next((i for i, pose in enumerate(poses) if pose.pitch != 0.0), None)
+    if tilted is not None:
+        raise FieldError(f"poses[{tilted}]", "is pitched; explicit poses are the level body, the sensors' pitch "
+                                             "comes from the LOOK_UP / LOOK_DOWN actions")
     positions, yaws = pose_arrays(poses)
     kinds = transition_actions(positions, yaws, episode.forward_step_m, episode.turn_step_deg)
-    wrong = np.flatnonzero(kinds != np.asarray(episode.actions[:-1], dtype=np.int64))
+    expected = np.asarray(episode.actions[:-1], dtype=np.int64)
+    # a look leaves the body where it was, which transition_actions reads as a blocked forward
+    stayed = np.linalg.norm(np.diff(positions, axis=0), axis=1) <= POSITION_TOL_M
+    kinds = np.where(np.isin(expected, LOOKS) & (kinds == FORWARD) & stayed, expected, kinds)
+    wrong = np.flatnonzero(kinds != expected)
     if wrong.size:
         i = int(wrong[0])
         action = episode.actions[i]

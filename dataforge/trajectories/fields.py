@@ -126,9 +126,12 @@ def as_positive(value, field: str) -> float:
     return float(value)
 
 
-def check_step_sizes(forward_step, turn_deg) -> None:
-    """InputError unless a reader's ``forward_step`` (metres) and ``turn_deg`` options are positive numbers."""
-    for name, value in (("forward_step", forward_step), ("turn_deg", turn_deg)):
+def check_step_sizes(forward_step, turn_deg, tilt_deg=None) -> None:
+    """InputError unless a reader's ``forward_step`` (metres), ``turn_deg`` and ``tilt_deg`` (None: no looks)
+    options are positive numbers."""
+    for name, value in (("forward_step", forward_step), ("turn_deg", turn_deg), ("tilt_deg", tilt_deg)):
+        if value is None and name == "tilt_deg":
+            continue
         try:
             as_positive(value, name)
         except FieldError as err:
@@ -174,13 +177,37 @@ def as_yaw(value, field: str) -> float:
 
 
 def as_actions(value, field: str) -> tuple[int, ...]:
-    """Primitive action ids (0 stop, 1 forward, 2 left, 3 right)."""
+    """Primitive action ids (0 stop, 1 forward, 2 left, 3 right, 4 look up, 5 look down)."""
     if not isinstance(value, list):
         raise FieldError(field, f"expected a list of action ids, got {type_name(value)}")
     for i, action in enumerate(value):
         if not isinstance(action, int) or isinstance(action, bool) or action not in PRIMITIVES:
             raise FieldError(f"{field}[{i}]", f"unknown action id {short(action)} (expected one of {PRIMITIVES})")
     return tuple(int(a) for a in value)
+
+
+def as_tokens(value, field: str) -> list[int]:
+    """Instruction token ids (VLN-CE's ``instruction_tokens``: indices into the split's vocabulary)."""
+    if not isinstance(value, list) or not all(isinstance(t, int) and not isinstance(t, bool) for t in value):
+        raise FieldError(field, f"expected a list of integer token ids, got {short(value)}")
+    return list(value)
+
+
+def as_timed_words(value, field: str) -> list[dict]:
+    """RxR's ``timed_instruction``: [{"word", "start_time", "end_time"}], times in seconds (null when absent)."""
+    if not isinstance(value, list):
+        raise FieldError(field, f"expected a list of {{word, start_time, end_time}}, got {type_name(value)}")
+    words = []
+    for i, item in enumerate(value):
+        word = as_text(required(item, "word", f"{field}[{i}]"), f"{field}[{i}].word")
+        times = {}
+        for key in ("start_time", "end_time"):
+            time = item.get(key)
+            if time is not None and not is_number(time):
+                raise FieldError(f"{field}[{i}].{key}", f"expected seconds or null, got {short(time)}")
+            times[key] = None if time is None else float(time)
+        words.append({"word": word, **times})
+    return words
 
 
 def as_goals(value, field: str) -> tuple[np.ndarray, float | None]:

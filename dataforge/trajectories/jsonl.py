@@ -23,21 +23,22 @@ DEFAULT_SOURCE = "jsonl"
 
 
 def read_jsonl(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
-               on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+               tilt_deg: float | None = None, on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     """Stream the episodes of a ``.jsonl`` (or ``.jsonl.gz``) file, one per non-blank line.
 
     ``split`` is used for lines without one (default: the file name up to its first dot);
-    ``forward_step`` (metres) and ``turn_deg`` are the action space of the trajectories.
+    ``forward_step`` (metres), ``turn_deg`` and ``tilt_deg`` (degrees per LOOK_UP / LOOK_DOWN; None refuses
+    them) are the action space of the trajectories.
     ``on_invalid(error)``, when given, receives the InputError of a malformed line, which is then left out.
     """
-    check_step_sizes(forward_step, turn_deg)
+    check_step_sizes(forward_step, turn_deg, tilt_deg)
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "", "file not found")
-    return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg, on_invalid)
+    return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg, tilt_deg, on_invalid)
 
 
-def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float,
+def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float, tilt_deg: float | None = None,
                    on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     seen: set[str] = set()
     for number, line in numbered_lines(path):
@@ -46,7 +47,7 @@ def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float,
         try:
             record = decode_json(line, path, f"line {number}")
             with episode_fields(path, episode_label(f"line {number}", record)):
-                episode = line_episode(record, split, forward_step, turn_deg)
+                episode = line_episode(record, split, forward_step, turn_deg, tilt_deg)
                 if episode.episode_id in seen:
                     raise FieldError("episode_id", "duplicate episode id")
         except InputError as err:
@@ -70,7 +71,7 @@ def numbered_lines(path: Path) -> Iterator[tuple[int, bytes]]:
         raise InputError(path, f"line {number + 1}", f"cannot read: {err or type(err).__name__}") from None
 
 
-def line_episode(record, split: str, forward_step: float, turn_deg: float) -> Episode:
+def line_episode(record, split: str, forward_step: float, turn_deg: float, tilt_deg: float | None = None) -> Episode:
     """The Episode of one parsed line; FieldError for a bad field."""
     episode_id = as_id(required(record, "episode_id"), "episode_id")
     poses = as_poses(record["poses"], "poses") if record.get("poses") is not None else None
@@ -102,6 +103,7 @@ def line_episode(record, split: str, forward_step: float, turn_deg: float) -> Ep
         poses=poses,
         forward_step_m=forward_step,
         turn_step_deg=turn_deg,
+        tilt_step_deg=tilt_deg,
         source=as_text(record.get("source", DEFAULT_SOURCE), "source"),
         extra=extra,
     )

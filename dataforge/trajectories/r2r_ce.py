@@ -3,10 +3,14 @@
 The episode file is ``{"episodes": [...], "instruction_vocab": ...}``; the ground truth maps
 ``str(episode_id)`` to ``{"actions", "locations", "forward_steps"}``. RxR-CE shares this layout, so its
 reader reuses :func:`vlnce_episodes` with its own instruction fields.
+
+R2R-CE's action space (VLN-CE ``habitat_extensions/config/vlnce_task.yaml``: ``POSSIBLE_ACTIONS: [STOP,
+MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]``) has no looks, so an action 4 or 5 in its ground truth is refused.
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+import functools
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from dataforge.actions import FORWARD
@@ -14,29 +18,57 @@ from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
-                                           as_points, as_text, as_yaw, check_step_sizes, episode_fields,
-                                           episode_label, is_number, load_json, required)
+                                           as_points, as_text, as_timed_words, as_tokens, as_yaw,
+                                           check_step_sizes, episode_fields, episode_label, is_number, load_json,
+                                           required)
 
 DEFAULT_GOAL_RADIUS = 3.0
-InstructionFields = Callable[[object], tuple[str, dict]]
+InstructionParser = Callable[[object], tuple[str, dict]]
+# Instruction fields that are large (a list per instruction), so readers convert them only when asked.
+OPTIONAL_INSTRUCTION_FIELDS = {"instruction_tokens": as_tokens, "timed_instruction": as_timed_words}
+R2R_OPTIONAL_FIELDS = ("instruction_tokens",)
 
 
 def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
-                on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+                instruction_fields: Iterable[str] = (), on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
     """Stream the episodes of an R2R-CE split.
 
     ``path`` is the split's ``.json.gz`` file, or a directory holding ``{split}/{split}.json.gz`` or
     ``{split}.json.gz`` (``split`` defaults to the file's or the directory's name). The ground truth
     ``{split}_gt.json.gz`` beside it is loaded when present; episodes missing from it have no actions.
+    ``instruction_fields``: optional instruction fields to keep in ``extra`` (``instruction_tokens``).
     ``on_invalid(error)``: see :func:`vlnce_episodes`.
     """
     check_step_sizes(forward_step, turn_deg)
+    keep = optional_fields(instruction_fields, R2R_OPTIONAL_FIELDS)
     episodes_file, split = locate_split_file(path, split, "")
-    return vlnce_episodes(episodes_file, split, r2r_instruction, forward_step, turn_deg, on_invalid=on_invalid)
+    return vlnce_episodes(episodes_file, split, functools.partial(r2r_instruction, keep=keep),
+                          action_space(forward_step, turn_deg), on_invalid=on_invalid)
 
 
-def r2r_instruction(value) -> tuple[str, dict]:
-    return as_text(required(value, "instruction_text", "instruction"), "instruction.instruction_text"), {}
+def r2r_instruction(value, keep: tuple[str, ...] = ()) -> tuple[str, dict]:
+    text = as_text(required(value, "instruction_text", "instruction"), "instruction.instruction_text")
+    return text, optional_instruction_fields(value, keep)
+
+
+def optional_fields(names: Iterable[str], offered: tuple[str, ...]) -> tuple[str, ...]:
+    """``names`` as a tuple; InputError (field ``instruction_fields``) unless each is one of ``offered``."""
+    names = (names,) if isinstance(names, str) else tuple(names)
+    unknown = [name for name in names if name not in offered]
+    if unknown:
+        raise InputError("", "instruction_fields", f"unknown {unknown}; this reader keeps some of {list(offered)}")
+    return names
+
+
+def optional_instruction_fields(value: dict, keep: tuple[str, ...]) -> dict:
+    """The ``keep`` optional fields of an ``instruction`` object, converted; absent or null ones are left out."""
+    return {name: OPTIONAL_INSTRUCTION_FIELDS[name](value[name], f"instruction.{name}")
+            for name in keep if value.get(name) is not None}
+
+
+def action_space(forward_step: float, turn_deg: float, tilt_deg: float | None = None) -> dict:
+    """The Episode keyword arguments of a reader's primitive action space."""
+    return {"forward_step_m": forward_step, "turn_step_deg": turn_deg, "tilt_step_deg": tilt_deg}
 
 
 def locate_split_file(path, split: str | None, suffix: str) -> tuple[Path, str]:
@@ -62,25 +94,26 @@ def gt_file_of(episodes_file: Path) -> Path:
     return episodes_file.with_name(f"{stem}_gt.{extension}")
 
 
-def vlnce_episodes(episodes_file: Path, split: str, instruction_fields: InstructionFields,
-                   forward_step: float, turn_deg: float,
+def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: InstructionParser, space: dict,
                    keep: Callable[[dict], bool] | None = None, extra: dict | None = None,
-                   on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+                   on_invalid: InvalidHandler | None = None, seen: dict[str, Path] | None = None) \
+        -> Iterator[Episode]:
     """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
 
-    ``instruction_fields`` turns the ``instruction`` object into (text, extra); ``keep(extra)`` filters
-    episodes before their ground truth is converted; ``extra`` is added to every episode's extra.
-    ``on_invalid(error)``, when given, receives the InputError of a malformed episode, which is then left out
-    (file-level problems always raise).
+    ``parse_instruction`` turns the ``instruction`` object into (text, extra); ``space`` is the action space
+    (:func:`action_space`); ``keep(extra)`` filters episodes before their ground truth is converted;
+    ``extra`` is added to every episode's extra. ``seen`` maps the episode ids read so far to their file, to
+    refuse an id that another file (another RxR role) already gave. ``on_invalid(error)``, when given,
+    receives the InputError of a malformed episode, which is then left out (file-level problems always raise).
     """
     records = episodes_of(episodes_file)
     gt_file = gt_file_of(episodes_file)
     gt = ground_truth(gt_file) if gt_file.is_file() else None
-    seen: set[str] = set()
+    seen = {} if seen is None else seen
     for i, record in enumerate(records):
         try:
-            episode = _vlnce_episode(record, f"episodes[{i}]", seen, episodes_file, split, instruction_fields,
-                                     forward_step, turn_deg, keep, extra, gt, gt_file)
+            episode = _vlnce_episode(record, f"episodes[{i}]", seen, episodes_file, split, parse_instruction,
+                                     space, keep, extra, gt, gt_file)
         except InputError as err:
             if on_invalid is None:
                 raise
@@ -90,17 +123,19 @@ def vlnce_episodes(episodes_file: Path, split: str, instruction_fields: Instruct
             yield episode
 
 
-def _vlnce_episode(record, index_field: str, seen: set[str], episodes_file: Path, split: str,
-                   instruction_fields: InstructionFields, forward_step: float, turn_deg: float,
+def _vlnce_episode(record, index_field: str, seen: dict[str, Path], episodes_file: Path, split: str,
+                   parse_instruction: InstructionParser, space: dict,
                    keep, extra, gt, gt_file: Path) -> Episode | None:
     """One record as an Episode (None when ``keep`` leaves it out)."""
     label = episode_label(index_field, record)
     with episode_fields(episodes_file, label):
         fields = common_fields(record)
-        text, instruction_extra = instruction_fields(required(record, "instruction"))
-        if fields["episode_id"] in seen:
-            raise FieldError("episode_id", "duplicate episode id")
-    seen.add(fields["episode_id"])
+        text, instruction_extra = parse_instruction(required(record, "instruction"))
+        first = seen.get(fields["episode_id"])
+        if first is not None:
+            raise FieldError("episode_id", "duplicate episode id" if first == episodes_file
+                             else f"duplicate episode id: {first.name} has it too")
+    seen[fields["episode_id"]] = episodes_file
     if keep is not None and not keep(instruction_extra):
         return None
     motion, motion_file, motion_label = {}, episodes_file, label
@@ -110,8 +145,7 @@ def _vlnce_episode(record, index_field: str, seen: set[str], episodes_file: Path
             motion = gt_fields(gt[fields["episode_id"]])
     with episode_fields(motion_file, motion_label):
         fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
-        return Episode(split=split, instruction=text, forward_step_m=forward_step, turn_step_deg=turn_deg,
-                       **fields, **motion)
+        return Episode(split=split, instruction=text, **space, **fields, **motion)
 
 
 def episodes_of(episodes_file: Path) -> list:

@@ -3,7 +3,9 @@
 A replay gives the pose BEFORE every primitive action, so it is as long as the action list and the STOP's
 pose is the final pose. Turning LEFT adds ``turn_deg`` to the yaw, RIGHT subtracts it; FORWARD moves
 ``forward_step`` metres along the heading unless logged locations say where the agent really went (sliding
-along walls, climbing stairs).
+along walls, climbing stairs); LOOK_UP adds ``tilt_deg`` to the sensors' pitch, LOOK_DOWN subtracts it, and
+neither moves the body. Every episode starts level (Habitat resets the sensors' orientation), and the pitch is
+not clamped (habitat-lab's look actions have no constraint).
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dataforge.actions import FORWARD, LEFT, RIGHT, STOP
+from dataforge.actions import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP
 from dataforge.geometry import Pose, wrap_angle
 from dataforge.trajectories.fields import FieldError
 
@@ -25,10 +27,20 @@ YAW_TOL_DEG = 1.0
 
 def yaws_before(start_yaw: float, actions, turn_deg: float) -> np.ndarray:
     """(N,) yaw in radians (not wrapped) before each of the N ``actions``."""
+    return start_yaw + _angle_before(actions, LEFT, RIGHT, turn_deg)
+
+
+def pitches_before(actions, tilt_deg: float | None) -> np.ndarray:
+    """(N,) sensor pitch in radians (not wrapped, positive up) before each of the N ``actions``, from level.
+    ``tilt_deg`` None: an action space without looks (all zeros)."""
+    return _angle_before(actions, LOOK_UP, LOOK_DOWN, tilt_deg or 0.0)
+
+
+def _angle_before(actions, plus: int, minus: int, step_deg: float) -> np.ndarray:
     a = np.asarray(actions, dtype=np.int64)
-    turn = math.radians(turn_deg)
-    delta = np.where(a == LEFT, turn, np.where(a == RIGHT, -turn, 0.0))
-    return start_yaw + np.concatenate([[0.0], np.cumsum(delta)[:-1]])
+    step = math.radians(step_deg)
+    delta = np.where(a == plus, step, np.where(a == minus, -step, 0.0))
+    return np.concatenate([[0.0], np.cumsum(delta)[:-1]])
 
 
 def forwards_before(actions) -> np.ndarray:
@@ -37,7 +49,8 @@ def forwards_before(actions) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(is_forward)[:-1]]).astype(np.int64)
 
 
-def dead_reckon(start: Pose, actions, forward_step: float = 0.25, turn_deg: float = 15.0) -> list[Pose]:
+def dead_reckon(start: Pose, actions, forward_step: float = 0.25, turn_deg: float = 15.0,
+                tilt_deg: float | None = None) -> list[Pose]:
     """Poses before each action when every FORWARD moves exactly ``forward_step`` metres along the heading
     (no sliding, constant height)."""
     a = np.asarray(actions, dtype=np.int64)
@@ -45,32 +58,35 @@ def dead_reckon(start: Pose, actions, forward_step: float = 0.25, turn_deg: floa
     steps = np.stack([-np.sin(yaws), np.zeros_like(yaws), -np.cos(yaws)], axis=1) * forward_step
     steps[a != FORWARD] = 0.0
     positions = start.position + np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)[:-1]])
-    return to_poses(positions, yaws)
+    return to_poses(positions, yaws, pitches_before(a, tilt_deg))
 
 
 def replay(episode: Episode, forward_step: float | None = None, turn_deg: float | None = None) -> list[Pose]:
     """The pose before each primitive action of ``episode`` (``len == len(episode.actions)``).
 
-    Explicit ``episode.poses`` are returned as they are. Otherwise positions come from the logged
-    ``episode.locations`` when present, else from dead reckoning; yaws accumulate turns from the start yaw.
-    ``forward_step`` (metres) and ``turn_deg`` default to the episode's own action space.
+    Explicit ``episode.poses`` give the body (position and yaw) as they are. Otherwise positions come from the
+    logged ``episode.locations`` when present, else from dead reckoning; yaws accumulate turns from the start
+    yaw. Pitches always accumulate the episode's looks. ``forward_step`` (metres) and ``turn_deg`` default to
+    the episode's own action space.
     """
     if episode.actions is None:
         raise ValueError(f"episode {episode.episode_id} has no actions to replay "
                          "(use follow_reference_path to generate them)")
+    pitches = pitches_before(episode.actions, episode.tilt_step_deg)
     if episode.poses is not None:
-        return list(episode.poses)
+        return to_poses(*pose_arrays(episode.poses), pitches)
     forward_step = episode.forward_step_m if forward_step is None else forward_step
     turn_deg = episode.turn_step_deg if turn_deg is None else turn_deg
     if episode.locations is None:
-        return dead_reckon(episode.start, episode.actions, forward_step, turn_deg)
+        return dead_reckon(episode.start, episode.actions, forward_step, turn_deg, episode.tilt_step_deg)
     yaws = yaws_before(episode.start.yaw, episode.actions, turn_deg)
-    return to_poses(episode.locations[forwards_before(episode.actions)], yaws)
+    return to_poses(episode.locations[forwards_before(episode.actions)], yaws, pitches)
 
 
-def to_poses(positions: np.ndarray, yaws: np.ndarray) -> list[Pose]:
-    """Poses from (N, 3) positions and (N,) yaws."""
-    return [Pose(p, y) for p, y in zip(positions, yaws.tolist())]
+def to_poses(positions: np.ndarray, yaws: np.ndarray, pitches: np.ndarray | None = None) -> list[Pose]:
+    """Poses from (N, 3) positions, (N,) yaws and (N,) pitches (None: level)."""
+    pitches = np.zeros(len(yaws)) if pitches is None else pitches
+    return [Pose(p, y, q) for p, y, q in zip(positions, yaws.tolist(), pitches.tolist())]
 
 
 def pose_arrays(poses) -> tuple[np.ndarray, np.ndarray]:
@@ -85,7 +101,8 @@ def transition_actions(positions: np.ndarray, yaws: np.ndarray, forward_step: fl
 
     A turn keeps the position (within ``position_tol`` metres) and changes the yaw by ``turn_deg``
     (within ``yaw_tol_deg``); a forward keeps the yaw and moves at most twice ``forward_step``, possibly
-    not at all (blocked by a wall).
+    not at all (blocked by a wall). Body poses cannot show a look (it keeps the body where it is, as a
+    blocked forward does), so looks are never inferred.
     """
     moved = np.linalg.norm(np.diff(positions, axis=0), axis=1)
     turned = np.degrees(wrap_angle(np.diff(yaws)))  # wrap_angle is plain arithmetic, so it takes arrays too

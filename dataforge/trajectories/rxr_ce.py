@@ -1,36 +1,84 @@
 """RxR-CE episodes (``{split}_{role}.json.gz`` + ``{split}_{role}_gt.json.gz``): the R2R-CE layout with
-multilingual instructions and 30 degree turns."""
+multilingual instructions, 30 degree turns and 30 degree looks.
+
+As VLN-CE reads them (``habitat_extensions/task.py``, ``RxRVLNCEDatasetV1``): one file per annotation role,
+several roles (or ``"*"``, all of them) read one after the other into one set of episodes, whose ids must then
+be unique across the files; the instruction's ``instruction_text``, ``instruction_id``, ``language``,
+``annotator_id``, ``edit_distance``, ``timed_instruction`` and ``instruction_tokens``
+(``ExtendedInstructionData``). The action space is ``rxr_vlnce_english_task.yaml``'s: ``TURN_ANGLE: 30``,
+``TILT_ANGLE: 30``, ``POSSIBLE_ACTIONS: [STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, LOOK_UP, LOOK_DOWN]``, and
+the forward step is habitat-lab's default 0.25 m.
+"""
 from __future__ import annotations
 
+import functools
+import itertools
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 
 from dataforge.errors import InputError
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import InvalidHandler, as_id, as_text, check_step_sizes, is_number, required
-from dataforge.trajectories.r2r_ce import locate_split_file, vlnce_episodes
+from dataforge.trajectories.r2r_ce import (OPTIONAL_INSTRUCTION_FIELDS, action_space, locate_split_file,
+                                           optional_fields, optional_instruction_fields, vlnce_episodes)
 
 LANGUAGES = ("en-US", "en-IN", "hi-IN", "te-IN")
 ROLES = ("guide", "follower")
+ALL_ROLES = "*"
 
 
-def read_rxr_ce(path, split: str | None = None, role: str = "guide", languages: Iterable[str] | str | None = None,
-                forward_step: float = 0.25, turn_deg: float = 30.0,
+def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "guide",
+                languages: Iterable[str] | str | None = None, forward_step: float = 0.25, turn_deg: float = 30.0,
+                tilt_deg: float | None = 30.0, instruction_fields: Iterable[str] = (),
                 on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
-    """Stream the episodes of an RxR-CE split for one annotation ``role`` ("guide" or "follower").
+    """Stream the episodes of an RxR-CE split for the annotation ``role``: "guide", "follower", a list of them
+    (read in that order) or "*" (both, guide first).
 
-    ``path`` is the ``{split}_{role}.json.gz`` file or a directory holding it (directly or in ``{split}/``).
-    ``languages`` keeps only instructions in those of en-US, en-IN, hi-IN, te-IN (None keeps all).
-    ``extra`` carries role, language, instruction_id, annotator_id and edit_distance (when given).
+    ``path`` is the ``{split}_{role}.json.gz`` file (one role only) or a directory holding it (directly or in
+    ``{split}/``). ``languages`` keeps only instructions in those of en-US, en-IN, hi-IN, te-IN (None keeps
+    all). ``tilt_deg``: degrees per LOOK_UP / LOOK_DOWN (None refuses them). ``extra`` carries role, language,
+    instruction_id, annotator_id and edit_distance (when given), and the ``instruction_fields`` asked for of
+    timed_instruction and instruction_tokens (when the instruction has them).
     ``on_invalid(error)``: see :func:`dataforge.trajectories.r2r_ce.vlnce_episodes`.
     """
-    if role not in ROLES:
-        raise InputError("", "role", f"unknown role {role!r}; expected one of {ROLES}")
-    check_step_sizes(forward_step, turn_deg)
+    roles = role_list(role)
+    check_step_sizes(forward_step, turn_deg, tilt_deg)
     wanted = language_filter(languages)
-    episodes_file, split = locate_split_file(path, split, f"_{role}")
+    parse = functools.partial(rxr_instruction, keep=optional_fields(instruction_fields,
+                                                                    tuple(OPTIONAL_INSTRUCTION_FIELDS)))
+    files = [role_file(path, split, r, len(roles)) for r in roles]
     keep = None if wanted is None else (lambda extra: extra["language"] in wanted)
-    return vlnce_episodes(episodes_file, split, rxr_instruction, forward_step, turn_deg, keep,
-                          extra={"role": role}, on_invalid=on_invalid)
+    seen: dict[str, Path] = {}
+    return itertools.chain.from_iterable(
+        vlnce_episodes(episodes_file, role_split, parse, action_space(forward_step, turn_deg, tilt_deg), keep,
+                       extra={"role": r}, on_invalid=on_invalid, seen=seen)
+        for r, (episodes_file, role_split) in zip(roles, files))
+
+
+def role_list(role) -> tuple[str, ...]:
+    """The roles that ``role`` ("guide", "follower", "*" or a list of the first two) stands for, in order."""
+    if role == ALL_ROLES:
+        return ROLES
+    roles = (role,) if isinstance(role, str) else tuple(role) if isinstance(role, Iterable) else (role,)
+    unknown = [r for r in roles if r not in ROLES]
+    if unknown or not roles or len(set(roles)) < len(roles):
+        problem = (f"unknown role(s) {unknown}" if unknown else "no role given" if not roles
+                   else f"a role is listed twice in {list(roles)}")
+        raise InputError("", "role", f"{problem}; expected one of {ROLES}, a list of them or {ALL_ROLES!r}")
+    return roles
+
+
+def role_file(path, split: str | None, role: str, num_roles: int) -> tuple[Path, str]:
+    """The ``{split}_{role}.json.gz`` file of ``role`` that ``path`` names or holds, and the split's name."""
+    if Path(path).is_file():
+        stem = Path(path).name.split(".")[0]
+        if num_roles > 1:
+            raise InputError(path, "role", f"{num_roles} roles cannot be read from one file; give the folder "
+                                           "holding their {split}_{role}.json.gz files")
+        other = next((r for r in ROLES if r != role and stem.endswith(f"_{r}")), None)
+        if other is not None:
+            raise InputError(path, "role", f"this is a {other} file, but the role to read is {role!r}")
+    return locate_split_file(path, split, f"_{role}")
 
 
 def language_filter(languages) -> frozenset[str] | None:
@@ -44,8 +92,9 @@ def language_filter(languages) -> frozenset[str] | None:
     return frozenset(codes)
 
 
-def rxr_instruction(value) -> tuple[str, dict]:
-    """(instruction text, {language, instruction_id, annotator_id[, edit_distance]}) of an RxR instruction."""
+def rxr_instruction(value, keep: tuple[str, ...] = ()) -> tuple[str, dict]:
+    """(instruction text, {language, instruction_id, annotator_id[, edit_distance][, the ``keep`` optional
+    fields]}) of an RxR instruction."""
     field = "instruction"
     extra = {
         "language": as_text(required(value, "language", field), f"{field}.language"),
@@ -54,4 +103,5 @@ def rxr_instruction(value) -> tuple[str, dict]:
     }
     if is_number(value.get("edit_distance")):
         extra["edit_distance"] = float(value["edit_distance"])
-    return as_text(required(value, "instruction_text", field), f"{field}.instruction_text"), extra
+    text = as_text(required(value, "instruction_text", field), f"{field}.instruction_text")
+    return text, {**extra, **optional_instruction_fields(value, keep)}

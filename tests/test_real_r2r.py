@@ -3,8 +3,11 @@ import gzip
 import json
 
 import numpy as np
+import pyarrow as pa
 
 from dataforge.actions import FORWARD, merge
+from dataforge.samples import EXTRA_FEATURES, extra_values
+from dataforge.shards import arrow_schema
 from dataforge.steps import step_samples
 from dataforge.trajectories import dead_reckon, follow_reference_path, pose_arrays, read_episodes, replay
 
@@ -26,6 +29,21 @@ def test_every_val_seen_episode_parses_with_its_ground_truth(traj_r2r_ce_dir, tr
     assert {ep.split for ep in traj_val_seen} == {"val_seen"} and {ep.goal_radius for ep in traj_val_seen} == {3.0}
     assert [ep.episode_id for ep in read_episodes("r2r_ce", traj_r2r_ce_dir / "val_seen")][:3] == [
         ep.episode_id for ep in traj_val_seen[:3]]
+
+
+def test_instruction_tokens_are_kept_when_asked_and_fit_their_column(traj_r2r_ce_dir, traj_val_seen):
+    raw = json.loads(gzip.open(traj_r2r_ce_dir / "val_seen" / "val_seen.json.gz").read())["episodes"]
+    assert not any("instruction_tokens" in ep.extra for ep in traj_val_seen)  # only when asked
+    episodes = list(read_episodes("r2r_ce", traj_r2r_ce_dir, split="val_seen",
+                                  instruction_fields=["instruction_tokens"]))
+    assert [ep.extra["instruction_tokens"] for ep in episodes] == [r["instruction"]["instruction_tokens"]
+                                                                   for r in raw]
+    assert {len(ep.extra["instruction_tokens"]) for ep in episodes} == {200}  # VLN-CE pads them to 200
+    columns = ("instruction_tokens", "geodesic_distance")
+    table = pa.Table.from_pylist([extra_values(ep, columns) for ep in episodes],
+                                 schema=arrow_schema(EXTRA_FEATURES[name] for name in columns))
+    assert table.column("instruction_tokens").type == pa.list_(pa.int64())
+    assert table.column("geodesic_distance").null_count == 0
 
 
 def test_replayed_positions_are_the_logged_locations(traj_val_seen):

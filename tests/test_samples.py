@@ -136,6 +136,27 @@ def test_next_panorama_is_the_next_steps_panorama(built):
                                                         for i in row["history_steps"]]
 
 
+def test_every_extra_column_a_recipe_can_name_is_declared_once():
+    from dataforge.recipe import EXTRA_COLUMNS
+    from dataforge.samples import EXTRA_FEATURES
+
+    assert list(EXTRA_FEATURES) == list(EXTRA_COLUMNS)
+
+
+def test_an_extra_value_that_does_not_fit_its_column_names_the_field():
+    from dataforge.errors import InputError
+    from dataforge.geometry import Pose
+    from dataforge.samples import extra_values
+    from dataforge.trajectories import Episode
+
+    episode = Episode("e1", "e1", "s.glb", "train", "go", Pose([0, 0, 0], 0.0),
+                      extra={"language": 5, "instruction_tokens": [1, 2]})
+    assert extra_values(episode, ("instruction_tokens", "role")) == {"instruction_tokens": [1, 2], "role": None}
+    with pytest.raises(InputError) as err:
+        extra_values(episode, ("language",))
+    assert err.value.field == "episode e1.extra.language" and "string" in err.value.message
+
+
 def test_without_a_panorama_the_rows_have_no_panorama_columns(tmp_path):
     recipe = {"inputs": {"format": "synthetic", "synthetic": {"seed": 5, "episodes": 1}},
               "camera": {"width": 32, "height": 24, "hfov_deg": 79}, "panorama": {"enabled": False},

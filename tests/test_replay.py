@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dataforge.actions import FORWARD, LEFT, RIGHT, STOP, ActionSpace
+from dataforge.actions import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, ActionSpace
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.steps import step_samples
@@ -29,6 +29,29 @@ def test_dead_reckoning_moves_along_the_heading_and_turns_left_positive():
     np.testing.assert_allclose(positions, [[1, 0.5, 2], [1, 0.5, 1.75], [1, 0.5, 1.75], [1, 0.5, 1.75],
                                            [0.75, 0.5, 1.75], [0.75, 0.5, 1.75]], atol=1e-12)
     np.testing.assert_allclose(np.degrees(yaws), [0, 0, 45, 90, 90, 45], atol=1e-9)
+
+
+def test_looks_pitch_in_whole_tilts_and_leave_the_body_where_it_is():
+    actions = [LOOK_UP, LOOK_UP, LOOK_UP, FORWARD, LOOK_DOWN, LOOK_DOWN, LEFT, LOOK_DOWN, LOOK_DOWN, STOP]
+    poses = dead_reckon(START, actions, forward_step=0.25, turn_deg=30, tilt_deg=30)
+    assert [round(math.degrees(p.pitch), 9) for p in poses] == [0, 30, 60, 90, 90, 60, 30, 30, 0, -30]
+    assert poses[8].pitch == 0.0  # exactly level again: the camera is then the level one
+    positions, yaws = pose_arrays(poses)
+    np.testing.assert_allclose(positions[4], [1, 0.5, 1.75], atol=1e-12)  # forward along the heading, not up
+    np.testing.assert_allclose(np.degrees(yaws), [0] * 7 + [30] * 3, atol=1e-9)
+    body_only = dead_reckon(START, [a if a not in (LOOK_UP, LOOK_DOWN) else STOP for a in actions], 0.25, 30)
+    assert [(p.position.tolist(), p.yaw) for p in poses] == [(p.position.tolist(), p.yaw) for p in body_only]
+
+
+def test_steps_need_the_tilt_step_the_looks_were_recorded_with():
+    ep = episode(actions=[LOOK_UP, FORWARD, STOP], turn_step_deg=30.0, tilt_step_deg=30.0)
+    assert [s.action.text for s in step_samples(ep)] == ["look up 30 degrees", "move forward 25 cm", "stop"]
+    for tilt in (None, 15.0):
+        with pytest.raises(InputError) as err:
+            step_samples(ep, action_space=ActionSpace(turn_step_deg=30.0, tilt_step_deg=tilt))
+        assert err.value.field == "action_space.tilt_step_deg"
+    level = episode(actions=[FORWARD, STOP])  # recorded without looks: any tilt step fits
+    assert len(step_samples(level, action_space=ActionSpace(tilt_step_deg=30.0))) == 2
 
 
 def test_replay_takes_positions_from_the_logged_locations(traj_vlnce_episode):

@@ -27,20 +27,19 @@ YAW_TOL_DEG = 1.0
 
 def yaws_before(start_yaw: float, actions, turn_deg: float) -> np.ndarray:
     """(N,) yaw in radians (not wrapped) before each of the N ``actions``."""
-    return start_yaw + _angle_before(actions, LEFT, RIGHT, turn_deg)
+    a = np.asarray(actions, dtype=np.int64)
+    turn = math.radians(turn_deg)
+    delta = np.where(a == LEFT, turn, np.where(a == RIGHT, -turn, 0.0))
+    return start_yaw + np.concatenate([[0.0], np.cumsum(delta)[:-1]])
 
 
 def pitches_before(actions, tilt_deg: float | None) -> np.ndarray:
     """(N,) sensor pitch in radians (not wrapped, positive up) before each of the N ``actions``, from level.
-    ``tilt_deg`` None: an action space without looks (all zeros)."""
-    return _angle_before(actions, LOOK_UP, LOOK_DOWN, tilt_deg or 0.0)
-
-
-def _angle_before(actions, plus: int, minus: int, step_deg: float) -> np.ndarray:
+    Counted in whole tilts, so looks that cancel give exactly level. ``tilt_deg`` None: an action space without
+    looks (all zeros)."""
     a = np.asarray(actions, dtype=np.int64)
-    step = math.radians(step_deg)
-    delta = np.where(a == plus, step, np.where(a == minus, -step, 0.0))
-    return np.concatenate([[0.0], np.cumsum(delta)[:-1]])
+    tilts = np.cumsum((a == LOOK_UP).astype(np.int64) - (a == LOOK_DOWN))
+    return np.concatenate([[0], tilts[:-1]]) * math.radians(tilt_deg or 0.0)
 
 
 def forwards_before(actions) -> np.ndarray:

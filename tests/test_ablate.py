@@ -9,6 +9,7 @@ import yaml
 from dataforge.ablate import ablate, load_ablation
 from dataforge.depth import DepthEncoding, decode_rgb
 from dataforge.errors import InputError
+from dataforge.recipe import RecipeError
 from dataforge.images import decode_image
 
 
@@ -92,19 +93,116 @@ def test_shipped_studies_load():
         assert len(load_ablation(f"recipes/ablations/{name}.yaml").variants) == count
 
 
-@pytest.mark.parametrize("spec, field", [
-    ({"grid": {"depth.encoding": ["linear"]}, "varaints": []}, "varaints"),
-    ({"grid": {"depth.encoding": "log"}}, "grid.depth.encoding"),
-    ({}, "grid"),
-    ({"variants": [{"name": "a", "set": {}}, {"name": "a", "set": {}}]}, "variants"),
-    ({"variants": [{"set": {}}]}, "variants[0].name"),
+@pytest.mark.parametrize("spec, field, message", [
+    ({"grid": {"depth.encoding": ["linear"]}, "varaints": []}, "varaints", "unknown key; did you mean 'variants'?"),
+    ({"grid": {"depth.encoding": "log"}}, "grid.depth.encoding", "must be a non-empty list of values"),
+    ({"grid": {}}, "grid", "must map dotted recipe keys to lists of values"),
+    ({"grid": [["depth.encoding", "log"]]}, "grid", "expected a mapping or null, got a list"),
+    ({}, "grid", "a spec needs a grid or a list of variants"),
+    ({"variants": [{"name": "a", "set": {}}, {"name": "a", "set": {}}]}, "variants",
+     "variant names must be unique: a"),
+    ({"variants": [{"set": {}}]}, "variants[0].name", "required key is missing"),
+    ({"variants": [{"name": "../up", "set": {}}]}, "variants[0].name", "must be a plain name"),
+    ({"variants": [{"name": "a", "sets": {}}]}, "variants[0].sets", "unknown key; did you mean 'set'?"),
+    ({"variants": [{"name": "a", "set": ["depth.encoding", "log"]}]}, "variants[0].set", "expected a mapping"),
+    ({"variants": {"name": "a"}}, "variants", "expected a list or null, got a mapping"),
+    ({"base": 3, "grid": {"depth.encoding": ["log"]}}, "base", "expected a path, got 3"),
 ])
-def test_bad_specs_name_the_field(tmp_path, spec, field):
-    with pytest.raises(InputError) as err:
+def test_bad_specs_are_one_line_naming_the_spec_and_the_key(tmp_path, spec, field, message):
+    with pytest.raises(RecipeError) as err:
         load_ablation(write_spec(tmp_path, spec))
-    assert err.value.field == field and "spec.yaml" in err.value.file
+    assert [(p.path, message in p.message) for p in err.value.problems] == [(field, True)], str(err.value)
+    assert str(err.value) == f"{tmp_path / 'spec.yaml'}: {field}: {err.value.problems[0].message}"
+
+
+def test_every_problem_of_a_spec_is_reported_at_once(tmp_path):
+    with pytest.raises(RecipeError) as err:
+        load_ablation(write_spec(tmp_path, {"nmae": "x", "grid": {"depth.encoding": []},
+                                            "variants": [{"set": {}}, {"name": "b", "set": 1}]}))
+    assert sorted(p.path for p in err.value.problems) == ["grid.depth.encoding", "nmae", "variants[0].name",
+                                                          "variants[1].set"]
+    assert "nmae: unknown key; did you mean 'name'?" in str(err.value)
+
+
+def test_a_spec_with_a_duplicate_key_is_refused_like_a_recipe(tmp_path):
+    write_base(tmp_path)
+    spec = tmp_path / "spec.yaml"
+    spec.write_text("base: base.yaml\ngrid: {depth.encoding: [log]}\ngrid: {depth.encoding: [linear]}\n")
+    with pytest.raises(RecipeError, match=r"spec.yaml: line 3, column 1: invalid YAML: duplicate key 'grid'"):
+        load_ablation(spec)
+
+
+def test_spec_paths_resolve_against_its_folder_and_the_name_defaults_to_its_stem(tmp_path):
+    write_base(tmp_path)
+    (tmp_path / "studies").mkdir()
+    spec = tmp_path / "studies" / "colours.yaml"
+    spec.write_text("base: ../base.yaml\nvariants: [{name: jet, set: {depth.colormap: jet}}]\n")
+    ablation = load_ablation(spec)
+    assert ablation.name == "colours" and ablation.base.source == str(tmp_path / "base.yaml")
+    assert ablation.out_dir == tmp_path / "studies" / "build" / "ablations" / "colours"
+    assert ablation.variants[0].recipe.output.dir == ablation.out_dir / "jet"
+    assert ablation.variants[0].recipe.depth.colormap == "jet"
 
 
 def test_a_bad_override_is_reported_with_its_path(tmp_path):
     with pytest.raises(InputError, match="depth.dmin"):
         load_ablation(write_spec(tmp_path, {"grid": {"depth.dmin": [20.0]}}))
+
+
+# ---------------------------------------------------------------- ablate keeps every promise of build
+
+class FailingRenderer:
+    """A backend whose scene turns out to be broken only when it renders, as a corrupt mesh would."""
+
+    name = "failing"
+
+    def __init__(self, scene):
+        pass
+
+    def render(self, views):
+        raise InputError("scenes/house.glb", "mesh", "broken mesh")
+
+    def close(self):
+        pass
+
+
+@pytest.fixture
+def failing_renderer(monkeypatch):
+    from dataforge import render
+
+    monkeypatch.setattr(render, "_registered", {"failing": FailingRenderer})
+
+
+def test_bad_input_found_while_rendering_removes_every_variant_folder(tmp_path, failing_renderer):
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({
+        "inputs": {"format": "synthetic", "synthetic": {"seed": 3, "episodes": 2}}, "renderer": {"name": "failing"},
+        "camera": {"width": 32, "height": 32}, "panorama": {"face_size": 32}}))
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"base": "base.yaml", "grid": {"depth.encoding": ["linear", "log"]}}))
+    with pytest.raises(InputError, match="broken mesh"):
+        ablate(spec, progress=False, previews=False, out=tmp_path / "study")
+    assert not (tmp_path / "study").exists()
+
+
+def test_a_study_in_which_every_episode_failed_is_an_error(tmp_path, failing_renderer):
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({
+        "inputs": {"format": "synthetic", "synthetic": {"seed": 3, "episodes": 2}}, "on_error": "skip",
+        "renderer": {"name": "failing"}, "camera": {"width": 32, "height": 32}, "panorama": {"face_size": 32}}))
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(yaml.safe_dump({"base": "base.yaml", "output": "study", "grid": {"depth.encoding": ["log"]}}))
+    with pytest.raises(InputError, match="every episode failed; the first: scenes/house.glb: mesh: broken mesh"):
+        ablate(spec, progress=False, previews=False)
+    assert not (tmp_path / "study").exists()
+
+
+def test_the_ray_address_reaches_the_executor(tmp_path, monkeypatch):
+    from dataforge.executors import ray_cluster
+
+    def connect(address, workers):
+        raise InputError("", "address", f"no cluster at {address}")
+
+    monkeypatch.setattr(ray_cluster, "connect", connect)
+    spec = write_spec(tmp_path, {"grid": {"depth.encoding": ["log"]}})
+    with pytest.raises(InputError, match="no cluster at 10.0.0.1:6379"):
+        ablate(spec, executor="ray", address="10.0.0.1:6379", progress=False, previews=False)
+    assert not (tmp_path / "out").exists()

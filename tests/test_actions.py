@@ -2,9 +2,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dataforge.actions import (FORWARD, KINDS, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, ActionSpace, future_labels,
-                               merge)
-from dataforge.errors import InputError
+from dataforge.actions import FORWARD, KINDS, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, future_labels, merge
+from dataforge.recipe import ActionsConfig, RecipeError, WordingConfig, recipe_from_dict
 
 
 def texts(merged):
@@ -32,25 +31,27 @@ def test_every_stop_stands_alone():
     assert [(m.kind, m.count) for m in merge([STOP, STOP])] == [("stop", 1), ("stop", 1)]
 
 
-def test_action_space_sets_step_sizes_merge_length_and_wording():
-    space = ActionSpace(forward_step_m=0.2, turn_step_deg=30, max_merge=2,
-                        wording={"forward": "forward {amount}cm", "stop": "halt"})
+def test_the_actions_settings_set_step_sizes_merge_length_and_wording():
+    space = ActionsConfig(forward_step_m=0.2, turn_step_deg=30, max_merge=2,
+                          wording=WordingConfig(forward="forward {amount}cm", stop="halt"))
     merged = merge([FORWARD] * 3 + [RIGHT] * 3 + [STOP], space)
     assert texts(merged) == ["forward 40cm", "forward 20cm", "turn right 60 degrees", "turn right 30 degrees",
                              "halt"]
 
 
-@pytest.mark.parametrize("settings_, field", [
-    ({"forward_step_m": 0}, "action_space.forward_step_m"),
-    ({"turn_step_deg": float("nan")}, "action_space.turn_step_deg"),
-    ({"max_merge": 0}, "action_space.max_merge"),
-    ({"wording": {"jump": "jump"}}, "action_space.wording"),
-    ({"wording": {"left": "turn {angle}"}}, "action_space.wording.left"),
+@pytest.mark.parametrize("actions, field", [
+    ({"forward_step_m": 0}, "actions.forward_step_m"),
+    ({"turn_step_deg": float("nan")}, "actions.turn_step_deg"),
+    ({"max_merge": 0}, "actions.max_merge"),
+    ({"wording": {"jump": "jump"}}, "actions.wording.jump"),
+    ({"wording": {"left": "turn {angle}"}}, "actions.wording.left"),
+    ({"tilt_step_deg": 0}, "actions.tilt_step_deg"),
+    ({"wording": {"look_up": "look {angle}"}}, "actions.wording.look_up"),
 ])
-def test_bad_action_space_names_the_setting(settings_, field):
-    with pytest.raises(InputError) as err:
-        ActionSpace(**settings_)
-    assert err.value.field == field
+def test_bad_actions_settings_are_refused_by_the_recipe_naming_the_key(actions, field):
+    with pytest.raises(RecipeError) as err:
+        recipe_from_dict({"inputs": {"format": "synthetic"}, "actions": actions}, ".")
+    assert {p.path for p in err.value.problems} == {field}
 
 
 def test_unknown_action_id_is_rejected():
@@ -60,22 +61,19 @@ def test_unknown_action_id_is_rejected():
 
 def test_looks_merge_as_turns_do_in_tilt_steps():
     # RxR-CE (VLN-CE rxr_vlnce_english_task.yaml): TURN_ANGLE 30, TILT_ANGLE 30
-    space = ActionSpace(turn_step_deg=30, tilt_step_deg=30)
+    space = ActionsConfig(turn_step_deg=30, tilt_step_deg=30)
     merged = merge([LOOK_UP] * 4 + [LEFT, LOOK_DOWN, STOP], space)
     assert texts(merged) == ["look up 90 degrees", "look up 30 degrees", "turn left 30 degrees",
                              "look down 30 degrees", "stop"]
     assert merged[0].to_dict() == {"kind": "look_up", "amount": 90.0, "unit": "degrees",
                                    "text": "look up 90 degrees"}
-    worded = ActionSpace(tilt_step_deg=15, wording={"look_down": "tilt down {amount}"})
+    worded = ActionsConfig(tilt_step_deg=15, wording=WordingConfig(look_down="tilt down {amount}"))
     assert texts(merge([LOOK_DOWN, STOP], worded)) == ["tilt down 15", "stop"]
 
 
 def test_a_look_needs_an_action_space_with_a_tilt_step():
     with pytest.raises(ValueError, match="without a tilt step"):
         merge([LOOK_UP, STOP])
-    with pytest.raises(InputError) as err:
-        ActionSpace(tilt_step_deg=0)
-    assert err.value.field == "action_space.tilt_step_deg"
 
 
 def test_future_labels_start_with_the_current_action_and_pad_with_stop():
@@ -88,7 +86,7 @@ def test_future_labels_start_with_the_current_action_and_pad_with_stop():
 
 
 def test_future_labels_of_a_trajectory_without_stop_pad_with_a_worded_stop():
-    space = ActionSpace(wording={"stop": "halt"})
+    space = ActionsConfig(wording=WordingConfig(stop="halt"))
     labels = future_labels(merge([FORWARD, FORWARD], space), 0, k=2, space=space)
     assert [(m.kind, m.text, m.start) for m in labels] == [("forward", "move forward 50 cm", 0), ("stop", "halt", 2)]
 
@@ -101,7 +99,7 @@ def test_future_labels_reject_a_step_outside_the_trajectory():
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.sampled_from([FORWARD, LEFT, RIGHT, LOOK_UP, LOOK_DOWN, STOP]), max_size=60), st.integers(1, 5))
 def test_merged_steps_cover_the_primitives_in_order(actions, max_merge):
-    merged = merge(actions, ActionSpace(max_merge=max_merge, tilt_step_deg=30))
+    merged = merge(actions, ActionsConfig(max_merge=max_merge, tilt_step_deg=30))
     assert sum(m.count for m in merged) == len(actions)
     position = 0
     for m in merged:

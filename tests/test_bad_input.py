@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from dataforge.builder import build
 from dataforge.errors import InputError
 from dataforge.recipe import Recipe, RecipeError, recipe_from_dict, schema_paths
-from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 DELETE = object()
 
@@ -286,13 +286,13 @@ def test_a_failed_build_into_an_empty_folder_leaves_it_empty(split, broken_scene
 
 def test_a_renderer_setting_the_backend_does_not_take_names_the_recipe(split, capsys):
     recipe = split(overrides={"renderer.settings": {"sharpness": 3}})
-    assert_refused(capsys, recipe, recipe, "renderer.sharpness", "renderer 'raycast' has no setting 'sharpness'",
-                   "--workers", "2")
+    assert_refused(capsys, recipe, recipe, "renderer.settings.sharpness",
+                   "renderer 'raycast' has no setting 'sharpness'", "--workers", "2")
 
 
 def test_an_unknown_renderer_names_the_recipe(split, capsys):
     recipe = split(overrides={"renderer.name": "mitsuba"})
-    assert_refused(capsys, recipe, recipe, "renderer", "unknown renderer 'mitsuba'")
+    assert_refused(capsys, recipe, recipe, "renderer.name", "unknown renderer 'mitsuba'")
 
 
 def test_open3d_failing_to_load_libusb_is_one_line_with_the_fix(split, tmp_path):
@@ -343,3 +343,20 @@ def test_any_recipe_data_gives_a_recipe_or_a_recipe_error_with_one_line_per_prob
         assert all(line.startswith("fuzz.yaml: ") and "\n" not in line for line in lines)
     else:
         assert isinstance(recipe, Recipe)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--workers", "0"], "argument --workers: must be >= 1, got 0"),
+    (["--workers", "-1"], "argument --workers: must be >= 1, got -1"),
+    (["--limit", "0"], "argument --limit: must be >= 1, got 0"),
+    (["--limit", "abc"], "argument --limit: expected a whole number, got 'abc'"),
+    (["--executor", "slurm"], "argument --executor: invalid choice: 'slurm'"),
+])
+def test_a_bad_command_line_argument_is_one_line_naming_the_argument(tmp_path, capsys, argv, message):
+    recipe = small_recipe(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        run_cli(capsys, "build", recipe, *argv)
+    err = capsys.readouterr().err.splitlines()
+    assert exit_.value.code == 2 and len(err) == 1
+    assert err[0].startswith(f"dataforge: error: {message}") and err[0].endswith("(see dataforge build --help)")
+    assert not (tmp_path / "out").exists()

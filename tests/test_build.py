@@ -1,10 +1,5 @@
-"""Building a dataset: what a build writes, reruns, output folders it refuses, the error policy, CLI errors.
-
-The helpers here (``small_recipe``, ``r2r_recipe``, ``run_cli``, ``demo_cache``) are shared with
-test_reliability.py, test_validate.py and test_bad_input.py.
-"""
+"""Building a dataset: what a build writes, reruns, output folders it refuses, the error policy, CLI errors."""
 import fcntl
-import gzip
 import json
 import os
 import shutil
@@ -12,65 +7,15 @@ from pathlib import Path
 
 import pyarrow.dataset as ds
 import pytest
-import yaml
 
-from dataforge import builder, scenes
-from dataforge.builder import build, plan_build
-from dataforge.cli import main
+from dataforge import builder, output_folder, scenes
+from dataforge.builder import build
+from dataforge.planning import plan_build
 from dataforge.errors import InputError
-from dataforge.recipe import apply_overrides, load_recipe
+from dataforge.recipe import load_recipe
 from dataforge.scenes import load_scene
 from dataforge.validate import validate
-
-DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
-# 64 px images and 1 MB shards: one or two episodes per shard, a few hundred ms each
-SMALL = {"camera.width": 64, "camera.height": 64, "panorama.face_size": 64, "history.frames": 2,
-         "inputs.synthetic.episodes": 6, "output.shard_bytes": "1MB"}
-
-
-@pytest.fixture(autouse=True)
-def demo_cache(eco_cache, monkeypatch):
-    """Generated demo houses go to the session's cache folder, for builds here and in subprocesses."""
-    monkeypatch.setenv("DATAFORGE_CACHE", str(eco_cache))
-
-
-def small_recipe(folder: Path, overrides: dict | None = None) -> Path:
-    """recipes/demo.yaml made small (``SMALL``) plus dotted ``overrides``, written to ``folder/recipe.yaml``;
-    its output folder is ``folder/out``."""
-    data = apply_overrides(yaml.safe_load(DEMO_RECIPE.read_text()), {**SMALL, "output.dir": "out", **(overrides or {})})
-    path = folder / "recipe.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def r2r_recipe(folder: Path, episodes_dir: Path, scenes_root: Path, overrides: dict | None = None) -> Path:
-    """``small_recipe`` reading the R2R-CE split "demo" in ``episodes_dir`` with scenes under ``scenes_root``."""
-    inputs = {"format": "r2r_ce", "path": str(episodes_dir), "split": "demo", "scenes_root": str(scenes_root),
-              "up_axis": "y"}
-    return small_recipe(folder, {"inputs": inputs, **(overrides or {})})
-
-
-def run_cli(capsys, *argv) -> tuple[int, list[str], str]:
-    """``dataforge *argv`` in this process: (exit code, stderr lines, stdout)."""
-    code = main([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return code, captured.err.splitlines(), captured.out
-
-
-def demo_split(episodes_dir: Path, folder: Path):
-    """A copy of the demo split in ``folder`` to edit: (episodes dir, episode file content, ground truth)."""
-    target = folder / "episodes"
-    shutil.copytree(episodes_dir, target)
-    contents = [json.loads(gzip.decompress((target / "demo" / name).read_bytes()))
-                for name in ("demo.json.gz", "demo_gt.json.gz")]
-    return target, *contents
-
-
-def write_split(episodes_dir: Path, episodes: dict, ground_truth: dict) -> None:
-    """Write the edited episode file and ground truth of ``demo_split`` back."""
-    for name, content in (("demo.json.gz", episodes), ("demo_gt.json.gz", ground_truth)):
-        (episodes_dir / "demo" / name).write_bytes(gzip.compress(json.dumps(content).encode()))
-
+from build_helpers import demo_cache, demo_split, r2r_recipe, run_cli, small_recipe, write_split  # noqa: F401
 
 def test_build_writes_shards_that_pyarrow_reads_in_episode_and_step_order(tmp_path):
     summary = build(small_recipe(tmp_path), limit=3, progress=False)
@@ -114,7 +59,7 @@ def test_a_folder_that_holds_no_build_is_never_written_to(tmp_path, capsys):
 def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
     recipe = small_recipe(tmp_path)
     (tmp_path / "out").mkdir()
-    monkeypatch.setattr(builder, "LOCK_WAIT_S", 0.2)
+    monkeypatch.setattr(output_folder, "LOCK_WAIT_S", 0.2)
     fd = os.open(tmp_path / "out", os.O_RDONLY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)  # as a running build holds it
@@ -125,9 +70,23 @@ def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
     assert build(recipe, limit=1, progress=False).episodes == 1
 
 
+def test_a_renderer_setting_typo_is_refused_before_any_episode_is_read(tmp_path, capsys, monkeypatch):
+    from dataforge import inputs
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("episodes were read")
+
+    monkeypatch.setattr(inputs, "read_inputs", no_reading)
+    recipe = small_recipe(tmp_path, {"on_error": "skip", "renderer.settings": {"thraeds": 2}})
+    code, err, _ = run_cli(capsys, "build", str(recipe))
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith(f"dataforge: error: {recipe}: renderer.settings.thraeds: ")
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_built_in_readers_get_the_recipes_action_space(tmp_path):
-    plans, _ = plan_build(load_recipe(small_recipe(tmp_path, {"actions.turn_step_deg": 30})))
-    assert {e.turn_step_deg for p in plans for e in p.episodes} == {30.0}
+    plan = plan_build(load_recipe(small_recipe(tmp_path, {"actions.turn_step_deg": 30})))
+    assert {e.turn_step_deg for p in plan.shards for e in p.episodes} == {30.0}
 
 
 # ---------------------------------------------------------------- error policy: on_error stop | skip
@@ -252,11 +211,11 @@ def test_a_resume_refuses_episode_files_that_changed_since_the_interrupted_build
 
 
 def test_workers_take_shards_scene_by_scene_biggest_scene_and_shard_first():
-    from dataforge.builder import ShardPlan
-    from dataforge.executors import work_order
+    from dataforge.executors.scheduling import work_order
+    from dataforge.planning import ShardPlan
 
     def plan(index, scene, steps):
-        return ShardPlan(index, scene, [], steps)
+        return ShardPlan(index, scene, Path(scene), [], steps)
 
     plans = [plan(0, "a", 30), plan(1, "a", 10), plan(2, "b", 50), plan(3, "c", 40), plan(4, "c", 35),
              plan(5, "c", 40)]

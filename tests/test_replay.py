@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dataforge.actions import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, ActionSpace
+from dataforge.actions import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP
+from dataforge.recipe import ActionsConfig
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.steps import step_samples
@@ -48,10 +49,10 @@ def test_steps_need_the_tilt_step_the_looks_were_recorded_with():
     assert [s.action.text for s in step_samples(ep)] == ["look up 30 degrees", "move forward 25 cm", "stop"]
     for tilt in (None, 15.0):
         with pytest.raises(InputError) as err:
-            step_samples(ep, action_space=ActionSpace(turn_step_deg=30.0, tilt_step_deg=tilt))
-        assert err.value.field == "action_space.tilt_step_deg"
+            step_samples(ep, action_space=ActionsConfig(turn_step_deg=30.0, tilt_step_deg=tilt))
+        assert err.value.field == "actions.tilt_step_deg"
     level = episode(actions=[FORWARD, STOP])  # recorded without looks: any tilt step fits
-    assert len(step_samples(level, action_space=ActionSpace(tilt_step_deg=30.0))) == 2
+    assert len(step_samples(level, action_space=ActionsConfig(tilt_step_deg=30.0))) == 2
 
 
 def test_replay_takes_positions_from_the_logged_locations(traj_vlnce_episode):
@@ -182,6 +183,6 @@ def test_step_samples_follow_the_episode_action_space_and_reject_a_different_one
     ep = episode(actions=(LEFT,) * 3 + (STOP,), turn_step_deg=30.0)
     assert step_samples(ep)[0].action.text == "turn left 90 degrees"
     with pytest.raises(InputError, match="turn_step_deg"):
-        step_samples(ep, action_space=ActionSpace(turn_step_deg=15.0))
+        step_samples(ep, action_space=ActionsConfig(turn_step_deg=15.0))
     with pytest.raises(InputError, match="follow_reference_path"):
         step_samples(dataclasses.replace(ep, actions=None))

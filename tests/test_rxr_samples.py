@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from dataforge.builder import build
+from dataforge.description import DatasetDescription
 from dataforge.geometry import Camera, Pose, sensor_view
 from dataforge.images import decode_image
 from dataforge.recipe import load_recipe
@@ -89,6 +90,19 @@ def test_rows_record_each_role_and_instruction_field(rxr_build):
             assert row["instruction_tokens"] == instruction["instruction_tokens"]
             assert row["geodesic_distance"] == pytest.approx(record["info"]["geodesic_distance"])
             assert row["instruction"] == instruction["instruction_text"]
+
+
+@pytest.mark.slow
+def test_the_description_declares_the_extra_columns_and_the_pitch_as_written(rxr_build):
+    recipe, _, _, _ = rxr_build
+    description = DatasetDescription.read(recipe.output.dir)
+    for table in ("steps", "reasoning"):
+        schema = pads.dataset(recipe.output.dir / "data" / table, format="parquet").schema
+        features = description.tables[table].features
+        assert set(features) == set(schema.names)
+        assert set(ALL_COLUMNS) <= set(features)
+    assert description.tables["steps"].features["pitch"].dtype == "double"
+    assert "pitch" not in description.tables["reasoning"].features
 
 
 @pytest.mark.slow

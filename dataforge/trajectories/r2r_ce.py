@@ -19,8 +19,10 @@ from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
                                            as_points, as_text, as_timed_words, as_tokens, as_yaw,
-                                           check_step_sizes, episode_fields, episode_label, is_number, load_json,
-                                           required)
+                                           check_step_sizes, episode_fields, episode_label, is_number,
+                                           record_id, required)
+from dataforge.trajectories.jsonstream import array_items
+from dataforge.trajectories.split_index import SplitIndex
 
 DEFAULT_GOAL_RADIUS = 3.0
 InstructionParser = Callable[[object], tuple[str, dict]]
@@ -96,72 +98,69 @@ def gt_file_of(episodes_file: Path) -> Path:
 
 def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: InstructionParser, space: dict,
                    keep: Callable[[dict], bool] | None = None, extra: dict | None = None,
-                   on_invalid: InvalidHandler | None = None, seen: dict[str, Path] | None = None) \
+                   on_invalid: InvalidHandler | None = None, index: SplitIndex | None = None) \
         -> Iterator[Episode]:
     """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
 
     ``parse_instruction`` turns the ``instruction`` object into (text, extra); ``space`` is the action space
     (:func:`action_space`); ``keep(extra)`` filters episodes before their ground truth is converted;
-    ``extra`` is added to every episode's extra. ``seen`` maps the episode ids read so far to their file, to
-    refuse an id that another file (another RxR role) already gave. ``on_invalid(error)``, when given,
-    receives the InputError of a malformed episode, which is then left out (file-level problems always raise).
+    ``extra`` is added to every episode's extra. ``index``: a ``SplitIndex`` shared with the files read
+    before this one (another RxR role's), to refuse an id one of them already gave; its owner closes it (None:
+    one of this file's own). ``on_invalid(error)``, when given, receives the InputError of a malformed episode,
+    which is then left out (file-level problems always raise).
     """
-    records = episodes_of(episodes_file)
     gt_file = gt_file_of(episodes_file)
-    gt = ground_truth(gt_file) if gt_file.is_file() else None
-    seen = {} if seen is None else seen
-    for i, record in enumerate(records):
-        try:
-            episode = _vlnce_episode(record, f"episodes[{i}]", seen, episodes_file, split, parse_instruction,
-                                     space, keep, extra, gt, gt_file)
-        except InputError as err:
-            if on_invalid is None:
-                raise
-            on_invalid(err)
-            continue
-        if episode is not None:
-            yield episode
+    gt = gt_file if gt_file.is_file() else None
+    own_index = index is None
+    if own_index:
+        index = SplitIndex(gt)
+    else:
+        index.load_ground_truth(gt)
+    try:
+        for i, record in enumerate(episode_records(episodes_file)):
+            try:
+                episode = _vlnce_episode(record, f"episodes[{i}]", index, episodes_file, split, parse_instruction,
+                                         space, keep, extra, gt_file)
+            except InputError as err:
+                if on_invalid is None:
+                    raise
+                on_invalid(err)
+                continue
+            if episode is not None:
+                yield episode
+    finally:
+        if own_index:
+            index.close()
 
 
-def _vlnce_episode(record, index_field: str, seen: dict[str, Path], episodes_file: Path, split: str,
-                   parse_instruction: InstructionParser, space: dict,
-                   keep, extra, gt, gt_file: Path) -> Episode | None:
+def _vlnce_episode(record, index_field: str, index: SplitIndex, episodes_file: Path, split: str,
+                   parse_instruction: InstructionParser, space: dict, keep, extra, gt_file: Path) -> Episode | None:
     """One record as an Episode (None when ``keep`` leaves it out)."""
-    label = episode_label(index_field, record)
-    with episode_fields(episodes_file, label):
+    label, episode_id = episode_label(index_field, record), record_id(record)
+    with episode_fields(episodes_file, label, episode_id):
         fields = common_fields(record)
         text, instruction_extra = parse_instruction(required(record, "instruction"))
-        first = seen.get(fields["episode_id"])
+        first = index.earlier_file(fields["episode_id"], episodes_file)
         if first is not None:
             raise FieldError("episode_id", "duplicate episode id" if first == episodes_file
                              else f"duplicate episode id: {first.name} has it too")
-    seen[fields["episode_id"]] = episodes_file
     if keep is not None and not keep(instruction_extra):
         return None
     motion, motion_file, motion_label = {}, episodes_file, label
-    if gt is not None and fields["episode_id"] in gt:
+    entry = index.ground_truth(fields["episode_id"]) if index.has_ground_truth else None
+    if entry is not None:
         motion_file, motion_label = gt_file, f'["{fields["episode_id"]}"]'
-        with episode_fields(gt_file, motion_label):
-            motion = gt_fields(gt[fields["episode_id"]])
-    with episode_fields(motion_file, motion_label):
+        with episode_fields(gt_file, motion_label, episode_id):
+            motion = gt_fields(entry)
+    with episode_fields(motion_file, motion_label, episode_id):
         fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
         return Episode(split=split, instruction=text, **space, **fields, **motion)
 
 
-def episodes_of(episodes_file: Path) -> list:
-    data = load_json(episodes_file)
+def episode_records(episodes_file: Path):
+    """The records of the file's "episodes" list, streamed (see ``jsonstream``)."""
     with episode_fields(episodes_file, ""):
-        records = required(data, "episodes")
-        if not isinstance(records, list):
-            raise FieldError("episodes", "expected a list of episodes")
-    return records
-
-
-def ground_truth(gt_file: Path) -> dict:
-    gt = load_json(gt_file)
-    if not isinstance(gt, dict):
-        raise InputError(gt_file, "", "expected an object mapping episode ids to {actions, locations}")
-    return gt
+        yield from array_items(episodes_file, "episodes", "episodes")
 
 
 def common_fields(record) -> dict:

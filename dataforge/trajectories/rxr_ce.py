@@ -12,7 +12,6 @@ the forward step is habitat-lab's default 0.25 m.
 from __future__ import annotations
 
 import functools
-import itertools
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import InvalidHandler, as_id, as_text, check_step_sizes, is_number, required
 from dataforge.trajectories.r2r_ce import (OPTIONAL_INSTRUCTION_FIELDS, action_space, locate_split_file,
                                            optional_fields, optional_instruction_fields, vlnce_episodes)
+from dataforge.trajectories.split_index import SplitIndex
 
 LANGUAGES = ("en-US", "en-IN", "hi-IN", "te-IN")
 ROLES = ("guide", "follower")
@@ -48,11 +48,19 @@ def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "gui
                                                                     tuple(OPTIONAL_INSTRUCTION_FIELDS)))
     files = [role_file(path, split, r, len(roles)) for r in roles]
     keep = None if wanted is None else (lambda extra: extra["language"] in wanted)
-    seen: dict[str, Path] = {}
-    return itertools.chain.from_iterable(
-        vlnce_episodes(episodes_file, role_split, parse, action_space(forward_step, turn_deg, tilt_deg), keep,
-                       extra={"role": r}, on_invalid=on_invalid, seen=seen)
-        for r, (episodes_file, role_split) in zip(roles, files))
+    return role_episodes(roles, files, parse, action_space(forward_step, turn_deg, tilt_deg), keep, on_invalid)
+
+
+def role_episodes(roles, files, parse, space: dict, keep, on_invalid) -> Iterator[Episode]:
+    """The episodes of each role's ``(file, split)`` in turn, their ids unique across the files (one
+    ``SplitIndex`` for all of them)."""
+    index = SplitIndex(None)
+    try:
+        for role, (episodes_file, role_split) in zip(roles, files):
+            yield from vlnce_episodes(episodes_file, role_split, parse, space, keep, extra={"role": role},
+                                      on_invalid=on_invalid, index=index)
+    finally:
+        index.close()
 
 
 def role_list(role) -> tuple[str, ...]:

@@ -1,0 +1,61 @@
+"""A finished build's metadata: the manifest (every shard's files, rows, bytes and sha256; the content hash),
+meta/info.json (what the dataset is) and the dataset card."""
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from .description import DatasetDescription
+from .output_folder import CARD_FILE, MANIFEST_FILE
+from .recipe import Recipe
+from .shards import write_json_atomic, write_text_atomic
+
+
+def dataset_hash(records: list[dict]) -> str:
+    """Content hash of a dataset: sha256 over its shards' file hashes in shard order."""
+    h = hashlib.sha256()
+    for record in sorted(records, key=lambda r: r["index"]):
+        for kind in sorted(record["files"]):
+            h.update(record["files"][kind]["sha256"].encode())
+    return h.hexdigest()
+
+
+def _recovery_totals(records: list[dict]) -> dict:
+    """The shards' recovery counts added up (``dropped`` per reason)."""
+    totals: dict = {}
+    for record in records:
+        for key, value in record.get("recovery", {}).items():
+            if isinstance(value, dict):
+                merged = totals.setdefault(key, {})
+                for reason, count in value.items():
+                    merged[reason] = merged.get(reason, 0) + count
+            else:
+                totals[key] = totals.get(key, 0) + value
+    return totals
+
+
+def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str,
+                   variant: dict | None = None) -> dict:
+    """Write meta/manifest.json, meta/info.json and the dataset card; returns the manifest."""
+    from .card import dataset_card
+
+    all_skipped = skipped + [s for r in records for s in r["skipped"]]
+    manifest = {
+        "content_hash": dataset_hash(records),
+        "recipe_hash": digest,
+        "counts": {"shards": len(records),
+                   "episodes": sum(len(r["episodes"]) for r in records),
+                   "steps": sum(r["files"]["steps"]["rows"] for r in records),
+                   "reasoning": sum(r["files"]["reasoning"]["rows"] for r in records)},
+        "skipped_episodes": all_skipped,
+        "shards": records,
+    }
+    recovery = None
+    if recipe.recovery.enabled:
+        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
+    description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
+                                               variant=variant, recovery=recovery)
+    write_json_atomic(out_dir / MANIFEST_FILE, manifest)
+    description.write(out_dir)
+    write_text_atomic(out_dir / CARD_FILE, dataset_card(description))
+    return manifest

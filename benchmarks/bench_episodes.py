@@ -99,7 +99,7 @@ indexed = time.perf_counter() - started
 count = 0
 for record in array_items(split / "train.json.gz", "episodes", "episodes"):
     episode_id = str(record["episode_id"])
-    assert index.first_sighting(episode_id) and index.ground_truth(episode_id) is not None
+    assert index.earlier_file(episode_id, split) is None and index.ground_truth(episode_id) is not None
     count += 1
 index.close()
 print(count, indexed, time.perf_counter() - started, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)

@@ -1,8 +1,11 @@
 """Primitive VLN-CE actions, merging runs of them into labelled steps, and future-action labels.
 
-Primitive ids are the Habitat VLN-CE ones: STOP=0, FORWARD=1, LEFT=2, RIGHT=3. A run of equal primitives is
-merged into chunks of at most ``max_merge`` (7 forwards of 0.25 m -> 75, 75, 25 cm); every STOP stands alone.
-Step sizes, merging and wording are a ``recipe.ActionsConfig`` (``recipe.actions``), called ``space`` here.
+Primitive ids are the Habitat VLN-CE ones: STOP=0, FORWARD=1, LEFT=2, RIGHT=3, and RxR-CE's LOOK_UP=4,
+LOOK_DOWN=5 (habitat-lab's v1 action space: the sensors pitch ``TILT_ANGLE`` degrees about their x axis, the
+body stays). A run of equal primitives is merged into chunks of at most ``max_merge`` (7 forwards of 0.25 m ->
+75, 75, 25 cm; looks merge as turns do); every STOP stands alone. Step sizes, merging and wording are a
+``recipe.ActionsConfig`` (``recipe.actions``), called ``space`` here; its ``tilt_step_deg`` is None for an
+action space without looks (R2R-CE).
 """
 from __future__ import annotations
 
@@ -12,18 +15,26 @@ import numpy as np
 
 from dataforge.recipe import ActionsConfig, Recipe
 
-STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
-PRIMITIVES = (STOP, FORWARD, LEFT, RIGHT)
-KINDS = {STOP: "stop", FORWARD: "forward", LEFT: "left", RIGHT: "right"}
-UNITS = {"forward": "cm", "left": "degrees", "right": "degrees", "stop": None}
+STOP, FORWARD, LEFT, RIGHT, LOOK_UP, LOOK_DOWN = 0, 1, 2, 3, 4, 5
+PRIMITIVES = (STOP, FORWARD, LEFT, RIGHT, LOOK_UP, LOOK_DOWN)
+LOOKS = (LOOK_UP, LOOK_DOWN)
+KINDS = {STOP: "stop", FORWARD: "forward", LEFT: "left", RIGHT: "right", LOOK_UP: "look_up",
+         LOOK_DOWN: "look_down"}
+UNITS = {"forward": "cm", "left": "degrees", "right": "degrees", "look_up": "degrees", "look_down": "degrees",
+         "stop": None}
 
 
 def step_amount(space: ActionsConfig, kind: str, count: int) -> float | None:
-    """Size of ``count`` primitives of ``kind``: centimetres for forward, degrees for turns, None for stop."""
+    """Size of ``count`` primitives of ``kind``: centimetres for forward, degrees for turns and looks, None for
+    stop. ValueError for a look in a space without a tilt step (``tilt_step_deg`` None)."""
     if kind == "forward":
         return round(count * space.forward_step_m * 100.0, 6)
     if kind in ("left", "right"):
         return round(count * space.turn_step_deg, 6)
+    if kind in ("look_up", "look_down"):
+        if space.tilt_step_deg is None:
+            raise ValueError(f"{kind} in an action space without a tilt step (tilt_step_deg is None)")
+        return round(count * space.tilt_step_deg, 6)
     return None
 
 
@@ -36,7 +47,7 @@ def step_text(space: ActionsConfig, kind: str, amount: float | None) -> str:
 class MergedAction:
     """One merged step: ``count`` equal primitives starting at primitive index ``start``.
 
-    ``amount`` is in ``unit`` ("cm" for forward, "degrees" for turns); both are None for stop.
+    ``amount`` is in ``unit`` ("cm" for forward, "degrees" for turns and looks); both are None for stop.
     """
 
     kind: str

@@ -256,7 +256,7 @@ class DatasetDescription:
             name=recipe.name, dataforge_version=__version__, recipe=recipe.to_dict(), recipe_hash=recipe_hash,
             content_hash=content_hash, counts=Counts(**counts),
             tables={"steps": TableInfo.of(f"{STEPS_DIR}/*.parquet", step_features(recipe)),
-                    "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features())},
+                    "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features(recipe))},
             tasks={name: TaskInfo.from_dict(task, path=f"tasks.{name}") for name, task in task_info(recipe).items()},
             panorama=PanoramaInfo(pano.format, FACE_NAMES if pano.format == "cubemap" else EQUIRECT_FACES,
                                   PANORAMA_DEPTH[pano.format], tuple(f.name for f in panorama_features(recipe))),

@@ -85,10 +85,12 @@ def resolve_inputs(recipe: Recipe) -> Inputs:
 
 def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
     """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``; the
-    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
+    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
+    ``tilt_step_deg`` where looks exist), the optional instruction fields ``inputs.extra_columns`` asks for and,
     when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
     stopping the reading."""
     from .trajectories import read_episodes
+    from .trajectories.r2r_ce import OPTIONAL_INSTRUCTION_FIELDS
 
     inputs = recipe.inputs
     options = {"split": inputs.split}
@@ -96,6 +98,10 @@ def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
         if on_invalid is not None:
             options["on_invalid"] = on_invalid
+    if resolved.format in ("rxr_ce", "jsonl"):
+        options["tilt_deg"] = recipe.actions.tilt_step_deg
+    if resolved.format in ("r2r_ce", "rxr_ce"):
+        options["instruction_fields"] = [c for c in inputs.extra_columns if c in OPTIONAL_INSTRUCTION_FIELDS]
     if resolved.format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None

@@ -60,11 +60,17 @@ def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
 def episode_action_space(episode: Episode) -> ActionsConfig:
     """The default actions settings with ``episode``'s own step sizes."""
     return dataclasses.replace(ActionsConfig(), forward_step_m=episode.forward_step_m,
-                               turn_step_deg=episode.turn_step_deg)
+                               turn_step_deg=episode.turn_step_deg, tilt_step_deg=episode.tilt_step_deg)
 
 
 def check_space(episode: Episode, space: ActionsConfig) -> None:
-    for name, recorded in (("forward_step_m", episode.forward_step_m), ("turn_step_deg", episode.turn_step_deg)):
-        if abs(getattr(space, name) - recorded) > 1e-9:
-            raise InputError("", f"actions.{name}", f"is {getattr(space, name):g} but episode "
-                                                    f"{episode.episode_id} was recorded with {recorded:g}")
+    """InputError unless ``space`` has the step sizes ``episode`` was recorded with (one recorded in an action
+    space without looks, ``tilt_step_deg`` None, fits a space with any tilt step)."""
+    sizes = [("forward_step_m", episode.forward_step_m), ("turn_step_deg", episode.turn_step_deg)]
+    if episode.tilt_step_deg is not None:
+        sizes.append(("tilt_step_deg", episode.tilt_step_deg))
+    for name, recorded in sizes:
+        used = getattr(space, name)
+        if used is None or abs(used - recorded) > 1e-9:
+            raise InputError("", f"actions.{name}", f"is {'none' if used is None else format(used, 'g')} but "
+                                                    f"episode {episode.episode_id} was recorded with {recorded:g}")

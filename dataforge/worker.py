@@ -181,7 +181,7 @@ class _VariantWriter:
         self.steps_out = stack.enter_context(
             ShardWriter(self.steps_path, arrow_schema(step_features(self.recipe)), row_group))
         self.reasoning_out = stack.enter_context(
-            ShardWriter(self.reasoning_path, arrow_schema(reasoning_features()), row_group))
+            ShardWriter(self.reasoning_path, arrow_schema(reasoning_features(self.recipe)), row_group))
 
     def rows(self, trajectory: Trajectory, encoded: list):
         return episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded)

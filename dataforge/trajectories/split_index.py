@@ -23,38 +23,51 @@ GT_SHAPE = "expected an object mapping episode ids to {actions, locations}"
 
 
 class SplitIndex:
-    """The ground truth of ``gt_file`` (None: the split has none) by episode id, and the ids seen so far."""
+    """The ground truth of one episode file at a time by episode id, and the ids seen so far with the file
+    that gave each: several files may share one index (RxR-CE's roles, whose ids must be unique across them),
+    each loading its own ground truth (``load_ground_truth``) before its episodes are read."""
 
     def __init__(self, gt_file: Path | None):
         self._folder = tempfile.TemporaryDirectory(prefix="dataforge-split-")
         self._db = sqlite3.connect(Path(self._folder.name) / "index.sqlite")
         self._db.executescript("PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;"
                                "CREATE TABLE gt (id TEXT PRIMARY KEY, entry TEXT) WITHOUT ROWID;"
-                               "CREATE TABLE seen (id TEXT PRIMARY KEY) WITHOUT ROWID;")
+                               "CREATE TABLE seen (id TEXT PRIMARY KEY, file INTEGER) WITHOUT ROWID;")
+        self._files: list[Path] = []  # seen.file indexes it
+        try:
+            self.load_ground_truth(gt_file)
+        except BaseException:
+            self.close()
+            raise
+
+    def load_ground_truth(self, gt_file: Path | None) -> None:
+        """Replace the ground truth with ``gt_file``'s (None: the file being read has none)."""
+        with self._db:
+            self._db.execute("DELETE FROM gt")
         self.has_ground_truth = gt_file is not None
-        if gt_file is not None:
-            try:
-                with self._db:  # one transaction; a key given twice keeps its last entry, as json.load does
-                    self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file))
-            except FieldError:
-                self.close()
-                raise InputError(gt_file, "", GT_SHAPE) from None
-            except BaseException:
-                self.close()
-                raise
+        if gt_file is None:
+            return
+        try:
+            with self._db:  # one transaction; a key given twice keeps its last entry, as json.load does
+                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file))
+        except FieldError:
+            raise InputError(gt_file, "", GT_SHAPE) from None
 
     def ground_truth(self, episode_id: str):
         """The parsed ground-truth entry of ``episode_id``, None when it has none."""
         row = self._db.execute("SELECT entry FROM gt WHERE id = ?", (episode_id,)).fetchone()
         return None if row is None else json.loads(row[0])
 
-    def first_sighting(self, episode_id: str) -> bool:
-        """Record ``episode_id``; False when it was recorded before."""
+    def earlier_file(self, episode_id: str, file: Path) -> Path | None:
+        """Record that ``file`` gives ``episode_id``; the file that gave it before, None on its first sighting."""
+        if not self._files or self._files[-1] != file:
+            self._files.append(file)
         try:
-            self._db.execute("INSERT INTO seen VALUES (?)", (episode_id,))
+            self._db.execute("INSERT INTO seen VALUES (?, ?)", (episode_id, len(self._files) - 1))
         except sqlite3.IntegrityError:
-            return False
-        return True
+            row = self._db.execute("SELECT file FROM seen WHERE id = ?", (episode_id,)).fetchone()
+            return self._files[row[0]]
+        return None
 
     def close(self) -> None:
         self._db.close()

@@ -175,9 +175,9 @@ TELUGU = "ఎడమవైపు తిరిగి మెట్ల దగ్గ�
 @pytest.mark.parametrize("text, script", [(HINDI, "devanagari"), (TELUGU, "telugu")])
 def test_hindi_and_telugu_instructions_are_drawn_with_real_glyphs(text, script):
     """RxR instructions: every character has a glyph in the font picked for its script (none is drawn as the
-    empty box of a missing glyph). scripts/setup.sh installs the fonts."""
+    empty box of a missing glyph). ./dev setup installs the fonts."""
     assert text_script(text) == script
-    assert font_file(script) is not None, f"no {script} font: run scripts/setup.sh"
+    assert font_file(script) is not None, f"no {script} font: run ./dev setup"
     font = sheet_font(script, 14)
     missing = np.asarray(font.getmask("\ue000"))  # a private-use character, in no font
     for ch in set(text) - {" "}:

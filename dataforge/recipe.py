@@ -357,7 +357,7 @@ class AgentConfig(Section):
     radius_m: float | None = setting(0.1, gt=0, auto=_on_rxr_ce(0.18))  # null: the default
     height_m: float | None = setting(1.5, gt=0, auto=_on_rxr_ce(0.88))
     max_climb_m: float = setting(0.2, gt=0, check=_less_than("height_m"))
-    slide: bool = setting(True, auto=_on_rxr_ce(False))
+    slide: bool | None = setting(True, auto=_on_rxr_ce(False))  # null: the default
 
 
 @dataclass(frozen=True, kw_only=True)

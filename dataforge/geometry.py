@@ -145,6 +145,20 @@ class Camera:
         dirs[..., 2] = -1.0
         return dirs
 
+    def gl_projection(self, near: float, far: float) -> np.ndarray:
+        """(4, 4) row-major OpenGL projection of the camera frame, clipping at ``near`` and ``far`` metres.
+
+        OpenGL samples pixel (row, col) at its centre, window coordinates (col + 0.5, H - row - 0.5) with
+        y up, so through this projection it shows exactly the ray ``ray_directions()[row, col]``.
+        """
+        f = self.focal
+        return np.array([
+            [2.0 * f / self.width, 0.0, 0.0, 0.0],
+            [0.0, 2.0 * f / self.height, 0.0, 0.0],
+            [0.0, 0.0, -(far + near) / (far - near), -2.0 * far * near / (far - near)],
+            [0.0, 0.0, -1.0, 0.0],
+        ])
+
 
 @dataclass(frozen=True)
 class View:
@@ -167,6 +181,13 @@ class View:
             self.camera.height, self.camera.width, 3)
         origins = np.broadcast_to(self.origin.astype(np.float32), dirs.shape)
         return origins, dirs
+
+    def world_to_camera(self) -> np.ndarray:
+        """(4, 4) row-major float64 transform of world points (metres) into the camera frame."""
+        matrix = np.eye(4)
+        matrix[:3, :3] = self.rotation.T
+        matrix[:3, 3] = -self.rotation.T @ self.origin
+        return matrix
 
 
 def agent_view(pose: Pose, camera: Camera, sensor_height: float, yaw_offset: float = 0.0,

@@ -19,7 +19,7 @@ from dataforge.render import pybullet_backend
 from dataforge.render.shading import sample_texture
 from dataforge.scenes import MeshPart, Scene
 
-BACKENDS = ["raycast", "pybullet"]
+BACKENDS = ["raycast", "pybullet", "gl"]
 ROOM_LO, ROOM_HI = np.array([-3.0, 0.0, -4.0]), np.array([2.5, 2.8, 3.0])
 # One flat colour per wall, indexed 2 * axis + (1 if the wall is at the high side of that axis).
 WALL_COLORS = np.array([[200, 40, 40], [40, 200, 40], [40, 40, 200],
@@ -212,9 +212,10 @@ def test_vertex_colours_are_interpolated_barycentrically(backend):
     assert inside.sum() > 1000 and (depth[0][inside] > 0).all()
     expected = bary[inside] @ colours.astype(np.float64)
     error = np.abs(rgb[0][inside] - expected)
-    # raycast interpolates exactly; pybullet reads a baked atlas of 63 texel steps per triangle side.
-    assert error.max() <= (0.5 + 1e-6 if backend == "raycast" else 5)  # raycast: only the rounding to uint8
-    assert error.mean() <= (0.3 if backend == "raycast" else 2)
+    # raycast interpolates exactly, gl in float32; pybullet reads a baked atlas of 63 texel steps per triangle
+    # side. Beyond that, only the rounding to uint8.
+    max_error, mean_error = {"raycast": (0.5 + 1e-6, 0.3), "gl": (1.0, 0.3), "pybullet": (5, 2)}[backend]
+    assert error.max() <= max_error and error.mean() <= mean_error
 
 
 def furnished_room() -> Scene:
@@ -349,7 +350,7 @@ def test_bad_mesh_arrays_raise_input_error_naming_file_and_field(backend):
 
 
 def test_registry_creates_built_in_backends_by_name():
-    assert {"raycast", "pybullet"} <= set(available_renderers())
+    assert {"raycast", "pybullet", "gl"} <= set(available_renderers())
     for name in BACKENDS:
         with create_renderer(name, box_room()) as renderer:
             assert renderer.name == name and isinstance(renderer, Renderer)
@@ -361,7 +362,7 @@ def test_unknown_renderer_lists_the_available_ones():
     with pytest.raises(InputError) as err:
         create_renderer("habitat", box_room())
     assert err.value.field == "renderer.name"
-    assert "unknown renderer 'habitat'" in str(err.value) and "pybullet, raycast" in str(err.value)
+    assert "unknown renderer 'habitat'" in str(err.value) and "gl, pybullet, raycast" in str(err.value)
 
 
 def test_unknown_setting_names_the_field_and_the_accepted_ones():
@@ -373,7 +374,7 @@ def test_unknown_setting_names_the_field_and_the_accepted_ones():
 @pytest.mark.parametrize("name, settings, field, message", [
     ("raycast", {"threads": 2, "thread": 2}, "renderer.settings.thread", "accepts: threads"),
     ("pybullet", {"shadows": True}, "renderer.settings.shadows", "accepts: near, far, double_sided"),
-    ("habitat", {}, "renderer.name", "unknown renderer 'habitat'; available: pybullet, raycast"),
+    ("habitat", {}, "renderer.name", "unknown renderer 'habitat'; available: gl, pybullet, raycast"),
 ])
 def test_renderer_settings_are_checked_against_the_backend(name, settings, field, message):
     with pytest.raises(InputError) as err:
@@ -400,7 +401,9 @@ def test_checking_renderer_settings_creates_no_renderer(monkeypatch):
 
 @pytest.mark.parametrize("backend, settings, field", [("raycast", {"threads": -1}, "renderer.settings.threads"),
                                                       ("pybullet", {"near": 1.0, "far": 0.5},
-                                                       "renderer.settings.near")])
+                                                       "renderer.settings.near"),
+                                                      ("gl", {"near": 1.0, "far": 0.5}, "renderer.settings.near"),
+                                                      ("gl", {"threads": -1}, "renderer.settings.threads")])
 def test_bad_setting_values_name_the_field(backend, settings, field):
     with pytest.raises(InputError) as err:
         create_renderer(backend, box_room(), **settings)

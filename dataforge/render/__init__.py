@@ -9,10 +9,17 @@ Depth is z-depth (distance along the camera's optical axis), 0.0 where a ray hit
 call share one ``Camera``. Backends that can cast arbitrary rays (needed for a directly ray-cast equirect
 panorama) also implement ``cast_rays``; see ``RayCaster``.
 
-Backends register by name: the built-ins ("raycast", the default, and "pybullet"), any third-party package that
+Backends register by name: the built-ins ("raycast", the default, "pybullet" and "gl"), any third-party package that
 declares an entry point in the group ``dataforge.renderers`` (``name = "package.module:RendererClass"``), and
 ``register_renderer`` calls. ``create_renderer(name, scene, **settings)`` passes the settings (a recipe's
 ``renderer.settings``) to the backend's constructor, e.g. ``threads=2`` for raycast.
+
+Two optional members tell where and on what a backend renders (the built-ins have both):
+``check_available()``, a classmethod, returns the ``device`` string the backend would use and raises InputError
+(one line naming the backend and what to install) when it cannot start here; it is cheap and leaves nothing
+behind, so a build calls it (through ``check_renderer``) before any episode work. ``device``, a property, names
+what renders, e.g. "open3d-embree cpu" or an OpenGL renderer string: results differ in bytes between backends
+and between devices, so a dataset records it.
 """
 from __future__ import annotations
 
@@ -43,6 +50,8 @@ class Renderer(Protocol):
         """Release native resources; the renderer is unusable afterwards."""
         ...
 
+    # Optional: ``@classmethod check_available(cls) -> str`` and ``@property device -> str`` (see above).
+
 
 @runtime_checkable
 class RayCaster(Protocol):
@@ -70,6 +79,7 @@ Factory = Callable[..., Renderer]
 _BUILTINS = {
     "raycast": "dataforge.render.raycast:RaycastRenderer",
     "pybullet": "dataforge.render.pybullet_backend:PybulletRenderer",
+    "gl": "dataforge.render.gl:GLRenderer",
 }
 _registered: dict[str, Union[Factory, str]] = {}
 
@@ -100,6 +110,13 @@ def check_renderer_settings(name: str, settings: Mapping[str, Any]) -> None:
     a renderer (the backend's module is imported). Raises InputError with field ``renderer.name`` for an unknown
     name and ``renderer.settings.<key>`` for a setting the factory does not take."""
     _check_settings(name, renderer_factory(name), settings)
+
+
+def check_renderer(name: str) -> str:
+    """The device string of renderer ``name`` if it can start here ("" for a backend without
+    ``check_available``); InputError (one line naming the backend and the missing package) otherwise."""
+    check = getattr(renderer_factory(name), "check_available", None)
+    return check() if check is not None else ""
 
 
 def _entry_points() -> dict[str, metadata.EntryPoint]:

@@ -49,6 +49,7 @@ class PybulletRenderer:
     ``near`` or farther than ``far`` is drawn."""
 
     name = "pybullet"
+    device = "pybullet tinyrenderer cpu"
 
     def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, double_sided: bool = True):
         for index in range(len(scene.parts)):
@@ -63,6 +64,11 @@ class PybulletRenderer:
         with tempfile.TemporaryDirectory(prefix="dataforge-pybullet-") as texture_dir:
             for index, part in enumerate(scene.parts):
                 self._add_part(part, os.path.join(texture_dir, f"part{index}"))
+
+    @classmethod
+    def check_available(cls) -> str:
+        """The device string; pybullet is imported with this module and needs no system libraries."""
+        return cls.device
 
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
@@ -94,7 +100,7 @@ class PybulletRenderer:
         forward_shift = self._eye_shift(view)
         eye = view.origin + forward_shift * -view.rotation[:, 2]
         _, _, rgba, buffer, segmentation = p.getCameraImage(
-            camera.width, camera.height, _column_major(view_matrix(eye, view.rotation)), projection,
+            camera.width, camera.height, _column_major(View(eye, view.rotation, camera).world_to_camera()), projection,
             shadow=0, lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
             renderer=p.ER_TINY_RENDERER, physicsClientId=self._client)
         hit = np.asarray(segmentation).reshape(camera.height, camera.width) >= 0
@@ -158,21 +164,8 @@ class PybulletRenderer:
 def projection_matrix(camera: Camera, near: float, far: float) -> np.ndarray:
     """(4, 4) OpenGL projection of ``camera``, shifted half a pixel so TinyRenderer, which samples at integer
     pixel coordinates, samples pixel centres. Row-major."""
-    f = camera.focal
-    w, h = camera.width, camera.height
-    return np.array([
-        [2.0 * f / w, 0.0, 1.0 / w, 0.0],
-        [0.0, 2.0 * f / h, 1.0 / h, 0.0],
-        [0.0, 0.0, -(far + near) / (far - near), -2.0 * far * near / (far - near)],
-        [0.0, 0.0, -1.0, 0.0],
-    ])
-
-
-def view_matrix(eye: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """(4, 4) world-to-camera matrix of a camera at ``eye`` with camera-to-world ``rotation``. Row-major."""
-    matrix = np.eye(4)
-    matrix[:3, :3] = rotation.T
-    matrix[:3, 3] = -rotation.T @ eye
+    matrix = camera.gl_projection(near, far)
+    matrix[:2, 2] = 1.0 / camera.width, 1.0 / camera.height
     return matrix
 
 

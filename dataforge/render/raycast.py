@@ -39,6 +39,7 @@ class RaycastRenderer:
     """
 
     name = "raycast"
+    device = "open3d-embree cpu"
 
     def __init__(self, scene: Scene, threads: int = 1):
         for index in range(len(scene.parts)):
@@ -54,6 +55,11 @@ class RaycastRenderer:
         self._colors = SceneColors(scene)
         self._camera_rays: dict[Camera, np.ndarray] = {}
         self._ray_buffer = np.empty((0, 6), np.float32)
+
+    @classmethod
+    def check_available(cls) -> str:
+        """The device string; open3d is imported with this module, which raises InputError when it cannot."""
+        return cls.device
 
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""

@@ -1,0 +1,463 @@
+"""OpenGL rasterising renderer: moderngl on a headless EGL context, Mesa's llvmpipe on CPUs, the vendor's EGL
+(NVIDIA's libEGL_nvidia, say) on GPUs, with the same code.
+
+How it meets the contract that ``raycast`` sets (see render/__init__.py):
+
+* Cameras: ``Camera.gl_projection``; OpenGL samples every pixel at its centre, so pixel (row, col) shows the ray
+  ``Camera.ray_directions`` gives it. OpenGL counts rows from the bottom: images are flipped on read-back.
+* Depth: each fragment's camera-frame z-depth in metres, interpolated perspective-correctly (exact on a
+  triangle's plane), written to a float32 (R32F) colour target cleared to 0, so 0 means nothing was hit. The
+  24-bit z-buffer only decides what is in front; ``near`` and ``far`` (metres) bound what is drawn.
+* Colour: unlit, as shading.py defines it: the texture, the interpolated vertex colours or the flat colour,
+  written to an 8-bit target (rounded to nearest). Textures are mipmapped (glGenerateMipmap) and sampled
+  trilinearly with repeat wrap (GL_LINEAR_MIPMAP_LINEAR, GL_LINEAR, GL_REPEAT) unless the part's glTF sampler
+  says otherwise, without anisotropic filtering; v = 0 is the image's bottom row, as in shading.py.
+* Both faces of every triangle are drawn, unless ``cull_back_faces`` (for meshes whose counter-clockwise
+  faces all face the viewer).
+* Culling: rasterising costs time per triangle drawn, so each part's triangles are ordered along a Morton curve
+  of their centroids and cut into chunks of ``CHUNK_FACES``, each with its bounding box; a view draws only the
+  chunks whose boxes meet its frustum.
+* Batches: the views of one call are drawn side by side into one framebuffer and read back at once.
+
+Context: one per process, created on first use (so it is never inherited: a worker forked from a process
+that holds one makes its own, and a Ray worker, a fresh process, too). llvmpipe cannot do that once the
+parent's context runs rasteriser threads (the child would hang on the parent's dead threads): the context is
+made with ``LP_NUM_THREADS`` = ``threads`` (default 0: rasterise in the calling thread, what one worker per core
+wants), and a child of a process whose context is not of that kind gets an error instead of a hang.
+``GLRenderer.check_available()`` starts a context in a separate process, so the process that calls it can still
+fork workers.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from ..geometry import View
+from ..scenes import Scene
+from . import shared_camera
+from .shading import check_part, is_textured, part_vertex_rgb
+
+try:
+    import moderngl
+except ImportError as err:
+    raise InputError("", "renderer.name", f"the gl renderer needs moderngl ({err}); install it with "
+                                          "pip install 'dataforge[gl]', or use renderer.name: raycast") from None
+
+CHUNK_FACES = 4096  # triangles per culling chunk
+MAX_BATCH_VIEWS = 16  # views drawn into one framebuffer before a read-back
+GL_VERSION = 330
+# glTF samplers use OpenGL's enums; these are glTF's defaults where the file leaves a field out.
+GL_NEAREST, GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR = 0x2600, 0x2601, 0x2703
+GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT = 0x2901, 0x812F, 0x8370
+MAG_FILTERS = (GL_NEAREST, GL_LINEAR)
+MIN_FILTERS = (GL_NEAREST, GL_LINEAR, 0x2700, 0x2701, 0x2702, GL_LINEAR_MIPMAP_LINEAR)
+WRAPS = (GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT)
+DEFAULT_SAMPLER = {"magFilter": GL_LINEAR, "minFilter": GL_LINEAR_MIPMAP_LINEAR, "wrapS": GL_REPEAT,
+                   "wrapT": GL_REPEAT}
+_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, _GL_TEXTURE_WRAP_T = 0x0DE1, 0x2802, 0x2803
+
+_VERTEX_SHADER = """
+#version 330
+uniform mat4 world_to_camera;
+uniform mat4 projection;
+in vec3 position;
+in vec3 surface;  // uv (textured parts) or RGB 0..255
+out vec3 colour_attribute;
+out float z_depth;
+void main() {
+    vec4 camera = world_to_camera * vec4(position, 1.0);
+    z_depth = -camera.z;
+    colour_attribute = surface;
+    gl_Position = projection * camera;
+}
+"""
+_FRAGMENT_SHADER = """
+#version 330
+uniform bool textured;
+uniform sampler2D colour_texture;
+in vec3 colour_attribute;
+in float z_depth;
+layout(location = 0) out vec4 rgb;
+layout(location = 1) out float depth;
+void main() {
+    rgb = textured ? vec4(texture(colour_texture, colour_attribute.xy).rgb, 1.0) : vec4(colour_attribute / 255.0, 1.0);
+    depth = z_depth;
+}
+"""
+
+
+class GLRenderer:
+    """Renderer for one scene (see the module docstring for what it draws and how).
+
+    ``near``, ``far``: metres; nothing nearer or farther is drawn. ``cull_back_faces``: skip triangles seen
+    from behind (counter-clockwise = front), for meshes that allow it. ``threads``: llvmpipe's rasteriser
+    threads (``LP_NUM_THREADS``), fixed per process by its first context; 0 rasterises in the calling thread.
+    Ignored on a GPU. ``chunk_faces``: triangles per culling chunk.
+    """
+
+    name = "gl"
+
+    def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, cull_back_faces: bool = False,
+                 threads: int = 0, chunk_faces: int = CHUNK_FACES):
+        for index in range(len(scene.parts)):
+            check_part(scene, index)
+        self.near, self.far = float(near), float(far)
+        if not 0.0 < self.near < self.far:
+            raise InputError("", "renderer.settings.near", f"need 0 < near < far, got near={near}, far={far}")
+        self.threads = int(threads)
+        if self.threads < 0:
+            raise InputError("", "renderer.settings.threads", f"expected 0 (the calling thread) or a count, got {threads}")
+        if int(chunk_faces) < 1:
+            raise InputError("", "renderer.settings.chunk_faces", f"expected a positive count, got {chunk_faces}")
+        self.cull_back_faces = bool(cull_back_faces)
+        self._mesh = SceneMesh.build(scene, int(chunk_faces))
+        self._samplers = [part_sampler(scene, index) for index in range(len(scene.parts))]
+        self._gpu: _SceneResources | None = None
+
+    @classmethod
+    def check_available(cls) -> str:
+        """The OpenGL renderer string (the device) this backend would use here; InputError naming the missing
+        system package when no context can be started. The context is made in a separate process."""
+        return probe_device()
+
+    @property
+    def device(self) -> str:
+        """The OpenGL renderer string (GL_RENDERER) of this process's context, e.g. "llvmpipe (LLVM 15.0.6,
+        256 bits)" or "NVIDIA A100-SXM4-40GB/PCIe/SSE2"."""
+        return process_context(self.threads).device
+
+    def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
+        camera = shared_camera(views)
+        gpu = self._resources()
+        rgb = np.empty((len(views), camera.height, camera.width, 3), np.uint8)
+        depth = np.empty((len(views), camera.height, camera.width), np.float32)
+        batch = max(1, min(MAX_BATCH_VIEWS, len(views), gpu.max_size // camera.height))
+        for start in range(0, len(views), batch):
+            chunk = slice(start, start + batch)
+            gpu.draw(self, views[chunk], rgb[chunk], depth[chunk])
+        return rgb, depth
+
+    def close(self) -> None:
+        if self._gpu is not None and self._gpu.pid == os.getpid():
+            self._gpu.release()
+        self._gpu = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _resources(self) -> _SceneResources:
+        """This process's GL objects for the scene; a renderer used in a forked child builds its own."""
+        if self._gpu is None or self._gpu.pid != os.getpid():
+            self._gpu = _SceneResources(process_context(self.threads), self._mesh, self._samplers)
+        return self._gpu
+
+
+# --- the scene as vertex and index arrays, cut into culling chunks ------------------------------------------
+
+
+@dataclass(frozen=True)
+class SceneMesh:
+    """The scene's triangles ready to upload, in culling chunks.
+
+    vertices: (V, 6) float32: position (metres) and the colour attribute (uv for textured parts, RGB 0..255
+    otherwise). faces: (F, 3) uint32 indices into ``vertices``, grouped by part and, within a part, by chunk.
+    Chunk k covers faces ``chunk_start[k]:chunk_start[k + 1]`` of part ``chunk_part[k]`` and lies within the box
+    ``chunk_centre[k] +- chunk_half[k]``. textures: per part, its (H, W, 3) uint8 image with the bottom row
+    first (OpenGL's order), or None.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    chunk_start: np.ndarray
+    chunk_part: np.ndarray
+    chunk_centre: np.ndarray
+    chunk_half: np.ndarray
+    textures: list
+
+    @staticmethod
+    def build(scene: Scene, chunk_faces: int) -> SceneMesh:
+        vertices, faces, starts, parts, lo, hi, textures = [], [], [0], [], [], [], []
+        offset = face_count = 0
+        for index, part in enumerate(scene.parts):
+            attribute = np.zeros((len(part.vertices), 3), np.float32)
+            if is_textured(part):
+                attribute[:, :2] = part.uv
+                textures.append(np.ascontiguousarray(part.texture[::-1], np.uint8))
+            else:
+                attribute[:] = part_vertex_rgb(part)
+                textures.append(None)
+            vertices.append(np.concatenate([part.vertices.astype(np.float32), attribute], axis=1))
+            corners = part.vertices[part.faces].astype(np.float32)  # (F, 3, 3)
+            order = morton_order(corners.mean(axis=1))
+            faces.append(part.faces[order].astype(np.uint32) + np.uint32(offset))
+            corners = corners[order]
+            for start in range(0, len(order), chunk_faces):
+                chunk = corners[start:start + chunk_faces].reshape(-1, 3)
+                lo.append(chunk.min(axis=0))
+                hi.append(chunk.max(axis=0))
+                parts.append(index)
+                starts.append(face_count + min(start + chunk_faces, len(order)))
+            offset += len(part.vertices)
+            face_count += len(order)
+        lo, hi = np.array(lo, np.float64).reshape(-1, 3), np.array(hi, np.float64).reshape(-1, 3)
+        return SceneMesh(
+            vertices=np.concatenate(vertices) if vertices else np.zeros((0, 6), np.float32),
+            faces=np.concatenate(faces) if faces else np.zeros((0, 3), np.uint32),
+            chunk_start=np.array(starts, np.int64), chunk_part=np.array(parts, np.int64),
+            chunk_centre=(lo + hi) / 2, chunk_half=(hi - lo) / 2, textures=textures)
+
+
+def morton_order(points: np.ndarray) -> np.ndarray:
+    """Indices that sort (N, 3) points along a Z-order (Morton) curve of their bounding box, 10 bits an axis,
+    so that consecutive points lie close together."""
+    if len(points) == 0:
+        return np.zeros(0, np.int64)
+    lo, span = points.min(axis=0), np.ptp(points, axis=0)
+    cells = ((points - lo) / np.where(span > 0, span, 1.0) * 1023).astype(np.int64)
+    code = np.zeros(len(points), np.int64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((cells[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return np.argsort(code, kind="stable")
+
+
+def frustum_planes(view: View, near: float) -> np.ndarray:
+    """(5, 4) world-frame planes (n, d) of the view's frustum (left, right, bottom, top, near): a point x is
+    inside when n . x + d >= 0 for all five."""
+    camera = view.camera
+    half_w, half_h = camera.width / (2 * camera.focal), camera.height / (2 * camera.focal)
+    normals = np.array([[1.0, 0.0, -half_w], [-1.0, 0.0, -half_w], [0.0, 1.0, -half_h], [0.0, -1.0, -half_h],
+                        [0.0, 0.0, -1.0]])
+    offsets = np.array([0.0, 0.0, 0.0, 0.0, -near])
+    world = normals @ view.rotation.T
+    return np.concatenate([world, (offsets - world @ view.origin)[:, None]], axis=1)
+
+
+def boxes_in_frustum(planes: np.ndarray, centres: np.ndarray, halves: np.ndarray) -> np.ndarray:
+    """(C,) bool: which boxes ``centres +- halves`` (C, 3) are not wholly outside one of the ``planes``
+    (conservative: a box beyond a frustum corner but within every plane counts as inside)."""
+    reach = centres @ planes[:, :3].T + planes[:, 3] + halves @ np.abs(planes[:, :3]).T
+    return (reach >= 0).all(axis=1)
+
+
+def visible_runs(mesh: SceneMesh, visible: np.ndarray) -> list[tuple[int, int, int]]:
+    """``(part, first face, face count)`` of each run of consecutive visible chunks of one part."""
+    if not visible.any():
+        return []
+    part = mesh.chunk_part
+    joins = np.zeros(len(visible), bool)
+    joins[1:] = visible[:-1] & (part[1:] == part[:-1])
+    starts = np.flatnonzero(visible & ~joins)
+    ends = np.flatnonzero(visible & ~np.append(joins[1:], False)) + 1
+    first, last = mesh.chunk_start[starts], mesh.chunk_start[ends]
+    return list(zip(part[starts].tolist(), first.tolist(), (last - first).tolist()))
+
+
+def part_sampler(scene: Scene, index: int) -> dict:
+    """The part's glTF sampler (``MeshPart.sampler``) over glTF's defaults; InputError for a value glTF does
+    not define."""
+    part = scene.parts[index]
+    sampler = dict(DEFAULT_SAMPLER)
+    sampler.update({k: v for k, v in (part.sampler or {}).items() if k in DEFAULT_SAMPLER and v is not None})
+    for key, allowed in (("magFilter", MAG_FILTERS), ("minFilter", MIN_FILTERS), ("wrapS", WRAPS),
+                         ("wrapT", WRAPS)):
+        if sampler[key] not in allowed:
+            raise InputError(scene.path, f"parts[{index}].sampler.{key}",
+                             f"expected one of {', '.join(map(str, allowed))} (glTF), got {sampler[key]!r}")
+    return sampler
+
+
+# --- the per-process context ---------------------------------------------------------------------------------
+
+
+@dataclass
+class _ProcessContext:
+    pid: int
+    context: moderngl.Context
+    threads: int
+    device: str
+
+    @property
+    def survives_fork(self) -> bool:
+        """Whether a forked child may still make its own context: llvmpipe without rasteriser threads."""
+        return self.device.startswith("llvmpipe") and self.threads == 0
+
+
+_context: _ProcessContext | None = None
+
+
+def process_context(threads: int) -> _ProcessContext:
+    """This process's context, created on first use with llvmpipe's ``threads``."""
+    global _context
+    if _context is not None and _context.pid == os.getpid():
+        if _context.threads != threads and _context.device.startswith("llvmpipe"):
+            raise InputError("", "renderer.settings.threads", f"this process's OpenGL context already runs llvmpipe with "
+                                                     f"{_context.threads} threads; it is fixed per process")
+        return _context
+    if _context is not None and not _context.survives_fork:
+        raise InputError("", "renderer.name", f"the gl renderer cannot start in a process forked from one that "
+                                              f"holds an OpenGL context on {_context.device!r} with "
+                                              f"{_context.threads} threads: create gl renderers only in the "
+                                              "workers (or use renderer.threads: 0 on llvmpipe)")
+    os.environ["LP_NUM_THREADS"] = str(threads)
+    try:
+        context = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
+    except Exception as err:  # glcontext raises bare Exceptions
+        raise InputError("", "renderer.name", start_error(str(err))) from None
+    _context = _ProcessContext(os.getpid(), context, threads, context.info["GL_RENDERER"])
+    return _context
+
+
+_PROBE = (f"import moderngl; context = moderngl.create_standalone_context(backend='egl', require={GL_VERSION}); "
+          "print(context.info['GL_RENDERER'])")
+
+
+@functools.lru_cache(maxsize=1)
+def probe_device() -> str:
+    """GL_RENDERER of a context started in a child process (so this one holds none); InputError if none starts."""
+    for library, package in (("EGL", "libegl1"), ("GL", "libgl1")):
+        if ctypes.util.find_library(library) is None:
+            raise InputError("", "renderer.name", f"the gl renderer cannot start: lib{library}.so.1 is missing "
+                                                  f"(Debian/Ubuntu: apt-get install {package})")
+    done = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "LP_NUM_THREADS": "0"})
+    if done.returncode != 0:
+        lines = done.stderr.strip().splitlines() or [f"exit status {done.returncode}"]
+        raise InputError("", "renderer.name", start_error(lines[-1]))
+    return done.stdout.strip()
+
+
+def start_error(message: str) -> str:
+    """One line for a context that did not start: glcontext's ``message`` and the system package to install."""
+    if "libEGL" in message:
+        hint = "install libegl1"
+    elif "libGL" in message:
+        hint = "install libgl1"
+    elif "found 0 devices" in message:
+        hint = ("no EGL driver: install libegl-mesa0 (CPU, Mesa) or the GPU driver's EGL library (NVIDIA: "
+                "libnvidia-egl / libEGL_nvidia.so.0)")
+    elif "eglInitialize" in message:
+        hint = "the EGL driver did not initialise: install libgl1-mesa-dri and libgbm1 (Mesa llvmpipe)"
+    else:
+        hint = "install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 (Mesa llvmpipe) or a GPU driver's EGL"
+    return f"the gl renderer cannot start an OpenGL {GL_VERSION // 100}.{GL_VERSION % 100 // 10} context " \
+           f"through EGL ({message.removeprefix('Exception: ')}): {hint} (Debian/Ubuntu: apt-get install)"
+
+
+# --- GL objects of one scene in one process -------------------------------------------------------------------
+
+
+class _SceneResources:
+    def __init__(self, process: _ProcessContext, mesh: SceneMesh, samplers: list[dict]):
+        self.pid = process.pid
+        self.mesh = mesh
+        ctx = self.ctx = process.context
+        self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], ctx.info["GL_MAX_VIEWPORT_DIMS"][1])
+        self.program = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+        self.vbo = ctx.buffer(np.ascontiguousarray(mesh.vertices, np.float32).tobytes() or b"\0" * 24)
+        self.ibo = ctx.buffer(np.ascontiguousarray(mesh.faces, np.uint32).tobytes() or b"\0" * 12)
+        self.vao = ctx.vertex_array(self.program, [(self.vbo, "3f 3f", "position", "surface")],
+                                    index_buffer=self.ibo, index_element_size=4)
+        self.textures = [None if image is None else _texture(ctx, image, sampler, index)
+                         for index, (image, sampler) in enumerate(zip(mesh.textures, samplers))]
+        self.framebuffers: dict[tuple[int, int], tuple] = {}
+
+    def draw(self, renderer: GLRenderer, views: Sequence[View], rgb: np.ndarray, depth: np.ndarray) -> None:
+        """Render ``views`` (N of one camera) side by side, bottom to top, and read them back into ``rgb`` (N, H,
+        W, 3) and ``depth`` (N, H, W)."""
+        camera = views[0].camera
+        width, height = camera.width, camera.height
+        fbo, colour, z_depth = self._framebuffer(width, height * len(views))
+        ctx = self.ctx
+        fbo.use()
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable(moderngl.DEPTH_TEST)
+        if renderer.cull_back_faces:
+            ctx.enable(moderngl.CULL_FACE)
+        else:
+            ctx.disable(moderngl.CULL_FACE)
+        self.program["projection"].write(_column_major(camera.gl_projection(renderer.near, renderer.far)))
+        self.program["colour_texture"].value = 0
+        textured = self.program["textured"]
+        for slot, view in enumerate(views):
+            # view 0 at the top of the flipped read-back
+            fbo.viewport = fbo.scissor = (0, (len(views) - 1 - slot) * height, width, height)
+            self.program["world_to_camera"].write(_column_major(view.world_to_camera()))
+            visible = boxes_in_frustum(frustum_planes(view, renderer.near), self.mesh.chunk_centre,
+                                       self.mesh.chunk_half)
+            bound = None
+            for part, first, count in visible_runs(self.mesh, visible):
+                if part != bound:
+                    texture = self.textures[part]
+                    textured.value = texture is not None
+                    if texture is not None:
+                        texture.use(0)
+                    bound = part
+                self.vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+        fbo.scissor = None
+        shape = (len(views) * height, width)
+        colour_rows = np.empty(shape + (3,), np.uint8)
+        depth_rows = np.empty(shape, np.float32)
+        fbo.read_into(colour_rows, components=3, attachment=0, alignment=1)
+        fbo.read_into(depth_rows, components=1, attachment=1, alignment=1, dtype="f4")
+        rgb[:] = colour_rows[::-1].reshape(rgb.shape)
+        depth[:] = depth_rows[::-1].reshape(depth.shape)
+
+    def _framebuffer(self, width: int, height: int):
+        key = (width, height)
+        if key not in self.framebuffers:
+            ctx = self.ctx
+            colour = ctx.renderbuffer((width, height), 4)
+            z_depth = ctx.renderbuffer((width, height), 1, dtype="f4")
+            fbo = ctx.framebuffer([colour, z_depth], ctx.depth_renderbuffer((width, height)))
+            self.framebuffers[key] = (fbo, colour, z_depth)
+        return self.framebuffers[key]
+
+    def release(self) -> None:
+        for fbo, colour, z_depth in self.framebuffers.values():
+            depth_buffer = fbo.depth_attachment
+            for obj in (fbo, colour, z_depth, depth_buffer):
+                obj.release()
+        for obj in [*filter(None, self.textures), self.vao, self.vbo, self.ibo, self.program]:
+            obj.release()
+        self.framebuffers = {}
+
+
+def _texture(ctx, image: np.ndarray, sampler: dict, index: int):
+    """A mipmapped texture of ``image`` (bottom row first) with the sampler's filters and wrap modes."""
+    height, width = image.shape[:2]
+    limit = ctx.info["GL_MAX_TEXTURE_SIZE"]
+    if max(height, width) > limit:
+        raise InputError("", f"parts[{index}].texture", f"{width}x{height} exceeds this OpenGL's largest "
+                                                        f"texture, {limit} px")
+    texture = ctx.texture((width, height), 3, image.tobytes(), alignment=1)
+    texture.build_mipmaps()
+    texture.filter = (sampler["minFilter"], sampler["magFilter"])
+    texture.use(0)
+    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, sampler["wrapS"])
+    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_T, sampler["wrapT"])
+    return texture
+
+
+@functools.lru_cache(maxsize=1)
+def _gl():
+    """libGL, for the one call moderngl does not wrap (mirrored-repeat wrap modes); glvnd dispatches it to
+    the current (EGL) context."""
+    return ctypes.CDLL(ctypes.util.find_library("GL"))
+
+
+def _column_major(matrix: np.ndarray) -> bytes:
+    return np.ascontiguousarray(matrix.T, np.float32).tobytes()

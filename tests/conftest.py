@@ -174,3 +174,46 @@ def eco_waypoints(tmp_path_factory, scene_demo):
         patch.chdir(tmp_path_factory.getbasetemp())  # paths in the recipe are relative to its folder, not here
         build(recipe, progress=False)
     return root / "out", recipe
+
+
+@pytest.fixture(scope="session")
+def scene_textured_glb(tmp_path_factory):
+    """A glb with node transforms: one textured crate instanced at three nodes (moved; turned 30 degrees about
+    +Y and scaled 1.5x; tilted 20 degrees about X), a textured floor, a flat PBR box and a vertex-coloured
+    sphere, all within 6 m of the origin. Returns its path."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    yy, xx = np.mgrid[0:64, 0:64]
+    pattern = np.stack([128 + 100 * np.sin(xx / 3.0), 128 + 90 * np.cos(yy / 5.0), 128 + 60 * np.sin((xx + yy) / 7.0)],
+                       -1).astype(np.uint8)
+    wood = trimesh.visual.material.PBRMaterial(name="wood", baseColorTexture=Image.fromarray(pattern))
+    crate = trimesh.creation.box(extents=(0.8, 0.8, 0.8))
+    crate.apply_translation([0.0, 0.4, 0.0])
+    crate.visual = trimesh.visual.TextureVisuals(uv=(crate.vertices[:, [0, 2]] + crate.vertices[:, [1, 1]]),
+                                                 material=wood)
+    tiles = trimesh.visual.material.PBRMaterial(name="tiles", baseColorTexture=Image.fromarray(pattern[::-1, ::2]))
+    floor = trimesh.creation.box(extents=(12.0, 0.02, 12.0))
+    floor.apply_translation([0.0, -0.01, 0.0])
+    floor.visual = trimesh.visual.TextureVisuals(uv=floor.vertices[:, [0, 2]] / 1.5, material=tiles)
+    paint = trimesh.visual.material.PBRMaterial(name="red paint", baseColorFactor=(200, 20, 20, 255))
+    block = trimesh.creation.box(extents=(0.5, 1.5, 0.5))
+    block.visual = trimesh.visual.TextureVisuals(material=paint)
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.4)
+    ball.visual = trimesh.visual.ColorVisuals(ball, vertex_colors=np.random.default_rng(0).integers(
+        0, 256, (len(ball.vertices), 4), dtype=np.uint8))
+    move = trimesh.transformations.translation_matrix
+    turn = trimesh.transformations.rotation_matrix
+    scene = trimesh.Scene()
+    scene.add_geometry(floor, geom_name="floor")
+    scene.add_geometry(crate, geom_name="crate", node_name="crate_a", transform=move([2.0, 0.0, -3.0]))
+    scene.add_geometry(crate, geom_name="crate", node_name="crate_b", transform=move([-2.5, 0.0, -1.5])
+                       @ turn(np.radians(30), [0, 1, 0]) @ trimesh.transformations.scale_matrix(1.5))
+    scene.add_geometry(crate, geom_name="crate", node_name="crate_c",
+                       transform=move([1.0, 0.3, 3.0]) @ turn(np.radians(20), [1, 0, 0]))
+    scene.add_geometry(block, geom_name="block", transform=move([3.5, 0.75, 1.0]))
+    scene.add_geometry(ball, geom_name="ball", transform=move([-1.5, 0.6, 2.5]))
+    path = tmp_path_factory.mktemp("scene_textured_glb") / "crates.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    return path

@@ -17,7 +17,7 @@ How it meets the contract that ``raycast`` sets (see render/__init__.py):
 * Culling: rasterising costs time per triangle drawn, so each part's triangles are ordered along a Morton curve
   of their centroids and cut into chunks of ``CHUNK_FACES``, each with its bounding box; a view draws only the
   chunks whose boxes meet its frustum.
-* Batches: the views of one call are drawn side by side into one framebuffer and read back at once.
+* Batches: the views of one call are drawn one after another into one framebuffer, each read back at once.
 
 Context: one per process, created on first use (so it is never inherited: a worker forked from a process
 that holds one makes its own, and a Ray worker, a fresh process, too). llvmpipe cannot do that once the
@@ -53,7 +53,6 @@ except ImportError as err:
                                           "pip install 'dataforge[gl]', or use renderer.name: raycast") from None
 
 CHUNK_FACES = 4096  # triangles per culling chunk
-MAX_BATCH_VIEWS = 16  # views drawn into one framebuffer before a read-back
 GL_VERSION = 330
 # glTF samplers use OpenGL's enums; these are glTF's defaults where the file leaves a field out.
 GL_NEAREST, GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR = 0x2600, 0x2601, 0x2703
@@ -138,13 +137,9 @@ class GLRenderer:
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
         camera = shared_camera(views)
-        gpu = self._resources()
         rgb = np.empty((len(views), camera.height, camera.width, 3), np.uint8)
         depth = np.empty((len(views), camera.height, camera.width), np.float32)
-        batch = max(1, min(MAX_BATCH_VIEWS, len(views), gpu.max_size // camera.height))
-        for start in range(0, len(views), batch):
-            chunk = slice(start, start + batch)
-            gpu.draw(self, views[chunk], rgb[chunk], depth[chunk])
+        self._resources().draw(self, views, rgb, depth)
         return rgb, depth
 
     def close(self) -> None:
@@ -259,9 +254,9 @@ def visible_runs(mesh: SceneMesh, visible: np.ndarray) -> list[tuple[int, int, i
         return []
     part = mesh.chunk_part
     joins = np.zeros(len(visible), bool)
-    joins[1:] = visible[:-1] & (part[1:] == part[:-1])
+    joins[1:] = visible[:-1] & visible[1:] & (part[1:] == part[:-1])  # chunk k continues k - 1's run
     starts = np.flatnonzero(visible & ~joins)
-    ends = np.flatnonzero(visible & ~np.append(joins[1:], False)) + 1
+    ends = np.flatnonzero(visible & ~np.append(joins[1:], False)) + 1  # one past each run's last chunk
     first, last = mesh.chunk_start[starts], mesh.chunk_start[ends]
     return list(zip(part[starts].tolist(), first.tolist(), (last - first).tolist()))
 
@@ -365,7 +360,6 @@ class _SceneResources:
         self.pid = process.pid
         self.mesh = mesh
         ctx = self.ctx = process.context
-        self.max_size = min(ctx.info["GL_MAX_RENDERBUFFER_SIZE"], ctx.info["GL_MAX_VIEWPORT_DIMS"][1])
         self.program = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         self.vbo = ctx.buffer(np.ascontiguousarray(mesh.vertices, np.float32).tobytes() or b"\0" * 24)
         self.ibo = ctx.buffer(np.ascontiguousarray(mesh.faces, np.uint32).tobytes() or b"\0" * 12)
@@ -373,17 +367,16 @@ class _SceneResources:
                                     index_buffer=self.ibo, index_element_size=4)
         self.textures = [None if image is None else _texture(ctx, image, sampler, index)
                          for index, (image, sampler) in enumerate(zip(mesh.textures, samplers))]
-        self.framebuffers: dict[tuple[int, int], tuple] = {}
+        self.framebuffers: dict[tuple[int, int], moderngl.Framebuffer] = {}
 
     def draw(self, renderer: GLRenderer, views: Sequence[View], rgb: np.ndarray, depth: np.ndarray) -> None:
-        """Render ``views`` (N of one camera) side by side, bottom to top, and read them back into ``rgb`` (N, H,
-        W, 3) and ``depth`` (N, H, W)."""
+        """Render ``views`` (N of one camera) one after another in one framebuffer, each read back into ``rgb``
+        (N, H, W, 3) and ``depth`` (N, H, W). (Drawn side by side instead, a view's interpolated colours would
+        depend on its place in the framebuffer by a level here and there: window coordinates are float32.)"""
         camera = views[0].camera
-        width, height = camera.width, camera.height
-        fbo, colour, z_depth = self._framebuffer(width, height * len(views))
+        fbo = self._framebuffer(camera.width, camera.height)
         ctx = self.ctx
         fbo.use()
-        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.enable(moderngl.DEPTH_TEST)
         if renderer.cull_back_faces:
             ctx.enable(moderngl.CULL_FACE)
@@ -392,9 +385,10 @@ class _SceneResources:
         self.program["projection"].write(_column_major(camera.gl_projection(renderer.near, renderer.far)))
         self.program["colour_texture"].value = 0
         textured = self.program["textured"]
-        for slot, view in enumerate(views):
-            # view 0 at the top of the flipped read-back
-            fbo.viewport = fbo.scissor = (0, (len(views) - 1 - slot) * height, width, height)
+        colour_rows = np.empty((camera.height, camera.width, 3), np.uint8)
+        depth_rows = np.empty((camera.height, camera.width), np.float32)
+        for k, view in enumerate(views):
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             self.program["world_to_camera"].write(_column_major(view.world_to_camera()))
             visible = boxes_in_frustum(frustum_planes(view, renderer.near), self.mesh.chunk_centre,
                                        self.mesh.chunk_half)
@@ -407,29 +401,24 @@ class _SceneResources:
                         texture.use(0)
                     bound = part
                 self.vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
-        fbo.scissor = None
-        shape = (len(views) * height, width)
-        colour_rows = np.empty(shape + (3,), np.uint8)
-        depth_rows = np.empty(shape, np.float32)
-        fbo.read_into(colour_rows, components=3, attachment=0, alignment=1)
-        fbo.read_into(depth_rows, components=1, attachment=1, alignment=1, dtype="f4")
-        rgb[:] = colour_rows[::-1].reshape(rgb.shape)
-        depth[:] = depth_rows[::-1].reshape(depth.shape)
+            fbo.read_into(colour_rows, components=3, attachment=0, alignment=1)
+            fbo.read_into(depth_rows, components=1, attachment=1, alignment=1, dtype="f4")
+            rgb[k] = colour_rows[::-1]  # OpenGL's first row is the bottom one
+            depth[k] = depth_rows[::-1]
 
     def _framebuffer(self, width: int, height: int):
+        """A framebuffer of an RGBA8 and an R32F target and a depth buffer, one per size."""
         key = (width, height)
         if key not in self.framebuffers:
             ctx = self.ctx
-            colour = ctx.renderbuffer((width, height), 4)
-            z_depth = ctx.renderbuffer((width, height), 1, dtype="f4")
-            fbo = ctx.framebuffer([colour, z_depth], ctx.depth_renderbuffer((width, height)))
-            self.framebuffers[key] = (fbo, colour, z_depth)
+            self.framebuffers[key] = ctx.framebuffer(
+                [ctx.renderbuffer((width, height), 4), ctx.renderbuffer((width, height), 1, dtype="f4")],
+                ctx.depth_renderbuffer((width, height)))
         return self.framebuffers[key]
 
     def release(self) -> None:
-        for fbo, colour, z_depth in self.framebuffers.values():
-            depth_buffer = fbo.depth_attachment
-            for obj in (fbo, colour, z_depth, depth_buffer):
+        for fbo in self.framebuffers.values():
+            for obj in (*fbo.color_attachments, fbo.depth_attachment, fbo):
                 obj.release()
         for obj in [*filter(None, self.textures), self.vao, self.vbo, self.ibo, self.program]:
             obj.release()

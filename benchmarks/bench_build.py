@@ -109,9 +109,9 @@ def bench_dir(name: str, keep: bool = False):
 
 
 def write_recipe(path: Path, *, face: int, out: Path, episodes: int = 24, shard_bytes: int | str | None = None,
-                 row_group_bytes: int | str | None = None, workers: int = 1) -> Path:
-    """recipes/demo.yaml with ``face`` px panorama faces and camera, ``episodes`` demo episodes, and the given
-    output sizes and workers (None keeps the demo's), written to ``path``."""
+                 row_group_bytes: int | str | None = None, workers: int = 1, renderer: str = "raycast") -> Path:
+    """recipes/demo.yaml with ``face`` px panorama faces and camera, ``episodes`` demo episodes, the given
+    output sizes and workers (None keeps the demo's) and ``renderer``, written to ``path``."""
     recipe = yaml.safe_load(DEMO_RECIPE.read_text())
     recipe["inputs"]["synthetic"]["episodes"] = episodes
     recipe["panorama"]["face_size"] = face
@@ -121,6 +121,7 @@ def write_recipe(path: Path, *, face: int, out: Path, episodes: int = 24, shard_
         if size is not None:
             recipe["output"][key] = size
     recipe.update(workers=workers, progress=False)
+    recipe["renderer"] = {**recipe.get("renderer", {}), "name": renderer}
     path.write_text(yaml.safe_dump(recipe, sort_keys=False))
     return path
 
@@ -214,7 +215,7 @@ def per_sample_ms(summary: dict) -> dict:
 
 def throughput(face: int, limit: int, workers_list, root: Path, *, executor: str = "local",
                shard_bytes: int | str | None = None, episodes: int = 24, floor: bool = False,
-               repeats: int = 1) -> dict:
+               repeats: int = 1, renderer: str = "raycast") -> dict:
     """{workers: (summary, PeakMemory)} of building the first ``limit`` demo episodes at ``face`` px; with
     the Ray executor, Ray is started and its workers warmed before each build (timed apart, in the summary).
     ``floor``: measure the floor after the first one-worker build.
@@ -224,14 +225,15 @@ def throughput(face: int, limit: int, workers_list, root: Path, *, executor: str
     by tens of percent over a minute, and a ratio of single runs measures the drift as much as the build.
     """
     root.mkdir(parents=True, exist_ok=True)
-    recipe = write_recipe(root / f"{executor}-{face}.yaml", face=face, episodes=episodes, out=root / "unused",
-                          shard_bytes=shard_bytes)
+    recipe = write_recipe(root / f"{executor}-{face}-{renderer}.yaml", face=face, episodes=episodes,
+                          out=root / "unused", shard_bytes=shard_bytes, renderer=renderer)
     prepare_inputs(recipe)
     runs: dict[int, list] = {workers: [] for workers in workers_list}
     for repeat in range(repeats):
         for workers in workers_list if repeat % 2 == 0 else reversed(workers_list):
             runs[workers].append(build_in_child(
-                recipe, root / f"{executor}-{face}-{workers}", limit=limit, workers=workers, executor=executor,
+                recipe, root / (f"{executor}-{face}-{workers}" + ("" if renderer == "raycast" else f"-{renderer}")),
+                limit=limit, workers=workers, executor=executor,
                 ray_workers=workers if executor == "ray" else None,
                 floor=floor and repeat == 0 and workers == 1 and executor == "local"))
     hashes = {summary["content_hash"] for done in runs.values() for summary, _ in done}

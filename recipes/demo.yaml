@@ -34,7 +34,7 @@ actions:
     stop: "stop"                  # no placeholder
 
 renderer:
-  name: raycast                   # renderer backend (built in: raycast, pybullet); default raycast
+  name: raycast                   # renderer backend (built in: raycast, pybullet, gl); default raycast
   settings: {}                    # free-form keyword arguments for the backend; default none
 
 camera:                           # the monocular agent camera

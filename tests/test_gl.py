@@ -406,3 +406,41 @@ def test_a_gl_build_on_ray_matches_the_local_one(gl_build):
     local = gl_build("local")
     on_ray = gl_build("ray", workers=2, executor="ray")
     assert on_ray.content_hash == local.content_hash
+
+
+def closed_rooms(rooms: int = 3) -> Scene:
+    """Closed boxes in a row (like benchmarks/bench_scale.py), each of 12,288 triangles facing in."""
+    import trimesh
+
+    parts = []
+    for index in range(rooms):
+        box = trimesh.creation.box((4.0, 3.0, 4.0))
+        for _ in range(5):
+            box = box.subdivide()
+        box.invert()
+        box.apply_translation([index * 4.2, 1.5, 0.0])
+        parts.append(MeshPart(box.vertices.astype(np.float32), box.faces.astype(np.int32),
+                              np.array([60 * index, 100, 200 - 60 * index], np.uint8)))
+    return Scene(parts, path="closed-rooms")
+
+
+def primitives_drawn(renderer, views) -> int:
+    """Triangles the renderer's draw calls sent down the pipeline (an OpenGL primitives query around them)."""
+    query = renderer._resources().ctx.query(primitives=True)
+    with query:
+        renderer.render(views)
+    return query.primitives
+
+
+def test_chunks_hidden_behind_drawn_ones_are_skipped_and_no_pixel_changes(monkeypatch):
+    """From inside a closed room every other room is hidden by its walls."""
+    monkeypatch.setattr(gl, "FIRST_WAVE", 1)  # so that these few chunks are tested at all
+    scene = closed_rooms()
+    views = cubemap_views(Pose([0.3, 0.0, 0.2], math.pi / 2 - 0.2), 96, SENSOR_HEIGHT)  # yaw pi/2 faces -X
+    views += cubemap_views(Pose([4.4, 0.0, -0.5], 0.4), 96, SENSOR_HEIGHT)
+    with create_renderer("gl", scene, chunk_faces=1024) as culled, \
+            create_renderer("gl", scene, chunk_faces=1024, occlusion_culling=False) as drawn:
+        for a, b in zip(culled.render(views), drawn.render(views)):
+            np.testing.assert_array_equal(a, b)
+        # measured 0.67: the chunks whose boxes straddle the camera's plane cannot be tested
+        assert primitives_drawn(culled, views) < 0.75 * primitives_drawn(drawn, views)

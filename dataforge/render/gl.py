@@ -53,6 +53,9 @@ except ImportError as err:
                                           "pip install 'dataforge[gl]', or use renderer.name: raycast") from None
 
 CHUNK_FACES = 4096  # triangles per culling chunk
+OCCLUSION_MIN_FACES = 1024  # chunks of fewer triangles are drawn without an occlusion test
+FIRST_WAVE = 8  # nearest chunks drawn before any occlusion test
+BOX_MARGIN = 1e-3  # relative, and metres: an occlusion test's box is this much larger than its chunk's
 GL_VERSION = 330
 # glTF samplers use OpenGL's enums; these are glTF's defaults where the file leaves a field out.
 GL_NEAREST, GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR = 0x2600, 0x2601, 0x2703
@@ -79,6 +82,29 @@ void main() {
     gl_Position = projection * camera;
 }
 """
+# The occlusion test: a chunk's box, drawn without writing colour or depth.
+_BOX_VERTEX_SHADER = """
+#version 330
+uniform mat4 world_to_camera;
+uniform mat4 projection;
+uniform vec3 box_centre;
+uniform vec3 box_half;
+in vec3 corner;  // -1 or +1 on each axis
+void main() {
+    gl_Position = projection * (world_to_camera * vec4(box_centre + box_half * corner, 1.0));
+}
+"""
+_BOX_FRAGMENT_SHADER = """
+#version 330
+layout(location = 0) out vec4 rgb;
+void main() {
+    rgb = vec4(0.0);
+}
+"""
+# Counter-clockwise seen from outside, so that with back faces culled the box still shows its near side.
+_BOX_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float32)
+_BOX_TRIANGLES = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],
+                           [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.uint32)
 _FRAGMENT_SHADER = """
 #version 330
 uniform bool textured;
@@ -106,7 +132,7 @@ class GLRenderer:
     name = "gl"
 
     def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, cull_back_faces: bool = False,
-                 threads: int = 0, chunk_faces: int = CHUNK_FACES):
+                 occlusion_culling: bool = True, threads: int = 0, chunk_faces: int = CHUNK_FACES):
         for index in range(len(scene.parts)):
             check_part(scene, index)
         self.near, self.far = float(near), float(far)
@@ -118,6 +144,7 @@ class GLRenderer:
         if int(chunk_faces) < 1:
             raise InputError("", "renderer.settings.chunk_faces", f"expected a positive count, got {chunk_faces}")
         self.cull_back_faces = bool(cull_back_faces)
+        self.occlusion_culling = bool(occlusion_culling)
         self._mesh = SceneMesh.build(scene, int(chunk_faces))
         self._samplers = [part_sampler(scene, index) for index in range(len(scene.parts))]
         self._gpu: _SceneResources | None = None
@@ -168,7 +195,8 @@ class SceneMesh:
     """The scene's triangles ready to upload, in culling chunks.
 
     vertices: (V, 6) float32: position (metres) and the colour attribute (uv for textured parts, RGB 0..255
-    otherwise). faces: (F, 3) uint32 indices into ``vertices``, grouped by part and, within a part, by chunk.
+    otherwise), chunk by chunk. faces: (F, 3) uint32 indices into ``vertices``, grouped by part and, within a
+    part, by chunk.
     Chunk k covers faces ``chunk_start[k]:chunk_start[k + 1]`` of part ``chunk_part[k]`` and lies within the box
     ``chunk_centre[k] +- chunk_half[k]``. textures: per part, its (H, W, 3) uint8 image with the bottom row
     first (OpenGL's order), or None.
@@ -194,19 +222,21 @@ class SceneMesh:
             else:
                 attribute[:] = part_vertex_rgb(part)
                 textures.append(None)
-            vertices.append(np.concatenate([part.vertices.astype(np.float32), attribute], axis=1))
-            corners = part.vertices[part.faces].astype(np.float32)  # (F, 3, 3)
-            order = morton_order(corners.mean(axis=1))
-            faces.append(part.faces[order].astype(np.uint32) + np.uint32(offset))
-            corners = corners[order]
-            for start in range(0, len(order), chunk_faces):
-                chunk = corners[start:start + chunk_faces].reshape(-1, 3)
-                lo.append(chunk.min(axis=0))
-                hi.append(chunk.max(axis=0))
+            part_vertices = np.concatenate([part.vertices.astype(np.float32), attribute], axis=1)
+            ordered = part.faces[morton_order(part.vertices[part.faces].mean(axis=1))]
+            for start in range(0, len(ordered), chunk_faces):
+                # Each chunk gets its own copy of the vertices it uses, so that a run of chunks indexes one
+                # compact vertex range: llvmpipe shades every vertex between a draw's lowest and highest index.
+                used, local = np.unique(ordered[start:start + chunk_faces], return_inverse=True)
+                chunk_vertices = part_vertices[used]
+                vertices.append(chunk_vertices)
+                faces.append(local.reshape(-1, 3).astype(np.uint32) + np.uint32(offset))
+                lo.append(chunk_vertices[:, :3].min(axis=0))
+                hi.append(chunk_vertices[:, :3].max(axis=0))
                 parts.append(index)
-                starts.append(face_count + min(start + chunk_faces, len(order)))
-            offset += len(part.vertices)
-            face_count += len(order)
+                face_count += len(faces[-1])
+                starts.append(face_count)
+                offset += len(used)
         lo, hi = np.array(lo, np.float64).reshape(-1, 3), np.array(hi, np.float64).reshape(-1, 3)
         return SceneMesh(
             vertices=np.concatenate(vertices) if vertices else np.zeros((0, 6), np.float32),
@@ -248,17 +278,29 @@ def boxes_in_frustum(planes: np.ndarray, centres: np.ndarray, halves: np.ndarray
     return (reach >= 0).all(axis=1)
 
 
-def visible_runs(mesh: SceneMesh, visible: np.ndarray) -> list[tuple[int, int, int]]:
-    """``(part, first face, face count)`` of each run of consecutive visible chunks of one part."""
-    if not visible.any():
-        return []
-    part = mesh.chunk_part
-    joins = np.zeros(len(visible), bool)
-    joins[1:] = visible[:-1] & visible[1:] & (part[1:] == part[:-1])  # chunk k continues k - 1's run
-    starts = np.flatnonzero(visible & ~joins)
-    ends = np.flatnonzero(visible & ~np.append(joins[1:], False)) + 1  # one past each run's last chunk
-    first, last = mesh.chunk_start[starts], mesh.chunk_start[ends]
-    return list(zip(part[starts].tolist(), first.tolist(), (last - first).tolist()))
+def draw_order(mesh: SceneMesh, view: View, near: float) -> tuple[np.ndarray, np.ndarray]:
+    """The chunks that meet the view's frustum, nearest to the eye first (drawn front to back, hidden fragments
+    fail the depth test before they are shaded, and occlusion tests find their occluders drawn), and for each
+    whether its box lies wholly beyond the near plane (only then can its box be drawn as an occlusion test)."""
+    planes = frustum_planes(view, near)
+    chunks = np.flatnonzero(boxes_in_frustum(planes, mesh.chunk_centre, mesh.chunk_half))
+    centre, half = mesh.chunk_centre[chunks], mesh.chunk_half[chunks]
+    gap = np.maximum(np.abs(centre - view.origin) - half, 0.0)
+    order = np.argsort(np.einsum("ij,ij->i", gap, gap), kind="stable")
+    normal, offset = planes[4, :3], planes[4, 3]
+    beyond_near = centre @ normal + offset - half @ np.abs(normal) > near
+    return chunks[order], beyond_near[order]
+
+
+def occlusion_waves(count: int) -> list[tuple[int, int]]:
+    """Slices of a view's ``count`` chunks, nearest first: the first FIRST_WAVE chunks are drawn untested (the
+    depth buffer is still empty), then waves of doubling size are each tested at once, so that a view waits
+    for occlusion query results only about log2(count) times (on llvmpipe each wait is a flush)."""
+    waves, start, size = [], 0, FIRST_WAVE
+    while start < count:
+        waves.append((start, min(start + size, count)))
+        start, size = start + size, 2 * size
+    return waves
 
 
 def part_sampler(scene: Scene, index: int) -> dict:
@@ -368,6 +410,20 @@ class _SceneResources:
         self.textures = [None if image is None else _texture(ctx, image, sampler, index)
                          for index, (image, sampler) in enumerate(zip(mesh.textures, samplers))]
         self.framebuffers: dict[tuple[int, int], moderngl.Framebuffer] = {}
+        self.box_program = ctx.program(vertex_shader=_BOX_VERTEX_SHADER, fragment_shader=_BOX_FRAGMENT_SHADER)
+        self.box_vbo = ctx.buffer(_BOX_CORNERS.tobytes())
+        self.box_ibo = ctx.buffer(_BOX_TRIANGLES.tobytes())
+        self.box_vao = ctx.vertex_array(self.box_program, [(self.box_vbo, "3f", "corner")],
+                                        index_buffer=self.box_ibo, index_element_size=4)
+        self.queries: list = []  # occlusion queries, one per chunk of a wave
+        self._bound = None  # the part whose texture is bound
+        faces = np.diff(mesh.chunk_start)
+        # A box test costs a draw of 12 triangles and a wait for its result: worth it for large chunks only.
+        self.testable = faces >= OCCLUSION_MIN_FACES
+        self.first_face, self.face_count = mesh.chunk_start[:-1].tolist(), faces.tolist()
+        self.part = mesh.chunk_part.tolist()
+        self.box_centre = mesh.chunk_centre.astype(np.float32)
+        self.box_half = (mesh.chunk_half * (1 + BOX_MARGIN) + BOX_MARGIN).astype(np.float32)
 
     def draw(self, renderer: GLRenderer, views: Sequence[View], rgb: np.ndarray, depth: np.ndarray) -> None:
         """Render ``views`` (N of one camera) one after another in one framebuffer, each read back into ``rgb``
@@ -384,27 +440,64 @@ class _SceneResources:
             ctx.disable(moderngl.CULL_FACE)
         self.program["projection"].write(_column_major(camera.gl_projection(renderer.near, renderer.far)))
         self.program["colour_texture"].value = 0
-        textured = self.program["textured"]
         colour_rows = np.empty((camera.height, camera.width, 3), np.uint8)
         depth_rows = np.empty((camera.height, camera.width), np.float32)
+        self.box_program["projection"].write(self.program["projection"].read())
         for k, view in enumerate(views):
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            self.program["world_to_camera"].write(_column_major(view.world_to_camera()))
-            visible = boxes_in_frustum(frustum_planes(view, renderer.near), self.mesh.chunk_centre,
-                                       self.mesh.chunk_half)
-            bound = None
-            for part, first, count in visible_runs(self.mesh, visible):
-                if part != bound:
-                    texture = self.textures[part]
-                    textured.value = texture is not None
-                    if texture is not None:
-                        texture.use(0)
-                    bound = part
-                self.vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+            world_to_camera = _column_major(view.world_to_camera())
+            self.program["world_to_camera"].write(world_to_camera)
+            self.box_program["world_to_camera"].write(world_to_camera)
+            chunks, beyond_near = draw_order(self.mesh, view, renderer.near)
+            tested = (beyond_near & self.testable[chunks]).tolist() if renderer.occlusion_culling \
+                else [False] * len(chunks)
+            self._bound = None
+            for start, end in occlusion_waves(len(chunks)):
+                wave = chunks[start:end].tolist()
+                queries = self._box_tests(fbo, wave, tested[start:end] if start else [False] * len(wave))
+                for chunk, query in zip(wave, queries):
+                    self._draw_chunk(chunk, query)
             fbo.read_into(colour_rows, components=3, attachment=0, alignment=1)
             fbo.read_into(depth_rows, components=1, attachment=1, alignment=1, dtype="f4")
             rgb[k] = colour_rows[::-1]  # OpenGL's first row is the bottom one
             depth[k] = depth_rows[::-1]
+
+    def _box_tests(self, fbo, chunks: list[int], tested: list[bool]) -> list:
+        """Draw the (slightly enlarged) box of each chunk to be tested, writing neither colour nor depth, each
+        counted by its own occlusion query; the query of each chunk (None if untested)."""
+        queries = [None] * len(chunks)
+        if not any(tested):
+            return queries
+        while len(self.queries) < len(chunks):
+            self.queries.append(self.ctx.query(any_samples=True))
+        centre, half = self.box_program["box_centre"], self.box_program["box_half"]
+        fbo.color_mask, fbo.depth_mask = ((False,) * 4,) * 2, False
+        for k, (chunk, test) in enumerate(zip(chunks, tested)):
+            if test:
+                centre.write(self.box_centre[chunk].tobytes())
+                half.write(self.box_half[chunk].tobytes())
+                with self.queries[k] as query:
+                    self.box_vao.render(moderngl.TRIANGLES)
+                queries[k] = query
+        fbo.color_mask, fbo.depth_mask = ((True,) * 4,) * 2, True
+        return queries
+
+    def _draw_chunk(self, chunk: int, query) -> None:
+        """Draw a chunk; with a query, only if a pixel of its box passed the depth test: the chunk lies inside its
+        box, so otherwise every fragment of the chunk would fail it too."""
+        part = self.part[chunk]
+        if part != self._bound:
+            texture = self.textures[part]
+            self.program["textured"].value = texture is not None
+            if texture is not None:
+                texture.use(0)
+            self._bound = part
+        first, count = 3 * self.first_face[chunk], 3 * self.face_count[chunk]
+        if query is None:
+            self.vao.render(moderngl.TRIANGLES, vertices=count, first=first)
+        else:
+            with query.crender:
+                self.vao.render(moderngl.TRIANGLES, vertices=count, first=first)
 
     def _framebuffer(self, width: int, height: int):
         """A framebuffer of an RGBA8 and an R32F target and a depth buffer, one per size."""
@@ -420,7 +513,8 @@ class _SceneResources:
         for fbo in self.framebuffers.values():
             for obj in (*fbo.color_attachments, fbo.depth_attachment, fbo):
                 obj.release()
-        for obj in [*filter(None, self.textures), self.vao, self.vbo, self.ibo, self.program]:
+        for obj in [*filter(None, self.textures), self.vao, self.vbo, self.ibo, self.program, self.box_vao,
+                    self.box_vbo, self.box_ibo, self.box_program]:  # (moderngl frees queries with the context)
             obj.release()
         self.framebuffers = {}
 

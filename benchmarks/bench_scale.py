@@ -1,13 +1,15 @@
 """A scene of Matterport3D size: load time, renderer set-up, ms per cubemap and memory of one worker.
 
-    python benchmarks/bench_scale.py [--rooms 20] [--subdivisions 6] [--texture 1024]
+    python benchmarks/bench_scale.py [--rooms 20] [--subdivisions 6] [--texture 1024] [--renderers raycast gl]
+    python benchmarks/bench_scale.py --crossover 2 3 4 5 6     # ms per cubemap of each renderer by triangles
 
 The demo house has 3,276 triangles; an MP3D house has around a million, with dozens of textures. This builds
 a glb of ``rooms`` textured rooms in a row (each a box subdivided ``subdivisions`` times: 12 * 4**n
 triangles, with its own ``texture`` px JPEG), writes it, then measures what a worker pays for such a scene:
 ``load_scene`` (glb parsing and texture decoding), creating the raycast renderer (its shading tables), the
 first cubemap (Embree builds its BVH then), 4-face 224 px cubemaps from poses in every room, and the memory
-the scene holds.
+the scene holds. The rooms are closed boxes: from inside one, no other is visible, the best case for the gl
+renderer's occlusion culling (a real house is seen through its doorways).
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ from memory_sampler import resident_bytes
 
 from dataforge.geometry import Pose
 from dataforge.panorama import cubemap_views
-from dataforge.render import create_renderer, renderer_factory
+from dataforge.render import check_renderer, create_renderer, renderer_factory
 from dataforge.scenes import load_scene
 
 ROOM = (4.0, 3.0, 4.0)  # metres: x, y (height), z
@@ -84,33 +86,70 @@ def timed(function, *args):
     return result, time.perf_counter() - started
 
 
+def scene_of_rooms(rooms: int, subdivisions: int, texture: int):
+    """(Scene, triangles, glb megabytes, load seconds) of ``write_rooms``'s scene, loaded back."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "rooms.glb"
+        triangles = write_rooms(path, rooms, subdivisions, texture)
+        scene, load_s = timed(load_scene, path)
+        return scene, triangles, path.stat().st_size / 1e6, load_s
+
+
+def cubemap_ms(renderer_name: str, scene, rooms: int) -> dict:
+    """Set-up and first-cubemap seconds, and the median ms per 4-face 224 px cubemap over poses in every room
+    (wall and CPU time) of a renderer."""
+    renderer, setup_s = timed(create_renderer, renderer_name, scene)
+    views = [cubemap_views(pose, FACE, SENSOR_HEIGHT) for pose in room_poses(rooms)]
+    _, first_s = timed(renderer.render, views[0])  # Embree builds its BVH on the first cast
+    wall, cpu = [], []
+    for v in views:
+        started, cpu_started = time.perf_counter(), time.process_time()
+        renderer.render(v)
+        wall.append(1e3 * (time.perf_counter() - started))
+        cpu.append(1e3 * (time.process_time() - cpu_started))
+    renderer.close()
+    return {"setup_s": setup_s, "first_s": first_s, "ms": statistics.median(wall), "cpu_ms": statistics.median(cpu),
+            "min_ms": min(wall), "max_ms": max(wall), "cubemaps": len(views)}
+
+
+def crossover(renderers, subdivisions_list, rooms: int = 20, texture: int = 256) -> list[tuple[int, dict]]:
+    """(triangles, {renderer: cubemap_ms}) for the rooms scene at each subdivision count."""
+    rows = []
+    for subdivisions in subdivisions_list:
+        scene, triangles, _, _ = scene_of_rooms(rooms, subdivisions, texture)
+        rows.append((triangles, {name: cubemap_ms(name, scene, rooms) for name in renderers}))
+    return rows
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rooms", type=int, default=20, help="textured rooms (parts) in the scene")
     parser.add_argument("--subdivisions", type=int, default=6, help="times each room's box is subdivided")
     parser.add_argument("--texture", type=int, default=1024, help="texture edge per room, pixels")
+    parser.add_argument("--renderers", nargs="+", default=["raycast", "gl"])
+    parser.add_argument("--crossover", type=int, nargs="+", metavar="SUBDIVISIONS",
+                        help="instead: ms per cubemap of each renderer at these subdivision counts (256 px textures)")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "rooms.glb"
-        triangles = write_rooms(path, args.rooms, args.subdivisions, args.texture)
-        megabytes = path.stat().st_size / 1e6
-        renderer_factory("raycast")  # imports open3d, which is not the scene's cost
-        gc.collect()
-        base_rss = rss_mib()
-        scene, load_s = timed(load_scene, path)
-    renderer, setup_s = timed(create_renderer, "raycast", scene)
-    views = [cubemap_views(pose, FACE, SENSOR_HEIGHT) for pose in room_poses(args.rooms)]
-    _, first_s = timed(renderer.render, views[0])  # Embree builds its BVH on the first cast
-    times = [timed(renderer.render, v)[1] * 1e3 for v in views]
-    rss = rss_mib()
+    for name in args.renderers:
+        renderer_factory(name)  # imports the backend (open3d, moderngl), which is not the scene's cost
+    if "gl" in args.renderers:
+        print(f"gl device: {check_renderer('gl')}")
+    if args.crossover:
+        for triangles, results in crossover(args.renderers, args.crossover, args.rooms):
+            print(f"{triangles:>9,} triangles: " + ", ".join(
+                f"{name} {r['ms']:.1f} ms (CPU {r['cpu_ms']:.1f})" for name, r in results.items()))
+        return
+    gc.collect()
+    base_rss = rss_mib()
+    scene, triangles, megabytes, load_s = scene_of_rooms(args.rooms, args.subdivisions, args.texture)
     print(f"scene: {triangles:,} triangles in {len(scene.parts)} parts, {args.rooms} textures of {args.texture} px, "
-          f"glb {megabytes:.0f} MB")
-    print(f"load_scene {load_s:.2f} s, raycast renderer set-up {setup_s:.2f} s, first cubemap (with Embree's "
-          f"BVH build) {first_s:.2f} s")
-    print(f"4-face {FACE} px cubemap: median {statistics.median(times):.1f} ms over {len(times)} poses "
-          f"(min {min(times):.1f}, max {max(times):.1f})")
-    print(f"RSS with the scene and renderer in memory {rss:.0f} MiB, {rss - base_rss:.0f} MiB more than before "
-          f"loading it")
+          f"glb {megabytes:.0f} MB; load_scene {load_s:.2f} s")
+    for name in args.renderers:
+        r = cubemap_ms(name, scene, args.rooms)
+        print(f"{name}: set-up {r['setup_s']:.2f} s, first cubemap {r['first_s']:.2f} s (raycast: with Embree's BVH "
+              f"build); 4-face {FACE} px cubemap: median {r['ms']:.1f} ms (CPU {r['cpu_ms']:.1f}) over "
+              f"{r['cubemaps']} poses (min {r['min_ms']:.1f}, max {r['max_ms']:.1f})")
+        print(f"  RSS now {rss_mib():.0f} MiB, {rss_mib() - base_rss:.0f} MiB more than before loading the scene")
 
 
 if __name__ == "__main__":

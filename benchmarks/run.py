@@ -1,6 +1,6 @@
 """The dataforge benchmark suite: one table of build speed, scaling, memory, renderers and panoramas.
 
-    python benchmarks/run.py            # about 8 minutes on 2 cores
+    python benchmarks/run.py            # about 10 minutes on 2 cores
     python benchmarks/run.py --quick    # about 3 minutes, smaller builds; speed targets not judged
 
 Builds run the demo house (recipes/demo.yaml at the sizes each row names) in fresh child processes (see
@@ -194,6 +194,28 @@ def ray_rows(table: Table, sizes: Sizes, root) -> None:
     peak(table, "Ray, 2 workers, Ray's own processes included", results[2][1], target=False)
 
 
+GL_RATIO_TARGET = 2.0  # gl's build samples/s over raycast's, 224 px, 2 workers, demo house
+
+
+def gl_build_rows(table: Table, sizes: Sizes, root, raycast: dict, machine: list[float]) -> None:
+    """The 224 px local builds again with renderer.name: gl, and their throughput over raycast's."""
+    results = throughput(FULL_FACE, sizes.limit_224, (1, 2), root, shard_bytes=ONE_EPISODE_SHARDS[FULL_FACE],
+                         repeats=sizes.local_repeats, renderer="gl")
+    for workers, (summary, _) in results.items():
+        ray_summary = raycast[workers][0]
+        ratio = rate(summary) / rate(ray_summary)
+        target, verdict = ("", None)
+        if workers == 2:
+            target = f">= {GL_RATIO_TARGET:.0f}x raycast"
+            verdict = table.speed_verdict(ratio >= GL_RATIO_TARGET, summary, ray_summary)
+        stages = per_sample_ms(summary)
+        table.add(f"gl, {FULL_FACE} px, {summary['episodes']} episodes: samples/s, {workers} worker"
+                  f"{'s' * (workers > 1)}", f"{rate(summary):.1f} = {ratio:.2f}x raycast's {rate(ray_summary):.1f} "
+                  f"({run_seconds(summary)}; ms/sample render {stages['render']:.1f}, encode {stages['encode']:.1f};"
+                  f" {cores(summary)})", target, verdict)
+    speedup(table, f"gl, local, {FULL_FACE} px, {sizes.limit_224} episodes", results, machine)
+
+
 def renderer_rows(table: Table, repeat: int) -> None:
     from bench_render import SENSOR_HEIGHT, demo_house, median_ms
 
@@ -203,14 +225,33 @@ def renderer_rows(table: Table, repeat: int) -> None:
     scene, poses = demo_house()
     cubemaps = [cubemap_views(pose, FULL_FACE, SENSOR_HEIGHT) for pose in poses] * repeat
     ms = {}
-    for backend in ("raycast", "pybullet"):
+    for backend in ("raycast", "pybullet", "gl"):
         renderer = create_renderer(backend, scene)
         ms[backend] = (median_ms(renderer.render, [[views[1]] for views in cubemaps]),
-                       median_ms(renderer.render, cubemaps) / len(cubemaps[0]))
+                       median_ms(renderer.render, cubemaps))
         renderer.close()
-    table.add(f"raycast vs pybullet, ms per {FULL_FACE}x{FULL_FACE} view (demo house, 1 thread)",
-              f"{ms['raycast'][0]:.1f} vs {ms['pybullet'][0]:.1f} alone, {ms['raycast'][1]:.1f} vs "
-              f"{ms['pybullet'][1]:.1f} in a 4-face cubemap call")
+    table.add(f"raycast vs pybullet vs gl, ms per {FULL_FACE}x{FULL_FACE} view alone (demo house, 1 thread)",
+              " vs ".join(f"{ms[b][0]:.1f}" for b in ms))
+    table.add(f"raycast vs pybullet vs gl, ms per 4-face {FULL_FACE} px cubemap (demo house, 1 thread)",
+              " vs ".join(f"{ms[b][1]:.1f}" for b in ms))
+
+
+SCALE_SUBDIVISIONS = (3, 4, 5, 6)  # 20 rooms of 12 * 4**n triangles: 15 K to 983 K (MP3D size)
+
+
+def scale_rows(table: Table) -> None:
+    """ms per 224 px cubemap of raycast and gl from the demo size to Matterport3D size, and the crossover."""
+    from bench_scale import crossover
+
+    rows = crossover(("raycast", "gl"), SCALE_SUBDIVISIONS)
+    for triangles, results in rows:
+        ray, gl = results["raycast"], results["gl"]
+        table.add(f"rooms scene (bench_scale.py), {triangles:,} triangles: raycast vs gl ms per {FULL_FACE} px "
+                  f"cubemap", f"{ray['ms']:.1f} vs {gl['ms']:.1f} (CPU {ray['cpu_ms']:.1f} vs {gl['cpu_ms']:.1f}; "
+                  f"set-up {ray['setup_s'] + ray['first_s']:.1f} vs {gl['setup_s'] + gl['first_s']:.1f} s)")
+    slower = [triangles for triangles, r in rows if r["gl"]["cpu_ms"] > r["raycast"]["cpu_ms"]]
+    table.add("gl slower than raycast (CPU per cubemap) from", f"{min(slower):,} triangles" if slower else
+              f"never up to {rows[-1][0]:,} triangles (closed rooms: occlusion culling's best case)")
 
 
 def panorama_rows(table: Table, repeat: int) -> None:
@@ -248,17 +289,29 @@ def main():
         with bench_dir("run", keep=args.keep) as root:
             run_all(table, sizes, root)
     finally:  # what was measured, even when a part failed
+        import moderngl
         import open3d
 
+        from dataforge.render import check_renderer
+
         print(f"dataforge benchmarks{' --quick' if args.quick else ''}: {os.cpu_count()} CPUs, Python "
-              f"{platform.python_version()}, open3d {open3d.__version__}; {time.perf_counter() - table.started:.0f} s")
+              f"{platform.python_version()}, open3d {open3d.__version__}, moderngl {moderngl.__version__}; "
+              f"gl device: {gl_device_text(check_renderer)}; {time.perf_counter() - table.started:.0f} s")
         table.print()
+
+
+def gl_device_text(check_renderer) -> str:
+    """The OpenGL renderer string the gl rows ran on, and whether that is a CPU (Mesa's llvmpipe) or a GPU."""
+    device = check_renderer("gl")
+    kind = "CPU, Mesa's software rasteriser: no GPU here" if device.startswith(("llvmpipe", "softpipe")) else "GPU"
+    return f"{device} ({kind})"
 
 
 def run_all(table: Table, sizes: Sizes, root) -> None:
     machine = parallel_speedups(sizes.machine_pairs)
     local = local_builds(table, FULL_FACE, sizes.limit_224, (1, 2), root, sizes.local_repeats)
     speedup(table, f"local, {FULL_FACE} px, {sizes.limit_224} episodes", local, machine)
+    gl_build_rows(table, sizes, root, local, machine)
     shipped_demo_balance(table)
     memory_build(table, sizes, root / "memory-224")
     large = local_builds(table, 448, sizes.limit_448, (1,), root)
@@ -266,6 +319,7 @@ def run_all(table: Table, sizes: Sizes, root) -> None:
     ray_rows(table, sizes, root)
     memory_growth_rows(table, sizes, root / "memory", steps_bytes_per_row(root / f"local-{FULL_FACE}-1"))
     renderer_rows(table, sizes.render_repeat)
+    scale_rows(table)
     panorama_rows(table, sizes.panorama_repeat)
 
 if __name__ == "__main__":

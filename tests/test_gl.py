@@ -90,7 +90,7 @@ def render_both(scene, views, **gl_settings):
 
 def without_mipmaps(scene: Scene) -> Scene:
     """The scene with every texture sampled bilinearly from its full-resolution image, as raycast samples."""
-    return Scene([dataclasses.replace(p, sampler={"minFilter": GL_LINEAR}) for p in scene.parts], scene.path)
+    return Scene([dataclasses.replace(p, texture_sampler={"minFilter": GL_LINEAR}) for p in scene.parts], scene.path)
 
 
 # --- agreement with the ray caster ----------------------------------------------------------------------------
@@ -180,7 +180,7 @@ def sampled_row(sampler: dict) -> np.ndarray:
     corners = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1]], np.float32)
     uv = np.array([[-1, 0], [2, 0], [2, 1], [-1, 1]], np.float32)
     part = MeshPart(corners, np.array([[0, 1, 2], [0, 2, 3]], np.int32), np.zeros(3, np.uint8), uv=uv,
-                    texture=ROW_TEXTURE, sampler=sampler)
+                    texture=ROW_TEXTURE, texture_sampler=sampler)
     with create_renderer("gl", Scene([part])) as renderer:
         rgb, _ = renderer.render([WALL_VIEW])
     return rgb[0, 4, :, 0].astype(int)
@@ -216,10 +216,10 @@ def test_default_magnification_is_bilinear_as_in_raycast():
 
 def test_a_sampler_value_outside_gltf_names_the_part_and_field():
     part = MeshPart(np.eye(3, dtype=np.float32), np.array([[0, 1, 2]], np.int32), np.zeros(3, np.uint8),
-                    uv=np.zeros((3, 2), np.float32), texture=ROW_TEXTURE, sampler={"minFilter": 1234})
+                    uv=np.zeros((3, 2), np.float32), texture=ROW_TEXTURE, texture_sampler={"minFilter": 1234})
     with pytest.raises(InputError) as err:
         create_renderer("gl", Scene([part], path="room.glb"))
-    assert str(err.value).startswith("room.glb: parts[0].sampler.minFilter: expected one of")
+    assert str(err.value).startswith("room.glb: parts[0].texture_sampler.minFilter: expected one of")
 
 
 # --- faces, culling, batches ----------------------------------------------------------------------------------
@@ -313,7 +313,7 @@ def test_llvmpipe_threads_are_fixed_per_process():
     with pytest.raises(InputError) as err:
         with create_renderer("gl", scene, threads=2) as renderer:
             renderer.render(views[:1])
-    assert err.value.field == "renderer.threads"
+    assert err.value.field == "renderer.settings.threads"
 
 
 def _render_in_child(scene, views, queue):
@@ -444,3 +444,19 @@ def test_chunks_hidden_behind_drawn_ones_are_skipped_and_no_pixel_changes(monkey
             np.testing.assert_array_equal(a, b)
         # measured 0.67: the chunks whose boxes straddle the camera's plane cannot be tested
         assert primitives_drawn(culled, views) < 0.75 * primitives_drawn(drawn, views)
+
+
+def test_a_files_own_mip_levels_are_used():
+    """A texture whose file carries its mip levels (KTX2): seen from far away, the pixels show level 1's colour
+    (here a flat green the full-resolution image does not contain), not a filtered level 0."""
+    level0 = np.zeros((64, 64, 3), np.uint8)
+    level0[..., 0] = 200
+    mips = [np.full((64 >> k, 64 >> k, 3), (0, 180, 0), np.uint8) for k in range(1, 7)]
+    corners = np.array([[-1, -1, -40], [1, -1, -40], [1, 1, -40], [-1, 1, -40]], np.float32)
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    part = MeshPart(corners, np.array([[0, 1, 2], [0, 2, 3]], np.int32), np.zeros(3, np.uint8), uv=uv,
+                    texture=level0, texture_mips=mips)
+    with create_renderer("gl", Scene([part])) as renderer:
+        rgb, depth = renderer.render([View([0.0, 0.0, 0.0], np.eye(3), Camera(64, 64, 90.0))])
+    assert depth[0, 32, 32] == pytest.approx(40.0)
+    np.testing.assert_array_equal(rgb[0, 32, 32], [0, 180, 0])

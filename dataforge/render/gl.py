@@ -137,12 +137,15 @@ class GLRenderer:
             check_part(scene, index)
         self.near, self.far = float(near), float(far)
         if not 0.0 < self.near < self.far:
-            raise InputError("", "renderer.settings.near", f"need 0 < near < far, got near={near}, far={far}")
+            raise InputError("", "renderer.settings.near",
+                             f"need 0 < near < far, got near={near}, far={far}")
         self.threads = int(threads)
         if self.threads < 0:
-            raise InputError("", "renderer.settings.threads", f"expected 0 (the calling thread) or a count, got {threads}")
+            raise InputError("", "renderer.settings.threads",
+                             f"expected 0 (the calling thread) or a count, got {threads}")
         if int(chunk_faces) < 1:
-            raise InputError("", "renderer.settings.chunk_faces", f"expected a positive count, got {chunk_faces}")
+            raise InputError("", "renderer.settings.chunk_faces",
+                             f"expected a positive count, got {chunk_faces}")
         self.cull_back_faces = bool(cull_back_faces)
         self.occlusion_culling = bool(occlusion_culling)
         self._mesh = SceneMesh.build(scene, int(chunk_faces))
@@ -198,8 +201,8 @@ class SceneMesh:
     otherwise), chunk by chunk. faces: (F, 3) uint32 indices into ``vertices``, grouped by part and, within a
     part, by chunk.
     Chunk k covers faces ``chunk_start[k]:chunk_start[k + 1]`` of part ``chunk_part[k]`` and lies within the box
-    ``chunk_centre[k] +- chunk_half[k]``. textures: per part, its (H, W, 3) uint8 image with the bottom row
-    first (OpenGL's order), or None.
+    ``chunk_centre[k] +- chunk_half[k]``. textures: per part, its (H, W, 3) uint8 image and the file's own mip
+    levels below it (if any), each with the bottom row first (OpenGL's order); None when untextured.
     """
 
     vertices: np.ndarray
@@ -218,7 +221,8 @@ class SceneMesh:
             attribute = np.zeros((len(part.vertices), 3), np.float32)
             if is_textured(part):
                 attribute[:, :2] = part.uv
-                textures.append(np.ascontiguousarray(part.texture[::-1], np.uint8))
+                textures.append([np.ascontiguousarray(level[::-1], np.uint8)
+                                 for level in [part.texture, *(part.texture_mips or [])]])
             else:
                 attribute[:] = part_vertex_rgb(part)
                 textures.append(None)
@@ -304,15 +308,16 @@ def occlusion_waves(count: int) -> list[tuple[int, int]]:
 
 
 def part_sampler(scene: Scene, index: int) -> dict:
-    """The part's glTF sampler (``MeshPart.sampler``) over glTF's defaults; InputError for a value glTF does
-    not define."""
+    """The part's glTF sampler (``MeshPart.texture_sampler``) over these defaults (glTF's wrap; trilinear
+    mipmapping where the file leaves the filters open, as habitat-sim renders); InputError for a value glTF
+    does not define."""
     part = scene.parts[index]
     sampler = dict(DEFAULT_SAMPLER)
-    sampler.update({k: v for k, v in (part.sampler or {}).items() if k in DEFAULT_SAMPLER and v is not None})
+    sampler.update({k: v for k, v in (part.texture_sampler or {}).items() if k in DEFAULT_SAMPLER and v is not None})
     for key, allowed in (("magFilter", MAG_FILTERS), ("minFilter", MIN_FILTERS), ("wrapS", WRAPS),
                          ("wrapT", WRAPS)):
         if sampler[key] not in allowed:
-            raise InputError(scene.path, f"parts[{index}].sampler.{key}",
+            raise InputError(scene.path, f"parts[{index}].texture_sampler.{key}",
                              f"expected one of {', '.join(map(str, allowed))} (glTF), got {sampler[key]!r}")
     return sampler
 
@@ -341,8 +346,9 @@ def process_context(threads: int) -> _ProcessContext:
     global _context
     if _context is not None and _context.pid == os.getpid():
         if _context.threads != threads and _context.device.startswith("llvmpipe"):
-            raise InputError("", "renderer.settings.threads", f"this process's OpenGL context already runs llvmpipe with "
-                                                     f"{_context.threads} threads; it is fixed per process")
+            raise InputError("", "renderer.settings.threads",
+                             f"this process's OpenGL context already runs llvmpipe with {_context.threads} threads; "
+                             "it is fixed per process")
         return _context
     if _context is not None and not _context.survives_fork:
         raise InputError("", "renderer.name", f"the gl renderer cannot start in a process forked from one that "
@@ -519,8 +525,10 @@ class _SceneResources:
         self.framebuffers = {}
 
 
-def _texture(ctx, image: np.ndarray, sampler: dict, index: int):
-    """A mipmapped texture of ``image`` (bottom row first) with the sampler's filters and wrap modes."""
+def _texture(ctx, levels: list[np.ndarray], sampler: dict, index: int):
+    """A mipmapped texture of ``levels`` (level 0, then the file's own mip levels, if any; bottom row first)
+    with the sampler's filters and wrap modes. glGenerateMipmap makes the levels the file does not have."""
+    image = levels[0]
     height, width = image.shape[:2]
     limit = ctx.info["GL_MAX_TEXTURE_SIZE"]
     if max(height, width) > limit:
@@ -528,6 +536,12 @@ def _texture(ctx, image: np.ndarray, sampler: dict, index: int):
                                                         f"texture, {limit} px")
     texture = ctx.texture((width, height), 3, image.tobytes(), alignment=1)
     texture.build_mipmaps()
+    for level, mip in enumerate(levels[1:], start=1):
+        expected = (max(1, height >> level), max(1, width >> level))
+        if mip.shape[:2] != expected:
+            raise InputError("", f"parts[{index}].texture_mips", f"level {level} is {mip.shape[1]}x{mip.shape[0]}, "
+                                                                 f"expected {expected[1]}x{expected[0]}")
+        texture.write(mip.tobytes(), level=level, alignment=1)
     texture.filter = (sampler["minFilter"], sampler["magFilter"])
     texture.use(0)
     _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, sampler["wrapS"])

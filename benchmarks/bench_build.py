@@ -274,6 +274,7 @@ def main():
     parser.add_argument("--limit", type=int, default=8, help="demo episodes to build")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--executor", choices=["local", "ray"], default="local")
+    parser.add_argument("--renderer", default="raycast", help="renderer.name of the builds (raycast, gl, ...)")
     parser.add_argument("--shard-bytes", default="16MB", help="shard size; the default gives ~1 episode a "
                                                               "shard at 224 px, so that workers share the work")
     parser.add_argument("--repeat", type=int, default=1, help="runs of each worker count, in alternating "
@@ -285,7 +286,8 @@ def main():
         parser.error("--floor needs a one-worker build (--workers 1 ...)")
     with bench_dir("build") as root:
         results = throughput(args.face, args.limit, args.workers, root, executor=args.executor,
-                             shard_bytes=args.shard_bytes, floor=args.floor, repeats=args.repeat)
+                             shard_bytes=args.shard_bytes, floor=args.floor, repeats=args.repeat,
+                             renderer=args.renderer)
     base = None
     for workers, (summary, peak) in results.items():
         rate = summary["samples"] / summary["seconds"]

@@ -76,7 +76,7 @@ def bench_scene(label: str, scene: Scene, poses: list[Pose], repeat: int, thread
     print(f"{label}: {len(scene.parts)} parts, {scene.triangle_count} triangles")
     cubemaps = [cubemap_views(pose, FACE, SENSOR_HEIGHT) for pose in poses] * repeat
     singles = [[views[1]] for views in cubemaps]
-    for backend, settings in (("raycast", {"threads": threads}), ("pybullet", {})):
+    for backend, settings in (("raycast", {"threads": threads}), ("pybullet", {}), ("gl", {})):
         start = time.perf_counter()
         renderer = create_renderer(backend, scene, **settings)
         build_ms = 1e3 * (time.perf_counter() - start)
@@ -103,7 +103,9 @@ def main():
     parser.add_argument("--repeat", type=int, default=3, help="passes over the poses")
     parser.add_argument("--threads", type=int, default=1, help="raycast threads (0 = all cores)")
     args = parser.parse_args()
-    print(f"raycast threads={args.threads}; open3d {o3d.__version__}")
+    from dataforge.render import check_renderer
+
+    print(f"raycast threads={args.threads}; open3d {o3d.__version__}; gl device: {check_renderer('gl')}")
     bench_scene("cluttered room", *cluttered_room(), args.repeat, args.threads)
     house = demo_house()
     if house is None:

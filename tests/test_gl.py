@@ -206,12 +206,12 @@ def test_sampler_wrap_modes_with_nearest_magnification(wrap):
 
 
 def test_default_magnification_is_bilinear_as_in_raycast():
-    """Without a sampler, a magnified texture is interpolated between texel centres (like shading.py)."""
-    row = sampled_row(None)
-    assert len(set(row.tolist())) > 8  # ramps, not four steps
+    """Without a sampler, a magnified texture is interpolated between texel centres, as shading.py does."""
+    from dataforge.render.shading import sample_texture
+
     u = -1 + 3 * (np.arange(48) + 0.5) / 48
-    centre = np.isclose((u * 4) % 1, 0.375) | np.isclose((u * 4) % 1, 0.625)  # 1/8 texel off a centre
-    assert centre.any()
+    expected = sample_texture(ROW_TEXTURE, np.stack([u, np.full(48, 0.5)], axis=1).astype(np.float32))[:, 0]
+    assert np.abs(sampled_row(None) - expected.astype(int)).max() <= 1
 
 
 def test_a_sampler_value_outside_gltf_names_the_part_and_field():

@@ -15,8 +15,10 @@ How it meets the contract that ``raycast`` sets (see render/__init__.py):
 * Both faces of every triangle are drawn, unless ``cull_back_faces`` (for meshes whose counter-clockwise
   faces all face the viewer).
 * Culling: rasterising costs time per triangle drawn, so each part's triangles are ordered along a Morton curve
-  of their centroids and cut into chunks of ``CHUNK_FACES``, each with its bounding box; a view draws only the
-  chunks whose boxes meet its frustum.
+  of their centroids and cut into chunks of ``CHUNK_FACES``, each with its bounding box and its own vertices.
+  A view draws only the chunks whose boxes meet its frustum, nearest first; the box of each large chunk is
+  first drawn as an occlusion query against the depth drawn so far, and the chunk only if some of the box
+  shows (conditional rendering: no pixel changes, the hidden rooms of a house cost a box each).
 * Batches: the views of one call are drawn one after another into one framebuffer, each read back at once.
 
 Context: one per process, created on first use (so it is never inherited: a worker forked from a process
@@ -50,7 +52,7 @@ try:
     import moderngl
 except ImportError as err:
     raise InputError("", "renderer.name", f"the gl renderer needs moderngl ({err}); install it with "
-                                          "pip install 'dataforge[gl]', or use renderer.name: raycast") from None
+                                          "pip install 'moderngl>=5.12,<6', or use renderer.name: raycast") from None
 
 CHUNK_FACES = 4096  # triangles per culling chunk
 OCCLUSION_MIN_FACES = 1024  # chunks of fewer triangles are drawn without an occlusion test
@@ -114,7 +116,8 @@ in float z_depth;
 layout(location = 0) out vec4 rgb;
 layout(location = 1) out float depth;
 void main() {
-    rgb = textured ? vec4(texture(colour_texture, colour_attribute.xy).rgb, 1.0) : vec4(colour_attribute / 255.0, 1.0);
+    rgb = textured ? vec4(texture(colour_texture, colour_attribute.xy).rgb, 1.0)
+                   : vec4(colour_attribute / 255.0, 1.0);
     depth = z_depth;
 }
 """
@@ -126,7 +129,8 @@ class GLRenderer:
     ``near``, ``far``: metres; nothing nearer or farther is drawn. ``cull_back_faces``: skip triangles seen
     from behind (counter-clockwise = front), for meshes that allow it. ``threads``: llvmpipe's rasteriser
     threads (``LP_NUM_THREADS``), fixed per process by its first context; 0 rasterises in the calling thread.
-    Ignored on a GPU. ``chunk_faces``: triangles per culling chunk.
+    Ignored on a GPU. ``occlusion_culling``: skip chunks hidden behind nearer ones (changes no pixel).
+    ``chunk_faces``: triangles per culling chunk.
     """
 
     name = "gl"
@@ -292,8 +296,14 @@ def draw_order(mesh: SceneMesh, view: View, near: float) -> tuple[np.ndarray, np
     gap = np.maximum(np.abs(centre - view.origin) - half, 0.0)
     order = np.argsort(np.einsum("ij,ij->i", gap, gap), kind="stable")
     normal, offset = planes[4, :3], planes[4, 3]
-    beyond_near = centre @ normal + offset - half @ np.abs(normal) > near
+    beyond_near = centre @ normal + offset - occlusion_box_half(half) @ np.abs(normal) > 0.0
     return chunks[order], beyond_near[order]
+
+
+def occlusion_box_half(half: np.ndarray) -> np.ndarray:
+    """Half extents of a chunk's occlusion-test box: a little larger than the chunk's own box, so that the
+    depth and coverage of the box's faces, rounded as the chunk's are, never lie behind the chunk's."""
+    return half * (1 + BOX_MARGIN) + BOX_MARGIN
 
 
 def occlusion_waves(count: int) -> list[tuple[int, int]]:
@@ -429,7 +439,7 @@ class _SceneResources:
         self.first_face, self.face_count = mesh.chunk_start[:-1].tolist(), faces.tolist()
         self.part = mesh.chunk_part.tolist()
         self.box_centre = mesh.chunk_centre.astype(np.float32)
-        self.box_half = (mesh.chunk_half * (1 + BOX_MARGIN) + BOX_MARGIN).astype(np.float32)
+        self.box_half = occlusion_box_half(mesh.chunk_half).astype(np.float32)
 
     def draw(self, renderer: GLRenderer, views: Sequence[View], rgb: np.ndarray, depth: np.ndarray) -> None:
         """Render ``views`` (N of one camera) one after another in one framebuffer, each read back into ``rgb``

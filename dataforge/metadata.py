@@ -53,8 +53,9 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
     recovery = None
     if recipe.recovery.enabled:
         recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
+    devices = tuple(sorted({r["device"] for r in records if r.get("device")}))
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
-                                               variant=variant, recovery=recovery)
+                                               variant=variant, recovery=recovery, devices=devices)
     write_json_atomic(out_dir / MANIFEST_FILE, manifest)
     description.write(out_dir)
     write_text_atomic(out_dir / CARD_FILE, dataset_card(description))

@@ -143,7 +143,8 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
             yield samples
         for writer in writers:
             writer.flush()
-    return [writer.finish() for writer in writers], timings
+    device = getattr(renderer.renderer, "device", "") if renderer is not None else ""
+    return [writer.finish(device) for writer in writers], timings
 
 
 def _render_and_encode(renderer: PoseRenderer, encoders: list[PoseEncoder], poses: list) -> list[list]:
@@ -204,9 +205,11 @@ class _VariantWriter:
             self.steps_out.flush()
             self.reasoning_out.flush()
 
-    def finish(self) -> dict:
+    def finish(self, device: str) -> dict:
+        """Write the shard's record; ``device`` is the renderer's (records are not hashed: a shard rendered on
+        another device shows in meta/info.json, not in the content hash)."""
         record = {
-            "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id,
+            "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id, "device": device,
             "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped,
             "files": {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
                       "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)},

@@ -14,6 +14,11 @@ SYSTEM_PACKAGES=(
   fonts-dejavu-core   # `dataforge preview`: Latin script
   fonts-lohit-deva    # `dataforge preview`: Devanagari (RxR Hindi)
   fonts-lohit-telu    # `dataforge preview`: Telugu (RxR)
+  libegl1             # the gl renderer: the EGL loader (libglvnd) ...
+  libgl1              # ... and the OpenGL one
+  libegl-mesa0        # the gl renderer on the CPU: Mesa's EGL ...
+  libgl1-mesa-dri     # ... and its llvmpipe driver (a GPU needs its driver's EGL instead of Mesa's)
+  libgbm1             # Mesa's EGL needs it for a surfaceless context
 )
 VENV=.venv
 STAMP="$VENV/dataforge-setup.sha256"

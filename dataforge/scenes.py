@@ -18,6 +18,7 @@ import numpy as np
 import trimesh
 
 from .errors import InputError
+from .gltf_samplers import TextureSampler, material_samplers
 
 
 @dataclass
@@ -28,7 +29,8 @@ class MeshPart:
     faces: (F, 3) int32 indices into ``vertices``.
     Colour comes from the first of these that is set:
     texture: (H, W, 3) uint8 RGB image, sampled with ``uv``: (V, 2) float32, trimesh convention
-        ((0, 0) is the bottom-left corner of the image; values outside [0, 1] repeat).
+        ((0, 0) is the bottom-left corner of the image), filtered and wrapped as ``sampler`` says (the glTF
+        file's; by default trilinear mipmapping, uv repeating outside [0, 1]).
     vertex_colors: (V, 3) uint8 RGB.
     color: (3,) uint8 RGB flat material colour (always set; the fallback).
     """
@@ -40,6 +42,7 @@ class MeshPart:
     uv: np.ndarray | None = None
     texture: np.ndarray | None = None
     name: str = ""
+    sampler: TextureSampler = TextureSampler()
 
 
 @dataclass
@@ -99,6 +102,10 @@ def load_scene(path, up_axis: str = "y") -> Scene:
     parts = [group.build() for group in groups.values()]
     if not parts:
         raise InputError(path, "mesh", "the mesh has no triangles")
+    samplers = material_samplers(path)
+    for part in parts:
+        if part.texture is not None:
+            part.sampler = samplers.for_material(part.name)
     return Scene(parts=parts, path=str(path))
 
 

@@ -174,3 +174,78 @@ def eco_waypoints(tmp_path_factory, scene_demo):
         patch.chdir(tmp_path_factory.getbasetemp())  # paths in the recipe are relative to its folder, not here
         build(recipe, progress=False)
     return root / "out", recipe
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Texture fixtures (prefix tex_): textured glb files with glTF samplers.
+def tex_patch_glb_json(data: bytes, edit) -> bytes:
+    """A glb's bytes with its JSON chunk changed by ``edit(header_dict)`` (in place)."""
+    import json
+    import struct
+
+    length = struct.unpack_from("<I", data, 12)[0]
+    header = json.loads(data[20:20 + length])
+    edit(header)
+    text = json.dumps(header).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + data[20 + length:]
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def tex_with_samplers(data: bytes, samplers: dict) -> bytes:
+    """A glb's bytes with glTF sampler dicts (``{"magFilter": 9728, ...}``) given to the base colour textures of
+    the materials named in ``samplers``."""
+    def edit(header):
+        header["samplers"] = list(samplers.values())
+        for material in header["materials"]:
+            if material.get("name") in samplers:
+                texture = material["pbrMetallicRoughness"]["baseColorTexture"]["index"]
+                header["textures"][texture]["sampler"] = list(samplers).index(material["name"])
+    return tex_patch_glb_json(data, edit)
+
+
+TEX_SAMPLERS = {  # glTF samplers of the tex_transformed_glb materials (the floor has none)
+    "wall": {"magFilter": 9728, "minFilter": 9985, "wrapS": 33648, "wrapT": 33071},
+    "panel": {"magFilter": 9729, "minFilter": 9986},
+}
+
+
+@pytest.fixture(scope="session")
+def tex_transformed_glb(tmp_path_factory):
+    """A Y-up glb of three textured quads placed by node transforms (rotations, a translation, a non-uniform
+    scale), random-block textures, and glTF samplers ``TEX_SAMPLERS``: the wall mirrors u and clamps v (its uv
+    run from -1.5 to 2.5) with nearest magnification, the panel is tilted; the floor has no sampler. Returns
+    (path, {material name: the glTF sampler dict, {} for the floor})."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    rng = np.random.default_rng(5)
+
+    def blocks(size, block):
+        colours = rng.integers(20, 236, (size // block, size // block, 3)).astype(np.uint8)
+        return np.repeat(np.repeat(colours, block, axis=0), block, axis=1)
+
+    def quad(name, width, height, uv_lo, uv_hi, texture):
+        vertices = np.array([[-width / 2, 0, 0], [width / 2, 0, 0], [width / 2, height, 0], [-width / 2, height, 0]])
+        (u0, v0), (u1, v1) = uv_lo, uv_hi
+        uv = np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]])
+        material = trimesh.visual.material.PBRMaterial(name=name, baseColorTexture=Image.fromarray(texture),
+                                                       metallicFactor=0.0, roughnessFactor=1.0)
+        return trimesh.Trimesh(vertices, [[0, 1, 2], [0, 2, 3]], process=False,
+                               visual=trimesh.visual.TextureVisuals(uv=uv, material=material))
+
+    tf = trimesh.transformations
+    scene = trimesh.Scene()
+    scene.add_geometry(quad("floor", 16.0, 16.0, (0, 0), (16, 16), blocks(128, 8)), node_name="floor",
+                       transform=tf.translation_matrix([1.0, 0.0, -6.0]) @ tf.rotation_matrix(0.4, [0, 1, 0])
+                       @ tf.rotation_matrix(-np.pi / 2, [1, 0, 0]) @ tf.translation_matrix([0, -8.0, 0]))
+    scene.add_geometry(quad("wall", 4.0, 2.5, (-1.5, -1.5), (2.5, 2.5), blocks(64, 4)), node_name="wall",
+                       transform=tf.translation_matrix([-0.5, 0.0, -5.0]) @ tf.rotation_matrix(0.3, [0, 1, 0])
+                       @ np.diag([1.5, 1.0, 1.0, 1.0]))
+    scene.add_geometry(quad("panel", 3.0, 2.0, (0, 0), (6, 4), blocks(256, 4)), node_name="panel",
+                       transform=tf.translation_matrix([3.0, 0.3, -3.0]) @ tf.rotation_matrix(-1.2, [0, 1, 0])
+                       @ tf.rotation_matrix(-0.5, [1, 0, 0]))
+    path = tmp_path_factory.mktemp("tex_glb") / "transformed.glb"
+    path.write_bytes(tex_with_samplers(scene.export(file_type="glb"), TEX_SAMPLERS))
+    return path, {"floor": {}, **TEX_SAMPLERS}

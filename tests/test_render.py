@@ -15,7 +15,7 @@ from dataforge.errors import InputError
 from dataforge.geometry import Camera, View, rotation_x, rotation_y
 from dataforge.render import RayCaster, Renderer, available_renderers, create_renderer, register_renderer
 from dataforge.render import pybullet_backend
-from dataforge.render.shading import sample_texture
+from dataforge.render.texture_filter import sample_texture
 from dataforge.scenes import MeshPart, Scene
 
 BACKENDS = ["raycast", "pybullet"]

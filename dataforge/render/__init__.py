@@ -48,10 +48,25 @@ class Renderer(Protocol):
 class RayCaster(Protocol):
     """Optional capability: shade arbitrary world rays."""
 
-    def cast_rays(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cast_rays(self, origins: np.ndarray, directions: np.ndarray,
+                  spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """origins, directions (..., 3) float32 world frame -> RGB (..., 3) uint8 and hit parameter t (...)
-        float32 in units of the direction's length (metres for unit directions), 0 = no hit."""
+        float32 in units of the direction's length (metres for unit directions), 0 = no hit.
+
+        ``spread`` (a backend that does not filter textures may leave the parameter out): each ray's cone
+        width per unit of t, the angular size in radians of the pixel it stands for when directions are unit
+        vectors; a backend with texture level of detail picks mip levels from it, 0 meaning full resolution.
+        """
         ...
+
+
+def cast_pixel_rays(caster: RayCaster, origins: np.ndarray, directions: np.ndarray,
+                    spread: float) -> tuple[np.ndarray, np.ndarray]:
+    """``caster.cast_rays`` of rays standing for pixels of angular size ``spread``, passed on when the backend's
+    ``cast_rays`` takes a ``spread``."""
+    if "spread" in inspect.signature(caster.cast_rays).parameters:
+        return caster.cast_rays(origins, directions, spread=spread)
+    return caster.cast_rays(origins, directions)
 
 
 def shared_camera(views: Sequence[View]) -> Camera:

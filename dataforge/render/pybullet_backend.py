@@ -9,7 +9,10 @@ to match the ray-cast backend:
   triangle is added a second time with reversed winding (``double_sided=False`` turns this off).
 * Pixel centres: TinyRenderer samples at integer pixel coordinates; the projection is shifted by half a pixel
   so pixel (row, col) shows the ray through its centre, like ``Camera.ray_directions``.
-* Textures: sampled nearest-texel with repeat wrap (TinyRenderer has no filtering).
+* Textures: sampled nearest-texel at full resolution with repeat wrap: TinyRenderer has no filtering, no
+  mipmaps and no other wrap modes, so it ignores the texture's sampler and aliases on distant surfaces where
+  the ray caster filters. ``supersample`` (as raycast's: k x k samples per pixel, box-filtered RGB, depth of
+  the pixel centre) reduces both that and edge aliasing.
 * Vertex colours: TinyRenderer interpolates only uv, so they are baked into a texture atlas. Each pair of
   triangles gets an r x r texel cell, one triangle in each half, and every texel holds the barycentric
   interpolation of the triangle's vertex colours at the texel centre. The cell size r (2..64) is the largest
@@ -34,7 +37,7 @@ from ..errors import InputError
 from ..geometry import Camera, View
 from ..scenes import MeshPart, Scene
 from . import shared_camera
-from .shading import check_part, is_textured, to_uint8
+from .shading import box_filter, check_part, check_supersample, is_textured, to_uint8
 
 # pybullet refuses visual shapes of more than 131072 vertices or 524288 indices. Chunks of this many faces stay
 # below both even with 3 vertices per face (vertex-colour chunks) and every face doubled (two-sided).
@@ -46,17 +49,21 @@ EYE_NUDGE = 1e-3  # metres
 
 class PybulletRenderer:
     """Renderer for one scene. ``near`` and ``far`` (metres) bound the depth range; nothing nearer than
-    ``near`` or farther than ``far`` is drawn."""
+    ``near`` or farther than ``far`` is drawn. ``supersample``: k renders each view at k times its width and
+    height and box-filters the RGB (misses count as black); depth is the pixel centres' (for even k from a
+    second render at the view's own size)."""
 
     name = "pybullet"
 
-    def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, double_sided: bool = True):
+    def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, double_sided: bool = True,
+                 supersample: int = 1):
         for index in range(len(scene.parts)):
             check_part(scene, index)
         self.near, self.far = float(near), float(far)
         if not 0.0 < self.near < self.far:
             raise InputError("", "renderer.near", f"need 0 < near < far, got near={near}, far={far}")
         self.double_sided = bool(double_sided)
+        self.supersample = check_supersample(supersample)
         self._client = p.connect(p.DIRECT)
         self._vertices = (np.concatenate([part.vertices for part in scene.parts]).astype(np.float32)
                           if scene.parts else np.zeros((0, 3), np.float32))
@@ -67,12 +74,19 @@ class PybulletRenderer:
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
         camera = shared_camera(views)
-        projection = _column_major(projection_matrix(camera, self.near, self.far))
-        rgb = np.zeros((len(views), camera.height, camera.width, 3), np.uint8)
-        depth = np.zeros((len(views), camera.height, camera.width), np.float32)
+        k = self.supersample
+        fine = camera if k == 1 else Camera(k * camera.width, k * camera.height, camera.hfov_deg)
+        rgb = np.zeros((len(views), fine.height, fine.width, 3), np.uint8)
+        depth = np.zeros((len(views), fine.height, fine.width), np.float32)
         for i, view in enumerate(views):
-            rgb[i], depth[i] = self._render_view(view, projection)
-        return rgb, depth
+            rgb[i], depth[i] = self._render_view(view, fine)
+        if k == 1:
+            return rgb, depth
+        if k % 2:  # the middle sample of each pixel is its centre
+            depth = np.ascontiguousarray(depth[:, k // 2::k, k // 2::k])
+        else:
+            depth = np.stack([self._render_view(view, camera)[1] for view in views])
+        return box_filter(rgb, k), depth
 
     def close(self) -> None:
         if self._client is not None:
@@ -89,8 +103,9 @@ class PybulletRenderer:
         if getattr(self, "_client", None) is not None and p is not None:
             self.close()
 
-    def _render_view(self, view: View, projection: list[float]) -> tuple[np.ndarray, np.ndarray]:
-        camera = view.camera
+    def _render_view(self, view: View, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (H, W, 3) uint8 and z-depth (H, W) float32 of ``camera`` placed where ``view`` is."""
+        projection = _column_major(projection_matrix(camera, self.near, self.far))
         forward_shift = self._eye_shift(view)
         eye = view.origin + forward_shift * -view.rotation[:, 2]
         _, _, rgba, buffer, segmentation = p.getCameraImage(

@@ -1,7 +1,9 @@
 """CPU ray-casting renderer: Embree (through open3d's RaycastingScene) finds the hits, numpy shades them.
 
 Every pixel's ray goes through its pixel centre (see ``Camera.ray_directions``); surfaces are hit from both
-sides; colour is unlit (texture with bilinear filtering, interpolated vertex colour, or flat colour).
+sides; colour is unlit (texture, interpolated vertex colour, or flat colour). Textures are filtered as OpenGL
+filters them with the glTF sampler's settings, trilinear mipmapping by default: each hit's mip level comes
+from its pixel's ray cone (see ``shading.RayCones``).
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from ..errors import InputError
 from ..geometry import Camera, View, rotate_rows
 from ..scenes import Scene
 from . import shared_camera
-from .shading import SceneColors, check_part
+from .shading import RayCones, SceneColors, box_filter, check_part, check_supersample
 
 try:
     import open3d as o3d
@@ -34,46 +36,64 @@ class RaycastRenderer:
     """Renderer and RayCaster for one scene.
 
     ``threads``: CPU threads open3d may use per call (0 = all cores). The default 1 suits builds, which run one
-    renderer per worker process; use 0 for a single interactive renderer. Not thread-safe (it reuses its ray
-    buffer): use one renderer per thread.
+    renderer per worker process; use 0 for a single interactive renderer.
+    ``texture_lod``: mipmapped texture filtering with a level of detail per hit, as OpenGL and habitat-sim do
+    (default); False samples every texture at full resolution with its magnification filter (bilinear by
+    default), which aliases on distant and grazing surfaces.
+    ``supersample``: k casts k x k rays per pixel of ``render`` (at the centres of a k x k grid of sub-pixels,
+    each with a k times narrower cone) and box-filters their RGB, misses counting as black; depth stays the
+    pixel-centre ray's, so it is the same for every k. 1 (default) is one ray per pixel, as habitat-sim renders.
+    ``cast_rays`` is never supersampled.
+    Not thread-safe (it reuses its ray buffer): use one renderer per thread.
     """
 
     name = "raycast"
 
-    def __init__(self, scene: Scene, threads: int = 1):
+    def __init__(self, scene: Scene, threads: int = 1, texture_lod: bool = True, supersample: int = 1):
         for index in range(len(scene.parts)):
             check_part(scene, index)
         self.threads = int(threads)
         if self.threads < 0:
             raise InputError("", "renderer.threads", f"expected 0 (all cores) or a positive count, got {threads}")
+        if not isinstance(texture_lod, bool):
+            raise InputError("", "renderer.texture_lod", f"expected true or false, got {texture_lod!r}")
+        self.supersample = check_supersample(supersample)
         self._scene = o3d.t.geometry.RaycastingScene(nthreads=self.threads)
         for part in scene.parts:
             self._scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(part.vertices, dtype=np.float32)),
                                       o3d.core.Tensor(np.ascontiguousarray(part.faces, dtype=np.uint32)))
-        self._colors = SceneColors(scene)
+        self._colors = SceneColors(scene, texture_lod)
         self._camera_rays: dict[Camera, np.ndarray] = {}
         self._ray_buffer = np.empty((0, 6), np.float32)
 
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
         camera = shared_camera(views)
-        directions = self._directions(camera)
-        rays = self._rays(len(views) * len(directions)).reshape(len(views), len(directions), 6)
-        rays[..., :3] = np.stack([view.origin for view in views])[:, None, :]
-        rotate_rows(directions, np.stack([view.rotation for view in views]), out=rays[..., 3:])
-        rgb, depth = self._cast(rays.reshape(-1, 6))
+        k = self.supersample
+        fine = camera if k == 1 else Camera(k * camera.width, k * camera.height, camera.hfov_deg)
+        rgb, depth = self._cast(self._view_rays(views, fine), spread=1.0 / fine.focal)
+        fine_shape = (len(views), fine.height, fine.width)
+        if k == 1:
+            return rgb.reshape(fine_shape + (3,)), depth.reshape(fine_shape)
         shape = (len(views), camera.height, camera.width)
-        return rgb.reshape(shape + (3,)), depth.reshape(shape)
+        if k % 2:  # the middle sub-pixel's ray is the pixel centre's
+            depth = depth.reshape(fine_shape)[:, k // 2::k, k // 2::k]
+        else:
+            depth = self._cast_depth(self._view_rays(views, camera))
+        return box_filter(rgb.reshape(fine_shape + (3,)), k), np.ascontiguousarray(depth).reshape(shape)
 
-    def cast_rays(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cast_rays(self, origins: np.ndarray, directions: np.ndarray,
+                  spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """origins, directions (..., 3) world frame -> RGB (..., 3) uint8 and hit parameter t (...) float32 in
-        units of each direction's length, 0 = no hit."""
+        units of each direction's length, 0 = no hit. ``spread``: the rays' cone width per unit of t (for unit
+        directions, the angular size of the pixel each stands for, radians), for texture level of detail;
+        0 samples textures at full resolution."""
         origins, directions = np.broadcast_arrays(np.asarray(origins, np.float32), np.asarray(directions, np.float32))
         shape = origins.shape[:-1]
         rays = self._rays(int(np.prod(shape)))
         rays[:, :3] = origins.reshape(-1, 3)
         rays[:, 3:] = directions.reshape(-1, 3)
-        rgb, t = self._cast(rays)
+        rgb, t = self._cast(rays, float(spread))
         return rgb.reshape(shape + (3,)), t.reshape(shape)
 
     def close(self) -> None:
@@ -86,28 +106,51 @@ class RaycastRenderer:
     def __exit__(self, *exc):
         self.close()
 
-    def _cast(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(M, 6) float32 rays -> RGB (M, 3) uint8 and t (M,) float32, 0 where nothing is hit."""
+    def _view_rays(self, views: Sequence[View], camera: Camera) -> np.ndarray:
+        """(N * H * W, 6) float32 world rays through the pixel centres of ``camera`` placed at ``views``."""
+        directions = self._directions(camera)
+        rays = self._rays(len(views) * len(directions)).reshape(len(views), len(directions), 6)
+        rays[..., :3] = np.stack([view.origin for view in views])[:, None, :]
+        rotate_rows(directions, np.stack([view.rotation for view in views]), out=rays[..., 3:])
+        return rays.reshape(-1, 6)
+
+    def _cast(self, rays: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 6) float32 rays with cone ``spread`` -> RGB (M, 3) uint8 and t (M,) float32, 0 where nothing is
+        hit."""
         if len(rays) <= CAST_CHUNK:
-            return self._cast_chunk(rays)
+            return self._cast_chunk(rays, spread)
         rgb, t = np.empty((len(rays), 3), np.uint8), np.empty(len(rays), np.float32)
         for start in range(0, len(rays), CAST_CHUNK):
             chunk = slice(start, start + CAST_CHUNK)
-            rgb[chunk], t[chunk] = self._cast_chunk(rays[chunk])
+            rgb[chunk], t[chunk] = self._cast_chunk(rays[chunk], spread)
         return rgb, t
 
-    def _cast_chunk(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _cast_chunk(self, rays: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:
         hits = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.threads)
         part_ids = hits["geometry_ids"].numpy()
         hit = part_ids != _MISS
         t = np.where(hit, hits["t_hit"].numpy(), np.float32(0.0))
-        if hit.all():
-            return self._colors.shade(part_ids, hits["primitive_ids"].numpy(), hits["primitive_uvs"].numpy()), t
+        every = hit.all()
+        if not every and not hit.any():
+            return np.zeros((len(rays), 3), np.uint8), t
+        select = (lambda array: array) if every else (lambda array: array[hit])
+        cones = RayCones(select(t), select(rays[:, 3:]), spread) if spread > 0 else None
+        colors = self._colors.shade(select(part_ids), select(hits["primitive_ids"].numpy()),
+                                    select(hits["primitive_uvs"].numpy()), cones)
+        if every:
+            return colors, t
         rgb = np.zeros((len(rays), 3), np.uint8)
-        if hit.any():
-            rgb[hit] = self._colors.shade(part_ids[hit], hits["primitive_ids"].numpy()[hit],
-                                          hits["primitive_uvs"].numpy()[hit])
+        rgb[hit] = colors
         return rgb, t
+
+    def _cast_depth(self, rays: np.ndarray) -> np.ndarray:
+        """(M, 6) float32 rays -> t (M,) float32, 0 where nothing is hit; nothing is shaded."""
+        t = np.empty(len(rays), np.float32)
+        for start in range(0, len(rays), CAST_CHUNK):
+            chunk = slice(start, start + CAST_CHUNK)
+            hits = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays[chunk]), nthreads=self.threads)
+            t[chunk] = np.where(hits["geometry_ids"].numpy() != _MISS, hits["t_hit"].numpy(), np.float32(0.0))
+        return t
 
     def _directions(self, camera: Camera) -> np.ndarray:
         """(H*W, 3) float32 camera-frame ray directions of ``camera``, computed once per camera."""

@@ -1,16 +1,19 @@
 """Unlit surface colour shared by the backends: texture sampling, barycentric interpolation, part checks.
 
 Unlit means a pixel's colour is the surface's own colour (texture, vertex colour or flat material colour) with
-no lighting, as Habitat renders MP3D scenes. Textures use the trimesh uv convention: (0, 0) is the bottom-left
-corner of the image and uv repeats outside [0, 1].
+no lighting, as Habitat renders MP3D scenes. Textures use the trimesh uv convention ((0, 0) is the bottom-left
+corner of the image) and are filtered as their sampler says (see ``texture_filter``), with a level of detail
+per hit from its ray cone.
 """
 from __future__ import annotations
 
-import cv2
+from typing import NamedTuple
+
 import numpy as np
 
 from ..errors import InputError
 from ..scenes import MeshPart, Scene
+from .texture_filter import MipTexture
 
 
 def check_part(scene: Scene, index: int) -> None:
@@ -43,6 +46,21 @@ def check_part(scene: Scene, index: int) -> None:
         fail("uv", f"expected shape ({n_vertices}, 2), got {part.uv.shape}")
 
 
+def check_supersample(value) -> int:
+    """The ``supersample`` setting (rays or samples per pixel side, >= 1) as an int; InputError otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise InputError("", "renderer.supersample", f"expected a whole number >= 1 (samples per pixel side), "
+                                                     f"got {value!r}")
+    return int(value)
+
+
+def box_filter(rgb: np.ndarray, k: int) -> np.ndarray:
+    """(N, k H, k W, 3) uint8 -> (N, H, W, 3) uint8: the rounded mean of each k x k block."""
+    n, height, width = rgb.shape[0], rgb.shape[1] // k, rgb.shape[2] // k
+    blocks = rgb.reshape(n, height, k, width, k, 3)
+    return to_uint8(blocks.sum(axis=(2, 4), dtype=np.float32) / np.float32(k * k))
+
+
 def is_textured(part: MeshPart) -> bool:
     return part.texture is not None and part.uv is not None
 
@@ -59,27 +77,19 @@ def to_uint8(rgb: np.ndarray) -> np.ndarray:
     return np.clip(rgb + 0.5, 0.0, 255.0).astype(np.uint8)
 
 
-def sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear sample of an (H, W, 3) uint8 texture at (N, 2) uv with repeat wrap -> (N, 3) uint8.
+class RayCones(NamedTuple):
+    """The cones of rays that hit: the pixel footprint a hit covers is ``t * spread / |n . direction|`` metres
+    across for the surface's unit normal n (ray cones with the pixel's spread angle, widened by the incidence).
 
-    Texel centres sit at ((i + 0.5) / W, 1 - (j + 0.5) / H), as in OpenGL (GL_LINEAR, GL_REPEAT). OpenCV does
-    the filtering, with weights quantised to 1/32 texel.
+    t: (N,) float32 hit parameters; directions: (N, 3) float32 world ray directions; spread: the footprint's
+    width per unit of t on a surface square to the ray, i.e. the pixel's angular size in radians for unit
+    directions, and 1 / focal length in pixels for a pinhole camera's directions scaled to z = -1 (whose t is
+    z-depth: the footprint is then exactly OpenGL's pixel-to-pixel step on surfaces parallel to the image).
     """
-    height, width = texture.shape[:2]
-    count = len(uv)
-    rows = max(1, -(-count // _REMAP_COLUMNS))
-    # cv2.remap takes maps of fewer than 32767 columns, and exact wrapping needs coordinates within one period.
-    x = np.zeros(rows * _REMAP_COLUMNS, np.float32)
-    y = np.zeros(rows * _REMAP_COLUMNS, np.float32)
-    u, v = uv[:, 0], uv[:, 1]
-    x[:count] = (u - np.floor(u)) * np.float32(width) - np.float32(0.5)
-    y[:count] = (np.floor(v) + np.float32(1.0) - v) * np.float32(height) - np.float32(0.5)  # v = 0: bottom row
-    shape = (rows, _REMAP_COLUMNS)
-    rgb = cv2.remap(texture, x.reshape(shape), y.reshape(shape), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-    return rgb.reshape(-1, 3)[:count]
 
-
-_REMAP_COLUMNS = 1024
+    t: np.ndarray
+    directions: np.ndarray
+    spread: float
 
 
 class SceneColors:
@@ -87,21 +97,28 @@ class SceneColors:
 
     Built once per scene: every triangle stores its colour attribute (uv for textured parts, RGB otherwise) as
     the affine map a + u (b - a) + v (c - a) of the hit coordinates (u, v), so shading N hits takes three
-    gathers, four array operations and one texture-filtering call per texture seen.
+    gathers, four array operations and one texture-filtering call per texture and mip level seen. With
+    ``texture_lod`` each textured triangle also stores its unit normal divided by its texels per metre (level-0
+    texels: the square root of its uv area in texels over its world area), from which a hit's level of detail
+    is log2 of the level-0 texels across its footprint. Without it every texture is sampled at full
+    resolution with its sampler's magnification filter.
     """
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, texture_lod: bool = True):
         parts = scene.parts
         self.face_offsets = np.cumsum([0] + [len(p.faces) for p in parts]).astype(np.int64)
         corners = np.zeros((int(self.face_offsets[-1]), 3, 3), np.float32)  # uv fills the first 2 channels
         face_texture = np.full(len(corners), -1, np.int32)
-        self.textures = []
+        self.textures: list[MipTexture] = []
+        self.footprint_normals = np.zeros((len(corners), 3), np.float32) if texture_lod else None
         for part, start in zip(parts, self.face_offsets):
             faces = slice(start, start + len(part.faces))
             if is_textured(part):
                 corners[faces, :, :2] = part.uv[part.faces]
                 face_texture[faces] = len(self.textures)
-                self.textures.append(np.ascontiguousarray(part.texture, dtype=np.uint8))
+                self.textures.append(MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler))
+                if texture_lod:
+                    self.footprint_normals[faces] = footprint_normals(part)
             else:
                 corners[faces] = part_vertex_rgb(part)[part.faces]
         # (3, F, 3): value at corner a, then b - a and c - a, each contiguous for fast gathers.
@@ -109,27 +126,41 @@ class SceneColors:
         # int16 ids sort by radix, several times faster than int32.
         self.face_texture = face_texture.astype(np.int16 if len(self.textures) < 2 ** 15 else np.int32)
 
-    def shade(self, part_ids: np.ndarray, triangle_ids: np.ndarray, hit_uv: np.ndarray) -> np.ndarray:
+    def shade(self, part_ids: np.ndarray, triangle_ids: np.ndarray, hit_uv: np.ndarray,
+              cones: RayCones | None = None) -> np.ndarray:
         """(N,) part index, (N,) triangle index within the part, (N, 2) hit coordinates (u, v), the hit being
-        (1-u-v) a + u b + v c of the triangle's corners -> (N, 3) uint8 RGB."""
+        (1-u-v) a + u b + v c of the triangle's corners, and the hits' ray cones (None: no level of detail,
+        textures sampled at full resolution) -> (N, 3) uint8 RGB."""
         faces = np.take(self.face_offsets, part_ids) + triangle_ids
         if not self.textures:
             return to_uint8(self._values(faces, hit_uv))
+        lod = None if cones is None or self.footprint_normals is None else self._lod(faces, cones)
         texture_ids = np.take(self.face_texture, faces)
         if len(self.textures) == 1 and (texture_ids >= 0).all():
-            return sample_texture(self.textures[0], self._values(faces, hit_uv)[:, :2])
+            return self.textures[0].sample(self._values(faces, hit_uv)[:, :2], lod)
         # Hits sorted by texture (untextured first), so that each texture's hits are one contiguous run.
         order = np.argsort(texture_ids, kind="stable")
         values = self._values(np.take(faces, order), np.take(hit_uv, order, axis=0))
+        lod = None if lod is None else np.take(lod, order)
         ends = np.cumsum(np.bincount(texture_ids + 1, minlength=len(self.textures) + 1))
         rgb = np.empty((len(faces), 3), np.uint8)
         rgb[:ends[0]] = to_uint8(values[:ends[0]])
         for texture, start, end in zip(self.textures, ends[:-1], ends[1:]):
             if end > start:
-                rgb[start:end] = sample_texture(texture, values[start:end, :2])
+                rgb[start:end] = texture.sample(values[start:end, :2], None if lod is None else lod[start:end])
         position = np.empty_like(order)
         position[order] = np.arange(len(order))
         return np.take(rgb, position, axis=0)
+
+    def _lod(self, faces: np.ndarray, cones: RayCones) -> np.ndarray:
+        """(N,) float32 level of detail of the hits: log2 of the level-0 texels across each footprint (+inf
+        where the ray grazes the surface; meaningless on untextured triangles)."""
+        facing = np.einsum("ij,ij->i", np.take(self.footprint_normals, faces, axis=0), cones.directions)
+        np.abs(facing, out=facing)
+        facing /= cones.t * np.float32(cones.spread)
+        with np.errstate(divide="ignore"):
+            lod = np.log2(facing, out=facing)
+        return np.negative(lod, out=lod)
 
     def _values(self, faces: np.ndarray, hit_uv: np.ndarray) -> np.ndarray:
         """(N, 3) float32 colour attribute at the hits."""
@@ -141,3 +172,29 @@ class SceneColors:
         values += along_ac
         values += np.take(a, faces, axis=0)
         return values
+
+
+def footprint_normals(part: MeshPart) -> np.ndarray:
+    """(F, 3) float32 per triangle of a textured part: its unit normal divided by its level-0 texels per metre
+    along the direction its uv mapping stretches most (the largest singular value of the world-to-texel map;
+    OpenGL's level of detail follows the larger of the two screen-axis derivatives, so on a texture stretched
+    along one axis it goes by the denser one). 0 for a triangle of no world area; a triangle of no uv area gets
+    a large value (every hit on it is magnified)."""
+    corners = part.vertices[part.faces].astype(np.float64)
+    ab, ac = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    normals = np.cross(ab, ac)
+    area2 = np.linalg.norm(normals, axis=1)  # twice the world area
+    texels = part.uv[part.faces].astype(np.float64) * np.array(part.texture.shape[1::-1], np.float64)
+    # In the plane's orthonormal basis (x along ab): ab = (|ab|, 0), ac = (p, q); texel edges tb, tc. The map
+    # M takes (1, 0) -> tb / |ab| and (0, 1) -> (tc - p tb / |ab|) / q.
+    length = np.linalg.norm(ab, axis=1)
+    safe_length, safe_q = np.maximum(length, 1e-30), np.maximum(area2 / np.maximum(length, 1e-30), 1e-30)
+    p = np.einsum("ij,ij->i", ac, ab) / safe_length
+    tb, tc = texels[:, 1] - texels[:, 0], texels[:, 2] - texels[:, 0]
+    column_x = tb / safe_length[:, None]
+    column_y = (tc - p[:, None] * column_x) / safe_q[:, None]
+    frobenius2 = (column_x ** 2).sum(1) + (column_y ** 2).sum(1)
+    det = column_x[:, 0] * column_y[:, 1] - column_x[:, 1] * column_y[:, 0]
+    stretch = np.sqrt(0.5 * (frobenius2 + np.sqrt(np.maximum(frobenius2 ** 2 - 4.0 * det ** 2, 0.0))))
+    unit_normals = normals / np.maximum(area2, 1e-30)[:, None]
+    return (unit_normals / np.maximum(stretch, 1e-20)[:, None]).astype(np.float32)

@@ -171,6 +171,12 @@ def _default_turn_step(siblings, ctx):
     return 30.0 if ctx.lookup("inputs.format") == "rxr_ce" else 15.0
 
 
+def _default_equirect_height(siblings, ctx):
+    # At least the cube faces' angular resolution: 180 degrees over the height vs 90 degrees over a face.
+    face_size = siblings.get("face_size")
+    return 2 * (face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
+
+
 def _default_tasks(siblings, ctx):
     with_panorama = ctx.lookup("panorama.enabled") is not False
     return tuple(t for t in TASKS if with_panorama or t not in PANORAMA_TASKS)
@@ -267,7 +273,8 @@ class PanoramaConfig(Section):
     enabled: bool = setting(True)
     format: Literal["cubemap", "equirect"] = setting("cubemap")
     face_size: int = setting(224, ge=8)
-    equirect_height: int = setting(256, ge=8)  # width is twice the height
+    # width is twice the height; default 2 * face_size
+    equirect_height: int | None = setting(None, ge=8, auto=_default_equirect_height)
 
 
 @dataclass(frozen=True, kw_only=True)

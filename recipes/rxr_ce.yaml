@@ -35,7 +35,10 @@ actions:
 
 renderer:
   name: raycast                   # renderer backend (built in: raycast, pybullet); default raycast
-  settings: {}                    # free-form keyword arguments for the backend; default none
+  settings: {}                    # free-form keyword arguments for the backend; default none. raycast:
+                                  #   threads (1), texture_lod (true: mipmapped textures, as habitat-sim),
+                                  #   supersample (1: one ray per pixel; k: k x k, RGB box-filtered);
+                                  #   pybullet: near, far, double_sided, supersample
 
 camera:                           # the monocular agent camera
   hfov_deg: 79                    # horizontal field of view, degrees, 0 < x < 180; default 90, RxR-CE 79
@@ -56,7 +59,9 @@ panorama:
   enabled: true                   # render a panorama per step; default true
   format: cubemap                 # cubemap | equirect; default cubemap
   face_size: 224                  # cubemap face edge, pixels, >= 8; default 224
-  equirect_height: 256            # equirect height, pixels, >= 8 (width is twice this); default 256
+  equirect_height: null           # equirect height, pixels, >= 8 (width is twice this); default null =
+                                  #   2 x face_size (448 x 896 for 224 px faces): 180 / height degrees per
+                                  #   pixel, as fine as the faces' 90 / face_size
 
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log

@@ -178,7 +178,7 @@ def eco_waypoints(tmp_path_factory, scene_demo):
 
 # ---------------------------------------------------------------------------------------------------------
 # Texture fixtures (prefix tex_): textured glb files with glTF samplers.
-def tex_patch_glb_json(data: bytes, edit) -> bytes:
+def _tex_patch_glb_json(data: bytes, edit) -> bytes:
     """A glb's bytes with its JSON chunk changed by ``edit(header_dict)`` (in place)."""
     import json
     import struct
@@ -192,7 +192,7 @@ def tex_patch_glb_json(data: bytes, edit) -> bytes:
     return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
 
 
-def tex_with_samplers(data: bytes, samplers: dict) -> bytes:
+def _tex_with_samplers(data: bytes, samplers: dict) -> bytes:
     """A glb's bytes with glTF sampler dicts (``{"magFilter": 9728, ...}``) given to the base colour textures of
     the materials named in ``samplers``."""
     def edit(header):
@@ -201,7 +201,39 @@ def tex_with_samplers(data: bytes, samplers: dict) -> bytes:
             if material.get("name") in samplers:
                 texture = material["pbrMetallicRoughness"]["baseColorTexture"]["index"]
                 header["textures"][texture]["sampler"] = list(samplers).index(material["name"])
-    return tex_patch_glb_json(data, edit)
+    return _tex_patch_glb_json(data, edit)
+
+
+def _tex_quad(name, width, height, uv_lo, uv_hi, texture):
+    """A textured quad in its local xy plane, bottom edge centred on the origin."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    vertices = np.array([[-width / 2, 0, 0], [width / 2, 0, 0], [width / 2, height, 0], [-width / 2, height, 0]])
+    (u0, v0), (u1, v1) = uv_lo, uv_hi
+    uv = np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]])
+    material = trimesh.visual.material.PBRMaterial(name=name, baseColorTexture=Image.fromarray(texture),
+                                                   metallicFactor=0.0, roughnessFactor=1.0)
+    return trimesh.Trimesh(vertices, [[0, 1, 2], [0, 2, 3]], process=False,
+                           visual=trimesh.visual.TextureVisuals(uv=uv, material=material))
+
+
+@pytest.fixture
+def tex_quad_glb(tmp_path):
+    """Factory ``write(samplers, name="quad.glb") -> Path``: a glb of one 2 x 2 m textured quad, material
+    "quad", whose texture gets the glTF sampler dict ``samplers["quad"]`` (none when absent)."""
+    import numpy as np
+    import trimesh
+
+    def write(samplers, name="quad.glb"):
+        texture = np.arange(16 * 16 * 3, dtype=np.uint8).reshape(16, 16, 3)
+        scene = trimesh.Scene(_tex_quad("quad", 2.0, 2.0, (0, 0), (1, 1), texture))
+        path = tmp_path / name
+        path.write_bytes(_tex_with_samplers(scene.export(file_type="glb"), samplers))
+        return path
+
+    return write
 
 
 TEX_SAMPLERS = {  # glTF samplers of the tex_transformed_glb materials (the floor has none)
@@ -212,13 +244,12 @@ TEX_SAMPLERS = {  # glTF samplers of the tex_transformed_glb materials (the floo
 
 @pytest.fixture(scope="session")
 def tex_transformed_glb(tmp_path_factory):
-    """A Y-up glb of three textured quads placed by node transforms (rotations, a translation, a non-uniform
-    scale), random-block textures, and glTF samplers ``TEX_SAMPLERS``: the wall mirrors u and clamps v (its uv
-    run from -1.5 to 2.5) with nearest magnification, the panel is tilted; the floor has no sampler. Returns
-    (path, {material name: the glTF sampler dict, {} for the floor})."""
+    """A Y-up glb of three textured quads placed by node transforms (rotations, translations, a non-uniform
+    scale), random-block textures, and glTF samplers: the wall (nearest magnification, levels picked
+    nearest, u mirrored and v clamped over uv from -1.5 to 2.5), the tilted panel (nearest texels, levels
+    blended); the floor has no sampler. Returns (path, {material name: its glTF sampler dict, {} for none})."""
     import numpy as np
     import trimesh
-    from PIL import Image
 
     rng = np.random.default_rng(5)
 
@@ -226,26 +257,17 @@ def tex_transformed_glb(tmp_path_factory):
         colours = rng.integers(20, 236, (size // block, size // block, 3)).astype(np.uint8)
         return np.repeat(np.repeat(colours, block, axis=0), block, axis=1)
 
-    def quad(name, width, height, uv_lo, uv_hi, texture):
-        vertices = np.array([[-width / 2, 0, 0], [width / 2, 0, 0], [width / 2, height, 0], [-width / 2, height, 0]])
-        (u0, v0), (u1, v1) = uv_lo, uv_hi
-        uv = np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]])
-        material = trimesh.visual.material.PBRMaterial(name=name, baseColorTexture=Image.fromarray(texture),
-                                                       metallicFactor=0.0, roughnessFactor=1.0)
-        return trimesh.Trimesh(vertices, [[0, 1, 2], [0, 2, 3]], process=False,
-                               visual=trimesh.visual.TextureVisuals(uv=uv, material=material))
-
     tf = trimesh.transformations
     scene = trimesh.Scene()
-    scene.add_geometry(quad("floor", 16.0, 16.0, (0, 0), (16, 16), blocks(128, 8)), node_name="floor",
+    scene.add_geometry(_tex_quad("floor", 16.0, 16.0, (0, 0), (16, 16), blocks(128, 8)), node_name="floor",
                        transform=tf.translation_matrix([1.0, 0.0, -6.0]) @ tf.rotation_matrix(0.4, [0, 1, 0])
                        @ tf.rotation_matrix(-np.pi / 2, [1, 0, 0]) @ tf.translation_matrix([0, -8.0, 0]))
-    scene.add_geometry(quad("wall", 4.0, 2.5, (-1.5, -1.5), (2.5, 2.5), blocks(64, 4)), node_name="wall",
+    scene.add_geometry(_tex_quad("wall", 4.0, 2.5, (-1.5, -1.5), (2.5, 2.5), blocks(64, 4)), node_name="wall",
                        transform=tf.translation_matrix([-0.5, 0.0, -5.0]) @ tf.rotation_matrix(0.3, [0, 1, 0])
                        @ np.diag([1.5, 1.0, 1.0, 1.0]))
-    scene.add_geometry(quad("panel", 3.0, 2.0, (0, 0), (6, 4), blocks(256, 4)), node_name="panel",
+    scene.add_geometry(_tex_quad("panel", 3.0, 2.0, (0, 0), (6, 4), blocks(256, 4)), node_name="panel",
                        transform=tf.translation_matrix([3.0, 0.3, -3.0]) @ tf.rotation_matrix(-1.2, [0, 1, 0])
                        @ tf.rotation_matrix(-0.5, [1, 0, 0]))
     path = tmp_path_factory.mktemp("tex_glb") / "transformed.glb"
-    path.write_bytes(tex_with_samplers(scene.export(file_type="glb"), TEX_SAMPLERS))
+    path.write_bytes(_tex_with_samplers(scene.export(file_type="glb"), TEX_SAMPLERS))
     return path, {"floor": {}, **TEX_SAMPLERS}

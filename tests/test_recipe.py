@@ -51,7 +51,7 @@ def test_minimal_recipe_gets_the_method_defaults(tmp_path):
     assert recipe.camera.sensor_height_m == 1.25
     assert (recipe.history.frames, recipe.history.policy, recipe.history.storage) == (8, "pad", "embed")
     assert recipe.future_actions == 3
-    assert (recipe.panorama.format, recipe.panorama.face_size, recipe.panorama.equirect_height) == ("cubemap", 224, 256)
+    assert (recipe.panorama.format, recipe.panorama.face_size, recipe.panorama.equirect_height) == ("cubemap", 224, 448)
     assert (recipe.depth.encoding, recipe.depth.dmin, recipe.depth.dmax, recipe.depth.colormap) == ("log", 0.1, 10.0,
                                                                                                     "turbo")
     assert (recipe.images.codec, recipe.images.quality, recipe.images.depth_codec) == ("jpeg", 90, "png")
@@ -285,6 +285,14 @@ def test_recipe_error_is_an_input_error_that_pickles(tmp_path):
 def test_missing_file_is_a_recipe_error(tmp_path):
     with pytest.raises(RecipeError, match="cannot read the recipe"):
         load_recipe(tmp_path / "nope.yaml")
+
+
+def test_equirect_height_follows_the_face_size_unless_given(tmp_path):
+    """180 / height degrees per equirect pixel is never coarser than a face's 90 / face_size."""
+    sized = load_recipe(write(tmp_path, SYNTH + "panorama: {face_size: 100}\n", "sized.yaml"))
+    assert sized.panorama.equirect_height == 200
+    given = load_recipe(write(tmp_path, SYNTH + "panorama: {face_size: 100, equirect_height: 64}\n", "given.yaml"))
+    assert given.panorama.equirect_height == 64
 
 
 @pytest.mark.parametrize("text, expected", [(4096, 4096), ("256MB", 256_000_000), ("1GiB", 2**30),

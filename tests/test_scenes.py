@@ -8,6 +8,7 @@ import trimesh
 from PIL import Image
 
 from dataforge.errors import InputError
+from dataforge.gltf_samplers import TextureSampler
 from dataforge.scenes import get_scene, load_scene, resolve_scene_path
 from dataforge.synthetic import write_house
 
@@ -235,3 +236,27 @@ def test_resolve_scene_path_accepts_ids_with_and_without_the_habitat_prefix(tmp_
     assert caught.value.field == "scene_id"
     assert str(tmp_path / "data/scene_datasets/mp3d/xyz/xyz.glb") in caught.value.message
     assert str(tmp_path / "mp3d/xyz/xyz.glb") in caught.value.message
+
+
+def test_gltf_samplers_are_read_per_material_and_default_to_trilinear_repeat(tex_transformed_glb):
+    path, samplers = tex_transformed_glb
+    by_name = {part.name: part.sampler for part in load_scene(path).parts}
+    assert by_name["floor"] == TextureSampler()  # no sampler in the file
+    assert by_name["floor"] == TextureSampler("linear", "linear_mipmap_linear", "repeat", "repeat")
+    assert by_name["wall"] == TextureSampler("nearest", "linear_mipmap_nearest", "mirrored_repeat", "clamp_to_edge")
+    assert by_name["panel"] == TextureSampler("linear", "nearest_mipmap_linear", "repeat", "repeat")
+
+
+def test_a_sampler_value_gltf_does_not_define_names_the_field(tex_quad_glb):
+    with pytest.raises(InputError, match=r"samplers\[0\]\.minFilter: expected one of 9728, .* got 1234"):
+        load_scene(tex_quad_glb({"quad": {"minFilter": 1234}}))
+    with pytest.raises(InputError, match=r"samplers\[0\]\.magFilter: expected one of 9728, 9729, got 9987"):
+        load_scene(tex_quad_glb({"quad": {"magFilter": 9987}}))
+
+
+def test_obj_textures_get_the_default_sampler(tmp_path):
+    mesh = textured_box(trimesh.visual.material.SimpleMaterial(image=Image.fromarray(
+        np.full((4, 4, 3), 90, np.uint8))))
+    mesh.export(tmp_path / "box.obj")
+    (part,) = load_scene(tmp_path / "box.obj").parts
+    assert part.texture is not None and part.sampler == TextureSampler()

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..scenes import MeshPart, Scene
-from .texture_filter import MipTexture
+from .texture_filter import MipTexture, lod_slots
 
 
 def check_part(scene: Scene, index: int) -> None:
@@ -98,10 +98,9 @@ class SceneColors:
     Built once per scene: every triangle stores its colour attribute (uv for textured parts, RGB otherwise) as
     the affine map a + u (b - a) + v (c - a) of the hit coordinates (u, v), so shading N hits takes three
     gathers, four array operations and one texture-filtering call per texture and mip level seen. With
-    ``texture_lod`` each textured triangle also stores its unit normal divided by its texels per metre (level-0
-    texels: the square root of its uv area in texels over its world area), from which a hit's level of detail
-    is log2 of the level-0 texels across its footprint. Without it every texture is sampled at full
-    resolution with its sampler's magnification filter.
+    ``texture_lod`` each textured triangle also stores its unit normal divided by its level-0 texels per metre
+    (see ``footprint_normals``), from which a hit's level of detail is log2 of the level-0 texels across its
+    footprint. Without it every texture is sampled at full resolution with its sampler's magnification filter.
     """
 
     def __init__(self, scene: Scene, texture_lod: bool = True):
@@ -123,8 +122,15 @@ class SceneColors:
                 corners[faces] = part_vertex_rgb(part)[part.faces]
         # (3, F, 3): value at corner a, then b - a and c - a, each contiguous for fast gathers.
         self.face_affine = np.stack([corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]])
-        # int16 ids sort by radix, several times faster than int32.
-        self.face_texture = face_texture.astype(np.int16 if len(self.textures) < 2 ** 15 else np.int32)
+        # Hits sort by a key (texture + 1) * slots + slot (slot: see lod_slots), so each texture level's hits are
+        # one contiguous run; int16 keys sort by radix, several times faster than int32.
+        self.slots = max((texture.top for texture in self.textures), default=0) + 2
+        self.key_dtype = np.int16 if (len(self.textures) + 1) * self.slots < 2 ** 15 else np.int32
+        self.face_texture = (face_texture + 1).astype(self.key_dtype)  # 0 = untextured
+        self._samplers = _per_texture([0] + [t.top for t in self.textures], np.float32), \
+            _per_texture([False] + [t.nearest_levels for t in self.textures], bool), \
+            _per_texture([0.0] + [t.magnify_below for t in self.textures], np.float32), \
+            _per_texture([False] + [t.split_magnified for t in self.textures], bool)
 
     def shade(self, part_ids: np.ndarray, triangle_ids: np.ndarray, hit_uv: np.ndarray,
               cones: RayCones | None = None) -> np.ndarray:
@@ -134,33 +140,54 @@ class SceneColors:
         faces = np.take(self.face_offsets, part_ids) + triangle_ids
         if not self.textures:
             return to_uint8(self._values(faces, hit_uv))
-        lod = None if cones is None or self.footprint_normals is None else self._lod(faces, cones)
-        texture_ids = np.take(self.face_texture, faces)
-        if len(self.textures) == 1 and (texture_ids >= 0).all():
-            return self.textures[0].sample(self._values(faces, hit_uv)[:, :2], lod)
-        # Hits sorted by texture (untextured first), so that each texture's hits are one contiguous run.
-        order = np.argsort(texture_ids, kind="stable")
+        keys, weight = self._keys(faces, cones)
+        counts = np.bincount(keys, minlength=(len(self.textures) + 1) * self.slots)
+        runs = np.flatnonzero(counts)
+        if len(runs) == 1:
+            return self._shade_run(int(runs[0]), self._values(faces, hit_uv), weight)
+        order = np.argsort(keys, kind="stable")
         values = self._values(np.take(faces, order), np.take(hit_uv, order, axis=0))
-        lod = None if lod is None else np.take(lod, order)
-        ends = np.cumsum(np.bincount(texture_ids + 1, minlength=len(self.textures) + 1))
+        weight = None if weight is None else np.take(weight, order)
+        ends = np.cumsum(counts)
         rgb = np.empty((len(faces), 3), np.uint8)
-        rgb[:ends[0]] = to_uint8(values[:ends[0]])
-        for texture, start, end in zip(self.textures, ends[:-1], ends[1:]):
-            if end > start:
-                rgb[start:end] = texture.sample(values[start:end, :2], None if lod is None else lod[start:end])
+        for key in runs:
+            run = slice(ends[key] - counts[key], ends[key])
+            rgb[run] = self._shade_run(int(key), values[run], None if weight is None else weight[run])
         position = np.empty_like(order)
         position[order] = np.arange(len(order))
         return np.take(rgb, position, axis=0)
 
+    def _keys(self, faces: np.ndarray, cones: RayCones | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Per hit, the sort key (below ``slots``: untextured) and the weight of the next mip level (None
+        without level of detail: every textured hit is magnified)."""
+        textures = np.take(self.face_texture, faces)
+        keys = textures * self.key_dtype(self.slots)
+        if cones is None or self.footprint_normals is None:
+            return keys, None
+        top, nearest, magnify_below, split = (p if np.ndim(p) == 0 else np.take(p, textures) for p in self._samplers)
+        slot, weight = lod_slots(self._lod(faces, cones), top, nearest, magnify_below, split)
+        keys += slot
+        return keys, weight
+
+    def _shade_run(self, key: int, values: np.ndarray, weight: np.ndarray | None) -> np.ndarray:
+        """(M, 3) uint8 RGB of hits that share one sort key."""
+        texture, slot = divmod(key, self.slots)
+        if texture == 0:
+            return to_uint8(values)
+        return self.textures[texture - 1].sample_slot(slot, values[:, :2], weight)
+
     def _lod(self, faces: np.ndarray, cones: RayCones) -> np.ndarray:
         """(N,) float32 level of detail of the hits: log2 of the level-0 texels across each footprint (+inf
         where the ray grazes the surface; meaningless on untextured triangles)."""
-        facing = np.einsum("ij,ij->i", np.take(self.footprint_normals, faces, axis=0), cones.directions)
+        scaled_normals, directions = np.take(self.footprint_normals, faces, axis=0), cones.directions
+        facing = scaled_normals[:, 0] * directions[:, 0]
+        facing += scaled_normals[:, 1] * directions[:, 1]
+        facing += scaled_normals[:, 2] * directions[:, 2]
         np.abs(facing, out=facing)
         facing /= cones.t * np.float32(cones.spread)
         with np.errstate(divide="ignore"):
-            lod = np.log2(facing, out=facing)
-        return np.negative(lod, out=lod)
+            np.log2(facing, out=facing)
+        return np.negative(facing, out=facing)
 
     def _values(self, faces: np.ndarray, hit_uv: np.ndarray) -> np.ndarray:
         """(N, 3) float32 colour attribute at the hits."""
@@ -172,6 +199,14 @@ class SceneColors:
         values += along_ac
         values += np.take(a, faces, axis=0)
         return values
+
+
+def _per_texture(values: list, dtype) -> np.ndarray:
+    """A per-texture sampler parameter, index 0 for untextured hits: a scalar when every texture has the same
+    value (no gather per hit), else an array."""
+    if len(set(values[1:])) <= 1:
+        return dtype(values[-1]) if dtype is not bool else bool(values[-1])
+    return np.asarray(values, dtype)
 
 
 def footprint_normals(part: MeshPart) -> np.ndarray:

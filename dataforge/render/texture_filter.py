@@ -62,23 +62,8 @@ def sample_texture(texture: np.ndarray, uv: np.ndarray, texel_filter: str = "lin
     quantised to 1/32 texel), "nearest" takes the texel the point falls in. ``wrap_s`` / ``wrap_t``: "repeat",
     "clamp_to_edge" or "mirrored_repeat", for u and v.
     """
-    height, width = texture.shape[:2]
-    x = _wrapped(uv[:, 0], wrap_s) * np.float32(width)  # texels from the left edge
-    y = _wrapped(np.float32(1.0) - uv[:, 1], wrap_t) * np.float32(height)  # texels from the top edge
-    if texel_filter == "nearest":
-        column = np.minimum(x.astype(np.int32), width - 1)
-        row = np.minimum(y.astype(np.int32), height - 1)
-        return np.take(texture.reshape(-1, 3), row * width + column, axis=0)
-    count = len(uv)
-    rows = max(1, -(-count // _REMAP_COLUMNS))
-    map_x = np.zeros(rows * _REMAP_COLUMNS, np.float32)
-    map_y = np.zeros(rows * _REMAP_COLUMNS, np.float32)
-    map_x[:count] = _texel_centre_coordinates(x, width, wrap_s)
-    map_y[:count] = _texel_centre_coordinates(y, height, wrap_t)
-    shape = (rows, _REMAP_COLUMNS)
-    rgb = cv2.remap(texture, map_x.reshape(shape), map_y.reshape(shape), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_WRAP)
-    return rgb.reshape(-1, 3)[:count]
+    s, t = _wrapped(uv[:, 0], wrap_s), _wrapped(np.float32(1.0) - uv[:, 1], wrap_t)
+    return _block_samples(texture, s, t, texel_filter, wrap_s, wrap_t).reshape(-1, 3)[:len(uv)]
 
 
 def _wrapped(coordinate: np.ndarray, wrap: str) -> np.ndarray:
@@ -91,64 +76,81 @@ def _wrapped(coordinate: np.ndarray, wrap: str) -> np.ndarray:
     return np.float32(1.0) - np.abs(period - np.float32(1.0))
 
 
-def _texel_centre_coordinates(texels: np.ndarray, size: int, wrap: str) -> np.ndarray:
-    """Bilinear sample positions for cv2.remap (texel centres at integers). With repeat they stay within one
-    period and BORDER_WRAP blends across the seam; otherwise they are clamped to the edge texels' centres,
-    where mirroring also repeats the edge texel."""
-    centred = texels - np.float32(0.5)
-    return centred if wrap == "repeat" else np.clip(centred, np.float32(0.0), np.float32(size - 1))
+def _padded(values: np.ndarray, fill: float = 0.0) -> np.ndarray:
+    """(N,) float32 values laid out as (rows, _REMAP_COLUMNS), padded with ``fill``: cv2.remap takes maps of
+    fewer than 32767 columns."""
+    count = len(values)
+    rows = max(1, -(-count // _REMAP_COLUMNS))
+    out = np.empty(rows * _REMAP_COLUMNS, np.float32)
+    out[:count] = values
+    out[count:] = fill
+    return out.reshape(rows, _REMAP_COLUMNS)
+
+
+def _block_samples(image: np.ndarray, s: np.ndarray, t: np.ndarray, texel_filter: str, wrap_s: str,
+                   wrap_t: str) -> np.ndarray:
+    """Samples (rows, _REMAP_COLUMNS, 3) uint8 of ``image`` at wrapped coordinates s (from the left edge) and t
+    (from the top edge) in [0, 1], in the layout of ``_padded``."""
+    height, width = image.shape[:2]
+    x, y = _padded(s * np.float32(width)), _padded(t * np.float32(height))  # texels from the top-left corner
+    if texel_filter == "nearest":
+        column = np.minimum(x.astype(np.int32), width - 1)
+        row = np.minimum(y.astype(np.int32), height - 1)
+        return np.take(image.reshape(-1, 3), row * width + column, axis=0)
+    # Texel centres at integers. With repeat, coordinates stay within one period and BORDER_WRAP blends across
+    # the seam; otherwise they are clamped to the edge texels' centres (mirroring repeats the edge texel too).
+    for coordinate, size, wrap in ((x, width, wrap_s), (y, height, wrap_t)):
+        coordinate -= np.float32(0.5)
+        if wrap != "repeat":
+            np.clip(coordinate, np.float32(0.0), np.float32(size - 1), out=coordinate)
+    return cv2.remap(image, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+
+
+def lod_slots(lod: np.ndarray, top, nearest_levels, magnify_below, split_magnified) -> tuple[np.ndarray, np.ndarray]:
+    """Where each sample reads, from its level of detail (N,) float32: slot (N,) int16, 0 = magnified (level 0
+    with the magnification filter), s >= 1 = level s - 1 with the minification texel filter, and the weight
+    (N,) float32 of level s blended in (0 unless levels are linearly blended). The sampler parameters (see
+    ``MipTexture``) are scalars or per-sample arrays."""
+    position = np.clip(lod, np.float32(0.0), top)
+    if np.any(nearest_levels):
+        nearest = np.clip(np.ceil(lod + np.float32(0.5)) - np.float32(1.0), np.float32(0.0), top)
+        position = np.where(nearest_levels, nearest, position)
+    level = position.astype(np.int16)
+    weight = position - level
+    slot = level + np.int16(1)
+    if np.any(split_magnified):
+        slot[np.asarray(split_magnified) & (lod <= magnify_below)] = 0
+    return slot, weight
 
 
 class MipTexture:
-    """A texture, its pyramid and its sampler: samples at uv with a level of detail per sample."""
+    """A texture, its pyramid and its sampler, sampled per slot (see ``lod_slots``).
+
+    top: the highest level (0 without mipmapping); nearest_levels: the level is picked, not blended
+    (``*_mipmap_nearest``); magnify_below: the level of detail up to which a sample is magnified;
+    split_magnified: magnified samples use another texel filter than minified ones.
+    """
 
     def __init__(self, texture: np.ndarray, sampler: TextureSampler = TextureSampler()):
         self.sampler = sampler
         self.levels = mip_pyramid(texture) if sampler.mipmapped else (texture,)
+        self.top = len(self.levels) - 1
         self.texel_filter = sampler.min_filter.split("_")[0]  # of minified samples
-        self.level_filter = sampler.min_filter.rsplit("_", 1)[1] if sampler.mipmapped else None
-        self.magnify_below = 0.5 if (sampler.mag_filter == "linear" and self.level_filter
+        self.nearest_levels = sampler.min_filter.endswith("_mipmap_nearest")
+        self.magnify_below = 0.5 if (sampler.mag_filter == "linear" and sampler.mipmapped
                                      and self.texel_filter == "nearest") else 0.0
+        self.split_magnified = sampler.mag_filter != self.texel_filter
 
-    def sample(self, uv: np.ndarray, lod: np.ndarray | None = None) -> np.ndarray:
-        """(N, 2) float32 uv and (N,) float32 level of detail (log2 level-0 texels per pixel footprint) ->
-        (N, 3) uint8 RGB. Without ``lod`` every sample is magnified: level 0, the magnification filter."""
-        if lod is None:
-            return self._sample_level(0, uv, self.sampler.mag_filter)
-        levels, blend = self._levels(lod)
-        if self.sampler.mag_filter != self.texel_filter:
-            levels[lod <= self.magnify_below] = -1  # magnified: level 0 with the other filter
-        rgb = np.empty((len(uv), 3), np.uint8)
-        counts = np.bincount(levels + 1, minlength=len(self.levels) + 1)
-        for level in np.flatnonzero(counts) - 1:
-            group = slice(None) if counts[level + 1] == len(uv) else np.flatnonzero(levels == level)
-            if level < 0:
-                rgb[group] = self._sample_level(0, uv[group], self.sampler.mag_filter)
-            else:
-                rgb[group] = self._blend(level, uv[group], None if blend is None else blend[group])
-        return rgb
-
-    def _levels(self, lod: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """Lower level (N,) int16 and the weight (N,) float32 of the level above it (None: no blending)."""
-        top = len(self.levels) - 1
-        if self.level_filter == "linear":
-            position = np.clip(lod, np.float32(0.0), np.float32(top))
-            levels = position.astype(np.int16)
-            return levels, position - levels
-        if self.level_filter == "nearest":
-            nearest = np.ceil(lod + np.float32(0.5)) - np.float32(1.0)
-            return np.clip(nearest, 0, top).astype(np.int16), None
-        return np.zeros(len(lod), np.int16), None
-
-    def _blend(self, level: int, uv: np.ndarray, weight: np.ndarray | None) -> np.ndarray:
-        """Samples of ``level``, blended towards ``level + 1`` by ``weight`` (N,) when given."""
-        lower = self._sample_level(level, uv, self.texel_filter)
-        if weight is None or level + 1 >= len(self.levels) or not weight.any():
-            return lower
-        upper = self._sample_level(level + 1, uv, self.texel_filter)
-        mixed = lower.astype(np.float32)
-        mixed += weight[:, None] * (upper.astype(np.float32) - mixed)
-        return np.clip(mixed + np.float32(0.5), 0.0, 255.0).astype(np.uint8)
-
-    def _sample_level(self, level: int, uv: np.ndarray, texel_filter: str) -> np.ndarray:
-        return sample_texture(self.levels[level], uv, texel_filter, self.sampler.wrap_s, self.sampler.wrap_t)
+    def sample_slot(self, slot: int, uv: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) uint8 RGB of (N, 2) float32 uv read at ``slot``, blended towards the next level by ``weight``
+        (N,) float32 when given."""
+        wrap_s, wrap_t = self.sampler.wrap_s, self.sampler.wrap_t
+        s, t = _wrapped(uv[:, 0], wrap_s), _wrapped(np.float32(1.0) - uv[:, 1], wrap_t)
+        level = max(slot - 1, 0)
+        texel_filter = self.sampler.mag_filter if slot == 0 else self.texel_filter
+        lower = _block_samples(self.levels[level], s, t, texel_filter, wrap_s, wrap_t)
+        if slot > 0 and weight is not None and level < self.top and weight.any():
+            upper = _block_samples(self.levels[level + 1], s, t, texel_filter, wrap_s, wrap_t)
+            upper_weight = _padded(weight)
+            lower = cv2.blendLinear(lower, upper, np.float32(1.0) - upper_weight, upper_weight)
+        return lower.reshape(-1, 3)[:len(uv)]

@@ -1,6 +1,7 @@
 # The five variants compared in the method's appendix, built in one run: three depth normalisations on the
 # cubemap, log depth on an equirect, and log depth with a second colormap. The four cubemap variants share
-# one render; the equirect variant casts its own rays.
+# one render; the equirect variant casts its own rays, at the default size that follows the faces
+# (panorama.equirect_height: null = 2 x face_size: 448 x 896 for 224 px faces, the faces' angle per pixel).
 #
 #   dataforge ablate recipes/ablations/method.yaml
 base: ../demo.yaml

@@ -5,8 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # libusb-1.0-0: open3d's native library needs it. Fonts: `dataforge preview` draws English, Hindi and Telugu
-# (RxR) instructions.
-PACKAGES="libusb-1.0-0 fonts-dejavu-core fonts-lohit-deva fonts-lohit-telu"
+# (RxR) instructions. EGL, libGL and Mesa's llvmpipe driver: the tests' reference rasteriser (pyrender, OpenGL
+# on the CPU through EGL).
+PACKAGES="libusb-1.0-0 fonts-dejavu-core fonts-lohit-deva fonts-lohit-telu libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri"
 MISSING=""
 for package in $PACKAGES; do
   dpkg-query -W -f='${Status}' "$package" 2>/dev/null | grep -q "install ok installed" || MISSING="$MISSING $package"

@@ -1,5 +1,6 @@
 """Cubemap faces and equirect panoramas against an analytic box-room renderer and py360convert."""
 import math
+from pathlib import Path
 
 import numpy as np
 import py360convert
@@ -231,3 +232,35 @@ def test_bad_arguments_raise_value_error():
         panorama.equirect_to_faces(np.zeros((16, 32), np.float32), 8, interpolation="cubic")
     with pytest.raises(ValueError, match="dtype"):
         panorama.equirect_to_faces(np.zeros((16, 32), bool), 8)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("height_per_face, agreement", [(2, 0.95), (2.5, 0.97)])
+def test_our_equirect_projected_to_faces_agrees_with_the_ray_cast_faces(scene_demo, height_per_face, agreement):
+    """The default equirect height, 2 x face_size, resolves 180 / height = 90 / face_size degrees per pixel,
+    the faces' mean; projected onto the faces (py360convert e2p, on the faces' own pixel grid) it agrees with
+    them within 10/255 on >= 95% of the pixels of the demo house at 224 px (512 x 256, the old default: 88%).
+    The rest is resampling and the finer face pixels towards the face edges: 2.5 x face_size reaches 97%."""
+    from dataforge.recipe import load_recipe
+    from dataforge.render import create_renderer
+    from dataforge.scenes import load_scene
+    from dataforge.synthetic import make_house
+
+    recipe = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml")
+    size = recipe.panorama.face_size
+    assert recipe.panorama.equirect_height == 2 * size
+    height = int(height_per_face * size)
+    scenes_root, _ = scene_demo
+    # e2p puts its pixels on linspace(-x_max, x_max): this x_max gives our faces' pixel centres.
+    fov_deg = math.degrees(2 * math.atan((size - 1) / size))
+    yaws = {"left": -90, "front": 0, "right": 90, "back": 180}  # e2p's u_deg: + is to the right
+    agree = []
+    with create_renderer("raycast", load_scene(scenes_root / "demo" / "house_0" / "house_0.glb")) as renderer:
+        for k, room in enumerate(make_house(0).rooms):
+            pose = Pose([room.centre[0], 0.0, room.centre[1]], 0.7 * k)
+            faces, _ = panorama.render_cubemap(renderer, pose, size, SENSOR_HEIGHT)
+            equirect, _ = panorama.render_equirect(renderer, pose, height, 2 * height, SENSOR_HEIGHT)
+            for face, name in zip(faces, FACE_NAMES):
+                projected = py360convert.e2p(equirect, fov_deg, yaws[name], 0, (size, size), mode="bilinear")
+                agree.append((np.abs(projected.astype(int) - face).max(axis=-1) <= 10).mean())
+    assert np.mean(agree) >= agreement

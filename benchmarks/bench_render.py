@@ -4,7 +4,8 @@
     taskset -c 0 python benchmarks/bench_render.py    # strictly one core (OpenCV's filtering included)
 
 Scenes: a textured room with 200 vertex-coloured and flat boxes built here, and the procedural demo house
-when dataforge.synthetic is available. Prints median milliseconds over poses spread through the scene.
+when dataforge.synthetic is available. Prints median milliseconds over poses spread through the scene, for
+raycast with texture level of detail (the default), without it (full-resolution bilinear textures) and pybullet.
 """
 from __future__ import annotations
 
@@ -76,13 +77,15 @@ def bench_scene(label: str, scene: Scene, poses: list[Pose], repeat: int, thread
     print(f"{label}: {len(scene.parts)} parts, {scene.triangle_count} triangles")
     cubemaps = [cubemap_views(pose, FACE, SENSOR_HEIGHT) for pose in poses] * repeat
     singles = [[views[1]] for views in cubemaps]
-    for backend, settings in (("raycast", {"threads": threads}), ("pybullet", {})):
+    for backend, settings in (("raycast", {"threads": threads}), ("raycast", {"threads": threads, "texture_lod": False}),
+                              ("pybullet", {})):
         start = time.perf_counter()
         renderer = create_renderer(backend, scene, **settings)
         build_ms = 1e3 * (time.perf_counter() - start)
         view_ms = median_ms(renderer.render, singles)
         cube_ms = median_ms(renderer.render, cubemaps)
-        line = (f"  {backend:8s} build {build_ms:7.1f} ms | 224x224 view {view_ms:7.2f} ms | "
+        label = backend + (" (no texture LOD)" if settings.get("texture_lod") is False else "")
+        line = (f"  {label:25s} build {build_ms:7.1f} ms | 224x224 view {view_ms:7.2f} ms | "
                 f"4-face cubemap {cube_ms:7.2f} ms")
         if backend == "raycast":
             rays = 4 * FACE * FACE

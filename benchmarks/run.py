@@ -204,14 +204,17 @@ def renderer_rows(table: Table, repeat: int) -> None:
     scene, poses = demo_house()
     cubemaps = [cubemap_views(pose, FULL_FACE, SENSOR_HEIGHT) for pose in poses] * repeat
     ms = {}
-    for backend in ("raycast", "pybullet"):
-        renderer = create_renderer(backend, scene)
-        ms[backend] = (median_ms(renderer.render, [[views[1]] for views in cubemaps]),
-                       median_ms(renderer.render, cubemaps) / len(cubemaps[0]))
+    for name, backend, settings in (("raycast", "raycast", {}), ("no LOD", "raycast", {"texture_lod": False}),
+                                    ("pybullet", "pybullet", {})):
+        renderer = create_renderer(backend, scene, **settings)
+        ms[name] = (median_ms(renderer.render, [[views[1]] for views in cubemaps]),
+                    median_ms(renderer.render, cubemaps) / len(cubemaps[0]))
         renderer.close()
     table.add(f"raycast vs pybullet, ms per {FULL_FACE}x{FULL_FACE} view (demo house, 1 thread)",
               f"{ms['raycast'][0]:.1f} vs {ms['pybullet'][0]:.1f} alone, {ms['raycast'][1]:.1f} vs "
               f"{ms['pybullet'][1]:.1f} in a 4-face cubemap call")
+    table.add("raycast texture level of detail, ms per view in a cubemap call: on vs off",
+              f"{ms['raycast'][1]:.1f} vs {ms['no LOD'][1]:.1f}")
 
 
 def panorama_rows(table: Table, repeat: int) -> None:

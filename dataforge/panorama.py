@@ -90,14 +90,14 @@ def render_equirect(renderer: Renderer, pose: Pose, height: int, width: int, sen
                     face_size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """RGB (H, W, 3) uint8 and range (H, W) float32 metres of the full-sphere panorama.
 
-    Ray-cast directly when the renderer has ``cast_rays``, each ray's cone as wide as the pixel is tall
-    (pi / height radians, its width at the equator: the widest extent of any of its pixels); otherwise the six
-    cube faces are rendered at ``face_size`` (default ``ceil(width / pi)``, which matches the equirect's
-    resolution at the face centres) and resampled: RGB bilinearly, depth nearest after converting z-depth to
-    range.
+    Ray-cast directly when the renderer has ``cast_rays``, each ray's cone (for texture level of detail) as wide
+    as the pixels' largest extent, the larger of pi / height and 2 pi / width radians; otherwise the six cube
+    faces are rendered at ``face_size`` (default ``ceil(width / pi)``, which matches the equirect's resolution
+    at the face centres) and resampled: RGB bilinearly, depth nearest after converting z-depth to range.
     """
     if isinstance(renderer, RayCaster):
-        return cast_pixel_rays(renderer, *equirect_rays(pose, height, width, sensor_height), math.pi / height)
+        return cast_pixel_rays(renderer, *equirect_rays(pose, height, width, sensor_height),
+                               max(math.pi / height, 2.0 * math.pi / width))
     face_size = face_size or math.ceil(width / math.pi)
     rgb, depth = render_cubemap(renderer, pose, face_size, sensor_height, CUBE_FACES)
     return faces_to_equirect(rgb, height, width), faces_to_equirect(zdepth_to_range(depth), height, width)

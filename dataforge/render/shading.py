@@ -115,7 +115,8 @@ class SceneColors:
             if is_textured(part):
                 corners[faces, :, :2] = part.uv[part.faces]
                 face_texture[faces] = len(self.textures)
-                self.textures.append(MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler))
+                self.textures.append(MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler,
+                                                mipmaps=texture_lod))
                 if texture_lod:
                     self.footprint_normals[faces] = footprint_normals(part)
             else:
@@ -127,10 +128,10 @@ class SceneColors:
         self.slots = max((texture.top for texture in self.textures), default=0) + 2
         self.key_dtype = np.int16 if (len(self.textures) + 1) * self.slots < 2 ** 15 else np.int32
         self.face_texture = (face_texture + 1).astype(self.key_dtype)  # 0 = untextured
-        self._samplers = _per_texture([0] + [t.top for t in self.textures], np.float32), \
-            _per_texture([False] + [t.nearest_levels for t in self.textures], bool), \
-            _per_texture([0.0] + [t.magnify_below for t in self.textures], np.float32), \
-            _per_texture([False] + [t.split_magnified for t in self.textures], bool)
+        columns = zip((0, False, 0.0, False), *((t.top, t.nearest_levels, t.magnify_below, t.split_magnified)
+                                                  for t in self.textures))
+        self._samplers = tuple(_per_texture(list(values), dtype)
+                               for values, dtype in zip(columns, (np.float32, bool, np.float32, bool)))
 
     def shade(self, part_ids: np.ndarray, triangle_ids: np.ndarray, hit_uv: np.ndarray,
               cones: RayCones | None = None) -> np.ndarray:

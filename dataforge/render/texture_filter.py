@@ -76,14 +76,14 @@ def _wrapped(coordinate: np.ndarray, wrap: str) -> np.ndarray:
     return np.float32(1.0) - np.abs(period - np.float32(1.0))
 
 
-def _padded(values: np.ndarray, fill: float = 0.0) -> np.ndarray:
-    """(N,) float32 values laid out as (rows, _REMAP_COLUMNS), padded with ``fill``: cv2.remap takes maps of
-    fewer than 32767 columns."""
+def _padded(values: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """(N,) float32 ``values * scale`` laid out as (rows, _REMAP_COLUMNS), padded with zeros: cv2.remap takes
+    maps of fewer than 32767 columns."""
     count = len(values)
     rows = max(1, -(-count // _REMAP_COLUMNS))
     out = np.empty(rows * _REMAP_COLUMNS, np.float32)
-    out[:count] = values
-    out[count:] = fill
+    np.multiply(values, np.float32(scale), out=out[:count])
+    out[count:] = 0.0
     return out.reshape(rows, _REMAP_COLUMNS)
 
 
@@ -92,7 +92,7 @@ def _block_samples(image: np.ndarray, s: np.ndarray, t: np.ndarray, texel_filter
     """Samples (rows, _REMAP_COLUMNS, 3) uint8 of ``image`` at wrapped coordinates s (from the left edge) and t
     (from the top edge) in [0, 1], in the layout of ``_padded``."""
     height, width = image.shape[:2]
-    x, y = _padded(s * np.float32(width)), _padded(t * np.float32(height))  # texels from the top-left corner
+    x, y = _padded(s, width), _padded(t, height)  # texels from the top-left corner
     if texel_filter == "nearest":
         column = np.minimum(x.astype(np.int32), width - 1)
         row = np.minimum(y.astype(np.int32), height - 1)
@@ -124,16 +124,17 @@ def lod_slots(lod: np.ndarray, top, nearest_levels, magnify_below, split_magnifi
 
 
 class MipTexture:
-    """A texture, its pyramid and its sampler, sampled per slot (see ``lod_slots``).
+    """A texture, its pyramid (unless ``mipmaps`` is False or the sampler has none) and its sampler, sampled
+    per slot (see ``lod_slots``).
 
     top: the highest level (0 without mipmapping); nearest_levels: the level is picked, not blended
     (``*_mipmap_nearest``); magnify_below: the level of detail up to which a sample is magnified;
     split_magnified: magnified samples use another texel filter than minified ones.
     """
 
-    def __init__(self, texture: np.ndarray, sampler: TextureSampler = TextureSampler()):
+    def __init__(self, texture: np.ndarray, sampler: TextureSampler = TextureSampler(), mipmaps: bool = True):
         self.sampler = sampler
-        self.levels = mip_pyramid(texture) if sampler.mipmapped else (texture,)
+        self.levels = mip_pyramid(texture) if sampler.mipmapped and mipmaps else (texture,)
         self.top = len(self.levels) - 1
         self.texel_filter = sampler.min_filter.split("_")[0]  # of minified samples
         self.nearest_levels = sampler.min_filter.endswith("_mipmap_nearest")

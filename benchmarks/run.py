@@ -225,16 +225,19 @@ def renderer_rows(table: Table, repeat: int) -> None:
     scene, poses = demo_house()
     cubemaps = [cubemap_views(pose, FULL_FACE, SENSOR_HEIGHT) for pose in poses] * repeat
     ms = {}
-    for backend in ("raycast", "pybullet", "gl"):
-        renderer = create_renderer(backend, scene)
-        ms[backend] = (median_ms(renderer.render, [[views[1]] for views in cubemaps]),
-                       median_ms(renderer.render, cubemaps))
+    for name, backend, settings in (("raycast", "raycast", {}), ("no LOD", "raycast", {"texture_lod": False}),
+                                    ("pybullet", "pybullet", {}), ("gl", "gl", {})):
+        renderer = create_renderer(backend, scene, **settings)
+        ms[name] = (median_ms(renderer.render, [[views[1]] for views in cubemaps]),
+                    median_ms(renderer.render, cubemaps))
         renderer.close()
+    backends = ("raycast", "pybullet", "gl")
     table.add(f"raycast vs pybullet vs gl, ms per {FULL_FACE}x{FULL_FACE} view alone (demo house, 1 thread)",
-              " vs ".join(f"{ms[b][0]:.1f}" for b in ms))
+              " vs ".join(f"{ms[b][0]:.1f}" for b in backends))
     table.add(f"raycast vs pybullet vs gl, ms per 4-face {FULL_FACE} px cubemap (demo house, 1 thread)",
-              " vs ".join(f"{ms[b][1]:.1f}" for b in ms))
-
+              " vs ".join(f"{ms[b][1]:.1f}" for b in backends))
+    table.add(f"raycast texture level of detail, ms per 4-face {FULL_FACE} px cubemap: on vs off",
+              f"{ms['raycast'][1]:.1f} vs {ms['no LOD'][1]:.1f}")
 
 SCALE_SUBDIVISIONS = (3, 4, 5, 6)  # 20 rooms of 12 * 4**n triangles: 15 K to 983 K (MP3D size)
 

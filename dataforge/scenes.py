@@ -21,6 +21,7 @@ import trimesh
 
 from .errors import InputError
 from .gltf import read_gltf, referenced_file_field
+from .gltf_samplers import TextureSampler
 
 
 @dataclass
@@ -31,7 +32,8 @@ class MeshPart:
     faces: (F, 3) int32 indices into ``vertices``.
     Colour comes from the first of these that is set:
     texture: (H, W, 3) uint8 RGB image, sampled with ``uv``: (V, 2) float32, trimesh convention
-        ((0, 0) is the bottom-left corner of the image; values outside [0, 1] repeat).
+        ((0, 0) is the bottom-left corner of the image), filtered and wrapped as ``sampler`` says (the glTF
+        file's; by default trilinear mipmapping, uv repeating outside [0, 1]).
     vertex_colors: (V, 3) uint8 RGB.
     color: (3,) uint8 RGB flat material colour (always set; the fallback).
     texture_mips: the file's own mip levels of ``texture`` below level 0 (KTX2 textures carry them), each
@@ -49,6 +51,12 @@ class MeshPart:
     name: str = ""
     texture_mips: list[np.ndarray] | None = None
     texture_sampler: dict | None = None
+
+    @property
+    def sampler(self) -> TextureSampler:
+        """``texture_sampler`` as OpenGL sampler state; the glTF defaults (trilinear mipmapping, repeat) when
+        the file gives none or is not glTF. InputError for a value glTF does not define."""
+        return TextureSampler.from_gltf(self.texture_sampler or {})
 
 
 @dataclass
@@ -112,7 +120,17 @@ def load_scene(path, up_axis: str = "y") -> Scene:
     parts = [group.build() for group in groups.values()]
     if not parts:
         raise InputError(path, "mesh", "the mesh has no triangles")
+    for part in parts:
+        _check_sampler(path, part)
     return Scene(parts=parts, path=str(path))
+
+
+def _check_sampler(path, part: MeshPart) -> None:
+    """A textured part's glTF sampler must be one OpenGL defines; checked at load, naming the file."""
+    try:
+        part.sampler
+    except InputError as err:
+        raise InputError(path, err.field, f"{err.message} (material {part.name!r})") from None
 
 
 def get_scene(path, up_axis: str = "y") -> Scene:

@@ -70,6 +70,14 @@ def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
     assert build(recipe, limit=1, progress=False).episodes == 1
 
 
+def test_the_description_records_the_renderer_and_its_device(tmp_path):
+    from dataforge.description import DatasetDescription
+
+    out = build(small_recipe(tmp_path), limit=1, progress=False).out_dir
+    renderer = DatasetDescription.read(out).renderer
+    assert (renderer.name, renderer.devices) == ("raycast", ("open3d-embree cpu",))
+
+
 def test_a_renderer_setting_typo_is_refused_before_any_episode_is_read(tmp_path, capsys, monkeypatch):
     from dataforge import inputs
 

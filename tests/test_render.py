@@ -16,7 +16,7 @@ from dataforge.geometry import Camera, View, rotation_x, rotation_y
 from dataforge.render import (RayCaster, Renderer, available_renderers, check_renderer_settings, create_renderer,
                               register_renderer)
 from dataforge.render import pybullet_backend
-from dataforge.render.shading import sample_texture
+from dataforge.render.texture_filter import sample_texture
 from dataforge.scenes import MeshPart, Scene
 
 BACKENDS = ["raycast", "pybullet", "gl"]

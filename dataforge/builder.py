@@ -109,11 +109,13 @@ def _check_same_episodes(recipes: list[Recipe]) -> None:
 
 def _check_renderer(recipe: Recipe) -> None:
     """The recipe's renderer and its settings, checked against the backend before any episode is read (with
-    on_error: skip a typo there would otherwise make every episode fail)."""
-    from .render import check_renderer_settings
+    on_error: skip a typo there would otherwise make every episode fail), and the backend started once here
+    (a missing EGL or GL library is one line naming the package, not a failure in every worker)."""
+    from .render import check_renderer, check_renderer_settings
 
     try:
         check_renderer_settings(recipe.renderer.name, recipe.renderer.settings)
+        check_renderer(recipe.renderer.name)
     except InputError as err:
         raise InputError(err.file or recipe.source, err.field, err.message) from None
 

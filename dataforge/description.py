@@ -236,6 +236,22 @@ class Recovery:
 
 
 @dataclass(frozen=True)
+class RendererInfo:
+    """The backend that rendered the build and the devices it ran on (``Renderer.device`` of each worker:
+    "open3d-embree cpu", an OpenGL renderer string, ...): different backends or devices give different bytes."""
+
+    name: str
+    devices: tuple[str, ...]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "devices": list(self.devices)}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "RendererInfo":
+        return o.done(cls(o.get("name", str), tuple(o.get("devices", list))))
+
+
+@dataclass(frozen=True)
 class DatasetDescription:
     """Everything a reader needs to know about a built dataset besides its rows (see the module docstring)."""
 
@@ -249,6 +265,7 @@ class DatasetDescription:
     tasks: dict[str, TaskInfo]
     panorama: PanoramaInfo
     depth_encoding: DepthEncoding
+    renderer: RendererInfo
     conventions: Conventions = field(default_factory=Conventions)
     variant: Variant | None = None
     recovery: Recovery | None = None
@@ -256,10 +273,12 @@ class DatasetDescription:
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
                   variant: Mapping | None = None, recovery: Mapping | None = None,
-                  split_files: Mapping[str, Mapping[str, Iterable[str]]] | None = None) -> "DatasetDescription":
+                  split_files: Mapping[str, Mapping[str, Iterable[str]]] | None = None,
+                  devices: tuple[str, ...] = ()) -> "DatasetDescription":
         """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
         ``{ablation, name, overrides}`` and ``recovery`` ``{config, counts}`` as plain mappings;
-        ``split_files`` {table: {split: [file]}} in a build of several splits."""
+        ``split_files`` {table: {split: [file]}} in a build of several splits; ``devices`` the renderer
+        devices the shards were rendered on."""
         split_files = split_files or {}
         # imported here: the writer's modules load trimesh and the renderers, which a reader never needs
         from . import __version__
@@ -271,12 +290,13 @@ class DatasetDescription:
             name=recipe.name, dataforge_version=__version__, recipe=recipe.to_dict(), recipe_hash=recipe_hash,
             content_hash=content_hash, counts=Counts(**counts),
             tables={"steps": TableInfo.of(f"{STEPS_DIR}/*.parquet", step_features(recipe), split_files.get("steps")),
-                    "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features(),
+                    "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features(recipe),
                                               split_files.get("reasoning"))},
             tasks={name: TaskInfo.from_dict(task, path=f"tasks.{name}") for name, task in task_info(recipe).items()},
             panorama=PanoramaInfo(pano.format, FACE_NAMES if pano.format == "cubemap" else EQUIRECT_FACES,
                                   PANORAMA_DEPTH[pano.format], tuple(f.name for f in panorama_features(recipe))),
             depth_encoding=depth_encoding(recipe),
+            renderer=RendererInfo(recipe.renderer.name, tuple(devices)),
             variant=Variant(**variant) if variant else None,
             recovery=Recovery(**recovery) if recovery else None,
         )
@@ -294,7 +314,7 @@ class DatasetDescription:
             "tables": {name: table.to_dict() for name, table in self.tables.items()},
             "tasks": {name: task.to_dict() for name, task in self.tasks.items()},
             "panorama": self.panorama.to_dict(), "depth_encoding": self.depth_encoding.to_dict(),
-            "conventions": self.conventions.to_dict(),
+            "renderer": self.renderer.to_dict(), "conventions": self.conventions.to_dict(),
         }
         optional = {"variant": self.variant, "recovery": self.recovery}
         return data | {key: value.to_dict() for key, value in optional.items() if value is not None}
@@ -311,7 +331,7 @@ class DatasetDescription:
             recipe_hash=o.get("recipe_hash", str), content_hash=o.get("content_hash", str),
             counts=Counts._parse(o.obj("counts")), tables=tables, tasks=tasks,
             panorama=PanoramaInfo._parse(o.obj("panorama")), depth_encoding=_depth_encoding(o),
-            conventions=Conventions._parse(o.obj("conventions")),
+            renderer=RendererInfo._parse(o.obj("renderer")), conventions=Conventions._parse(o.obj("conventions")),
             variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
         )
         _check_columns(description, o)

@@ -86,7 +86,8 @@ def resolve_inputs(recipe: Recipe) -> Inputs:
 def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
     """Episodes of the recipe's inputs (streamed), split after split (``InputsConfig.split_names``),
     honouring ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the built-in
-    readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
+    readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
+    ``tilt_step_deg`` where looks exist), the optional instruction fields ``inputs.extra_columns`` asks for and,
     when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
     stopping the reading."""
     for split in recipe.inputs.split_names:
@@ -95,6 +96,7 @@ def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
 
 def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
     from .trajectories import read_episodes
+    from .trajectories.r2r_ce import OPTIONAL_INSTRUCTION_FIELDS
 
     inputs = recipe.inputs
     options = {"split": split}
@@ -102,6 +104,10 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
         if on_invalid is not None:
             options["on_invalid"] = on_invalid
+    if resolved.format in ("rxr_ce", "jsonl"):
+        options["tilt_deg"] = recipe.actions.tilt_step_deg
+    if resolved.format in ("r2r_ce", "rxr_ce"):
+        options["instruction_fields"] = [c for c in inputs.extra_columns if c in OPTIONAL_INSTRUCTION_FIELDS]
     if resolved.format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None

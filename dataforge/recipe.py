@@ -8,7 +8,22 @@
 Validation is generic: it walks the dataclass field types (bool, int, float, str, Literal, ``tuple[X, ...]``,
 ``X | Y``, nested sections) and the few rules each field carries (see ``setting``), and reports every problem
 at once in a ``RecipeError``, one ``<file>: <dotted.path>: <message>`` line each. Paths in a recipe are
-relative to the recipe's folder; ``~`` is expanded.
+relative to the recipe's folder; ``~`` is expanded. The sections are the configs the stages take
+(``recipe.depth`` for ``depth.DepthEncoding.from_config``, ``recipe.actions`` for merging, ``recipe.recovery``
+for rollouts), so each setting's default, bound and key path is declared here once. Other files use the same
+machinery: ``read_yaml`` and ``section_from_dict`` (ablation specs, ``ablate.AblationSpec``).
+
+Why not pydantic (measured with pydantic 2.13.4 on a faithful prototype of this schema: extra="forbid", strict
+types, the same rules): it takes 365 code lines against this module's 485 for the schema and the validator
+(loading, overrides and the hash are shared; it would still need about 25 more for the overrides' key check
+and the hash's content flags), but 99 of them turn pydantic's errors back into these messages (error-type
+table, every bound of a field, union members merged, "did you mean", rule errors located below the field) and
+depend on pydantic's error types and location tags. On the 84 bad recipes of tests/test_recipe.py and
+tests/test_bad_input.py it gives the same key paths for 83 and the same text for 73 (the others say "got 0"
+for "got 0.0", "a list" for "a list or null"); the one it misses is a cross-field rule (depth.dmin < dmax)
+that pydantic skips when another key of the same section is bad, so not every problem is reported at once.
+Importing it takes 441 ms of CPU against 229 ms (median of 5 fresh interpreters, dataforge's package and
+PyYAML included in both), and it adds a compiled dependency. So the in-house validator stays.
 """
 from __future__ import annotations
 
@@ -43,6 +58,10 @@ JSONMapping = NewType("JSONMapping", dict)  # free-form mapping of JSON values (
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
 Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
+Role = Literal["guide", "follower"]
+# Episode fields a build can carry as columns (Episode.extra; declared as columns in samples.EXTRA_FEATURES).
+ExtraColumn = Literal["role", "language", "instruction_id", "annotator_id", "edit_distance", "timed_instruction",
+                      "instruction_tokens", "geodesic_distance"]
 Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth", "instruction_reasoning"]
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
@@ -50,6 +69,15 @@ Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
+EXTRA_COLUMNS: tuple[str, ...] = typing.get_args(ExtraColumn)
+# What each built-in reader puts in Episode.extra (the synthetic episodes are R2R-CE files); jsonl and custom
+# readers may carry any of them.
+READER_COLUMNS = {"r2r_ce": ("instruction_tokens", "geodesic_distance"),
+                  "synthetic": ("instruction_tokens", "geodesic_distance"),
+                  "rxr_ce": EXTRA_COLUMNS}
+# Kept by default: RxR's small per-instruction fields; the lists (timed_instruction, instruction_tokens) only
+# when asked, since each row would repeat them.
+RXR_DEFAULT_COLUMNS = ("role", "language", "instruction_id", "annotator_id", "edit_distance")
 TASKS: tuple[str, ...] = typing.get_args(Task)
 DEVIATIONS: tuple[str, ...] = typing.get_args(Deviation)
 PANORAMA_TASKS = ("pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth")
@@ -168,9 +196,29 @@ def _default_up_axis(siblings, ctx):
     return synthetic.values["up_axis"] if isinstance(synthetic, _Draft) else "y"
 
 
-def _on_rxr_ce(value: float):
+def _on_rxr_ce(value):
     """An ``auto`` default: ``value`` for RxR-CE episodes, the field's declared default otherwise."""
     return lambda siblings, ctx: value if ctx.lookup("inputs.format") == "rxr_ce" else None
+
+
+def _tilt_needs_looks(tilt, siblings, ctx):
+    reader = ctx.lookup("inputs.format")
+    if reader in ("r2r_ce", "synthetic"):
+        yield (f"{reader} episodes have no LOOK_UP / LOOK_DOWN (R2R-CE's action space, VLN-CE vlnce_task.yaml); "
+               "leave it out")
+
+
+def _columns_the_reader_has(columns, siblings, ctx):
+    offered = READER_COLUMNS.get(siblings.get("format"))
+    for i, column in enumerate(columns):
+        if offered is not None and column not in offered:
+            yield f"[{i}]", f"{siblings['format']} episodes have no {column}; they have {', '.join(offered)}"
+
+
+def _default_equirect_height(siblings, ctx):
+    # At least the cube faces' angular resolution: 180 degrees over the height vs 90 degrees over a face.
+    face_size = siblings.get("face_size")
+    return 2 * (face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
 
 
 def _default_tasks(siblings, ctx):
@@ -202,8 +250,8 @@ class InputsConfig(Section):
     split: str | None = setting(None, auto=lambda s, ctx: "demo" if s.get("format") == "synthetic" else "val_seen")
     # several splits in one build (each its own Hugging Face split); when given, ``split`` is not read
     splits: tuple[str, ...] | None = setting(None, min_items=1, unique=True)
-    role: Literal["guide", "follower"] | None = setting(None, only=("format", ("rxr_ce",)),
-                                                        auto=lambda s, ctx: "guide")
+    role: Literal["guide", "follower", "*"] | tuple[Role, ...] | None = setting(
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=lambda s, ctx: "guide")
     languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
                                                      unique=True, canonical=True, auto=lambda s, ctx: RXR_LANGUAGES)
     scenes_root: PathValue | None = setting(None)
@@ -211,6 +259,9 @@ class InputsConfig(Section):
     limit: int | None = setting(None, ge=1)
     episode_ids: tuple[int | str, ...] | None = setting(None, min_items=1, unique=True)
     synthetic: SyntheticConfig | None = setting(None, only=("format", ("synthetic",)))
+    extra_columns: tuple[ExtraColumn, ...] | None = setting(
+        None, unique=True, canonical=True, check=_columns_the_reader_has,
+        auto=lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ())
 
     @property
     def split_names(self) -> tuple[str, ...]:
@@ -220,12 +271,14 @@ class InputsConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class WordingConfig(Section):
-    """str.format templates of a merged step; ``{amount}`` is centimetres (forward) or degrees (turns).
+    """str.format templates of a merged step; ``{amount}`` is centimetres (forward) or degrees (turns, looks).
     Reads like a mapping kind -> template: ``dict(wording)``, ``wording["left"]``."""
 
     forward: str = setting("move forward {amount} cm", check=_template_check(frozenset({"amount"})))
     left: str = setting("turn left {amount} degrees", check=_template_check(frozenset({"amount"})))
     right: str = setting("turn right {amount} degrees", check=_template_check(frozenset({"amount"})))
+    look_up: str = setting("look up {amount} degrees", check=_template_check(frozenset({"amount"})))
+    look_down: str = setting("look down {amount} degrees", check=_template_check(frozenset({"amount"})))
     stop: str = setting("stop", check=_template_check(frozenset()))
 
     def keys(self) -> tuple[str, ...]:
@@ -240,8 +293,9 @@ class WordingConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class ActionsConfig(Section):
     forward_step_m: float = setting(0.25, gt=0)
-    # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
-    turn_step_deg: float = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))
+    # RxR-CE turns and looks 30 degrees (TURN_ANGLE, TILT_ANGLE); R2R-CE and the rest turn 15 and have no looks.
+    turn_step_deg: float | None = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))  # null: the default
+    tilt_step_deg: float | None = setting(None, gt=0, le=90, auto=_on_rxr_ce(30.0), check=_tilt_needs_looks)
     max_merge: int = setting(3, ge=1)
     wording: WordingConfig = setting(factory=WordingConfig)
 
@@ -258,6 +312,7 @@ class CameraConfig(Section):
     width: int = setting(224, ge=8)
     height: int = setting(224, ge=8)
     sensor_height_m: float = setting(1.25, gt=0)
+    pitch_deg: float = setting(0.0, ge=-90, le=90)  # mounted pitch, positive up; looks add to it
 
     def pinhole(self):
         """The ``geometry.Camera`` of these intrinsics."""
@@ -277,7 +332,8 @@ class PanoramaConfig(Section):
     enabled: bool = setting(True)
     format: Literal["cubemap", "equirect"] = setting("cubemap")
     face_size: int = setting(224, ge=8)
-    equirect_height: int = setting(256, ge=8)  # width is twice the height
+    # width is twice the height; default 2 * face_size
+    equirect_height: int | None = setting(None, ge=8, auto=_default_equirect_height)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -309,13 +365,13 @@ class PromptsConfig(Section):
 class AgentConfig(Section):
     """The agent's body for collision-aware recovery rollouts (``dataforge.recovery.motion``): a vertical
     cylinder of ``radius_m`` and ``height_m``, stepping up or down at most ``max_climb_m`` at once, that
-    ``slide``s along what blocks it (Habitat's default) or stays put. The defaults are VLN-CE's R2R task
-    config; RxR-CE episodes get its RxR one."""
+    ``slide``s along what blocks it or stays put. The defaults are VLN-CE's R2R task config (0.1 m x 1.5 m,
+    ``ALLOW_SLIDING: True``); RxR-CE episodes get its RxR one (0.18 m x 0.88 m, ``ALLOW_SLIDING: False``)."""
 
-    radius_m: float = setting(0.1, gt=0, auto=_on_rxr_ce(0.18))
-    height_m: float = setting(1.5, gt=0, auto=_on_rxr_ce(0.88))
+    radius_m: float | None = setting(0.1, gt=0, auto=_on_rxr_ce(0.18))  # null: the default
+    height_m: float | None = setting(1.5, gt=0, auto=_on_rxr_ce(0.88))
     max_climb_m: float = setting(0.2, gt=0, check=_less_than("height_m"))
-    slide: bool = setting(True)
+    slide: bool | None = setting(True, auto=_on_rxr_ce(False))  # null: the default
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -728,7 +784,7 @@ def _convert(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
     if not _accepts(hint, value):
         return _mismatch(hint, value, path, ctx)
     try:
-        return _SCALARS[hint](value, path, ctx)
+        return _SCALARS[hint].convert(value, path, ctx)
     except ValueError as err:
         ctx.report(path, str(err))
         return _INVALID
@@ -751,20 +807,14 @@ def _accepts(hint: Any, value: Any) -> bool:
     """Whether ``value`` has the Python shape ``hint`` reads (before content checks)."""
     if _union_args(hint):
         return any(_accepts(m, value) for m in _union_args(hint))
-    if hint is type(None):
-        return value is None
-    if (isinstance(hint, type) and dataclasses.is_dataclass(hint)) or hint is JSONMapping:
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return isinstance(value, Mapping)
     if typing.get_origin(hint) is tuple:
         return isinstance(value, (list, tuple))
     if typing.get_origin(hint) is Literal:
         return any(type(value) is type(option) for option in typing.get_args(hint))
-    if hint is ByteSize:
-        return isinstance(value, (int, str)) and not isinstance(value, bool)
-    return isinstance(value, _KINDS[hint]) and (hint is bool or not isinstance(value, bool))
-
-
-_KINDS = {bool: bool, int: int, float: (int, float), str: str, PathValue: str, CustomReader: str}
+    kinds = _SCALARS[hint].kinds
+    return isinstance(value, kinds) and (bool in kinds or not isinstance(value, bool))
 
 
 def _mismatch(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
@@ -781,12 +831,6 @@ def _literal_options(hint: Any) -> list:
     return list(typing.get_args(hint)) if typing.get_origin(hint) is Literal else []
 
 
-_DESCRIPTIONS = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
-                 PathValue: "a path", ByteSize: "a size (bytes, or a string such as '256MB')",
-                 CustomReader: "a custom reader 'package.module:function'", JSONMapping: "a mapping",
-                 type(None): "null"}
-
-
 def _describe(hint: Any) -> str:
     if _union_args(hint):
         parts = [_describe(m) for m in _union_args(hint)]
@@ -797,7 +841,7 @@ def _describe(hint: Any) -> str:
         return "a list"
     if dataclasses.is_dataclass(hint):
         return "a mapping"
-    return _DESCRIPTIONS[hint]
+    return _SCALARS[hint].description
 
 
 def _got(value: Any) -> str:
@@ -884,16 +928,26 @@ def _non_json(value: Any, path: str):
         yield path, f"expected a plain value (string, number, true/false, null, list or mapping), got {_got(value)}"
 
 
-_SCALARS: dict[Any, Callable[[Any, str, _Context], Any]] = {
-    type(None): lambda v, p, c: None,
-    bool: lambda v, p, c: v,
-    int: lambda v, p, c: v,
-    str: lambda v, p, c: v,
-    float: _to_float,
-    PathValue: _to_path,
-    ByteSize: lambda v, p, c: parse_size(v),
-    CustomReader: _to_custom_reader,
-    JSONMapping: _to_json_mapping,
+class _Scalar(NamedTuple):
+    kinds: tuple[type, ...]  # the Python types that YAML gives for it (a bool is none of int or float)
+    description: str  # in "expected <description>, got ..."
+    convert: Callable[[Any, str, _Context], Any]  # (value, path, ctx) -> value; ValueError is the message
+
+
+def _same(value, path, ctx):
+    return value
+
+
+_SCALARS = {
+    type(None): _Scalar((type(None),), "null", _same),
+    bool: _Scalar((bool,), "true or false", _same),
+    int: _Scalar((int,), "an integer", _same),
+    float: _Scalar((int, float), "a number", _to_float),
+    str: _Scalar((str,), "a string", _same),
+    PathValue: _Scalar((str,), "a path", _to_path),
+    ByteSize: _Scalar((int, str), "a size (bytes, or a string such as '256MB')", lambda v, p, c: parse_size(v)),
+    CustomReader: _Scalar((str,), "a custom reader 'package.module:function'", _to_custom_reader),
+    JSONMapping: _Scalar((Mapping,), "a mapping", _to_json_mapping),
 }
 
 

@@ -8,6 +8,7 @@ import trimesh
 from PIL import Image
 
 from dataforge.errors import InputError
+from dataforge.gltf_samplers import TextureSampler
 from dataforge.scenes import get_scene, load_scene, resolve_scene_path
 from dataforge.synthetic import write_house
 
@@ -235,3 +236,58 @@ def test_resolve_scene_path_accepts_ids_with_and_without_the_habitat_prefix(tmp_
     assert caught.value.field == "scene_id"
     assert str(tmp_path / "data/scene_datasets/mp3d/xyz/xyz.glb") in caught.value.message
     assert str(tmp_path / "mp3d/xyz/xyz.glb") in caught.value.message
+
+
+def test_hm3d_scene_ids_resolve_as_paths_folder_names_or_bare_ids(tmp_path):
+    def scene_file(relative):
+        path = tmp_path / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"x")
+        return path
+
+    train = scene_file("hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb")
+    scene_file("hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.glb")   # HM3D's full-resolution glb beside it
+    plain_only = scene_file("hm3d/val/00829-QaLdnwvtxbs/QaLdnwvtxbs.glb")
+    scan = scene_file("mp3d/17DRP5sb8fy/17DRP5sb8fy.glb")
+    for scene_id in ["hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb",
+                     "data/scene_datasets/hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb",
+                     "TEEsavR23oF", "00800-TEEsavR23oF",
+                     "hm3d-train-habitat-v0.2/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"]:   # another layout
+        assert resolve_scene_path(tmp_path, scene_id) == train, scene_id
+    assert resolve_scene_path(tmp_path, "QaLdnwvtxbs") == plain_only
+    assert resolve_scene_path(tmp_path, "17DRP5sb8fy") == scan
+    assert resolve_scene_path(tmp_path / "hm3d", "TEEsavR23oF") == train   # a root one level further down
+
+    later = scene_file("hm3d/minival/00802-wcojb4TFT35/wcojb4TFT35.basis.glb")   # added after the first look-up
+    assert resolve_scene_path(tmp_path, "wcojb4TFT35") == later
+    with pytest.raises(InputError) as caught:
+        resolve_scene_path(tmp_path, "00999-nowhere0000")
+    assert caught.value.field == "scene_id" and "no folder nowhere0000 or <nnnnn>-nowhere0000" in caught.value.message
+    scene_file("twice/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb")
+    scene_file("twice/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb")
+    with pytest.raises(InputError, match="'TEEsavR23oF' is ambiguous: .*train/00800-TEEsavR23oF.*val/00800"):
+        resolve_scene_path(tmp_path / "twice", "TEEsavR23oF")
+
+
+def test_gltf_samplers_are_read_per_material_and_default_to_trilinear_repeat(tex_transformed_glb):
+    path, samplers = tex_transformed_glb
+    by_name = {part.name: part.sampler for part in load_scene(path).parts}
+    assert by_name["floor"] == TextureSampler()  # no sampler in the file
+    assert by_name["floor"] == TextureSampler("linear", "linear_mipmap_linear", "repeat", "repeat")
+    assert by_name["wall"] == TextureSampler("nearest", "linear_mipmap_nearest", "mirrored_repeat", "clamp_to_edge")
+    assert by_name["panel"] == TextureSampler("linear", "nearest_mipmap_linear", "repeat", "repeat")
+
+
+def test_a_sampler_value_gltf_does_not_define_names_the_field(tex_quad_glb):
+    with pytest.raises(InputError, match=r"samplers\.minFilter: expected one of 9728, .* got 1234"):
+        load_scene(tex_quad_glb({"quad": {"minFilter": 1234}}))
+    with pytest.raises(InputError, match=r"samplers\.magFilter: expected one of 9728, 9729, got 9987"):
+        load_scene(tex_quad_glb({"quad": {"magFilter": 9987}}))
+
+
+def test_obj_textures_get_the_default_sampler(tmp_path):
+    mesh = textured_box(trimesh.visual.material.SimpleMaterial(image=Image.fromarray(
+        np.full((4, 4, 3), 90, np.uint8))))
+    mesh.export(tmp_path / "box.obj")
+    (part,) = load_scene(tmp_path / "box.obj").parts
+    assert part.texture is not None and part.sampler == TextureSampler()

@@ -119,10 +119,10 @@ def test_supersampling_box_filters_rgb_and_keeps_the_pixel_centre_depth(backend,
     np.testing.assert_array_equal(depth, plain_depth)
 
 
-@pytest.mark.parametrize("settings, field", [({"supersample": 0}, "renderer.supersample"),
-                                             ({"supersample": "2"}, "renderer.supersample"),
-                                             ({"supersample": True}, "renderer.supersample"),
-                                             ({"texture_lod": "yes"}, "renderer.texture_lod")])
+@pytest.mark.parametrize("settings, field", [({"supersample": 0}, "renderer.settings.supersample"),
+                                             ({"supersample": "2"}, "renderer.settings.supersample"),
+                                             ({"supersample": True}, "renderer.settings.supersample"),
+                                             ({"texture_lod": "yes"}, "renderer.settings.texture_lod")])
 def test_bad_texture_settings_name_the_field(settings, field):
     with pytest.raises(InputError) as err:
         create_renderer("raycast", wall(FINE_CHECKER), **settings)

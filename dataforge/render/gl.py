@@ -364,7 +364,7 @@ def process_context(threads: int) -> _ProcessContext:
         raise InputError("", "renderer.name", f"the gl renderer cannot start in a process forked from one that "
                                               f"holds an OpenGL context on {_context.device!r} with "
                                               f"{_context.threads} threads: create gl renderers only in the "
-                                              "workers (or use renderer.threads: 0 on llvmpipe)")
+                                              "workers (or use renderer.settings.threads: 0 on llvmpipe)")
     os.environ["LP_NUM_THREADS"] = str(threads)
     try:
         context = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)

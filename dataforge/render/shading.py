@@ -49,7 +49,7 @@ def check_part(scene: Scene, index: int) -> None:
 def check_supersample(value) -> int:
     """The ``supersample`` setting (rays or samples per pixel side, >= 1) as an int; InputError otherwise."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise InputError("", "renderer.supersample", f"expected a whole number >= 1 (samples per pixel side), "
+        raise InputError("", "renderer.settings.supersample", f"expected a whole number >= 1 (samples per pixel side), "
                                                      f"got {value!r}")
     return int(value)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import InputError
-from .shards import write_json_atomic
+from .shards import file_sha256, write_json_atomic
 
 try:
     import fcntl
@@ -98,7 +98,7 @@ def remove_stale_temps(out_dir: Path) -> None:
 
 def done_records(out_dir: Path, plans: list) -> dict[str, dict]:
     """Records of the shards of ``plans`` that an earlier run finished: a readable record of the same episodes,
-    and both files there with the recorded sizes. Every other shard is redone."""
+    and both files there with the recorded sizes and sha256 digests. Every other shard is redone."""
     done = {}
     for plan in plans:
         record = _read_record(shard_record_path(out_dir, plan.name))
@@ -119,17 +119,19 @@ def _record_matches(record: dict, plan, out_dir: Path) -> bool:
     try:
         recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
-        sizes_ok = all(_size(out_dir / f["path"]) == f["bytes"] for f in files) and len(files) == 2
+        same_episodes = sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
+        return same_episodes and len(files) == 2 and all(_file_matches(out_dir, f) for f in files)
     except (KeyError, TypeError, AttributeError):
         return False
-    return sizes_ok and sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
 
 
-def _size(path: Path) -> int | None:
+def _file_matches(out_dir: Path, file_record: dict) -> bool:
+    """The recorded file is there with its recorded size and sha256 (the size first: it costs no read)."""
+    path = out_dir / file_record["path"]
     try:
-        return path.stat().st_size
+        return path.stat().st_size == file_record["bytes"] and file_sha256(path) == file_record["sha256"]
     except OSError:
-        return None
+        return False
 
 
 class OutputFolder:

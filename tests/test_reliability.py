@@ -159,6 +159,20 @@ def test_a_shard_whose_record_does_not_match_its_files_or_its_episodes_is_redone
     assert resumed.content_hash == reference[2].content_hash and validate(out, progress=False) == []
 
 
+def test_a_finished_shard_with_one_byte_flipped_is_redone_on_resume(reference, tmp_path, capsys):
+    recipe, out = copy_of(reference, tmp_path)
+    shard = out / "data" / "steps" / "shard-00001.parquet"
+    content = bytearray(shard.read_bytes())
+    content[len(content) // 2] ^= 0xFF  # same size: only the record's sha256 tells
+    shard.write_bytes(bytes(content))
+    (out / "meta" / "manifest.json").unlink()
+    code, _, _ = run_cli(capsys, "-q", "build", recipe, "--out", out)
+    assert code == 0 and validate(out, progress=False) == []
+    resumed = build(recipe, out=out, progress=False)  # the folder is whole again: everything is kept
+    assert resumed.shards_skipped_done == resumed.shards
+    assert resumed.content_hash == reference[2].content_hash
+
+
 def test_an_unfinished_build_of_another_recipe_is_refused_unless_overwrite(reference, tmp_path, capsys):
     recipe, out = copy_of(reference, tmp_path)
     (out / "meta" / "manifest.json").unlink()

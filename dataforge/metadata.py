@@ -5,8 +5,8 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from .description import DatasetDescription
-from .output_folder import CARD_FILE, MANIFEST_FILE
+from .description import INFO, DatasetDescription
+from .output_folder import CARD_FILE, MANIFEST_FILE, check_inside
 from .recipe import Recipe
 from .shards import write_json_atomic, write_text_atomic
 
@@ -55,6 +55,8 @@ def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: 
         recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
                                                variant=variant, recovery=recovery)
+    for name in (MANIFEST_FILE, INFO, CARD_FILE):
+        check_inside(out_dir, out_dir / name)
     write_json_atomic(out_dir / MANIFEST_FILE, manifest)
     description.write(out_dir)
     write_text_atomic(out_dir / CARD_FILE, dataset_card(description))

@@ -39,6 +39,39 @@ def shard_record_path(out_dir: Path, shard_name: str) -> Path:
     return Path(out_dir) / SHARD_RECORDS_DIR / f"{shard_name}.json"
 
 
+def inside(out_dir: Path, relative: str | Path) -> bool:
+    """Whether ``out_dir / relative`` resolves (symlinks followed) to a path inside ``out_dir``: records and
+    manifests are read from the folder, so a path in them is untrusted (``../../etc/hostname``, absolute)."""
+    root = Path(out_dir).resolve()
+    return (root / relative).resolve().is_relative_to(root)
+
+
+def check_inside(out_dir: Path, path: Path) -> Path:
+    """``path``, a file a build is about to write, when it resolves inside ``out_dir``; else InputError naming
+    the symlink on the way that leads out (no write follows a symlink out of the dataset folder)."""
+    if inside(out_dir, path):
+        return path
+    relative = Path(path).relative_to(out_dir) if Path(path).is_relative_to(out_dir) else Path(path)
+    for depth in range(1, len(relative.parts) + 1):
+        step = Path(out_dir) / Path(*relative.parts[:depth])
+        if not inside(out_dir, step):
+            raise InputError(step, "output.dir", f"leads outside the dataset folder (to {step.resolve()}); "
+                                                 "dataforge writes only inside it: remove the link")
+    raise InputError(path, "output.dir", "is outside the dataset folder")
+
+
+def check_no_link_out(out_dir: Path) -> None:
+    """InputError when a symlink among what a build writes (data/, README.md, meta/) leads out of ``out_dir``."""
+    for name in BUILD_OUTPUTS:
+        top = Path(out_dir) / name
+        check_inside(out_dir, top)
+        if not top.is_dir():
+            continue
+        for folder, dirs, files in os.walk(top):  # links are checked, never followed
+            for entry in dirs + files:
+                check_inside(out_dir, Path(folder) / entry)
+
+
 def _recorded_build(build_file: Path) -> dict:
     try:
         recorded = json.loads(build_file.read_text())
@@ -126,8 +159,11 @@ def _record_matches(record: dict, plan, out_dir: Path) -> bool:
 
 
 def _file_matches(out_dir: Path, file_record: dict) -> bool:
-    """The recorded file is there with its recorded size and sha256 (the size first: it costs no read)."""
+    """The recorded file is inside the folder, there, with its recorded size and sha256 (the size first: it
+    costs no read)."""
     path = out_dir / file_record["path"]
+    if not inside(out_dir, path):
+        return False
     try:
         return path.stat().st_size == file_record["bytes"] and file_sha256(path) == file_record["sha256"]
     except OSError:
@@ -146,6 +182,7 @@ class OutputFolder:
     def prepare(self, digest: str, inputs: str, overwrite: bool) -> None:
         """Check the folder may take this build, record what it is built from, and drop a killed run's
         temporary files."""
+        check_no_link_out(self.path)
         self.resuming = prepare_output_dir(self.path, digest, overwrite, inputs)
         if self.resuming:
             remove_stale_temps(self.path)

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from .description import INFO, DatasetDescription, TableInfo
 from .errors import InputError
 from .metadata import dataset_hash
-from .output_folder import MANIFEST_FILE
+from .output_folder import MANIFEST_FILE, inside
 from .shards import file_sha256
 
 MANIFEST = MANIFEST_FILE
@@ -93,6 +93,9 @@ def _check_file(out_dir: Path, record: dict, table_info: TableInfo, problems: li
     """The table of one shard file after checking it against its record; None when it cannot be read."""
     name = record["path"]
     path = out_dir / name
+    if not inside(out_dir, path):
+        problems.append(f"{name}: outside the dataset folder (the manifest is untrusted); not read")
+        return None
     if not path.is_file():
         problems.append(f"{name}: missing")
         return None

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .description import REASONING_DIR, STEPS_DIR
-from .output_folder import shard_record_path
+from .output_folder import check_inside, shard_record_path
 from .planning import ShardPlan
 from .prompts import REASONING_TASK
 from .recipe import Recipe
@@ -178,6 +178,8 @@ class _VariantWriter:
         row_group = self.recipe.output.row_group_bytes
         self.steps_path = self.out_dir / STEPS_DIR / f"{self.plan.name}.parquet"
         self.reasoning_path = self.out_dir / REASONING_DIR / f"{self.plan.name}.parquet"
+        for path in (self.steps_path, self.reasoning_path, shard_record_path(self.out_dir, self.plan.name)):
+            check_inside(self.out_dir, path)
         self.steps_out = stack.enter_context(
             ShardWriter(self.steps_path, arrow_schema(step_features(self.recipe)), row_group))
         self.reasoning_out = stack.enter_context(

@@ -173,6 +173,34 @@ def test_a_finished_shard_with_one_byte_flipped_is_redone_on_resume(reference, t
     assert resumed.content_hash == reference[2].content_hash
 
 
+def test_a_record_whose_path_leaves_the_dataset_folder_is_not_done(reference, tmp_path):
+    recipe, out = copy_of(reference, tmp_path)
+    relative = "data/steps/shard-00001.parquet"
+    escape = tmp_path / "outside.parquet"
+    shutil.copy(out / relative, escape)  # the recorded size and sha256 match: only the path is wrong
+    (out / relative).unlink()
+    record = out / "meta" / "shards" / "shard-00001.json"
+    record.write_text(record.read_text().replace(f'"{relative}"', '"../outside.parquet"'))
+    (out / "meta" / "manifest.json").unlink()
+    resumed = build(recipe, out=out, progress=False)
+    assert resumed.shards_skipped_done == resumed.shards - 1
+    assert resumed.content_hash == reference[2].content_hash and validate(out, progress=False) == []
+    assert "outside" not in (out / "meta" / "manifest.json").read_text()
+
+
+def test_a_resume_never_writes_through_a_symlink_out_of_the_dataset_folder(reference, tmp_path, capsys):
+    recipe, out = copy_of(reference, tmp_path)
+    outside = tmp_path / "elsewhere"
+    shutil.move(out / "data" / "steps", outside)
+    (out / "data" / "steps").symlink_to(outside, target_is_directory=True)
+    (out / "meta" / "shards" / "shard-00001.json").unlink()  # a shard to redo, its file named as one outside
+    before = {p.name: p.read_bytes() for p in outside.iterdir()}
+    code, err, _ = run_cli(capsys, "-q", "build", recipe, "--out", out)
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith(f"dataforge: error: {out / 'data' / 'steps'}: output.dir: leads outside the dataset")
+    assert {p.name: p.read_bytes() for p in outside.iterdir()} == before
+
+
 def test_an_unfinished_build_of_another_recipe_is_refused_unless_overwrite(reference, tmp_path, capsys):
     recipe, out = copy_of(reference, tmp_path)
     (out / "meta" / "manifest.json").unlink()

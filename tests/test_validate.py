@@ -86,6 +86,16 @@ def test_stray_files_are_named(dataset, capsys):
         "data/steps/shard-00007.parquet: not listed in the manifest (left by an interrupted build?)"])
 
 
+def test_a_manifest_path_outside_the_dataset_is_named_and_not_read(dataset, tmp_path, capsys):
+    relative = "data/reasoning/shard-00000.parquet"
+    shutil.copy(dataset / relative, tmp_path / "outside.parquet")  # a sound file: only where it lies is wrong
+    manifest_file = dataset / "meta" / "manifest.json"
+    manifest_file.write_text(manifest_file.read_text().replace(f'"{relative}"', '"../outside.parquet"'))
+    assert validate_cli(capsys, dataset) == (1, [
+        "../outside.parquet: outside the dataset folder (the manifest is untrusted); not read",
+        f"{relative}: not listed in the manifest (left by an interrupted build?)"])
+
+
 def test_a_truncated_episode_is_named_even_when_the_manifest_agrees_with_the_file(dataset, capsys):
     relative = "data/steps/shard-00000.parquet"
     table = pq.read_table(dataset / relative)

@@ -7,12 +7,13 @@ same way and none of them touches trimesh.
 from __future__ import annotations
 
 import logging
+import posixpath
 import re
 from contextlib import contextmanager
 
 import functools
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import NamedTuple
 
 import cv2
@@ -139,6 +140,7 @@ def resolve_scene_path(scenes_root, scene_id: str) -> Path:
     "<nnnnn>-<id>" (HM3D) or "<id>" (MP3D) holding "<id>.basis.glb" or "<id>.glb", in that order.
     """
     root = Path(scenes_root)
+    _check_stays_under_root(root, scene_id)
     parts = PurePosixPath(scene_id).parts
     candidates = [root / scene_id]
     if parts[:2] == SCENE_DATASETS_PREFIX:
@@ -157,6 +159,17 @@ def resolve_scene_path(scenes_root, scene_id: str) -> Path:
     raise InputError(root, "scene_id", f"no scene file for {scene_id!r}; tried {tried}, and no folder {name} or "
                                        f"<nnnnn>-{name} holding {name}.basis.glb or {name}.glb within "
                                        f"{SCENE_SEARCH_DEPTH} levels of the scenes root")
+
+
+def _check_stays_under_root(root: Path, scene_id: str) -> None:
+    """InputError when ``scene_id`` (an episode file's, untrusted) names a file outside ``root`` by itself: an
+    absolute path or one whose ".." climb above the root. Symlinks under the root are the user's own layout
+    (a scenes folder linking to meshes kept elsewhere) and are followed."""
+    path = PurePosixPath(scene_id)
+    climbs_out = posixpath.normpath(scene_id).split("/")[0] == ".."
+    if path.is_absolute() or PureWindowsPath(scene_id).drive or climbs_out:
+        raise InputError(root, "scene_id", f"scene {scene_id!r} leads outside the scenes root; a scene id is a "
+                                           "path relative to inputs.scenes_root")
 
 
 def scene_name(scene_id: str) -> str:

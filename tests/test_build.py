@@ -117,6 +117,23 @@ def test_on_error_stop_ends_the_build_at_the_first_bad_episode_and_writes_nothin
     assert not (recipe.parent / "out").exists()
 
 
+@pytest.mark.parametrize("scene_id", ["../outside/house.glb", "ABSOLUTE", "../../../../../../../../etc/passwd"])
+def test_a_scene_id_that_leads_outside_the_scenes_root_is_refused(tmp_path, scene_demo, capsys, scene_id):
+    scenes_root, episodes_dir = scene_demo
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    house = tmp_path / "outside" / "house.glb"  # a sound mesh: only where it lies is wrong
+    house.parent.mkdir()
+    shutil.copy(scenes_root / episodes["episodes"][0]["scene_id"], house)
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "demo").symlink_to(scenes_root / "demo")  # a link inside the root is followed
+    episodes["episodes"][1]["scene_id"] = str(house) if scene_id == "ABSOLUTE" else scene_id
+    write_split(split, episodes, ground_truth)
+    code, err, _ = run_cli(capsys, "-q", "build", r2r_recipe(tmp_path, split, tmp_path / "scenes", {"inputs.limit": 2}))
+    assert code == 2 and len(err) == 1
+    assert f"{tmp_path / 'scenes'}: episode 2.scene_id: scene " in err[0] and "leads outside the scenes root" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
 def test_on_error_skip_lists_each_skipped_episode_with_its_reason(flawed_recipe, capsys):
     recipe = flawed_recipe("skip")
     out = recipe.parent / "out"

@@ -6,12 +6,6 @@
     summary = dataforge.build("recipes/demo.yaml")   # a whole dataset from a recipe
 """
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("dataforge")
-except PackageNotFoundError:  # running from a source tree that was not installed
-    __version__ = "0.0.0+source"
 
 # Public names, imported on first use so that `import dataforge` stays light (no open3d, no pyarrow).
 _EXPORTS = {
@@ -27,7 +21,21 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
 
+def _installed_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dataforge")
+    except PackageNotFoundError:  # running from a source tree that was not installed
+        return "0.0.0+source"
+
+
 def __getattr__(name):
+    # The version is looked up on first use too: importlib.metadata takes a few hundred ms to import, and
+    # `dataforge build` should be inside its Ctrl-C handling (cli.main) as soon as it starts.
+    if name == "__version__":
+        globals()["__version__"] = _installed_version()
+        return globals()["__version__"]
     if name in _EXPORTS:
         return getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
     raise AttributeError(f"module 'dataforge' has no attribute {name!r}")

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
 import traceback
 
-from . import __version__
 from .errors import InputError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -122,7 +123,7 @@ def _at_least_one(text: str) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dataforge", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=f"dataforge {__version__}")
+    parser.add_argument("--version", action="version", version=f"dataforge {_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output: -v debug from dataforge, -vv also from the libraries used")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
@@ -189,25 +190,56 @@ def _configure_logging(verbose: int, quiet: bool) -> None:
         logging.getLogger("dataforge").setLevel(logging.DEBUG)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the build's main process: it unwinds (workers stopped, folder lock released) as
+    Ctrl-C does, and the folder resumes as after one."""
+
+
+def _terminate_handler(main_pid: int):
+    """Raise Terminated in the main process; a forked worker that inherited the handler dies as by default
+    (its parent stops the build)."""
+    def handle(signum, frame):
+        if os.getpid() == main_pid:
+            raise Terminated()
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+    return handle
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
-    _configure_logging(args.verbose, args.quiet)
+    previous = signal.signal(signal.SIGTERM, _terminate_handler(os.getpid()))
+    try:
+        args = _parser().parse_args(argv)
+        _configure_logging(args.verbose, args.quiet)
+        return _run(args)
+    except KeyboardInterrupt:
+        print("dataforge: interrupted", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("dataforge: terminated", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args) -> int:
     try:
         return args.run(args)
     except InputError as err:
         for line in str(err).splitlines() or [""]:
             print(f"dataforge: error: {line}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("dataforge: interrupted", file=sys.stderr)
-        return 130
     except Exception as err:  # noqa: BLE001 - a bug or an environment problem: one line, the traceback on -v
         if args.verbose:
             traceback.print_exc()
         hint = "" if args.verbose else " (run with -v for the traceback)"
         print(f"dataforge: error: {type(err).__name__}: {' '.join(str(err).split())}{hint}", file=sys.stderr)
         return EXIT_FAILED
+
+
+def _version() -> str:
+    from . import __version__
+    return __version__
 
 
 if __name__ == "__main__":

@@ -117,6 +117,46 @@ def test_a_build_killed_with_sigkill_resumes_to_the_uninterrupted_dataset(refere
     assert hidden_parquet(out) == [] and validate(out, progress=False) == []
 
 
+def interpreter_start_s() -> float:
+    """Seconds until a fresh interpreter has imported dataforge.cli here (a loaded machine takes over one):
+    before that a signal meets Python's own startup, not dataforge."""
+    started = time.monotonic()
+    subprocess.run([sys.executable, "-c", "import dataforge.cli"], check=True)
+    return time.monotonic() - started
+
+
+SIGNAL_POINTS = {
+    # name: (signal, seconds after the interpreter is up, or None for "once a shard is being written")
+    "sigint_during_imports": (signal.SIGINT, 0.05),
+    "sigint_while_planning": (signal.SIGINT, 0.5),
+    "sigint_mid_shard": (signal.SIGINT, None),
+    "sigterm_mid_shard": (signal.SIGTERM, None),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("point", SIGNAL_POINTS)
+def test_a_signal_stops_the_build_with_one_line_and_it_resumes(reference, tmp_path, point):
+    recipe, _, uninterrupted = reference
+    sent, delay_s = SIGNAL_POINTS[point]
+    out = tmp_path / "out"
+    start_s = interpreter_start_s() if delay_s is not None else 0.0
+    process = start_build(recipe, out, 1, tmp_path / "stderr.txt")
+    if delay_s is not None:
+        time.sleep(start_s + delay_s)
+    else:
+        deadline = time.monotonic() + 60
+        while not hidden_parquet(out) and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+    process.send_signal(sent)
+    code = process.wait(timeout=60)
+    stderr = (tmp_path / "stderr.txt").read_text().splitlines()
+    expected = {signal.SIGINT: (130, "dataforge: interrupted"), signal.SIGTERM: (143, "dataforge: terminated")}
+    assert (code, stderr) == (expected[sent][0], [expected[sent][1]])
+    if point == "sigint_mid_shard":
+        assert build(recipe, out=out, progress=False).content_hash == uninterrupted.content_hash
+
+
 def copy_of(reference, tmp_path) -> tuple[Path, Path]:
     recipe, out, _ = reference
     shutil.copytree(out, tmp_path / "out")

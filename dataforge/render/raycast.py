@@ -18,6 +18,8 @@ from .shading import SceneColors, check_part
 try:
     import open3d as o3d
 except ImportError as err:  # open3d's native library needs system libraries, libusb-1.0 among them
+    if isinstance(err.__cause__ or err.__context__, KeyboardInterrupt):  # pybind11: "initialization failed"
+        raise KeyboardInterrupt from None
     _HINT = ("install the system library libusb-1.0 (Debian/Ubuntu: apt-get install libusb-1.0-0)"
              if "libusb" in str(err) else "install it with pip install open3d-cpu")
     raise InputError("", "renderer.name", f"the raycast renderer needs open3d, which fails to import ({err}); "

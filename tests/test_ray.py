@@ -125,3 +125,13 @@ def _shard_task_pids() -> list[int]:
         except OSError:
             pass
     return pids
+
+
+@needs_ray
+def test_an_unreachable_cluster_is_one_line_exit_2_and_leaves_no_folder(small_demo, tmp_path, capsys):
+    started = time.monotonic()
+    code = main(["-q", "build", str(small_demo()), "--out", str(tmp_path / "out"), "--limit", "1",
+                 "--executor", "ray", "--address", "127.0.0.1:1"])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 2 and len(err) == 1 and "address: cannot reach the Ray cluster at '127.0.0.1:1'" in err[0]
+    assert time.monotonic() - started < 60 and not (tmp_path / "out").exists()

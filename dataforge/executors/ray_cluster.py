@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from pathlib import Path
 
 from ..errors import InputError
@@ -22,6 +23,7 @@ from .scheduling import progress_bar, work_order
 MAX_RETRIES = 3  # reruns of a shard task whose worker process or node died (not of errors it raised)
 POLL_SECONDS = 0.25
 CANCEL_WAIT_SECONDS = 10.0
+CONNECT_TIMEOUT_S = 30.0  # how long a cluster address may take to accept a connection before the build stops
 INSTALL_HINT = "pip install 'dataforge[ray]'"
 
 
@@ -89,11 +91,27 @@ def connect(address: str | None = None, workers: int = 1) -> bool:
         ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.ERROR, object_store_memory=_LOCAL_OBJECT_STORE_BYTES)
         return True
+    _check_reachable(address)
     try:
         ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
     except (ConnectionError, ValueError, RuntimeError) as err:
         raise InputError("", "address", f"cannot connect to the Ray cluster at {address!r}: {err}") from None
     return False
+
+
+def _check_reachable(address: str) -> None:
+    """InputError unless the "host:port" (or "ray://host:port") of ``address`` accepts a TCP connection within
+    ``CONNECT_TIMEOUT_S``: ray.init retries an unreachable cluster for minutes. "auto" is left to Ray."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as err:
+        reason = "no answer" if isinstance(err, TimeoutError) else (err.strerror or str(err))
+        raise InputError("", "address", f"cannot reach the Ray cluster at {address!r} within "
+                                        f"{CONNECT_TIMEOUT_S:g} s ({reason}); is `ray start` running there?") \
+            from None
 
 
 # Tasks exchange only recipes, plans and shard records; Ray's default (30 % of RAM) would reserve gigabytes.

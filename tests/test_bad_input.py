@@ -118,6 +118,17 @@ RECIPE_TEXTS = {
     "duplicate key": ("inputs: {format: synthetic}\ncamera: {width: 64}\ncamera: {width: 32}\n", "line 3, column 1",
                       "duplicate key 'camera'"),
     "tab indentation": ("inputs:\n\tformat: synthetic\n", "line 2, column 1", "invalid YAML"),
+    # 500 bytes that expand to 9**9 values: refused before anything is built from them
+    "alias bomb": ("inputs: {format: synthetic}\nrenderer:\n  settings:\n    a: &a [x, x, x, x, x, x, x, x, x]\n"
+                   + "".join(f"    {c}: &{c} [{', '.join([f'*{p}'] * 9)}]\n" for p, c in zip("abcdefgh", "bcdefghi")),
+                   "line 9, column 8", "holds more than 100000 values once its aliases are expanded"),
+    "alias to itself": ("inputs: {format: synthetic}\nrenderer: {settings: {a: &a [*a]}}\n", "line 2, column 26",
+                        "an alias refers to a node that contains it"),
+    "deeply nested flow list": ("inputs: {format: synthetic}\nrenderer: {settings: {a: " + "[" * 100_000
+                                + "]" * 100_000 + "}}\n", "line 2, column 124", "nested deeper than 100 levels"),
+    "deeply nested block list": ("inputs: {format: synthetic}\nrenderer:\n  settings:\n    a:"
+                                 + "".join("\n" + "  " * (i + 2) + "- " for i in range(150)) + "x\n",
+                                 "line 102, column", "nested deeper than 100 levels"),
 }
 
 

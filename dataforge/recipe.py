@@ -145,19 +145,30 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
 
 
 def _template_check(placeholders: frozenset[str]):
-    """A check that a str.format template uses exactly ``placeholders``."""
+    """A check that a str.format template uses exactly ``placeholders``, each as a plain ``{name}`` (with an
+    optional conversion and format spec), and formats a sample amount, as step_text in the actions module does
+    (the amount is a string of digits, e.g. "45"; the stop template gets none)."""
     def check(template, siblings, ctx):
         try:
-            used = {re.split(r"[.\[]", name)[0] for _, name, _, _ in string.Formatter().parse(template)
-                    if name is not None}
+            names = {name for _, name, _, _ in string.Formatter().parse(template) if name is not None}
         except ValueError as err:
             yield f"is not a valid template ({err}): {template!r}"
             return
+        base = {name: re.split(r"[.\[]", name)[0] for name in names}  # "amount" of "amount[0]" or "amount.real"
+        used = set(base.values())
         for name in sorted(used - placeholders):
             yield (f"placeholder {{{name}}} is not filled in; only {{amount}} is" if placeholders
                    else f"takes no placeholders, found {{{name}}}")
         for name in sorted(placeholders - used):
             yield f"must contain {{{name}}}, got {template!r}"
+        for name in sorted(names - placeholders):
+            if base[name] in placeholders:
+                yield f"{{{name}}} looks inside the amount; write {{{base[name]}}}"
+        if used == placeholders == names:
+            try:
+                template.format(**{name: "45" for name in placeholders})
+            except (ValueError, TypeError) as err:
+                yield f"is not a valid template ({err}): {template!r}"
     return check
 
 

@@ -129,7 +129,7 @@ EVERY_SECTION_CHANGED = {
                "languages": ["hi-IN"], "scenes_root": "/data/scenes", "up_axis": "y", "limit": 5,
                "episode_ids": [3, "abc"]},
     "actions": {"forward_step_m": 0.5, "turn_step_deg": 30, "max_merge": 2,
-                "wording": {"forward": "go {amount} cm", "left": "left {amount:.0f}", "right": "right {amount}",
+                "wording": {"forward": "go {amount} cm", "left": "left {amount:>4}", "right": "right {amount}",
                             "stop": "halt"}},
     "renderer": {"name": "pybullet", "settings": {"shadows": False, "tiles": [2, 2], "light": {"dir": [0, 1, 0]}}},
     "camera": {"hfov_deg": 79, "width": 640, "height": 480, "sensor_height_m": 0.88},

@@ -206,6 +206,13 @@ def _default_tasks(siblings, ctx):
 
 # ---------------------------------------------------------------- the sections
 
+# Upper bounds where a larger value only exhausts the machine (a 100000 px panorama face is 112 GiB of pixels):
+# refused when the recipe loads, before any work. The per-setting ones are written next to each setting.
+MAX_IMAGE_PX = 4096  # any image edge: camera width/height, panorama face_size/equirect_height
+MAX_SEED = 2**32 - 1  # numpy seeds are non-negative; 32 bits are plenty
+MAX_FILE_BYTES = 10**10  # a shard or a row group: 10 GB, far over what Parquet readers handle well
+
+
 class Section:
     """Base of the recipe's frozen dataclasses."""
 
@@ -216,8 +223,8 @@ class Section:
 
 @dataclass(frozen=True, kw_only=True)
 class SyntheticConfig(Section):
-    seed: int = setting(0)
-    episodes: int = setting(24, ge=1)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    episodes: int = setting(24, ge=1, le=100_000)
     up_axis: Axis = setting("y")  # the axis the procedural house is generated with
 
 
@@ -261,7 +268,7 @@ class ActionsConfig(Section):
     forward_step_m: float = setting(0.25, gt=0)
     # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
     turn_step_deg: float | None = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))  # null: the default
-    max_merge: int = setting(3, ge=1)
+    max_merge: int = setting(3, ge=1, le=100)
     wording: WordingConfig = setting(factory=WordingConfig)
 
 
@@ -274,8 +281,8 @@ class RendererConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig(Section):
     hfov_deg: float = setting(90.0, gt=0, lt=180)
-    width: int = setting(224, ge=8)
-    height: int = setting(224, ge=8)
+    width: int = setting(224, ge=8, le=MAX_IMAGE_PX)
+    height: int = setting(224, ge=8, le=MAX_IMAGE_PX)
     sensor_height_m: float = setting(1.25, gt=0)
 
     def pinhole(self):
@@ -286,7 +293,7 @@ class CameraConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class HistoryConfig(Section):
-    frames: int = setting(8, ge=0)
+    frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
     storage: Literal["embed", "reference"] = setting("embed")
 
@@ -295,8 +302,8 @@ class HistoryConfig(Section):
 class PanoramaConfig(Section):
     enabled: bool = setting(True)
     format: Literal["cubemap", "equirect"] = setting("cubemap")
-    face_size: int = setting(224, ge=8)
-    equirect_height: int = setting(256, ge=8)  # width is twice the height
+    face_size: int = setting(224, ge=8, le=MAX_IMAGE_PX)
+    equirect_height: int = setting(256, ge=8, le=MAX_IMAGE_PX)  # width is twice the height
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -351,10 +358,10 @@ class RecoveryConfig(Section):
     keep_oracle: bool = setting(True)  # keep the reference episodes' rows next to the recovery rollouts
     beta: float = setting(0.2, ge=0, le=1)
     deviations: tuple[Deviation, ...] = setting(DEVIATIONS, min_items=1, unique=True, canonical=True)
-    rollouts: int = setting(2, ge=1)
-    seed: int = setting(0, ge=0)
-    max_steps: int = setting(500, ge=1)
-    max_burst: int = setting(2, ge=1)
+    rollouts: int = setting(2, ge=1, le=100)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    max_steps: int = setting(500, ge=1, le=10_000)
+    max_burst: int = setting(2, ge=1, le=100)
     stop_radius_m: float = setting(0.5, gt=0)
     agent: AgentConfig = setting(factory=AgentConfig)
 
@@ -363,8 +370,8 @@ class RecoveryConfig(Section):
 class OutputConfig(Section):
     dir: PathValue | None = setting(None, content=False,
                                     auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
-    shard_bytes: ByteSize = setting(256_000_000, gt=0)
-    row_group_bytes: ByteSize = setting(100_000_000, gt=0)
+    shard_bytes: ByteSize = setting(256_000_000, gt=0, le=MAX_FILE_BYTES)
+    row_group_bytes: ByteSize = setting(100_000_000, gt=0, le=MAX_FILE_BYTES)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -375,7 +382,7 @@ class Recipe(Section):
     renderer: RendererConfig = setting(factory=RendererConfig)
     camera: CameraConfig = setting(factory=CameraConfig)
     history: HistoryConfig = setting(factory=HistoryConfig)
-    future_actions: int = setting(3, ge=1)
+    future_actions: int = setting(3, ge=1, le=100)
     panorama: PanoramaConfig = setting(factory=PanoramaConfig)
     depth: DepthConfig = setting(factory=DepthConfig)
     images: ImagesConfig = setting(factory=ImagesConfig)

@@ -19,14 +19,14 @@ inputs:
   limit: null                     # integer >= 1: build only the first N episodes; null = all
   episode_ids: null               # list of episode ids to keep (integers or strings); null = all
   synthetic:                      # synthetic only
-    seed: 0                       # integer: random seed of the house and its trajectories; default 0
-    episodes: 24                  # integer >= 1: number of episodes; default 24
+    seed: 0                       # integer 0..2^32-1: random seed of the house and its trajectories; default 0
+    episodes: 24                  # integer 1..100000: number of episodes; default 24
     up_axis: y                    # y | z: axis the house mesh is generated with; default y
 
 actions:
   forward_step_m: 0.25            # metres per FORWARD primitive, > 0; default 0.25
   turn_step_deg: 15               # degrees per LEFT/RIGHT primitive, in (0, 180]; default 15 (30 for rxr_ce)
-  max_merge: 3                    # integer >= 1: at most this many equal primitives merge into one step
+  max_merge: 3                    # integer 1..100: at most this many equal primitives merge into one step
   wording:                        # text of a merged step; {amount} is centimetres (forward) or degrees (turns)
     forward: "move forward {amount} cm"
     left: "turn left {amount} degrees"
@@ -39,24 +39,24 @@ renderer:
 
 camera:                           # the monocular agent camera
   hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90
-  width: 224                      # pixels, >= 8; default 224
-  height: 224                     # pixels, >= 8; default 224
+  width: 224                      # pixels, 8..4096; default 224
+  height: 224                     # pixels, 8..4096; default 224
   sensor_height_m: 1.25           # camera height above the agent's base, metres, > 0; default 1.25
 
 history:
-  frames: 8                       # integer >= 0: past frames per sample, spread evenly over the path so far
+  frames: 8                       # integer 0..64: past frames per sample, spread evenly over the path so far
   policy: pad                     # pad | repeat: with fewer past steps than frames, list each once (pad)
                                   #   or repeat some to always give `frames`; default pad
   storage: embed                  # embed | reference: history images inside each row, or only the indices
                                   #   of earlier rows; default embed
 
-future_actions: 3                 # integer >= 1: future merged actions each sample predicts; default 3
+future_actions: 3                 # integer 1..100: future merged actions each sample predicts; default 3
 
 panorama:
   enabled: true                   # render a panorama per step; default true
   format: cubemap                 # cubemap | equirect; default cubemap
-  face_size: 224                  # cubemap face edge, pixels, >= 8; default 224
-  equirect_height: 256            # equirect height, pixels, >= 8 (width is twice this); default 256
+  face_size: 224                  # cubemap face edge, pixels, 8..4096; default 224
+  equirect_height: 256            # equirect height, pixels, 8..4096 (width is twice this); default 256
 
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log
@@ -87,10 +87,10 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
   keep_oracle: true               # keep the episodes' own (oracle) rows next to their rollouts; default true
   beta: 0.2                       # probability per step of starting a deviation, 0..1; default 0.2
   deviations: [wrong_turn, skipped_turn, extra_forward]   # the kinds of deviation to draw from; default all
-  rollouts: 2                     # integer >= 1: rollouts per episode; default 2
-  seed: 0                         # integer >= 0: with the episode id and rollout index, seeds each rollout
-  max_steps: 500                  # primitives a rollout may take; one that has not stopped by then is dropped
-  max_burst: 2                    # longest deviation, in primitive steps; default 2
+  rollouts: 2                     # integer 1..100: rollouts per episode; default 2
+  seed: 0                         # integer 0..2^32-1: with the episode id and rollout index, seeds each rollout
+  max_steps: 500                  # primitives a rollout may take, 1..10000; one that has not stopped by then is dropped
+  max_burst: 2                    # longest deviation, in primitive steps, 1..100; default 2
   stop_radius_m: 0.5              # the oracle stops within this distance of the goal, metres; default 0.5
   agent:                          # the agent's cylinder for collision checks against the scene mesh
     radius_m: 0.1                 # metres; default 0.1 (0.18 for rxr_ce)
@@ -100,8 +100,8 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
 
 output:
   dir: ../build/demo              # output folder; default build/<name> beside the recipe
-  shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6); default 256MB
-  row_group_bytes: 100MB          # target Parquet row group size; default 100MB
+  shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6), at most 10GB; default 256MB
+  row_group_bytes: 100MB          # target Parquet row group size, at most 10GB; default 100MB
 
 workers: 1                        # integer >= 1: parallel worker processes; default 1
 executor: local                   # local | ray; default local

@@ -35,17 +35,18 @@ def synthetic_cache_dir() -> Path:
     return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "synthetic"
 
 
-def _synthetic_bundle(synthetic) -> tuple[Path, Path]:
-    """(scenes root, episodes dir) of a generated demo bundle, generating it once (atomically) if needed."""
+def _synthetic_bundle(synthetic, episodes: int) -> tuple[Path, Path]:
+    """(scenes root, episodes dir) of a generated demo bundle of ``episodes`` episodes, generating it once
+    (atomically) if needed."""
     from .synthetic import write_demo
 
-    name = f"seed{synthetic.seed}-episodes{synthetic.episodes}-{synthetic.up_axis}up-v{__version__}"
+    name = f"seed{synthetic.seed}-episodes{episodes}-{synthetic.up_axis}up-v{__version__}"
     root = synthetic_cache_dir() / name
     if not root.exists():
         _remove_abandoned_temps(root)
         temp = root.with_name(f".{name}.{os.getpid()}.tmp")
         shutil.rmtree(temp, ignore_errors=True)
-        write_demo(temp, seed=synthetic.seed, num_episodes=synthetic.episodes, up_axis=synthetic.up_axis)
+        write_demo(temp, seed=synthetic.seed, num_episodes=episodes, up_axis=synthetic.up_axis)
         try:
             temp.rename(root)
         except OSError:  # another build generated it first: same bytes, keep theirs
@@ -78,9 +79,18 @@ def resolve_inputs(recipe: Recipe) -> Inputs:
     to the current folder); generates the demo bundle for ``format: synthetic`` the first time."""
     inputs = recipe.inputs
     if inputs.format == "synthetic":
-        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic)
+        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic, _synthetic_episodes_read(inputs))
         return Inputs("r2r_ce", episodes_dir, scenes_root)
     return Inputs(inputs.format, inputs.path, inputs.scenes_root or Path.cwd())
+
+
+def _synthetic_episodes_read(inputs) -> int:
+    """How many demo episodes a build reads: with ``limit`` and no ``episode_ids``, only the first ``limit``
+    (generated routes only append as their number grows, so these are the first ``limit`` of the full set,
+    at about 0.1 s each to generate)."""
+    if inputs.limit is not None and not inputs.episode_ids:
+        return min(inputs.synthetic.episodes, inputs.limit)
+    return inputs.synthetic.episodes
 
 
 def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):

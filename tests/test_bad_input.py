@@ -414,3 +414,11 @@ def test_a_bad_command_line_argument_is_one_line_naming_the_argument(tmp_path, c
     assert exit_.value.code == 2 and len(err) == 1
     assert err[0].startswith(f"dataforge: error: {message}") and err[0].endswith("(see dataforge build --help)")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_huge_synthetic_set_with_a_limit_generates_only_the_limit(tmp_path, eco_cache, capsys):
+    recipe = small_recipe(tmp_path, {"inputs.synthetic.episodes": 100_000, "inputs.limit": 2})
+    code, err, _ = run_cli(capsys, "build", recipe, "--out", tmp_path / "out")
+    assert code == 0, err
+    generated = [p.name.split("-")[1] for p in (eco_cache / "synthetic").glob("seed0-*")]
+    assert "episodes2" in generated and "episodes100000" not in generated

@@ -234,6 +234,10 @@ EPISODE_CASES = {
     "missing scene": ({"episodes[0].scene_id": "demo/house_9/house_9.glb"}, {}, "scenes", "episode 1.scene_id",
                       "no scene file for 'demo/house_9/house_9.glb'"),
     "no ground truth": ({}, {"1": DELETE}, "split", "episode 1.actions", "missing: no ground truth"),
+    "empty instruction": ({"episodes[0].instruction.instruction_text": " "}, {}, "episodes",
+                          f"{EPISODE}.instruction.instruction_text", "the instruction is empty"),
+    "location beyond any scene": ({}, {"1.locations[1]": [1e308, 0.0, 0.0]}, "gt", '["1"].locations[1]',
+                                  "beyond 1e+06 m"),
 }
 
 

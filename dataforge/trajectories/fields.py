@@ -127,6 +127,14 @@ def as_text(value, field: str) -> str:
     return value
 
 
+def as_instruction(value, field: str) -> str:
+    """An instruction's text: a string with something besides white space in it."""
+    text = as_text(value, field)
+    if not text.strip():
+        raise FieldError(field, f"the instruction is empty: {short(text)}")
+    return text
+
+
 def as_positive(value, field: str) -> float:
     if not is_number(value) or not 0 < value < math.inf:
         raise FieldError(field, f"expected a positive number, got {value!r}")
@@ -142,8 +150,11 @@ def check_step_sizes(forward_step, turn_deg) -> None:
             raise InputError("", name, err.message) from None
 
 
+MAX_COORDINATE_M = 1e6  # no scene is 1000 km across; larger values only overflow the geometry that follows
+
+
 def as_points(value, field: str) -> np.ndarray:
-    """(N, 3) float64 finite positions in metres from a list of [x, y, z]."""
+    """(N, 3) float64 positions in metres, each coordinate within +-MAX_COORDINATE_M, from a list of [x, y, z]."""
     if not isinstance(value, list):
         raise FieldError(field, f"expected a list of [x, y, z], got {type_name(value)}")
     for i, point in enumerate(value):
@@ -153,10 +164,11 @@ def as_points(value, field: str) -> np.ndarray:
         points = np.array(value, dtype=np.float64).reshape(-1, 3)
     except OverflowError:
         points = np.full((len(value), 3), np.inf)
-    bad = ~np.isfinite(points).all(axis=1)
+    bad = ~(np.abs(points) <= MAX_COORDINATE_M).all(axis=1)  # also catches inf and nan
     if bad.any():
         i = int(np.argmax(bad))
-        raise FieldError(f"{field}[{i}]", f"position is not finite: {short(value[i])}")
+        raise FieldError(f"{field}[{i}]", f"position is not finite or beyond {MAX_COORDINATE_M:g} m "
+                                          f"(MAX_COORDINATE_M): {short(value[i])}")
     return points
 
 

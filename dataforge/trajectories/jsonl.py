@@ -14,7 +14,7 @@ from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
-                                           as_points, as_text, as_yaw, check_step_sizes, decode_json,
+                                           as_instruction, as_points, as_text, as_yaw, check_step_sizes, decode_json,
                                            episode_fields, episode_label, record_id, required, type_name)
 from dataforge.trajectories.replay import infer_actions
 
@@ -93,7 +93,7 @@ def line_episode(record, split: str, forward_step: float, turn_deg: float) -> Ep
         trajectory_id=as_id(record.get("trajectory_id", episode_id), "trajectory_id"),
         scene_id=as_text(required(record, "scene_id"), "scene_id"),
         split=as_text(record.get("split", split), "split"),
-        instruction=as_text(required(record, "instruction"), "instruction"),
+        instruction=as_instruction(required(record, "instruction"), "instruction"),
         start=start,
         goals=goals,
         goal_radius=DEFAULT_GOAL_RADIUS if radius is None else radius,

@@ -14,7 +14,7 @@ from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
-                                           as_points, as_text, as_yaw, check_step_sizes, episode_fields,
+                                           as_instruction, as_points, as_text, as_yaw, check_step_sizes, episode_fields,
                                            episode_label, is_number, record_id, required)
 from dataforge.trajectories.jsonstream import array_items
 from dataforge.trajectories.split_index import SplitIndex
@@ -38,7 +38,7 @@ def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25, turn
 
 
 def r2r_instruction(value) -> tuple[str, dict]:
-    return as_text(required(value, "instruction_text", "instruction"), "instruction.instruction_text"), {}
+    return as_instruction(required(value, "instruction_text", "instruction"), "instruction.instruction_text"), {}
 
 
 def locate_split_file(path, split: str | None, suffix: str) -> tuple[Path, str]:

@@ -6,7 +6,8 @@ from collections.abc import Iterable, Iterator
 
 from dataforge.errors import InputError
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import InvalidHandler, as_id, as_text, check_step_sizes, is_number, required
+from dataforge.trajectories.fields import (InvalidHandler, as_id, as_instruction, as_text, check_step_sizes, is_number,
+                                           required)
 from dataforge.trajectories.r2r_ce import locate_split_file, vlnce_episodes
 
 LANGUAGES = ("en-US", "en-IN", "hi-IN", "te-IN")
@@ -54,4 +55,4 @@ def rxr_instruction(value) -> tuple[str, dict]:
     }
     if is_number(value.get("edit_distance")):
         extra["edit_distance"] = float(value["edit_distance"])
-    return as_text(required(value, "instruction_text", field), f"{field}.instruction_text"), extra
+    return as_instruction(required(value, "instruction_text", field), f"{field}.instruction_text"), extra

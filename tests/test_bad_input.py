@@ -426,3 +426,10 @@ def test_a_huge_synthetic_set_with_a_limit_generates_only_the_limit(tmp_path, ec
     assert code == 0, err
     generated = [p.name.split("-")[1] for p in (eco_cache / "synthetic").glob("seed0-*")]
     assert "episodes2" in generated and "episodes100000" not in generated
+
+
+def test_an_episode_with_an_empty_instruction_is_skipped_with_on_error_skip(split):
+    recipe = split({"episodes[0].instruction.instruction_text": ""}, overrides={"on_error": "skip"})
+    summary = build(recipe, progress=False)
+    assert [(s["episode_id"], "the instruction is empty" in s["reason"]) for s in summary.skipped_episodes] == \
+        [("1", True)] and summary.episodes == 1

@@ -158,19 +158,30 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
 
 
 def _template_check(placeholders: frozenset[str]):
-    """A check that a str.format template uses exactly ``placeholders``."""
+    """A check that a str.format template uses exactly ``placeholders``, each as a plain ``{name}`` (with an
+    optional conversion and format spec), and formats a sample amount, as step_text in the actions module does
+    (the amount is a string of digits, e.g. "45"; the stop template gets none)."""
     def check(template, siblings, ctx):
         try:
-            used = {re.split(r"[.\[]", name)[0] for _, name, _, _ in string.Formatter().parse(template)
-                    if name is not None}
+            names = {name for _, name, _, _ in string.Formatter().parse(template) if name is not None}
         except ValueError as err:
             yield f"is not a valid template ({err}): {template!r}"
             return
+        base = {name: re.split(r"[.\[]", name)[0] for name in names}  # "amount" of "amount[0]" or "amount.real"
+        used = set(base.values())
         for name in sorted(used - placeholders):
             yield (f"placeholder {{{name}}} is not filled in; only {{amount}} is" if placeholders
                    else f"takes no placeholders, found {{{name}}}")
         for name in sorted(placeholders - used):
             yield f"must contain {{{name}}}, got {template!r}"
+        for name in sorted(names - placeholders):
+            if base[name] in placeholders:
+                yield f"{{{name}}} looks inside the amount; write {{{base[name]}}}"
+        if used == placeholders == names:
+            try:
+                template.format(**{name: "45" for name in placeholders})
+            except (ValueError, TypeError) as err:
+                yield f"is not a valid template ({err}): {template!r}"
     return check
 
 
@@ -228,6 +239,13 @@ def _default_tasks(siblings, ctx):
 
 # ---------------------------------------------------------------- the sections
 
+# Upper bounds where a larger value only exhausts the machine (a 100000 px panorama face is 112 GiB of pixels):
+# refused when the recipe loads, before any work. The per-setting ones are written next to each setting.
+MAX_IMAGE_PX = 4096  # any image edge: camera width/height, panorama face_size/equirect_height
+MAX_SEED = 2**32 - 1  # numpy seeds are non-negative; 32 bits are plenty
+MAX_FILE_BYTES = 10**10  # a shard or a row group: 10 GB, far over what Parquet readers handle well
+
+
 class Section:
     """Base of the recipe's frozen dataclasses."""
 
@@ -238,8 +256,8 @@ class Section:
 
 @dataclass(frozen=True, kw_only=True)
 class SyntheticConfig(Section):
-    seed: int = setting(0)
-    episodes: int = setting(24, ge=1)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    episodes: int = setting(24, ge=1, le=100_000)
     up_axis: Axis = setting("y")  # the axis the procedural house is generated with
 
 
@@ -289,7 +307,7 @@ class ActionsConfig(Section):
     # RxR-CE turns and looks 30 degrees (TURN_ANGLE, TILT_ANGLE); R2R-CE and the rest turn 15 and have no looks.
     turn_step_deg: float | None = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))  # null: the default
     tilt_step_deg: float | None = setting(None, gt=0, le=90, auto=_on_rxr_ce(30.0), check=_tilt_needs_looks)
-    max_merge: int = setting(3, ge=1)
+    max_merge: int = setting(3, ge=1, le=100)
     wording: WordingConfig = setting(factory=WordingConfig)
 
 
@@ -302,8 +320,8 @@ class RendererConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig(Section):
     hfov_deg: float = setting(90.0, gt=0, lt=180)
-    width: int = setting(224, ge=8)
-    height: int = setting(224, ge=8)
+    width: int = setting(224, ge=8, le=MAX_IMAGE_PX)
+    height: int = setting(224, ge=8, le=MAX_IMAGE_PX)
     sensor_height_m: float = setting(1.25, gt=0)
     pitch_deg: float = setting(0.0, ge=-90, le=90)  # mounted pitch, positive up; looks add to it
 
@@ -315,7 +333,7 @@ class CameraConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class HistoryConfig(Section):
-    frames: int = setting(8, ge=0)
+    frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
     storage: Literal["embed", "reference"] = setting("embed")
 
@@ -324,9 +342,9 @@ class HistoryConfig(Section):
 class PanoramaConfig(Section):
     enabled: bool = setting(True)
     format: Literal["cubemap", "equirect"] = setting("cubemap")
-    face_size: int = setting(224, ge=8)
+    face_size: int = setting(224, ge=8, le=MAX_IMAGE_PX)
     # width is twice the height; default 2 * face_size
-    equirect_height: int | None = setting(None, ge=8, auto=_default_equirect_height)
+    equirect_height: int | None = setting(None, ge=8, le=MAX_IMAGE_PX, auto=_default_equirect_height)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -381,10 +399,10 @@ class RecoveryConfig(Section):
     keep_oracle: bool = setting(True)  # keep the reference episodes' rows next to the recovery rollouts
     beta: float = setting(0.2, ge=0, le=1)
     deviations: tuple[Deviation, ...] = setting(DEVIATIONS, min_items=1, unique=True, canonical=True)
-    rollouts: int = setting(2, ge=1)
-    seed: int = setting(0, ge=0)
-    max_steps: int = setting(500, ge=1)
-    max_burst: int = setting(2, ge=1)
+    rollouts: int = setting(2, ge=1, le=100)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    max_steps: int = setting(500, ge=1, le=10_000)
+    max_burst: int = setting(2, ge=1, le=100)
     stop_radius_m: float = setting(0.5, gt=0)
     agent: AgentConfig = setting(factory=AgentConfig)
 
@@ -393,8 +411,8 @@ class RecoveryConfig(Section):
 class OutputConfig(Section):
     dir: PathValue | None = setting(None, content=False,
                                     auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
-    shard_bytes: ByteSize = setting(256_000_000, gt=0)
-    row_group_bytes: ByteSize = setting(100_000_000, gt=0)
+    shard_bytes: ByteSize = setting(256_000_000, gt=0, le=MAX_FILE_BYTES)
+    row_group_bytes: ByteSize = setting(100_000_000, gt=0, le=MAX_FILE_BYTES)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -405,7 +423,7 @@ class Recipe(Section):
     renderer: RendererConfig = setting(factory=RendererConfig)
     camera: CameraConfig = setting(factory=CameraConfig)
     history: HistoryConfig = setting(factory=HistoryConfig)
-    future_actions: int = setting(3, ge=1)
+    future_actions: int = setting(3, ge=1, le=100)
     panorama: PanoramaConfig = setting(factory=PanoramaConfig)
     depth: DepthConfig = setting(factory=DepthConfig)
     images: ImagesConfig = setting(factory=ImagesConfig)
@@ -570,6 +588,9 @@ def _schema_problem(parts: list[str]) -> Problem | None:
 def _parse_yaml(text: str, source: str) -> Any:
     try:
         return yaml.load(text, Loader=_RecipeLoader)
+    except _YamlTooLarge as err:
+        mark = err.problem_mark
+        raise RecipeError(source, [(f"line {mark.line + 1}, column {mark.column + 1}", err.problem)]) from None
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -586,8 +607,40 @@ def _top_mapping(data: Any, source: str) -> Mapping:
     return data
 
 
+# A recipe is a few hundred values a few levels deep; these stop a small file from exhausting the machine
+# (an alias bomb: 500 bytes of nested anchors expand to billions of values; a 100000-deep list: RecursionError).
+MAX_YAML_DEPTH = 100  # nesting levels of mappings and lists
+MAX_YAML_VALUES = 100_000  # values after expanding aliases, the way every reader of the data sees them
+
+
+class _YamlTooLarge(yaml.MarkedYAMLError):
+    """A YAML document over MAX_YAML_DEPTH or MAX_YAML_VALUES, refused before it is built."""
+
+
 class _RecipeLoader(yaml.SafeLoader):
-    """SafeLoader that rejects duplicate keys and reads 1e-3 as a number (YAML 1.1 alone wants 1.0e-3)."""
+    """SafeLoader that rejects duplicate keys, reads 1e-3 as a number (YAML 1.1 alone wants 1.0e-3), and refuses
+    documents nested deeper than MAX_YAML_DEPTH or expanding (through aliases) to over MAX_YAML_VALUES values."""
+
+    _depth = 0
+
+    def fetch_flow_collection_start(self, token_class):
+        # the scanner looks ahead through every open [ or { at a cost that grows with their number: stop it early
+        if self.flow_level >= MAX_YAML_DEPTH:
+            raise _too_deep(self.get_mark())
+        super().fetch_flow_collection_start(token_class)
+
+    def compose_node(self, parent, index):
+        if self._depth >= MAX_YAML_DEPTH:
+            raise _too_deep(self.peek_event().start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_document(self, node):
+        _check_expanded_size(node)
+        return super().construct_document(node)
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -598,6 +651,36 @@ class _RecipeLoader(yaml.SafeLoader):
             if isinstance(key, typing.Hashable):
                 seen.add(key)
         return super().construct_mapping(node, deep)
+
+
+def _too_deep(mark: yaml.Mark) -> _YamlTooLarge:
+    return _YamlTooLarge(problem=f"nested deeper than {MAX_YAML_DEPTH} levels (MAX_YAML_DEPTH)", problem_mark=mark)
+
+
+def _check_expanded_size(root: yaml.Node) -> None:
+    """Raise _YamlTooLarge, at the node that crosses the limit, when ``root`` expands to over MAX_YAML_VALUES
+    values or an alias refers to a node that contains it. Each node is counted once (shared ones by their
+    size), so this costs the size of the file, not of the expansion; the recursion is bounded by MAX_YAML_DEPTH."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        if id(node) in sizes:
+            return sizes[id(node)]
+        if id(node) in open_nodes:
+            raise _YamlTooLarge(problem="an alias refers to a node that contains it", problem_mark=node.start_mark)
+        open_nodes.add(id(node))
+        children = ([n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode)
+                    else node.value if isinstance(node, yaml.SequenceNode) else [])
+        total = 1 + sum(size(child) for child in children)
+        if total > MAX_YAML_VALUES:
+            raise _YamlTooLarge(problem=f"holds more than {MAX_YAML_VALUES} values once its aliases are expanded "
+                                        "(MAX_YAML_VALUES)", problem_mark=node.start_mark)
+        open_nodes.discard(id(node))
+        sizes[id(node)] = total
+        return total
+
+    size(root)
 
 
 _RecipeLoader.add_implicit_resolver("tag:yaml.org,2002:float",

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from dataforge.errors import InputError
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import InvalidHandler, as_id, as_text, check_step_sizes, is_number, required
+from dataforge.trajectories.fields import (InvalidHandler, as_id, as_instruction, as_text, check_step_sizes, is_number,
+                                           required)
 from dataforge.trajectories.r2r_ce import (OPTIONAL_INSTRUCTION_FIELDS, action_space, locate_split_file,
                                            optional_fields, optional_instruction_fields, vlnce_episodes)
 from dataforge.trajectories.split_index import SplitIndex
@@ -111,5 +112,5 @@ def rxr_instruction(value, keep: tuple[str, ...] = ()) -> tuple[str, dict]:
     }
     if is_number(value.get("edit_distance")):
         extra["edit_distance"] = float(value["edit_distance"])
-    text = as_text(required(value, "instruction_text", field), f"{field}.instruction_text")
+    text = as_instruction(required(value, "instruction_text", field), f"{field}.instruction_text")
     return text, {**extra, **optional_instruction_fields(value, keep)}

@@ -128,7 +128,7 @@ def decoder(extension: str, path):
         return importlib.import_module(module)
     except ImportError:
         raise InputError(path, extension, f"decoding it needs the Python package {package}: "
-                                          f"pip install '{package}' (or dataforge[{EXTRA}])") from None
+                                          f"pip install '{package}' (or vln-dataforge[{EXTRA}])") from None
 
 
 def uv_transform_matrix(transform: dict) -> np.ndarray:

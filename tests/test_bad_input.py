@@ -77,6 +77,18 @@ RECIPE_CASES = {
     "infinite sensor height": ({"camera.sensor_height_m": math.inf}, "camera.sensor_height_m", "finite"),
     "tiny face": ({"panorama.face_size": 4}, "panorama.face_size", "must be >= 8"),
     "quality over 100": ({"images.quality": 101}, "images.quality", "must be >= 1 and <= 100"),
+    "huge face": ({"panorama.face_size": 100_000}, "panorama.face_size", "must be >= 8 and <= 4096"),
+    "huge camera": ({"camera.width": 100_000}, "camera.width", "must be >= 8 and <= 4096"),
+    "huge equirect": ({"panorama.equirect_height": 5000}, "panorama.equirect_height", "<= 4096"),
+    "huge history": ({"history.frames": 10_000, "history.policy": "repeat"}, "history.frames", "<= 64"),
+    "huge future": ({"future_actions": 10**6}, "future_actions", "<= 100"),
+    "a billion episodes": ({"inputs.synthetic.episodes": 10**9}, "inputs.synthetic.episodes", "<= 100000"),
+    "negative seed": ({"inputs.synthetic.seed": -1}, "inputs.synthetic.seed", "must be >= 0 and <= 4294967295"),
+    "huge rollouts": ({"recovery.rollouts": 10**6}, "recovery.rollouts", "<= 100"),
+    "huge rollout steps": ({"recovery.max_steps": 10**9}, "recovery.max_steps", "<= 10000"),
+    "huge burst": ({"recovery.max_burst": 10**9}, "recovery.max_burst", "<= 100"),
+    "terabyte shards": ({"output.shard_bytes": "1TB"}, "output.shard_bytes", "<= 10000000000"),
+    "terabyte row groups": ({"output.row_group_bytes": "1TB"}, "output.row_group_bytes", "<= 10000000000"),
     "negative history": ({"history.frames": -1}, "history.frames", "must be >= 0"),
     "zero turn": ({"actions.turn_step_deg": 0}, "actions.turn_step_deg", "must be > 0 and <= 180"),
     "misspelt choice": ({"panorama.format": "cubemaps"}, "panorama.format", "did you mean 'cubemap'?"),
@@ -91,6 +103,12 @@ RECIPE_CASES = {
     "listed twice": ({"tasks": ["action", "action"]}, "tasks[1]", "is listed twice"),
     "template without amount": ({"actions.wording.forward": "go ahead"}, "actions.wording.forward",
                                 "must contain {amount}"),
+    "template indexing the amount": ({"actions.wording.forward": "go {amount[0]} cm"}, "actions.wording.forward",
+                                     "{amount[0]} looks inside the amount; write {amount}"),
+    "template with a bad format spec": ({"actions.wording.left": "turn {amount:zz} degrees"},
+                                        "actions.wording.left", "is not a valid template (Unknown format code 'z'"),
+    "template with a bad conversion": ({"actions.wording.right": "turn {amount!x} degrees"},
+                                       "actions.wording.right", "is not a valid template"),
     "unknown error policy": ({"on_error": "ignore"}, "on_error", "expected one of 'stop', 'skip'"),
     "custom reader that does not import": ({"inputs": {"format": "no_such_module:read", "path": "x"}},
                                            "inputs.format", "cannot import 'no_such_module'"),
@@ -118,6 +136,17 @@ RECIPE_TEXTS = {
     "duplicate key": ("inputs: {format: synthetic}\ncamera: {width: 64}\ncamera: {width: 32}\n", "line 3, column 1",
                       "duplicate key 'camera'"),
     "tab indentation": ("inputs:\n\tformat: synthetic\n", "line 2, column 1", "invalid YAML"),
+    # 500 bytes that expand to 9**9 values: refused before anything is built from them
+    "alias bomb": ("inputs: {format: synthetic}\nrenderer:\n  settings:\n    a: &a [x, x, x, x, x, x, x, x, x]\n"
+                   + "".join(f"    {c}: &{c} [{', '.join([f'*{p}'] * 9)}]\n" for p, c in zip("abcdefgh", "bcdefghi")),
+                   "line 9, column 8", "holds more than 100000 values once its aliases are expanded"),
+    "alias to itself": ("inputs: {format: synthetic}\nrenderer: {settings: {a: &a [*a]}}\n", "line 2, column 26",
+                        "an alias refers to a node that contains it"),
+    "deeply nested flow list": ("inputs: {format: synthetic}\nrenderer: {settings: {a: " + "[" * 100_000
+                                + "]" * 100_000 + "}}\n", "line 2, column 124", "nested deeper than 100 levels"),
+    "deeply nested block list": ("inputs: {format: synthetic}\nrenderer:\n  settings:\n    a:"
+                                 + "".join("\n" + "  " * (i + 2) + "- " for i in range(150)) + "x\n",
+                                 "line 102, column", "nested deeper than 100 levels"),
 }
 
 
@@ -205,6 +234,10 @@ EPISODE_CASES = {
     "missing scene": ({"episodes[0].scene_id": "demo/house_9/house_9.glb"}, {}, "scenes", "episode 1.scene_id",
                       "no scene file for 'demo/house_9/house_9.glb'"),
     "no ground truth": ({}, {"1": DELETE}, "split", "episode 1.actions", "missing: no ground truth"),
+    "empty instruction": ({"episodes[0].instruction.instruction_text": " "}, {}, "episodes",
+                          f"{EPISODE}.instruction.instruction_text", "the instruction is empty"),
+    "location beyond any scene": ({}, {"1.locations[1]": [1e308, 0.0, 0.0]}, "gt", '["1"].locations[1]',
+                                  "beyond 1e+06 m"),
 }
 
 
@@ -385,3 +418,18 @@ def test_a_bad_command_line_argument_is_one_line_naming_the_argument(tmp_path, c
     assert exit_.value.code == 2 and len(err) == 1
     assert err[0].startswith(f"dataforge: error: {message}") and err[0].endswith("(see dataforge build --help)")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_huge_synthetic_set_with_a_limit_generates_only_the_limit(tmp_path, eco_cache, capsys):
+    recipe = small_recipe(tmp_path, {"inputs.synthetic.episodes": 100_000, "inputs.limit": 2})
+    code, err, _ = run_cli(capsys, "build", recipe, "--out", tmp_path / "out")
+    assert code == 0, err
+    generated = [p.name.split("-")[1] for p in (eco_cache / "synthetic").glob("seed0-*")]
+    assert "episodes2" in generated and "episodes100000" not in generated
+
+
+def test_an_episode_with_an_empty_instruction_is_skipped_with_on_error_skip(split):
+    recipe = split({"episodes[0].instruction.instruction_text": ""}, overrides={"on_error": "skip"})
+    summary = build(recipe, progress=False)
+    assert [(s["episode_id"], "the instruction is empty" in s["reason"]) for s in summary.skipped_episodes] == \
+        [("1", True)] and summary.episodes == 1

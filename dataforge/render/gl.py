@@ -78,10 +78,10 @@ in vec3 surface;  // uv (textured parts) or RGB 0..255
 out vec3 colour_attribute;
 out float z_depth;
 void main() {
-    vec4 camera = world_to_camera * vec4(position, 1.0);
-    z_depth = -camera.z;
+    vec4 camera_position = world_to_camera * vec4(position, 1.0);
+    z_depth = -camera_position.z;
     colour_attribute = surface;
-    gl_Position = projection * camera;
+    gl_Position = projection * camera_position;
 }
 """
 # The occlusion test: a chunk's box, drawn without writing colour or depth.
@@ -364,7 +364,7 @@ def process_context(threads: int) -> _ProcessContext:
         raise InputError("", "renderer.name", f"the gl renderer cannot start in a process forked from one that "
                                               f"holds an OpenGL context on {_context.device!r} with "
                                               f"{_context.threads} threads: create gl renderers only in the "
-                                              "workers (or use renderer.threads: 0 on llvmpipe)")
+                                              "workers (or use renderer.settings.threads: 0 on llvmpipe)")
     os.environ["LP_NUM_THREADS"] = str(threads)
     try:
         context = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)

@@ -65,10 +65,14 @@ def _run_in_worker(variants, plan):
     return run_shard(variants, plan, on_episode=_report)
 
 
-def _mp_context():
+def _mp_context(recipe):
     # fork starts workers in milliseconds and shares the imported modules; renderers are created inside each
-    # worker, never inherited. Elsewhere (macOS, Windows) spawn is the safe choice.
-    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    # worker, never inherited. Elsewhere (macOS, Windows), and for a backend whose native library does not
+    # survive a fork of a process that used it (``fork_safe = False``: OpenGL on Mesa), spawn is the safe choice.
+    from ..render import renderer_factory
+
+    fork_safe = getattr(renderer_factory(recipe.renderer.name), "fork_safe", True)
+    method = "fork" if sys.platform.startswith("linux") and fork_safe else "spawn"
     return multiprocessing.get_context(method)
 
 
@@ -80,7 +84,7 @@ def _preload_renderer(recipe) -> None:
 
 
 def _run_processes(variants, plans, total_samples, progress):
-    context = _mp_context()
+    context = _mp_context(variants[0][0])
     if context.get_start_method() == "fork":
         _preload_renderer(variants[0][0])
     plans = work_order(plans)

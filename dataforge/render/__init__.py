@@ -50,7 +50,9 @@ class Renderer(Protocol):
         """Release native resources; the renderer is unusable afterwards."""
         ...
 
-    # Optional: ``@classmethod check_available(cls) -> str`` and ``@property device -> str`` (see above).
+    # Optional: ``@classmethod check_available(cls) -> str`` and ``@property device -> str`` (see above), and
+    # ``fork_safe = False`` for a backend whose native library hangs in a worker forked from a process that used it
+    # (local workers are then spawned).
 
 
 @runtime_checkable

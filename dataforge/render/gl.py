@@ -134,6 +134,9 @@ class GLRenderer:
     """
 
     name = "gl"
+    # Mesa's llvmpipe keeps threads and locks per process: a worker forked from a process that had a context
+    # (a test run, a notebook) can hang in its first texture upload, so local workers are spawned instead.
+    fork_safe = False
 
     def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, cull_back_faces: bool = False,
                  occlusion_culling: bool = True, threads: int = 0, chunk_faces: int = CHUNK_FACES):

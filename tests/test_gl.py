@@ -207,7 +207,7 @@ def test_sampler_wrap_modes_with_nearest_magnification(wrap):
 
 def test_default_magnification_is_bilinear_as_in_raycast():
     """Without a sampler, a magnified texture is interpolated between texel centres, as shading.py does."""
-    from dataforge.render.shading import sample_texture
+    from dataforge.render.texture_filter import sample_texture
 
     u = -1 + 3 * (np.arange(48) + 0.5) / 48
     expected = sample_texture(ROW_TEXTURE, np.stack([u, np.full(48, 0.5)], axis=1).astype(np.float32))[:, 0]

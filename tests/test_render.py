@@ -467,10 +467,14 @@ def _render_in_child(backend, queue):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_backend_works_when_created_in_a_forked_worker(backend):
-    """As in a build: the parent has already rendered (thread pools started), the child builds its own."""
+    """As in a build: the parent has already rendered (thread pools started), the child builds its own; a
+    backend that is not fork-safe (gl) gets a spawned worker, as local builds give it."""
+    from dataforge.render import renderer_factory
+
     with create_renderer(backend, box_room()) as renderer:
         expected = renderer.render(ROOM_VIEWS[:2])
-    context = multiprocessing.get_context("fork")
+    fork_safe = getattr(renderer_factory(backend), "fork_safe", True)
+    context = multiprocessing.get_context("fork" if fork_safe else "spawn")
     queue = context.Queue()
     child = context.Process(target=_render_in_child, args=(backend, queue))
     child.start()

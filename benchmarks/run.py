@@ -299,13 +299,19 @@ def main():
 
         print(f"dataforge benchmarks{' --quick' if args.quick else ''}: {os.cpu_count()} CPUs, Python "
               f"{platform.python_version()}, open3d {open3d.__version__}, moderngl {moderngl.__version__}; "
-              f"gl device: {gl_device_text(check_renderer)}; {time.perf_counter() - table.started:.0f} s")
+              f"gl device: {gl_device_text(check_renderer)}; "
+              f"{time.perf_counter() - table.started:.0f} s")
         table.print()
 
 
 def gl_device_text(check_renderer) -> str:
     """The OpenGL renderer string the gl rows ran on, and whether that is a CPU (Mesa's llvmpipe) or a GPU."""
-    device = check_renderer("gl")
+    from dataforge.errors import InputError
+
+    try:
+        device = check_renderer("gl")
+    except InputError as err:
+        return f"none ({err})"
     kind = "CPU, Mesa's software rasteriser: no GPU here" if device.startswith(("llvmpipe", "softpipe")) else "GPU"
     return f"{device} ({kind})"
 

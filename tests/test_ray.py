@@ -70,7 +70,7 @@ def test_an_input_error_inside_a_ray_task_comes_back_as_one_line(small_demo, tmp
 def test_without_ray_the_error_says_how_to_install_it(small_demo, tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)   # makes `import ray` raise ImportError
     recipe = small_demo()
-    with pytest.raises(InputError, match=r"pip install 'dataforge\[ray\]'") as caught:
+    with pytest.raises(InputError, match=r"pip install 'vln-dataforge\[ray\]'") as caught:
         build(recipe, out=tmp_path / "a", limit=1, executor="ray", progress=False)
     assert caught.value.field == "executor"
 

@@ -68,7 +68,7 @@ def test_setup_of_the_environment_these_tests_run_in_is_a_no_op(fake_apt):
         pytest.skip("runs under ./dev test, in the checkout's .venv")
     env, apt_calls = fake_apt
     stamp = venv / "dataforge-setup.sha256"
-    (dist_info,) = venv.glob("lib/python*/site-packages/dataforge-*.dist-info")  # pip remakes it on install
+    (dist_info,) = venv.glob("lib/python*/site-packages/vln_dataforge-*.dist-info")  # pip remakes it on install
     before = stamp.stat().st_mtime_ns, dist_info.stat().st_ino
 
     output = succeeded(dev_setup(REPO, env))

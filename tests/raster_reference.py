@@ -3,8 +3,9 @@
 OpenGL filters textures as habitat-sim does (glGenerateMipmap pyramids, GL_LINEAR_MIPMAP_LINEAR unless the
 sampler says otherwise), so it is what the ray caster's texture level of detail is measured against. pyrender
 always renders into a 4x multisampled framebuffer; here its samples are set to 0 (a plain framebuffer, one
-sample at each pixel centre), as habitat-sim renders and as the ray caster casts. scripts/setup.sh installs the system libraries (libegl1, libegl-mesa0, libgl1, libgl1-mesa-dri); when EGL
-cannot start, the tests that use this fail with pyrender's error rather than skip.
+sample at each pixel centre), as habitat-sim renders and as the ray caster casts. scripts/setup.sh installs
+the system libraries (libegl1, libegl-mesa0, libgl1, libgl1-mesa-dri); when EGL cannot start, the tests that
+use this fail with pyrender's error rather than skip.
 
 Image metrics shared by those tests are here too.
 """

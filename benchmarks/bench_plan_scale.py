@@ -1,6 +1,7 @@
 """A build of R2R-CE train size, simulated: planning, shards, manifest, resume, and a projection of the wall time.
 
     python benchmarks/bench_plan_scale.py [--episodes 10819] [--scenes 61] [--cost-episodes 2]
+    python benchmarks/bench_plan_scale.py --quick      # 400 episodes, one for the cost: under a minute
 
 R2R-CE train has 10,819 episodes over 61 MP3D scenes (about 320K step samples). This writes R2R-CE files of as
 many synthetic episodes (the demo house's routes, each scene id a link to the demo house), then measures, with
@@ -9,9 +10,10 @@ the r2r_ce recipe (224 px, 256 MB shards):
 - planning: ``plan_build`` (reads and replays every episode), its seconds and the driver's peak RSS growth;
 - the shards: how many, and their estimated sizes;
 - a finished build's folder, made without rendering: every shard's record with its real episodes and each
-  file as a sparse placeholder of the shard's estimated size (resume checks sizes, not contents), then the
-  manifest that finishing writes: its bytes and seconds;
-- resume with every shard done: ``build`` on that folder (planning included), which renders nothing;
+  file as a sparse placeholder (zeros) of the shard's estimated size with its real sha256, then the manifest
+  that finishing writes: its bytes and seconds;
+- resume with every shard done: ``build`` on that folder (planning included, and the sha256 of every kept
+  file, as resume verifies them), which renders nothing;
 - the cost of a sample at 224 px: a real build of ``cost-episodes`` episodes on one worker, and from it the
   projected wall time of the whole build on N cores (perfect scaling; Ray measured 1.79x on 2).
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import gzip
+import hashlib
 import json
 import os
 import shutil
@@ -32,7 +35,8 @@ from memory_sampler import TreeSampler, resident_bytes
 from dataforge.builder import build
 from dataforge.inputs import input_fingerprint
 from dataforge.metadata import finish_dataset
-from dataforge.output_folder import REASONING_DIR, STEPS_DIR, shard_record_name, write_build_file
+from dataforge.description import REASONING_DIR, STEPS_DIR
+from dataforge.output_folder import shard_record_name, write_build_file
 from dataforge.planning import estimated_step_bytes, plan_build
 from dataforge.recipe import load_recipe, recipe_hash
 from dataforge.storage import open_storage
@@ -69,27 +73,43 @@ def write_split(root: Path, episodes: int, scenes: int) -> tuple[Path, Path]:
     return root / "episodes", scenes_root
 
 
+def zeros_sha256(sizes: set[int]) -> dict[int, str]:
+    """{n: sha256 of n zero bytes} for each size, in one pass over the largest."""
+    digests, h, done = {}, hashlib.sha256(), 0
+    block = bytes(1 << 20)
+    for n in sorted(sizes):
+        while done < n:
+            step = min(len(block), n - done)
+            h.update(block[:step])
+            done += step
+        digests[n] = h.copy().hexdigest()
+    return digests
+
+
 def placeholder_folder(recipe, plan, out_dir: Path) -> int:
     """A finished build's folder without rendering: meta/build.json, each shard's record (its real episodes)
-    and sparse files of the estimated sizes. Returns the bytes the files stand for."""
+    and sparse files (zeros) of the estimated sizes, with their sha256. Returns the bytes the files stand for."""
     storage = open_storage(out_dir)
     write_build_file(storage, recipe_hash(recipe), input_fingerprint(recipe, plan.inputs))
     step_bytes, total = estimated_step_bytes(recipe), 0
+    sizes = {shard.name: {"steps": shard.num_steps * step_bytes, "reasoning": len(shard.episodes) * 9 * 15_000}
+             for shard in plan.shards}
+    digests = zeros_sha256({n for shard in sizes.values() for n in shard.values()})
     for shard in plan.shards:
         ids = [str(e.episode_id) for e in shard.episodes]
         files = {}
-        for kind, folder, rows, nbytes in (("steps", STEPS_DIR, shard.num_steps, shard.num_steps * step_bytes),
-                                           ("reasoning", REASONING_DIR, len(ids), len(ids) * 9 * 15_000)):
+        for kind, folder, rows in (("steps", STEPS_DIR, shard.num_steps), ("reasoning", REASONING_DIR, len(ids))):
+            nbytes = sizes[shard.name][kind]
             path = out_dir / folder / f"{shard.name}.parquet"
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "wb") as f:
                 f.truncate(nbytes)
             files[kind] = {"path": f"{folder}/{shard.name}.parquet", "rows": rows, "bytes": nbytes,
-                           "sha256": f"{shard.index:064x}"}
+                           "sha256": digests[nbytes]}
             total += nbytes
         storage.write_json_atomic(shard_record_name(shard.name), {
-            "name": shard.name, "index": shard.index, "scene_id": shard.scene_id, "sources": ids, "episodes": ids,
-            "skipped": [], "files": files})
+            "name": shard.name, "index": shard.index, "split": shard.split, "scene_id": shard.scene_id,
+            "device": "", "sources": ids, "episodes": ids, "skipped": [], "files": files})
     return total
 
 
@@ -98,7 +118,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10_819)
     parser.add_argument("--scenes", type=int, default=61)
     parser.add_argument("--cost-episodes", type=int, default=2, help="episodes built at 224 px for the cost")
+    parser.add_argument("--quick", action="store_true", help="400 episodes and one cost episode (the other "
+                                                             "figures scale with the episodes)")
     args = parser.parse_args()
+    if args.quick:
+        args.episodes, args.cost_episodes = 400, 1
     root = Path(tempfile.mkdtemp(prefix="bench_plan_scale-"))
     try:
         run(root, args)
@@ -139,7 +163,8 @@ def run(root: Path, args) -> None:
     resumed = build(recipe)
     resume_s = time.perf_counter() - started
     assert resumed.shards_skipped_done == len(plan.shards) and resumed.samples == samples
-    print(f"resume with every shard done: {resume_s:.1f} s, planning again included (nothing rendered)")
+    print(f"resume with every shard done: {resume_s:.1f} s, planning again and the sha256 of "
+          f"{total_bytes / 1e9:.0f} GB of kept files included (nothing rendered)")
 
     cost_dir = root / "cost"
     cost = build(recipe.with_overrides(out=cost_dir, limit=args.cost_episodes, workers=1))

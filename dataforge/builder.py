@@ -65,6 +65,8 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     """
     started = time.perf_counter()
     _check_same_episodes(recipes)
+    for recipe in recipes:
+        _check_renderer(recipe)
     first = recipes[0]
     plan = plan_build(first)
     inputs = input_fingerprint(first, plan.inputs)
@@ -103,6 +105,19 @@ def _check_same_episodes(recipes: list[Recipe]) -> None:
         if plan_key(recipe) != plan_key(recipes[0]):
             raise InputError(recipe.source, "inputs", "every variant of one build must read the same episodes "
                                                       "with the same actions, recovery and on_error settings")
+
+
+def _check_renderer(recipe: Recipe) -> None:
+    """The recipe's renderer and its settings, checked against the backend before any episode is read (with
+    on_error: skip a typo there would otherwise make every episode fail), and the backend started once here
+    (a missing EGL or GL library is one line naming the package, not a failure in every worker)."""
+    from .render import check_renderer, check_renderer_settings
+
+    try:
+        check_renderer_settings(recipe.renderer.name, recipe.renderer.settings)
+        check_renderer(recipe.renderer.name)
+    except InputError as err:
+        raise InputError(err.file or recipe.source, err.field, err.message) from None
 
 
 def _run(recipes: list[Recipe], folders: list[OutputFolder], plan: BuildPlan, progress: bool,

@@ -35,17 +35,18 @@ def synthetic_cache_dir() -> Path:
     return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "synthetic"
 
 
-def _synthetic_bundle(synthetic) -> tuple[Path, Path]:
-    """(scenes root, episodes dir) of a generated demo bundle, generating it once (atomically) if needed."""
+def _synthetic_bundle(synthetic, episodes: int) -> tuple[Path, Path]:
+    """(scenes root, episodes dir) of a generated demo bundle of ``episodes`` episodes, generating it once
+    (atomically) if needed."""
     from .synthetic import write_demo
 
-    name = f"seed{synthetic.seed}-episodes{synthetic.episodes}-{synthetic.up_axis}up-v{__version__}"
+    name = f"seed{synthetic.seed}-episodes{episodes}-{synthetic.up_axis}up-v{__version__}"
     root = synthetic_cache_dir() / name
     if not root.exists():
         _remove_abandoned_temps(root)
         temp = root.with_name(f".{name}.{os.getpid()}.tmp")
         shutil.rmtree(temp, ignore_errors=True)
-        write_demo(temp, seed=synthetic.seed, num_episodes=synthetic.episodes, up_axis=synthetic.up_axis)
+        write_demo(temp, seed=synthetic.seed, num_episodes=episodes, up_axis=synthetic.up_axis)
         try:
             temp.rename(root)
         except OSError:  # another build generated it first: same bytes, keep theirs
@@ -78,24 +79,45 @@ def resolve_inputs(recipe: Recipe) -> Inputs:
     to the current folder); generates the demo bundle for ``format: synthetic`` the first time."""
     inputs = recipe.inputs
     if inputs.format == "synthetic":
-        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic)
+        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic, _synthetic_episodes_read(inputs))
         return Inputs("r2r_ce", episodes_dir, scenes_root)
     return Inputs(inputs.format, inputs.path, inputs.scenes_root or Path.cwd())
 
 
+def _synthetic_episodes_read(inputs) -> int:
+    """How many demo episodes a build reads: with ``limit`` and no ``episode_ids``, only the first ``limit``
+    (generated routes only append as their number grows, so these are the first ``limit`` of the full set,
+    at about 0.1 s each to generate)."""
+    if inputs.limit is not None and not inputs.episode_ids:
+        return min(inputs.synthetic.episodes, inputs.limit)
+    return inputs.synthetic.episodes
+
+
 def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
-    """Episodes of the recipe's inputs (streamed), honouring ``inputs.episode_ids`` and ``inputs.limit``; the
-    built-in readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``) and,
+    """Episodes of the recipe's inputs (streamed), split after split (``InputsConfig.split_names``),
+    honouring ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the built-in
+    readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
+    ``tilt_step_deg`` where looks exist), the optional instruction fields ``inputs.extra_columns`` asks for and,
     when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
     stopping the reading."""
+    for split in recipe.inputs.split_names:
+        yield from _split_episodes(recipe, resolved, split, on_invalid)
+
+
+def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
     from .trajectories import read_episodes
+    from .trajectories.r2r_ce import OPTIONAL_INSTRUCTION_FIELDS
 
     inputs = recipe.inputs
-    options = {"split": inputs.split}
+    options = {"split": split}
     if resolved.format in BUILT_IN_FORMATS:
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
         if on_invalid is not None:
             options["on_invalid"] = on_invalid
+    if resolved.format in ("rxr_ce", "jsonl"):
+        options["tilt_deg"] = recipe.actions.tilt_step_deg
+    if resolved.format in ("r2r_ce", "rxr_ce"):
+        options["instruction_fields"] = [c for c in inputs.extra_columns if c in OPTIONAL_INSTRUCTION_FIELDS]
     if resolved.format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
@@ -136,7 +158,7 @@ def input_fingerprint(recipe: Recipe, resolved: Inputs) -> str:
         return ""
     path = Path(path)
     files = [path] if path.is_file() else sorted(
-        f for f in path.rglob("*") if f.is_file() and f.name.startswith(recipe.inputs.split))
+        f for f in path.rglob("*") if f.is_file() and f.name.startswith(recipe.inputs.split_names))
     digest = hashlib.sha256()
     for file in files:
         digest.update(str(file.relative_to(path) if file != path else file.name).encode())

@@ -6,38 +6,21 @@ and the recipe it was built from.
 """
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import yaml
 
-from .errors import InputError
+from .description import DatasetDescription, load_meta
 from .storage import open_storage
-
-TABLES = ("steps", "reasoning")
-
-
-def load_meta(dataset_dir, name: str, storage_options: dict | None = None) -> dict:
-    """meta/<name>.json of a finished build (a folder or an object store URI); InputError when the folder is
-    not one."""
-    storage = open_storage(dataset_dir, storage_options)
-    relative = f"meta/{name}.json"
-    try:
-        return json.loads(storage.read_text(relative))
-    except FileNotFoundError:
-        raise InputError(f"{storage}/{relative}", "", "missing: the folder is not a finished dataforge build") \
-            from None
-    except json.JSONDecodeError as err:
-        raise InputError(f"{storage}/{relative}", "", f"not valid JSON ({err})") from None
 
 
 def shard_files(dataset_dir, table: str = "steps", storage_options: dict | None = None) -> list:
     """The Parquet files of ``table`` in shard order, as listed in meta/manifest.json: paths in a local
     folder, open pyarrow files in an object store."""
     storage = open_storage(dataset_dir, storage_options)
-    manifest = load_meta(dataset_dir, "manifest", storage_options)
+    manifest = load_meta(storage, "manifest")
     return [storage.open_input(record["files"][table]["path"])
             for record in sorted(manifest["shards"], key=lambda r: r["index"])]
 
@@ -92,16 +75,17 @@ def _breakdown(files: list) -> tuple[dict, dict]:
 def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
     """A JSON-ready description of the dataset in ``dataset_dir`` (a folder or an object store URI; see
     ``format_report`` for the fields)."""
-    dataset_dir = str(open_storage(dataset_dir, storage_options))
-    info, manifest = (load_meta(dataset_dir, name, storage_options) for name in ("info", "manifest"))
-    files = {table: shard_files(dataset_dir, table, storage_options) for table in TABLES}
+    storage = open_storage(dataset_dir, storage_options)
+    dataset_dir = storage.location
+    description, manifest = DatasetDescription.read(storage), load_meta(storage, "manifest")
+    files = {table: shard_files(storage, table) for table in description.table_names}
     splits, scenes = _breakdown(files["steps"])
     return {
-        "path": str(dataset_dir), "name": info["name"], "dataforge_version": info["dataforge_version"],
-        "recipe_hash": info["recipe_hash"], "content_hash": manifest["content_hash"],
+        "path": str(dataset_dir), "name": description.name, "dataforge_version": description.dataforge_version,
+        "recipe_hash": description.recipe_hash, "content_hash": manifest["content_hash"],
         "counts": manifest["counts"], "skipped_episodes": len(manifest["skipped_episodes"]),
-        "tables": {table: _table_report(files[table]) for table in TABLES},
-        "splits": splits, "scenes": scenes, "tasks": sorted(info["tasks"]), "recipe": info["recipe"],
+        "tables": {table: _table_report(table_files) for table, table_files in files.items()},
+        "splits": splits, "scenes": scenes, "tasks": sorted(description.tasks), "recipe": description.recipe,
     }
 
 

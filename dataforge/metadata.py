@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import hashlib
 
-from . import __version__
-from .output_folder import CARD_FILE, INFO_FILE, MANIFEST_FILE, REASONING_DIR, STEPS_DIR
+from .description import INFO, DatasetDescription
+from .output_folder import CARD_FILE, MANIFEST_FILE
 from .recipe import Recipe
-from .samples import depth_encoding, reasoning_features, step_features, task_info
 
 
 def dataset_hash(records: list[dict]) -> str:
@@ -33,6 +32,16 @@ def _recovery_totals(records: list[dict]) -> dict:
     return totals
 
 
+def _split_files(recipe: Recipe, records: list[dict]) -> dict | None:
+    """{table: {split: [file]}} of a build of several splits (``inputs.splits``), in shard order; None
+    otherwise. Every split is listed, also one whose episodes were all skipped (with no files)."""
+    if not recipe.inputs.splits:
+        return None
+    ordered = sorted(records, key=lambda r: r["index"])
+    return {table: {split: [r["files"][table]["path"] for r in ordered if r["split"] == split]
+                    for split in recipe.inputs.splits} for table in ("steps", "reasoning")}
+
+
 def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[dict], digest: str,
                    variant: dict | None = None) -> dict:
     """Write meta/info.json, the dataset card and meta/manifest.json into ``storage`` (the dataset folder),
@@ -50,35 +59,16 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
         "skipped_episodes": all_skipped,
         "shards": records,
     }
-    info = {
-        "dataforge_version": __version__,
-        "name": recipe.name,
-        "recipe": recipe.to_dict(),
-        "recipe_hash": digest,
-        "content_hash": manifest["content_hash"],
-        "counts": manifest["counts"],
-        "tables": {
-            "steps": {"path": f"{STEPS_DIR}/*.parquet",
-                      "features": {f.name: f.to_info() for f in step_features(recipe)}},
-            "reasoning": {"path": f"{REASONING_DIR}/*.parquet",
-                          "features": {f.name: f.to_info() for f in reasoning_features()}},
-        },
-        "tasks": task_info(recipe),
-        "panorama": {"format": recipe.panorama.format,
-                     "faces": ["left", "front", "right", "back"] if recipe.panorama.format == "cubemap" else
-                     ["equirect"],
-                     "depth": "z-depth per face" if recipe.panorama.format == "cubemap" else
-                     "euclidean range along each pixel's ray"},
-        "depth_encoding": depth_encoding(recipe).to_dict(),
-        "conventions": {"frame": "Habitat: Y up, -Z forward at yaw 0, a left turn is +yaw",
-                        "quaternion": "[x, y, z, w]", "units": "metres, radians"},
-    }
-    if variant:
-        info["variant"] = variant
+    recovery = None
     if recipe.recovery.enabled:
-        totals = _recovery_totals(records)
-        manifest["recovery"] = info["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": totals}
-    storage.write_json_atomic(INFO_FILE, info)
-    storage.write_text_atomic(CARD_FILE, dataset_card(info))
+        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
+    devices = tuple(sorted({r["device"] for r in records if r.get("device")}))
+    description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
+                                               variant=variant, recovery=recovery,
+                                               split_files=_split_files(recipe, records), devices=devices)
+    for name in (MANIFEST_FILE, INFO, CARD_FILE):
+        storage.check_inside(name)
+    description.write(storage)
+    storage.write_text_atomic(CARD_FILE, dataset_card(description))
     storage.write_json_atomic(MANIFEST_FILE, manifest)
     return manifest

@@ -9,35 +9,19 @@ prefix); an object store prefix has no lock.
 from __future__ import annotations
 
 import json
-import logging
-import os
 import shutil
-import time
-from contextlib import contextmanager, nullcontext
-from pathlib import Path
 
 from . import __version__
 from .errors import InputError
 from .storage import open_storage
 
-try:
-    import fcntl
-except ImportError:  # Windows: output folders are not locked
-    fcntl = None
-
-log = logging.getLogger(__name__)
-
-STEPS_DIR = "data/steps"
-REASONING_DIR = "data/reasoning"
 SHARD_RECORDS_DIR = "meta/shards"
 BUILD_FILE = "meta/build.json"
 MANIFEST_FILE = "meta/manifest.json"
-INFO_FILE = "meta/info.json"
 CARD_FILE = "README.md"
 # What a build writes into its output folder; removed in this order, so that a removal cut short still leaves
 # meta/build.json and the folder is still recognised as a build.
 BUILD_OUTPUTS = ("data", CARD_FILE, "meta")
-LOCK_WAIT_S = 10.0  # how long a build waits for another one (or a killed one's last workers) to release a folder
 
 
 def shard_record_name(shard_name: str) -> str:
@@ -91,17 +75,9 @@ def remove_build_files(storage) -> None:
         storage.remove(name)
 
 
-def remove_stale_temps(storage) -> None:
-    """Delete hidden temporary files that a killed build left (their shards have no record and are redone).
-    An object store holds none: files are staged on local disk."""
-    if storage.is_local:
-        for temp in list(storage.root.rglob(".*.tmp")):
-            temp.unlink(missing_ok=True)
-
-
 def done_records(storage, plans: list) -> dict[str, dict]:
     """Records of the shards of ``plans`` that an earlier run finished: a readable record of the same episodes,
-    and both files there with the recorded sizes. Every other shard is redone."""
+    and both files there with the recorded sizes and sha256 digests. Every other shard is redone."""
     done = {}
     for plan in plans:
         record = _read_record(storage, shard_record_name(plan.name))
@@ -122,10 +98,22 @@ def _record_matches(record: dict, plan, storage) -> bool:
     try:
         recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
-        sizes_ok = all(storage.size(f["path"]) == f["bytes"] for f in files) and len(files) == 2
+        same_episodes = sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
+        return same_episodes and len(files) == 2 and all(_file_matches(storage, f) for f in files)
     except (KeyError, TypeError, AttributeError):
         return False
-    return sizes_ok and sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
+
+
+def _file_matches(storage, file_record: dict) -> bool:
+    """The recorded file is inside the folder, there, with its recorded size and sha256 (the size first: it
+    costs no read)."""
+    relative = file_record["path"]
+    if not storage.inside(relative):
+        return False
+    try:
+        return storage.size(relative) == file_record["bytes"] and storage.sha256(relative) == file_record["sha256"]
+    except OSError:
+        return False
 
 
 class OutputFolder:
@@ -135,28 +123,27 @@ class OutputFolder:
 
     def __init__(self, location, storage_options: dict | None = None):
         self.storage = open_storage(location, storage_options)
-        self.path = self.storage.root if self.storage.is_local else str(self.storage)
+        self.path = self.storage.location
         self.resuming = False
-        self._created = _outermost_missing(self.path) if self.storage.is_local else None
+        self._created = self.storage.missing_root()
 
     def lock(self):
-        """A local folder's lock (``output_lock``); an object store has none (one writer per prefix is the
-        user's to ensure), so only its bucket is checked."""
-        if self.storage.is_local:
-            return output_lock(self.path)
-        self.storage.check_bucket()
-        return nullcontext()
+        """The storage's lock while the build runs (a local folder's flock; an object store has none)."""
+        return self.storage.lock()
 
     def prepare(self, digest: str, inputs: str, overwrite: bool) -> None:
         """Check the folder may take this build, record what it is built from, and drop a killed run's
         temporary files."""
+        self.storage.check_no_link_out(BUILD_OUTPUTS)
         self.resuming = prepare_output_dir(self.storage, digest, overwrite, inputs)
         if self.resuming:
-            remove_stale_temps(self.storage)
+            self.remove_stale_temps()
         write_build_file(self.storage, digest, inputs)
 
     def remove_stale_temps(self) -> None:
-        remove_stale_temps(self.storage)
+        """Delete hidden temporary files that a killed build left (their shards have no record and are
+        redone)."""
+        self.storage.remove_stale_temps()
 
     def done(self, plans: list) -> dict[str, dict]:
         """The finished shards' records (none unless resuming)."""
@@ -171,47 +158,3 @@ class OutputFolder:
             shutil.rmtree(self._created, ignore_errors=True)
         else:
             remove_build_files(self.storage)
-
-
-def _outermost_missing(path: Path) -> Path | None:
-    """The outermost folder of ``path`` (itself or a parent) that does not exist; None when ``path`` exists."""
-    missing = None
-    for folder in [path, *path.parents]:
-        if folder.exists():
-            break
-        missing = folder
-    return missing
-
-
-@contextmanager
-def output_lock(out_dir: Path):
-    """Create ``out_dir`` if needed and hold an exclusive lock on it while the block runs.
-
-    Forked workers share the lock, so the folder of a killed build stays locked until its last worker is
-    gone. InputError when another build holds it for more than ``LOCK_WAIT_S`` seconds.
-    """
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(out_dir, "output.dir", f"cannot create the folder: {err.strerror or err}") from None
-    if fcntl is None:
-        yield
-        return
-    fd = os.open(out_dir, os.O_RDONLY)
-    try:
-        deadline = time.monotonic() + LOCK_WAIT_S
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() > deadline:
-                    raise InputError(out_dir, "output.dir", "another dataforge build is writing to this "
-                                                            "folder") from None
-                time.sleep(0.1)
-            except OSError as err:  # a file system without locks (some network mounts)
-                log.warning("cannot lock %s (%s); make sure no other build writes to it", out_dir, err.strerror)
-                break
-        yield
-    finally:
-        os.close(fd)

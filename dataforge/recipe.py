@@ -8,7 +8,22 @@
 Validation is generic: it walks the dataclass field types (bool, int, float, str, Literal, ``tuple[X, ...]``,
 ``X | Y``, nested sections) and the few rules each field carries (see ``setting``), and reports every problem
 at once in a ``RecipeError``, one ``<file>: <dotted.path>: <message>`` line each. Paths in a recipe are
-relative to the recipe's folder; ``~`` is expanded.
+relative to the recipe's folder; ``~`` is expanded. The sections are the configs the stages take
+(``recipe.depth`` for ``depth.DepthEncoding.from_config``, ``recipe.actions`` for merging, ``recipe.recovery``
+for rollouts), so each setting's default, bound and key path is declared here once. Other files use the same
+machinery: ``read_yaml`` and ``section_from_dict`` (ablation specs, ``ablate.AblationSpec``).
+
+Why not pydantic (measured with pydantic 2.13.4 on a faithful prototype of this schema: extra="forbid", strict
+types, the same rules): it takes 365 code lines against this module's 485 for the schema and the validator
+(loading, overrides and the hash are shared; it would still need about 25 more for the overrides' key check
+and the hash's content flags), but 99 of them turn pydantic's errors back into these messages (error-type
+table, every bound of a field, union members merged, "did you mean", rule errors located below the field) and
+depend on pydantic's error types and location tags. On the 84 bad recipes of tests/test_recipe.py and
+tests/test_bad_input.py it gives the same key paths for 83 and the same text for 73 (the others say "got 0"
+for "got 0.0", "a list" for "a list or null"); the one it misses is a cross-field rule (depth.dmin < dmax)
+that pydantic skips when another key of the same section is bad, so not every problem is reported at once.
+Importing it takes 441 ms of CPU against 229 ms (median of 5 fresh interpreters, dataforge's package and
+PyYAML included in both), and it adds a compiled dependency. So the in-house validator stays.
 """
 from __future__ import annotations
 
@@ -44,6 +59,10 @@ JSONMapping = NewType("JSONMapping", dict)  # free-form mapping of JSON values (
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
 Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
+Role = Literal["guide", "follower"]
+# Episode fields a build can carry as columns (Episode.extra; declared as columns in samples.EXTRA_FEATURES).
+ExtraColumn = Literal["role", "language", "instruction_id", "annotator_id", "edit_distance", "timed_instruction",
+                      "instruction_tokens", "geodesic_distance"]
 Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth", "instruction_reasoning"]
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
@@ -51,11 +70,21 @@ Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
+EXTRA_COLUMNS: tuple[str, ...] = typing.get_args(ExtraColumn)
+# What each built-in reader puts in Episode.extra (the synthetic episodes are R2R-CE files); jsonl and custom
+# readers may carry any of them.
+READER_COLUMNS = {"r2r_ce": ("instruction_tokens", "geodesic_distance"),
+                  "synthetic": ("instruction_tokens", "geodesic_distance"),
+                  "rxr_ce": EXTRA_COLUMNS}
+# Kept by default: RxR's small per-instruction fields; the lists (timed_instruction, instruction_tokens) only
+# when asked, since each row would repeat them.
+RXR_DEFAULT_COLUMNS = ("role", "language", "instruction_id", "annotator_id", "edit_distance")
 TASKS: tuple[str, ...] = typing.get_args(Task)
+DEVIATIONS: tuple[str, ...] = typing.get_args(Deviation)
 PANORAMA_TASKS = ("pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth")
 
 _CUSTOM_READER = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
-_PLAIN_NAME = (re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$"), "a plain name (letters, digits, '.', '_', '-')")
+PLAIN_NAME = (re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$"), "a plain name (letters, digits, '.', '_', '-')")
 _SIZE = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*([A-Za-z]*)\s*$")
 _SIZE_UNITS = {"": 1, "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
                "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40}
@@ -114,7 +143,8 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
     canonical: sort a list of Literal values into the Literal's order. required: must be given.
     required_unless=(sibling, values): must be given unless the sibling field has one of ``values``.
     only=(sibling, values): may be given only when the sibling has one of ``values``; None otherwise.
-    auto(siblings, ctx): the default when absent or null, computed once explicit values are known.
+    auto(siblings, ctx): the default when absent or null, computed once explicit values are known; an auto that
+    returns None keeps the declared default (which is also what a section built directly in Python holds).
     check(value, siblings, ctx): yields messages, or (path suffix, message) pairs, for cross-field rules.
     content=False: the field does not change the built data, so ``recipe_hash`` ignores it.
     """
@@ -129,19 +159,30 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
 
 
 def _template_check(placeholders: frozenset[str]):
-    """A check that a str.format template uses exactly ``placeholders``."""
+    """A check that a str.format template uses exactly ``placeholders``, each as a plain ``{name}`` (with an
+    optional conversion and format spec), and formats a sample amount, as step_text in the actions module does
+    (the amount is a string of digits, e.g. "45"; the stop template gets none)."""
     def check(template, siblings, ctx):
         try:
-            used = {re.split(r"[.\[]", name)[0] for _, name, _, _ in string.Formatter().parse(template)
-                    if name is not None}
+            names = {name for _, name, _, _ in string.Formatter().parse(template) if name is not None}
         except ValueError as err:
             yield f"is not a valid template ({err}): {template!r}"
             return
+        base = {name: re.split(r"[.\[]", name)[0] for name in names}  # "amount" of "amount[0]" or "amount.real"
+        used = set(base.values())
         for name in sorted(used - placeholders):
             yield (f"placeholder {{{name}}} is not filled in; only {{amount}} is" if placeholders
                    else f"takes no placeholders, found {{{name}}}")
         for name in sorted(placeholders - used):
             yield f"must contain {{{name}}}, got {template!r}"
+        for name in sorted(names - placeholders):
+            if base[name] in placeholders:
+                yield f"{{{name}}} looks inside the amount; write {{{base[name]}}}"
+        if used == placeholders == names:
+            try:
+                template.format(**{name: "45" for name in placeholders})
+            except (ValueError, TypeError) as err:
+                yield f"is not a valid template ({err}): {template!r}"
     return check
 
 
@@ -167,9 +208,29 @@ def _default_up_axis(siblings, ctx):
     return synthetic.values["up_axis"] if isinstance(synthetic, _Draft) else "y"
 
 
-def _default_turn_step(siblings, ctx):
-    # RxR-CE's simulator turns 30 degrees per LEFT/RIGHT; R2R-CE and the rest turn 15.
-    return 30.0 if ctx.lookup("inputs.format") == "rxr_ce" else 15.0
+def _on_rxr_ce(value):
+    """An ``auto`` default: ``value`` for RxR-CE episodes, the field's declared default otherwise."""
+    return lambda siblings, ctx: value if ctx.lookup("inputs.format") == "rxr_ce" else None
+
+
+def _tilt_needs_looks(tilt, siblings, ctx):
+    reader = ctx.lookup("inputs.format")
+    if reader in ("r2r_ce", "synthetic"):
+        yield (f"{reader} episodes have no LOOK_UP / LOOK_DOWN (R2R-CE's action space, VLN-CE vlnce_task.yaml); "
+               "leave it out")
+
+
+def _columns_the_reader_has(columns, siblings, ctx):
+    offered = READER_COLUMNS.get(siblings.get("format"))
+    for i, column in enumerate(columns):
+        if offered is not None and column not in offered:
+            yield f"[{i}]", f"{siblings['format']} episodes have no {column}; they have {', '.join(offered)}"
+
+
+def _default_equirect_height(siblings, ctx):
+    # At least the cube faces' angular resolution: 180 degrees over the height vs 90 degrees over a face.
+    face_size = siblings.get("face_size")
+    return 2 * (face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
 
 
 def _default_tasks(siblings, ctx):
@@ -178,6 +239,13 @@ def _default_tasks(siblings, ctx):
 
 
 # ---------------------------------------------------------------- the sections
+
+# Upper bounds where a larger value only exhausts the machine (a 100000 px panorama face is 112 GiB of pixels):
+# refused when the recipe loads, before any work. The per-setting ones are written next to each setting.
+MAX_IMAGE_PX = 4096  # any image edge: camera width/height, panorama face_size/equirect_height
+MAX_SEED = 2**32 - 1  # numpy seeds are non-negative; 32 bits are plenty
+MAX_FILE_BYTES = 10**10  # a shard or a row group: 10 GB, far over what Parquet readers handle well
+
 
 class Section:
     """Base of the recipe's frozen dataclasses."""
@@ -189,8 +257,8 @@ class Section:
 
 @dataclass(frozen=True, kw_only=True)
 class SyntheticConfig(Section):
-    seed: int = setting(0)
-    episodes: int = setting(24, ge=1)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    episodes: int = setting(24, ge=1, le=100_000)
     up_axis: Axis = setting("y")  # the axis the procedural house is generated with
 
 
@@ -199,8 +267,10 @@ class InputsConfig(Section):
     format: ReaderFormat = setting(required=True)
     path: PathValue | None = setting(None, required_unless=("format", ("synthetic",)))
     split: str | None = setting(None, auto=lambda s, ctx: "demo" if s.get("format") == "synthetic" else "val_seen")
-    role: Literal["guide", "follower"] | None = setting(None, only=("format", ("rxr_ce",)),
-                                                        auto=lambda s, ctx: "guide")
+    # several splits in one build (each its own Hugging Face split); when given, ``split`` is not read
+    splits: tuple[str, ...] | None = setting(None, min_items=1, unique=True)
+    role: Literal["guide", "follower", "*"] | tuple[Role, ...] | None = setting(
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=lambda s, ctx: "guide")
     languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
                                                      unique=True, canonical=True, auto=lambda s, ctx: RXR_LANGUAGES)
     scenes_root: PathValue | None = setting(None)
@@ -208,16 +278,26 @@ class InputsConfig(Section):
     limit: int | None = setting(None, ge=1)
     episode_ids: tuple[int | str, ...] | None = setting(None, min_items=1, unique=True)
     synthetic: SyntheticConfig | None = setting(None, only=("format", ("synthetic",)))
+    extra_columns: tuple[ExtraColumn, ...] | None = setting(
+        None, unique=True, canonical=True, check=_columns_the_reader_has,
+        auto=lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ())
+
+    @property
+    def split_names(self) -> tuple[str, ...]:
+        """The episode splits the build reads, in this order: ``splits``, or the one ``split``."""
+        return self.splits or (self.split,)
 
 
 @dataclass(frozen=True, kw_only=True)
 class WordingConfig(Section):
-    """str.format templates of a merged step; ``{amount}`` is centimetres (forward) or degrees (turns).
+    """str.format templates of a merged step; ``{amount}`` is centimetres (forward) or degrees (turns, looks).
     Reads like a mapping kind -> template: ``dict(wording)``, ``wording["left"]``."""
 
     forward: str = setting("move forward {amount} cm", check=_template_check(frozenset({"amount"})))
     left: str = setting("turn left {amount} degrees", check=_template_check(frozenset({"amount"})))
     right: str = setting("turn right {amount} degrees", check=_template_check(frozenset({"amount"})))
+    look_up: str = setting("look up {amount} degrees", check=_template_check(frozenset({"amount"})))
+    look_down: str = setting("look down {amount} degrees", check=_template_check(frozenset({"amount"})))
     stop: str = setting("stop", check=_template_check(frozenset()))
 
     def keys(self) -> tuple[str, ...]:
@@ -232,8 +312,10 @@ class WordingConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class ActionsConfig(Section):
     forward_step_m: float = setting(0.25, gt=0)
-    turn_step_deg: float | None = setting(None, gt=0, le=180, auto=_default_turn_step)
-    max_merge: int = setting(3, ge=1)
+    # RxR-CE turns and looks 30 degrees (TURN_ANGLE, TILT_ANGLE); R2R-CE and the rest turn 15 and have no looks.
+    turn_step_deg: float | None = setting(15.0, gt=0, le=180, auto=_on_rxr_ce(30.0))  # null: the default
+    tilt_step_deg: float | None = setting(None, gt=0, le=90, auto=_on_rxr_ce(30.0), check=_tilt_needs_looks)
+    max_merge: int = setting(3, ge=1, le=100)
     wording: WordingConfig = setting(factory=WordingConfig)
 
 
@@ -246,9 +328,10 @@ class RendererConfig(Section):
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig(Section):
     hfov_deg: float = setting(90.0, gt=0, lt=180)
-    width: int = setting(224, ge=8)
-    height: int = setting(224, ge=8)
+    width: int = setting(224, ge=8, le=MAX_IMAGE_PX)
+    height: int = setting(224, ge=8, le=MAX_IMAGE_PX)
     sensor_height_m: float = setting(1.25, gt=0)
+    pitch_deg: float = setting(0.0, ge=-90, le=90)  # mounted pitch, positive up; looks add to it
 
     def pinhole(self):
         """The ``geometry.Camera`` of these intrinsics."""
@@ -258,7 +341,7 @@ class CameraConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class HistoryConfig(Section):
-    frames: int = setting(8, ge=0)
+    frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
     storage: Literal["embed", "reference"] = setting("embed")
 
@@ -267,12 +350,17 @@ class HistoryConfig(Section):
 class PanoramaConfig(Section):
     enabled: bool = setting(True)
     format: Literal["cubemap", "equirect"] = setting("cubemap")
-    face_size: int = setting(224, ge=8)
-    equirect_height: int = setting(256, ge=8)  # width is twice the height
+    face_size: int = setting(224, ge=8, le=MAX_IMAGE_PX)
+    # width is twice the height; default 2 * face_size
+    equirect_height: int | None = setting(None, ge=8, le=MAX_IMAGE_PX, auto=_default_equirect_height)
 
 
 @dataclass(frozen=True, kw_only=True)
 class DepthConfig(Section):
+    """How depth panoramas become images (``depth.DepthEncoding.from_config``). "turbo" is the default colormap:
+    jet's successor, perceptually smoother and with no near-black ends, so it reads well and stays far from the
+    black that marks no hit."""
+
     encoding: Literal["linear", "inverse", "log"] = setting("log")
     dmin: float = setting(0.1, gt=0, check=_less_than("dmax"))
     dmax: float = setting(10.0, gt=0)
@@ -292,33 +380,37 @@ class PromptsConfig(Section):
     with_instruction: Literal["both", "with", "without"] = setting("both")
 
 
-def _rxr_or(rxr_value: float, default: float):
-    """An ``auto`` default that is ``rxr_value`` for RxR-CE episodes and ``default`` otherwise."""
-    return lambda siblings, ctx: rxr_value if ctx.lookup("inputs.format") == "rxr_ce" else default
-
-
 @dataclass(frozen=True, kw_only=True)
 class AgentConfig(Section):
-    """The agent's body for collision-aware recovery rollouts: a cylinder (R2R-CE 0.1 m x 1.5 m; RxR-CE
-    0.18 m x 0.88 m)."""
+    """The agent's body for collision-aware recovery rollouts (``dataforge.recovery.motion``): a vertical
+    cylinder of ``radius_m`` and ``height_m``, stepping up or down at most ``max_climb_m`` at once, that
+    ``slide``s along what blocks it or stays put. The defaults are VLN-CE's R2R task config (0.1 m x 1.5 m,
+    ``ALLOW_SLIDING: True``); RxR-CE episodes get its RxR one (0.18 m x 0.88 m, ``ALLOW_SLIDING: False``)."""
 
-    radius_m: float | None = setting(None, gt=0, auto=_rxr_or(0.18, 0.1))
-    height_m: float | None = setting(None, gt=0, auto=_rxr_or(0.88, 1.5))
+    radius_m: float | None = setting(0.1, gt=0, auto=_on_rxr_ce(0.18))  # null: the default
+    height_m: float | None = setting(1.5, gt=0, auto=_on_rxr_ce(0.88))
     max_climb_m: float = setting(0.2, gt=0, check=_less_than("height_m"))
-    slide: bool = setting(True)
+    slide: bool | None = setting(True, auto=_on_rxr_ce(False))  # null: the default
 
 
 @dataclass(frozen=True, kw_only=True)
 class RecoveryConfig(Section):
+    """How recovery rollouts are made (``dataforge.recovery``).
+
+    beta: probability per step of starting a deviation; deviations: the kinds to draw from; rollouts: per
+    episode; seed: with the episode id and rollout index, seeds each rollout; max_steps: primitive actions a
+    rollout may take, its STOP included; max_burst: longest deviation, steps; stop_radius_m: metres from the
+    goal within which the oracle stops; agent: the body that moves.
+    """
+
     enabled: bool = setting(False)
     keep_oracle: bool = setting(True)  # keep the reference episodes' rows next to the recovery rollouts
     beta: float = setting(0.2, ge=0, le=1)
-    deviations: tuple[Deviation, ...] = setting(("wrong_turn", "skipped_turn", "extra_forward"), min_items=1,
-                                                unique=True, canonical=True)
-    rollouts: int = setting(2, ge=1)
-    seed: int = setting(0, ge=0)
-    max_steps: int = setting(500, ge=1)
-    max_burst: int = setting(2, ge=1)
+    deviations: tuple[Deviation, ...] = setting(DEVIATIONS, min_items=1, unique=True, canonical=True)
+    rollouts: int = setting(2, ge=1, le=100)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    max_steps: int = setting(500, ge=1, le=10_000)
+    max_burst: int = setting(2, ge=1, le=100)
     stop_radius_m: float = setting(0.5, gt=0)
     agent: AgentConfig = setting(factory=AgentConfig)
 
@@ -329,19 +421,22 @@ class OutputConfig(Section):
                                    auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
     # keyword arguments of pyarrow.fs.S3FileSystem for an s3:// dir (endpoint_override, region, ...)
     storage_options: JSONMapping = setting(factory=dict, content=False)
-    shard_bytes: ByteSize = setting(256_000_000, gt=0)
-    row_group_bytes: ByteSize = setting(100_000_000, gt=0)
+    shard_bytes: ByteSize = setting(256_000_000, gt=0, le=MAX_FILE_BYTES)
+    row_group_bytes: ByteSize = setting(4_000_000, gt=0, le=MAX_FILE_BYTES)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Recipe(Section):
-    name: str | None = setting(None, pattern=_PLAIN_NAME, auto=lambda s, ctx: ctx.default_name)
+    name: str | None = setting(None, pattern=PLAIN_NAME, auto=lambda s, ctx: ctx.default_name)
+    # the dataset card's licence: a Hugging Face licence id; the sources' terms decide it (R2R-CE, RxR-CE and
+    # MP3D are for research under their own terms: "other")
+    license: str = setting("unknown", pattern=(re.compile(r"^[a-z0-9][a-z0-9.-]*$"), "a Hugging Face licence id"))
     inputs: InputsConfig = setting()
     actions: ActionsConfig = setting(factory=ActionsConfig)
     renderer: RendererConfig = setting(factory=RendererConfig)
     camera: CameraConfig = setting(factory=CameraConfig)
     history: HistoryConfig = setting(factory=HistoryConfig)
-    future_actions: int = setting(3, ge=1)
+    future_actions: int = setting(3, ge=1, le=100)
     panorama: PanoramaConfig = setting(factory=PanoramaConfig)
     depth: DepthConfig = setting(factory=DepthConfig)
     images: ImagesConfig = setting(factory=ImagesConfig)
@@ -383,7 +478,8 @@ _INVALID = object()  # marks a value that already produced a problem
 
 
 class _Context:
-    def __init__(self, base_dir: Path, default_name: str):
+    def __init__(self, root: type, base_dir: Path, default_name: str):
+        self.root_cls = root  # the section type at the top of the file: Recipe, or another (an ablation spec)
         self.base_dir = base_dir
         self.default_name = default_name
         self.problems: list[Problem] = []
@@ -395,8 +491,8 @@ class _Context:
         self.problems.append(Problem(path, message))
 
     def lookup(self, dotted: str) -> Any:
-        """A value anywhere in the recipe being validated, or None when absent or invalid."""
-        node: Any = _Draft(Recipe, self.root)
+        """A value anywhere in the file being validated, or None when absent or invalid."""
+        node: Any = _Draft(self.root_cls, self.root)
         for part in dotted.split("."):
             node = node.values.get(part) if isinstance(node, _Draft) else None
         return None if node is _INVALID or isinstance(node, _Draft) else node
@@ -406,31 +502,44 @@ def load_recipe(path: str | os.PathLike, overrides: Mapping[str, Any] | None = N
     """Read and validate a recipe YAML file, after applying dotted ``overrides`` (see ``apply_overrides``).
     Raises RecipeError listing every problem."""
     source = str(path)
-    file = Path(path).expanduser()
-    try:
-        text = file.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise RecipeError(source, [("", f"cannot read the recipe: {getattr(err, 'strerror', None) or err}")])
-    data = _parse_yaml(text, source)
+    data = read_yaml(path)
     if overrides:
         data = apply_overrides(_top_mapping(data, source), overrides, source=source)
-    return recipe_from_dict(data, file.parent, source=source)
+    return recipe_from_dict(data, Path(path).expanduser().parent, source=source)
+
+
+def read_yaml(path: str | os.PathLike, what: str = "recipe") -> Any:
+    """The YAML file at ``path`` as plain Python, read as recipes are (duplicate keys refused, 1e-3 a number);
+    RecipeError naming ``path`` (and the line and column) when it cannot be read or parsed; ``what`` names the
+    kind of file in the message."""
+    try:
+        text = Path(path).expanduser().read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise RecipeError(str(path), [("", f"cannot read the {what}: {getattr(err, 'strerror', None) or err}")])
+    return _parse_yaml(text, str(path))
 
 
 def recipe_from_dict(data: Mapping[str, Any], base_dir: str | os.PathLike, source: str = "<recipe>") -> Recipe:
     """Validate a recipe already read into plain Python (YAML/JSON types); relative paths resolve against
     ``base_dir``; ``source`` names the file in messages and gives the default name (its stem)."""
-    data = _top_mapping(data, source)
+    recipe = section_from_dict(Recipe, _top_mapping(data, source), base_dir, source)
+    return dataclasses.replace(recipe, source=source)
+
+
+def section_from_dict(cls: type, data: Mapping[str, Any], base_dir: str | os.PathLike, source: str):
+    """Validate ``data`` into the section type ``cls`` (a Recipe, or a file of another kind declared with
+    Section and ``setting``) by the rules above; relative paths resolve against ``base_dir``; ``source`` names
+    the file in messages and gives the default name (its stem). Raises RecipeError listing every problem."""
     default_name = Path(source).stem if not source.startswith("<") else "recipe"
-    ctx = _Context(Path(os.path.abspath(Path(base_dir).expanduser())), default_name)
-    draft = _section(Recipe, data, "", ctx, values=ctx.root)
+    ctx = _Context(cls, Path(os.path.abspath(Path(base_dir).expanduser())), default_name)
+    draft = _section(cls, data, "", ctx, values=ctx.root)
     for resolve in ctx.deferred:  # resolving a section may queue more; the loop picks them up
         resolve()
     for check in ctx.checks:
         check()
     if ctx.problems:
         raise RecipeError(source, ctx.problems)
-    return dataclasses.replace(_build(draft), source=source)
+    return _build(draft)
 
 
 def recipe_hash(recipe: Recipe) -> str:
@@ -484,7 +593,7 @@ def _schema_problem(parts: list[str]) -> Problem | None:
                 return None  # free-form below this point
             return Problem(".".join(parts), f"{'.'.join(parts[:i])} holds a value, not a section")
         if part not in _field_names(cls):
-            return Problem(".".join(parts[:i + 1]), _unknown_key_message(part, _field_names(cls)))
+            return Problem(".".join(parts[:i + 1]), _unknown_key_message(part, _field_names(cls), Recipe))
         hint = _hints(cls)[part]
     return None
 
@@ -492,6 +601,9 @@ def _schema_problem(parts: list[str]) -> Problem | None:
 def _parse_yaml(text: str, source: str) -> Any:
     try:
         return yaml.load(text, Loader=_RecipeLoader)
+    except _YamlTooLarge as err:
+        mark = err.problem_mark
+        raise RecipeError(source, [(f"line {mark.line + 1}, column {mark.column + 1}", err.problem)]) from None
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -508,8 +620,40 @@ def _top_mapping(data: Any, source: str) -> Mapping:
     return data
 
 
+# A recipe is a few hundred values a few levels deep; these stop a small file from exhausting the machine
+# (an alias bomb: 500 bytes of nested anchors expand to billions of values; a 100000-deep list: RecursionError).
+MAX_YAML_DEPTH = 100  # nesting levels of mappings and lists
+MAX_YAML_VALUES = 100_000  # values after expanding aliases, the way every reader of the data sees them
+
+
+class _YamlTooLarge(yaml.MarkedYAMLError):
+    """A YAML document over MAX_YAML_DEPTH or MAX_YAML_VALUES, refused before it is built."""
+
+
 class _RecipeLoader(yaml.SafeLoader):
-    """SafeLoader that rejects duplicate keys and reads 1e-3 as a number (YAML 1.1 alone wants 1.0e-3)."""
+    """SafeLoader that rejects duplicate keys, reads 1e-3 as a number (YAML 1.1 alone wants 1.0e-3), and refuses
+    documents nested deeper than MAX_YAML_DEPTH or expanding (through aliases) to over MAX_YAML_VALUES values."""
+
+    _depth = 0
+
+    def fetch_flow_collection_start(self, token_class):
+        # the scanner looks ahead through every open [ or { at a cost that grows with their number: stop it early
+        if self.flow_level >= MAX_YAML_DEPTH:
+            raise _too_deep(self.get_mark())
+        super().fetch_flow_collection_start(token_class)
+
+    def compose_node(self, parent, index):
+        if self._depth >= MAX_YAML_DEPTH:
+            raise _too_deep(self.peek_event().start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_document(self, node):
+        _check_expanded_size(node)
+        return super().construct_document(node)
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -520,6 +664,36 @@ class _RecipeLoader(yaml.SafeLoader):
             if isinstance(key, typing.Hashable):
                 seen.add(key)
         return super().construct_mapping(node, deep)
+
+
+def _too_deep(mark: yaml.Mark) -> _YamlTooLarge:
+    return _YamlTooLarge(problem=f"nested deeper than {MAX_YAML_DEPTH} levels (MAX_YAML_DEPTH)", problem_mark=mark)
+
+
+def _check_expanded_size(root: yaml.Node) -> None:
+    """Raise _YamlTooLarge, at the node that crosses the limit, when ``root`` expands to over MAX_YAML_VALUES
+    values or an alias refers to a node that contains it. Each node is counted once (shared ones by their
+    size), so this costs the size of the file, not of the expansion; the recursion is bounded by MAX_YAML_DEPTH."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        if id(node) in sizes:
+            return sizes[id(node)]
+        if id(node) in open_nodes:
+            raise _YamlTooLarge(problem="an alias refers to a node that contains it", problem_mark=node.start_mark)
+        open_nodes.add(id(node))
+        children = ([n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode)
+                    else node.value if isinstance(node, yaml.SequenceNode) else [])
+        total = 1 + sum(size(child) for child in children)
+        if total > MAX_YAML_VALUES:
+            raise _YamlTooLarge(problem=f"holds more than {MAX_YAML_VALUES} values once its aliases are expanded "
+                                        "(MAX_YAML_VALUES)", problem_mark=node.start_mark)
+        open_nodes.discard(id(node))
+        sizes[id(node)] = total
+        return total
+
+    size(root)
 
 
 _RecipeLoader.add_implicit_resolver("tag:yaml.org,2002:float",
@@ -574,7 +748,7 @@ def _section(cls: type, data: Any, path: str, ctx: _Context, values: dict | None
     names = _field_names(cls)
     for key in data:
         if key not in names:
-            ctx.report(_join(path, str(key)), _unknown_key_message(str(key), names))
+            ctx.report(_join(path, str(key)), _unknown_key_message(str(key), names, ctx.root_cls))
     values = {} if values is None else values
     for f in _fields(cls):
         _field(f, _hints(cls)[f.name], data, values, _join(path, f.name), ctx)
@@ -614,7 +788,8 @@ def _resolve_absent(f: dataclasses.Field, section: type | None, values: dict, pa
     elif section is not None:
         values[f.name] = _section(section, {}, path, ctx)
     elif "auto" in rules:
-        values[f.name] = rules["auto"](values, ctx)
+        value = rules["auto"](values, ctx)
+        values[f.name] = f.default if value is None else value
 
 
 def _check_field(f: dataclasses.Field, given: bool, values: dict, path: str, ctx: _Context) -> None:
@@ -695,7 +870,7 @@ def _convert(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
     if not _accepts(hint, value):
         return _mismatch(hint, value, path, ctx)
     try:
-        return _SCALARS[hint](value, path, ctx)
+        return _SCALARS[hint].convert(value, path, ctx)
     except ValueError as err:
         ctx.report(path, str(err))
         return _INVALID
@@ -718,20 +893,14 @@ def _accepts(hint: Any, value: Any) -> bool:
     """Whether ``value`` has the Python shape ``hint`` reads (before content checks)."""
     if _union_args(hint):
         return any(_accepts(m, value) for m in _union_args(hint))
-    if hint is type(None):
-        return value is None
-    if (isinstance(hint, type) and dataclasses.is_dataclass(hint)) or hint is JSONMapping:
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return isinstance(value, Mapping)
     if typing.get_origin(hint) is tuple:
         return isinstance(value, (list, tuple))
     if typing.get_origin(hint) is Literal:
         return any(type(value) is type(option) for option in typing.get_args(hint))
-    if hint is ByteSize:
-        return isinstance(value, (int, str)) and not isinstance(value, bool)
-    return isinstance(value, _KINDS[hint]) and (hint is bool or not isinstance(value, bool))
-
-
-_KINDS = {bool: bool, int: int, float: (int, float), str: str, PathValue: str, Location: str, CustomReader: str}
+    kinds = _SCALARS[hint].kinds
+    return isinstance(value, kinds) and (bool in kinds or not isinstance(value, bool))
 
 
 def _mismatch(hint: Any, value: Any, path: str, ctx: _Context) -> Any:
@@ -748,13 +917,6 @@ def _literal_options(hint: Any) -> list:
     return list(typing.get_args(hint)) if typing.get_origin(hint) is Literal else []
 
 
-_DESCRIPTIONS = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
-                 PathValue: "a path", Location: "a path or a URI such as 's3://bucket/prefix'",
-                 ByteSize: "a size (bytes, or a string such as '256MB')",
-                 CustomReader: "a custom reader 'package.module:function'", JSONMapping: "a mapping",
-                 type(None): "null"}
-
-
 def _describe(hint: Any) -> str:
     if _union_args(hint):
         parts = [_describe(m) for m in _union_args(hint)]
@@ -765,7 +927,7 @@ def _describe(hint: Any) -> str:
         return "a list"
     if dataclasses.is_dataclass(hint):
         return "a mapping"
-    return _DESCRIPTIONS[hint]
+    return _SCALARS[hint].description
 
 
 def _got(value: Any) -> str:
@@ -781,21 +943,24 @@ def _got(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _unknown_key_message(key: str, names: list[str]) -> str:
+def _unknown_key_message(key: str, names: list[str], root: type) -> str:
     close = difflib.get_close_matches(key, names, n=1)
     if close:
         return f"unknown key; did you mean {close[0]!r}?"
-    elsewhere = [p for p in schema_paths() if p.rsplit(".", 1)[-1] == key] or \
-        [p for p in schema_paths() if p.rsplit(".", 1)[-1] in difflib.get_close_matches(key, _leaf_names(), n=1)]
+    paths = schema_paths(root)
+    leaves = sorted({p.rsplit(".", 1)[-1] for p in paths})
+    elsewhere = [p for p in paths if p.rsplit(".", 1)[-1] == key] or \
+        [p for p in paths if p.rsplit(".", 1)[-1] in difflib.get_close_matches(key, leaves, n=1)]
     if elsewhere:
         return f"unknown key; did you mean {elsewhere[0]!r}?"
     return f"unknown key; expected one of: {', '.join(names)}"
 
 
 @functools.cache
-def schema_paths() -> tuple[str, ...]:
-    """Every dotted key of the recipe format, sections included, in declaration order."""
-    return _paths_below(Recipe, "")
+def schema_paths(root: type | None = None) -> tuple[str, ...]:
+    """Every dotted key of the recipe format (or of the section type ``root``), sections included, in
+    declaration order."""
+    return _paths_below(root or Recipe, "")
 
 
 def _paths_below(cls: type, prefix: str) -> tuple[str, ...]:
@@ -806,10 +971,6 @@ def _paths_below(cls: type, prefix: str) -> tuple[str, ...]:
         if section is not None:
             paths.extend(_paths_below(section, paths[-1]))
     return tuple(paths)
-
-
-def _leaf_names() -> list[str]:
-    return sorted({p.rsplit(".", 1)[-1] for p in schema_paths()})
 
 
 def _to_float(value, path, ctx) -> float:
@@ -824,9 +985,16 @@ def _to_path(value, path, ctx) -> Path:
     return Path(os.path.abspath(ctx.base_dir / Path(value).expanduser()))
 
 
-def _to_location(value, path, ctx) -> Path | str:
-    from .storage import is_uri
+_URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")
 
+
+def is_uri(location) -> bool:
+    """True for a ``scheme://...`` Location (an object store), False for a local path (``C:\\`` and
+    ``file://`` included)."""
+    return isinstance(location, str) and bool(_URI.match(location)) and not location.startswith("file://")
+
+
+def _to_location(value, path, ctx) -> Path | str:
     return value.strip().rstrip("/") if is_uri(value.strip()) else _to_path(value, path, ctx)
 
 
@@ -859,24 +1027,34 @@ def _non_json(value: Any, path: str):
         yield path, f"expected a plain value (string, number, true/false, null, list or mapping), got {_got(value)}"
 
 
-_SCALARS: dict[Any, Callable[[Any, str, _Context], Any]] = {
-    type(None): lambda v, p, c: None,
-    bool: lambda v, p, c: v,
-    int: lambda v, p, c: v,
-    str: lambda v, p, c: v,
-    float: _to_float,
-    PathValue: _to_path,
-    Location: _to_location,
-    ByteSize: lambda v, p, c: parse_size(v),
-    CustomReader: _to_custom_reader,
-    JSONMapping: _to_json_mapping,
+class _Scalar(NamedTuple):
+    kinds: tuple[type, ...]  # the Python types that YAML gives for it (a bool is none of int or float)
+    description: str  # in "expected <description>, got ..."
+    convert: Callable[[Any, str, _Context], Any]  # (value, path, ctx) -> value; ValueError is the message
+
+
+def _same(value, path, ctx):
+    return value
+
+
+_SCALARS = {
+    type(None): _Scalar((type(None),), "null", _same),
+    bool: _Scalar((bool,), "true or false", _same),
+    int: _Scalar((int,), "an integer", _same),
+    float: _Scalar((int, float), "a number", _to_float),
+    str: _Scalar((str,), "a string", _same),
+    PathValue: _Scalar((str,), "a path", _to_path),
+    Location: _Scalar((str,), "a path or a URI such as 's3://bucket/prefix'", _to_location),
+    ByteSize: _Scalar((int, str), "a size (bytes, or a string such as '256MB')", lambda v, p, c: parse_size(v)),
+    CustomReader: _Scalar((str,), "a custom reader 'package.module:function'", _to_custom_reader),
+    JSONMapping: _Scalar((Mapping,), "a mapping", _to_json_mapping),
 }
 
 
 def _build(value: Any) -> Any:
     if isinstance(value, _Draft):
         return value.cls(**{k: _build(v) for k, v in value.values.items()})
-    return value
+    return tuple(_build(v) for v in value) if isinstance(value, tuple) else value
 
 
 def _plain(value: Any, content_only: bool = False) -> Any:

@@ -11,37 +11,51 @@ that is complete on local disk in one request (a single PUT; above the store's p
 that S3 shows only once completed). Object stores have no rename and no lock: nothing is ever staged in the
 store, and one writer at a time per prefix is the user's to ensure.
 
+Paths read from a dataset (records, manifests) are untrusted: ``inside`` says whether one stays in the dataset
+(a local folder follows symlinks; an object store key may not climb out with ``..``), and ``check_inside``
+refuses a write that would leave it.
+
 Object store settings come from the standard variables (``AWS_ENDPOINT_URL``, ``AWS_ACCESS_KEY_ID``,
 ``AWS_SECRET_ACCESS_KEY``, ``AWS_DEFAULT_REGION``, ...) or from ``options``, the keyword arguments of the
 scheme's ``pyarrow.fs`` class (``output.storage_options`` in a recipe), which take precedence.
 """
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
+import logging
 import os
-import re
+import posixpath
 import shutil
 import tempfile
-from pathlib import Path
+import time
+from contextlib import contextmanager, nullcontext
+from pathlib import Path, PurePosixPath
 
 from .errors import InputError
+from .recipe import is_uri
 from .shards import json_text, write_text_atomic
 
-_URI = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]+://")
+try:
+    import fcntl
+except ImportError:  # Windows: output folders are not locked
+    fcntl = None
+
+log = logging.getLogger(__name__)
+
 _BLOCK_BYTES = 1 << 20
 _SECRET_OPTIONS = {"access_key", "secret_key", "session_token"}
 MIN_PYARROW_FOR_S3 = 21  # S3FileSystem(allow_delayed_open=...)
-
-
-def is_uri(location) -> bool:
-    """True for ``scheme://...`` (an object store), False for a local path (``C:\\`` included)."""
-    return isinstance(location, str) and bool(_URI.match(location)) and not location.startswith("file://")
+LOCK_WAIT_S = 10.0  # how long a build waits for another one (or a killed one's last workers) to release a folder
 
 
 def open_storage(location, options: dict | None = None):
-    """The storage at ``location``: a local folder (a path) or an object store prefix (a URI). An object
-    store is opened once per process (a forked worker opens its own: the S3 client is not fork-safe)."""
+    """The storage at ``location``: a local folder (a path) or an object store prefix (a URI); a storage is
+    returned as it is. An object store is opened once per process (a forked worker opens its own: the S3
+    client is not fork-safe)."""
+    if isinstance(location, (LocalStorage, ObjectStorage)):
+        return location
     if not is_uri(location):
         return LocalStorage(Path(location))
     key = (os.getpid(), location, json.dumps(options or {}, sort_keys=True))
@@ -51,6 +65,23 @@ def open_storage(location, options: dict | None = None):
 
 
 _opened: dict[tuple, "ObjectStorage"] = {}
+
+
+def _glob(files: list[str], pattern: str) -> list[str]:
+    """The relative ``files`` that ``pattern`` matches part by part (``*`` stays within a folder), sorted."""
+    parts = PurePosixPath(pattern).parts
+    return sorted(f for f in files if len(PurePosixPath(f).parts) == len(parts)
+                  and all(fnmatch.fnmatchcase(a, b) for a, b in zip(PurePosixPath(f).parts, parts)))
+
+
+def _fixed_prefix(pattern: str) -> str:
+    """The folders of ``pattern`` before its first wildcard: where to list."""
+    fixed = []
+    for part in PurePosixPath(pattern).parts[:-1]:
+        if any(c in part for c in "*?["):
+            break
+        fixed.append(part)
+    return "/".join(fixed)
 
 
 def _file_sha256(stream) -> str:
@@ -67,6 +98,7 @@ class LocalStorage:
 
     def __init__(self, root: Path):
         self.root = Path(root)
+        self.location = self.root  # what the dataset is named by: a path here, the URI in an object store
 
     def __str__(self) -> str:
         return str(self.root)
@@ -113,6 +145,86 @@ class LocalStorage:
         with open(self.path(relative), "rb") as f:
             return _file_sha256(f)
 
+    def inside(self, relative: str | Path) -> bool:
+        """Whether ``relative`` resolves (symlinks followed) to a path inside the folder."""
+        root = self.root.resolve()
+        return (root / relative).resolve().is_relative_to(root)
+
+    def check_inside(self, relative: str) -> None:
+        """InputError naming the symlink on the way that leads ``relative``, a file about to be written, out of
+        the folder (no write follows a symlink out of the dataset folder)."""
+        if self.inside(relative):
+            return
+        parts = PurePosixPath(relative).parts
+        for depth in range(1, len(parts) + 1):
+            step = self.root / Path(*parts[:depth])
+            if not self.inside(Path(*parts[:depth])):
+                raise InputError(step, "output.dir", f"leads outside the dataset folder (to {step.resolve()}); "
+                                                     "dataforge writes only inside it: remove the link")
+        raise InputError(self.path(relative), "output.dir", "is outside the dataset folder")
+
+    def check_no_link_out(self, names) -> None:
+        """InputError when a symlink among ``names`` (top-level entries) or under them leads out of the folder."""
+        for name in names:
+            self.check_inside(name)
+            top = self.path(name)
+            if not top.is_dir():
+                continue
+            for folder, dirs, files in os.walk(top):  # links are checked, never followed
+                for entry in dirs + files:
+                    self.check_inside((Path(folder) / entry).relative_to(self.root).as_posix())
+
+    @contextmanager
+    def lock(self):
+        """Create the folder if needed and hold an exclusive lock on it while the block runs.
+
+        Forked workers share the lock, so the folder of a killed build stays locked until its last worker is
+        gone. InputError when another build holds it for more than ``LOCK_WAIT_S`` seconds."""
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(self.root, "output.dir", f"cannot create the folder: {err.strerror or err}") from None
+        if fcntl is None:
+            yield
+            return
+        fd = os.open(self.root, os.O_RDONLY)
+        try:
+            deadline = time.monotonic() + LOCK_WAIT_S
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() > deadline:
+                        raise InputError(self.root, "output.dir", "another dataforge build is writing to this "
+                                                                  "folder") from None
+                    time.sleep(0.1)
+                except OSError as err:  # a file system without locks (some network mounts)
+                    log.warning("cannot lock %s (%s); make sure no other build writes to it", self.root,
+                                err.strerror)
+                    break
+            yield
+        finally:
+            os.close(fd)
+
+    def missing_root(self) -> Path | None:
+        """The outermost folder of the root (itself or a parent) that does not exist yet; None when it exists."""
+        missing = None
+        for folder in [self.root, *self.root.parents]:
+            if folder.exists():
+                break
+            missing = folder
+        return missing
+
+    def remove_stale_temps(self) -> None:
+        """Delete the hidden temporary files (``.*.tmp``) that a killed writer left."""
+        for temp in list(self.root.rglob(".*.tmp")):
+            temp.unlink(missing_ok=True)
+
+    def glob(self, pattern: str) -> list[str]:
+        """The files matching ``pattern`` (relative, ``*`` within a folder), sorted."""
+        return _glob(self.list_files(_fixed_prefix(pattern)) if self.root.is_dir() else [], pattern)
+
     def open_input(self, relative: str) -> Path:
         """What pyarrow reads the file from: its path."""
         return self.path(relative)
@@ -138,7 +250,7 @@ class ObjectStorage:
     is_local = False
 
     def __init__(self, uri: str, options: dict | None = None):
-        self.uri = uri.rstrip("/")
+        self.uri = self.location = uri.rstrip("/")
         self.fs, self.base = _filesystem(self.uri, options or {})
         self.base = self.base.rstrip("/")
         self._staging: Path | None = None
@@ -213,6 +325,34 @@ class ObjectStorage:
     def sha256(self, relative: str) -> str:
         with self.fs.open_input_stream(self.key(relative)) as f:
             return _file_sha256(f)
+
+    def inside(self, relative: str | Path) -> bool:
+        """Whether the key ``relative`` stays under the prefix (not absolute, no climbing out with ``..``)."""
+        text = PurePosixPath(relative).as_posix()
+        normal = posixpath.normpath(text)
+        return not text.startswith("/") and normal != ".." and not normal.startswith("../")
+
+    def check_inside(self, relative: str) -> None:
+        if not self.inside(relative):
+            raise InputError(f"{self.uri}/{relative}", "output.dir", "is outside the dataset prefix")
+
+    def check_no_link_out(self, names) -> None:
+        """Nothing to check: an object store has no links."""
+
+    def lock(self):
+        """No lock (a store has none: one writer per prefix is the user's to ensure); the bucket is checked."""
+        self.check_bucket()
+        return nullcontext()
+
+    def missing_root(self) -> None:
+        """None: a prefix is never created, only the keys under it."""
+        return None
+
+    def remove_stale_temps(self) -> None:
+        """Nothing to remove: files are staged on local disk, never in the store."""
+
+    def glob(self, pattern: str) -> list[str]:
+        return _glob(self.list_files(_fixed_prefix(pattern)), pattern)
 
     def open_input(self, relative: str):
         """A seekable pyarrow file (ranged reads, so a Parquet footer is read alone)."""

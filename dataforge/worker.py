@@ -11,12 +11,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
-from .output_folder import REASONING_DIR, STEPS_DIR, shard_record_name
+from .description import REASONING_DIR, STEPS_DIR
+from .output_folder import shard_record_name
 from .planning import ShardPlan
 from .prompts import REASONING_TASK
 from .recipe import Recipe
-from .samples import (PoseEncoder, PoseRenderer, Timings, action_space, episode_rows, episode_steps,
-                      reasoning_features, step_features)
+from .samples import (PoseEncoder, PoseRenderer, Timings, episode_rows, episode_steps, reasoning_features,
+                      step_features)
 from .shards import ShardWriter, arrow_schema, file_sha256
 from .storage import open_storage
 
@@ -69,18 +70,8 @@ class Trajectory:
         if self.rollout is None:
             return episode_steps(self.episode, recipe)
         from .recovery import recovery_step_samples
-        return recovery_step_samples(self.rollout, action_space(recipe), recipe.future_actions,
+        return recovery_step_samples(self.rollout, recipe.actions, recipe.future_actions,
                                      recipe.history.frames, recipe.history.policy)
-
-
-def recovery_config(recipe: Recipe):
-    """The recovery package's config for ``recipe.recovery``."""
-    from .recovery import AgentBody, RecoveryConfig
-
-    r, agent = recipe.recovery, recipe.recovery.agent
-    return RecoveryConfig(beta=r.beta, deviations=r.deviations, rollouts=r.rollouts, seed=r.seed,
-                          max_steps=r.max_steps, max_burst=r.max_burst, stop_radius=r.stop_radius_m,
-                          agent=AgentBody(agent.radius_m, agent.height_m, agent.max_climb_m, agent.slide))
 
 
 def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Trajectory], object]:
@@ -90,7 +81,7 @@ def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Traject
         return [Trajectory(episode)], None
     from .recovery import recovery_rollouts
 
-    rollouts, stats = recovery_rollouts(episode, _scene(recipe, plan), recovery_config(recipe))
+    rollouts, stats = recovery_rollouts(episode, _scene(recipe, plan), recipe.recovery)
     own = [Trajectory(episode)] if recipe.recovery.keep_oracle else []
     return own + [Trajectory(r.episode, r) for r in rollouts], stats
 
@@ -153,7 +144,8 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
             yield samples
         for writer in writers:
             writer.flush()
-    return [writer.finish() for writer in writers], timings
+    device = getattr(renderer.renderer, "device", "") if renderer is not None else ""
+    return [writer.finish(device) for writer in writers], timings
 
 
 def _render_and_encode(renderer: PoseRenderer, encoders: list[PoseEncoder], poses: list) -> list[list]:
@@ -198,11 +190,13 @@ class _VariantWriter:
         row_group = self.recipe.output.row_group_bytes
         self.files = {"steps": f"{STEPS_DIR}/{self.plan.name}.parquet",
                       "reasoning": f"{REASONING_DIR}/{self.plan.name}.parquet"}
+        for relative in (*self.files.values(), shard_record_name(self.plan.name)):
+            self.storage.check_inside(relative)
         self.staged = {kind: self.storage.staging_path(relative) for kind, relative in self.files.items()}
         self.steps_out = stack.enter_context(
             ShardWriter(self.staged["steps"], arrow_schema(step_features(self.recipe)), row_group))
         self.reasoning_out = stack.enter_context(
-            ShardWriter(self.staged["reasoning"], arrow_schema(reasoning_features()), row_group))
+            ShardWriter(self.staged["reasoning"], arrow_schema(reasoning_features(self.recipe)), row_group))
 
     def rows(self, trajectory: Trajectory, encoded: list):
         return episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded)
@@ -225,11 +219,14 @@ class _VariantWriter:
             self.steps_out.flush()
             self.reasoning_out.flush()
 
-    def finish(self) -> dict:
-        """Publish the shard's files, then its record (which makes the shard done); returns the record."""
+    def finish(self, device: str) -> dict:
+        """Publish the shard's files, then its record (which makes the shard done); returns the record.
+        ``device`` is the renderer's (records are not hashed: a shard rendered on another device shows in
+        meta/info.json, not in the content hash)."""
         rows = {"steps": self.steps_out.rows, "reasoning": self.reasoning_out.rows}
         record = {
-            "name": self.plan.name, "index": self.plan.index, "scene_id": self.plan.scene_id,
+            "name": self.plan.name, "index": self.plan.index, "split": self.plan.split,
+            "scene_id": self.plan.scene_id, "device": device,
             "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped,
             "files": {kind: _file_record(self.staged[kind], relative, rows[kind])
                       for kind, relative in self.files.items()},

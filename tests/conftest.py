@@ -199,3 +199,141 @@ def eco_tiny_recipe(tmp_path, monkeypatch):
         return path
 
     return make
+@pytest.fixture(scope="session")
+def scene_textured_glb(tmp_path_factory):
+    """A glb with node transforms: one textured crate instanced at three nodes (moved; turned 30 degrees about
+    +Y and scaled 1.5x; tilted 20 degrees about X), a textured floor, a flat PBR box and a vertex-coloured
+    sphere, all within 6 m of the origin. Returns its path."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    yy, xx = np.mgrid[0:64, 0:64]
+    pattern = np.stack([128 + 100 * np.sin(xx / 3.0), 128 + 90 * np.cos(yy / 5.0), 128 + 60 * np.sin((xx + yy) / 7.0)],
+                       -1).astype(np.uint8)
+    wood = trimesh.visual.material.PBRMaterial(name="wood", baseColorTexture=Image.fromarray(pattern))
+    crate = trimesh.creation.box(extents=(0.8, 0.8, 0.8))
+    crate.apply_translation([0.0, 0.4, 0.0])
+    crate.visual = trimesh.visual.TextureVisuals(uv=(crate.vertices[:, [0, 2]] + crate.vertices[:, [1, 1]]),
+                                                 material=wood)
+    tiles = trimesh.visual.material.PBRMaterial(name="tiles", baseColorTexture=Image.fromarray(pattern[::-1, ::2]))
+    floor = trimesh.creation.box(extents=(12.0, 0.02, 12.0))
+    floor.apply_translation([0.0, -0.01, 0.0])
+    floor.visual = trimesh.visual.TextureVisuals(uv=floor.vertices[:, [0, 2]] / 1.5, material=tiles)
+    paint = trimesh.visual.material.PBRMaterial(name="red paint", baseColorFactor=(200, 20, 20, 255))
+    block = trimesh.creation.box(extents=(0.5, 1.5, 0.5))
+    block.visual = trimesh.visual.TextureVisuals(material=paint)
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.4)
+    ball.visual = trimesh.visual.ColorVisuals(ball, vertex_colors=np.random.default_rng(0).integers(
+        0, 256, (len(ball.vertices), 4), dtype=np.uint8))
+    move = trimesh.transformations.translation_matrix
+    turn = trimesh.transformations.rotation_matrix
+    scene = trimesh.Scene()
+    scene.add_geometry(floor, geom_name="floor")
+    scene.add_geometry(crate, geom_name="crate", node_name="crate_a", transform=move([2.0, 0.0, -3.0]))
+    scene.add_geometry(crate, geom_name="crate", node_name="crate_b", transform=move([-2.5, 0.0, -1.5])
+                       @ turn(np.radians(30), [0, 1, 0]) @ trimesh.transformations.scale_matrix(1.5))
+    scene.add_geometry(crate, geom_name="crate", node_name="crate_c",
+                       transform=move([1.0, 0.3, 3.0]) @ turn(np.radians(20), [1, 0, 0]))
+    scene.add_geometry(block, geom_name="block", transform=move([3.5, 0.75, 1.0]))
+    scene.add_geometry(ball, geom_name="ball", transform=move([-1.5, 0.6, 2.5]))
+    path = tmp_path_factory.mktemp("scene_textured_glb") / "crates.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Texture fixtures (prefix tex_): textured glb files with glTF samplers.
+def _tex_patch_glb_json(data: bytes, edit) -> bytes:
+    """A glb's bytes with its JSON chunk changed by ``edit(header_dict)`` (in place)."""
+    import json
+    import struct
+
+    length = struct.unpack_from("<I", data, 12)[0]
+    header = json.loads(data[20:20 + length])
+    edit(header)
+    text = json.dumps(header).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + data[20 + length:]
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def _tex_with_samplers(data: bytes, samplers: dict) -> bytes:
+    """A glb's bytes with glTF sampler dicts (``{"magFilter": 9728, ...}``) given to the base colour textures of
+    the materials named in ``samplers``."""
+    def edit(header):
+        header["samplers"] = list(samplers.values())
+        for material in header["materials"]:
+            if material.get("name") in samplers:
+                texture = material["pbrMetallicRoughness"]["baseColorTexture"]["index"]
+                header["textures"][texture]["sampler"] = list(samplers).index(material["name"])
+    return _tex_patch_glb_json(data, edit)
+
+
+def _tex_quad(name, width, height, uv_lo, uv_hi, texture):
+    """A textured quad in its local xy plane, bottom edge centred on the origin."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+
+    vertices = np.array([[-width / 2, 0, 0], [width / 2, 0, 0], [width / 2, height, 0], [-width / 2, height, 0]])
+    (u0, v0), (u1, v1) = uv_lo, uv_hi
+    uv = np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]])
+    material = trimesh.visual.material.PBRMaterial(name=name, baseColorTexture=Image.fromarray(texture),
+                                                   metallicFactor=0.0, roughnessFactor=1.0)
+    return trimesh.Trimesh(vertices, [[0, 1, 2], [0, 2, 3]], process=False,
+                           visual=trimesh.visual.TextureVisuals(uv=uv, material=material))
+
+
+@pytest.fixture
+def tex_quad_glb(tmp_path):
+    """Factory ``write(samplers, name="quad.glb") -> Path``: a glb of one 2 x 2 m textured quad, material
+    "quad", whose texture gets the glTF sampler dict ``samplers["quad"]`` (none when absent)."""
+    import numpy as np
+    import trimesh
+
+    def write(samplers, name="quad.glb"):
+        texture = np.arange(16 * 16 * 3, dtype=np.uint8).reshape(16, 16, 3)
+        scene = trimesh.Scene(_tex_quad("quad", 2.0, 2.0, (0, 0), (1, 1), texture))
+        path = tmp_path / name
+        path.write_bytes(_tex_with_samplers(scene.export(file_type="glb"), samplers))
+        return path
+
+    return write
+
+
+TEX_SAMPLERS = {  # glTF samplers of the tex_transformed_glb materials (the floor has none)
+    "wall": {"magFilter": 9728, "minFilter": 9985, "wrapS": 33648, "wrapT": 33071},
+    "panel": {"magFilter": 9729, "minFilter": 9986},
+}
+
+
+@pytest.fixture(scope="session")
+def tex_transformed_glb(tmp_path_factory):
+    """A Y-up glb of three textured quads placed by node transforms (rotations, translations, a non-uniform
+    scale), random-block textures, and glTF samplers: the wall (nearest magnification, levels picked
+    nearest, u mirrored and v clamped over uv from -1.5 to 2.5), the tilted panel (nearest texels, levels
+    blended); the floor has no sampler. Returns (path, {material name: its glTF sampler dict, {} for none})."""
+    import numpy as np
+    import trimesh
+
+    rng = np.random.default_rng(5)
+
+    def blocks(size, block):
+        colours = rng.integers(20, 236, (size // block, size // block, 3)).astype(np.uint8)
+        return np.repeat(np.repeat(colours, block, axis=0), block, axis=1)
+
+    tf = trimesh.transformations
+    scene = trimesh.Scene()
+    scene.add_geometry(_tex_quad("floor", 16.0, 16.0, (0, 0), (16, 16), blocks(128, 8)), node_name="floor",
+                       transform=tf.translation_matrix([1.0, 0.0, -6.0]) @ tf.rotation_matrix(0.4, [0, 1, 0])
+                       @ tf.rotation_matrix(-np.pi / 2, [1, 0, 0]) @ tf.translation_matrix([0, -8.0, 0]))
+    scene.add_geometry(_tex_quad("wall", 4.0, 2.5, (-1.5, -1.5), (2.5, 2.5), blocks(64, 4)), node_name="wall",
+                       transform=tf.translation_matrix([-0.5, 0.0, -5.0]) @ tf.rotation_matrix(0.3, [0, 1, 0])
+                       @ np.diag([1.5, 1.0, 1.0, 1.0]))
+    scene.add_geometry(_tex_quad("panel", 3.0, 2.0, (0, 0), (6, 4), blocks(256, 4)), node_name="panel",
+                       transform=tf.translation_matrix([3.0, 0.3, -3.0]) @ tf.rotation_matrix(-1.2, [0, 1, 0])
+                       @ tf.rotation_matrix(-0.5, [1, 0, 0]))
+    path = tmp_path_factory.mktemp("tex_glb") / "transformed.glb"
+    path.write_bytes(_tex_with_samplers(scene.export(file_type="glb"), TEX_SAMPLERS))
+    return path, {"floor": {}, **TEX_SAMPLERS}

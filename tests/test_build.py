@@ -1,10 +1,5 @@
-"""Building a dataset: what a build writes, reruns, output folders it refuses, the error policy, CLI errors.
-
-The helpers here (``small_recipe``, ``r2r_recipe``, ``run_cli``, ``demo_cache``) are shared with
-test_reliability.py, test_validate.py and test_bad_input.py.
-"""
+"""Building a dataset: what a build writes, reruns, output folders it refuses, the error policy, CLI errors."""
 import fcntl
-import gzip
 import json
 import os
 import shutil
@@ -14,64 +9,14 @@ import pyarrow.dataset as ds
 import pytest
 import yaml
 
-from dataforge import builder, output_folder, scenes
+from dataforge import builder, scenes, storage
 from dataforge.builder import build
 from dataforge.planning import plan_build
-from dataforge.cli import main
 from dataforge.errors import InputError
-from dataforge.recipe import apply_overrides, load_recipe
+from dataforge.recipe import load_recipe
 from dataforge.scenes import load_scene
 from dataforge.validate import validate
-
-DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
-# 64 px images and 1 MB shards: one or two episodes per shard, a few hundred ms each
-SMALL = {"camera.width": 64, "camera.height": 64, "panorama.face_size": 64, "history.frames": 2,
-         "inputs.synthetic.episodes": 6, "output.shard_bytes": "1MB"}
-
-
-@pytest.fixture(autouse=True)
-def demo_cache(eco_cache, monkeypatch):
-    """Generated demo houses go to the session's cache folder, for builds here and in subprocesses."""
-    monkeypatch.setenv("DATAFORGE_CACHE", str(eco_cache))
-
-
-def small_recipe(folder: Path, overrides: dict | None = None) -> Path:
-    """recipes/demo.yaml made small (``SMALL``) plus dotted ``overrides``, written to ``folder/recipe.yaml``;
-    its output folder is ``folder/out``."""
-    data = apply_overrides(yaml.safe_load(DEMO_RECIPE.read_text()), {**SMALL, "output.dir": "out", **(overrides or {})})
-    path = folder / "recipe.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-def r2r_recipe(folder: Path, episodes_dir: Path, scenes_root: Path, overrides: dict | None = None) -> Path:
-    """``small_recipe`` reading the R2R-CE split "demo" in ``episodes_dir`` with scenes under ``scenes_root``."""
-    inputs = {"format": "r2r_ce", "path": str(episodes_dir), "split": "demo", "scenes_root": str(scenes_root),
-              "up_axis": "y"}
-    return small_recipe(folder, {"inputs": inputs, **(overrides or {})})
-
-
-def run_cli(capsys, *argv) -> tuple[int, list[str], str]:
-    """``dataforge *argv`` in this process: (exit code, stderr lines, stdout)."""
-    code = main([str(a) for a in argv])
-    captured = capsys.readouterr()
-    return code, captured.err.splitlines(), captured.out
-
-
-def demo_split(episodes_dir: Path, folder: Path):
-    """A copy of the demo split in ``folder`` to edit: (episodes dir, episode file content, ground truth)."""
-    target = folder / "episodes"
-    shutil.copytree(episodes_dir, target)
-    contents = [json.loads(gzip.decompress((target / "demo" / name).read_bytes()))
-                for name in ("demo.json.gz", "demo_gt.json.gz")]
-    return target, *contents
-
-
-def write_split(episodes_dir: Path, episodes: dict, ground_truth: dict) -> None:
-    """Write the edited episode file and ground truth of ``demo_split`` back."""
-    for name, content in (("demo.json.gz", episodes), ("demo_gt.json.gz", ground_truth)):
-        (episodes_dir / "demo" / name).write_bytes(gzip.compress(json.dumps(content).encode()))
-
+from build_helpers import demo_cache, demo_split, r2r_recipe, run_cli, small_recipe, write_split  # noqa: F401
 
 def test_build_writes_shards_that_pyarrow_reads_in_episode_and_step_order(tmp_path):
     summary = build(small_recipe(tmp_path), limit=3, progress=False)
@@ -115,7 +60,7 @@ def test_a_folder_that_holds_no_build_is_never_written_to(tmp_path, capsys):
 def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
     recipe = small_recipe(tmp_path)
     (tmp_path / "out").mkdir()
-    monkeypatch.setattr(output_folder, "LOCK_WAIT_S", 0.2)
+    monkeypatch.setattr(storage, "LOCK_WAIT_S", 0.2)
     fd = os.open(tmp_path / "out", os.O_RDONLY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)  # as a running build holds it
@@ -124,6 +69,28 @@ def test_a_second_build_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
     finally:
         os.close(fd)
     assert build(recipe, limit=1, progress=False).episodes == 1
+
+
+def test_the_description_records_the_renderer_and_its_device(tmp_path):
+    from dataforge.description import DatasetDescription
+
+    out = build(small_recipe(tmp_path), limit=1, progress=False).out_dir
+    renderer = DatasetDescription.read(out).renderer
+    assert (renderer.name, renderer.devices) == ("raycast", ("open3d-embree cpu",))
+
+
+def test_a_renderer_setting_typo_is_refused_before_any_episode_is_read(tmp_path, capsys, monkeypatch):
+    from dataforge import inputs
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("episodes were read")
+
+    monkeypatch.setattr(inputs, "read_inputs", no_reading)
+    recipe = small_recipe(tmp_path, {"on_error": "skip", "renderer.settings": {"thraeds": 2}})
+    code, err, _ = run_cli(capsys, "build", str(recipe))
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith(f"dataforge: error: {recipe}: renderer.settings.thraeds: ")
+    assert not (tmp_path / "out").exists()
 
 
 def test_the_built_in_readers_get_the_recipes_action_space(tmp_path):
@@ -157,6 +124,23 @@ def test_on_error_stop_ends_the_build_at_the_first_bad_episode_and_writes_nothin
     assert code == 2 and len(err) == 1
     assert err[0].startswith("dataforge: error: ") and "episode 2.scene_id: no scene file for" in err[0]
     assert not (recipe.parent / "out").exists()
+
+
+@pytest.mark.parametrize("scene_id", ["../outside/house.glb", "ABSOLUTE", "../../../../../../../../etc/passwd"])
+def test_a_scene_id_that_leads_outside_the_scenes_root_is_refused(tmp_path, scene_demo, capsys, scene_id):
+    scenes_root, episodes_dir = scene_demo
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    house = tmp_path / "outside" / "house.glb"  # a sound mesh: only where it lies is wrong
+    house.parent.mkdir()
+    shutil.copy(scenes_root / episodes["episodes"][0]["scene_id"], house)
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "demo").symlink_to(scenes_root / "demo")  # a link inside the root is followed
+    episodes["episodes"][1]["scene_id"] = str(house) if scene_id == "ABSOLUTE" else scene_id
+    write_split(split, episodes, ground_truth)
+    code, err, _ = run_cli(capsys, "-q", "build", r2r_recipe(tmp_path, split, tmp_path / "scenes", {"inputs.limit": 2}))
+    assert code == 2 and len(err) == 1
+    assert f"{tmp_path / 'scenes'}: episode 2.scene_id: scene " in err[0] and "leads outside the scenes root" in err[0]
+    assert not (tmp_path / "out").exists()
 
 
 def test_on_error_skip_lists_each_skipped_episode_with_its_reason(flawed_recipe, capsys):
@@ -257,9 +241,44 @@ def test_workers_take_shards_scene_by_scene_biggest_scene_and_shard_first():
     from dataforge.planning import ShardPlan
 
     def plan(index, scene, steps):
-        return ShardPlan(index, scene, Path(scene), [], steps)
+        return ShardPlan(index, "demo", scene, Path(scene), [], steps)
 
     plans = [plan(0, "a", 30), plan(1, "a", 10), plan(2, "b", 50), plan(3, "c", 40), plan(4, "c", 35),
              plan(5, "c", 40)]
     # scene c has 115 steps, b 50, a 40; ties between equal shards go by index
     assert [p.index for p in work_order(plans)] == [3, 5, 4, 2, 0, 1]
+
+
+@pytest.mark.slow
+def test_several_splits_in_one_build_are_each_a_hugging_face_split(tmp_path, scene_demo):
+    import dataforge
+    from dataforge.description import DatasetDescription
+
+    scenes_root, episodes_dir = scene_demo
+    episodes = tmp_path / "episodes"
+    for split in ("train", "val_seen"):  # the demo split copied under two names
+        (episodes / split).mkdir(parents=True)
+        for suffix in (".json.gz", "_gt.json.gz"):
+            shutil.copy(episodes_dir / "demo" / f"demo{suffix}", episodes / split / f"{split}{suffix}")
+    recipe = r2r_recipe(tmp_path, episodes, scenes_root, {"inputs.splits": ["train", "val_seen"],
+                                                          "inputs.limit": 1, "license": "other"})
+    build(recipe, progress=False)
+    out = tmp_path / "out"
+    assert validate(out, progress=False) == []
+    steps = DatasetDescription.read(out).tables["steps"]
+    assert list(steps.data_files) == ["train", "val_seen"]
+    for split, files in steps.data_files.items():
+        rows = ds.dataset([out / f for f in files]).to_table(columns=["split"]).column("split").to_pylist()
+        assert rows and set(rows) == {split}
+        assert len(dataforge.open(out, split=split)) == len(rows)
+
+    header = yaml.safe_load((out / "README.md").read_text().split("---")[1])
+    assert header["license"] == "other" and header["size_categories"] == ["n<1K"]
+    steps_config = next(c for c in header["configs"] if c["config_name"] == "steps")
+    assert [s["split"] for s in steps_config["data_files"]] == ["train", "val_seen"]
+    features = {f["name"]: f for f in header["dataset_info"][0]["features"]}
+    assert features["rgb"] == {"name": "rgb", "dtype": "image"} and features["history"]["sequence"] == "image"
+    assert features["step"]["dtype"] == "int32"
+    datasets = pytest.importorskip("datasets")
+    val = datasets.load_dataset(str(out), "steps", split="val_seen")
+    assert set(val["split"]) == {"val_seen"}

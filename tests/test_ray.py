@@ -64,19 +64,19 @@ def test_an_input_error_inside_a_ray_task_comes_back_as_one_line(small_demo, tmp
     code = main(["build", str(recipe), "--executor", "ray", "--limit", "1", "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip()
     assert code == 2
-    assert err.count("\n") == 0 and "renderer.rays_per_pixel" in err and "no setting" in err
+    assert err.count("\n") == 0 and "renderer.settings.rays_per_pixel" in err and "no setting" in err
 
 
 def test_without_ray_the_error_says_how_to_install_it(small_demo, tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)   # makes `import ray` raise ImportError
     recipe = small_demo()
-    with pytest.raises(InputError, match=r"pip install 'dataforge\[ray\]'") as caught:
+    with pytest.raises(InputError, match=r"pip install 'vln-dataforge\[ray\]'") as caught:
         build(recipe, out=tmp_path / "a", limit=1, executor="ray", progress=False)
     assert caught.value.field == "executor"
 
     code = main(["build", str(recipe), "--executor", "ray", "--limit", "1", "--out", str(tmp_path / "b")])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and err.count("\n") == 0 and "pip install 'dataforge[ray]'" in err
+    assert code == 2 and err.count("\n") == 0 and "pip install 'vln-dataforge[ray]'" in err
 
 
 @needs_ray
@@ -125,3 +125,13 @@ def _shard_task_pids() -> list[int]:
         except OSError:
             pass
     return pids
+
+
+@needs_ray
+def test_an_unreachable_cluster_is_one_line_exit_2_and_leaves_no_folder(small_demo, tmp_path, capsys):
+    started = time.monotonic()
+    code = main(["-q", "build", str(small_demo()), "--out", str(tmp_path / "out"), "--limit", "1",
+                 "--executor", "ray", "--address", "127.0.0.1:1"])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 2 and len(err) == 1 and "address: cannot reach the Ray cluster at '127.0.0.1:1'" in err[0]
+    assert time.monotonic() - started < 60 and not (tmp_path / "out").exists()

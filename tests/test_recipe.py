@@ -1,8 +1,10 @@
 """Recipes: defaults, round trips, hashing, overrides and one precise message per mistake."""
 from __future__ import annotations
 
+import ast
 import json
 import pickle
+import re
 from pathlib import Path
 
 import pytest
@@ -42,22 +44,26 @@ def test_minimal_recipe_gets_the_method_defaults(tmp_path):
     assert recipe.source == str(tmp_path / "mini.yaml")
     assert recipe.inputs.split == "demo" and recipe.inputs.up_axis == "y"
     assert recipe.inputs.synthetic.seed == 0 and recipe.inputs.synthetic.episodes == 24
-    assert recipe.inputs.role is None and recipe.inputs.languages is None
+    assert recipe.inputs.role is None and recipe.inputs.languages is None and recipe.inputs.extra_columns == ()
     assert (recipe.actions.forward_step_m, recipe.actions.turn_step_deg, recipe.actions.max_merge) == (0.25, 15.0, 3)
+    assert recipe.actions.tilt_step_deg is None  # no looks outside RxR-CE
     assert dict(recipe.actions.wording) == {"forward": "move forward {amount} cm", "left": "turn left {amount} degrees",
-                                            "right": "turn right {amount} degrees", "stop": "stop"}
+                                            "right": "turn right {amount} degrees",
+                                            "look_up": "look up {amount} degrees",
+                                            "look_down": "look down {amount} degrees", "stop": "stop"}
     assert recipe.renderer.name == "raycast" and recipe.renderer.settings == {}
     assert recipe.camera.pinhole().focal == pytest.approx(112.0)  # 224 px at 90 degrees HFOV
-    assert recipe.camera.sensor_height_m == 1.25
+    assert recipe.camera.sensor_height_m == 1.25 and recipe.camera.pitch_deg == 0.0
+    assert recipe.recovery.agent.slide is True
     assert (recipe.history.frames, recipe.history.policy, recipe.history.storage) == (8, "pad", "embed")
     assert recipe.future_actions == 3
-    assert (recipe.panorama.format, recipe.panorama.face_size, recipe.panorama.equirect_height) == ("cubemap", 224, 256)
+    assert (recipe.panorama.format, recipe.panorama.face_size, recipe.panorama.equirect_height) == ("cubemap", 224, 448)
     assert (recipe.depth.encoding, recipe.depth.dmin, recipe.depth.dmax, recipe.depth.colormap) == ("log", 0.1, 10.0,
                                                                                                     "turbo")
     assert (recipe.images.codec, recipe.images.quality, recipe.images.depth_codec) == ("jpeg", 90, "png")
     assert recipe.tasks == TASKS and recipe.prompts.with_instruction == "both"
     assert recipe.output.dir == tmp_path / "build" / "mini"
-    assert (recipe.output.shard_bytes, recipe.output.row_group_bytes) == (256_000_000, 100_000_000)
+    assert (recipe.output.shard_bytes, recipe.output.row_group_bytes) == (256_000_000, 4_000_000)
     assert (recipe.workers, recipe.executor, recipe.on_error, recipe.progress) == (1, "local", "stop", True)
 
 
@@ -77,6 +83,10 @@ def test_format_dependent_defaults(tmp_path):
     assert (r2r.inputs.up_axis, r2r.inputs.split, r2r.inputs.role) == ("z", "val_seen", None)
     assert r2r.inputs.synthetic is None
     assert (rxr.inputs.up_axis, rxr.inputs.role, rxr.inputs.languages) == ("z", "guide", RXR_LANGUAGES)
+    # VLN-CE rxr_vlnce_english_task.yaml: TURN_ANGLE 30, TILT_ANGLE 30, ALLOW_SLIDING False, RADIUS 0.18
+    assert (rxr.actions.turn_step_deg, rxr.actions.tilt_step_deg, rxr.recovery.agent.slide) == (30.0, 30.0, False)
+    assert rxr.inputs.extra_columns == ("role", "language", "instruction_id", "annotator_id", "edit_distance")
+    assert (r2r.actions.tilt_step_deg, r2r.recovery.agent.slide, r2r.inputs.extra_columns) == (None, True, ())
     assert jsonl.inputs.up_axis == "y"
     assert z_up_house.inputs.up_axis == "z"  # the loader follows the axis the house is generated with
     assert r2r.name == "recipe"  # no file name to take the stem of
@@ -112,6 +122,8 @@ def test_shipped_recipes_match_their_benchmarks_and_document_every_key():
     camera = rxr.camera
     assert (camera.sensor_height_m, camera.width, camera.height, camera.hfov_deg) == (0.88, 640, 480, 79)
     assert rxr.actions.turn_step_deg == 30 and rxr.inputs.role == "guide"
+    assert (rxr.actions.tilt_step_deg, rxr.recovery.agent.radius_m, rxr.recovery.agent.slide) == (30, 0.18, False)
+    assert (r2r.recovery.agent.radius_m, r2r.recovery.agent.height_m, r2r.recovery.agent.slide) == (0.1, 1.5, True)
     assert r2r.inputs.scenes_root == RECIPES.parent / "data" / "scene_datasets"
     for name, skip in (("demo", "-"), ("r2r_ce", "inputs.synthetic."), ("rxr_ce", "inputs.synthetic.")):
         text = (RECIPES / f"{name}.yaml").read_text()
@@ -123,14 +135,14 @@ def test_shipped_recipes_match_their_benchmarks_and_document_every_key():
 
 EVERY_SECTION_CHANGED = {
     "name": "ablation-1",
-    "inputs": {"format": "rxr_ce", "path": "/data/rxr", "split": "val_unseen", "role": "follower",
+    "inputs": {"format": "rxr_ce", "path": "/data/rxr", "split": "val_unseen", "role": ["follower", "guide"],
                "languages": ["hi-IN"], "scenes_root": "/data/scenes", "up_axis": "y", "limit": 5,
-               "episode_ids": [3, "abc"]},
-    "actions": {"forward_step_m": 0.5, "turn_step_deg": 30, "max_merge": 2,
-                "wording": {"forward": "go {amount} cm", "left": "left {amount:.0f}", "right": "right {amount}",
-                            "stop": "halt"}},
+               "episode_ids": [3, "abc"], "extra_columns": ["timed_instruction", "language"]},
+    "actions": {"forward_step_m": 0.5, "turn_step_deg": 30, "tilt_step_deg": 15, "max_merge": 2,
+                "wording": {"forward": "go {amount} cm", "left": "left {amount:>4}", "right": "right {amount}",
+                            "look_up": "up {amount}", "look_down": "down {amount}", "stop": "halt"}},
     "renderer": {"name": "pybullet", "settings": {"shadows": False, "tiles": [2, 2], "light": {"dir": [0, 1, 0]}}},
-    "camera": {"hfov_deg": 79, "width": 640, "height": 480, "sensor_height_m": 0.88},
+    "camera": {"hfov_deg": 79, "width": 640, "height": 480, "sensor_height_m": 0.88, "pitch_deg": -30},
     "history": {"frames": 0, "policy": "repeat", "storage": "reference"},
     "future_actions": 5,
     "panorama": {"enabled": True, "format": "equirect", "face_size": 128, "equirect_height": 512},
@@ -160,6 +172,8 @@ def test_every_section_round_trips_through_to_dict(tmp_path, data):
 def test_every_section_changed_reads_as_written(tmp_path):
     recipe = recipe_from_dict(EVERY_SECTION_CHANGED, tmp_path)
     assert recipe.inputs.episode_ids == (3, "abc")
+    assert recipe.inputs.role == ("follower", "guide")  # read in the order given, as VLN-CE's ROLES
+    assert recipe.inputs.extra_columns == ("language", "timed_instruction")
     assert recipe.output.shard_bytes == 2**30
     assert recipe.depth.dmax == 20.0 and isinstance(recipe.depth.dmax, float)
     assert recipe.renderer.settings["light"] == {"dir": [0, 1, 0]}
@@ -171,7 +185,8 @@ def test_hash_ignores_key_order_and_run_settings_but_not_content(tmp_path):
     assert recipe_hash(recipe_from_dict(reversed_keys(EVERY_SECTION_CHANGED), tmp_path)) == base
     run_only = {"output.dir": "/elsewhere", "workers": 7, "executor": "local", "progress": True}
     assert recipe_hash(recipe_from_dict(apply_overrides(EVERY_SECTION_CHANGED, run_only), tmp_path)) == base
-    for key, value in {"depth.encoding": "log", "camera.width": 320, "inputs.limit": None, "name": "other",
+    for key, value in {"depth.encoding": "log", "camera.width": 320, "camera.pitch_deg": 0, "inputs.role": "*",
+                       "actions.tilt_step_deg": 30, "inputs.extra_columns": [], "inputs.limit": None, "name": "other",
                        "output.shard_bytes": "2GiB", "on_error": "stop", "renderer.settings.shadows": True}.items():
         changed = recipe_from_dict(apply_overrides(EVERY_SECTION_CHANGED, {key: value}), tmp_path)
         assert recipe_hash(changed) != base, key
@@ -207,15 +222,15 @@ BAD_RECIPES = [
     (SYNTH + "depth: {dmax: .nan}\n", "depth.dmax", "must be a finite number"),
     (SYNTH + "camera: {hfov_deg: 0}\n", "camera.hfov_deg", "must be > 0 and < 180, got 0"),
     (SYNTH + "camera: {hfov_deg: 180}\n", "camera.hfov_deg", "must be > 0 and < 180, got 180"),
-    (SYNTH + "camera: {height: -224}\n", "camera.height", "must be >= 8, got -224"),
-    (SYNTH + "panorama: {face_size: 0}\n", "panorama.face_size", "must be >= 8, got 0"),
+    (SYNTH + "camera: {height: -224}\n", "camera.height", "must be >= 8 and <= 4096, got -224"),
+    (SYNTH + "panorama: {face_size: 0}\n", "panorama.face_size", "must be >= 8 and <= 4096, got 0"),
     (SYNTH + "images: {quality: 101}\n", "images.quality", "must be >= 1 and <= 100, got 101"),
     (SYNTH + "actions: {turn_step_deg: 181}\n", "actions.turn_step_deg", "must be > 0 and <= 180"),
-    (SYNTH + "actions: {max_merge: 0}\n", "actions.max_merge", "must be >= 1, got 0"),
-    (SYNTH + "future_actions: 0\n", "future_actions", "must be >= 1, got 0"),
+    (SYNTH + "actions: {max_merge: 0}\n", "actions.max_merge", "must be >= 1 and <= 100, got 0"),
+    (SYNTH + "future_actions: 0\n", "future_actions", "must be >= 1 and <= 100, got 0"),
     (SYNTH + "output: {shard_bytes: 256 MBs}\n", "output.shard_bytes", "cannot read '256 MBs' as a size"),
     (SYNTH + "output: {shard_bytes: -1GB}\n", "output.shard_bytes", "cannot read '-1GB' as a size"),
-    (SYNTH + "output: {row_group_bytes: 0}\n", "output.row_group_bytes", "must be > 0, got 0"),
+    (SYNTH + "output: {row_group_bytes: 0}\n", "output.row_group_bytes", "must be > 0 and <= 10000000000, got 0"),
     ("inputs: {format: rxr_ce, path: x, languages: [en-US, en-GB]}\n", "inputs.languages[1]",
      "expected one of 'en-US', 'en-IN', 'hi-IN', 'te-IN', got 'en-GB'"),
     ("inputs: {format: rxr_ce, path: x, languages: [hi-IN, hi-IN]}\n", "inputs.languages[1]", "listed twice"),
@@ -223,6 +238,20 @@ BAD_RECIPES = [
     ("inputs: {format: r2r_ce, path: x, role: guide}\n", "inputs.role",
      "only valid with inputs.format 'rxr_ce', not 'r2r_ce'"),
     ("inputs: {format: r2r_ce, path: x, languages: [en-US]}\n", "inputs.languages", "only valid with"),
+    ("inputs: {format: rxr_ce, path: x, role: all}\n", "inputs.role", "expected one of 'guide', 'follower', '*'"),
+    ("inputs: {format: rxr_ce, path: x, role: [guide, leader]}\n", "inputs.role[1]",
+     "expected one of 'guide', 'follower', got 'leader'"),
+    ("inputs: {format: rxr_ce, path: x, role: [guide, guide]}\n", "inputs.role[1]", "listed twice"),
+    ("inputs: {format: r2r_ce, path: x, extra_columns: [language]}\n", "inputs.extra_columns[0]",
+     "r2r_ce episodes have no language; they have instruction_tokens, geodesic_distance"),
+    ("inputs: {format: rxr_ce, path: x, extra_columns: [langauge]}\n", "inputs.extra_columns[0]",
+     "did you mean 'language'?"),
+    ("inputs: {format: r2r_ce, path: x}\nactions: {tilt_step_deg: 30}\n", "actions.tilt_step_deg",
+     "r2r_ce episodes have no LOOK_UP / LOOK_DOWN"),
+    ("inputs: {format: rxr_ce, path: x}\nactions: {tilt_step_deg: 120}\n", "actions.tilt_step_deg",
+     "must be > 0 and <= 90"),
+    (SYNTH + "camera: {pitch_deg: 95}\n", "camera.pitch_deg", "must be >= -90 and <= 90, got 95"),
+    (SYNTH + "actions: {wording: {look_up: look up}}\n", "actions.wording.look_up", "must contain {amount}"),
     ("inputs: {format: jsonl, path: x, synthetic: {seed: 1}}\n", "inputs.synthetic",
      "only valid with inputs.format 'synthetic'"),
     ("inputs: {path: x}\n", "inputs.format", "required key is missing"),
@@ -285,6 +314,14 @@ def test_recipe_error_is_an_input_error_that_pickles(tmp_path):
 def test_missing_file_is_a_recipe_error(tmp_path):
     with pytest.raises(RecipeError, match="cannot read the recipe"):
         load_recipe(tmp_path / "nope.yaml")
+
+
+def test_equirect_height_follows_the_face_size_unless_given(tmp_path):
+    """180 / height degrees per equirect pixel is never coarser than a face's 90 / face_size."""
+    sized = load_recipe(write(tmp_path, SYNTH + "panorama: {face_size: 100}\n", "sized.yaml"))
+    assert sized.panorama.equirect_height == 200
+    given = load_recipe(write(tmp_path, SYNTH + "panorama: {face_size: 100, equirect_height: 64}\n", "given.yaml"))
+    assert given.panorama.equirect_height == 64
 
 
 @pytest.mark.parametrize("text, expected", [(4096, 4096), ("256MB", 256_000_000), ("1GiB", 2**30),
@@ -350,3 +387,57 @@ def test_with_overrides_takes_command_line_values(tmp_path, monkeypatch):
     assert recipe_hash(run) != recipe_hash(recipe)  # limit changes what gets built
     with pytest.raises(RecipeError, match="demo.yaml: workers: must be >= 1, got 0"):
         recipe.with_overrides(workers=0)
+
+
+# ---------------------------------------------------------------- key paths named in dataforge's own text
+
+SECTIONS = sorted({path.split(".")[0] for path in schema_paths() if "." in path})
+SECTION = rf"(?<![\w.])(?:{'|'.join(SECTIONS)})"
+KEY_MENTION = re.compile(SECTION + r"(?:\.[a-z_]+)+(?![\w(.])")  # "depth.dmin"; not "renderer.render(" (a call)
+KEY_BEFORE_PLACEHOLDER = re.compile(SECTION + r"(?:\.[a-z_]+)*\.$")  # f"recovery.agent.{name}"
+
+
+NOT_RECIPE_KEYS = {"description.py"}  # its key paths are meta/info.json's ("panorama.columns"), not a recipe's
+
+
+def key_mentions():
+    """(file:line, mention) of every dotted recipe-looking path in the string literals, docstrings and f-string
+    parts of the dataforge package; a mention ending in "." stands before an f-string placeholder."""
+    for file in sorted((Path(__file__).resolve().parents[1] / "dataforge").rglob("*.py")):
+        if file.name in NOT_RECIPE_KEYS:
+            continue
+        for node in ast.walk(ast.parse(file.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                for match in KEY_MENTION.finditer(node.value):
+                    yield f"{file.name}:{node.lineno}", match.group(0)
+            if isinstance(node, ast.JoinedStr):
+                for part, after in zip(node.values, node.values[1:]):
+                    match = isinstance(part, ast.Constant) and isinstance(after, ast.FormattedValue) and \
+                        KEY_BEFORE_PLACEHOLDER.search(part.value)
+                    if match:
+                        yield f"{file.name}:{node.lineno}", match.group(0)
+
+
+def is_free_form(key: str) -> bool:
+    try:
+        apply_overrides({}, {f"{key}.any_name": None})
+    except RecipeError:
+        return False
+    return True
+
+
+def test_every_recipe_key_named_in_a_message_or_docstring_exists():
+    mentions = list(key_mentions())
+    assert len(mentions) > 20  # the scan finds them: messages name recipe keys throughout
+    wrong = []
+    for where, mention in mentions:
+        key = mention.rstrip(".")
+        try:  # a recipe key, or a key below the free-form renderer.settings
+            apply_overrides({}, {key: None})
+        except RecipeError as err:
+            wrong.append(f"{where}: {mention}: {err.problems[0].message}")
+            continue
+        if mention.endswith(".") and not any(p.startswith(mention) for p in schema_paths()) and \
+                not is_free_form(key):
+            wrong.append(f"{where}: {mention}: {key} has no keys below it")
+    assert wrong == []

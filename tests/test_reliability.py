@@ -18,7 +18,7 @@ from dataforge.builder import build
 from dataforge.planning import plan_build
 from dataforge.recipe import load_recipe
 from dataforge.validate import validate
-from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 EPISODES = 4
 
@@ -117,6 +117,46 @@ def test_a_build_killed_with_sigkill_resumes_to_the_uninterrupted_dataset(refere
     assert hidden_parquet(out) == [] and validate(out, progress=False) == []
 
 
+def interpreter_start_s() -> float:
+    """Seconds until a fresh interpreter has imported dataforge.cli here (a loaded machine takes over one):
+    before that a signal meets Python's own startup, not dataforge."""
+    started = time.monotonic()
+    subprocess.run([sys.executable, "-c", "import dataforge.cli"], check=True)
+    return time.monotonic() - started
+
+
+SIGNAL_POINTS = {
+    # name: (signal, seconds after the interpreter is up, or None for "once a shard is being written")
+    "sigint_during_imports": (signal.SIGINT, 0.05),
+    "sigint_while_planning": (signal.SIGINT, 0.5),
+    "sigint_mid_shard": (signal.SIGINT, None),
+    "sigterm_mid_shard": (signal.SIGTERM, None),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("point", SIGNAL_POINTS)
+def test_a_signal_stops_the_build_with_one_line_and_it_resumes(reference, tmp_path, point):
+    recipe, _, uninterrupted = reference
+    sent, delay_s = SIGNAL_POINTS[point]
+    out = tmp_path / "out"
+    start_s = interpreter_start_s() if delay_s is not None else 0.0
+    process = start_build(recipe, out, 1, tmp_path / "stderr.txt")
+    if delay_s is not None:
+        time.sleep(start_s + delay_s)
+    else:
+        deadline = time.monotonic() + 60
+        while not hidden_parquet(out) and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+    process.send_signal(sent)
+    code = process.wait(timeout=60)
+    stderr = (tmp_path / "stderr.txt").read_text().splitlines()
+    expected = {signal.SIGINT: (130, "dataforge: interrupted"), signal.SIGTERM: (143, "dataforge: terminated")}
+    assert (code, stderr) == (expected[sent][0], [expected[sent][1]])
+    if point == "sigint_mid_shard":
+        assert build(recipe, out=out, progress=False).content_hash == uninterrupted.content_hash
+
+
 def copy_of(reference, tmp_path) -> tuple[Path, Path]:
     recipe, out, _ = reference
     shutil.copytree(out, tmp_path / "out")
@@ -157,6 +197,48 @@ def test_a_shard_whose_record_does_not_match_its_files_or_its_episodes_is_redone
     resumed = build(recipe, out=out, progress=False)
     assert resumed.shards_skipped_done == resumed.shards - 3
     assert resumed.content_hash == reference[2].content_hash and validate(out, progress=False) == []
+
+
+def test_a_finished_shard_with_one_byte_flipped_is_redone_on_resume(reference, tmp_path, capsys):
+    recipe, out = copy_of(reference, tmp_path)
+    shard = out / "data" / "steps" / "shard-00001.parquet"
+    content = bytearray(shard.read_bytes())
+    content[len(content) // 2] ^= 0xFF  # same size: only the record's sha256 tells
+    shard.write_bytes(bytes(content))
+    (out / "meta" / "manifest.json").unlink()
+    code, _, _ = run_cli(capsys, "-q", "build", recipe, "--out", out)
+    assert code == 0 and validate(out, progress=False) == []
+    resumed = build(recipe, out=out, progress=False)  # the folder is whole again: everything is kept
+    assert resumed.shards_skipped_done == resumed.shards
+    assert resumed.content_hash == reference[2].content_hash
+
+
+def test_a_record_whose_path_leaves_the_dataset_folder_is_not_done(reference, tmp_path):
+    recipe, out = copy_of(reference, tmp_path)
+    relative = "data/steps/shard-00001.parquet"
+    escape = tmp_path / "outside.parquet"
+    shutil.copy(out / relative, escape)  # the recorded size and sha256 match: only the path is wrong
+    (out / relative).unlink()
+    record = out / "meta" / "shards" / "shard-00001.json"
+    record.write_text(record.read_text().replace(f'"{relative}"', '"../outside.parquet"'))
+    (out / "meta" / "manifest.json").unlink()
+    resumed = build(recipe, out=out, progress=False)
+    assert resumed.shards_skipped_done == resumed.shards - 1
+    assert resumed.content_hash == reference[2].content_hash and validate(out, progress=False) == []
+    assert "outside" not in (out / "meta" / "manifest.json").read_text()
+
+
+def test_a_resume_never_writes_through_a_symlink_out_of_the_dataset_folder(reference, tmp_path, capsys):
+    recipe, out = copy_of(reference, tmp_path)
+    outside = tmp_path / "elsewhere"
+    shutil.move(out / "data" / "steps", outside)
+    (out / "data" / "steps").symlink_to(outside, target_is_directory=True)
+    (out / "meta" / "shards" / "shard-00001.json").unlink()  # a shard to redo, its file named as one outside
+    before = {p.name: p.read_bytes() for p in outside.iterdir()}
+    code, err, _ = run_cli(capsys, "-q", "build", recipe, "--out", out)
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith(f"dataforge: error: {out / 'data' / 'steps'}: output.dir: leads outside the dataset")
+    assert {p.name: p.read_bytes() for p in outside.iterdir()} == before
 
 
 def test_an_unfinished_build_of_another_recipe_is_refused_unless_overwrite(reference, tmp_path, capsys):

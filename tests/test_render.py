@@ -13,12 +13,13 @@ import pytest
 
 from dataforge.errors import InputError
 from dataforge.geometry import Camera, View, rotation_x, rotation_y
-from dataforge.render import RayCaster, Renderer, available_renderers, create_renderer, register_renderer
+from dataforge.render import (RayCaster, Renderer, available_renderers, check_renderer_settings, create_renderer,
+                              register_renderer)
 from dataforge.render import pybullet_backend
-from dataforge.render.shading import sample_texture
+from dataforge.render.texture_filter import sample_texture
 from dataforge.scenes import MeshPart, Scene
 
-BACKENDS = ["raycast", "pybullet"]
+BACKENDS = ["raycast", "pybullet", "gl"]
 ROOM_LO, ROOM_HI = np.array([-3.0, 0.0, -4.0]), np.array([2.5, 2.8, 3.0])
 # One flat colour per wall, indexed 2 * axis + (1 if the wall is at the high side of that axis).
 WALL_COLORS = np.array([[200, 40, 40], [40, 200, 40], [40, 40, 200],
@@ -211,9 +212,10 @@ def test_vertex_colours_are_interpolated_barycentrically(backend):
     assert inside.sum() > 1000 and (depth[0][inside] > 0).all()
     expected = bary[inside] @ colours.astype(np.float64)
     error = np.abs(rgb[0][inside] - expected)
-    # raycast interpolates exactly; pybullet reads a baked atlas of 63 texel steps per triangle side.
-    assert error.max() <= (0.5 + 1e-6 if backend == "raycast" else 5)  # raycast: only the rounding to uint8
-    assert error.mean() <= (0.3 if backend == "raycast" else 2)
+    # raycast interpolates exactly, gl in float32; pybullet reads a baked atlas of 63 texel steps per triangle
+    # side. Beyond that, only the rounding to uint8.
+    max_error, mean_error = {"raycast": (0.5 + 1e-6, 0.3), "gl": (1.0, 0.3), "pybullet": (5, 2)}[backend]
+    assert error.max() <= max_error and error.mean() <= mean_error
 
 
 def furnished_room() -> Scene:
@@ -348,7 +350,7 @@ def test_bad_mesh_arrays_raise_input_error_naming_file_and_field(backend):
 
 
 def test_registry_creates_built_in_backends_by_name():
-    assert {"raycast", "pybullet"} <= set(available_renderers())
+    assert {"raycast", "pybullet", "gl"} <= set(available_renderers())
     for name in BACKENDS:
         with create_renderer(name, box_room()) as renderer:
             assert renderer.name == name and isinstance(renderer, Renderer)
@@ -359,18 +361,49 @@ def test_registry_creates_built_in_backends_by_name():
 def test_unknown_renderer_lists_the_available_ones():
     with pytest.raises(InputError) as err:
         create_renderer("habitat", box_room())
-    assert err.value.field == "renderer"
-    assert "unknown renderer 'habitat'" in str(err.value) and "pybullet, raycast" in str(err.value)
+    assert err.value.field == "renderer.name"
+    assert "unknown renderer 'habitat'" in str(err.value) and "gl, pybullet, raycast" in str(err.value)
 
 
 def test_unknown_setting_names_the_field_and_the_accepted_ones():
     with pytest.raises(InputError) as err:
         create_renderer("raycast", box_room(), thread=2)
-    assert err.value.field == "renderer.thread" and "accepts: threads" in str(err.value)
+    assert err.value.field == "renderer.settings.thread" and "accepts: threads" in str(err.value)
 
 
-@pytest.mark.parametrize("backend, settings, field", [("raycast", {"threads": -1}, "renderer.threads"),
-                                                      ("pybullet", {"near": 1.0, "far": 0.5}, "renderer.near")])
+@pytest.mark.parametrize("name, settings, field, message", [
+    ("raycast", {"threads": 2, "thread": 2}, "renderer.settings.thread", "accepts: threads"),
+    ("pybullet", {"shadows": True}, "renderer.settings.shadows", "accepts: near, far, double_sided"),
+    ("habitat", {}, "renderer.name", "unknown renderer 'habitat'; available: gl, pybullet, raycast"),
+])
+def test_renderer_settings_are_checked_against_the_backend(name, settings, field, message):
+    with pytest.raises(InputError) as err:
+        check_renderer_settings(name, settings)
+    assert err.value.field == field and message in err.value.message
+
+
+def test_checking_renderer_settings_creates_no_renderer(monkeypatch):
+    from dataforge import render
+
+    created = []
+
+    class Toy:
+        def __init__(self, scene, grey=7):
+            created.append(grey)
+
+    monkeypatch.setattr(render, "_registered", {"toy": Toy, "any": lambda scene, **settings: created.append(1)})
+    check_renderer_settings("toy", {"grey": 3})
+    check_renderer_settings("any", {"whatever": 1})  # a factory taking **settings takes every setting
+    check_renderer_settings("raycast", {"threads": 2})
+    check_renderer_settings("pybullet", {"near": 0.05, "far": 50.0, "double_sided": False})
+    assert created == []
+
+
+@pytest.mark.parametrize("backend, settings, field", [("raycast", {"threads": -1}, "renderer.settings.threads"),
+                                                      ("pybullet", {"near": 1.0, "far": 0.5},
+                                                       "renderer.settings.near"),
+                                                      ("gl", {"near": 1.0, "far": 0.5}, "renderer.settings.near"),
+                                                      ("gl", {"threads": -1}, "renderer.settings.threads")])
 def test_bad_setting_values_name_the_field(backend, settings, field):
     with pytest.raises(InputError) as err:
         create_renderer(backend, box_room(), **settings)
@@ -434,10 +467,14 @@ def _render_in_child(backend, queue):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_backend_works_when_created_in_a_forked_worker(backend):
-    """As in a build: the parent has already rendered (thread pools started), the child builds its own."""
+    """As in a build: the parent has already rendered (thread pools started), the child builds its own; a
+    backend that is not fork-safe (gl) gets a spawned worker, as local builds give it."""
+    from dataforge.render import renderer_factory
+
     with create_renderer(backend, box_room()) as renderer:
         expected = renderer.render(ROOM_VIEWS[:2])
-    context = multiprocessing.get_context("fork")
+    fork_safe = getattr(renderer_factory(backend), "fork_safe", True)
+    context = multiprocessing.get_context("fork" if fork_safe else "spawn")
     queue = context.Queue()
     child = context.Process(target=_render_in_child, args=(backend, queue))
     child.start()

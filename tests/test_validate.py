@@ -9,7 +9,7 @@ import pytest
 from dataforge.builder import build
 from dataforge.metadata import dataset_hash
 from dataforge.shards import file_sha256
-from test_build import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +86,16 @@ def test_stray_files_are_named(dataset, capsys):
         "data/steps/shard-00007.parquet: not listed in the manifest (left by an interrupted build?)"])
 
 
+def test_a_manifest_path_outside_the_dataset_is_named_and_not_read(dataset, tmp_path, capsys):
+    relative = "data/reasoning/shard-00000.parquet"
+    shutil.copy(dataset / relative, tmp_path / "outside.parquet")  # a sound file: only where it lies is wrong
+    manifest_file = dataset / "meta" / "manifest.json"
+    manifest_file.write_text(manifest_file.read_text().replace(f'"{relative}"', '"../outside.parquet"'))
+    assert validate_cli(capsys, dataset) == (1, [
+        "../outside.parquet: outside the dataset folder (the manifest is untrusted); not read",
+        f"{relative}: not listed in the manifest (left by an interrupted build?)"])
+
+
 def test_a_truncated_episode_is_named_even_when_the_manifest_agrees_with_the_file(dataset, capsys):
     relative = "data/steps/shard-00000.parquet"
     table = pq.read_table(dataset / relative)
@@ -102,6 +112,21 @@ def test_an_image_that_does_not_decode_is_named(dataset, capsys):
     rewrite_shard(dataset, relative, pa.Table.from_pylist(rows, schema=pq.read_schema(dataset / relative)))
     assert validate_cli(capsys, dataset) == (1, [f"{relative}: row 3: rgb: image does not decode"])
     assert run_cli(capsys, "-q", "validate", dataset, "--no-images")[0] == 0  # checks all but decoding
+
+
+def test_a_panorama_short_of_a_face_is_named(dataset, capsys):
+    relative = "data/steps/shard-00000.parquet"
+    rows = pq.read_table(dataset / relative).to_pylist()
+    rows[2]["next_pano_rgb"] = rows[2]["next_pano_rgb"][:3]
+    rewrite_shard(dataset, relative, pa.Table.from_pylist(rows, schema=pq.read_schema(dataset / relative)))
+    assert validate_cli(capsys, dataset) == (1, [f"{relative}: row 2: next_pano_rgb: 3 images for 4 panorama faces"])
+
+
+def test_a_malformed_info_json_is_named_with_its_key(dataset, capsys):
+    info = json.loads((dataset / "meta" / "info.json").read_text())
+    info["counts"]["steps"] = "many"
+    (dataset / "meta" / "info.json").write_text(json.dumps(info))
+    assert validate_cli(capsys, dataset) == (1, ["meta/info.json: counts.steps: expected an integer, got a string"])
 
 
 def test_a_folder_that_does_not_exist_is_bad_input(tmp_path, capsys):

@@ -144,7 +144,7 @@ def _wait_for(condition, what: str, process: subprocess.Popen, timeout_s: float 
     deadline = time.monotonic() + timeout_s
     while not (found := condition()):
         if process.poll() is not None or time.monotonic() > deadline:
-            pytest.fail(f"gave up waiting for {what}")
+            pytest.fail(f"gave up waiting for {what} (driver exit {process.poll()})")
         time.sleep(0.02)
     return found
 
@@ -157,7 +157,8 @@ def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_
     """Node 2 dies (its raylet and its running shard task killed) once it has finished a shard and started
     another: the build finishes on the head, the shard it was running is redone there, and the dataset is
     the local executor's, with no partial file."""
-    recipe = eco_tiny_recipe(6)
+    shards = 10  # enough that node 2 still has shards to take after its first, however the two nodes race
+    recipe = eco_tiny_recipe(shards)
     out = tmp_path / "on_cluster"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     driver = subprocess.Popen([sys.executable, "-m", "dataforge.cli", "-v", "build", str(recipe), "--executor",
@@ -183,7 +184,7 @@ def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_
     started_on_node2 = {m[1] for m in log.all(rf"(shard-\d+) started on node {NODE2_IP} ")}
     done = {m[1]: m[2] for m in log.all(r"(shard-\d+) done on node ([\d.]+) ")}
     redone = started_on_node2 - {name for name, ip in done.items() if ip == NODE2_IP}
-    assert len(done) == 6 and NODE2_IP in done.values() and HEAD_IP in done.values(), text
+    assert len(done) == shards and NODE2_IP in done.values() and HEAD_IP in done.values(), text
     assert len(redone) == 1 and done[redone.pop()] == HEAD_IP, text
 
     local = build(recipe, out=tmp_path / "local", workers=1, progress=False)

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
+import dataforge
 from dataforge.builder import build
+from dataforge.description import DatasetDescription
 from dataforge.errors import InputError
 from dataforge.inspect_dataset import inspect_dataset
 from dataforge.preview import preview
@@ -77,6 +79,10 @@ def test_a_build_into_s3_is_the_local_build_and_validates_resumes_and_loads(s3, 
     assert checked.returncode == 0 and checked.stdout.strip() == f"{uri}: ok", checked.stdout + checked.stderr
     assert inspect_dataset(uri)["counts"] == inspect_dataset(local.out_dir)["counts"]
     assert preview(uri, tmp_path / "sheet.png").stat().st_size > 0
+    assert DatasetDescription.read(uri).tables == DatasetDescription.read(local.out_dir).tables
+    rows, local_rows = dataforge.open(uri), dataforge.open(local.out_dir)
+    assert len(rows) == len(local_rows) and rows[len(rows) // 2] == local_rows[len(rows) // 2]
+    assert rows.lookup(local_rows[0]["sample_id"]) == local_rows[0]
 
     # a shard whose record is gone (the build died before writing it) is redone; the others are kept
     store.remove("meta/shards/shard-00001.json")
@@ -121,6 +127,14 @@ def test_a_missing_bucket_or_a_folder_of_other_files_is_one_line_and_exit_2(s3, 
 def test_credentials_in_a_recipe_are_refused_it_is_copied_into_the_dataset():
     with pytest.raises(InputError, match=r"output.storage_options.secret_key: credentials belong in the environment"):
         open_storage("s3://bucket/x", {"secret_key": "abc", "region": "eu-west-1"})
+
+
+def test_a_key_that_climbs_out_of_the_prefix_is_not_inside_it():
+    store = open_storage("s3://bucket/datasets/r2r")
+    assert store.inside("data/steps/shard-00000.parquet") and store.inside("data/../meta/manifest.json")
+    assert not any(store.inside(key) for key in ("../other/data.parquet", "data/../../x", "/etc/hostname"))
+    with pytest.raises(InputError, match=r"s3://bucket/datasets/r2r/../x: output.dir: is outside the dataset prefix"):
+        store.check_inside("../x")
 
 
 def test_a_uri_stays_a_uri_and_a_path_is_resolved_against_the_recipe(tmp_path):

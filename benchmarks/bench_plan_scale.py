@@ -1,7 +1,7 @@
 """A build of R2R-CE train size, simulated: planning, shards, manifest, resume, and a projection of the wall time.
 
     python benchmarks/bench_plan_scale.py [--episodes 10819] [--scenes 61] [--cost-episodes 2]
-    python benchmarks/bench_plan_scale.py --quick      # 400 episodes, one for the cost: under a minute
+    python benchmarks/bench_plan_scale.py --quick      # 400 episodes, one for the cost: 3 min on a loaded 2-core machine
 
 R2R-CE train has 10,819 episodes over 61 MP3D scenes (about 320K step samples). This writes R2R-CE files of as
 many synthetic episodes (the demo house's routes, each scene id a link to the demo house), then measures, with

@@ -40,6 +40,13 @@ class TextureSampler:
     def mipmapped(self) -> bool:
         return "_mipmap_" in self.min_filter
 
+    def gl_enums(self) -> dict[str, int]:
+        """The OpenGL enums of this state under glTF's keys (``{"magFilter": 9729, ...}``), for an OpenGL
+        texture's parameters."""
+        enum = {name: value for table in (GL_MIN_FILTERS, GL_WRAPS) for value, name in table.items()}
+        return {"magFilter": enum[self.mag_filter], "minFilter": enum[self.min_filter],
+                "wrapS": enum[self.wrap_s], "wrapT": enum[self.wrap_t]}
+
     @classmethod
     def from_gltf(cls, sampler: dict) -> "TextureSampler":
         """The sampler state of a glTF ``samplers[i]`` object (``{"magFilter": 9728, ...}``; absent keys keep

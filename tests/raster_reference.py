@@ -24,7 +24,7 @@ import trimesh  # noqa: E402
 from OpenGL import GL  # noqa: E402
 
 from dataforge.geometry import Camera, View  # noqa: E402
-from dataforge.gltf_samplers import GL_MAG_FILTERS, GL_MIN_FILTERS, GL_WRAPS, TextureSampler  # noqa: E402
+from dataforge.gltf_samplers import TextureSampler  # noqa: E402
 from dataforge.scenes import Scene  # noqa: E402
 
 DISTANCE_BANDS_M = ((0.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, math.inf))
@@ -39,9 +39,7 @@ pyrender.renderer.glRenderbufferStorageMultisample = _single_sample_storage
 
 def gl_sampler(sampler: TextureSampler) -> pyrender.Sampler:
     """The pyrender (OpenGL enum) sampler of a dataforge ``TextureSampler``."""
-    enum = {name: value for table in (GL_MIN_FILTERS, GL_WRAPS) for value, name in table.items()}
-    return pyrender.Sampler(magFilter=enum[sampler.mag_filter], minFilter=enum[sampler.min_filter],
-                            wrapS=enum[sampler.wrap_s], wrapT=enum[sampler.wrap_t])
+    return pyrender.Sampler(**sampler.gl_enums())
 
 
 def scene_from_parts(scene: Scene) -> pyrender.Scene:

@@ -214,14 +214,6 @@ def test_default_magnification_is_bilinear_as_in_raycast():
     assert np.abs(sampled_row(None) - expected.astype(int)).max() <= 1
 
 
-def test_a_sampler_value_outside_gltf_names_the_part_and_field():
-    part = MeshPart(np.eye(3, dtype=np.float32), np.array([[0, 1, 2]], np.int32), np.zeros(3, np.uint8),
-                    uv=np.zeros((3, 2), np.float32), texture=ROW_TEXTURE, texture_sampler={"minFilter": 1234})
-    with pytest.raises(InputError) as err:
-        create_renderer("gl", Scene([part], path="room.glb"))
-    assert str(err.value).startswith("room.glb: parts[0].texture_sampler.minFilter: expected one of")
-
-
 # --- faces, culling, batches ----------------------------------------------------------------------------------
 
 

@@ -346,6 +346,16 @@ def test_bad_mesh_arrays_raise_input_error_naming_file_and_field(backend):
     assert str(err.value).startswith("house.glb: parts[0] (door).faces: indices must lie in [0, 4)")
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_sampler_value_gltf_does_not_define_names_the_part_and_field(backend):
+    part = quad([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], name="door")
+    part.uv, part.texture = np.zeros((4, 2), np.float32), np.zeros((2, 2, 3), np.uint8)
+    part.texture_sampler = {"minFilter": 1234}
+    with pytest.raises(InputError) as err:
+        create_renderer(backend, Scene([part], path="house.glb"))
+    assert str(err.value).startswith("house.glb: parts[0] (door).texture_sampler.minFilter: expected one of 9728")
+
+
 # --- registry -----------------------------------------------------------------------------------------
 
 

@@ -285,6 +285,14 @@ def test_a_sampler_value_gltf_does_not_define_names_the_field(tex_quad_glb):
         load_scene(tex_quad_glb({"quad": {"magFilter": 9987}}))
 
 
+@pytest.mark.parametrize("min_filter", ["nearest", "linear", "nearest_mipmap_nearest", "linear_mipmap_nearest",
+                                        "nearest_mipmap_linear", "linear_mipmap_linear"])
+def test_a_sampler_round_trips_through_its_gl_enums(min_filter):
+    sampler = TextureSampler("nearest", min_filter, "mirrored_repeat", "clamp_to_edge")
+    assert sampler.gl_enums()["minFilter"] in range(9728, 9988)
+    assert TextureSampler.from_gltf(sampler.gl_enums()) == sampler
+
+
 def test_obj_textures_get_the_default_sampler(tmp_path):
     mesh = textured_box(trimesh.visual.material.SimpleMaterial(image=Image.fromarray(
         np.full((4, 4, 3), 90, np.uint8))))

@@ -10,8 +10,8 @@ How it meets the contract that ``raycast`` sets (see render/__init__.py):
   24-bit z-buffer only decides what is in front; ``near`` and ``far`` (metres) bound what is drawn.
 * Colour: unlit, as shading.py defines it: the texture, the interpolated vertex colours or the flat colour,
   written to an 8-bit target (rounded to nearest). Textures are mipmapped (glGenerateMipmap) and sampled
-  trilinearly with repeat wrap (GL_LINEAR_MIPMAP_LINEAR, GL_LINEAR, GL_REPEAT) unless the part's glTF sampler
-  says otherwise, without anisotropic filtering; v = 0 is the image's bottom row, as in shading.py.
+  trilinearly with repeat wrap (GL_LINEAR_MIPMAP_LINEAR, GL_LINEAR, GL_REPEAT) unless the part's sampler
+  (``MeshPart.sampler``) says otherwise, without anisotropic filtering; v = 0 is the image's bottom row, as in shading.py.
 * Both faces of every triangle are drawn, unless ``cull_back_faces`` (for meshes whose counter-clockwise
   faces all face the viewer).
 * Culling: rasterising costs time per triangle drawn, so each part's triangles are ordered along a Morton curve
@@ -44,6 +44,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry import View
+from ..gltf_samplers import TextureSampler
 from ..scenes import Scene
 from . import shared_camera
 from .shading import check_part, is_textured, part_vertex_rgb
@@ -59,14 +60,6 @@ OCCLUSION_MIN_FACES = 1024  # chunks of fewer triangles are drawn without an occ
 FIRST_WAVE = 8  # nearest chunks drawn before any occlusion test
 BOX_MARGIN = 1e-3  # relative, and metres: an occlusion test's box is this much larger than its chunk's
 GL_VERSION = 330
-# glTF samplers use OpenGL's enums; these are glTF's defaults where the file leaves a field out.
-GL_NEAREST, GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR = 0x2600, 0x2601, 0x2703
-GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT = 0x2901, 0x812F, 0x8370
-MAG_FILTERS = (GL_NEAREST, GL_LINEAR)
-MIN_FILTERS = (GL_NEAREST, GL_LINEAR, 0x2700, 0x2701, 0x2702, GL_LINEAR_MIPMAP_LINEAR)
-WRAPS = (GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT)
-DEFAULT_SAMPLER = {"magFilter": GL_LINEAR, "minFilter": GL_LINEAR_MIPMAP_LINEAR, "wrapS": GL_REPEAT,
-                   "wrapT": GL_REPEAT}
 _GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, _GL_TEXTURE_WRAP_T = 0x0DE1, 0x2802, 0x2803
 
 _VERTEX_SHADER = """
@@ -156,7 +149,7 @@ class GLRenderer:
         self.cull_back_faces = bool(cull_back_faces)
         self.occlusion_culling = bool(occlusion_culling)
         self._mesh = SceneMesh.build(scene, int(chunk_faces))
-        self._samplers = [part_sampler(scene, index) for index in range(len(scene.parts))]
+        self._samplers = [part.sampler for part in scene.parts]
         self._gpu: _SceneResources | None = None
 
     @classmethod
@@ -320,21 +313,6 @@ def occlusion_waves(count: int) -> list[tuple[int, int]]:
     return waves
 
 
-def part_sampler(scene: Scene, index: int) -> dict:
-    """The part's glTF sampler (``MeshPart.texture_sampler``) over these defaults (glTF's wrap; trilinear
-    mipmapping where the file leaves the filters open, as habitat-sim renders); InputError for a value glTF
-    does not define."""
-    part = scene.parts[index]
-    sampler = dict(DEFAULT_SAMPLER)
-    sampler.update({k: v for k, v in (part.texture_sampler or {}).items() if k in DEFAULT_SAMPLER and v is not None})
-    for key, allowed in (("magFilter", MAG_FILTERS), ("minFilter", MIN_FILTERS), ("wrapS", WRAPS),
-                         ("wrapT", WRAPS)):
-        if sampler[key] not in allowed:
-            raise InputError(scene.path, f"parts[{index}].texture_sampler.{key}",
-                             f"expected one of {', '.join(map(str, allowed))} (glTF), got {sampler[key]!r}")
-    return sampler
-
-
 # --- the per-process context ---------------------------------------------------------------------------------
 
 
@@ -417,7 +395,7 @@ def start_error(message: str) -> str:
 
 
 class _SceneResources:
-    def __init__(self, process: _ProcessContext, mesh: SceneMesh, samplers: list[dict]):
+    def __init__(self, process: _ProcessContext, mesh: SceneMesh, samplers: list[TextureSampler]):
         self.pid = process.pid
         self.mesh = mesh
         ctx = self.ctx = process.context
@@ -538,7 +516,7 @@ class _SceneResources:
         self.framebuffers = {}
 
 
-def _texture(ctx, levels: list[np.ndarray], sampler: dict, index: int):
+def _texture(ctx, levels: list[np.ndarray], sampler: TextureSampler, index: int):
     """A mipmapped texture of ``levels`` (level 0, then the file's own mip levels, if any; bottom row first)
     with the sampler's filters and wrap modes. glGenerateMipmap makes the levels the file does not have."""
     image = levels[0]
@@ -555,10 +533,11 @@ def _texture(ctx, levels: list[np.ndarray], sampler: dict, index: int):
             raise InputError("", f"parts[{index}].texture_mips", f"level {level} is {mip.shape[1]}x{mip.shape[0]}, "
                                                                  f"expected {expected[1]}x{expected[0]}")
         texture.write(mip.tobytes(), level=level, alignment=1)
-    texture.filter = (sampler["minFilter"], sampler["magFilter"])
+    enums = sampler.gl_enums()
+    texture.filter = (enums["minFilter"], enums["magFilter"])
     texture.use(0)
-    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, sampler["wrapS"])
-    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_T, sampler["wrapT"])
+    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, enums["wrapS"])
+    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_T, enums["wrapT"])
     return texture
 
 

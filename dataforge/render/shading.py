@@ -42,6 +42,10 @@ def check_part(scene: Scene, index: int) -> None:
             fail("uv", "a textured part needs uv coordinates")
         if part.texture.ndim != 3 or part.texture.shape[2] != 3 or min(part.texture.shape[:2]) < 1:
             fail("texture", f"expected an (H, W, 3) RGB image, got shape {part.texture.shape}")
+        try:
+            part.sampler
+        except InputError as err:
+            fail(f"texture_sampler.{err.field.rpartition('.')[2]}", err.message)
     if part.uv is not None and part.uv.shape != (n_vertices, 2):
         fail("uv", f"expected shape ({n_vertices}, 2), got {part.uv.shape}")
 

@@ -1,8 +1,13 @@
-"""Speed of the panorama conversions (against py360convert) and of the depth and image codecs.
+"""Speed of the panorama conversions (against py360convert) and of the depth and image codecs; with
+``--equirect-sizes``, how well ray-cast equirects of several heights match the ray-cast cube faces.
 
     python benchmarks/bench_panorama.py [--repeat 10]
+    python benchmarks/bench_panorama.py --equirect-sizes 2 2.5 3.1416 [--face-size 224]
 
 Prints median milliseconds per call; first calls (which build and cache the remap tables) are listed apart.
+``--equirect-sizes`` takes heights in units of the face size, renders the demo house's room centres with
+``raycast`` and prints, per height, the share of face pixels that the equirect projected onto the faces
+(py360convert e2p) matches within 10/255, and the CPU time per equirect against a cubemap's.
 """
 from __future__ import annotations
 
@@ -110,10 +115,46 @@ def bench_images(repeat):
               f"decode {median_ms(lambda: images.decode_image(data), repeat):5.2f} ms, {len(data) / 1024:6.1f} KiB")
 
 
+def bench_equirect_sizes(heights_per_face, face_size, sensor_height_m=1.25):
+    import tempfile
+    from pathlib import Path
+
+    from dataforge.geometry import Pose
+    from dataforge.render import create_renderer
+    from dataforge.scenes import load_scene
+    from dataforge.synthetic import make_house, write_demo
+
+    scenes_root, _ = write_demo(Path(tempfile.mkdtemp()), seed=0, num_episodes=1, up_axis="y")
+    poses = [Pose([room.centre[0], 0.0, room.centre[1]], 0.7 * k) for k, room in enumerate(make_house(0).rooms)]
+    fov_deg = math.degrees(2 * math.atan((face_size - 1) / face_size))  # e2p's pixels span linspace(-x, x)
+    yaws_deg = {"left": -90, "front": 0, "right": 90, "back": 180}
+    print(f"equirect vs {face_size} px cubemap faces, demo house, {len(poses)} room centres, raycast")
+    with create_renderer("raycast", load_scene(scenes_root / "demo" / "house_0" / "house_0.glb")) as renderer:
+        start = time.process_time()
+        cubemaps = [panorama.render_cubemap(renderer, pose, face_size, sensor_height_m)[0] for pose in poses]
+        print(f"  cubemap (4 faces)              {1e3 * (time.process_time() - start) / len(poses):6.0f} ms CPU")
+        for per_face in heights_per_face:
+            height, agree, cpu_s = math.ceil(per_face * face_size), [], 0.0
+            for pose, faces in zip(poses, cubemaps):
+                start = time.process_time()
+                equirect, _ = panorama.render_equirect(renderer, pose, height, 2 * height, sensor_height_m)
+                cpu_s += time.process_time() - start
+                for face, name in zip(faces, panorama.FACE_NAMES):
+                    projected = py360convert.e2p(equirect, fov_deg, yaws_deg[name], 0, (face_size, face_size))
+                    agree.append((np.abs(projected.astype(int) - face).max(axis=-1) <= 10).mean())
+            print(f"  equirect {height:4d} x {2 * height:4d} ({per_face:<6.4g}x face) {1e3 * cpu_s / len(poses):6.0f} ms CPU, "
+                  f"{100 * np.mean(agree):.1f}% of face pixels within 10/255 (worst face {100 * np.min(agree):.1f}%)")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=10)
+    parser.add_argument("--equirect-sizes", type=float, nargs="+", metavar="HEIGHT_PER_FACE")
+    parser.add_argument("--face-size", type=int, default=224)
     args = parser.parse_args()
+    if args.equirect_sizes:
+        bench_equirect_sizes(args.equirect_sizes, args.face_size)
+        return
     bench_conversions(args.repeat)
     bench_depth(args.repeat)
     bench_images(args.repeat)

@@ -84,8 +84,9 @@ panorama:
   format: cubemap                 # cubemap | equirect; default cubemap
   face_size: 224                  # cubemap face edge, pixels, >= 8; default 224
   equirect_height: null           # equirect height, pixels, >= 8 (width is twice this); default null =
-                                  #   2 x face_size (448 x 896 for 224 px faces): 180 / height degrees per
-                                  #   pixel, as fine as the faces' 90 / face_size
+                                  #   ceil(pi x face_size), at most 4096 (704 x 1408 for 224 px faces):
+                                  #   180 / height degrees per pixel, as fine as the faces' finest on the
+                                  #   horizon (57.3 / face_size at their edges; 115 / face_size at centres)
 
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log

@@ -235,21 +235,19 @@ def test_bad_arguments_raise_value_error():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("height_per_face, agreement", [(2, 0.95), (2.5, 0.97)])
-def test_our_equirect_projected_to_faces_agrees_with_the_ray_cast_faces(scene_demo, height_per_face, agreement):
-    """The default equirect height, 2 x face_size, resolves 180 / height = 90 / face_size degrees per pixel,
-    the faces' mean; projected onto the faces (py360convert e2p, on the faces' own pixel grid) it agrees with
-    them within 10/255 on >= 95% of the pixels of the demo house at 224 px (512 x 256, the old default: 88%).
-    The rest is resampling and the finer face pixels towards the face edges: 2.5 x face_size reaches 97%."""
+def test_our_equirect_projected_to_faces_agrees_with_the_ray_cast_faces(scene_demo):
+    """The default equirect height, ceil(pi x face_size), is no coarser than any face pixel on the horizon
+    (pi / height radians against a face's 1 / face_size at its edge midpoints); projected onto the faces
+    (py360convert e2p, on the faces' own pixel grid) it agrees with them within 10/255 on >= 97% of the pixels
+    of the demo house at 224 px (measured 98.4%; 2 x face_size, the faces' mean angle per pixel: 95.4%)."""
     from dataforge.recipe import load_recipe
     from dataforge.render import create_renderer
     from dataforge.scenes import load_scene
     from dataforge.synthetic import make_house
 
     recipe = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml")
-    size = recipe.panorama.face_size
-    assert recipe.panorama.equirect_height == 2 * size
-    height = int(height_per_face * size)
+    size, height = recipe.panorama.face_size, recipe.panorama.equirect_height
+    assert (size, height) == (224, 704)
     scenes_root, _ = scene_demo
     # e2p puts its pixels on linspace(-x_max, x_max): this x_max gives our faces' pixel centres.
     fov_deg = math.degrees(2 * math.atan((size - 1) / size))
@@ -263,4 +261,4 @@ def test_our_equirect_projected_to_faces_agrees_with_the_ray_cast_faces(scene_de
             for face, name in zip(faces, FACE_NAMES):
                 projected = py360convert.e2p(equirect, fov_deg, yaws[name], 0, (size, size), mode="bilinear")
                 agree.append((np.abs(projected.astype(int) - face).max(axis=-1) <= 10).mean())
-    assert np.mean(agree) >= agreement
+    assert np.mean(agree) >= 0.97

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ast
 import json
+import math
 import pickle
 import re
 from pathlib import Path
@@ -57,7 +58,7 @@ def test_minimal_recipe_gets_the_method_defaults(tmp_path):
     assert recipe.recovery.agent.slide is True
     assert (recipe.history.frames, recipe.history.policy, recipe.history.storage) == (8, "pad", "embed")
     assert recipe.future_actions == 3
-    assert (recipe.panorama.format, recipe.panorama.face_size, recipe.panorama.equirect_height) == ("cubemap", 224, 448)
+    assert (recipe.panorama.format, recipe.panorama.face_size, recipe.panorama.equirect_height) == ("cubemap", 224, 704)
     assert (recipe.depth.encoding, recipe.depth.dmin, recipe.depth.dmax, recipe.depth.colormap) == ("log", 0.1, 10.0,
                                                                                                     "turbo")
     assert (recipe.images.codec, recipe.images.quality, recipe.images.depth_codec) == ("jpeg", 90, "png")
@@ -317,9 +318,12 @@ def test_missing_file_is_a_recipe_error(tmp_path):
 
 
 def test_equirect_height_follows_the_face_size_unless_given(tmp_path):
-    """180 / height degrees per equirect pixel is never coarser than a face's 90 / face_size."""
+    """pi / height radians per equirect pixel is never coarser than a face's finest, 1 / face_size at its edge
+    midpoints; the height is capped at the largest image edge a recipe allows."""
     sized = load_recipe(write(tmp_path, SYNTH + "panorama: {face_size: 100}\n", "sized.yaml"))
-    assert sized.panorama.equirect_height == 200
+    assert sized.panorama.equirect_height == 315 and math.pi / 315 <= 1 / 100
+    huge = load_recipe(write(tmp_path, SYNTH + "panorama: {face_size: 2048}\n", "huge.yaml"))
+    assert huge.panorama.equirect_height == 4096
     given = load_recipe(write(tmp_path, SYNTH + "panorama: {face_size: 100, equirect_height: 64}\n", "given.yaml"))
     assert given.panorama.equirect_height == 64
 

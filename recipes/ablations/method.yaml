@@ -1,7 +1,8 @@
 # The five variants compared in the method's appendix, built in one run: three depth normalisations on the
 # cubemap, log depth on an equirect, and log depth with a second colormap. The four cubemap variants share
 # one render; the equirect variant casts its own rays, at the default size that follows the faces
-# (panorama.equirect_height: null = 2 x face_size: 448 x 896 for 224 px faces, the faces' angle per pixel).
+# (panorama.equirect_height: null = ceil(pi x face_size): 704 x 1408 for 224 px faces, as fine as the faces'
+# finest pixels on the horizon).
 #
 #   dataforge ablate recipes/ablations/method.yaml
 base: ../demo.yaml

@@ -2,8 +2,9 @@
 and glTF samplers, back-face and frustum culling, batches, one context per process, its start-up errors.
 
 Agreement is measured on the demo house, a glb with node transforms and a checker floor: geometry (hit/miss,
-depth) agrees everywhere away from silhouette edges; colour agrees to 50-60 dB when gl samples textures as the
-ray caster does (bilinear, no mipmaps) and differs by design where gl's mipmaps minify them.
+depth) agrees everywhere away from silhouette edges; colour agrees to 50-60 dB when both sample textures
+bilinearly at full resolution (a sampler without mipmaps) and to 27-52 dB per distance band with both
+mipmapped (the default), where only the level of detail is chosen differently.
 """
 import dataclasses
 import math
@@ -89,7 +90,7 @@ def render_both(scene, views, **gl_settings):
 
 
 def without_mipmaps(scene: Scene) -> Scene:
-    """The scene with every texture sampled bilinearly from its full-resolution image, as raycast samples."""
+    """The scene with every texture sampled bilinearly from its full-resolution image (no mipmaps), in both."""
     return Scene([dataclasses.replace(p, texture_sampler={"minFilter": GL_LINEAR}) for p in scene.parts], scene.path)
 
 
@@ -124,15 +125,15 @@ def test_colours_match_raycast_when_both_sample_textures_bilinearly(agreement_sc
     assert (rgb_gl[depth_gl == 0] == 0).all()
 
 
-# With mipmaps (the default, as habitat-sim renders) gl differs from the ray caster's full-resolution bilinear
-# samples wherever a texel is smaller than a pixel. Measured per distance band at these views, 0-2 / 2-4 / 4-8 m:
-# demo house 30.8 / 30.7 / 30.6 dB (its 128 px textures on 1 m tiles are minified from the nearest wall on, at
-# 128 px faces), textured glb 50.6 / 27.5 / 17.5 dB, checker floor 35.5 / 17.3 / 10.3 dB. The bounds sit below
-# these; they rise once raycast has texture level of detail (issue 16). Beyond 4 m on the checker floor the two
-# differ by design (see test_mipmaps_smooth_a_distant_checker_floor).
-MIPMAPPED_PSNR_DB = {"demo house": {(0, 2): 29.0, (2, 4): 29.0, (4, 8): 28.5},
-                     "textured glb": {(0, 2): 47.0, (2, 4): 25.5, (4, 8): 15.5},
-                     "checker floor": {(0, 2): 33.0, (2, 4): 15.5}}
+# With mipmaps (the default in both, as habitat-sim renders) the two differ only in how they pick the level of
+# detail: raycast from one isotropic ray cone per pixel, OpenGL from the longer screen-axis derivative per 2x2
+# quad, and without anisotropic filtering either. Measured per distance band at these views, 0-2 / 2-4 / 4-8 m:
+# demo house 45.8 / 44.7 / 44.2 dB, textured glb 51.6 / 33.8 / 27.1 dB (its slanted crates and floor, where the
+# two level choices part most), checker floor 41.7 / 32.6 / 31.8 dB; before raycast had level of detail the
+# same views gave 30.8 / 30.7 / 30.6, 50.6 / 27.5 / 17.5 and 35.5 / 17.3 / 10.3 dB. The bounds sit 1.5 dB below.
+MIPMAPPED_PSNR_DB = {"demo house": {(0, 2): 44.0, (2, 4): 43.0, (4, 8): 42.5},
+                     "textured glb": {(0, 2): 50.0, (2, 4): 32.0, (4, 8): 25.5},
+                     "checker floor": {(0, 2): 40.0, (2, 4): 31.0, (4, 8): 30.0}}
 
 
 def test_mipmapped_colours_against_raycast_per_distance_band(agreement_scene):
@@ -438,8 +439,9 @@ def test_chunks_hidden_behind_drawn_ones_are_skipped_and_no_pixel_changes(monkey
         assert primitives_drawn(culled, views) < 0.75 * primitives_drawn(drawn, views)
 
 
-def test_a_files_own_mip_levels_are_used():
-    """A texture whose file carries its mip levels (KTX2): seen from far away, the pixels show level 1's colour
+@pytest.mark.parametrize("backend", ["gl", "raycast"])
+def test_a_files_own_mip_levels_are_used(backend):
+    """A texture whose file carries its mip levels (KTX2): seen from far away, the pixels show the levels' colour
     (here a flat green the full-resolution image does not contain), not a filtered level 0."""
     level0 = np.zeros((64, 64, 3), np.uint8)
     level0[..., 0] = 200
@@ -448,7 +450,7 @@ def test_a_files_own_mip_levels_are_used():
     uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
     part = MeshPart(corners, np.array([[0, 1, 2], [0, 2, 3]], np.int32), np.zeros(3, np.uint8), uv=uv,
                     texture=level0, texture_mips=mips)
-    with create_renderer("gl", Scene([part])) as renderer:
+    with create_renderer(backend, Scene([part])) as renderer:
         rgb, depth = renderer.render([View([0.0, 0.0, 0.0], np.eye(3), Camera(64, 64, 90.0))])
     assert depth[0, 32, 32] == pytest.approx(40.0)
     np.testing.assert_array_equal(rgb[0, 32, 32], [0, 180, 0])

@@ -48,8 +48,8 @@ def write(path, data: bytes):
     return path
 
 
-def render(path):
-    with create_renderer("raycast", load_scene(path)) as renderer:
+def render(path, **settings):
+    with create_renderer("raycast", load_scene(path), **settings) as renderer:
         rgb, depth = renderer.render(VIEWS)
     return rgb.astype(np.int64), depth
 
@@ -92,9 +92,11 @@ def test_ktx2_textures_render_within_the_basis_codecs_own_error(tmp_path, plain_
     assert [level.shape for level in walls.texture_mips] == [(size >> k, size >> k, 3) for k in range(1, 8)]
     assert walls.texture_sampler == {"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}
 
-    rgb, depth = render(path)
+    # Level 0 alone (the file's own mip levels, which minified pixels read, are each coded apart).
+    plain_rgb, _ = render(write(tmp_path / "room.glb", room_glb(png_bytes(texture))), texture_lod=False)
+    rgb, depth = render(path, texture_lod=False)
     assert np.array_equal(depth, plain_room[1])
-    error = np.abs(rgb - plain_room[0])   # bilinear filtering averages texels, so it can only shrink the error
+    error = np.abs(rgb - plain_rgb)   # bilinear filtering averages texels, so it can only shrink the error
     assert error.max() <= codec_error.max() and error.mean() <= codec_error.mean()
     assert error.max() > 0   # the codec is lossy: this is the decoded KTX2, not a fallback image
 

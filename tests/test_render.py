@@ -356,6 +356,18 @@ def test_a_sampler_value_gltf_does_not_define_names_the_part_and_field(backend):
     assert str(err.value).startswith("house.glb: parts[0] (door).texture_sampler.minFilter: expected one of 9728")
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("mip_sizes, message", [((1,), "level 1 is (1, 1, 3), expected (2, 2, 3)"),
+                                                ((2, 1, 1), "3 levels below a 4x4 level 0, which has 2")])
+def test_a_files_mip_levels_of_the_wrong_size_name_the_part(backend, mip_sizes, message):
+    part = quad([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], name="door", uv=np.zeros((4, 2), np.float32),
+                texture=np.zeros((4, 4, 3), np.uint8),
+                texture_mips=[np.zeros((size, size, 3), np.uint8) for size in mip_sizes])
+    with pytest.raises(InputError) as err:
+        create_renderer(backend, Scene([part], path="house.glb"))
+    assert str(err.value).startswith(f"house.glb: parts[0] (door).texture_mips: {message}")
+
+
 # --- registry -----------------------------------------------------------------------------------------
 
 

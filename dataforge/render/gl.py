@@ -527,11 +527,7 @@ def _texture(ctx, levels: list[np.ndarray], sampler: TextureSampler, index: int)
                                                         f"texture, {limit} px")
     texture = ctx.texture((width, height), 3, image.tobytes(), alignment=1)
     texture.build_mipmaps()
-    for level, mip in enumerate(levels[1:], start=1):
-        expected = (max(1, height >> level), max(1, width >> level))
-        if mip.shape[:2] != expected:
-            raise InputError("", f"parts[{index}].texture_mips", f"level {level} is {mip.shape[1]}x{mip.shape[0]}, "
-                                                                 f"expected {expected[1]}x{expected[0]}")
+    for level, mip in enumerate(levels[1:], start=1):  # their sizes checked by check_part
         texture.write(mip.tobytes(), level=level, alignment=1)
     enums = sampler.gl_enums()
     texture.filter = (enums["minFilter"], enums["magFilter"])

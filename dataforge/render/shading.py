@@ -46,6 +46,14 @@ def check_part(scene: Scene, index: int) -> None:
             part.sampler
         except InputError as err:
             fail(f"texture_sampler.{err.field.rpartition('.')[2]}", err.message)
+        height, width = part.texture.shape[:2]
+        if len(part.texture_mips or ()) > max(height, width).bit_length() - 1:
+            fail("texture_mips", f"{len(part.texture_mips)} levels below a {width}x{height} level 0, which has "
+                                 f"{max(height, width).bit_length() - 1} down to 1 x 1")
+        for level, mip in enumerate(part.texture_mips or (), start=1):
+            expected = (max(1, height >> level), max(1, width >> level), 3)
+            if mip.shape != expected:
+                fail("texture_mips", f"level {level} is {mip.shape}, expected {expected} (half the level above)")
     if part.uv is not None and part.uv.shape != (n_vertices, 2):
         fail("uv", f"expected shape ({n_vertices}, 2), got {part.uv.shape}")
 
@@ -120,7 +128,7 @@ class SceneColors:
                 corners[faces, :, :2] = part.uv[part.faces]
                 face_texture[faces] = len(self.textures)
                 self.textures.append(MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler,
-                                                mipmaps=texture_lod))
+                                                mipmaps=texture_lod, own_levels=part.texture_mips or ()))
                 if texture_lod:
                     self.footprint_normals[faces] = footprint_normals(part)
             else:

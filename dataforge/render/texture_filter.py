@@ -17,6 +17,7 @@ image), as in OpenGL with the image's first row at t = 0.
 from __future__ import annotations
 
 import weakref
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -27,8 +28,10 @@ _REMAP_COLUMNS = 1024  # cv2.remap takes maps of fewer than 32767 columns
 _pyramids: dict[int, tuple[np.ndarray, ...]] = {}
 
 
-def mip_pyramid(texture: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Every level of ``texture``'s (H, W, 3) uint8 pyramid, level 0 being ``texture`` itself.
+def mip_pyramid(texture: np.ndarray, own_levels: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, ...]:
+    """Every level of ``texture``'s (H, W, 3) uint8 pyramid, level 0 being ``texture`` itself, levels 1.. the
+    file's ``own_levels`` (``MeshPart.texture_mips``: a KTX2 file's) where it has them and halvings of level 0
+    below those, as OpenGL has them after glGenerateMipmap and an upload of the file's levels.
 
     Levels 1.. are built once per texture array and kept (read-only) for as long as the array lives, so the
     renderers of one scene share them.
@@ -36,7 +39,9 @@ def mip_pyramid(texture: np.ndarray) -> tuple[np.ndarray, ...]:
     key = id(texture)
     levels = _pyramids.get(key)
     if levels is None:
-        levels = _halvings(texture)
+        own = tuple(np.ascontiguousarray(level, dtype=np.uint8) for level in own_levels)
+        complete = len(own) == max(texture.shape[:2]).bit_length() - 1  # the file has every level down to 1 x 1
+        levels = own if complete else own + _halvings(texture)[len(own):]
         _pyramids[key] = levels
         weakref.finalize(texture, _pyramids.pop, key, None)
     return (texture,) + levels
@@ -124,17 +129,18 @@ def lod_slots(lod: np.ndarray, top, nearest_levels, magnify_below, split_magnifi
 
 
 class MipTexture:
-    """A texture, its pyramid (unless ``mipmaps`` is False or the sampler has none) and its sampler, sampled
-    per slot (see ``lod_slots``).
+    """A texture, its pyramid (unless ``mipmaps`` is False or the sampler has none; ``own_levels``: the file's
+    levels below level 0, see ``mip_pyramid``) and its sampler, sampled per slot (see ``lod_slots``).
 
     top: the highest level (0 without mipmapping); nearest_levels: the level is picked, not blended
     (``*_mipmap_nearest``); magnify_below: the level of detail up to which a sample is magnified;
     split_magnified: magnified samples use another texel filter than minified ones.
     """
 
-    def __init__(self, texture: np.ndarray, sampler: TextureSampler = TextureSampler(), mipmaps: bool = True):
+    def __init__(self, texture: np.ndarray, sampler: TextureSampler = TextureSampler(), mipmaps: bool = True,
+                 own_levels: Sequence[np.ndarray] = ()):
         self.sampler = sampler
-        self.levels = mip_pyramid(texture) if sampler.mipmapped and mipmaps else (texture,)
+        self.levels = mip_pyramid(texture, own_levels) if sampler.mipmapped and mipmaps else (texture,)
         self.top = len(self.levels) - 1
         self.texel_filter = sampler.min_filter.split("_")[0]  # of minified samples
         self.nearest_levels = sampler.min_filter.endswith("_mipmap_nearest")

@@ -5,7 +5,8 @@
 
 Scenes: a textured room with 200 vertex-coloured and flat boxes built here, and the procedural demo house
 when dataforge.synthetic is available. Prints median milliseconds over poses spread through the scene, for
-raycast with texture level of detail (the default), without it (full-resolution bilinear textures) and pybullet.
+raycast with texture level of detail (the default), without it (full-resolution bilinear textures), pybullet and
+gl; for raycast also the casting alone and the CPU time of shading (colouring the hits) per view.
 """
 from __future__ import annotations
 
@@ -91,9 +92,29 @@ def bench_scene(label: str, scene: Scene, poses: list[Pose], repeat: int, thread
             rays = 4 * FACE * FACE
             ray_tensors = [_cubemap_rays(views) for views in cubemaps]
             cast_ms = median_ms(lambda rays: renderer._scene.cast_rays(rays, nthreads=threads), ray_tensors)
-            line += f" | {rays / cube_ms / 1e3:5.1f} Mrays/s shaded, {rays / cast_ms / 1e3:5.1f} Mrays/s cast only"
+            line += (f" | {rays / cube_ms / 1e3:5.1f} Mrays/s shaded, {rays / cast_ms / 1e3:5.1f} Mrays/s cast only"
+                     f" | shading {shading_cpu_ms_per_view(renderer, cubemaps[:len(poses)]):5.1f} ms CPU per view")
         print(line)
         renderer.close()
+
+
+def shading_cpu_ms_per_view(renderer, cubemaps) -> float:
+    """Median CPU milliseconds per 224 px view that ``renderer`` (raycast) spends colouring the hits of its cubemap
+    calls, the casting itself excluded (CPU time: this part is single-threaded numpy and OpenCV)."""
+    from dataforge.render.shading import RayCones
+
+    times = []
+    for views in cubemaps:
+        tensor = _cubemap_rays(views)
+        rays = tensor.numpy()
+        hits = {key: value.numpy() for key, value in renderer._scene.cast_rays(tensor, nthreads=renderer.threads).items()}
+        hit = hits["geometry_ids"] != o3d.t.geometry.RaycastingScene.INVALID_ID
+        cones = RayCones(hits["t_hit"][hit], rays[hit, 3:], 1.0 / views[0].camera.focal)
+        start = time.process_time()
+        renderer._colors.shade(hits["geometry_ids"][hit], hits["primitive_ids"][hit], hits["primitive_uvs"][hit],
+                               cones if renderer._colors.footprint_normals is not None else None)
+        times.append(time.process_time() - start)
+    return 1e3 * float(np.median(times)) / len(cubemaps[0])
 
 
 def _cubemap_rays(views) -> o3d.core.Tensor:

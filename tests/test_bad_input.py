@@ -353,6 +353,20 @@ def test_an_unknown_renderer_names_the_recipe(split, capsys):
     assert_refused(capsys, recipe, recipe, "renderer.name", "unknown renderer 'mitsuba'")
 
 
+def test_a_gl_renderer_that_cannot_start_is_one_line_before_any_episode_is_read(split, tmp_path):
+    """No libEGL here (glcontext is pointed at a file that is not there): the build stops with one line naming
+    the backend and the package, exit 2, before it reads the episodes (which are not even JSON)."""
+    recipe = split(raw={"episodes": b"not json"}, overrides={"renderer.name": "gl"})
+    env = {**os.environ, "GLCONTEXT_LINUX_LIBEGL": str(tmp_path / "nowhere" / "libEGL.so.1")}
+    result = subprocess.run([sys.executable, "-m", "dataforge.cli", "build", str(recipe)], env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    (line,) = result.stderr.splitlines()
+    assert line.startswith(f"dataforge: error: {recipe}: renderer.name: the gl renderer cannot start"), line
+    assert "install libegl1" in line
+    assert not (tmp_path / "out").exists()
+
+
 def test_open3d_failing_to_load_libusb_is_one_line_with_the_fix(split, tmp_path):
     fake = tmp_path / "fake" / "open3d"
     fake.mkdir(parents=True)

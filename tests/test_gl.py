@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 
+from dataforge.description import DatasetDescription
 from dataforge.errors import InputError
 from dataforge.geometry import Camera, Pose, View, rotation_x, rotation_y
 from dataforge.panorama import cubemap_views
@@ -391,6 +392,8 @@ def test_gl_builds_are_deterministic_across_runs_and_worker_processes(gl_build):
     forked = gl_build("forked", workers=2)
     assert first.shards >= 2 and first.samples > 0
     assert again.content_hash == first.content_hash == forked.content_hash
+    renderer = DatasetDescription.read(forked.out_dir).renderer  # each worker's GL_RENDERER, once
+    assert (renderer.name, renderer.devices) == ("gl", (check_renderer("gl"),))
 
 
 @pytest.mark.slow

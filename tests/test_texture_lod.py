@@ -104,7 +104,7 @@ def test_a_one_texel_checker_at_four_texels_per_pixel_renders_its_mean_grey_not_
     assert aliased[inner].std() > 30  # full-resolution samples land on black, white and blends of them
 
 
-@pytest.mark.parametrize("backend", ["raycast", "pybullet"])
+@pytest.mark.parametrize("backend", ["raycast", "pybullet", "gl"])
 @pytest.mark.parametrize("k", [2, 3])
 def test_supersampling_box_filters_rgb_and_keeps_the_pixel_centre_depth(backend, k):
     scene = wall(np.random.default_rng(3).integers(0, 256, (64, 64, 3)).astype(np.uint8), size=1.5)
@@ -119,11 +119,11 @@ def test_supersampling_box_filters_rgb_and_keeps_the_pixel_centre_depth(backend,
     np.testing.assert_array_equal(depth, plain_depth)
 
 
-@pytest.mark.parametrize("settings, field", [({"supersample": 0}, "renderer.settings.supersample"),
-                                             ({"supersample": "2"}, "renderer.settings.supersample"),
-                                             ({"supersample": True}, "renderer.settings.supersample"),
-                                             ({"texture_lod": "yes"}, "renderer.settings.texture_lod")])
-def test_bad_texture_settings_name_the_field(settings, field):
+@pytest.mark.parametrize("backend, settings, field", [
+    *((backend, {"supersample": value}, "renderer.settings.supersample") for backend in ("raycast", "pybullet", "gl")
+      for value in (0, "2", True)),
+    ("raycast", {"texture_lod": "yes"}, "renderer.settings.texture_lod")])
+def test_bad_texture_settings_name_the_field(backend, settings, field):
     with pytest.raises(InputError) as err:
-        create_renderer("raycast", wall(FINE_CHECKER), **settings)
+        create_renderer(backend, wall(FINE_CHECKER), **settings)
     assert err.value.field == field

@@ -43,11 +43,11 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import View
+from ..geometry import Camera, View
 from ..gltf_samplers import TextureSampler
 from ..scenes import Scene
 from . import shared_camera
-from .shading import check_part, is_textured, part_vertex_rgb
+from .shading import check_part, check_supersample, is_textured, part_vertex_rgb, supersampled
 
 try:
     import moderngl
@@ -123,7 +123,9 @@ class GLRenderer:
     from behind (counter-clockwise = front), for meshes that allow it. ``threads``: llvmpipe's rasteriser
     threads (``LP_NUM_THREADS``), fixed per process by its first context; 0 rasterises in the calling thread.
     Ignored on a GPU. ``occlusion_culling``: skip chunks hidden behind nearer ones (changes no pixel).
-    ``chunk_faces``: triangles per culling chunk.
+    ``chunk_faces``: triangles per culling chunk. ``supersample``: k renders each view at k times its width and
+    height and box-filters the RGB (misses count as black), as raycast's; depth is the pixel centres' (for even
+    k from a second render at the view's own size). 1 (default) is one sample per pixel, as habitat-sim renders.
     """
 
     name = "gl"
@@ -132,7 +134,8 @@ class GLRenderer:
     fork_safe = False
 
     def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, cull_back_faces: bool = False,
-                 occlusion_culling: bool = True, threads: int = 0, chunk_faces: int = CHUNK_FACES):
+                 occlusion_culling: bool = True, threads: int = 0, chunk_faces: int = CHUNK_FACES,
+                 supersample: int = 1):
         for index in range(len(scene.parts)):
             check_part(scene, index)
         self.near, self.far = float(near), float(far)
@@ -146,6 +149,7 @@ class GLRenderer:
         if int(chunk_faces) < 1:
             raise InputError("", "renderer.settings.chunk_faces",
                              f"expected a positive count, got {chunk_faces}")
+        self.supersample = check_supersample(supersample)
         self.cull_back_faces = bool(cull_back_faces)
         self.occlusion_culling = bool(occlusion_culling)
         self._mesh = SceneMesh.build(scene, int(chunk_faces))
@@ -166,11 +170,14 @@ class GLRenderer:
 
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
-        camera = shared_camera(views)
-        rgb = np.empty((len(views), camera.height, camera.width, 3), np.uint8)
-        depth = np.empty((len(views), camera.height, camera.width), np.float32)
-        self._resources().draw(self, views, rgb, depth)
-        return rgb, depth
+        def render_at(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+            rgb = np.empty((len(views), camera.height, camera.width, 3), np.uint8)
+            depth = np.empty((len(views), camera.height, camera.width), np.float32)
+            seen = views if camera == views[0].camera else [View(v.origin, v.rotation, camera) for v in views]
+            self._resources().draw(self, seen, rgb, depth)
+            return rgb, depth
+
+        return supersampled(render_at, shared_camera(views), self.supersample)
 
     def close(self) -> None:
         if self._gpu is not None and self._gpu.pid == os.getpid():

@@ -37,7 +37,7 @@ from ..errors import InputError
 from ..geometry import Camera, View
 from ..scenes import MeshPart, Scene
 from . import shared_camera
-from .shading import box_filter, check_part, check_supersample, is_textured, to_uint8
+from .shading import check_part, check_supersample, is_textured, supersampled, to_uint8
 
 # pybullet refuses visual shapes of more than 131072 vertices or 524288 indices. Chunks of this many faces stay
 # below both even with 3 vertices per face (vertex-colour chunks) and every face doubled (two-sided).
@@ -79,20 +79,14 @@ class PybulletRenderer:
 
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
-        camera = shared_camera(views)
-        k = self.supersample
-        fine = camera if k == 1 else Camera(k * camera.width, k * camera.height, camera.hfov_deg)
-        rgb = np.zeros((len(views), fine.height, fine.width, 3), np.uint8)
-        depth = np.zeros((len(views), fine.height, fine.width), np.float32)
-        for i, view in enumerate(views):
-            rgb[i], depth[i] = self._render_view(view, fine)
-        if k == 1:
+        def render_at(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+            rgb = np.zeros((len(views), camera.height, camera.width, 3), np.uint8)
+            depth = np.zeros((len(views), camera.height, camera.width), np.float32)
+            for i, view in enumerate(views):
+                rgb[i], depth[i] = self._render_view(view, camera)
             return rgb, depth
-        if k % 2:  # the middle sample of each pixel is its centre
-            depth = np.ascontiguousarray(depth[:, k // 2::k, k // 2::k])
-        else:
-            depth = np.stack([self._render_view(view, camera)[1] for view in views])
-        return box_filter(rgb, k), depth
+
+        return supersampled(render_at, shared_camera(views), self.supersample)
 
     def close(self) -> None:
         if self._client is not None:

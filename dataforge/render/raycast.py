@@ -15,7 +15,7 @@ from ..errors import InputError
 from ..geometry import Camera, View, rotate_rows
 from ..scenes import Scene
 from . import shared_camera
-from .shading import RayCones, SceneColors, box_filter, check_part, check_supersample
+from .shading import RayCones, SceneColors, check_part, check_supersample, supersampled
 
 try:
     import open3d as o3d
@@ -77,19 +77,15 @@ class RaycastRenderer:
 
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
-        camera = shared_camera(views)
-        k = self.supersample
-        fine = camera if k == 1 else Camera(k * camera.width, k * camera.height, camera.hfov_deg)
-        rgb, depth = self._cast(self._view_rays(views, fine), spread=1.0 / fine.focal)
-        fine_shape = (len(views), fine.height, fine.width)
-        if k == 1:
-            return rgb.reshape(fine_shape + (3,)), depth.reshape(fine_shape)
-        shape = (len(views), camera.height, camera.width)
-        if k % 2:  # the middle sub-pixel's ray is the pixel centre's
-            depth = depth.reshape(fine_shape)[:, k // 2::k, k // 2::k]
-        else:
-            depth = self._cast_depth(self._view_rays(views, camera))
-        return box_filter(rgb.reshape(fine_shape + (3,)), k), np.ascontiguousarray(depth).reshape(shape)
+        def render_at(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+            rgb, depth = self._cast(self._view_rays(views, camera), spread=1.0 / camera.focal)
+            shape = (len(views), camera.height, camera.width)
+            return rgb.reshape(shape + (3,)), depth.reshape(shape)
+
+        def depth_at(camera: Camera) -> np.ndarray:
+            return self._cast_depth(self._view_rays(views, camera)).reshape(len(views), camera.height, camera.width)
+
+        return supersampled(render_at, shared_camera(views), self.supersample, depth_at)
 
     def cast_rays(self, origins: np.ndarray, directions: np.ndarray,
                   spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

@@ -7,11 +7,12 @@ per hit from its ray cone.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import Camera
 from ..scenes import MeshPart, Scene
 from .texture_filter import MipTexture, lod_slots
 
@@ -64,6 +65,23 @@ def check_supersample(value) -> int:
         raise InputError("", "renderer.settings.supersample", f"expected a whole number >= 1 (samples per pixel side), "
                                                      f"got {value!r}")
     return int(value)
+
+
+def supersampled(render_at: Callable[[Camera], tuple[np.ndarray, np.ndarray]], camera: Camera, k: int,
+                 depth_at: Callable[[Camera], np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The ``supersample: k`` of a backend: ``render_at(c)`` -> (N, h, w, 3) uint8 RGB and (N, h, w) float32
+    depth of the call's views seen through camera ``c``, called with ``camera`` made k times wider and taller
+    (same HFOV); its RGB box-filtered to ``camera``'s pixels, misses counting as black, and the depth of each
+    pixel centre: the middle sample's for odd k, ``depth_at(camera)`` (default: ``render_at``'s depth) for
+    even k, which have no sample there."""
+    if k == 1:
+        return render_at(camera)
+    rgb, depth = render_at(Camera(k * camera.width, k * camera.height, camera.hfov_deg))
+    if k % 2:
+        depth = np.ascontiguousarray(depth[:, k // 2::k, k // 2::k])
+    else:
+        depth = depth_at(camera) if depth_at is not None else render_at(camera)[1]
+    return box_filter(rgb, k), depth
 
 
 def box_filter(rgb: np.ndarray, k: int) -> np.ndarray:

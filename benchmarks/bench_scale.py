@@ -2,6 +2,7 @@
 
     python benchmarks/bench_scale.py [--rooms 20] [--subdivisions 6] [--texture 1024] [--renderers raycast gl]
     python benchmarks/bench_scale.py --crossover 2 3 4 5 6     # ms per cubemap of each renderer by triangles
+    python benchmarks/bench_scale.py --crossover 4 5 --renderers raycast gl gl:occlusion_culling=false
 
 The demo house has 3,276 triangles; an MP3D house has around a million, with dozens of textures. This builds
 a glb of ``rooms`` textured rooms in a row (each a box subdivided ``subdivisions`` times: 12 * 4**n
@@ -9,7 +10,9 @@ triangles, with its own ``texture`` px JPEG), writes it, then measures what a wo
 ``load_scene`` (glb parsing and texture decoding), creating the raycast renderer (its shading tables), the
 first cubemap (Embree builds its BVH then), 4-face 224 px cubemaps from poses in every room, and the memory
 the scene holds. The rooms are closed boxes: from inside one, no other is visible, the best case for the gl
-renderer's occlusion culling (a real house is seen through its doorways).
+renderer's occlusion culling (a real house is seen through its doorways). A renderer may carry settings,
+``name:key=value,key=value`` (values in YAML: ``gl:occlusion_culling=false`` is gl with frustum culling only,
+the case of a scene that hides nothing from any view).
 """
 from __future__ import annotations
 
@@ -25,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+import yaml
 from PIL import Image
 
 from memory_sampler import resident_bytes
@@ -95,10 +99,18 @@ def scene_of_rooms(rooms: int, subdivisions: int, texture: int):
         return scene, triangles, path.stat().st_size / 1e6, load_s
 
 
+def renderer_spec(spec: str) -> tuple[str, dict]:
+    """"gl:occlusion_culling=false,threads=0" -> ("gl", {"occlusion_culling": False, "threads": 0})."""
+    name, _, settings = spec.partition(":")
+    pairs = [pair.partition("=") for pair in settings.split(",") if pair]
+    return name, {key: yaml.safe_load(value) for key, _, value in pairs}
+
+
 def cubemap_ms(renderer_name: str, scene, rooms: int) -> dict:
     """Set-up and first-cubemap seconds, and the median ms per 4-face 224 px cubemap over poses in every room
-    (wall and CPU time) of a renderer."""
-    renderer, setup_s = timed(create_renderer, renderer_name, scene)
+    (wall and CPU time) of a renderer (``renderer_spec``)."""
+    name, settings = renderer_spec(renderer_name)
+    renderer, setup_s = timed(lambda: create_renderer(name, scene, **settings))
     views = [cubemap_views(pose, FACE, SENSOR_HEIGHT) for pose in room_poses(rooms)]
     _, first_s = timed(renderer.render, views[0])  # Embree builds its BVH on the first cast
     wall, cpu = [], []
@@ -126,13 +138,14 @@ def main():
     parser.add_argument("--rooms", type=int, default=20, help="textured rooms (parts) in the scene")
     parser.add_argument("--subdivisions", type=int, default=6, help="times each room's box is subdivided")
     parser.add_argument("--texture", type=int, default=1024, help="texture edge per room, pixels")
-    parser.add_argument("--renderers", nargs="+", default=["raycast", "gl"])
+    parser.add_argument("--renderers", nargs="+", default=["raycast", "gl"], metavar="NAME[:KEY=VALUE,...]")
     parser.add_argument("--crossover", type=int, nargs="+", metavar="SUBDIVISIONS",
                         help="instead: ms per cubemap of each renderer at these subdivision counts (256 px textures)")
     args = parser.parse_args()
-    for name in args.renderers:
+    names = {renderer_spec(spec)[0] for spec in args.renderers}
+    for name in names:
         renderer_factory(name)  # imports the backend (open3d, moderngl), which is not the scene's cost
-    if "gl" in args.renderers:
+    if "gl" in names:
         print(f"gl device: {check_renderer('gl')}")
     if args.crossover:
         for triangles, results in crossover(args.renderers, args.crossover, args.rooms):

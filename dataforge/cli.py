@@ -103,6 +103,38 @@ def _cmd_inspect(args) -> int:
     return EXIT_OK
 
 
+EXPORT_EXAMPLES = """examples:
+  dataforge export build/r2r --to lerobot exports/r2r_lerobot     # a LeRobot v3.0 dataset
+  dataforge export build/r2r --to navila exports/r2r_navila        # NaVILA: <split>/annotations.json + frames
+  dataforge export build/r2r --to streamvln exports/r2r_streamvln  # needs the build's frames table
+OUT is written whole or not at all; an existing OUT is replaced only with --overwrite. More formats come from
+packages declaring an entry point in the group dataforge.exporters."""
+
+
+def _cmd_export(args) -> int:
+    from .exports import export
+
+    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet)} "
+          f"-> {args.out}")
+    return EXIT_OK
+
+
+class _ExportFormats:
+    """``--to``'s choices, the exporter registry's names, looked up only when ``export`` is parsed: the
+    registry reads the installed packages' entry points, which would slow every command's start."""
+
+    @staticmethod
+    def _names() -> list[str]:
+        from .exports import available_exporters
+        return available_exporters()
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with bad arguments reported as every other bad input is: one line, exit code 2."""
 
@@ -170,6 +202,15 @@ def _parser() -> argparse.ArgumentParser:
     inspect.add_argument("dataset", help="folder of a built dataset")
     inspect.add_argument("--json", action="store_true", help="print the summary as JSON")
     inspect.set_defaults(run=_cmd_inspect)
+
+    export = commands.add_parser("export", help="write a built dataset in the layout a VLN trainer reads",
+                                 epilog=EXPORT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    export.add_argument("dataset", help="folder of a built dataset")
+    export.add_argument("--to", required=True, choices=_ExportFormats(), metavar="FORMAT",
+                        help="the format to write: %(choices)s")
+    export.add_argument("out", help="output folder")
+    export.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    export.set_defaults(run=_cmd_export)
 
     for command in commands.choices.values():  # -v / -q also work after the command's name
         command.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,

@@ -177,7 +177,7 @@ class OutputFolder:
     def __init__(self, out_dir: Path):
         self.path = Path(out_dir)
         self.resuming = False
-        self._created = _outermost_missing(self.path)
+        self._created = outermost_missing(self.path)
 
     def prepare(self, digest: str, inputs: str, overwrite: bool) -> None:
         """Check the folder may take this build, record what it is built from, and drop a killed run's
@@ -203,7 +203,7 @@ class OutputFolder:
             remove_build_files(self.path)
 
 
-def _outermost_missing(path: Path) -> Path | None:
+def outermost_missing(path: Path) -> Path | None:
     """The outermost folder of ``path`` (itself or a parent) that does not exist; None when ``path`` exists."""
     missing = None
     for folder in [path, *path.parents]:

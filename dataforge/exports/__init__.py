@@ -1,0 +1,114 @@
+"""Exports of a built dataset to the layouts that VLN trainers read, and their registry.
+
+    export("build/r2r", "lerobot", "exports/r2r_lerobot")    # or: dataforge export build/r2r --to lerobot OUT
+
+Built in: ``streamvln`` (StreamVLN's VLNActionDataset: annotations.json + one video folder of frames per
+episode, a frame per primitive action; needs the build's ``frames`` table), ``navila`` (NaVILA's
+LazyVLNCEDataset: one record per merged step with the frame paths up to it, the instruction and the next
+action in words) and ``lerobot`` (a LeRobot v3.0 dataset, one LeRobot frame per merged step). Each module
+names the file and commit of the reader it follows.
+
+An exporter is a callable ``exporter(dataset_dir, description, out_dir, progress) -> str``: it reads the build
+in ``dataset_dir`` (``description`` is its ``DatasetDescription``), writes everything into ``out_dir`` (an empty
+folder that exists), shows a tqdm bar unless ``progress`` is false, and returns a one-line summary of what it
+wrote; bad input is an ``InputError`` naming the file and the field. Another package adds one by declaring an
+entry point in the group ``dataforge.exporters`` (``name = "package.module:function"``), or a program calls
+``register_exporter``; names resolve in that order: ``register_exporter`` calls, the built-ins, entry points.
+
+``export`` makes every exporter atomic: it writes into a hidden folder beside OUT and renames it to OUT at the
+end, so OUT is complete or absent (a failed or interrupted export leaves nothing); an existing OUT is replaced
+only with ``overwrite``.
+"""
+from __future__ import annotations
+
+import shutil
+from importlib import import_module, metadata
+from pathlib import Path
+from typing import Callable, Union
+
+from ..description import INFO, DatasetDescription
+from ..errors import InputError
+from ..output_folder import outermost_missing
+
+ENTRY_POINT_GROUP = "dataforge.exporters"
+
+Exporter = Callable[[Path, DatasetDescription, Path, bool], str]
+
+_BUILTINS = {
+    "lerobot": "dataforge.exports.lerobot:export",
+    "navila": "dataforge.exports.navila:export",
+    "streamvln": "dataforge.exports.streamvln:export",
+}
+_registered: dict[str, Union[Exporter, str]] = {}
+
+
+def register_exporter(name: str, exporter: Union[Exporter, str]) -> None:
+    """Make ``exporter`` (a callable, or its "module:attribute" path) available as ``name``, overriding any
+    built-in or entry point of that name."""
+    _registered[name] = exporter
+
+
+def available_exporters() -> list[str]:
+    """Sorted names of every format that ``export`` accepts."""
+    return sorted(set(_registered) | set(_BUILTINS) | set(_entry_points()))
+
+
+def exporter_for(name: str) -> Exporter:
+    """The exporter registered as ``name``, its module imported; InputError for an unknown name."""
+    target = _registered.get(name) or _BUILTINS.get(name)
+    if target is None:
+        entry_point = _entry_points().get(name)
+        if entry_point is None:
+            raise InputError("", "--to", f"unknown export format {name!r}; available: "
+                             + ", ".join(available_exporters()))
+        return entry_point.load()
+    if isinstance(target, str):
+        module, _, attribute = target.partition(":")
+        return getattr(import_module(module), attribute)
+    return target
+
+
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = True) -> str:
+    """Export the build in ``dataset_dir`` to format ``to`` in folder ``out``; the exporter's summary line.
+
+    InputError (nothing written) for an unknown format, a folder that is not a finished build, an ``out`` that
+    exists (without ``overwrite``) or that holds or lies inside the dataset; the exporter's own InputError
+    leaves nothing behind either.
+    """
+    dataset_dir, out = Path(dataset_dir), Path(out)
+    exporter = exporter_for(to)
+    description = DatasetDescription.read(dataset_dir)
+    _check_out(dataset_dir, out, overwrite)
+    temp, old = out.parent / f".{out.name}.export-tmp", out.parent / f".{out.name}.export-old"
+    created = outermost_missing(out.parent)
+    for stale in (temp, old):  # a killed export's leftovers
+        shutil.rmtree(stale, ignore_errors=True)
+    try:
+        temp.mkdir(parents=True)
+        summary = exporter(dataset_dir, description, temp, progress)
+        if out.exists():
+            out.rename(old)
+        temp.rename(out)
+    except BaseException:
+        shutil.rmtree(temp, ignore_errors=True)
+        if created is not None and not out.exists():
+            shutil.rmtree(created, ignore_errors=True)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+    return summary
+
+
+def _check_out(dataset_dir: Path, out: Path, overwrite: bool) -> None:
+    source, target = dataset_dir.resolve(), out.resolve()
+    if target == source or source.is_relative_to(target) or target.is_relative_to(source):
+        raise InputError(out, "OUT", f"overlaps the dataset folder {dataset_dir}; export to a folder outside it")
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "OUT", "exists and is not a folder")
+    if out.exists() and not overwrite:
+        raise InputError(out, "OUT", "exists; pass --overwrite to replace it")
+    if out.exists() and (out / INFO).is_file() and (out / "data" / "steps").is_dir():
+        raise InputError(out, "OUT", "holds a dataforge build, which an export never replaces")

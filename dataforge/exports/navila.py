@@ -1,0 +1,72 @@
+"""Export to NaVILA's VLN-CE training data: one record per merged step, read by ``LazyVLNCEDataset``.
+
+Follows AnjieCheng/NaVILA at 76b98f233dd0fff05dfcd69435eec6740febff9d:
+- llava/data/dataset.py, ``LazyVLNCEDataset``: ``data_path`` is a JSON list (or JSON lines) of records; a record
+  with ``frames`` and ``video_id`` is a VLN-CE sample: ``frames`` are paths relative to ``image_folder``, the
+  history first and the current observation last (llava/mm_utils.py ``vlnce_frame_sampling`` keeps the last
+  one and samples the rest uniformly), ``q`` the instruction (the reader cleans and capitalises it and builds
+  its own question around it), ``a`` the answer; ``conversations`` gives the lengths its length-grouped
+  sampler reads (``lengths``, ``modality_lengths``).
+- evaluation/vlnce_baselines/navila_trainer.py: answers are parsed with ``\\bis move forward\\b``,
+  ``move forward (\\d+) cm``, ``turn left (\\d+) degree``, ``\\bstop\\b``, hence "The next action is move
+  forward 75 cm." (the merged action: the reader's README data merges up to 3 primitives, as max_merge 3).
+
+Layout, per split (each one a NaVILA dataset: ``data_path`` <split>/annotations.json, ``image_path`` <split>):
+
+    <split>/annotations.json                 [{video_id, frames, q, a, conversations, sample_id}, ...]
+    <split>/<episode_id>/frame_<step>.jpg     the step's rgb, its stored bytes (.png/.webp when so encoded)
+
+Frames are the merged steps' frames (the steps table): one record per step t with frames 0..t.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..description import DatasetDescription
+from ..errors import InputError
+from .rows import count_rows, episodes, image_suffix, progress_bar, require_columns, table_files
+
+COLUMNS = ("rgb", "actions", "sample_id")
+# NaVILA's action words; the recipe's own wording may differ, and NaVILA's parser reads only these
+WORDS = {"forward": "move forward {amount} cm", "left": "turn left {amount} degrees",
+         "right": "turn right {amount} degrees", "stop": "stop"}
+
+
+def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool) -> str:
+    require_columns(dataset_dir, description, "steps", COLUMNS, "navila")
+    files = table_files(dataset_dir, description, "steps")
+    records: dict[str, list[dict]] = {}
+    with progress_bar(count_rows(files), "export navila", progress) as bar:
+        for episode in episodes(dataset_dir, description, "steps", COLUMNS, "step", bar):
+            split, episode_id = episode.key
+            folder = out_dir / split / episode_id
+            folder.mkdir(parents=True, exist_ok=True)
+            frames = []
+            for row in episode.rows:
+                data = row["rgb"]["bytes"]
+                name = f"frame_{row['step']}" + image_suffix(data, episode.file, row["sample_id"] + ".rgb")
+                (folder / name).write_bytes(data)
+                frames.append(f"{episode_id}/{name}")
+                records.setdefault(split, []).append(
+                    _record(episode_id, list(frames), row, episode.file))
+    for split, split_records in records.items():
+        (out_dir / split / "annotations.json").write_text(json.dumps(split_records, indent=1) + "\n")
+    steps = sum(len(r) for r in records.values())
+    return f"{steps} NaVILA samples of {len(records)} split(s) ({', '.join(records)})"
+
+
+def _record(episode_id: str, frames: list[str], row: dict, file: Path) -> dict:
+    question, answer = row["instruction"], f"The next action is {answer_words(row['actions'][0], file, row)}."
+    return {"video_id": episode_id, "frames": frames, "q": question, "a": answer,
+            "conversations": [{"from": "human", "value": question}, {"from": "gpt", "value": answer}],
+            "sample_id": row["sample_id"]}
+
+
+def answer_words(label: dict, file: Path, row: dict) -> str:
+    """A merged action label ``{kind, amount, unit, text}`` in NaVILA's words ("move forward 75 cm");
+    InputError for an action NaVILA has no words for (the looks of RxR-CE)."""
+    if label["kind"] not in WORDS:
+        raise InputError(file, f"{row['sample_id']}.actions", f"NaVILA has no action {label['kind']!r} "
+                                                              "(its actions: forward, left, right, stop)")
+    return WORDS[label["kind"]].format(amount=f"{label['amount']:g}" if label["amount"] is not None else "")

@@ -1,0 +1,126 @@
+"""A build's rows as an exporter reads them: one Parquet row group at a time (never a whole shard's images),
+only the columns asked for, grouped into episodes.
+
+    for episode in episodes(dataset_dir, description, "steps", ["rgb", "actions"], "step", bar):
+        episode.rows        # the episode's rows in order: step (or frame_index) 0, 1, ...
+        episode.key         # (split, episode_id)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from ..description import INFO, DatasetDescription
+from ..errors import InputError
+
+ID_COLUMNS = ("split", "scene_id", "episode_id", "trajectory_id", "instruction")
+_SUFFIXES = ((b"\xff\xd8\xff", ".jpg"), (b"\x89PNG\r\n\x1a\n", ".png"))
+
+
+@dataclass(frozen=True)
+class Episode:
+    """The rows of one episode of a table, in order of ``order_column``; ``file`` is the Parquet file."""
+
+    file: Path
+    rows: list[dict]
+
+    @property
+    def key(self) -> tuple[str, str]:
+        return self.rows[0]["split"], self.rows[0]["episode_id"]
+
+    @property
+    def name(self) -> str:
+        """``<split>/<episode_id>``, as sample ids start."""
+        return "/".join(self.key)
+
+
+def table_files(dataset_dir: Path, description: DatasetDescription, table: str) -> list[Path]:
+    """The Parquet files of ``table``: split by split in a build of several splits (so each split's episodes
+    come together), else in name order."""
+    info = description.tables[table]
+    if info.split_files:
+        return [Path(dataset_dir) / f for files in info.split_files.values() for f in files]
+    return sorted(Path(dataset_dir).glob(info.path))
+
+
+def require_columns(dataset_dir: Path, description: DatasetDescription, table: str, columns: Sequence[str],
+                    fmt: str) -> None:
+    """InputError naming meta/info.json when the build lacks ``table`` or one of its ``columns``."""
+    source = Path(dataset_dir) / INFO
+    if table not in description.tables:
+        raise InputError(source, f"tables.{table}", f"missing: dataset {description.name!r} has no {table} "
+                                                    f"table, which the {fmt} export reads")
+    features = description.tables[table].features
+    for column in columns:
+        if column not in features:
+            raise InputError(source, f"tables.{table}.features.{column}",
+                             f"missing: the {fmt} export reads this column")
+
+
+def count_rows(files: Sequence[Path]) -> int:
+    """Rows in ``files``, from their footers."""
+    return sum(pq.ParquetFile(f).metadata.num_rows for f in files)
+
+
+def progress_bar(total: int, desc: str, progress: bool) -> tqdm:
+    """The export's bar over ``total`` rows (hidden without ``progress`` or when stderr is not a terminal, as
+    the build's)."""
+    return tqdm(total=total, desc=desc, unit="row", disable=None if progress else True)
+
+
+def episodes(dataset_dir: Path, description: DatasetDescription, table: str, columns: Sequence[str],
+             order_column: str, bar: tqdm | None = None) -> Iterator[Episode]:
+    """Every episode of ``table`` with ``columns`` (and the id columns), reading one row group at a time.
+
+    An episode's rows must be together and numbered 0, 1, ... in ``order_column``: otherwise InputError
+    naming the file and the column.
+    """
+    wanted = list(dict.fromkeys([*ID_COLUMNS, order_column, *columns]))
+    seen: set[tuple[str, str]] = set()
+    for path in table_files(dataset_dir, description, table):
+        parquet = pq.ParquetFile(path)
+        rows: list[dict] = []
+        for g in range(parquet.num_row_groups):
+            for row in parquet.read_row_group(g, columns=wanted).to_pylist():
+                if rows and (row["split"], row["episode_id"]) != (rows[0]["split"], rows[0]["episode_id"]):
+                    yield _episode(path, rows, order_column, seen)
+                    rows = []
+                rows.append(row)
+                if bar is not None:
+                    bar.update(1)
+        if rows:
+            yield _episode(path, rows, order_column, seen)
+
+
+def _episode(path: Path, rows: list[dict], order_column: str, seen: set) -> Episode:
+    episode = Episode(path, rows)
+    if episode.key in seen:
+        raise InputError(path, "episode_id", f"episode {episode.name}: its rows are not together")
+    seen.add(episode.key)
+    order = [row[order_column] for row in rows]
+    if order != list(range(len(rows))):
+        raise InputError(path, order_column, f"episode {episode.name}: rows numbered {order[:6]}..., "
+                                             f"expected 0, 1, 2, ...")
+    return episode
+
+
+def image_suffix(data: bytes, path: Path, field: str) -> str:
+    """The file name suffix of encoded image ``data`` (".jpg", ".png", ".webp"); InputError naming ``path``
+    and ``field`` for bytes that are none of these."""
+    for magic, suffix in _SUFFIXES:
+        if data.startswith(magic):
+            return suffix
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return ".webp"
+    raise InputError(path, field, "not a JPEG, PNG or WebP image")
+
+
+def scene_name(scene_id: str) -> str:
+    """The scene's name as VLN-CE code takes it, the folder of the mesh (``scene_id.split("/")[-2]``:
+    "mp3d/17DRP5sb8fy/17DRP5sb8fy.glb" -> "17DRP5sb8fy"); the file's stem for a bare file name."""
+    parts = scene_id.split("/")
+    return parts[-2] if len(parts) >= 2 else Path(scene_id).stem

@@ -1,0 +1,289 @@
+"""`dataforge export`: each format loaded with the reading logic of the project that trains on it.
+
+LeRobot's own package pins torch < 2.11 and pulls torchvision, torchcodec, diffusers and wandb, and NaVILA and
+StreamVLN are not packages: their readers' logic is reproduced here, each function naming the file and commit
+it follows, and only the parts that decide which files, frames, actions and texts a sample gets.
+"""
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from build_helpers import run_cli
+from dataforge.exports import ENTRY_POINT_GROUP, available_exporters, export, register_exporter
+from dataforge.images import decode_image
+from export_helpers import folder_bytes, primitive_actions, table_rows, with_frames_table
+
+STEP_COLUMNS = ["sample_id", "split", "episode_id", "scene_id", "instruction", "step", "rgb", "position", "yaw",
+                "actions"]
+
+
+@pytest.fixture(scope="module")
+def steps(eco_cubemap):
+    """The steps of ``eco_cubemap`` as plain rows."""
+    return table_rows(eco_cubemap, "steps", STEP_COLUMNS)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# LeRobot v3.0
+def lerobot_load(root: Path, cache_dir: Path):
+    """What ``LeRobotDataset(repo_id, root=root)`` loads, following huggingface/lerobot v0.4.4
+    (8fff0fde7c79f23a93d845d1a50e985de01f8b8a) src/lerobot/datasets/lerobot_dataset.py
+    ``LeRobotDatasetMetadata.load_metadata`` and ``LeRobotDataset.load_hf_dataset``, with utils.py
+    ``load_info``, ``load_tasks``, ``load_episodes``, ``load_stats``, ``load_nested_dataset`` and
+    ``get_hf_features_from_features``: (info, tasks, episodes, stats, hf_dataset)."""
+    import datasets
+    import pandas as pd
+
+    info = json.loads((root / "meta/info.json").read_text())
+    for ft in info["features"].values():
+        ft["shape"] = tuple(ft["shape"])
+    assert info["codebase_version"] == "v3.0"  # check_version_compatibility against CODEBASE_VERSION
+    tasks = pd.read_parquet(root / "meta/tasks.parquet")
+    episodes = datasets.Dataset.from_parquet(sorted(str(p) for p in (root / "meta/episodes").glob("*/*.parquet")),
+                                             cache_dir=str(cache_dir))
+    episodes = episodes.select_columns([key for key in episodes.features if not key.startswith("stats/")])
+    stats = {k: {s: np.array(v) for s, v in d.items()} for k, d in json.loads((root / "meta/stats.json").read_text()).items()}
+    features = {}
+    for key, ft in info["features"].items():
+        if ft["dtype"] == "image":
+            features[key] = datasets.Image()
+        elif ft["shape"] == (1,):
+            features[key] = datasets.Value(dtype=ft["dtype"])
+        else:
+            features[key] = datasets.Sequence(length=ft["shape"][0], feature=datasets.Value(dtype=ft["dtype"]))
+    hf = datasets.Dataset.from_parquet(sorted(str(p) for p in (root / "data").glob("*/*.parquet")),
+                                       features=datasets.Features(features), cache_dir=str(cache_dir))
+    return info, tasks, episodes, stats, hf
+
+
+def lerobot_item(tasks, hf, index: int) -> dict:
+    """``LeRobotDataset.__getitem__`` without delta timestamps or videos: the row, images as
+    ``transforms.ToTensor`` makes them (utils.py ``hf_transform_to_torch``: (C, H, W) float in [0, 1]) and
+    ``task`` = ``tasks.iloc[task_index].name``."""
+    import PIL.Image
+
+    item = dict(hf[index])
+    for key, value in item.items():
+        if isinstance(value, PIL.Image.Image):
+            item[key] = np.asarray(value.convert("RGB"), np.float32).transpose(2, 0, 1) / 255.0
+    item["task"] = tasks.iloc[item["task_index"]].name
+    return item
+
+
+def test_lerobot_export_loads_as_lerobot_reads_it(eco_cubemap, steps, tmp_path):
+    out = tmp_path / "lerobot"
+    summary = export(eco_cubemap, "lerobot", out, progress=False)
+    info, tasks, episodes, stats, hf = lerobot_load(out, tmp_path / "hf_cache")
+
+    assert len(hf) == info["total_frames"] == len(steps) and summary.startswith("LeRobot v3.0 dataset")
+    assert info["total_episodes"] == len(episodes) == len({r["episode_id"] for r in steps}) == 2
+    for i, step in enumerate(steps):
+        item = lerobot_item(tasks, hf, i)
+        assert item["index"] == i and item["frame_index"] == step["step"] == item["timestamp"] * info["fps"]
+        assert item["task"] == step["instruction"]
+        episode = episodes[item["episode_index"]]
+        assert episode["episode_id"] == step["episode_id"] and step["instruction"] in episode["tasks"]
+        assert episode["dataset_from_index"] <= i < episode["dataset_to_index"]
+        assert np.allclose(item["observation.images.rgb"], decode_image(step["rgb"]["bytes"]).transpose(2, 0, 1) / 255)
+        assert np.allclose(item["observation.state"], [*step["position"], step["yaw"]], atol=1e-6)
+        label = step["actions"][0]
+        assert item["action"] == [{"stop": 0, "forward": 1, "left": 2, "right": 3}[label["kind"]],
+                                  label["amount"] or 0.0]
+    assert info["splits"] == {"demo": "0:2"}
+    assert info["features"]["observation.images.rgb"]["shape"] == (36, 48, 3)
+
+    pixels = np.stack([decode_image(s["rgb"]["bytes"]) for s in steps]) / 255.0
+    image_stats = stats["observation.images.rgb"]
+    assert image_stats["mean"].shape == (3, 1, 1) and image_stats["count"].tolist() == [len(steps)]
+    assert np.allclose(image_stats["mean"].ravel(), pixels.mean((0, 1, 2)))
+    assert np.allclose(image_stats["std"].ravel(), pixels.std((0, 1, 2)))
+    assert np.allclose(image_stats["q50"].ravel(), np.quantile(pixels.reshape(-1, 3), 0.5, axis=0))
+    assert np.allclose(image_stats["q01"].ravel(), np.quantile(pixels.reshape(-1, 3), 0.01, axis=0))
+    assert stats["frame_index"]["max"].tolist() == [max(s["step"] for s in steps)]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# NaVILA
+def navila_frames(frames: list, num_frames: int = 8) -> list:
+    """AnjieCheng/NaVILA 76b98f233dd0fff05dfcd69435eec6740febff9d llava/mm_utils.py ``vlnce_frame_sampling``:
+    fewer than ``num_frames`` frames are padded with black images (None here) at the front; the last frame is
+    the current one, the others sampled uniformly."""
+    frames = list(frames)
+    while len(frames) < num_frames:
+        frames.insert(0, None)
+    indices = np.linspace(0, len(frames) - 1, num=num_frames - 1, endpoint=False, dtype=int)
+    return [frames[i] for i in indices] + [frames[-1]]
+
+
+def navila_action(answer: str) -> tuple[int, int | None]:
+    """The action id and amount that NaVILA's evaluation (evaluation/vlnce_baselines/navila_trainer.py, same
+    commit) reads from a model's answer."""
+    patterns = {0: r"\bstop\b", 1: r"\bis move forward\b", 2: r"\bis turn left\b", 3: r"\bis turn right\b"}
+    action = next(a for a, p in patterns.items() if re.search(p, answer, re.IGNORECASE))
+    amount = {1: r"move forward (\d+) cm", 2: r"turn left (\d+) degree", 3: r"turn right (\d+) degree"}.get(action)
+    return action, int(re.search(amount, answer).group(1)) if amount else None
+
+
+def test_navila_export_loads_as_lazy_vlnce_dataset_reads_it(eco_cubemap, steps, tmp_path):
+    out = tmp_path / "navila"
+    export(eco_cubemap, "navila", out, progress=False)
+    # LazyVLNCEDataset (llava/data/dataset.py, same commit): data_path a JSON list, image_folder the frames' root
+    image_folder = out / "demo"
+    records = json.loads((image_folder / "annotations.json").read_text())
+
+    assert len(records) == len(steps)
+    by_id = {s["sample_id"]: s for s in steps}
+    for record in records:
+        step = by_id[record["sample_id"]]
+        assert "frames" in record and "video_id" in record  # the keys that make a record a VLN-CE sample
+        paths = [os.path.join(image_folder, frame) for frame in record["frames"]]
+        episode = [by_id[f"demo/{step['episode_id']}/{t}"] for t in range(step["step"] + 1)]
+        assert [Path(p).read_bytes() for p in paths] == [s["rgb"]["bytes"] for s in episode]
+        sampled = navila_frames(paths)
+        assert Path(sampled[-1]).read_bytes() == step["rgb"]["bytes"]  # the current observation, last
+        assert record["q"] == step["instruction"]
+        label = step["actions"][0]
+        action, amount = navila_action(record["a"])
+        assert action == {"stop": 0, "forward": 1, "left": 2, "right": 3}[label["kind"]]
+        assert amount == (None if label["kind"] == "stop" else round(label["amount"]))
+        assert [c["from"] for c in record["conversations"]] == ["human", "gpt"]
+    assert records[-1]["a"] == "The next action is stop."
+
+
+# ---------------------------------------------------------------------------------------------------------
+# StreamVLN
+def streamvln_samples(video_folder: Path, num_frames: int, num_history: int, num_future_steps: int) -> list[dict]:
+    """What InternRobotics/StreamVLN e48f6ff7e9201d93aae003e8f64b04c00cec13bc
+    streamvln/dataset/vln_action_dataset.py ``VLNActionDataset`` makes of ``video_folder`` (remove_init_turns
+    off): per sample its history and current frame files, the time ids and the actions it is trained on."""
+    nav_data = json.loads((video_folder / "annotations.json").read_text())
+    for item in nav_data:
+        item["video"] = os.path.join(video_folder, item["video"])
+    data_list = []
+    for ep_id, item in enumerate(nav_data):
+        actions_len = len(item["actions"])
+        if actions_len < 4:
+            continue
+        for ins_id in range(len(item["instructions"])):
+            for n in range(actions_len // num_frames + 1):
+                if n * num_frames != actions_len:
+                    data_list.append((ep_id, ins_id, n * num_frames))
+    samples = []
+    for ep_id, ins_id, start_idx in data_list:
+        data = nav_data[ep_id]
+        video_frames = sorted(os.listdir(os.path.join(data["video"], "rgb")))
+        actions = data["actions"][1:] + [0]
+        time_ids = np.arange(start_idx, min(start_idx + num_frames, len(actions)))
+        sample_step_ids = np.arange(time_ids[0], time_ids[-1] + 1, num_future_steps, dtype=np.int32)
+        history_step_ids = (np.arange(0, time_ids[0], max(time_ids[0] // num_history, 1)) if time_ids[0] != 0
+                            else np.array([], int))
+        samples.append({
+            "video": data["video"], "instruction": data["instructions"][ins_id], "time_ids": time_ids.tolist(),
+            "actions": np.array(actions)[time_ids].tolist(),
+            "frames": [os.path.join(data["video"], "rgb", video_frames[i]) for i in sample_step_ids],
+            "history": [os.path.join(data["video"], "rgb", video_frames[i]) for i in history_step_ids]})
+    return samples
+
+
+def test_streamvln_export_loads_as_vln_action_dataset_reads_it(eco_cubemap, steps, tmp_path):
+    dataset = with_frames_table(eco_cubemap, tmp_path / "with_frames")
+    frames = table_rows(dataset, "frames", ["episode_id", "frame_index", "action", "rgb"])
+    out = tmp_path / "streamvln"
+    summary = export(dataset, "streamvln", out, progress=False)
+    samples = streamvln_samples(out / "demo", num_frames=8, num_history=3, num_future_steps=4)
+
+    assert summary.startswith(f"2 StreamVLN episodes, {len(frames)} frames")
+    for episode_id in ("1", "2"):
+        mine = [f for f in frames if f["episode_id"] == episode_id]
+        merged = [s["actions"][0] for s in steps if s["episode_id"] == episode_id]
+        video = str(out / "demo" / f"images/house_0_demo_{int(episode_id):06d}")
+        of_video = [s for s in samples if s["video"] == video]
+        # every primitive is trained on once, the final stop last, and they are the steps' merged actions
+        assert sum((s["actions"] for s in of_video), []) == primitive_actions(merged) + [0]
+        assert sum((s["time_ids"] for s in of_video), []) == list(range(len(mine)))
+        for sample in of_video:
+            for path in sample["frames"] + sample["history"]:
+                index = int(Path(path).stem) - 1  # 1-based file names
+                assert Path(path).read_bytes() == mine[index]["rgb"]["bytes"]
+            assert [int(Path(p).stem) - 1 for p in sample["frames"]] == sample["time_ids"][::4]
+            assert sample["instruction"] == next(s["instruction"] for s in steps if s["episode_id"] == episode_id)
+        assert of_video[1]["history"] and all(int(Path(p).stem) <= of_video[1]["time_ids"][0]
+                                              for p in of_video[1]["history"])
+
+
+def test_streamvln_refuses_a_build_without_frames(eco_cubemap, tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "export", eco_cubemap, "--to", "streamvln", tmp_path / "out")
+    assert code == 2 and len(err) == 1
+    assert "tables.frames" in err[0] and "'demo'" in err[0] and "frames" in err[0].split("recipe")[0]
+    assert sorted(os.listdir(tmp_path)) == []  # nothing left, not even the hidden temporary folder
+
+
+# ---------------------------------------------------------------------------------------------------------
+# What every export promises
+@pytest.mark.parametrize("fmt", ["lerobot", "navila"])
+def test_export_is_deterministic_and_refuses_an_existing_out(fmt, eco_cubemap, tmp_path, capsys):
+    first, second = tmp_path / "a", tmp_path / "b"
+    assert run_cli(capsys, "-q", "export", eco_cubemap, "--to", fmt, first)[0] == 0
+    assert run_cli(capsys, "-q", "export", eco_cubemap, "--to", fmt, second)[0] == 0
+    assert folder_bytes(first) == folder_bytes(second)
+
+    code, err, _ = run_cli(capsys, "export", eco_cubemap, "--to", fmt, first)
+    assert code == 2 and err == [f"dataforge: error: {first}: OUT: exists; pass --overwrite to replace it"]
+    (first / "stale.txt").write_text("from before")
+    assert run_cli(capsys, "-q", "export", eco_cubemap, "--to", fmt, first, "--overwrite")[0] == 0
+    assert folder_bytes(first) == folder_bytes(second)
+    assert sorted(os.listdir(tmp_path)) == ["a", "b"]
+
+
+def test_export_refuses_an_out_inside_the_dataset_and_unknown_formats(eco_cubemap, tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "export", eco_cubemap, "--to", "lerobot", eco_cubemap / "lerobot")
+    assert code == 2 and len(err) == 1 and "overlaps the dataset folder" in err[0]
+    code, err, _ = run_cli(capsys, "export", eco_cubemap, "--to", "lerobot", eco_cubemap.parent, "--overwrite")
+    assert code == 2 and "overlaps the dataset folder" in err[0] and (eco_cubemap / "meta/info.json").exists()
+    with pytest.raises(SystemExit) as exit_:  # argparse's refusal of a value not among the choices
+        run_cli(capsys, "export", eco_cubemap, "--to", "webdataset", tmp_path / "x")
+    err = capsys.readouterr().err.splitlines()
+    assert exit_.value.code == 2 and len(err) == 1 and "'lerobot', 'navila', 'streamvln'" in err[0]
+    code, err, _ = run_cli(capsys, "export", tmp_path, "--to", "navila", tmp_path / "x")
+    assert code == 2 and len(err) == 1 and "meta/info.json" in err[0]
+
+
+def test_a_failing_exporter_leaves_nothing(eco_cubemap, tmp_path, monkeypatch):
+    monkeypatch.setattr("dataforge.exports._registered", {})  # registered for this test only
+
+    def half_then_fail(dataset_dir, description, out_dir, progress):
+        (out_dir / "part.json").write_text("{}")
+        raise RuntimeError("disk full")
+
+    register_exporter("failing", half_then_fail)
+    with pytest.raises(RuntimeError):
+        export(eco_cubemap, "failing", tmp_path / "deeper" / "out")
+    assert os.listdir(tmp_path) == []
+
+
+def test_an_exporter_plugin_is_found_by_its_entry_point(eco_cubemap, tmp_path, monkeypatch, capsys):
+    site = tmp_path / "site"
+    (site / "ids_export-1.0.dist-info").mkdir(parents=True)
+    (site / "ids_export-1.0.dist-info" / "METADATA").write_text("Metadata-Version: 2.1\nName: ids-export\nVersion: 1.0\n")
+    (site / "ids_export-1.0.dist-info" / "entry_points.txt").write_text(
+        f"[{ENTRY_POINT_GROUP}]\nids = ids_export:export\n")
+    (site / "ids_export.py").write_text(
+        "import pyarrow.parquet as pq\n"
+        "def export(dataset_dir, description, out_dir, progress):\n"
+        "    ids = [i for f in sorted(dataset_dir.glob(description.tables['steps'].path))\n"
+        "           for i in pq.read_table(f, columns=['sample_id']).column(0).to_pylist()]\n"
+        "    (out_dir / 'ids.txt').write_text('\\n'.join(ids))\n"
+        "    return f'{len(ids)} ids'\n")
+    monkeypatch.syspath_prepend(str(site))
+    try:
+        assert "ids" in available_exporters()
+        code, _, out = run_cli(capsys, "export", eco_cubemap, "--to", "ids", tmp_path / "ids")
+    finally:
+        sys.modules.pop("ids_export", None)
+    assert code == 0 and out.startswith("114 ids ->")
+    assert (tmp_path / "ids" / "ids.txt").read_text().splitlines()[0] == "demo/1/0"

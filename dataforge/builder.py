@@ -99,7 +99,7 @@ def _check_same_episodes(recipes: list[Recipe]) -> None:
     """Variants of one build share its plan, so they must agree on everything that makes the episodes and steps."""
     def plan_key(recipe: Recipe) -> dict:
         d = recipe.to_dict()
-        return {k: d[k] for k in ("inputs", "actions", "future_actions", "recovery", "on_error")}
+        return {k: d[k] for k in ("inputs", "actions", "future_actions", "step_rows", "recovery", "on_error")}
 
     for recipe in recipes[1:]:
         if plan_key(recipe) != plan_key(recipes[0]):

@@ -43,6 +43,7 @@ INFO = "meta/info.json"
 DEFAULT_TABLE = "steps"  # the Hugging Face config that ``load_dataset(<folder>)`` loads without a config name
 STEPS_DIR = "data/steps"
 REASONING_DIR = "data/reasoning"
+FRAMES_DIR = "data/frames"  # table frames: one row per primitive observation (recipe.writes_frames_table)
 PANORAMA_DEPTH = {"cubemap": "z-depth per face", "equirect": "euclidean range along each pixel's ray"}
 EQUIRECT_FACES = ("equirect",)
 
@@ -283,7 +284,8 @@ class DatasetDescription:
         # imported here: the writer's modules load trimesh and the renderers, which a reader never needs
         from . import __version__
         from .panorama import FACE_NAMES
-        from .samples import depth_encoding, panorama_features, reasoning_features, step_features, task_info
+        from .samples import (depth_encoding, frame_features, panorama_features, reasoning_features, step_features,
+                              task_info)
 
         pano = recipe.panorama
         return cls(
@@ -291,7 +293,9 @@ class DatasetDescription:
             content_hash=content_hash, counts=Counts(**counts),
             tables={"steps": TableInfo.of(f"{STEPS_DIR}/*.parquet", step_features(recipe), split_files.get("steps")),
                     "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features(recipe),
-                                              split_files.get("reasoning"))},
+                                              split_files.get("reasoning")),
+                    **({"frames": TableInfo.of(f"{FRAMES_DIR}/*.parquet", frame_features(recipe),
+                                               split_files.get("frames"))} if recipe.writes_frames_table else {})},
             tasks={name: TaskInfo.from_dict(task, path=f"tasks.{name}") for name, task in task_info(recipe).items()},
             panorama=PanoramaInfo(pano.format, FACE_NAMES if pano.format == "cubemap" else EQUIRECT_FACES,
                                   PANORAMA_DEPTH[pano.format], tuple(f.name for f in panorama_features(recipe))),

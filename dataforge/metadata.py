@@ -34,6 +34,11 @@ def _recovery_totals(records: list[dict]) -> dict:
     return totals
 
 
+def _tables(records: list[dict]) -> list[str]:
+    """The tables the shards hold (steps, reasoning, and frames where the recipe writes it)."""
+    return list(dict.fromkeys(table for record in records for table in record["files"]))
+
+
 def _split_files(recipe: Recipe, records: list[dict]) -> dict | None:
     """{table: {split: [file]}} of a build of several splits (``inputs.splits``), in shard order; None
     otherwise. Every split is listed, also one whose episodes were all skipped (with no files)."""
@@ -41,7 +46,7 @@ def _split_files(recipe: Recipe, records: list[dict]) -> dict | None:
         return None
     ordered = sorted(records, key=lambda r: r["index"])
     return {table: {split: [r["files"][table]["path"] for r in ordered if r["split"] == split]
-                    for split in recipe.inputs.splits} for table in ("steps", "reasoning")}
+                    for split in recipe.inputs.splits} for table in _tables(records)}
 
 
 def finish_dataset(recipe: Recipe, out_dir: Path, records: list[dict], skipped: list[dict], digest: str,

@@ -131,7 +131,7 @@ def remove_stale_temps(out_dir: Path) -> None:
 
 def done_records(out_dir: Path, plans: list) -> dict[str, dict]:
     """Records of the shards of ``plans`` that an earlier run finished: a readable record of the same episodes,
-    and both files there with the recorded sizes and sha256 digests. Every other shard is redone."""
+    and its files (one per table) there with the recorded sizes and sha256 digests. Every other shard is redone."""
     done = {}
     for plan in plans:
         record = _read_record(shard_record_path(out_dir, plan.name))
@@ -153,7 +153,9 @@ def _record_matches(record: dict, plan, out_dir: Path) -> bool:
         recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
         same_episodes = sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
-        return same_episodes and len(files) == 2 and all(_file_matches(out_dir, f) for f in files)
+        # the same recipe (a resumed build) writes the same tables: steps, reasoning and maybe frames
+        return same_episodes and {"steps", "reasoning"} <= set(record["files"]) and \
+            all(_file_matches(out_dir, f) for f in files)
     except (KeyError, TypeError, AttributeError):
         return False
 

@@ -66,6 +66,7 @@ Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_d
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
 Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
+Granularity = Literal["merged", "primitive"]  # observations at merged steps, or after every primitive action
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
@@ -232,6 +233,11 @@ def _default_equirect_height(siblings, ctx):
     return 2 * (face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
 
 
+def _uses_primitive_frames(lookup) -> bool:
+    """Whether history or step rows are at primitive granularity; ``lookup(dotted key)`` reads the recipe."""
+    return "primitive" in (lookup("history.source"), lookup("step_rows"))
+
+
 def _default_tasks(siblings, ctx):
     with_panorama = ctx.lookup("panorama.enabled") is not False
     return tuple(t for t in TASKS if with_panorama or t not in PANORAMA_TASKS)
@@ -340,9 +346,14 @@ class CameraConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class HistoryConfig(Section):
+    """The history frames of a sample (``history.history_indices``): ``frames`` spread uniformly over the
+    observations before it, which are the merged steps' (``source: merged``) or the frames after every
+    primitive action (``source: primitive``; ``steps`` module docstring)."""
+
     frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
     storage: Literal["embed", "reference"] = setting("embed")
+    source: Granularity = setting("merged")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -420,6 +431,9 @@ class OutputConfig(Section):
                                     auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
     shard_bytes: ByteSize = setting(256_000_000, gt=0, le=MAX_FILE_BYTES)
     row_group_bytes: ByteSize = setting(4_000_000, gt=0, le=MAX_FILE_BYTES)
+    # table frames (one row per primitive observation); null: written when history or rows are primitive
+    # (``Recipe.writes_frames_table``; kept null, so that an override of either keeps the default right)
+    frames_table: bool | None = setting(None)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -434,6 +448,7 @@ class Recipe(Section):
     camera: CameraConfig = setting(factory=CameraConfig)
     history: HistoryConfig = setting(factory=HistoryConfig)
     future_actions: int = setting(3, ge=1, le=100)
+    step_rows: Granularity = setting("merged")  # a step row at every merged step, or at every frame
     panorama: PanoramaConfig = setting(factory=PanoramaConfig)
     depth: DepthConfig = setting(factory=DepthConfig)
     images: ImagesConfig = setting(factory=ImagesConfig)
@@ -448,6 +463,17 @@ class Recipe(Section):
     progress: bool = setting(True, content=False)
     # The file the recipe came from, for error messages; not part of the recipe itself.
     source: str = dataclasses.field(default="", compare=False, repr=False, metadata={"internal": True})
+
+    @property
+    def renders_frames(self) -> bool:
+        """Whether the build renders the frame after every primitive action (not only the merged steps')."""
+        return _uses_primitive_frames(lambda key: operator.attrgetter(key)(self)) or self.writes_frames_table
+
+    @property
+    def writes_frames_table(self) -> bool:
+        """Whether the build writes table frames (``output.frames_table``, None: its default)."""
+        table = self.output.frames_table
+        return _uses_primitive_frames(lambda key: operator.attrgetter(key)(self)) if table is None else table
 
     def with_overrides(self, *, out: str | Path | None = None, workers: int | None = None,
                        limit: int | None = None, executor: str | None = None,

@@ -1,11 +1,14 @@
 """From an episode's step samples and a renderer to Parquet rows.
 
-Each pose is rendered and encoded once: step t's history frames are earlier steps' encoded frames, its
-next-step panorama is step t+1's panorama (the stop step's is its own: the agent does not move), and the
-monocular frame is the front cubemap face when the camera equals a face.
+Each pose is rendered and encoded once, keyed by its frame (``steps`` module docstring): a sample's history
+frames are earlier frames' encoded monocular images, its next-step panorama is the panorama at its
+``next_frame`` (the stop's is its own: the agent does not move), and the monocular frame is the front cubemap
+face when the camera equals a face. A build that renders every frame (``recipe.renders_frames``) renders the
+panorama only where a row needs it, the monocular frame elsewhere.
 """
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import time
@@ -22,7 +25,8 @@ from .geometry import Camera, sensor_view
 from .images import encode_image
 from .prompts import REASONING_TASK, STEP_TASKS, reasoning_prompt, step_prompts
 from .shards import Feature, image, images, structs, value, values
-from .steps import step_samples
+from .actions import merge
+from .steps import StepSample, step_samples
 from .history import reasoning_indices
 
 LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.float64()), ("unit", pa.string()), ("text", pa.string())]
@@ -82,7 +86,16 @@ def _id_features(recipe) -> list[Feature]:
 def step_features(recipe) -> list[Feature]:
     """The columns of a per-step row, declared once for the schema, meta/info.json and the dataset card."""
     features = _id_features(recipe) + [
-        value("step", pa.int32(), "index of this merged step in the episode, from 0"),
+        value("step", pa.int32(), "index of this merged step in the episode, from 0" if recipe.step_rows == "merged"
+              else "index of the merged step this pose belongs to, from 0"),
+    ]
+    if recipe.step_rows == "primitive":
+        features += [
+            value("frame_index", pa.int32(), "index of this pose among the episode's frames (the primitive actions "
+                                             "taken before it; frame_index in table frames); 0 = the start pose"),
+            value("at_merged_step", pa.bool_(), "whether a merged step starts at this pose"),
+        ]
+    features += [
         values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
         value("yaw", pa.float64(), "heading in radians about +Y; 0 looks along -Z, a left turn is +yaw"),
         values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
@@ -94,7 +107,7 @@ def step_features(recipe) -> list[Feature]:
     features += [
         image("rgb", "current monocular RGB frame"),
         images("history", "history frames, oldest first (empty when history.storage is reference)"),
-        values("history_steps", pa.int32(), "step indices (within the episode) of the history frames"),
+        history_index_feature(recipe),
     ] + panorama_features(recipe) + [
         structs("actions", LABEL_FIELDS, "the next K merged actions: kind (forward/left/right/look_up/"
                                          "look_down/stop), amount, unit (cm/degrees/null), text"),
@@ -102,6 +115,36 @@ def step_features(recipe) -> list[Feature]:
         structs("prompts", PROMPT_FIELDS, "one prompt per enabled task and instruction variant"),
     ]
     return features
+
+
+def history_index_feature(recipe) -> Feature:
+    """The column of the history frames' indices: merged steps, or frames (``history.source``)."""
+    if recipe.history.source == "primitive":
+        return values("history_frames", pa.int32(), "frame indices (frame_index in table frames) of the history "
+                                                    "frames: N spread uniformly over all the frames before this "
+                                                    "pose, one after every primitive action")
+    return values("history_steps", pa.int32(), "step indices (within the episode) of the history frames")
+
+
+def frame_features(recipe) -> list[Feature]:
+    """The columns of table frames: one row per frame (the pose after every primitive action), in order."""
+    return [
+        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/f<frame_index>"),
+        value("split", pa.string(), "dataset split of the episode"),
+        value("scene_id", pa.string(), "scene id as written in the episode file"),
+        value("episode_id", pa.string(), "episode id"),
+        value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
+        value("instruction", pa.string(), "the navigation instruction"),
+        value("frame_index", pa.int32(), "index of the frame in the episode: the primitive actions taken before "
+                                         "it; 0 = the start pose; the final stop makes no frame"),
+        value("action", pa.int32(), "the primitive action that led to this frame (STOP=0 FORWARD=1 LEFT=2 "
+                                    "RIGHT=3 LOOK_UP=4 LOOK_DOWN=5); -1 for frame 0"),
+        value("step", pa.int32(), "the merged step this frame belongs to (its pose is where that step's "
+                                  "primitives are being taken)"),
+        values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
+        values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+        image("rgb", "monocular RGB frame at this pose (as steps.rgb)"),
+    ]
 
 
 def panorama_features(recipe) -> list[Feature]:
@@ -161,9 +204,11 @@ class EncodedPose:
 def render_key(recipe) -> str:
     """Recipes with the same key cast the same rays for the same poses and can share renders."""
     d = recipe.to_dict()
-    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery")} |
+    # the poses rendered, and which get a panorama, follow the rows' and the history's granularity
+    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery", "step_rows")} |
                       {"panorama": {k: d["panorama"][k] for k in ("enabled", "format", "face_size",
-                                                                 "equirect_height")}},
+                                                                 "equirect_height")},
+                       "renders_frames": recipe.renders_frames},
                       sort_keys=True)
 
 
@@ -180,9 +225,10 @@ class PoseRenderer:
         self.mono_is_front_face = (self.pano.enabled and self.pano.format == "cubemap"
                                    and self.camera == Camera(self.pano.face_size, self.pano.face_size, 90.0))
 
-    def render(self, poses) -> list[RenderedPose]:
+    def render(self, poses, with_panorama: bool = True) -> list[RenderedPose]:
+        """The rendered ``poses``; ``with_panorama=False`` renders the monocular frame alone."""
         with self.timings.stage("render"):
-            if not self.pano.enabled:
+            if not (self.pano.enabled and with_panorama):
                 panos = [(np.empty((0, 1, 1, 3), np.uint8), np.empty((0, 1, 1), np.float32))] * len(poses)
             elif self.pano.format == "cubemap":
                 panos = [panorama.render_cubemap(self.renderer, pose, self.pano.face_size, self.sensor_height)
@@ -194,7 +240,7 @@ class PoseRenderer:
                          for pose in poses]
             front = panorama.FACE_NAMES.index("front")
             # the level front face is the monocular frame of a pose whose camera is level too
-            faces = [front if self.mono_is_front_face and pose.pitch + self.mount_pitch == 0.0 else None
+            faces = [front if with_panorama and self.mono_is_front_face and pose.pitch + self.mount_pitch == 0.0 else None
                      for pose in poses]
             views = [sensor_view(pose, self.camera, self.sensor_height, self.mount_pitch)
                      for pose, face in zip(poses, faces) if face is None]
@@ -262,30 +308,45 @@ def depth_encoding(recipe) -> depth_codec.DepthEncoding:
 def episode_steps(episode, recipe):
     """The merged step samples of ``episode`` under ``recipe``'s action, history and label settings."""
     return step_samples(episode, action_space=recipe.actions, future_actions=recipe.future_actions,
-                        history_frames=recipe.history.frames, history_policy=recipe.history.policy)
+                        history_frames=recipe.history.frames, history_policy=recipe.history.policy,
+                        rows=recipe.step_rows, history_source=recipe.history.source)
 
 
-def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
-    """Rows of one episode from its step samples and their encoded poses: ``[(step_row, image_bytes)]`` and
+def panorama_frames(steps: list[StepSample]) -> list[int]:
+    """The frames whose panorama a row shows: each row's own and its next frame, in order."""
+    return sorted({frame for step in steps for frame in (step.frame, step.next_frame)})
+
+
+def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, EncodedPose]) \
+        -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
+    """Rows of one episode from its step samples and their encoded poses by frame (the rows' frames and next
+    frames with their panorama, and the history frames): ``[(step_row, image_bytes)]`` and
     ``(reasoning_row, image_bytes)``."""
     ids = {
         "source": episode.source, "split": episode.split, "scene_id": episode.scene_id,
         "episode_id": str(episode.episode_id), "trajectory_id": str(episode.trajectory_id),
-        "instruction": episode.instruction, "num_steps": len(steps),
+        "instruction": episode.instruction, "num_steps": steps[0].num_steps,
         **extra_values(episode, recipe.inputs.extra_columns),
     }
     embed_history = recipe.history.storage == "embed"
+    step_frames = [step.frame for step in steps if step.at_merged_step]
+    history_frame = (lambda i: i) if recipe.history.source == "primitive" else step_frames.__getitem__
+    history_column = history_index_feature(recipe).name
+    primitive_rows = recipe.step_rows == "primitive"
     rows = []
-    for t, step in enumerate(steps):
-        now, nxt = encoded[t], encoded[min(t + 1, len(steps) - 1)]
-        history = [encoded[i].rgb for i in step.history] if embed_history else []
+    for step in steps:
+        now, nxt = encoded[step.frame], encoded[step.next_frame]
+        history = [encoded[history_frame(i)].rgb for i in step.history] if embed_history else []
         labels = [label.to_dict() for label in step.labels]
         row = {
-            **ids, "sample_id": f"{episode.split}/{episode.episode_id}/{t}", "step": t,
+            **ids, "sample_id": f"{episode.split}/{episode.episode_id}/" + (f"f{step.frame}" if primitive_rows
+                                                                             else str(step.step)),
+            "step": step.step,
+            **({"frame_index": step.frame, "at_merged_step": step.at_merged_step} if primitive_rows else {}),
             "position": step.pose.position.tolist(), "yaw": step.pose.yaw,
             "rotation": step.pose.quaternion.tolist(),
             **({"pitch": step.pose.pitch} if recipe.actions.tilt_step_deg is not None else {}),
-            "rgb": now.rgb, "history": history, "history_steps": list(step.history),
+            "rgb": now.rgb, "history": history, history_column: list(step.history),
             "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
             "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
                                     recipe.future_actions, recipe.prompts.with_instruction,
@@ -298,11 +359,27 @@ def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[li
                 row.update(pano_depth_mm=now.pano_depth_mm, next_pano_depth_mm=nxt.pano_depth_mm)
         nbytes = now.nbytes + nxt.nbytes + sum(len(h["bytes"]) for h in history)
         rows.append((row, nbytes))
-    frame_steps = reasoning_indices(len(steps), recipe.history.frames)
-    frames = [encoded[i].rgb for i in frame_steps]
+    frame_steps = reasoning_indices(len(step_frames), recipe.history.frames)
+    frames = [encoded[step_frames[i]].rgb for i in frame_steps]
     reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
                  "frame_steps": list(frame_steps), "prompt": reasoning_prompt(len(frames))}
     return rows, (reasoning, sum(len(f["bytes"]) for f in frames))
+
+
+def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[tuple[dict, int]]:
+    """Rows of table frames of one episode: ``[(frame_row, image_bytes)]``, one per frame in order, from its
+    frame ``poses`` (``replay(episode)``) and their encoded poses by frame."""
+    starts = [action.start for action in merge(episode.actions, recipe.actions)]
+    rows = []
+    for f, pose in enumerate(poses):
+        rgb = encoded[f].rgb
+        rows.append(({"sample_id": f"{episode.split}/{episode.episode_id}/f{f}", "split": episode.split,
+                      "scene_id": episode.scene_id, "episode_id": str(episode.episode_id),
+                      "trajectory_id": str(episode.trajectory_id), "instruction": episode.instruction,
+                      "frame_index": f, "action": int(episode.actions[f - 1]) if f else -1,
+                      "step": bisect.bisect_right(starts, f) - 1, "position": pose.position.tolist(),
+                      "rotation": pose.quaternion.tolist(), "rgb": rgb}, len(rgb["bytes"])))
+    return rows
 
 
 def extra_values(episode, columns) -> dict:

@@ -1,6 +1,16 @@
-"""Step-wise training samples of an episode: one per merged action, the last one the stop."""
+"""Step-wise training samples of an episode: one per merged action (the last one the stop), or one per
+primitive action.
+
+An episode's *frames* are its observations after every primitive action: frame 0 is the start pose, frame f
+the pose after the first f primitives (``replay(episode)[f]``), the last one the pose where the agent stops
+(the STOP does not move it, so it makes no frame): ``len(actions)`` frames. Merged step t is seen at frame
+``merged[t].start``. ``rows`` "merged" gives a sample at each merged step, "primitive" one at every frame
+(labelled with the merged plan of the primitives left from that pose); ``history_source`` "merged" spreads
+the history over the merged steps before the sample, "primitive" over all the frames before it.
+"""
 from __future__ import annotations
 
+import bisect
 import dataclasses
 from dataclasses import dataclass
 
@@ -12,17 +22,25 @@ from dataforge.recipe import ActionsConfig, HistoryConfig, Recipe
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.replay import replay
 
+GRANULARITIES = ("merged", "primitive")
+
 
 @dataclass(frozen=True)
 class StepSample:
-    """One merged step of an episode.
+    """One sample of an episode: at a merged step, or at any frame (``rows="primitive"``).
 
-    step: index of the merged step (0 .. num_steps-1). pose: the agent's pose when the step starts.
-    action: the merged action taken now (``action.start`` is its first primitive index).
-    labels: the ``future_actions`` merged actions from this step on, padded with stop; ``label.to_dict()``
-        gives {kind, amount, unit, text}. For an episode's own actions ``labels[0] is action``; a recovery
+    step: the merged step the pose belongs to (0 .. num_steps-1; at frame f the step whose primitives
+        include primitive f). frame: the pose's index among the episode's frames (the primitives before it).
+    pose: the agent's pose at ``frame``. action: the merged action taken now, ``action.start == frame``.
+    labels: the ``future_actions`` merged actions from this pose on, padded with stop; ``label.to_dict()``
+        gives {kind, amount, unit, text}. For an episode's own actions ``labels[0] is action`` (at a merged
+        step the episode's own merged steps, elsewhere the merged plan of the primitives left); a recovery
         rollout's labels are the oracle's plan from the pose (``dataforge.recovery.recovery_step_samples``).
-    history: indices of earlier merged steps to show, spread uniformly over ``0 .. step-1``.
+    history: indices to show, spread uniformly over what came before: merged steps ``0 .. s-1`` where s is
+        the number of merged steps started before ``frame`` (history source "merged"; s = step at a merged
+        step), or frames ``0 .. frame-1`` (source "primitive").
+    next_frame: the frame after ``action`` (a stop's is its own: the agent does not move).
+    at_merged_step: whether the pose is where merged step ``step`` starts.
     """
 
     episode_id: str
@@ -32,18 +50,27 @@ class StepSample:
     action: MergedAction
     labels: tuple[MergedAction, ...]
     history: tuple[int, ...]
+    frame: int
+    next_frame: int
+    at_merged_step: bool
 
 
 def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
                  future_actions: int = Recipe.future_actions, history_frames: int = HistoryConfig.frames,
-                 history_policy: str = HistoryConfig.policy) -> list[StepSample]:
-    """The samples of every merged step of ``episode`` (which needs actions; see follow_reference_path).
+                 history_policy: str = HistoryConfig.policy, rows: str = "merged",
+                 history_source: str = HistoryConfig.source) -> list[StepSample]:
+    """The samples of ``episode`` (which needs actions; see follow_reference_path): one per merged step
+    (``rows="merged"``) or one per frame (``rows="primitive"``), with history from merged steps or frames
+    (``history_source``; see the module docstring).
 
     ``action_space`` (``recipe.actions``) sets merging and wording (default: the episode's step sizes, the
     recipe's default merging and wording); its step sizes must be the episode's, or the labels would misstate
     distances and angles. Each sample has ``future_actions`` labels and up to ``history_frames`` history
     indices (defaults: the recipe's).
     """
+    for name, given in (("rows", rows), ("history_source", history_source)):
+        if given not in GRANULARITIES:
+            raise ValueError(f"unknown {name} {given!r} (expected one of {GRANULARITIES})")
     space = action_space or episode_action_space(episode)
     check_space(episode, space)
     if episode.actions is None:
@@ -51,10 +78,28 @@ def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
                          "missing: no ground truth; generate actions with follow_reference_path")
     poses = replay(episode)
     merged = merge(episode.actions, space)
-    return [StepSample(episode_id=episode.episode_id, step=t, num_steps=len(merged), pose=poses[action.start],
-                       action=action, labels=tuple(future_labels(merged, t, future_actions, space)),
-                       history=tuple(history_indices(t, history_frames, history_policy).tolist()))
-            for t, action in enumerate(merged)]
+    starts = [action.start for action in merged]
+    frames = starts if rows == "merged" else range(len(episode.actions))
+    samples = []
+    for frame in frames:
+        step = bisect.bisect_right(starts, frame) - 1
+        plan = merged[step:] if starts[step] == frame else plan_from(episode.actions, frame, space)
+        before = frame if history_source == "primitive" else bisect.bisect_left(starts, frame)
+        action = plan[0]
+        samples.append(StepSample(
+            episode_id=episode.episode_id, step=step, num_steps=len(merged), pose=poses[frame], action=action,
+            labels=tuple(future_labels(plan, 0, future_actions, space)),
+            history=tuple(history_indices(before, history_frames, history_policy).tolist()), frame=frame,
+            next_frame=frame if action.kind == "stop" else frame + action.count,
+            at_merged_step=starts[step] == frame))
+    return samples
+
+
+def plan_from(actions, frame: int, space: ActionsConfig) -> list[MergedAction]:
+    """The merged steps of the primitives ``actions[frame:]`` left from frame ``frame`` (``start`` counted
+    from the episode's first primitive). At a merged step's frame it is the episode's own merged steps from
+    there: runs are cut from their first primitive."""
+    return [dataclasses.replace(a, start=a.start + frame) for a in merge(list(actions)[frame:], space)]
 
 
 def episode_action_space(episode: Episode) -> ActionsConfig:

@@ -83,10 +83,30 @@ def _check_shard(out_dir: Path, shard: dict, description: DatasetDescription, de
         for column in description.panorama.columns:
             _check_image_counts(steps, column, len(description.panorama.faces), files["steps"]["path"], problems)
         _check_episodes(files["steps"]["path"], shard["episodes"], steps, problems)
+    for name in description.tables:
+        if name not in files:
+            problems.append(f"{MANIFEST}: shard {shard['name']} has no file of table {name!r}")
+    if tables.get("frames") is not None:
+        _check_frames(files["frames"]["path"], shard["episodes"], tables["frames"], problems)
     with_reasoning = any(task.table == "reasoning" for task in description.tasks.values())
     if with_reasoning and reasoning is not None and \
             sorted(reasoning.column("episode_id").to_pylist()) != sorted(shard["episodes"]):
         problems.append(f"{files['reasoning']['path']}: reasoning rows do not match the shard's episodes")
+
+
+def _check_frames(name: str, episodes: list[str], frames, problems: list[str]) -> None:
+    """Table frames holds the shard's episodes, sorted by episode id, each's frames numbered 0, 1, ... in
+    order."""
+    ids = frames.column("episode_id").to_pylist()
+    indices = frames.column("frame_index").to_pylist()
+    if sorted(set(ids)) != sorted(episodes):
+        problems.append(f"{name}: frame rows do not match the shard's episodes")
+    first: dict[str, int] = {}
+    for i, episode in enumerate(ids):
+        first.setdefault(episode, i)
+    expected = [i - first[episode] for i, episode in enumerate(ids)]  # counting from each episode's first row
+    if ids != sorted(ids) or indices != expected:
+        problems.append(f"{name}: frames are not sorted by (episode_id, frame_index) from frame 0")
 
 
 def _check_file(out_dir: Path, record: dict, table_info: TableInfo, problems: list[str], decode_images: bool):
@@ -156,12 +176,17 @@ def _check_image_counts(table, column: str, faces: int, where: str, problems: li
 
 
 def _check_episodes(where: str, episodes: list[str], steps, problems: list[str]) -> None:
-    """Each episode of the shard has rows for steps 0..num_steps-1, each once; no rows of other episodes."""
+    """Each episode of the shard has rows for steps 0..num_steps-1, each once (with rows at every frame: each
+    once among the rows at a merged step); no rows of other episodes."""
     seen: dict[str, list[int]] = {}
     num_steps: dict[str, int] = {}
-    for episode_id, step, n in zip(steps.column("episode_id").to_pylist(), steps.column("step").to_pylist(),
-                                   steps.column("num_steps").to_pylist()):
-        seen.setdefault(episode_id, []).append(step)
+    at_merged = steps.column("at_merged_step").to_pylist() if "at_merged_step" in steps.column_names \
+        else [True] * steps.num_rows
+    for episode_id, step, n, merged in zip(steps.column("episode_id").to_pylist(), steps.column("step").to_pylist(),
+                                           steps.column("num_steps").to_pylist(), at_merged):
+        seen.setdefault(episode_id, [])
+        if merged:
+            seen[episode_id].append(step)
         num_steps[episode_id] = n
     for episode_id in episodes:
         got = sorted(seen.get(episode_id, []))

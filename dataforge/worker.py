@@ -11,13 +11,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
-from .description import REASONING_DIR, STEPS_DIR
+from .description import FRAMES_DIR, REASONING_DIR, STEPS_DIR
 from .output_folder import check_inside, shard_record_path
 from .planning import ShardPlan
 from .prompts import REASONING_TASK
 from .recipe import Recipe
-from .samples import (PoseEncoder, PoseRenderer, Timings, episode_rows, episode_steps, reasoning_features,
-                      step_features)
+from .samples import (PoseEncoder, PoseRenderer, Timings, episode_rows, episode_steps, frame_features, frame_rows,
+                      panorama_frames, reasoning_features, step_features)
 from .shards import ShardWriter, arrow_schema, file_sha256, write_json_atomic
 
 RENDER_CHUNK = 8  # poses rendered at a time: an episode's raw renders are never all held at once
@@ -60,7 +60,7 @@ class Trajectory:
         made once per distinct settings: the render and every variant's rows ask for them, and labelling a
         rollout re-plans the oracle from each pose."""
         key = json.dumps([recipe.to_dict()["actions"], recipe.future_actions, recipe.history.frames,
-                          recipe.history.policy], sort_keys=True)
+                          recipe.history.policy, recipe.step_rows, recipe.history.source], sort_keys=True)
         if key not in self._steps:
             self._steps[key] = self._make_steps(recipe)
         return self._steps[key]
@@ -70,7 +70,22 @@ class Trajectory:
             return episode_steps(self.episode, recipe)
         from .recovery import recovery_step_samples
         return recovery_step_samples(self.rollout, recipe.actions, recipe.future_actions,
-                                     recipe.history.frames, recipe.history.policy)
+                                     recipe.history.frames, recipe.history.policy, recipe.step_rows,
+                                     recipe.history.source)
+
+    def frame_poses(self) -> list:
+        """The pose of every frame, the one after each primitive action (``steps`` module docstring)."""
+        from .trajectories.replay import replay
+        return replay(self.episode)
+
+    def poses_to_render(self, recipe: Recipe) -> tuple[dict[int, object], set[int]]:
+        """The poses ``recipe``'s rows need, by frame, and the frames among them that need a panorama: the
+        rows' own and next frames; every frame when the recipe renders them (monocular frame only there)."""
+        steps = self.steps(recipe)
+        with_panorama = set(panorama_frames(steps))
+        if recipe.renders_frames:
+            return dict(enumerate(self.frame_poses())), with_panorama
+        return {step.frame: step.pose for step in steps}, with_panorama
 
 
 def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Trajectory], object]:
@@ -126,11 +141,11 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
                 made, stats = trajectories(first, episode, plan)
                 rows_per_writer, samples = [[] for _ in writers], 0
                 for trajectory in made:
-                    poses = [step.pose for step in trajectory.steps(first)]
-                    encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses)
+                    poses, with_panorama = trajectory.poses_to_render(first)
+                    encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses, with_panorama)
                     for writer, rows, mine in zip(writers, rows_per_writer, encoded):
                         rows.append((trajectory, *writer.rows(trajectory, mine)))
-                    samples += len(poses)
+                    samples += len(trajectory.steps(first))
             except InputError as err:
                 if first.on_error != "skip":
                     raise
@@ -147,14 +162,19 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
     return [writer.finish(device) for writer in writers], timings
 
 
-def _render_and_encode(renderer: PoseRenderer, encoders: list[PoseEncoder], poses: list) -> list[list]:
-    """Each encoder's encoded poses, rendering ``RENDER_CHUNK`` poses at a time (each render shared by all)."""
-    encoded: list[list] = [[] for _ in encoders]
-    for start in range(0, len(poses), RENDER_CHUNK):
-        rendered = renderer.render(poses[start:start + RENDER_CHUNK])
-        shared: dict = {}
-        for encoder, mine in zip(encoders, encoded):
-            mine.extend(encoder.encode(rendered, shared))
+def _render_and_encode(renderer: PoseRenderer, encoders: list[PoseEncoder], poses: dict[int, object],
+                       with_panorama: set[int]) -> list[dict]:
+    """Each encoder's encoded poses by frame, rendering ``RENDER_CHUNK`` poses at a time (each render shared by
+    all): the frames in ``with_panorama`` with their panorama, the others as the monocular frame alone."""
+    encoded: list[dict] = [{} for _ in encoders]
+    for panorama in (True, False):
+        frames = [f for f in sorted(poses) if (f in with_panorama) == panorama]
+        for start in range(0, len(frames), RENDER_CHUNK):
+            chunk = frames[start:start + RENDER_CHUNK]
+            rendered = renderer.render([poses[f] for f in chunk], with_panorama=panorama)
+            shared: dict = {}
+            for encoder, mine in zip(encoders, encoded):
+                mine.update(zip(chunk, encoder.encode(rendered, shared)))
     return encoded
 
 
@@ -170,6 +190,8 @@ class _VariantWriter:
         self.recipe, self.out_dir, self.plan, self.timings = recipe, out_dir, plan, timings
         self.encoder = PoseEncoder(recipe, timings)
         self.with_reasoning = REASONING_TASK.name in recipe.tasks
+        self.with_frames = recipe.writes_frames_table
+        self.frames: list[tuple[dict, int]] = []  # table frames' rows, written sorted when the shard is done
         self.sources: list[str] = []  # the plan's episodes that were done
         self.episodes: list[str] = []  # the episodes whose rows are in the shard (with their rollouts)
         self.skipped: list[dict] = []
@@ -179,20 +201,30 @@ class _VariantWriter:
         row_group = self.recipe.output.row_group_bytes
         self.steps_path = self.out_dir / STEPS_DIR / f"{self.plan.name}.parquet"
         self.reasoning_path = self.out_dir / REASONING_DIR / f"{self.plan.name}.parquet"
-        for path in (self.steps_path, self.reasoning_path, shard_record_path(self.out_dir, self.plan.name)):
+        self.frames_path = self.out_dir / FRAMES_DIR / f"{self.plan.name}.parquet"
+        for path in (self.steps_path, self.reasoning_path, self.frames_path,
+                     shard_record_path(self.out_dir, self.plan.name)):
             check_inside(self.out_dir, path)
         self.steps_out = stack.enter_context(
             ShardWriter(self.steps_path, arrow_schema(step_features(self.recipe)), row_group))
         self.reasoning_out = stack.enter_context(
             ShardWriter(self.reasoning_path, arrow_schema(reasoning_features(self.recipe)), row_group))
+        if self.with_frames:
+            self.frames_out = stack.enter_context(
+                ShardWriter(self.frames_path, arrow_schema(frame_features(self.recipe)), row_group))
 
-    def rows(self, trajectory: Trajectory, encoded: list):
-        return episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded)
+    def rows(self, trajectory: Trajectory, encoded: dict):
+        """(step rows, reasoning row, frame rows) of ``trajectory`` from its encoded poses by frame."""
+        frames = frame_rows(trajectory.episode, self.recipe, trajectory.frame_poses(), encoded) \
+            if self.with_frames else []
+        return (*episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded), frames)
 
     def write(self, source, made: list, recovery_stats) -> None:
-        """Write the rows of the plan's episode ``source``: ``made`` [(trajectory, step rows, reasoning row)]."""
+        """Write the rows of the plan's episode ``source``: ``made`` [(trajectory, step rows, reasoning row,
+        frame rows)]."""
         with self.timings.stage("write"):
-            for trajectory, rows, reasoning in made:
+            for trajectory, rows, reasoning, frames in made:
+                self.frames.extend(frames)
                 for row, nbytes in rows:
                     self.steps_out.add(row, nbytes)
                 if self.with_reasoning:
@@ -206,16 +238,23 @@ class _VariantWriter:
         with self.timings.stage("write"):
             self.steps_out.flush()
             self.reasoning_out.flush()
+            if self.with_frames:
+                # sorted by (episode_id, frame_index): each episode's frames are in order already
+                for row, nbytes in sorted(self.frames, key=lambda item: item[0]["episode_id"]):
+                    self.frames_out.add(row, nbytes)
+                self.frames_out.flush()
 
     def finish(self, device: str) -> dict:
         """Write the shard's record; ``device`` is the renderer's (records are not hashed: a shard rendered on
         another device shows in meta/info.json, not in the content hash)."""
+        files = {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
+                 "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)}
+        if self.with_frames:
+            files["frames"] = _file_record(self.frames_path, self.out_dir, self.frames_out.rows)
         record = {
             "name": self.plan.name, "index": self.plan.index, "split": self.plan.split,
             "scene_id": self.plan.scene_id, "device": device,
-            "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped,
-            "files": {"steps": _file_record(self.steps_path, self.out_dir, self.steps_out.rows),
-                      "reasoning": _file_record(self.reasoning_path, self.out_dir, self.reasoning_out.rows)},
+            "sources": self.sources, "episodes": self.episodes, "skipped": self.skipped, "files": files,
         }
         if self.recipe.recovery.enabled:
             record["recovery"] = self.recovery.to_dict() if self.recovery is not None else {}

@@ -110,16 +110,17 @@ def recovery_rollouts(episode: Episode, scene: Scene,
 
 def recovery_step_samples(rollout: Rollout, action_space: ActionsConfig | None = None,
                           future_actions: int = Recipe.future_actions, history_frames: int = HistoryConfig.frames,
-                          history_policy: str = HistoryConfig.policy) -> list[StepSample]:
+                          history_policy: str = HistoryConfig.policy, rows: str = "merged",
+                          history_source: str = HistoryConfig.source) -> list[StepSample]:
     """The step samples of ``rollout``, as ``steps.step_samples`` makes them from the primitives actually
-    taken (merged steps, poses, history), but labelled by the oracle: each sample's ``labels`` are the first
+    taken (merged steps or every frame, poses, history), but labelled by the oracle: each sample's ``labels`` are the first
     ``future_actions`` merged actions of the oracle's own plan from the sample's pose (no perturbation),
     padded with stop. So ``labels[0]`` is what the expert would do, and ``action`` what the agent did."""
     episode = rollout.episode
     space = action_space or episode_action_space(episode)
-    samples = step_samples(episode, space, future_actions, history_frames, history_policy)
+    samples = step_samples(episode, space, future_actions, history_frames, history_policy, rows, history_source)
     plans = OraclePlans(rollout, future_actions * space.max_merge + 1)  # surely completes future_actions steps
-    return [dataclasses.replace(sample, labels=tuple(future_labels(merge(plans(sample.action.start), space), 0,
+    return [dataclasses.replace(sample, labels=tuple(future_labels(merge(plans(sample.frame), space), 0,
                                                                    future_actions, space)))
             for sample in samples]
 

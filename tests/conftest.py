@@ -139,6 +139,14 @@ def eco_equirect(tmp_path_factory, eco_cache):
 
 
 @pytest.fixture(scope="session")
+def eco_frames(tmp_path_factory, eco_cache):
+    """Like ``eco_cubemap`` at primitive granularity, without panorama: a steps row at every frame and the
+    table frames (one row per primitive action)."""
+    return _eco_build_demo(tmp_path_factory, eco_cache, "eco_frames", {
+        "step_rows": "primitive", "panorama.enabled": False, "tasks": ["action"]})
+
+
+@pytest.fixture(scope="session")
 def eco_waypoints(tmp_path_factory, scene_demo):
     """A dataset with two splits (train: 3 episodes, val: 1) in two scenes, read from a waypoints CSV by the
     custom reader examples/waypoints_reader.py: ``(dataset_dir, recipe_path)``. Scene ``demo/house_0`` holds

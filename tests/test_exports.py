@@ -16,7 +16,7 @@ import pytest
 from build_helpers import run_cli
 from dataforge.exports import ENTRY_POINT_GROUP, available_exporters, export, register_exporter
 from dataforge.images import decode_image
-from export_helpers import folder_bytes, primitive_actions, table_rows, with_frames_table
+from export_helpers import folder_bytes, primitive_actions, table_rows
 
 STEP_COLUMNS = ["sample_id", "split", "episode_id", "scene_id", "instruction", "step", "rgb", "position", "yaw",
                 "actions"]
@@ -190,30 +190,48 @@ def streamvln_samples(video_folder: Path, num_frames: int, num_history: int, num
     return samples
 
 
-def test_streamvln_export_loads_as_vln_action_dataset_reads_it(eco_cubemap, steps, tmp_path):
-    dataset = with_frames_table(eco_cubemap, tmp_path / "with_frames")
-    frames = table_rows(dataset, "frames", ["episode_id", "frame_index", "action", "rgb"])
+def test_streamvln_export_loads_as_vln_action_dataset_reads_it(eco_frames, steps, tmp_path):
+    frames = table_rows(eco_frames, "frames", ["episode_id", "frame_index", "action", "rgb"])
     out = tmp_path / "streamvln"
-    summary = export(dataset, "streamvln", out, progress=False)
+    summary = export(eco_frames, "streamvln", out, progress=False)
     samples = streamvln_samples(out / "demo", num_frames=8, num_history=3, num_future_steps=4)
 
     assert summary.startswith(f"2 StreamVLN episodes, {len(frames)} frames")
     for episode_id in ("1", "2"):
         mine = [f for f in frames if f["episode_id"] == episode_id]
-        merged = [s["actions"][0] for s in steps if s["episode_id"] == episode_id]
+        merged = [s for s in steps if s["episode_id"] == episode_id]  # eco_cubemap: the same episodes, merged
         video = str(out / "demo" / f"images/house_0_demo_{int(episode_id):06d}")
         of_video = [s for s in samples if s["video"] == video]
-        # every primitive is trained on once, the final stop last, and they are the steps' merged actions
-        assert sum((s["actions"] for s in of_video), []) == primitive_actions(merged) + [0]
-        assert sum((s["time_ids"] for s in of_video), []) == list(range(len(mine)))
+        # every primitive is trained on once, in order, the final stop last: the merged steps' primitives
+        primitives = primitive_actions([s["actions"][0] for s in merged])
+        assert sum((s["actions"] for s in of_video), []) == primitives + [0]
+        assert sum((s["time_ids"] for s in of_video), []) == list(range(len(mine))) == list(range(len(primitives) + 1))
         for sample in of_video:
             for path in sample["frames"] + sample["history"]:
                 index = int(Path(path).stem) - 1  # 1-based file names
                 assert Path(path).read_bytes() == mine[index]["rgb"]["bytes"]
             assert [int(Path(p).stem) - 1 for p in sample["frames"]] == sample["time_ids"][::4]
-            assert sample["instruction"] == next(s["instruction"] for s in steps if s["episode_id"] == episode_id)
-        assert of_video[1]["history"] and all(int(Path(p).stem) <= of_video[1]["time_ids"][0]
-                                              for p in of_video[1]["history"])
+            assert sample["instruction"] == merged[0]["instruction"]
+        later = of_video[1]
+        assert later["history"] and all(int(Path(p).stem) - 1 < later["time_ids"][0] for p in later["history"])
+        # merged step t is seen at the frame after the primitives of steps 0..t-1: the same render
+        video_files = sorted(os.listdir(os.path.join(video, "rgb")))
+        labels = [s["actions"][0] for s in merged]
+        for t, step in enumerate(merged):
+            start = len(primitive_actions(labels[:t]))
+            assert Path(video, "rgb", video_files[start]).read_bytes() == step["rgb"]["bytes"]
+
+
+def test_rows_at_every_frame_export_a_sample_per_frame(eco_frames, tmp_path):
+    rows = table_rows(eco_frames, "steps", ["sample_id", "episode_id", "frame_index", "rgb"])
+    export(eco_frames, "navila", tmp_path / "navila", progress=False)
+    export(eco_frames, "lerobot", tmp_path / "lerobot", progress=False)
+
+    records = json.loads((tmp_path / "navila" / "demo" / "annotations.json").read_text())
+    assert [r["sample_id"] for r in records] == [r["sample_id"] for r in rows]
+    assert all(len(r["frames"]) == row["frame_index"] + 1 for r, row in zip(records, rows))
+    info, tasks, episodes, _, hf = lerobot_load(tmp_path / "lerobot", tmp_path / "hf_cache")
+    assert hf["frame_index"] == [r["frame_index"] for r in rows] and info["total_frames"] == len(rows)
 
 
 def test_streamvln_refuses_a_build_without_frames(eco_cubemap, tmp_path, capsys):
@@ -225,17 +243,19 @@ def test_streamvln_refuses_a_build_without_frames(eco_cubemap, tmp_path, capsys)
 
 # ---------------------------------------------------------------------------------------------------------
 # What every export promises
-@pytest.mark.parametrize("fmt", ["lerobot", "navila"])
-def test_export_is_deterministic_and_refuses_an_existing_out(fmt, eco_cubemap, tmp_path, capsys):
+@pytest.mark.parametrize("fmt, build", [("lerobot", "eco_cubemap"), ("navila", "eco_cubemap"),
+                                        ("streamvln", "eco_frames")])
+def test_export_is_deterministic_and_refuses_an_existing_out(fmt, build, tmp_path, capsys, request):
+    dataset = request.getfixturevalue(build)
     first, second = tmp_path / "a", tmp_path / "b"
-    assert run_cli(capsys, "-q", "export", eco_cubemap, "--to", fmt, first)[0] == 0
-    assert run_cli(capsys, "-q", "export", eco_cubemap, "--to", fmt, second)[0] == 0
+    assert run_cli(capsys, "-q", "export", dataset, "--to", fmt, first)[0] == 0
+    assert run_cli(capsys, "-q", "export", dataset, "--to", fmt, second)[0] == 0
     assert folder_bytes(first) == folder_bytes(second)
 
-    code, err, _ = run_cli(capsys, "export", eco_cubemap, "--to", fmt, first)
+    code, err, _ = run_cli(capsys, "export", dataset, "--to", fmt, first)
     assert code == 2 and err == [f"dataforge: error: {first}: OUT: exists; pass --overwrite to replace it"]
     (first / "stale.txt").write_text("from before")
-    assert run_cli(capsys, "-q", "export", eco_cubemap, "--to", fmt, first, "--overwrite")[0] == 0
+    assert run_cli(capsys, "-q", "export", dataset, "--to", fmt, first, "--overwrite")[0] == 0
     assert folder_bytes(first) == folder_bytes(second)
     assert sorted(os.listdir(tmp_path)) == ["a", "b"]
 

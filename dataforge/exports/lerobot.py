@@ -14,6 +14,7 @@ lerobot` gives), src/lerobot/datasets/:
   ``DEFAULT_DATA_PATH``, ``create_empty_dataset_info``; compute_stats.py: image stats per channel in [0, 1]
   with shape (3, 1, 1), every stat with min, max, mean, std, count, q01, q10, q50, q90, q99.
 
+A LeRobot frame per steps row: per merged step, or per frame with ``step_rows: primitive``.
 Features: ``observation.images.rgb`` (the step's frame, its stored bytes), ``observation.state`` [x, y, z, yaw]
 (metres, radians, Habitat frame), ``action`` [action_id, amount] (the merged action taken at the step: id 0
 stop, 1 forward, 2 left, 3 right, 4 look up, 5 look down; amount in cm or degrees, 0 for stop). A task is an
@@ -34,7 +35,7 @@ import pyarrow.parquet as pq
 from ..description import DatasetDescription
 from ..errors import InputError
 from ..images import decode_image
-from .rows import count_rows, episodes, progress_bar, require_columns, table_files
+from .rows import count_rows, episodes, progress_bar, require_columns, step_order, table_files
 
 CODEBASE_VERSION = "v3.0"
 FPS = 1
@@ -75,14 +76,14 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
     camera = description.recipe["camera"]
     shape = (camera["height"], camera["width"], 3)
     files = table_files(dataset_dir, description, "steps")
-    writer = _DataWriter(out_dir)
+    writer, order = _DataWriter(out_dir), step_order(description)
     tasks: dict[str, int] = {}
     episode_rows, stats, split_ranges = [], _Stats(), {}
     with progress_bar(count_rows(files), "export lerobot", progress) as bar, writer:
-        for episode in episodes(dataset_dir, description, "steps", COLUMNS, "step", bar):
+        for episode in episodes(dataset_dir, description, "steps", COLUMNS, order, bar):
             index = len(episode_rows)
             task = tasks.setdefault(episode.rows[0]["instruction"], len(tasks))
-            frames = _frames(episode, index, writer.frames, task, shape, stats)
+            frames = _frames(episode, order, index, writer.frames, task, shape, stats)
             chunk, file = writer.write(frames)
             first = episode.rows[0]
             episode_rows.append({
@@ -96,9 +97,10 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
     return f"LeRobot v3.0 dataset: {writer.frames} frames, {len(episode_rows)} episodes, {len(tasks)} tasks"
 
 
-def _frames(episode, episode_index: int, start: int, task: int, shape: tuple, stats: "_Stats") -> pa.Table:
-    """The episode's LeRobot frames (rows of DATA_SCHEMA), global indices from ``start``; adds them to
-    ``stats``."""
+def _frames(episode, order: str, episode_index: int, start: int, task: int, shape: tuple,
+            stats: "_Stats") -> pa.Table:
+    """The episode's LeRobot frames (rows of DATA_SCHEMA), numbered by column ``order``, global indices from
+    ``start``; adds them to ``stats``."""
     columns = {name: [] for name in DATA_SCHEMA.names}
     for row in episode.rows:
         data = row["rgb"]["bytes"]
@@ -110,8 +112,8 @@ def _frames(episode, episode_index: int, start: int, task: int, shape: tuple, st
             IMAGE_KEY: {"bytes": data, "path": None},
             "observation.state": [*row["position"], row["yaw"]],
             "action": [ACTION_IDS[label["kind"]], label["amount"] or 0.0],
-            "timestamp": row["step"] / FPS, "frame_index": row["step"], "episode_index": episode_index,
-            "index": start + row["step"], "task_index": task,
+            "timestamp": row[order] / FPS, "frame_index": row[order], "episode_index": episode_index,
+            "index": start + row[order], "task_index": task,
         }
         for name, value in values.items():
             columns[name].append(value)

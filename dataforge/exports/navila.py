@@ -14,18 +14,20 @@ Follows AnjieCheng/NaVILA at 76b98f233dd0fff05dfcd69435eec6740febff9d:
 Layout, per split (each one a NaVILA dataset: ``data_path`` <split>/annotations.json, ``image_path`` <split>):
 
     <split>/annotations.json                 [{video_id, frames, q, a, conversations, sample_id}, ...]
-    <split>/<episode_id>/frame_<step>.jpg     the step's rgb, its stored bytes (.png/.webp when so encoded)
+    <split>/<episode_id>/frame_<t>.jpg        row t's rgb, its stored bytes (.png/.webp when so encoded)
 
-Frames are the merged steps' frames (the steps table): one record per step t with frames 0..t.
+One record per row of the steps table with the frames of rows 0..t of its episode: the merged steps' frames,
+or every frame's with ``step_rows: primitive`` (t is then ``frame_index``; NaVILA's evaluation also keeps
+a frame after every primitive action).
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from ..description import DatasetDescription
 from ..errors import InputError
-from .rows import count_rows, episodes, image_suffix, progress_bar, require_columns, table_files
+from .rows import (count_rows, episodes, image_suffix, progress_bar, require_columns, step_order, table_files,
+                   write_json_list)
 
 COLUMNS = ("rgb", "actions", "sample_id")
 # NaVILA's action words; the recipe's own wording may differ, and NaVILA's parser reads only these
@@ -37,21 +39,22 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
     require_columns(dataset_dir, description, "steps", COLUMNS, "navila")
     files = table_files(dataset_dir, description, "steps")
     records: dict[str, list[dict]] = {}
+    order = step_order(description)
     with progress_bar(count_rows(files), "export navila", progress) as bar:
-        for episode in episodes(dataset_dir, description, "steps", COLUMNS, "step", bar):
+        for episode in episodes(dataset_dir, description, "steps", COLUMNS, order, bar):
             split, episode_id = episode.key
             folder = out_dir / split / episode_id
             folder.mkdir(parents=True, exist_ok=True)
             frames = []
             for row in episode.rows:
                 data = row["rgb"]["bytes"]
-                name = f"frame_{row['step']}" + image_suffix(data, episode.file, row["sample_id"] + ".rgb")
+                name = f"frame_{row[order]}" + image_suffix(data, episode.file, row["sample_id"] + ".rgb")
                 (folder / name).write_bytes(data)
                 frames.append(f"{episode_id}/{name}")
                 records.setdefault(split, []).append(
                     _record(episode_id, list(frames), row, episode.file))
     for split, split_records in records.items():
-        (out_dir / split / "annotations.json").write_text(json.dumps(split_records, indent=1) + "\n")
+        write_json_list(out_dir / split / "annotations.json", split_records)
     steps = sum(len(r) for r in records.values())
     return f"{steps} NaVILA samples of {len(records)} split(s) ({', '.join(records)})"
 

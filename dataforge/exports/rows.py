@@ -7,6 +7,7 @@ only the columns asked for, grouped into episodes.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -59,6 +60,17 @@ def require_columns(dataset_dir: Path, description: DatasetDescription, table: s
         if column not in features:
             raise InputError(source, f"tables.{table}.features.{column}",
                              f"missing: the {fmt} export reads this column")
+
+
+def step_order(description: DatasetDescription) -> str:
+    """The column that numbers a steps row within its episode: ``frame_index`` where there is a row at every
+    frame (``step_rows: primitive``; ``step`` then repeats), else ``step``."""
+    return "frame_index" if "frame_index" in description.tables["steps"].features else "step"
+
+
+def write_json_list(path: Path, records: list[dict]) -> None:
+    """``records`` as a JSON list, one record per line (readable, and a tenth of the size indented)."""
+    path.write_text("[\n" + ",\n".join(json.dumps(r, ensure_ascii=False) for r in records) + "\n]\n")
 
 
 def count_rows(files: Sequence[Path]) -> int:

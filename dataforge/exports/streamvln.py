@@ -23,16 +23,16 @@ pose); a build without it is refused: merged-step frames are a sparser video tha
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
-from .rows import count_rows, episodes, image_suffix, progress_bar, require_columns, scene_name, table_files
+from .rows import (count_rows, episodes, image_suffix, progress_bar, require_columns, scene_name, table_files,
+                   write_json_list)
 
 COLUMNS = ("rgb", "action", "sample_id")
 PRIMITIVES = {1, 2, 3}  # FORWARD, LEFT, RIGHT: what can lead to a frame (the stop is implied, no frame)
-FRAMES_SETTING = "frames.enabled: true"
+FRAMES_SETTING = "output: {frames_table: true}"
 
 
 def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool) -> str:
@@ -61,7 +61,7 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
             annotations.setdefault(split, []).append(record)
             frames += len(episode.rows)
     for split, records in annotations.items():
-        (out_dir / split / "annotations.json").write_text(json.dumps(records, indent=1) + "\n")
+        write_json_list(out_dir / split / "annotations.json", records)
     count = sum(len(r) for r in annotations.values())
     return f"{count} StreamVLN episodes, {frames} frames, of {len(annotations)} split(s) ({', '.join(annotations)})"
 

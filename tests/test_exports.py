@@ -241,6 +241,23 @@ def test_streamvln_refuses_a_build_without_frames(eco_cubemap, tmp_path, capsys)
     assert sorted(os.listdir(tmp_path)) == []  # nothing left, not even the hidden temporary folder
 
 
+def test_each_split_is_a_lerobot_split_and_a_navila_folder(eco_waypoints, tmp_path):
+    dataset, _ = eco_waypoints
+    rows = table_rows(dataset, "steps", ["split", "episode_id"])
+    export(dataset, "lerobot", tmp_path / "lerobot", progress=False)
+    export(dataset, "navila", tmp_path / "navila", progress=False)
+
+    info, _, episodes, _, _ = lerobot_load(tmp_path / "lerobot", tmp_path / "hf_cache")
+    assert sorted((e["split"], e["episode_id"]) for e in episodes) == [("train", "1"), ("train", "2"),
+                                                                       ("train", "4"), ("val", "3")]
+    ranges = {split: range(*map(int, span.split(":"))) for split, span in info["splits"].items()}
+    assert sorted(ranges) == ["train", "val"] and sum(len(r) for r in ranges.values()) == 4
+    assert all(e["episode_index"] in ranges[e["split"]] for e in episodes)
+    for split in ("train", "val"):
+        records = json.loads((tmp_path / "navila" / split / "annotations.json").read_text())
+        assert len(records) == sum(r["split"] == split for r in rows)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # What every export promises
 @pytest.mark.parametrize("fmt, build", [("lerobot", "eco_cubemap"), ("navila", "eco_cubemap"),

@@ -47,7 +47,8 @@ def lerobot_load(root: Path, cache_dir: Path):
     episodes = datasets.Dataset.from_parquet(sorted(str(p) for p in (root / "meta/episodes").glob("*/*.parquet")),
                                              cache_dir=str(cache_dir))
     episodes = episodes.select_columns([key for key in episodes.features if not key.startswith("stats/")])
-    stats = {k: {s: np.array(v) for s, v in d.items()} for k, d in json.loads((root / "meta/stats.json").read_text()).items()}
+    stats = json.loads((root / "meta/stats.json").read_text())
+    stats = {key: {stat: np.array(value) for stat, value in s.items()} for key, s in stats.items()}
     features = {}
     for key, ft in info["features"].items():
         if ft["dtype"] == "image":
@@ -290,6 +291,22 @@ def test_export_refuses_an_out_inside_the_dataset_and_unknown_formats(eco_cubema
     assert code == 2 and len(err) == 1 and "meta/info.json" in err[0]
 
 
+def test_a_missing_step_is_a_one_line_error_naming_the_shard(eco_cubemap, tmp_path, capsys):
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    dataset = shutil.copytree(eco_cubemap, tmp_path / "dataset")
+    (shard,) = sorted((dataset / "data" / "steps").glob("*.parquet"))
+    table = pq.read_table(shard)
+    pq.write_table(table.filter(np.array(table.column("sample_id").to_pylist()) != "demo/1/5"), shard)
+    for fmt in ("lerobot", "navila"):
+        code, err, _ = run_cli(capsys, "export", dataset, "--to", fmt, tmp_path / fmt)
+        assert code == 2 and err == [f"dataforge: error: {shard}: step: episode demo/1: rows numbered "
+                                     f"[0, 1, 2, 3, 4, 6]..., expected 0, 1, 2, ..."]
+    assert sorted(os.listdir(tmp_path)) == ["dataset"]
+
+
 def test_a_failing_exporter_leaves_nothing(eco_cubemap, tmp_path, monkeypatch):
     monkeypatch.setattr("dataforge.exports._registered", {})  # registered for this test only
 
@@ -306,7 +323,8 @@ def test_a_failing_exporter_leaves_nothing(eco_cubemap, tmp_path, monkeypatch):
 def test_an_exporter_plugin_is_found_by_its_entry_point(eco_cubemap, tmp_path, monkeypatch, capsys):
     site = tmp_path / "site"
     (site / "ids_export-1.0.dist-info").mkdir(parents=True)
-    (site / "ids_export-1.0.dist-info" / "METADATA").write_text("Metadata-Version: 2.1\nName: ids-export\nVersion: 1.0\n")
+    (site / "ids_export-1.0.dist-info" / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: ids-export\nVersion: 1.0\n")
     (site / "ids_export-1.0.dist-info" / "entry_points.txt").write_text(
         f"[{ENTRY_POINT_GROUP}]\nids = ids_export:export\n")
     (site / "ids_export.py").write_text(

@@ -93,7 +93,7 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
                 "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
                 **{key: first[key] for key in ("split", "scene_id", "episode_id", "trajectory_id")}})
             _extend_range(split_ranges, first["split"], index, episode.file)
-    _write_meta(out_dir, description, shape, tasks, episode_rows, stats, split_ranges, writer.frames)
+    _write_meta(out_dir, shape, tasks, episode_rows, stats, split_ranges, writer.frames)
     return f"LeRobot v3.0 dataset: {writer.frames} frames, {len(episode_rows)} episodes, {len(tasks)} tasks"
 
 
@@ -146,7 +146,7 @@ class _DataWriter:
     """data/chunk-CCC/file-FFF.parquet, a new file once one passes DATA_FILE_MB; ``frames`` written so far."""
 
     def __init__(self, out_dir: Path):
-        self.out_dir, self.frames, self._number = out_dir, 0, -1
+        self.out_dir, self.frames, self._number, self._bytes = out_dir, 0, -1, 0
         self._writer: pq.ParquetWriter | None = None
 
     def write(self, table: pa.Table) -> tuple[int, int]:
@@ -238,8 +238,9 @@ def _quantile_key(q: float) -> str:
     return f"q{int(round(q * 100)):02d}"
 
 
-def _write_meta(out_dir: Path, description: DatasetDescription, shape: tuple, tasks: dict, episode_rows: list,
-                stats: _Stats, split_ranges: dict, frames: int) -> None:
+def _write_meta(out_dir: Path, shape: tuple, tasks: dict, episode_rows: list, stats: "_Stats",
+                split_ranges: dict, frames: int) -> None:
+    """meta/: info.json, stats.json, episodes and tasks."""
     meta = out_dir / "meta"
     (meta / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
     info = {

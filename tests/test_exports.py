@@ -197,7 +197,7 @@ def test_streamvln_export_loads_as_vln_action_dataset_reads_it(eco_frames, steps
     summary = export(eco_frames, "streamvln", out, progress=False)
     samples = streamvln_samples(out / "demo", num_frames=8, num_history=3, num_future_steps=4)
 
-    assert summary.startswith(f"2 StreamVLN episodes, {len(frames)} frames")
+    assert summary == f"2 StreamVLN episodes in 1 split(s) (demo), {len(frames)} frames"
     for episode_id in ("1", "2"):
         mine = [f for f in frames if f["episode_id"] == episode_id]
         merged = [s for s in steps if s["episode_id"] == episode_id]  # eco_cubemap: the same episodes, merged

@@ -26,8 +26,8 @@ from pathlib import Path
 
 from ..description import DatasetDescription
 from ..errors import InputError
-from .rows import (count_rows, episodes, image_suffix, progress_bar, require_columns, step_order, table_files,
-                   write_json_list)
+from .rows import (JsonLists, count_rows, episodes, image_suffix, progress_bar, require_columns, step_order,
+                   table_files)
 
 COLUMNS = ("rgb", "actions", "sample_id")
 # NaVILA's action words; the recipe's own wording may differ, and NaVILA's parser reads only these
@@ -38,9 +38,9 @@ WORDS = {"forward": "move forward {amount} cm", "left": "turn left {amount} degr
 def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool) -> str:
     require_columns(dataset_dir, description, "steps", COLUMNS, "navila")
     files = table_files(dataset_dir, description, "steps")
-    records: dict[str, list[dict]] = {}
     order = step_order(description)
-    with progress_bar(count_rows(files), "export navila", progress) as bar:
+    with progress_bar(count_rows(files), "export navila", progress) as bar, \
+            JsonLists(out_dir, "annotations.json") as records:
         for episode in episodes(dataset_dir, description, "steps", COLUMNS, order, bar):
             split, episode_id = episode.key
             folder = out_dir / split / episode_id
@@ -51,12 +51,8 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
                 name = f"frame_{row[order]}" + image_suffix(data, episode.file, row["sample_id"] + ".rgb")
                 (folder / name).write_bytes(data)
                 frames.append(f"{episode_id}/{name}")
-                records.setdefault(split, []).append(
-                    _record(episode_id, list(frames), row, episode.file))
-    for split, split_records in records.items():
-        write_json_list(out_dir / split / "annotations.json", split_records)
-    steps = sum(len(r) for r in records.values())
-    return f"{steps} NaVILA samples of {len(records)} split(s) ({', '.join(records)})"
+                records.add(split, _record(episode_id, list(frames), row, episode.file))
+    return records.summary("NaVILA samples")
 
 
 def _record(episode_id: str, frames: list[str], row: dict, file: Path) -> dict:

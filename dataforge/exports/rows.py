@@ -68,9 +68,40 @@ def step_order(description: DatasetDescription) -> str:
     return "frame_index" if "frame_index" in description.tables["steps"].features else "step"
 
 
-def write_json_list(path: Path, records: list[dict]) -> None:
-    """``records`` as a JSON list, one record per line (readable, and a tenth of the size indented)."""
-    path.write_text("[\n" + ",\n".join(json.dumps(r, ensure_ascii=False) for r in records) + "\n]\n")
+class JsonLists:
+    """One JSON list per split, ``<out_dir>/<split>/<name>``, written a record at a time (an export's records
+    never all in memory), one record per line: readable, where indented JSON is 1.5-3x the size (measured on
+    the demo's exports). ``counts`` the records per split; ``close`` ends every list."""
+
+    def __init__(self, out_dir: Path, name: str):
+        self.out_dir, self.name = out_dir, name
+        self.counts: dict[str, int] = {}
+        self._files: dict = {}
+
+    def add(self, split: str, record: dict) -> None:
+        if split not in self._files:
+            (self.out_dir / split).mkdir(parents=True, exist_ok=True)
+            self._files[split] = open(self.out_dir / split / self.name, "w", encoding="utf-8")
+            self._files[split].write("[")
+        separator = "," if self.counts.get(split) else ""
+        self._files[split].write(f"{separator}\n{json.dumps(record, ensure_ascii=False)}")
+        self.counts[split] = self.counts.get(split, 0) + 1
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.write("\n]\n")
+            f.close()
+        self._files = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def summary(self, what: str) -> str:
+        """"<n> <what> in <k> split(s) (<names>)"."""
+        return f"{sum(self.counts.values())} {what} in {len(self.counts)} split(s) ({', '.join(self.counts)})"
 
 
 def count_rows(files: Sequence[Path]) -> int:

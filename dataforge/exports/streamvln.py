@@ -27,8 +27,8 @@ from pathlib import Path
 
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
-from .rows import (count_rows, episodes, image_suffix, progress_bar, require_columns, scene_name, table_files,
-                   write_json_list)
+from .rows import (JsonLists, count_rows, episodes, image_suffix, progress_bar, require_columns, scene_name,
+                   table_files)
 
 COLUMNS = ("rgb", "action", "sample_id")
 PRIMITIVES = {1, 2, 3}  # FORWARD, LEFT, RIGHT: what can lead to a frame (the stop is implied, no frame)
@@ -42,9 +42,9 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
                          f"trains on; rebuild it with `{FRAMES_SETTING}` in the recipe")
     require_columns(dataset_dir, description, "frames", COLUMNS, "streamvln")
     files = table_files(dataset_dir, description, "frames")
-    annotations: dict[str, list[dict]] = {}
     frames = 0
-    with progress_bar(count_rows(files), "export streamvln", progress) as bar:
+    with progress_bar(count_rows(files), "export streamvln", progress) as bar, \
+            JsonLists(out_dir, "annotations.json") as annotations:
         for episode in episodes(dataset_dir, description, "frames", COLUMNS, "frame_index", bar):
             split = episode.key[0]
             record = _record(episode, description.name)
@@ -58,12 +58,9 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
                 data = row["rgb"]["bytes"]
                 suffix = image_suffix(data, episode.file, row["sample_id"] + ".rgb")
                 (rgb / f"{row['frame_index'] + 1:0{width}d}{suffix}").write_bytes(data)
-            annotations.setdefault(split, []).append(record)
+            annotations.add(split, record)
             frames += len(episode.rows)
-    for split, records in annotations.items():
-        write_json_list(out_dir / split / "annotations.json", records)
-    count = sum(len(r) for r in annotations.values())
-    return f"{count} StreamVLN episodes, {frames} frames, of {len(annotations)} split(s) ({', '.join(annotations)})"
+    return f"{annotations.summary('StreamVLN episodes')}, {frames} frames"
 
 
 def _record(episode, name: str) -> dict:

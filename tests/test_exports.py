@@ -238,7 +238,9 @@ def test_rows_at_every_frame_export_a_sample_per_frame(eco_frames, tmp_path):
 def test_streamvln_refuses_a_build_without_frames(eco_cubemap, tmp_path, capsys):
     code, err, _ = run_cli(capsys, "export", eco_cubemap, "--to", "streamvln", tmp_path / "out")
     assert code == 2 and len(err) == 1
-    assert "tables.frames" in err[0] and "'demo'" in err[0] and "frames" in err[0].split("recipe")[0]
+    assert err == [f"dataforge: error: {eco_cubemap / 'meta/info.json'}: tables.frames: dataset 'demo' has no "
+                   "frame per primitive action, which StreamVLN trains on; rebuild it with "
+                   "`output: {frames_table: true}` in the recipe"]
     assert sorted(os.listdir(tmp_path)) == []  # nothing left, not even the hidden temporary folder
 
 

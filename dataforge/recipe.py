@@ -67,6 +67,7 @@ Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_d
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
 Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
+Granularity = Literal["merged", "primitive"]  # observations at merged steps, or after every primitive action
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
@@ -228,9 +229,24 @@ def _columns_the_reader_has(columns, siblings, ctx):
 
 
 def _default_equirect_height(siblings, ctx):
-    # At least the cube faces' angular resolution: 180 degrees over the height vs 90 degrees over a face.
     face_size = siblings.get("face_size")
-    return 2 * (face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
+    return default_equirect_height(face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
+
+
+def default_equirect_height(face_size: int) -> int:
+    """The equirect height (pixels; the width is twice it) that ``panorama.equirect_height: null`` stands for:
+    no coarser than any cube face pixel on the horizon. A face of ``face_size`` px and 90 degrees spans
+    2 / face_size radians per pixel at its centre and 1 / face_size at its edge midpoints, its finest on the
+    horizon; an equirect pixel spans pi / height radians, so height = ceil(pi * face_size) (704 for 224 px
+    faces), at most MAX_IMAGE_PX. Measured on the demo house at 224 px, our equirect projected onto the faces
+    agrees with the ray-cast faces within 10/255 on 98.4% of pixels; 2 x face_size (the faces' mean angle
+    per pixel) 95.4%, 2.5 x 97.2%."""
+    return min(math.ceil(math.pi * face_size), MAX_IMAGE_PX)
+
+
+def _uses_primitive_frames(lookup) -> bool:
+    """Whether history or step rows are at primitive granularity; ``lookup(dotted key)`` reads the recipe."""
+    return "primitive" in (lookup("history.source"), lookup("step_rows"))
 
 
 def _default_tasks(siblings, ctx):
@@ -341,9 +357,14 @@ class CameraConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class HistoryConfig(Section):
+    """The history frames of a sample (``history.history_indices``): ``frames`` spread uniformly over the
+    observations before it, which are the merged steps' (``source: merged``) or the frames after every
+    primitive action (``source: primitive``; ``steps`` module docstring)."""
+
     frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
     storage: Literal["embed", "reference"] = setting("embed")
+    source: Granularity = setting("merged")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -351,7 +372,7 @@ class PanoramaConfig(Section):
     enabled: bool = setting(True)
     format: Literal["cubemap", "equirect"] = setting("cubemap")
     face_size: int = setting(224, ge=8, le=MAX_IMAGE_PX)
-    # width is twice the height; default 2 * face_size
+    # width is twice the height; default default_equirect_height(face_size)
     equirect_height: int | None = setting(None, ge=8, le=MAX_IMAGE_PX, auto=_default_equirect_height)
 
 
@@ -423,6 +444,9 @@ class OutputConfig(Section):
     storage_options: JSONMapping = setting(factory=dict, content=False)
     shard_bytes: ByteSize = setting(256_000_000, gt=0, le=MAX_FILE_BYTES)
     row_group_bytes: ByteSize = setting(4_000_000, gt=0, le=MAX_FILE_BYTES)
+    # table frames (one row per primitive observation); null: written when history or rows are primitive
+    # (``Recipe.writes_frames_table``; kept null, so that an override of either keeps the default right)
+    frames_table: bool | None = setting(None)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -437,6 +461,7 @@ class Recipe(Section):
     camera: CameraConfig = setting(factory=CameraConfig)
     history: HistoryConfig = setting(factory=HistoryConfig)
     future_actions: int = setting(3, ge=1, le=100)
+    step_rows: Granularity = setting("merged")  # a step row at every merged step, or at every frame
     panorama: PanoramaConfig = setting(factory=PanoramaConfig)
     depth: DepthConfig = setting(factory=DepthConfig)
     images: ImagesConfig = setting(factory=ImagesConfig)
@@ -451,6 +476,17 @@ class Recipe(Section):
     progress: bool = setting(True, content=False)
     # The file the recipe came from, for error messages; not part of the recipe itself.
     source: str = dataclasses.field(default="", compare=False, repr=False, metadata={"internal": True})
+
+    @property
+    def renders_frames(self) -> bool:
+        """Whether the build renders the frame after every primitive action (not only the merged steps')."""
+        return _uses_primitive_frames(lambda key: operator.attrgetter(key)(self)) or self.writes_frames_table
+
+    @property
+    def writes_frames_table(self) -> bool:
+        """Whether the build writes table frames (``output.frames_table``, None: its default)."""
+        table = self.output.frames_table
+        return _uses_primitive_frames(lambda key: operator.attrgetter(key)(self)) if table is None else table
 
     def with_overrides(self, *, out: str | Path | None = None, workers: int | None = None,
                        limit: int | None = None, executor: str | None = None,

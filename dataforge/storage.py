@@ -84,6 +84,16 @@ def _fixed_prefix(pattern: str) -> str:
     return "/".join(fixed)
 
 
+def outermost_missing(path: Path) -> Path | None:
+    """The outermost folder of ``path`` (itself or a parent) that does not exist; None when ``path`` exists."""
+    missing = None
+    for folder in [path, *path.parents]:
+        if folder.exists():
+            break
+        missing = folder
+    return missing
+
+
 def _file_sha256(stream) -> str:
     h = hashlib.sha256()
     for block in iter(lambda: stream.read(_BLOCK_BYTES), b""):
@@ -209,12 +219,7 @@ class LocalStorage:
 
     def missing_root(self) -> Path | None:
         """The outermost folder of the root (itself or a parent) that does not exist yet; None when it exists."""
-        missing = None
-        for folder in [self.root, *self.root.parents]:
-            if folder.exists():
-                break
-            missing = folder
-        return missing
+        return outermost_missing(self.root)
 
     def remove_stale_temps(self) -> None:
         """Delete the hidden temporary files (``.*.tmp``) that a killed writer left."""

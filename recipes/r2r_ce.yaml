@@ -46,11 +46,12 @@ actions:
     stop: "stop"                  # no placeholder
 
 renderer:
-  name: raycast                   # renderer backend (built in: raycast, pybullet); default raycast
+  name: raycast                   # renderer backend (built in: raycast, pybullet, gl); default raycast
   settings: {}                    # free-form keyword arguments for the backend; default none. raycast:
                                   #   threads (1), texture_lod (true: mipmapped textures, as habitat-sim),
                                   #   supersample (1: one ray per pixel; k: k x k, RGB box-filtered);
-                                  #   pybullet: near, far, double_sided, supersample
+                                  #   pybullet: near, far, double_sided, supersample; gl: near, far,
+                                  #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample
 
 camera:                           # the monocular agent camera
   hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90 (RGB_SENSOR.HFOV)
@@ -74,8 +75,9 @@ panorama:
   format: cubemap                 # cubemap | equirect; default cubemap
   face_size: 224                  # cubemap face edge, pixels, >= 8; default 224
   equirect_height: null           # equirect height, pixels, >= 8 (width is twice this); default null =
-                                  #   2 x face_size (448 x 896 for 224 px faces): 180 / height degrees per
-                                  #   pixel, as fine as the faces' 90 / face_size
+                                  #   ceil(pi x face_size), at most 4096 (704 x 1408 for 224 px faces):
+                                  #   180 / height degrees per pixel, as fine as the faces' finest on the
+                                  #   horizon (57.3 / face_size at their edges; 115 / face_size at centres)
 
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log

@@ -7,11 +7,12 @@ per hit from its ray cone.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import Camera
 from ..scenes import MeshPart, Scene
 from .texture_filter import MipTexture, lod_slots
 
@@ -42,6 +43,18 @@ def check_part(scene: Scene, index: int) -> None:
             fail("uv", "a textured part needs uv coordinates")
         if part.texture.ndim != 3 or part.texture.shape[2] != 3 or min(part.texture.shape[:2]) < 1:
             fail("texture", f"expected an (H, W, 3) RGB image, got shape {part.texture.shape}")
+        try:
+            part.sampler
+        except InputError as err:
+            fail(f"texture_sampler.{err.field.rpartition('.')[2]}", err.message)
+        height, width = part.texture.shape[:2]
+        if len(part.texture_mips or ()) > max(height, width).bit_length() - 1:
+            fail("texture_mips", f"{len(part.texture_mips)} levels below a {width}x{height} level 0, which has "
+                                 f"{max(height, width).bit_length() - 1} down to 1 x 1")
+        for level, mip in enumerate(part.texture_mips or (), start=1):
+            expected = (max(1, height >> level), max(1, width >> level), 3)
+            if mip.shape != expected:
+                fail("texture_mips", f"level {level} is {mip.shape}, expected {expected} (half the level above)")
     if part.uv is not None and part.uv.shape != (n_vertices, 2):
         fail("uv", f"expected shape ({n_vertices}, 2), got {part.uv.shape}")
 
@@ -52,6 +65,23 @@ def check_supersample(value) -> int:
         raise InputError("", "renderer.settings.supersample", f"expected a whole number >= 1 (samples per pixel side), "
                                                      f"got {value!r}")
     return int(value)
+
+
+def supersampled(render_at: Callable[[Camera], tuple[np.ndarray, np.ndarray]], camera: Camera, k: int,
+                 depth_at: Callable[[Camera], np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The ``supersample: k`` of a backend: ``render_at(c)`` -> (N, h, w, 3) uint8 RGB and (N, h, w) float32
+    depth of the call's views seen through camera ``c``, called with ``camera`` made k times wider and taller
+    (same HFOV); its RGB box-filtered to ``camera``'s pixels, misses counting as black, and the depth of each
+    pixel centre: the middle sample's for odd k, ``depth_at(camera)`` (default: ``render_at``'s depth) for
+    even k, which have no sample there."""
+    if k == 1:
+        return render_at(camera)
+    rgb, depth = render_at(Camera(k * camera.width, k * camera.height, camera.hfov_deg))
+    if k % 2:
+        depth = np.ascontiguousarray(depth[:, k // 2::k, k // 2::k])
+    else:
+        depth = depth_at(camera) if depth_at is not None else render_at(camera)[1]
+    return box_filter(rgb, k), depth
 
 
 def box_filter(rgb: np.ndarray, k: int) -> np.ndarray:
@@ -116,7 +146,7 @@ class SceneColors:
                 corners[faces, :, :2] = part.uv[part.faces]
                 face_texture[faces] = len(self.textures)
                 self.textures.append(MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler,
-                                                mipmaps=texture_lod))
+                                                mipmaps=texture_lod, own_levels=part.texture_mips or ()))
                 if texture_lod:
                     self.footprint_normals[faces] = footprint_normals(part)
             else:

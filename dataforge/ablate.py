@@ -21,8 +21,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .recipe import (PLAIN_NAME, JSONMapping, PathValue, Recipe, RecipeError, Section, load_recipe, read_yaml,
-                     section_from_dict, setting)
+from .recipe import (PLAIN_NAME, JSONMapping, PathValue, Recipe, RecipeError, Section, is_uri, load_recipe,
+                     read_yaml, section_from_dict, setting)
 from .samples import render_key
 from .shards import write_text_atomic
 
@@ -137,6 +137,8 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablat
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
         raise RecipeError(source, [("variants", f"variant names must be unique: {', '.join(duplicates)}")])
+    if is_uri(str(out)):  # its report and previews are local files; Path() would make a folder named "s3:"
+        raise RecipeError(source, [("--out", f"an ablation writes a local folder, not {out}")])
     out_dir = Path(out).resolve() if out is not None else spec.output
     base = load_recipe(spec.base)
     variants = [Variant(n, o, load_recipe(spec.base, overrides=o).with_overrides(out=out_dir / n))

@@ -144,3 +144,11 @@ def test_a_uri_stays_a_uri_and_a_path_is_resolved_against_the_recipe(tmp_path):
     assert recipe.with_overrides(out="s3://bucket/prefix/").output.dir == "s3://bucket/prefix"
     assert recipe.output.dir == (DEMO_RECIPE.parent.parent / "build" / "demo").resolve()
     assert open_storage(recipe.output.dir).is_local and not open_storage("s3://bucket/prefix").is_local
+
+
+def test_an_ablation_into_object_storage_is_refused_its_report_is_a_local_folder():
+    from dataforge.ablate import load_ablation
+
+    spec = DEMO_RECIPE.parent / "ablations" / "method.yaml"
+    with pytest.raises(InputError, match=r"method.yaml: --out: an ablation writes a local folder, not s3://b/x"):
+        load_ablation(spec, out="s3://b/x")

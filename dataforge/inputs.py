@@ -97,9 +97,9 @@ def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
     """Episodes of the recipe's inputs (streamed), split after split (``InputsConfig.split_names``),
     honouring ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the built-in
     readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
-    ``tilt_step_deg`` where looks exist), the optional instruction fields ``inputs.extra_columns`` asks for and,
-    when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
-    stopping the reading."""
+    ``tilt_step_deg`` where looks exist), their size caps (``SizeCaps``), the optional instruction
+    fields ``inputs.extra_columns`` asks for and, when given, ``on_invalid(error)``, which receives each
+    malformed episode's InputError instead of it stopping the reading."""
     for split in recipe.inputs.split_names:
         yield from _split_episodes(recipe, resolved, split, on_invalid)
 
@@ -112,6 +112,7 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
     options = {"split": split}
     if resolved.format in BUILT_IN_FORMATS:
         options.update(forward_step=recipe.actions.forward_step_m, turn_deg=recipe.actions.turn_step_deg)
+        options["size_caps"] = inputs.size_caps
         if on_invalid is not None:
             options["on_invalid"] = on_invalid
     if resolved.format in ("rxr_ce", "jsonl"):

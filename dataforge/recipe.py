@@ -246,6 +246,22 @@ MAX_SEED = 2**32 - 1  # numpy seeds are non-negative; 32 bits are plenty
 MAX_FILE_BYTES = 10**10  # a shard or a row group: 10 GB, far over what Parquet readers handle well
 
 
+class SizeCaps(NamedTuple):
+    """How much of an episode file the built-in readers read before refusing it (one line naming the file and
+    the field): inflated bytes count as a ``.gz`` file is read, so a small gzip that inflates to gigabytes is
+    stopped at the cap, not held in memory. The defaults are those of inputs.max_instruction_chars,
+    max_episode_bytes and max_episode_file_bytes, far above real data (R2R-CE val_seen's longest instruction
+    is 479 characters, its largest episode 2.2 kB, its largest ground-truth entry 5.2 kB); a 10 MB
+    instruction took 10 GB to build before these caps."""
+
+    instruction_chars: int = 50_000  # one instruction's text
+    episode_bytes: int = 16_000_000  # one episode's JSON text: a record, a ground-truth entry, a JSONL line
+    file_bytes: int = 16_000_000_000  # one episode or ground-truth file, inflated
+
+
+DEFAULT_SIZE_CAPS = SizeCaps()
+
+
 class Section:
     """Base of the recipe's frozen dataclasses."""
 
@@ -280,11 +296,19 @@ class InputsConfig(Section):
     extra_columns: tuple[ExtraColumn, ...] | None = setting(
         None, unique=True, canonical=True, check=_columns_the_reader_has,
         auto=lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ())
+    # size caps of the built-in readers (SizeCaps); a build that passes them writes the same data whatever they are
+    max_instruction_chars: int = setting(DEFAULT_SIZE_CAPS.instruction_chars, ge=1, le=10**8, content=False)
+    max_episode_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.episode_bytes, ge=1000, le=10**10, content=False)
+    max_episode_file_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.file_bytes, ge=1000, le=10**14, content=False)
 
     @property
     def split_names(self) -> tuple[str, ...]:
         """The episode splits the build reads, in this order: ``splits``, or the one ``split``."""
         return self.splits or (self.split,)
+
+    @property
+    def size_caps(self) -> SizeCaps:
+        return SizeCaps(self.max_instruction_chars, self.max_episode_bytes, self.max_episode_file_bytes)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -26,6 +26,12 @@ inputs:
                                   #   timed_instruction, instruction_tokens (the two lists repeat in each row),
                                   #   geodesic_distance; r2r_ce/synthetic have only the last two; default none,
                                   #   rxr_ce [role, language, instruction_id, annotator_id, edit_distance]
+  max_instruction_chars: 50000    # size caps of the built-in readers, checked as a file is read (a .gz counts
+                                  #   inflated), each refusal one line naming the file and the field: characters
+                                  #   of one instruction, 1..10^8; default 50000
+  max_episode_bytes: 16MB         # JSON text of one episode (a record, a ground-truth entry, a JSONL line),
+                                  #   1kB..10GB; default 16MB
+  max_episode_file_bytes: 16GB    # one episode or ground-truth file, inflated, 1kB..100TB; default 16GB
   synthetic:                      # synthetic only
     seed: 0                       # integer 0..2^32-1: random seed of the house and its trajectories; default 0
     episodes: 24                  # integer 1..100000: number of episodes; default 24

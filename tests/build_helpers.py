@@ -4,7 +4,11 @@
 """
 import gzip
 import json
+import os
 import shutil
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -13,6 +17,7 @@ import yaml
 from dataforge.cli import main
 from dataforge.recipe import apply_overrides
 
+MIB = 1 << 20
 DEMO_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml"
 # 64 px images and 1 MB shards: one or two episodes per shard, a few hundred ms each
 SMALL = {"camera.width": 64, "camera.height": 64, "panorama.face_size": 64, "history.frames": 2,
@@ -63,3 +68,35 @@ def write_split(episodes_dir: Path, episodes: dict, ground_truth: dict) -> None:
         (episodes_dir / "demo" / name).write_bytes(gzip.compress(json.dumps(content).encode()))
 
 
+
+
+def gzip_with_filler(prefix: bytes, filler: bytes, total_bytes: int, suffix: bytes) -> bytes:
+    """A gzip file of ``prefix``, ``filler`` repeated to ``total_bytes``, then ``suffix``: each whole MiB of
+    filler is one gzip member compressed once, so a file that inflates to gigabytes takes milliseconds to make
+    (a 4 GB run of one character is about 4 MB of gzip)."""
+    block = (filler * (MIB // len(filler) + 1))[:MIB]
+    whole, rest = divmod(total_bytes, MIB)
+    return b"".join([gzip.compress(prefix, mtime=0), gzip.compress(block, mtime=0) * whole,
+                     gzip.compress(block[:rest], mtime=0), gzip.compress(suffix, mtime=0)])
+
+
+def with_huge_instruction(episodes: dict, chars: int) -> bytes:
+    """The gzipped episode file ``episodes`` (R2R-CE layout) with its first instruction ``chars`` characters long."""
+    marker = "@@instruction@@"
+    first = episodes["episodes"][0]
+    edited = {**episodes, "episodes": [{**first, "instruction": {**first["instruction"], "instruction_text": marker}},
+                                       *episodes["episodes"][1:]]}
+    prefix, suffix = json.dumps(edited).encode().split(marker.encode())
+    return gzip_with_filler(prefix, b"walk ahead ", chars, suffix)
+
+
+def run_cli_measured(*argv, env: dict | None = None) -> tuple[int, str, int]:
+    """``python -m dataforge.cli *argv`` in a child process: (exit code, stderr, the child's peak resident set
+    in MiB, from its own rusage, so other children of the test process do not count)."""
+    with tempfile.TemporaryFile() as stderr:
+        child = subprocess.Popen([sys.executable, "-m", "dataforge.cli", *map(str, argv)], stdout=subprocess.DEVNULL,
+                                 stderr=stderr, env=env)
+        _, status, usage = os.wait4(child.pid, 0)
+        child.returncode = os.waitstatus_to_exitcode(status)
+        stderr.seek(0)
+        return child.returncode, stderr.read().decode(), usage.ru_maxrss // 1024  # Linux: ru_maxrss in KiB

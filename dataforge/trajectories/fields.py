@@ -19,6 +19,7 @@ import numpy as np
 from dataforge.actions import PRIMITIVES
 from dataforge.errors import InputError
 from dataforge.geometry import quaternion_to_yaw
+from dataforge.recipe import DEFAULT_SIZE_CAPS
 
 
 # A reader's ``on_invalid(error)``: receives the InputError of a malformed episode, which is then left out.
@@ -127,11 +128,14 @@ def as_text(value, field: str) -> str:
     return value
 
 
-def as_instruction(value, field: str) -> str:
-    """An instruction's text: a string with something besides white space in it."""
+def as_instruction(value, field: str, max_chars: int = DEFAULT_SIZE_CAPS.instruction_chars) -> str:
+    """An instruction's text: a string with something besides white space in it, at most ``max_chars`` long."""
     text = as_text(value, field)
     if not text.strip():
         raise FieldError(field, f"the instruction is empty: {short(text)}")
+    if len(text) > max_chars:
+        raise FieldError(field, f"{len(text)} characters, over the cap of {max_chars} on one instruction "
+                                "(inputs.max_instruction_chars); raise it to read this episode")
     return text
 
 

@@ -6,12 +6,14 @@ The format is documented in docs/jsonl_format.md. A line gives per-step ``poses`
 from __future__ import annotations
 
 import gzip
+import itertools
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
+from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
                                            as_instruction, as_points, as_text, as_yaw, check_step_sizes, decode_json,
@@ -23,31 +25,35 @@ DEFAULT_SOURCE = "jsonl"
 
 
 def read_jsonl(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
-               tilt_deg: float | None = None, on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+               tilt_deg: float | None = None, on_invalid: InvalidHandler | None = None,
+               size_caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
     """Stream the episodes of a ``.jsonl`` (or ``.jsonl.gz``) file, one per non-blank line.
 
     ``split`` is used for lines without one (default: the file name up to its first dot);
     ``forward_step`` (metres), ``turn_deg`` and ``tilt_deg`` (degrees per LOOK_UP / LOOK_DOWN; None refuses
     them) are the action space of the trajectories.
     ``on_invalid(error)``, when given, receives the InputError of a malformed line, which is then left out.
+    ``size_caps``: a line over ``episode_bytes`` or a file over ``file_bytes`` (inflated, counted as it is read)
+    is refused as soon as that much is read; an instruction over ``instruction_chars`` is a malformed line.
     """
     check_step_sizes(forward_step, turn_deg, tilt_deg)
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "", "file not found")
-    return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg, tilt_deg, on_invalid)
+    return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg, tilt_deg, on_invalid,
+                          size_caps)
 
 
 def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float, tilt_deg: float | None = None,
-                   on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+                   on_invalid: InvalidHandler | None = None, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
     seen: set[str] = set()
-    for number, line in numbered_lines(path):
+    for number, line in numbered_lines(path, caps):
         if not line.strip():
             continue
         try:
             record = decode_json(line, path, f"line {number}")
             with episode_fields(path, episode_label(f"line {number}", record), record_id(record)):
-                episode = line_episode(record, split, forward_step, turn_deg, tilt_deg)
+                episode = line_episode(record, split, forward_step, turn_deg, tilt_deg, caps.instruction_chars)
                 if episode.episode_id in seen:
                     raise FieldError("episode_id", "duplicate episode id")
         except InputError as err:
@@ -59,19 +65,31 @@ def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float,
         yield episode
 
 
-def numbered_lines(path: Path) -> Iterator[tuple[int, bytes]]:
-    """(1-based line number, raw line) of a plain or gzipped file, read lazily."""
+def numbered_lines(path: Path, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[tuple[int, bytes]]:
+    """(1-based line number, raw line) of a plain or gzipped file, read lazily: at most ``caps.episode_bytes``
+    of a line and ``caps.file_bytes`` of the (inflated) file are read before it is refused."""
     opener = gzip.open if path.suffix == ".gz" else open
-    number = 0
+    number, read_bytes = 1, 0
     try:
         with opener(path, "rb") as f:
-            for number, line in enumerate(f, start=1):
+            for number in itertools.count(1):
+                line = f.readline(caps.episode_bytes + 1)
+                if not line:
+                    return
+                read_bytes += len(line)
+                if len(line) > caps.episode_bytes:
+                    raise InputError(path, f"line {number}", f"over {caps.episode_bytes} bytes, the cap on one "
+                                     "episode (inputs.max_episode_bytes); raise it to read this file")
+                if read_bytes > caps.file_bytes:
+                    raise InputError(path, "", f"inflates to over {caps.file_bytes} bytes, the cap on one episode "
+                                               "file (inputs.max_episode_file_bytes); raise it to read this file")
                 yield number, line
     except (OSError, EOFError, zlib.error) as err:
-        raise InputError(path, f"line {number + 1}", f"cannot read: {err or type(err).__name__}") from None
+        raise InputError(path, f"line {number}", f"cannot read: {err or type(err).__name__}") from None
 
 
-def line_episode(record, split: str, forward_step: float, turn_deg: float, tilt_deg: float | None = None) -> Episode:
+def line_episode(record, split: str, forward_step: float, turn_deg: float, tilt_deg: float | None = None,
+                 max_instruction_chars: int = DEFAULT_SIZE_CAPS.instruction_chars) -> Episode:
     """The Episode of one parsed line; FieldError for a bad field."""
     episode_id = as_id(required(record, "episode_id"), "episode_id")
     poses = as_poses(record["poses"], "poses") if record.get("poses") is not None else None
@@ -94,7 +112,7 @@ def line_episode(record, split: str, forward_step: float, turn_deg: float, tilt_
         trajectory_id=as_id(record.get("trajectory_id", episode_id), "trajectory_id"),
         scene_id=as_text(required(record, "scene_id"), "scene_id"),
         split=as_text(record.get("split", split), "split"),
-        instruction=as_instruction(required(record, "instruction"), "instruction"),
+        instruction=as_instruction(required(record, "instruction"), "instruction", max_instruction_chars),
         start=start,
         goals=goals,
         goal_radius=DEFAULT_GOAL_RADIUS if radius is None else radius,

@@ -8,12 +8,17 @@ backend, but it cannot hand back a value's raw text, which ``object_members`` st
 
 Errors are those of ``json.loads`` on the whole file, naming the file: ``InputError(path, "", "invalid JSON:
 <reason> at line L column C")``, "not UTF-8 text", "cannot read"; a top-level value of the wrong kind is a
-``FieldError`` for the caller to place.
+``FieldError`` for the caller to place. The ``SizeCaps`` bound what is held: a value whose text runs past
+``episode_bytes`` characters is refused (naming it: ``episodes[3]``, ``["17"]``) as soon as that much of it is
+read, and a file whose text runs past ``file_bytes`` characters as soon as that much is inflated, so a gzip
+bomb costs one capped value of memory and the time to inflate up to the cap. Characters of the decoded text
+are counted: bytes for ASCII, never more than the bytes.
 """
 from __future__ import annotations
 
 import gzip
 import io
+import itertools
 import json
 import re
 import zlib
@@ -21,55 +26,57 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from dataforge.errors import InputError
+from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.fields import FieldError, type_name
 
 CHUNK_CHARS = 1 << 20
-MAX_VALUE_CHARS = 1 << 28  # a value still incomplete this far past its start is broken, not just long
 _DECODER = json.JSONDecoder()
 _WHITESPACE = re.compile(r"[ \t\n\r]*")
 
 
-def array_items(path, key: str, what: str) -> Iterator[object]:
+def array_items(path, key: str, what: str, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[object]:
     """The parsed items of the array at the top-level ``key`` of the object in ``path``, in file order.
 
     FieldError(key, "missing") when the object has no ``key`` (known only at its end), FieldError(key,
     "expected a list of <what>") when it is not an array, FieldError("", ...) when the file is not an object.
     """
-    reader = _Reader(Path(path))
+    reader = _Reader(Path(path), caps)
     found = False
     for name in reader.object_keys():
         if name != key:
-            reader.value()
+            reader.value(name)
             continue
         found = True
         if reader.peek() != "[":
-            reader.value()
+            reader.value(key)
             raise FieldError(key, f"expected a list of {what}")
         reader.take("[")
         if reader.peek() == "]":
             reader.take("]")
             continue
-        while True:
-            yield reader.value()[0]
+        for i in itertools.count():
+            yield reader.value(f"{key}[{i}]")[0]
             if reader.take(",]") == "]":
                 break
     if not found:
         raise FieldError(key, "missing")
 
 
-def object_members(path) -> Iterator[tuple[str, str]]:
+def object_members(path, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[tuple[str, str]]:
     """(key, the value's raw JSON text) of each member of the top-level object in ``path``, in file order."""
-    reader = _Reader(Path(path))
+    reader = _Reader(Path(path), caps)
     for name in reader.object_keys():
-        _, start, end = reader.value()
+        _, start, end = reader.value(f'["{name}"]')
         yield name, reader.text(start, end)
 
 
 class _Reader:
     """A cursor over the decoded text of a file: ``buffer[pos:]`` is what is not consumed yet."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, caps: SizeCaps):
         self.path = path
+        self.caps = caps
+        self.chars_read = 0
         try:
             raw = gzip.open(path, "rb") if path.suffix == ".gz" else open(path, "rb")
         except FileNotFoundError:
@@ -84,7 +91,7 @@ class _Reader:
         """The keys of the top-level object, each yielded with the cursor at its value (which the caller
         consumes); FieldError when the top-level value is not an object."""
         if self.peek() != "{":
-            value = self.value()[0]
+            value = self.value("")[0]
             raise FieldError("", f"expected an object, got {type_name(value)}")
         self.take("{")
         if self.peek() == "}":
@@ -93,7 +100,7 @@ class _Reader:
             while True:
                 if self.peek() != '"':
                     raise self.error("Expecting property name enclosed in double quotes", self.pos)
-                key = self.value()[0]
+                key = self.value("")[0]
                 self.take(":")
                 yield key  # the caller consumes the member's value before the next step
                 if self.take(",}") == "}":
@@ -118,23 +125,41 @@ class _Reader:
         self.pos += 1
         return char
 
-    def value(self) -> tuple[object, int, int]:
+    def value(self, field: str) -> tuple[object, int, int]:
         """The next JSON value, parsed, and where its text lies in the buffer: [start, end), valid until the
-        next read."""
+        next read. ``field`` names it when it runs past ``caps.episode_bytes``."""
         self.peek()
         while True:
             try:
                 parsed, end = _DECODER.raw_decode(self.buffer, self.pos)
                 # a number that ends where the buffer ends may go on in the next chunk
                 if end < len(self.buffer) or self.eof:
+                    self._check_value_size(field, end)
                     start, self.pos = self.pos, end
                     return parsed, start, end
             except json.JSONDecodeError as err:
-                if self.eof or len(self.buffer) - self.pos > MAX_VALUE_CHARS:
+                if self.eof:
                     raise self.error(err.msg, err.pos) from None
             except RecursionError:
                 raise InputError(self.path, "", "JSON nested too deeply") from None
+            self._read_past(field)
+
+    def _read_past(self, field: str) -> None:
+        """Read on until the value starting at ``pos`` has twice the text it has now (or the cap's worth, or the
+        file ends), so that parsing a long value again from its start after each read costs twice its length in
+        all, not its length squared; InputError when it runs past ``caps.episode_bytes``."""
+        self._check_value_size(field, len(self.buffer))
+        target = min(2 * (len(self.buffer) - self.pos), self.caps.episode_bytes + 1)
+        while len(self.buffer) - self.pos < target and self._fill():
+            pass
+        if self.pos == len(self.buffer) and not self.eof:
             self._fill()
+
+    def _check_value_size(self, field: str, end: int) -> None:
+        """InputError when the value starting at ``pos`` runs past ``caps.episode_bytes`` before ``end``."""
+        if end - self.pos > self.caps.episode_bytes:
+            raise InputError(self.path, field, f"over {self.caps.episode_bytes} bytes of JSON, the cap on one "
+                                               "episode (inputs.max_episode_bytes); raise it to read this file")
 
     def text(self, start: int, end: int) -> str:
         return self.buffer[start:end]
@@ -164,5 +189,9 @@ class _Reader:
         if not chunk:
             self.eof = True
             return False
+        self.chars_read += len(chunk)
+        if self.chars_read > self.caps.file_bytes:
+            raise InputError(self.path, "", f"inflates to over {self.caps.file_bytes} bytes, the cap on one episode "
+                                            "file (inputs.max_episode_file_bytes); raise it to read this file")
         self.buffer += chunk
         return True

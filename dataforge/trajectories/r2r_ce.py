@@ -16,6 +16,7 @@ from pathlib import Path
 from dataforge.actions import FORWARD
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
+from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
                                            as_instruction, as_points, as_text, as_timed_words, as_tokens, as_yaw,
@@ -32,24 +33,28 @@ R2R_OPTIONAL_FIELDS = ("instruction_tokens",)
 
 
 def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
-                instruction_fields: Iterable[str] = (), on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+                instruction_fields: Iterable[str] = (), on_invalid: InvalidHandler | None = None,
+                size_caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
     """Stream the episodes of an R2R-CE split.
 
     ``path`` is the split's ``.json.gz`` file, or a directory holding ``{split}/{split}.json.gz`` or
     ``{split}.json.gz`` (``split`` defaults to the file's or the directory's name). The ground truth
     ``{split}_gt.json.gz`` beside it is loaded when present; episodes missing from it have no actions.
     ``instruction_fields``: optional instruction fields to keep in ``extra`` (``instruction_tokens``).
-    ``on_invalid(error)``: see :func:`vlnce_episodes`.
+    ``on_invalid(error)``, ``size_caps``: see :func:`vlnce_episodes`.
     """
     check_step_sizes(forward_step, turn_deg)
     keep = optional_fields(instruction_fields, R2R_OPTIONAL_FIELDS)
     episodes_file, split = locate_split_file(path, split, "")
-    return vlnce_episodes(episodes_file, split, functools.partial(r2r_instruction, keep=keep),
-                          action_space(forward_step, turn_deg), on_invalid=on_invalid)
+    parse = functools.partial(r2r_instruction, keep=keep, max_chars=size_caps.instruction_chars)
+    return vlnce_episodes(episodes_file, split, parse, action_space(forward_step, turn_deg), on_invalid=on_invalid,
+                          caps=size_caps)
 
 
-def r2r_instruction(value, keep: tuple[str, ...] = ()) -> tuple[str, dict]:
-    text = as_instruction(required(value, "instruction_text", "instruction"), "instruction.instruction_text")
+def r2r_instruction(value, keep: tuple[str, ...] = (),
+                    max_chars: int = DEFAULT_SIZE_CAPS.instruction_chars) -> tuple[str, dict]:
+    text = as_instruction(required(value, "instruction_text", "instruction"), "instruction.instruction_text",
+                          max_chars)
     return text, optional_instruction_fields(value, keep)
 
 
@@ -98,8 +103,8 @@ def gt_file_of(episodes_file: Path) -> Path:
 
 def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: InstructionParser, space: dict,
                    keep: Callable[[dict], bool] | None = None, extra: dict | None = None,
-                   on_invalid: InvalidHandler | None = None, index: SplitIndex | None = None) \
-        -> Iterator[Episode]:
+                   on_invalid: InvalidHandler | None = None, index: SplitIndex | None = None,
+                   caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
     """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
 
     ``parse_instruction`` turns the ``instruction`` object into (text, extra); ``space`` is the action space
@@ -107,17 +112,18 @@ def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: Instructi
     ``extra`` is added to every episode's extra. ``index``: a ``SplitIndex`` shared with the files read
     before this one (another RxR role's), to refuse an id one of them already gave; its owner closes it (None:
     one of this file's own). ``on_invalid(error)``, when given, receives the InputError of a malformed episode,
-    which is then left out (file-level problems always raise).
+    which is then left out (file-level problems always raise, an episode or a file over ``caps`` among them:
+    see ``jsonstream``).
     """
     gt_file = gt_file_of(episodes_file)
     gt = gt_file if gt_file.is_file() else None
     own_index = index is None
     if own_index:
-        index = SplitIndex(gt)
+        index = SplitIndex(gt, caps)
     else:
         index.load_ground_truth(gt)
     try:
-        for i, record in enumerate(episode_records(episodes_file)):
+        for i, record in enumerate(episode_records(episodes_file, caps)):
             try:
                 episode = _vlnce_episode(record, f"episodes[{i}]", index, episodes_file, split, parse_instruction,
                                          space, keep, extra, gt_file)
@@ -157,10 +163,10 @@ def _vlnce_episode(record, index_field: str, index: SplitIndex, episodes_file: P
         return Episode(split=split, instruction=text, **space, **fields, **motion)
 
 
-def episode_records(episodes_file: Path):
+def episode_records(episodes_file: Path, caps: SizeCaps):
     """The records of the file's "episodes" list, streamed (see ``jsonstream``)."""
     with episode_fields(episodes_file, ""):
-        yield from array_items(episodes_file, "episodes", "episodes")
+        yield from array_items(episodes_file, "episodes", "episodes", caps)
 
 
 def common_fields(record) -> dict:

@@ -16,6 +16,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from dataforge.errors import InputError
+from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (InvalidHandler, as_id, as_instruction, as_text, check_step_sizes, is_number,
                                            required)
@@ -31,7 +32,7 @@ ALL_ROLES = "*"
 def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "guide",
                 languages: Iterable[str] | str | None = None, forward_step: float = 0.25, turn_deg: float = 30.0,
                 tilt_deg: float | None = 30.0, instruction_fields: Iterable[str] = (),
-                on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+                on_invalid: InvalidHandler | None = None, size_caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
     """Stream the episodes of an RxR-CE split for the annotation ``role``: "guide", "follower", a list of them
     (read in that order) or "*" (both, guide first).
 
@@ -40,26 +41,28 @@ def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "gui
     all). ``tilt_deg``: degrees per LOOK_UP / LOOK_DOWN (None refuses them). ``extra`` carries role, language,
     instruction_id, annotator_id and edit_distance (when given), and the ``instruction_fields`` asked for of
     timed_instruction and instruction_tokens (when the instruction has them).
-    ``on_invalid(error)``: see :func:`dataforge.trajectories.r2r_ce.vlnce_episodes`.
+    ``on_invalid(error)``, ``size_caps``: see :func:`dataforge.trajectories.r2r_ce.vlnce_episodes`.
     """
     roles = role_list(role)
     check_step_sizes(forward_step, turn_deg, tilt_deg)
     wanted = language_filter(languages)
     parse = functools.partial(rxr_instruction, keep=optional_fields(instruction_fields,
-                                                                    tuple(OPTIONAL_INSTRUCTION_FIELDS)))
+                                                                    tuple(OPTIONAL_INSTRUCTION_FIELDS)),
+                              max_chars=size_caps.instruction_chars)
     files = [role_file(path, split, r, len(roles)) for r in roles]
     keep = None if wanted is None else (lambda extra: extra["language"] in wanted)
-    return role_episodes(roles, files, parse, action_space(forward_step, turn_deg, tilt_deg), keep, on_invalid)
+    return role_episodes(roles, files, parse, action_space(forward_step, turn_deg, tilt_deg), keep, on_invalid,
+                         size_caps)
 
 
-def role_episodes(roles, files, parse, space: dict, keep, on_invalid) -> Iterator[Episode]:
+def role_episodes(roles, files, parse, space: dict, keep, on_invalid, caps: SizeCaps) -> Iterator[Episode]:
     """The episodes of each role's ``(file, split)`` in turn, their ids unique across the files (one
     ``SplitIndex`` for all of them)."""
-    index = SplitIndex(None)
+    index = SplitIndex(None, caps)
     try:
         for role, (episodes_file, role_split) in zip(roles, files):
             yield from vlnce_episodes(episodes_file, role_split, parse, space, keep, extra={"role": role},
-                                      on_invalid=on_invalid, index=index)
+                                      on_invalid=on_invalid, index=index, caps=caps)
     finally:
         index.close()
 
@@ -101,7 +104,8 @@ def language_filter(languages) -> frozenset[str] | None:
     return frozenset(codes)
 
 
-def rxr_instruction(value, keep: tuple[str, ...] = ()) -> tuple[str, dict]:
+def rxr_instruction(value, keep: tuple[str, ...] = (),
+                    max_chars: int = DEFAULT_SIZE_CAPS.instruction_chars) -> tuple[str, dict]:
     """(instruction text, {language, instruction_id, annotator_id[, edit_distance][, the ``keep`` optional
     fields]}) of an RxR instruction."""
     field = "instruction"
@@ -112,5 +116,5 @@ def rxr_instruction(value, keep: tuple[str, ...] = ()) -> tuple[str, dict]:
     }
     if is_number(value.get("edit_distance")):
         extra["edit_distance"] = float(value["edit_distance"])
-    text = as_instruction(required(value, "instruction_text", field), f"{field}.instruction_text")
+    text = as_instruction(required(value, "instruction_text", field), f"{field}.instruction_text", max_chars)
     return text, {**extra, **optional_instruction_fields(value, keep)}

@@ -16,6 +16,7 @@ import tempfile
 from pathlib import Path
 
 from dataforge.errors import InputError
+from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.fields import FieldError
 from dataforge.trajectories.jsonstream import object_members
 
@@ -27,7 +28,8 @@ class SplitIndex:
     that gave each: several files may share one index (RxR-CE's roles, whose ids must be unique across them),
     each loading its own ground truth (``load_ground_truth``) before its episodes are read."""
 
-    def __init__(self, gt_file: Path | None):
+    def __init__(self, gt_file: Path | None, caps: SizeCaps = DEFAULT_SIZE_CAPS):
+        self.caps = caps  # on the ground-truth files' entries and sizes (see jsonstream)
         self._folder = tempfile.TemporaryDirectory(prefix="dataforge-split-")
         self._db = sqlite3.connect(Path(self._folder.name) / "index.sqlite")
         self._db.executescript("PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;"
@@ -49,7 +51,7 @@ class SplitIndex:
             return
         try:
             with self._db:  # one transaction; a key given twice keeps its last entry, as json.load does
-                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file))
+                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file, self.caps))
         except FieldError:
             raise InputError(gt_file, "", GT_SHAPE) from None
 

@@ -9,15 +9,17 @@ resume, cleanup) and ``metadata`` (manifest, info, card).
 """
 from __future__ import annotations
 
+import errno
+import os
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, OutOfSpace, is_out_of_space
 from .inputs import input_fingerprint
 from .metadata import finish_dataset
-from .output_folder import OutputFolder, output_lock, remove_stale_temps
+from .output_folder import BUILD_FILE, OutputFolder, output_lock, remove_stale_temps
 from .planning import BuildPlan, plan_build
 from .recipe import Recipe, load_recipe, recipe_hash
 from .samples import Timings, render_key
@@ -71,11 +73,13 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     plan = plan_build(first)
     inputs = input_fingerprint(first, plan.inputs)
     folders = [OutputFolder(Path(recipe.output.dir)) for recipe in recipes]
-    prepared: list[OutputFolder] = []  # a folder that another build holds is never cleaned up by this one
-    with ExitStack() as locks:
+    locked: list[OutputFolder] = []  # a folder that another build holds is never cleaned up by this one
+    prepared: list[OutputFolder] = []
+    with ExitStack() as locks, _naming_a_full_disk(locked):
         try:
             for recipe, folder in zip(recipes, folders):
                 locks.enter_context(output_lock(folder.path))
+                locked.append(folder)
                 folder.prepare(recipe_hash(recipe), inputs, overwrite)
                 prepared.append(folder)
             records, timings, already_done = _run(recipes, folders, plan, progress and first.progress, address)
@@ -93,6 +97,28 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     seconds = time.perf_counter() - started
     return [_summary(folder.path, plan, manifest, t, done, seconds) for folder, manifest, t, done in
             zip(folders, manifests, timings, already_done)]
+
+
+@contextmanager
+def _naming_a_full_disk(locked: list[OutputFolder]):
+    """Turn a full disk into ``OutOfSpace`` naming the full folder (the output folder holding the file that
+    failed, when the error says which). The folders this build holds (``locked``, filled as the block runs,
+    released after this) keep what a rerun resumes from, their build record and finished shards, and lose
+    their temporary files; a folder whose build record could not be written is removed, as after bad input."""
+    try:
+        yield
+    except OSError as err:
+        if not is_out_of_space(err):
+            raise
+        for folder in locked:
+            if (folder.path / BUILD_FILE).exists():
+                remove_stale_temps(folder.path)
+            else:
+                folder.discard()
+        failed = Path(err.filename) if isinstance(err.filename, str) else None
+        full = next((f.path for f in locked if failed and failed.is_relative_to(f.path)), None)
+        raise OutOfSpace(full or (failed.parent if failed else locked[-1].path if locked else Path.cwd()),
+                         os.strerror(errno.ENOSPC)) from None
 
 
 def _check_same_episodes(recipes: list[Recipe]) -> None:

@@ -1,7 +1,8 @@
 """The ``dataforge`` command line.
 
-Exit codes: 0 success, 1 a check failed (``validate`` found problems) or an unexpected error, 2 bad input
-(recipe, episode file, mesh, arguments): one line on stderr naming the file and the field.
+Exit codes: 0 success, 1 a check failed (``validate`` found problems), a full disk (one line naming the folder;
+a rerun resumes) or an unexpected error, 2 bad input (recipe, episode file, mesh, arguments): one line on stderr
+naming the file and the field.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import signal
 import sys
 import traceback
 
-from .errors import InputError
+from .errors import InputError, OutOfSpace
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -229,6 +230,9 @@ def _run(args) -> int:
         for line in str(err).splitlines() or [""]:
             print(f"dataforge: error: {line}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OutOfSpace as err:
+        print(f"dataforge: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
     except Exception as err:  # noqa: BLE001 - a bug or an environment problem: one line, the traceback on -v
         if args.verbose:
             traceback.print_exc()

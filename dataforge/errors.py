@@ -1,5 +1,9 @@
-"""One exception type for bad input: it names the file and the field, and the CLI turns it into exit code 2."""
+"""One exception type for bad input: it names the file and the field, and the CLI turns it into exit code 2;
+one for a full disk (``OutOfSpace``, exit code 1)."""
 from __future__ import annotations
+
+import errno
+import os
 
 
 class InputError(Exception):
@@ -22,3 +26,25 @@ class InputError(Exception):
     def one_line(self) -> str:
         parts = [p for p in (self.file, self.field) if p]
         return ": ".join(parts + [self.message]).replace("\n", " ")
+
+
+class OutOfSpace(Exception):
+    """The disk under ``folder`` is full (ENOSPC, or a quota): ``str(err)`` is one line naming the folder and
+    saying that a rerun resumes. Not bad input: the CLI exits 1."""
+
+    def __init__(self, folder: object, cause: str = "No space left on device"):
+        self.folder = str(folder)
+        self.cause = cause
+        super().__init__(f"{folder}: {cause}; free some space and run the same command again: it resumes, "
+                         "keeping the finished shards")
+
+    def __reduce__(self):
+        return (type(self), (self.folder, self.cause))
+
+
+def is_out_of_space(err: BaseException) -> bool:
+    """Whether ``err`` says a disk is full: errno ENOSPC or EDQUOT, or the message of either (pyarrow's
+    errors and errors that crossed a process boundary as text carry no errno)."""
+    if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    return isinstance(err, OSError) and any(os.strerror(code) in str(err) for code in (errno.ENOSPC, errno.EDQUOT))

@@ -32,6 +32,7 @@ CARD_FILE = "README.md"
 # What a build writes into its output folder; removed in this order, so that a removal cut short still leaves
 # meta/build.json and the folder is still recognised as a build.
 BUILD_OUTPUTS = ("data", CARD_FILE, "meta")
+TEMP_PATTERN = ".*.tmp"  # the hidden name a file is written under before it is renamed into place
 LOCK_WAIT_S = 10.0  # how long a build waits for another one (or a killed one's last workers) to release a folder
 
 
@@ -125,7 +126,7 @@ def remove_build_files(out_dir: Path) -> None:
 
 def remove_stale_temps(out_dir: Path) -> None:
     """Delete hidden temporary files that a killed build left (their shards have no record and are redone)."""
-    for temp in list(Path(out_dir).rglob(".*.tmp")):
+    for temp in list(Path(out_dir).rglob(TEMP_PATTERN)):
         temp.unlink(missing_ok=True)
 
 

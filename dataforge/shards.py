@@ -126,8 +126,11 @@ def write_text_atomic(path: Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     temp = hidden_temp_path(path)
-    temp.write_text(text)
-    fsync_rename(temp, path)
+    try:
+        temp.write_text(text)
+        fsync_rename(temp, path)
+    finally:  # after the rename there is nothing left at the temporary name; after a failure (a full disk), a part
+        temp.unlink(missing_ok=True)
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -186,9 +189,8 @@ class ShardWriter:
             if exc_type is None:
                 self.flush()
             self._writer.close()
-        finally:
             if exc_type is None:
                 fsync_rename(self._temp, self.path)
-            else:
-                self._temp.unlink(missing_ok=True)
+        finally:  # a failed flush, close or rename (a full disk) leaves no part behind, nor renames one into place
+            self._temp.unlink(missing_ok=True)
         return False

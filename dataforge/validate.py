@@ -3,8 +3,8 @@
 Checks, per shard: the files exist with the recorded size and sha256, row counts, the columns (names and
 types) are the features in meta/info.json, every image decodes, every panorama column has one image per
 face, and every episode is complete (steps 0..num_steps-1 exactly once and one reasoning row). Also the counts
-and the content hash of the dataset, and files under data/ that the manifest does not list (such as a killed
-build's hidden temporary files).
+and the content hash of the dataset, files under data/ that the manifest does not list (such as a killed
+build's hidden temporary files) and temporary files anywhere else (``meta/.info.json.*.tmp``).
 Every problem is one line that starts with the file (relative to the dataset folder) it is about.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from tqdm import tqdm
 from .description import INFO, DatasetDescription, TableInfo
 from .errors import InputError
 from .metadata import dataset_hash
-from .output_folder import MANIFEST_FILE, inside
+from .output_folder import MANIFEST_FILE, TEMP_PATTERN, inside
 from .shards import file_sha256
 
 MANIFEST = MANIFEST_FILE
@@ -56,6 +56,10 @@ def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = T
         relative = path.relative_to(out_dir).as_posix()
         if path.is_file() and relative not in listed:
             problems.append(f"{relative}: not listed in the manifest (left by an interrupted build?)")
+    for path in sorted(out_dir.rglob(TEMP_PATTERN)):
+        if not path.is_relative_to(out_dir / "data"):  # those are reported above
+            problems.append(f"{path.relative_to(out_dir).as_posix()}: a temporary file left by an interrupted "
+                            "build (a rerun of the build removes it)")
     return problems
 
 

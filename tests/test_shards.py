@@ -1,6 +1,8 @@
 """Parquet shards: schema metadata that `datasets` decodes, per-column codecs, atomic files."""
+import errno
 import io
 import json
+import os
 
 import numpy as np
 import pyarrow as pa
@@ -101,3 +103,23 @@ def test_json_is_written_whole(tmp_path):
     write_json_atomic(tmp_path / "meta" / "x.json", {"b": 1, "a": [1, 2]})
     assert json.loads((tmp_path / "meta" / "x.json").read_text()) == {"a": [1, 2], "b": 1}
     assert [p.name for p in (tmp_path / "meta").iterdir()] == ["x.json"]
+
+
+def disk_full(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def test_json_that_does_not_fit_on_the_disk_leaves_no_temporary_file(tmp_path, monkeypatch):
+    monkeypatch.setattr("dataforge.shards.fsync_rename", disk_full)  # the text is written, its fsync fails
+    with pytest.raises(OSError, match="No space left on device"):
+        write_json_atomic(tmp_path / "info.json", {"a": 1})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_shard_whose_last_row_group_does_not_fit_is_neither_renamed_nor_left(tmp_path, monkeypatch):
+    path = tmp_path / "shard.parquet"
+    with pytest.raises(OSError, match="No space left on device"):
+        with ShardWriter(path, arrow_schema(FEATURES), row_group_bytes=10**9) as writer:
+            writer.add(row(0), nbytes=1)
+            monkeypatch.setattr(writer, "flush", disk_full)  # the flush on a clean exit fails
+    assert list(tmp_path.iterdir()) == []

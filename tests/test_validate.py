@@ -86,6 +86,13 @@ def test_stray_files_are_named(dataset, capsys):
         "data/steps/shard-00007.parquet: not listed in the manifest (left by an interrupted build?)"])
 
 
+def test_a_temporary_file_outside_data_is_named(dataset, capsys):
+    (dataset / "meta" / ".info.json.4242-0badcafe.tmp").write_text('{"half": ')  # a build stopped by a full disk
+    assert validate_cli(capsys, dataset) == (1, [
+        "meta/.info.json.4242-0badcafe.tmp: a temporary file left by an interrupted build (a rerun of the build "
+        "removes it)"])
+
+
 def test_a_manifest_path_outside_the_dataset_is_named_and_not_read(dataset, tmp_path, capsys):
     relative = "data/reasoning/shard-00000.parquet"
     shutil.copy(dataset / relative, tmp_path / "outside.parquet")  # a sound file: only where it lies is wrong

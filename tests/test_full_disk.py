@@ -1,0 +1,45 @@
+"""A full disk, for real: the build writes into a 2 MB tmpfs mounted in a private mount namespace (``unshare``,
+so no mount outlives the test and no root is needed where user namespaces are allowed). The build stops with
+one line naming the folder, exit 1, no temporary file is left, and after the disk grows the same command
+resumes and finishes a dataset that validates."""
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from build_helpers import demo_cache, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+
+
+def can_mount_tmpfs(folder) -> bool:
+    probe = ["unshare", "--user", "--map-root-user", "--mount", "sh", "-c", f"mount -t tmpfs -o size=1m tmpfs {folder}"]
+    return shutil.which("unshare") is not None and subprocess.run(probe, capture_output=True).returncode == 0
+
+
+@pytest.mark.slow
+def test_a_full_disk_is_one_line_naming_the_folder_and_a_rerun_resumes(tmp_path):
+    disk, logs = tmp_path / "disk", tmp_path / "logs"
+    disk.mkdir()
+    logs.mkdir()
+    if not can_mount_tmpfs(disk):
+        pytest.skip("cannot mount a tmpfs in a user and mount namespace here (unshare refused)")
+    recipe = small_recipe(tmp_path, {"inputs.limit": 2})  # two shards of about 1.5 MB each: the second does not fit
+    out = disk / "out"
+    build = f"{sys.executable} -m dataforge.cli -q build {recipe} --out {out}"
+    script = "\n".join([
+        f"mount -t tmpfs -o size=2m tmpfs {disk} || exit 99",
+        f"{build} >{logs}/out1 2>{logs}/err1; echo $? >{logs}/code1",
+        f"find {disk} -name '*.tmp' >{logs}/temps",
+        f"mount -o remount,size=64m {disk}",
+        f"{build} >{logs}/out2 2>{logs}/err2; echo $? >{logs}/code2",
+        f"{sys.executable} -m dataforge.cli -q validate {out} >{logs}/validate 2>&1; echo $? >{logs}/code3",
+    ])
+    subprocess.run(["unshare", "--user", "--map-root-user", "--mount", "sh", "-c", script], check=True, timeout=300)
+    read = {name: (logs / name).read_text() for name in ("code1", "err1", "temps", "code2", "out2", "code3")}
+
+    assert read["code1"].strip() == "1"
+    assert read["err1"].splitlines() == [f"dataforge: error: {out}: No space left on device; free some space and "
+                                         "run the same command again: it resumes, keeping the finished shards"]
+    assert read["temps"] == ""
+    assert read["code2"].strip() == "0" and "in 2 shards (1 already done)" in read["out2"], read
+    assert read["code3"].strip() == "0", (logs / "validate").read_text()

@@ -80,7 +80,7 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
             for recipe, folder in zip(recipes, folders):
                 locks.enter_context(output_lock(folder.path))
                 locked.append(folder)
-                folder.prepare(recipe_hash(recipe), inputs, overwrite)
+                folder.prepare(recipe_hash(recipe), inputs, overwrite, plan.shards)
                 prepared.append(folder)
             records, timings, already_done = _run(recipes, folders, plan, progress and first.progress, address)
             _check_not_empty(first, records[0])

@@ -2,7 +2,10 @@
 
 A shard's files are complete or absent (written under hidden temporary names, then renamed), and a shard is
 done once its record ``meta/shards/<name>.json`` exists, so a rerun after a crash redoes exactly the shards
-without a record. ``meta/build.json`` says what recipe and inputs the folder is being built from.
+without a record. ``meta/build.json`` says what recipe and inputs the folder is being built from: the recipe
+hash, a digest of the episode files, and each scene file's size, mtime and sha256. A rerun whose episode files
+changed is refused; one whose scene file changed redoes that scene's shards (every shard is of one scene), so
+old and new renders of a scene never mix and the result is what a fresh build from the new file writes.
 """
 from __future__ import annotations
 
@@ -81,9 +84,46 @@ def _recorded_build(build_file: Path) -> dict:
         return {}
 
 
-def write_build_file(out_dir: Path, digest: str, inputs: str) -> None:
-    """meta/build.json: what the folder is being built from (recipe hash, input fingerprint)."""
-    write_json_atomic(out_dir / BUILD_FILE, {"recipe_hash": digest, "inputs": inputs, "dataforge": __version__})
+def write_build_file(out_dir: Path, digest: str, inputs: str, scenes: dict[str, dict]) -> None:
+    """meta/build.json: what the folder is being built from (recipe hash, input fingerprint, scene files'
+    fingerprints by scene id)."""
+    write_json_atomic(out_dir / BUILD_FILE, {"recipe_hash": digest, "inputs": inputs, "scenes": scenes,
+                                             "dataforge": __version__})
+
+
+def scene_fingerprints(scene_paths: dict[str, Path], recorded: dict) -> dict[str, dict]:
+    """``{scene_id: {"bytes", "mtime_ns", "sha256"}}`` of each scene file. A file whose size and mtime are the
+    ``recorded`` ones keeps its recorded sha256 unread (a resume does not read every mesh again); any other is
+    hashed. InputError naming a scene file that cannot be read."""
+    fingerprints = {}
+    for scene_id, path in sorted(scene_paths.items()):
+        try:
+            stat = Path(path).stat()
+            known = recorded.get(scene_id) if isinstance(recorded, dict) else None
+            same_file = isinstance(known, dict) and (known.get("bytes"), known.get("mtime_ns")) == (stat.st_size,
+                                                                                                  stat.st_mtime_ns)
+            digest = known.get("sha256") if same_file else file_sha256(path)
+        except OSError as err:
+            raise InputError(path, "scene_id", f"cannot read the scene file: {err.strerror or err}") from None
+        fingerprints[scene_id] = {"bytes": stat.st_size, "mtime_ns": stat.st_mtime_ns, "sha256": digest}
+    return fingerprints
+
+
+def forget_changed_scenes(out_dir: Path, plans: list, recorded: dict, current: dict[str, dict]) -> None:
+    """Delete the shard records of the ``plans`` whose scene file is not the one recorded (or has no record),
+    so that they are redone from the current file."""
+    recorded = recorded if isinstance(recorded, dict) else {}
+    for scene_id in sorted(current):
+        known = recorded.get(scene_id)
+        if isinstance(known, dict) and known.get("sha256") == current[scene_id]["sha256"]:
+            continue
+        shards = [plan for plan in plans if plan.scene_id == scene_id]
+        done = [plan for plan in shards if shard_record_path(out_dir, plan.name).exists()]
+        if done:
+            log.warning("%s: the scene file changed since this folder was built; redoing its %d shard(s)",
+                        shards[0].scene_path, len(done))
+        for plan in done:
+            shard_record_path(out_dir, plan.name).unlink()
 
 
 def prepare_output_dir(out_dir: Path, digest: str, overwrite: bool, inputs: str = "") -> bool:
@@ -180,14 +220,17 @@ class OutputFolder:
         self.resuming = False
         self._created = _outermost_missing(self.path)
 
-    def prepare(self, digest: str, inputs: str, overwrite: bool) -> None:
-        """Check the folder may take this build, record what it is built from, and drop a killed run's
-        temporary files."""
+    def prepare(self, digest: str, inputs: str, overwrite: bool, plans: list) -> None:
+        """Check the folder may take this build, record what it is built from (``plans``' scene files among
+        it), and, resuming, drop a killed run's temporary files and the shards of a scene file that changed."""
         check_no_link_out(self.path)
         self.resuming = prepare_output_dir(self.path, digest, overwrite, inputs)
+        recorded = _recorded_build(self.path / BUILD_FILE).get("scenes", {}) if self.resuming else {}
+        scenes = scene_fingerprints({plan.scene_id: plan.scene_path for plan in plans}, recorded)
         if self.resuming:
             remove_stale_temps(self.path)
-        write_build_file(self.path, digest, inputs)
+            forget_changed_scenes(self.path, plans, recorded, scenes)
+        write_build_file(self.path, digest, inputs, scenes)
 
     def done(self, plans: list) -> dict[str, dict]:
         """The finished shards' records (none unless resuming)."""

@@ -36,14 +36,13 @@ def _renderer(recipe: Recipe, plan: ShardPlan):
     """The worker's renderer for ``plan``'s scene: one scene is kept loaded per worker process."""
     from .render import create_renderer
 
-    key = (str(plan.scene_path), recipe.inputs.up_axis, recipe.renderer.name,
-           json.dumps(recipe.renderer.settings, sort_keys=True))
+    scene = _scene(recipe, plan)  # a file edited since it was loaded is another Scene (get_scene's cache)
+    key = (id(scene), recipe.renderer.name, json.dumps(recipe.renderer.settings, sort_keys=True))
     if _worker_renderer.get("key") != key:
         if "renderer" in _worker_renderer:
             _worker_renderer.pop("renderer").close()
-        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, _scene(recipe, plan),
-                                                       **recipe.renderer.settings)
-        _worker_renderer["key"] = key
+        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, scene, **recipe.renderer.settings)
+        _worker_renderer.update(key=key, scene=scene)  # held, so that its id is not another scene's
     return _worker_renderer["renderer"]
 
 

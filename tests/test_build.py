@@ -236,6 +236,38 @@ def test_a_resume_refuses_episode_files_that_changed_since_the_interrupted_build
     assert run_cli(capsys, "build", recipe, "--overwrite")[0] == 0
 
 
+def content_hash(stdout: str) -> str:
+    return next(line.split()[-1] for line in stdout.splitlines() if line.startswith("content hash "))
+
+
+@pytest.mark.slow
+def test_a_scene_file_replaced_before_a_rerun_redoes_that_scenes_shards_only(tmp_path, scene_demo, capsys, caplog):
+    from dataforge.synthetic import write_demo
+
+    scenes_root, episodes_dir = scene_demo
+    scenes_copy = tmp_path / "scenes"
+    shutil.copytree(scenes_root, scenes_copy)
+    second_scene = scenes_copy / "demo" / "second.glb"
+    shutil.copy(next(scenes_copy.rglob("*.glb")), second_scene)  # the same house under another scene id
+    split, episodes, ground_truth = demo_split(episodes_dir, tmp_path)
+    episodes["episodes"][1]["scene_id"] = "demo/second.glb"
+    write_split(split, episodes, ground_truth)
+    recipe = r2r_recipe(tmp_path, split, scenes_copy, {"inputs.limit": 2})
+    code, _, first = run_cli(capsys, "-q", "build", recipe)
+    assert code == 0 and "in 2 shards (0 already done)" in first
+    other_scenes, _ = write_demo(tmp_path / "other", seed=1, num_episodes=1)
+    shutil.copy(next(other_scenes.rglob("*.glb")), second_scene)  # replaced (a crash could have come before)
+
+    code, _, resumed = run_cli(capsys, "-q", "build", recipe)
+    assert code == 0 and "in 2 shards (1 already done)" in resumed
+    assert f"{second_scene}: the scene file changed since this folder was built; redoing its 1 shard(s)" in caplog.text
+    code, _, fresh = run_cli(capsys, "-q", "build", recipe, "--out", tmp_path / "fresh")
+    assert code == 0 and content_hash(resumed) == content_hash(fresh) != content_hash(first)
+    recorded = json.loads((tmp_path / "out" / "meta" / "build.json").read_text())["scenes"]
+    assert sorted(recorded) == ["demo/house_0/house_0.glb", "demo/second.glb"]
+    assert recorded["demo/second.glb"]["bytes"] == second_scene.stat().st_size
+
+
 def test_workers_take_shards_scene_by_scene_biggest_scene_and_shard_first():
     from dataforge.executors.scheduling import work_order
     from dataforge.planning import ShardPlan

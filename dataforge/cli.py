@@ -13,7 +13,9 @@ import signal
 import sys
 import traceback
 
-from .errors import InputError, OutOfSpace
+from pathlib import Path
+
+from .errors import InputError, OutOfSpace, is_out_of_space
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -234,6 +236,10 @@ def _run(args) -> int:
         print(f"dataforge: error: {err}", file=sys.stderr)
         return EXIT_FAILED
     except Exception as err:  # noqa: BLE001 - a bug or an environment problem: one line, the traceback on -v
+        if is_out_of_space(err):  # outside an output folder (the demo cache, say): name the file's folder
+            folder = Path(err.filename).parent if isinstance(err.filename, str) else Path.cwd()
+            print(f"dataforge: error: {OutOfSpace(folder)}", file=sys.stderr)
+            return EXIT_FAILED
         if args.verbose:
             traceback.print_exc()
         hint = "" if args.verbose else " (run with -v for the traceback)"

@@ -1,14 +1,18 @@
 """A full disk, for real: the build writes into a 2 MB tmpfs mounted in a private mount namespace (``unshare``,
 so no mount outlives the test and no root is needed where user namespaces are allowed). The build stops with
 one line naming the folder, exit 1, no temporary file is left, and after the disk grows the same command
-resumes and finishes a dataset that validates."""
+resumes and finishes a dataset that validates. A full disk met outside the output folder (the demo cache)
+names the folder of the file that did not fit."""
+import errno
+import os
 import shutil
 import subprocess
 import sys
 
 import pytest
 
-from build_helpers import demo_cache, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+from dataforge import builder
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 
 def can_mount_tmpfs(folder) -> bool:
@@ -43,3 +47,13 @@ def test_a_full_disk_is_one_line_naming_the_folder_and_a_rerun_resumes(tmp_path)
     assert read["temps"] == ""
     assert read["code2"].strip() == "0" and "in 2 shards (1 already done)" in read["out2"], read
     assert read["code3"].strip() == "0", (logs / "validate").read_text()
+
+
+def test_a_full_disk_outside_the_output_folder_names_the_folder_of_the_file(tmp_path, capsys, monkeypatch):
+    def disk_full(recipe):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "cache" / "house.glb"))
+
+    monkeypatch.setattr(builder, "plan_build", disk_full)  # as when the demo bundle is generated
+    code, errors, _ = run_cli(capsys, "-q", "build", small_recipe(tmp_path))
+    assert code == 1 and errors == [f"dataforge: error: {tmp_path / 'cache'}: No space left on device; free some "
+                                    "space and run the same command again: it resumes, keeping the finished shards"]

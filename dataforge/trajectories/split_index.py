@@ -6,13 +6,17 @@ starts "457", "731", "135" where the episodes start 1, 2, 3), so the two files c
 Instead one streaming pass copies each ground-truth entry's JSON text, unparsed, into a temporary SQLite
 table keyed by episode id; entries are parsed when their episode asks for them. Memory stays flat in the number
 of episodes; the temporary file (in the system's temporary folder, ``TMPDIR``) takes about the ground truth's
-uncompressed size and is removed by ``close``.
+uncompressed size and is removed by ``close``. A temporary folder that fills up is an ``OSError`` ENOSPC naming
+it, as any other full disk is.
 """
 from __future__ import annotations
 
+import errno
 import json
+import os
 import sqlite3
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 from dataforge.errors import InputError
@@ -49,8 +53,8 @@ class SplitIndex:
         self.has_ground_truth = gt_file is not None
         if gt_file is None:
             return
-        try:
-            with self._db:  # one transaction; a key given twice keeps its last entry, as json.load does
+        try:  # one transaction; a key given twice keeps its last entry, as json.load does
+            with self._disk_full_named(), self._db:
                 self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file, self.caps))
         except FieldError:
             raise InputError(gt_file, "", GT_SHAPE) from None
@@ -65,11 +69,22 @@ class SplitIndex:
         if not self._files or self._files[-1] != file:
             self._files.append(file)
         try:
-            self._db.execute("INSERT INTO seen VALUES (?, ?)", (episode_id, len(self._files) - 1))
+            with self._disk_full_named():
+                self._db.execute("INSERT INTO seen VALUES (?, ?)", (episode_id, len(self._files) - 1))
         except sqlite3.IntegrityError:
             row = self._db.execute("SELECT file FROM seen WHERE id = ?", (episode_id,)).fetchone()
             return self._files[row[0]]
         return None
+
+    @contextmanager
+    def _disk_full_named(self):
+        """sqlite's "database or disk is full" as the OSError ENOSPC of the index's folder (in ``TMPDIR``)."""
+        try:
+            yield
+        except sqlite3.OperationalError as err:
+            if "database or disk is full" not in str(err):
+                raise
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), self._folder.name) from None
 
     def close(self) -> None:
         self._db.close()

@@ -117,8 +117,9 @@ def _naming_a_full_disk(locked: list[OutputFolder]):
                 folder.discard()
         failed = Path(err.filename) if isinstance(err.filename, str) else None
         full = next((f.path for f in locked if failed and failed.is_relative_to(f.path)), None)
+        cause = os.strerror(err.errno if err.errno == errno.EDQUOT else errno.ENOSPC)
         raise OutOfSpace(full or (failed.parent if failed else locked[-1].path if locked else Path.cwd()),
-                         os.strerror(errno.ENOSPC)) from None
+                         cause) from None
 
 
 def _check_same_episodes(recipes: list[Recipe]) -> None:

@@ -36,7 +36,7 @@ from dataforge.builder import build
 from dataforge.inputs import input_fingerprint
 from dataforge.metadata import finish_dataset
 from dataforge.description import REASONING_DIR, STEPS_DIR
-from dataforge.output_folder import shard_record_name, write_build_file
+from dataforge.output_folder import scene_fingerprints, shard_record_name, write_build_file
 from dataforge.planning import estimated_step_bytes, plan_build
 from dataforge.recipe import load_recipe, recipe_hash
 from dataforge.storage import open_storage
@@ -90,7 +90,8 @@ def placeholder_folder(recipe, plan, out_dir: Path) -> int:
     """A finished build's folder without rendering: meta/build.json, each shard's record (its real episodes)
     and sparse files (zeros) of the estimated sizes, with their sha256. Returns the bytes the files stand for."""
     storage = open_storage(out_dir)
-    write_build_file(storage, recipe_hash(recipe), input_fingerprint(recipe, plan.inputs))
+    scenes = scene_fingerprints({shard.scene_id: shard.scene_path for shard in plan.shards}, {})
+    write_build_file(storage, recipe_hash(recipe), input_fingerprint(recipe, plan.inputs), scenes)
     step_bytes, total = estimated_step_bytes(recipe), 0
     sizes = {shard.name: {"steps": shard.num_steps * step_bytes, "reasoning": len(shard.episodes) * 9 * 15_000}
              for shard in plan.shards}

@@ -3,17 +3,25 @@
 A shard's files are complete or absent (written under hidden temporary names, then renamed; uploaded whole
 to an object store), and a shard is done once its record ``meta/shards/<name>.json`` exists, so a rerun after
 a crash redoes exactly the shards without a record. ``meta/build.json`` says what recipe and inputs the folder
-is being built from. Every read and write goes through a ``storage`` (a local folder or an object store
-prefix); an object store prefix has no lock.
+is being built from: the recipe hash, a digest of the episode files, and each scene file's size, mtime and
+sha256. A rerun whose episode files changed is refused; one whose scene file changed redoes that scene's
+shards (every shard is of one scene), so old and new renders of a scene never mix and the result is what a
+fresh build from the new file writes. Every read and write goes through a ``storage`` (a local folder or an
+object store prefix); an object store prefix has no lock.
 """
 from __future__ import annotations
 
 import json
+import logging
 import shutil
+from pathlib import Path
 
 from . import __version__
 from .errors import InputError
+from .shards import file_sha256
 from .storage import open_storage
+
+log = logging.getLogger(__name__)
 
 SHARD_RECORDS_DIR = "meta/shards"
 BUILD_FILE = "meta/build.json"
@@ -37,9 +45,46 @@ def _recorded_build(storage) -> dict:
         return {}
 
 
-def write_build_file(storage, digest: str, inputs: str) -> None:
-    """meta/build.json: what the folder is being built from (recipe hash, input fingerprint)."""
-    storage.write_json_atomic(BUILD_FILE, {"recipe_hash": digest, "inputs": inputs, "dataforge": __version__})
+def write_build_file(storage, digest: str, inputs: str, scenes: dict[str, dict]) -> None:
+    """meta/build.json: what the folder is being built from (recipe hash, input fingerprint, scene files'
+    fingerprints by scene id)."""
+    storage.write_json_atomic(BUILD_FILE, {"recipe_hash": digest, "inputs": inputs, "scenes": scenes,
+                                           "dataforge": __version__})
+
+
+def scene_fingerprints(scene_paths: dict[str, Path], recorded: dict) -> dict[str, dict]:
+    """``{scene_id: {"bytes", "mtime_ns", "sha256"}}`` of each scene file. A file whose size and mtime are the
+    ``recorded`` ones keeps its recorded sha256 unread (a resume does not read every mesh again); any other is
+    hashed. InputError naming a scene file that cannot be read."""
+    fingerprints = {}
+    for scene_id, path in sorted(scene_paths.items()):
+        try:
+            stat = Path(path).stat()
+            known = recorded.get(scene_id) if isinstance(recorded, dict) else None
+            same_file = isinstance(known, dict) and (known.get("bytes"), known.get("mtime_ns")) == (stat.st_size,
+                                                                                                  stat.st_mtime_ns)
+            digest = known.get("sha256") if same_file else file_sha256(path)
+        except OSError as err:
+            raise InputError(path, "scene_id", f"cannot read the scene file: {err.strerror or err}") from None
+        fingerprints[scene_id] = {"bytes": stat.st_size, "mtime_ns": stat.st_mtime_ns, "sha256": digest}
+    return fingerprints
+
+
+def forget_changed_scenes(storage, plans: list, recorded: dict, current: dict[str, dict]) -> None:
+    """Delete the shard records of the ``plans`` whose scene file is not the one recorded (or has no record),
+    so that they are redone from the current file."""
+    recorded = recorded if isinstance(recorded, dict) else {}
+    for scene_id in sorted(current):
+        known = recorded.get(scene_id)
+        if isinstance(known, dict) and known.get("sha256") == current[scene_id]["sha256"]:
+            continue
+        shards = [plan for plan in plans if plan.scene_id == scene_id]
+        done = [plan for plan in shards if storage.is_file(shard_record_name(plan.name))]
+        if done:
+            log.warning("%s: the scene file changed since this folder was built; redoing its %d shard(s)",
+                        shards[0].scene_path, len(done))
+        for plan in done:
+            storage.remove(shard_record_name(plan.name))
 
 
 def prepare_output_dir(storage, digest: str, overwrite: bool, inputs: str = "") -> bool:
@@ -133,14 +178,17 @@ class OutputFolder:
         """The storage's lock while the build runs (a local folder's flock; an object store has none)."""
         return self.storage.lock()
 
-    def prepare(self, digest: str, inputs: str, overwrite: bool) -> None:
-        """Check the folder may take this build, record what it is built from, and drop a killed run's
-        temporary files."""
+    def prepare(self, digest: str, inputs: str, overwrite: bool, plans: list) -> None:
+        """Check the folder may take this build, record what it is built from (``plans``' scene files among
+        it), and, resuming, drop a killed run's temporary files and the shards of a scene file that changed."""
         self.storage.check_no_link_out(BUILD_OUTPUTS)
         self.resuming = prepare_output_dir(self.storage, digest, overwrite, inputs)
+        recorded = _recorded_build(self.storage).get("scenes", {}) if self.resuming else {}
+        scenes = scene_fingerprints({plan.scene_id: plan.scene_path for plan in plans}, recorded)
         if self.resuming:
             self.remove_stale_temps()
-        write_build_file(self.storage, digest, inputs)
+            forget_changed_scenes(self.storage, plans, recorded, scenes)
+        write_build_file(self.storage, digest, inputs, scenes)
 
     def remove_stale_temps(self) -> None:
         """Delete hidden temporary files that a killed build left (their shards have no record and are

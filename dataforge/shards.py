@@ -103,6 +103,9 @@ def column_codecs(schema: pa.Schema) -> dict[str, str]:
     return codecs
 
 
+TEMP_PATTERN = ".*.tmp"  # the hidden name a file is written under before it is renamed into place
+
+
 def hidden_temp_path(path: Path) -> Path:
     """A hidden name, unique to this writer, that a file is written under before it is renamed to ``path``:
     two attempts at the same shard (a Ray retry racing its first try) never rename each other's half file."""
@@ -126,8 +129,11 @@ def write_text_atomic(path: Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     temp = hidden_temp_path(path)
-    temp.write_text(text)
-    fsync_rename(temp, path)
+    try:
+        temp.write_text(text)
+        fsync_rename(temp, path)
+    finally:  # after the rename there is nothing left at the temporary name; after a failure (a full disk), a part
+        temp.unlink(missing_ok=True)
 
 
 def json_text(data: Any) -> str:
@@ -191,9 +197,8 @@ class ShardWriter:
             if exc_type is None:
                 self.flush()
             self._writer.close()
-        finally:
             if exc_type is None:
                 fsync_rename(self._temp, self.path)
-            else:
-                self._temp.unlink(missing_ok=True)
+        finally:  # a failed flush, close or rename (a full disk) leaves no part behind, nor renames one into place
+            self._temp.unlink(missing_ok=True)
         return False

@@ -35,7 +35,7 @@ from pathlib import Path, PurePosixPath
 
 from .errors import InputError
 from .recipe import is_uri
-from .shards import json_text, write_text_atomic
+from .shards import TEMP_PATTERN, json_text, write_text_atomic
 
 try:
     import fcntl
@@ -223,7 +223,7 @@ class LocalStorage:
 
     def remove_stale_temps(self) -> None:
         """Delete the hidden temporary files (``.*.tmp``) that a killed writer left."""
-        for temp in list(self.root.rglob(".*.tmp")):
+        for temp in list(self.root.rglob(TEMP_PATTERN)):
             temp.unlink(missing_ok=True)
 
     def glob(self, pattern: str) -> list[str]:

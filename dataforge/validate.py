@@ -3,14 +3,15 @@
 Checks, per shard: the files exist with the recorded size and sha256, row counts, the columns (names and
 types) are the features in meta/info.json, every image decodes, every panorama column has one image per
 face, and every episode is complete (steps 0..num_steps-1 exactly once and one reasoning row). Also the counts
-and the content hash of the dataset, and files under data/ that the manifest does not list (such as a killed
-build's hidden temporary files).
+and the content hash of the dataset, files under data/ that the manifest does not list (such as a killed
+build's hidden temporary files) and temporary files anywhere else (``meta/.info.json.*.tmp``).
 Every problem is one line that starts with the file (relative to the dataset folder) it is about.
 """
 from __future__ import annotations
 
+import fnmatch
 import json
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -20,6 +21,7 @@ from .description import INFO, DatasetDescription, TableInfo
 from .errors import InputError
 from .metadata import dataset_hash
 from .output_folder import MANIFEST_FILE
+from .shards import TEMP_PATTERN
 from .storage import open_storage
 
 MANIFEST = MANIFEST_FILE
@@ -57,6 +59,10 @@ def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = T
     for relative in storage.list_files("data"):
         if relative not in listed:
             problems.append(f"{relative}: not listed in the manifest (left by an interrupted build?)")
+    for relative in storage.list_files():  # those under data/ are reported above
+        if not relative.startswith("data/") and fnmatch.fnmatchcase(PurePosixPath(relative).name, TEMP_PATTERN):
+            problems.append(f"{relative}: a temporary file left by an interrupted build (a rerun of the build "
+                            "removes it)")
     return problems
 
 

@@ -238,6 +238,13 @@ def _uses_primitive_frames(lookup) -> bool:
     return "primitive" in (lookup("history.source"), lookup("step_rows"))
 
 
+def _referenced_frames_kept(frames_table, siblings, ctx):
+    if frames_table is False and ctx.lookup("history.storage") == "reference" \
+            and ctx.lookup("history.source") == "primitive":
+        yield ("history.storage reference with history.source primitive lists frames of table frames; "
+               "leave it out or set it true")
+
+
 def _default_tasks(siblings, ctx):
     with_panorama = ctx.lookup("panorama.enabled") is not False
     return tuple(t for t in TASKS if with_panorama or t not in PANORAMA_TASKS)
@@ -346,9 +353,9 @@ class CameraConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class HistoryConfig(Section):
-    """The history frames of a sample (``history.history_indices``): ``frames`` spread uniformly over the
-    observations before it, which are the merged steps' (``source: merged``) or the frames after every
-    primitive action (``source: primitive``; ``steps`` module docstring)."""
+    """The history frames of a sample (``history_indices`` of module history): ``frames`` spread uniformly
+    over the observations before it, which are the merged steps' (``source: merged``) or the frames after
+    every primitive action (``source: primitive``; ``steps`` module docstring)."""
 
     frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
@@ -433,7 +440,7 @@ class OutputConfig(Section):
     row_group_bytes: ByteSize = setting(4_000_000, gt=0, le=MAX_FILE_BYTES)
     # table frames (one row per primitive observation); null: written when history or rows are primitive
     # (``Recipe.writes_frames_table``; kept null, so that an override of either keeps the default right)
-    frames_table: bool | None = setting(None)
+    frames_table: bool | None = setting(None, check=_referenced_frames_kept)
 
 
 @dataclass(frozen=True, kw_only=True)

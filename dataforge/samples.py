@@ -240,8 +240,8 @@ class PoseRenderer:
                          for pose in poses]
             front = panorama.FACE_NAMES.index("front")
             # the level front face is the monocular frame of a pose whose camera is level too
-            faces = [front if with_panorama and self.mono_is_front_face and pose.pitch + self.mount_pitch == 0.0 else None
-                     for pose in poses]
+            shares_face = with_panorama and self.mono_is_front_face
+            faces = [front if shares_face and pose.pitch + self.mount_pitch == 0.0 else None for pose in poses]
             views = [sensor_view(pose, self.camera, self.sensor_height, self.mount_pitch)
                      for pose, face in zip(poses, faces) if face is None]
             frames = iter(self.renderer.render(views)[0] if views else ())

@@ -76,8 +76,15 @@ history:
                                   #   or repeat some to always give `frames`; default pad
   storage: embed                  # embed | reference: history images inside each row, or only the indices
                                   #   of earlier rows; default embed
+  source: merged                  # merged | primitive: the observations history frames are spread over: the
+                                  #   merged steps', or the frame after every primitive action (25 cm /
+                                  #   15 degrees; the seed method's "full sequence of past observations");
+                                  #   default merged (render cost: README, Primitive granularity)
 
 future_actions: 3                 # integer >= 1: future merged actions each sample predicts; default 3
+step_rows: merged                 # merged | primitive: a step row at every merged step, or at every frame
+                                  #   (labels: the next K merged actions from that pose; frame_index and
+                                  #   at_merged_step tell which); default merged
 
 panorama:
   enabled: true                   # render a panorama per step; default true
@@ -135,6 +142,9 @@ output:
   dir: ../build/rxr_ce            # output folder; default build/<name> beside the recipe
   shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6); default 256MB
   row_group_bytes: 4MB            # Parquet row group size: small, for shuffled reads; default 4MB
+  frames_table: null              # true | false | null: write table frames (data/frames: one row per
+                                  #   frame, its pose, primitive action and RGB); null = when history.source
+                                  #   or step_rows is primitive
 
 workers: 1                        # integer >= 1: parallel worker processes; default 1
 executor: local                   # local | ray; default local

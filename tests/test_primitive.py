@@ -172,3 +172,23 @@ def test_primitive_rows_at_every_frame(tmp_path):
     merged = [s for s in steps if s["at_merged_step"]]
     assert [s["step"] for s in merged] == list(range(steps[0]["num_steps"]))
     assert all(len(s["pano_rgb"]) == 4 for s in steps)
+
+
+def test_frames_table_alone_renders_the_in_between_frames_without_a_panorama(tmp_path):
+    recipe, out = small_build(tmp_path, "table", **{"output.frames_table": True, "inputs.limit": 1})
+    assert recipe.renders_frames and recipe.history.source == "merged" and recipe.step_rows == "merged"
+    assert validate(out, progress=False) == []
+    steps = pq.read_table(sorted((out / "data" / "steps").glob("*.parquet"))).to_pylist()
+    frames = frames_of(out)
+    assert len(frames) > len(steps) and "history_steps" in steps[0]
+    by_pose = {(tuple(f["position"]), tuple(f["rotation"]), f["step"]): f for f in frames}
+    for s in steps:
+        assert by_pose[(tuple(s["position"]), tuple(s["rotation"]), s["step"])]["rgb"] == s["rgb"]
+
+
+def test_a_referenced_primitive_history_needs_table_frames(tmp_path):
+    from dataforge.recipe import RecipeError
+    with pytest.raises(RecipeError, match="output.frames_table: history.storage reference with history.source "
+                                          "primitive"):
+        load_recipe(DEMO_RECIPE, {"history.source": "primitive", "history.storage": "reference",
+                                  "output.frames_table": False})

@@ -392,9 +392,96 @@ class ImagesConfig(Section):
     depth_codec: Codec = setting("png")
 
 
+# Placeholders of the prompt templates (``prompts`` module fills them in). A step task's template: the history
+# sentence ``prompts.history`` (empty without history frames) or the history images alone, the current view's
+# image, the instruction, K (future_actions) and the panorama in words; the history sentence: the images and
+# their number; the reasoning task's: its frames' images and their number; every answer: the answer (the
+# target as text, or an image token per target image), K and the panorama in words.
+STEP_PLACEHOLDERS = frozenset({"history", "history_images", "current_image", "instruction", "K", "panorama_words"})
+HISTORY_PLACEHOLDERS = frozenset({"history_images", "num_history"})
+REASONING_PLACEHOLDERS = frozenset({"frame_images", "num_frames"})
+ANSWER_PLACEHOLDERS = frozenset({"answer", "K", "panorama_words"})
+_INTRO = "You are a navigation agent in an indoor environment. "
+_WITH_INSTRUCTION = _INTRO + 'Your instruction is: "{instruction}" {history}This is your current view: {current_image}. '
+_WITHOUT_INSTRUCTION = _INTRO + "{history}This is your current view: {current_image}. "
+
+
+def _prompt_check(allowed: frozenset[str], once: tuple[frozenset[str], ...] = ()):
+    """A check that a prompt template is a str.format template using only ``allowed`` placeholders, each plain
+    (``{name}``: no conversion, format spec, index or attribute), with exactly one of each group in ``once``
+    (an image placeholder appears once, so the images and the tokens match)."""
+    def check(template, siblings, ctx):
+        try:
+            fields = [(name, conversion, spec) for _, name, spec, conversion in string.Formatter().parse(template)
+                      if name is not None]
+        except ValueError as err:
+            yield f"is not a valid template ({err}): {template!r}"
+            return
+        names = [name for name, _, _ in fields]
+        for name in sorted(set(names) - allowed):
+            yield (f"unknown placeholder {{{name}}}; the placeholders are "
+                   + ", ".join(f"{{{p}}}" for p in sorted(allowed, key=str.lower)))
+        for name, conversion, spec in fields:
+            if name in allowed and (conversion or spec):
+                yield f"write {{{name}}} plainly, without a conversion or format spec"
+        for group in once:
+            count = sum(name in group for name in names)
+            if count != 1:
+                options = " or ".join(f"{{{p}}}" for p in sorted(group))
+                yield f"must contain {options} exactly once, found {count}"
+    return check
+
+
+def _step_prompt(question: str, without_instruction: bool) -> type:
+    """The prompt section of a per-step task whose built-in question is ``question``; the task has a variant
+    without the instruction when ``without_instruction`` (its template may not name the instruction)."""
+    images = (frozenset({"current_image"}), frozenset({"history", "history_images"}))
+    fields = {"template": (str, setting(_WITH_INSTRUCTION + question, check=_prompt_check(STEP_PLACEHOLDERS, images))),
+              "answer": (str, setting("{answer}", check=_prompt_check(ANSWER_PLACEHOLDERS)))}
+    if without_instruction:
+        fields["without_instruction"] = (str, setting(_WITHOUT_INSTRUCTION + question, check=_prompt_check(
+            STEP_PLACEHOLDERS - {"instruction"}, images)))
+    order = ("template", "without_instruction", "answer")
+    return dataclasses.make_dataclass("StepPromptConfig", [(name, *fields[name]) for name in order if name in fields],
+                                      bases=(Section,), frozen=True, kw_only=True)
+
+
+ActionPromptConfig = _step_prompt("What are your next {K} actions?", False)
+PanoRgbPromptConfig = _step_prompt("Imagine the panorama around you now: {panorama_words}.", True)
+PanoDepthPromptConfig = _step_prompt("Imagine the depth of the panorama around you now: {panorama_words}.", True)
+NextPanoRgbPromptConfig = _step_prompt("Imagine the panorama around you after your next action: {panorama_words}.",
+                                       True)
+NextPanoDepthPromptConfig = _step_prompt("Imagine the depth of the panorama around you after your next action: "
+                                         "{panorama_words}.", True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReasoningPromptConfig(Section):
+    template: str = setting(_INTRO + "These {num_frames} frames show the path you walked, in order: {frame_images}. "
+                            "What instruction were you following?",
+                            check=_prompt_check(REASONING_PLACEHOLDERS, (frozenset({"frame_images"}),)))
+    answer: str = setting("{answer}", check=_prompt_check(ANSWER_PLACEHOLDERS - {"K", "panorama_words"}))
+
+
 @dataclass(frozen=True, kw_only=True)
 class PromptsConfig(Section):
+    """The prompt of each task: a template with named placeholders (``STEP_PLACEHOLDERS`` and the others above)
+    for the human turn, an answer template for the agent's, and for the panorama tasks a template without the
+    instruction; ``history`` is the sentence ``{history}`` stands for; ``image_token`` marks each image;
+    ``conversations`` adds a column per task and variant in the LLaVA form [{from: human, value}, {from: gpt,
+    value}]."""
+
     with_instruction: Literal["both", "with", "without"] = setting("both")
+    conversations: bool = setting(False)
+    image_token: str = setting("<image>", pattern=(re.compile(r"^\S+$"), "a token without spaces, e.g. '<image>'"))
+    history: str = setting("These are {num_history} frames from your past observations: {history_images}. ",
+                           check=_prompt_check(HISTORY_PLACEHOLDERS, (frozenset({"history_images"}),)))
+    action: ActionPromptConfig = setting(factory=ActionPromptConfig)
+    pano_rgb: PanoRgbPromptConfig = setting(factory=PanoRgbPromptConfig)
+    pano_depth: PanoDepthPromptConfig = setting(factory=PanoDepthPromptConfig)
+    next_pano_rgb: NextPanoRgbPromptConfig = setting(factory=NextPanoRgbPromptConfig)
+    next_pano_depth: NextPanoDepthPromptConfig = setting(factory=NextPanoDepthPromptConfig)
+    instruction_reasoning: ReasoningPromptConfig = setting(factory=ReasoningPromptConfig)
 
 
 @dataclass(frozen=True, kw_only=True)

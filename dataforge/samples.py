@@ -23,7 +23,8 @@ from . import panorama
 from .errors import InputError
 from .geometry import Camera, sensor_view
 from .images import encode_image
-from .prompts import REASONING_TASK, STEP_TASKS, reasoning_prompt, step_prompts
+from .prompts import (REASONING_TASK, STEP_TASKS, answer, conversation, conversation_column, image_answer,
+                      reasoning_prompt, step_prompts, step_variants)
 from .shards import Feature, image, images, structs, value, values
 from .actions import merge
 from .steps import StepSample, step_samples
@@ -31,6 +32,7 @@ from .history import reasoning_indices
 
 LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.float64()), ("unit", pa.string()), ("text", pa.string())]
 PROMPT_FIELDS = [("task", pa.string()), ("with_instruction", pa.bool_()), ("text", pa.string())]
+MESSAGE_FIELDS = [("from", pa.string()), ("value", pa.string())]
 TIMED_WORD_FIELDS = [("word", pa.string()), ("start_time", pa.float64()), ("end_time", pa.float64())]
 
 # Episode fields that ``inputs.extra_columns`` carries into every row of both tables (null where an episode
@@ -113,8 +115,23 @@ def step_features(recipe) -> list[Feature]:
                                          "look_down/stop), amount, unit (cm/degrees/null), text"),
         value("actions_text", pa.string(), "the next K merged actions in words, comma separated"),
         structs("prompts", PROMPT_FIELDS, "one prompt per enabled task and instruction variant"),
-    ]
+    ] + conversation_features(recipe)
     return features
+
+
+def conversation_features(recipe, tasks=None) -> list[Feature]:
+    """The conversation columns (``prompts.conversations``), one per enabled task and variant among
+    ``tasks`` (default: the per-step ones), each a list of {from, value} in the LLaVA form."""
+    if not recipe.prompts.conversations:
+        return []
+    variants = step_variants(recipe.tasks, recipe.prompts.with_instruction) if tasks is None else \
+        [(name, True) for name in tasks if name in recipe.tasks]
+    return [structs(conversation_column(name, flag), MESSAGE_FIELDS,
+                    f"task {name} {'with' if flag else 'without'} the instruction as a LLaVA conversation: "
+                    "[{from: human, value: prompt}, {from: gpt, value: answer}]; each <image> token stands "
+                    "for an image of the task's input columns (then of its target column in the answer), in "
+                    "order")
+            for name, flag in variants]
 
 
 def history_index_feature(recipe) -> Feature:
@@ -173,7 +190,7 @@ def reasoning_features(recipe) -> list[Feature]:
         images("frames", "N frames sampled uniformly over the whole path"),
         values("frame_steps", pa.int32(), "step indices of the frames"),
         value("prompt", pa.string(), "the instruction-reasoning prompt; its target is `instruction`"),
-    ]
+    ] + conversation_features(recipe, [REASONING_TASK.name])
 
 
 @dataclass
@@ -348,10 +365,11 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
             **({"pitch": step.pose.pitch} if recipe.actions.tilt_step_deg is not None else {}),
             "rgb": now.rgb, "history": history, history_column: list(step.history),
             "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
-            "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
-                                    recipe.future_actions, recipe.prompts.with_instruction,
-                                    recipe.panorama.format),
+            "prompts": step_prompts(recipe.tasks, recipe.prompts, episode.instruction, len(step.history),
+                                    recipe.future_actions, recipe.panorama.format),
         }
+        if recipe.prompts.conversations:
+            row.update(step_conversations(recipe, row, len(now.pano_rgb)))
         if recipe.panorama.enabled:
             row.update(pano_rgb=now.pano_rgb, pano_depth=now.pano_depth,
                        next_pano_rgb=nxt.pano_rgb, next_pano_depth=nxt.pano_depth)
@@ -362,8 +380,25 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
     frame_steps = reasoning_indices(len(step_frames), recipe.history.frames)
     frames = [encoded[step_frames[i]].rgb for i in frame_steps]
     reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
-                 "frame_steps": list(frame_steps), "prompt": reasoning_prompt(len(frames))}
+                 "frame_steps": list(frame_steps), "prompt": reasoning_prompt(recipe.prompts, len(frames))}
+    if recipe.prompts.conversations:
+        reasoning[conversation_column(REASONING_TASK.name)] = conversation(
+            reasoning["prompt"], answer(recipe.prompts, REASONING_TASK.name, episode.instruction.strip(),
+                                        recipe.future_actions, recipe.panorama.format))
     return rows, (reasoning, sum(len(f["bytes"]) for f in frames))
+
+
+def step_conversations(recipe, row: dict, num_faces: int) -> dict:
+    """The conversation columns of a step ``row`` (with its prompts and actions_text filled in): the prompt,
+    then the answer: the actions in words, or an image token per panorama face of the target."""
+    config = recipe.prompts
+    columns = {}
+    for prompt in row["prompts"]:
+        name = prompt["task"]
+        target = row["actions_text"] if name == "action" else image_answer(config, num_faces)
+        columns[conversation_column(name, prompt["with_instruction"])] = conversation(
+            prompt["text"], answer(config, name, target, recipe.future_actions, recipe.panorama.format))
+    return columns
 
 
 def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[tuple[dict, int]]:

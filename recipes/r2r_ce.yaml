@@ -107,6 +107,38 @@ tasks:                            # samples to produce; default all (without pan
 
 prompts:
   with_instruction: both          # both | with | without: prompt variants with/without the instruction
+  conversations: false            # also a column per task and variant in the LLaVA form, conversations_<task>
+                                  #   (_no_instruction for the variant without): [{from: human, value: prompt},
+                                  #   {from: gpt, value: answer}]; default false
+  image_token: "<image>"          # the token that marks each image in a prompt (and an image answer)
+  # Templates (str.format, named placeholders; an unknown one is refused when the recipe loads). Per-step
+  # tasks: {history} (the history sentence below, empty without history frames) or {history_images} (the
+  # tokens alone), {current_image}, {instruction}, {K} (future_actions), {panorama_words}; each image
+  # placeholder exactly once. Answers: {answer} (the actions in words; an image token per target image; the
+  # instruction), {K}, {panorama_words}. The defaults follow; recipes/monodream.yaml puts the history first.
+  history: "These are {num_history} frames from your past observations: {history_images}. "
+  action:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. What are your next {K} actions?'
+    answer: "{answer}"
+  pano_rgb:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the panorama around you now: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the panorama around you now: {panorama_words}."
+    answer: "{answer}"
+  pano_depth:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the depth of the panorama around you now: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the depth of the panorama around you now: {panorama_words}."
+    answer: "{answer}"
+  next_pano_rgb:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the panorama around you after your next action: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the panorama around you after your next action: {panorama_words}."
+    answer: "{answer}"
+  next_pano_depth:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the depth of the panorama around you after your next action: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the depth of the panorama around you after your next action: {panorama_words}."
+    answer: "{answer}"
+  instruction_reasoning:          # placeholders {frame_images}, {num_frames}; answer: {answer} (the instruction)
+    template: "You are a navigation agent in an indoor environment. These {num_frames} frames show the path you walked, in order: {frame_images}. What instruction were you following?"
+    answer: "{answer}"
 
 recovery:                         # DAgger-style recovery data: perturbed rollouts labelled by an oracle
   enabled: false                  # also make recovery rollouts of every episode; default false

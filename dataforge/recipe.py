@@ -402,7 +402,8 @@ HISTORY_PLACEHOLDERS = frozenset({"history_images", "num_history"})
 REASONING_PLACEHOLDERS = frozenset({"frame_images", "num_frames"})
 ANSWER_PLACEHOLDERS = frozenset({"answer", "K", "panorama_words"})
 _INTRO = "You are a navigation agent in an indoor environment. "
-_WITH_INSTRUCTION = _INTRO + 'Your instruction is: "{instruction}" {history}This is your current view: {current_image}. '
+_WITH_INSTRUCTION = (_INTRO + 'Your instruction is: "{instruction}" {history}This is your current view: '
+                     "{current_image}. ")
 _WITHOUT_INSTRUCTION = _INTRO + "{history}This is your current view: {current_image}. "
 
 
@@ -432,9 +433,10 @@ def _prompt_check(allowed: frozenset[str], once: tuple[frozenset[str], ...] = ()
     return check
 
 
-def _step_prompt(question: str, without_instruction: bool) -> type:
-    """The prompt section of a per-step task whose built-in question is ``question``; the task has a variant
-    without the instruction when ``without_instruction`` (its template may not name the instruction)."""
+def _step_prompt(name: str, question: str, without_instruction: bool) -> type:
+    """The prompt section ``name`` (the module attribute that holds it, so that it pickles) of a per-step task
+    whose built-in question is ``question``; the task has a variant without the instruction when
+    ``without_instruction`` (its template may not name the instruction)."""
     images = (frozenset({"current_image"}), frozenset({"history", "history_images"}))
     fields = {"template": (str, setting(_WITH_INSTRUCTION + question, check=_prompt_check(STEP_PLACEHOLDERS, images))),
               "answer": (str, setting("{answer}", check=_prompt_check(ANSWER_PLACEHOLDERS)))}
@@ -442,17 +444,21 @@ def _step_prompt(question: str, without_instruction: bool) -> type:
         fields["without_instruction"] = (str, setting(_WITHOUT_INSTRUCTION + question, check=_prompt_check(
             STEP_PLACEHOLDERS - {"instruction"}, images)))
     order = ("template", "without_instruction", "answer")
-    return dataclasses.make_dataclass("StepPromptConfig", [(name, *fields[name]) for name in order if name in fields],
-                                      bases=(Section,), frozen=True, kw_only=True)
+    cls = dataclasses.make_dataclass(name, [(key, *fields[key]) for key in order if key in fields],
+                                     bases=(Section,), frozen=True, kw_only=True)
+    cls.__module__ = __name__
+    return cls
 
 
-ActionPromptConfig = _step_prompt("What are your next {K} actions?", False)
-PanoRgbPromptConfig = _step_prompt("Imagine the panorama around you now: {panorama_words}.", True)
-PanoDepthPromptConfig = _step_prompt("Imagine the depth of the panorama around you now: {panorama_words}.", True)
-NextPanoRgbPromptConfig = _step_prompt("Imagine the panorama around you after your next action: {panorama_words}.",
-                                       True)
-NextPanoDepthPromptConfig = _step_prompt("Imagine the depth of the panorama around you after your next action: "
-                                         "{panorama_words}.", True)
+ActionPromptConfig = _step_prompt("ActionPromptConfig", "What are your next {K} actions?", False)
+PanoRgbPromptConfig = _step_prompt("PanoRgbPromptConfig", "Imagine the panorama around you now: {panorama_words}.",
+                                   True)
+PanoDepthPromptConfig = _step_prompt("PanoDepthPromptConfig", "Imagine the depth of the panorama around you now: "
+                                     "{panorama_words}.", True)
+NextPanoRgbPromptConfig = _step_prompt("NextPanoRgbPromptConfig", "Imagine the panorama around you after your "
+                                       "next action: {panorama_words}.", True)
+NextPanoDepthPromptConfig = _step_prompt("NextPanoDepthPromptConfig", "Imagine the depth of the panorama around "
+                                         "you after your next action: {panorama_words}.", True)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -38,7 +38,8 @@ def _renderer(recipe: Recipe, plan: ShardPlan):
 
     key = (str(plan.scene_path), recipe.inputs.up_axis, recipe.renderer.name,
            json.dumps(recipe.renderer.settings, sort_keys=True))
-    if _worker_renderer.get("key") != key:
+    if _worker_renderer.get("key") != key or "renderer" not in _worker_renderer:
+        _worker_renderer.pop("key", None)  # until the new renderer is made: a failed start leaves none cached
         if "renderer" in _worker_renderer:
             _worker_renderer.pop("renderer").close()
         _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, _scene(recipe, plan),

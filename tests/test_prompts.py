@@ -53,7 +53,8 @@ def recipe_with(**overrides):
 def test_a_template_puts_the_placeholders_where_it_says():
     recipe = recipe_with(**{"action.template": "Video: {history_images}. Now: {current_image}. Do: {instruction}. "
                                                "Next {K}?", "image_token": "<img>"})
-    assert step_prompt(recipe.prompts, "action", "go left", 2, 3) == "Video: <img> <img>. Now: <img>. Do: go left. Next 3?"
+    assert step_prompt(recipe.prompts, "action", "go left", 2, 3) == \
+        "Video: <img> <img>. Now: <img>. Do: go left. Next 3?"
 
 
 @pytest.mark.parametrize("key, template, message", [

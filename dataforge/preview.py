@@ -90,23 +90,30 @@ def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] 
 
 
 def default_sample_id(dataset_dir) -> str:
-    """The id of the middle step of the first episode of the first shard."""
+    """The id of the middle row of the first episode of the first shard (its middle step, or frame with rows
+    at every frame)."""
     files = shard_files(dataset_dir, "steps")
     if not files:
         raise InputError(dataset_dir, "sample", "the dataset has no step rows")
-    first = pq.ParquetFile(files[0]).read_row_group(0, columns=["split", "episode_id", "num_steps"]).slice(0, 1)
-    row = first.to_pylist()[0]
-    return f"{row['split']}/{row['episode_id']}/{row['num_steps'] // 2}"
+    group = pq.read_table(files[0], columns=["sample_id", "episode_id"]).to_pydict()
+    first = [sample_id for sample_id, episode in zip(group["sample_id"], group["episode_id"])
+             if episode == group["episode_id"][0]]
+    return first[len(first) // 2]
 
 
 def step_row(dataset_dir, sample_id: str) -> dict:
     """The step row ``sample_id``; with history stored as references its ``history`` is filled in with the
-    referenced steps' ``rgb`` images, so every row looks embedded."""
+    referenced steps' ``rgb`` images (or frames', from table frames), so every row looks embedded."""
     row = read_rows(dataset_dir, [sample_id])[sample_id]
-    if row["history_steps"] and not row["history"]:
-        ids = [f"{row['split']}/{row['episode_id']}/{s}" for s in row["history_steps"]]
-        earlier = read_rows(dataset_dir, ids, columns=["sample_id", "rgb"])
-        row["history"] = [earlier[i]["rgb"] for i in ids]
+    episode = f"{row['split']}/{row['episode_id']}"
+    if row.get("history_steps") and not row["history"]:
+        ids, table = [f"{episode}/{s}" for s in row["history_steps"]], "steps"
+    elif row.get("history_frames") and not row["history"]:
+        ids, table = [f"{episode}/f{f}" for f in row["history_frames"]], "frames"
+    else:
+        return row
+    earlier = read_rows(dataset_dir, ids, table, columns=["sample_id", "rgb"])
+    row["history"] = [earlier[i]["rgb"] for i in ids]
     return row
 
 

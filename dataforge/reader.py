@@ -11,7 +11,8 @@ read is kept, so neighbouring rows are free. The row index (which file, row grou
 is built once per process from the Parquet footers (and the ``split`` column when filtering); Parquet files
 are opened lazily and again after a fork, so a ``torch.utils.data.DataLoader``'s workers each read with
 their own handles (see ``dataforge.torch_reader``). History stored as references (``history.storage:
-reference``, ``history`` empty) is filled in from the episode's earlier rows.
+reference``, ``history`` empty) is filled in from the episode's earlier rows, or from its rows of table
+frames when the history is of frames (``history.source: primitive``: column ``history_frames``).
 """
 from __future__ import annotations
 
@@ -59,6 +60,7 @@ class Dataset:
         self._cached: tuple[tuple[int, int], list[dict]] | None = None
         self._places = self._index(self.files, split)
         self._by_id: dict[str, int] | None = None
+        self._frames: Dataset | None = None  # table frames, opened when a row's history refers to it
         if split is not None and not len(self._places):
             raise InputError(self.dir / "meta/info.json", "split", f"no rows of split {split!r} in {table}")
 
@@ -129,8 +131,11 @@ class Dataset:
 
     def _row(self, f: int, g: int, r: int) -> dict:
         row = dict(self._rows(f, g)[r])
-        if self.table == "steps" and row.get("history_steps") and not row.get("history"):
-            row["history"] = self._referenced_frames(row)
+        if self.table == "steps" and not row.get("history"):
+            if row.get("history_steps"):
+                row["history"] = self._referenced_frames(row)
+            elif row.get("history_frames"):
+                row["history"] = self._frames_table_images(row)
         return {k: _image_bytes(v) if k in self._image_columns else v for k, v in row.items()}
 
     def _referenced_frames(self, row: dict) -> list[dict]:
@@ -141,6 +146,18 @@ class Dataset:
             f, g, r = (int(x) for x in self._places[self._position(f"{row['split']}/{row['episode_id']}/{step}")])
             frames.append(self._rows(f, g)[r]["rgb"])
         return frames
+
+
+    def _frames_table_images(self, row: dict) -> list[dict]:
+        """The ``rgb`` cells of table frames' rows of the history frames of ``row``."""
+        if self._frames is None:
+            self._frames = Dataset(self.dir, "frames", self.split)
+        frames = self._frames
+        images = []
+        for frame in row["history_frames"]:
+            f, g, r = (int(x) for x in frames._places[frames._position(f"{row['split']}/{row['episode_id']}/f{frame}")])
+            images.append(frames._rows(f, g)[r]["rgb"])
+        return images
 
 
 def _image_bytes(value):

@@ -238,6 +238,12 @@ def _uses_primitive_frames(lookup) -> bool:
     return "primitive" in (lookup("history.source"), lookup("step_rows"))
 
 
+def _referenced_steps_have_rows(source, siblings, ctx):
+    if source == "merged" and siblings.get("storage") == "reference" and ctx.lookup("step_rows") == "primitive":
+        yield ("history.storage reference refers to merged steps' rows, and step_rows primitive names rows by "
+               "frame; use source primitive (history of frames, read from table frames) or storage embed")
+
+
 def _referenced_frames_kept(frames_table, siblings, ctx):
     if frames_table is False and ctx.lookup("history.storage") == "reference" \
             and ctx.lookup("history.source") == "primitive":
@@ -360,7 +366,7 @@ class HistoryConfig(Section):
     frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
     storage: Literal["embed", "reference"] = setting("embed")
-    source: Granularity = setting("merged")
+    source: Granularity = setting("merged", check=_referenced_steps_have_rows)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -8,7 +8,6 @@ panorama only where a row needs it, the monocular frame elsewhere.
 """
 from __future__ import annotations
 
-import bisect
 import json
 import math
 import time
@@ -26,8 +25,7 @@ from .images import encode_image
 from .prompts import (REASONING_TASK, STEP_TASKS, answer, conversation, conversation_column, image_answer,
                       reasoning_prompt, step_prompts, step_variants)
 from .shards import Feature, image, images, structs, value, values
-from .actions import merge
-from .steps import StepSample, step_samples
+from .steps import StepSample, frame_step_indices, step_samples
 from .history import reasoning_indices
 
 LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.float64()), ("unit", pa.string()), ("text", pa.string())]
@@ -72,15 +70,24 @@ class Timings:
             self.seconds[name] = self.seconds.get(name, 0.0) + secs
 
 
+# The columns that name an episode, and a pose's, in every table.
+EPISODE_FEATURES = (
+    value("split", pa.string(), "dataset split of the episode"),
+    value("scene_id", pa.string(), "scene id as written in the episode file"),
+    value("episode_id", pa.string(), "episode id"),
+    value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
+    value("instruction", pa.string(), "the navigation instruction"),
+)
+POSITION = values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)")
+ROTATION = values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]")
+
+
 def _id_features(recipe) -> list[Feature]:
     return [
-        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps) or <split>/<episode_id>"),
+        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps; f<frame_index> for rows "
+                                        "at every frame) or <split>/<episode_id>"),
         value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
-        value("split", pa.string(), "dataset split of the episode"),
-        value("scene_id", pa.string(), "scene id as written in the episode file"),
-        value("episode_id", pa.string(), "episode id"),
-        value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
-        value("instruction", pa.string(), "the navigation instruction"),
+        *EPISODE_FEATURES,
         value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
     ] + [EXTRA_FEATURES[name] for name in recipe.inputs.extra_columns]
 
@@ -98,9 +105,9 @@ def step_features(recipe) -> list[Feature]:
             value("at_merged_step", pa.bool_(), "whether a merged step starts at this pose"),
         ]
     features += [
-        values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
+        POSITION,
         value("yaw", pa.float64(), "heading in radians about +Y; 0 looks along -Z, a left turn is +yaw"),
-        values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+        ROTATION,
     ]
     if recipe.actions.tilt_step_deg is not None:
         features.append(value("pitch", pa.float64(), "sensor pitch in radians from the agent's looks, positive "
@@ -147,19 +154,15 @@ def frame_features(recipe) -> list[Feature]:
     """The columns of table frames: one row per frame (the pose after every primitive action), in order."""
     return [
         value("sample_id", pa.string(), "unique id: <split>/<episode_id>/f<frame_index>"),
-        value("split", pa.string(), "dataset split of the episode"),
-        value("scene_id", pa.string(), "scene id as written in the episode file"),
-        value("episode_id", pa.string(), "episode id"),
-        value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
-        value("instruction", pa.string(), "the navigation instruction"),
+        *EPISODE_FEATURES,
         value("frame_index", pa.int32(), "index of the frame in the episode: the primitive actions taken before "
                                          "it; 0 = the start pose; the final stop makes no frame"),
         value("action", pa.int32(), "the primitive action that led to this frame (STOP=0 FORWARD=1 LEFT=2 "
                                     "RIGHT=3 LOOK_UP=4 LOOK_DOWN=5); -1 for frame 0"),
         value("step", pa.int32(), "the merged step this frame belongs to (its pose is where that step's "
                                   "primitives are being taken)"),
-        values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
-        values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+        POSITION,
+        ROTATION,
         image("rgb", "monocular RGB frame at this pose (as steps.rgb)"),
     ]
 
@@ -404,7 +407,7 @@ def step_conversations(recipe, row: dict, num_faces: int) -> dict:
 def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[tuple[dict, int]]:
     """Rows of table frames of one episode: ``[(frame_row, image_bytes)]``, one per frame in order, from its
     frame ``poses`` (``replay(episode)``) and their encoded poses by frame."""
-    starts = [action.start for action in merge(episode.actions, recipe.actions)]
+    steps = frame_step_indices(episode.actions, recipe.actions)
     rows = []
     for f, pose in enumerate(poses):
         rgb = encoded[f].rgb
@@ -412,7 +415,7 @@ def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[
                       "scene_id": episode.scene_id, "episode_id": str(episode.episode_id),
                       "trajectory_id": str(episode.trajectory_id), "instruction": episode.instruction,
                       "frame_index": f, "action": int(episode.actions[f - 1]) if f else -1,
-                      "step": bisect.bisect_right(starts, f) - 1, "position": pose.position.tolist(),
+                      "step": steps[f], "position": pose.position.tolist(),
                       "rotation": pose.quaternion.tolist(), "rgb": rgb}, len(rgb["bytes"])))
     return rows
 

@@ -81,8 +81,9 @@ def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
     starts = [action.start for action in merged]
     frames = starts if rows == "merged" else range(len(episode.actions))
     samples = []
+    step_of = frame_step_indices(episode.actions, space)
     for frame in frames:
-        step = bisect.bisect_right(starts, frame) - 1
+        step = step_of[frame]
         plan = merged[step:] if starts[step] == frame else plan_from(episode.actions, frame, space)
         before = frame if history_source == "primitive" else bisect.bisect_left(starts, frame)
         action = plan[0]
@@ -93,6 +94,13 @@ def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
             next_frame=frame if action.kind == "stop" else frame + action.count,
             at_merged_step=starts[step] == frame))
     return samples
+
+
+def frame_step_indices(actions, space: ActionsConfig) -> list[int]:
+    """The merged step of each frame of an episode with primitive ``actions``: frame f belongs to the step whose
+    primitives include primitive f (the last frame, where the agent stops, to the stop step)."""
+    starts = [action.start for action in merge(actions, space)]
+    return [bisect.bisect_right(starts, f) - 1 for f in range(len(actions))]
 
 
 def plan_from(actions, frame: int, space: ActionsConfig) -> list[MergedAction]:

@@ -169,6 +169,8 @@ def test_primitive_rows_at_every_frame(tmp_path):
     assert [s["frame_index"] for s in steps] == [f["frame_index"] for f in frames]
     assert [s["sample_id"] for s in steps] == [f["sample_id"] for f in frames]
     assert [s["rgb"]["bytes"] for s in steps] == [f["rgb"]["bytes"] for f in frames]
+    from dataforge.preview import default_sample_id
+    assert default_sample_id(out) == steps[len(steps) // 2]["sample_id"]
     merged = [s for s in steps if s["at_merged_step"]]
     assert [s["step"] for s in merged] == list(range(steps[0]["num_steps"]))
     assert all(len(s["pano_rgb"]) == 4 for s in steps)
@@ -192,3 +194,23 @@ def test_a_referenced_primitive_history_needs_table_frames(tmp_path):
                                           "primitive"):
         load_recipe(DEMO_RECIPE, {"history.source": "primitive", "history.storage": "reference",
                                   "output.frames_table": False})
+
+
+def test_referenced_primitive_history_reads_back_from_table_frames(tmp_path):
+    import dataforge
+    _, embedded = small_build(tmp_path, "embed", **{"history.source": "primitive", "inputs.limit": 1})
+    _, referenced = small_build(tmp_path, "ref", **{"history.source": "primitive", "inputs.limit": 1,
+                                                    "history.storage": "reference"})
+    rows = pq.read_table(sorted((referenced / "data" / "steps").glob("*.parquet"))).to_pylist()
+    assert rows[4]["history"] == [] and rows[4]["history_frames"]
+    assert dataforge.open(referenced)[4]["history"] == dataforge.open(embedded)[4]["history"]
+    from dataforge.preview import default_sample_id, step_row
+    sample_id = default_sample_id(referenced)
+    assert [h["bytes"] for h in step_row(referenced, sample_id)["history"]] == \
+        [h["bytes"] for h in step_row(embedded, sample_id)["history"]]
+
+
+def test_referenced_merged_history_with_rows_at_every_frame_is_refused():
+    from dataforge.recipe import RecipeError
+    with pytest.raises(RecipeError, match="history.source: history.storage reference refers to merged steps"):
+        load_recipe(DEMO_RECIPE, {"step_rows": "primitive", "history.storage": "reference"})

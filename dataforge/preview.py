@@ -277,8 +277,11 @@ def contact_sheet(row: dict, description: DatasetDescription) -> tuple[np.ndarra
                    f"position ({position}) m | heading {math.degrees(row['yaw']):.1f} deg")
     sheet.add_text(f"instruction: {row['instruction']}")
     xs = _xs([image.shape[1] for image in history + [now]], MARGIN)
-    sheet.add_images([(f"history[{i}]", f"t={s}", image, x)
-                      for i, (s, image, x) in enumerate(zip(row["history_steps"], history, xs))]
+    # a history of merged steps is labelled by step (t=), one of frames (history.source primitive) by frame (f=)
+    marks = [f"t={s}" for s in row["history_steps"]] if "history_steps" in row else \
+        [f"f={f}" for f in row["history_frames"]]
+    sheet.add_images([(f"history[{i}]", mark, image, x)
+                      for i, (mark, image, x) in enumerate(zip(marks, history, xs))]
                      + [("rgb", f"now t={t}", now, xs[-1])])
     sheet.frames.append("rgb")
     if has_pano:

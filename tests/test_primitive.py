@@ -214,3 +214,12 @@ def test_referenced_merged_history_with_rows_at_every_frame_is_refused():
     from dataforge.recipe import RecipeError
     with pytest.raises(RecipeError, match="history.source: history.storage reference refers to merged steps"):
         load_recipe(DEMO_RECIPE, {"step_rows": "primitive", "history.storage": "reference"})
+
+
+def test_preview_draws_a_history_of_frames(primitive_build):
+    from dataforge.preview import contact_sheet, default_sample_id, step_row
+    _, out = primitive_build
+    row = step_row(out, default_sample_id(out))
+    sheet, boxes = contact_sheet(row, DatasetDescription.read(out))
+    assert sheet.ndim == 3 and [f"history[{i}]" for i in range(len(row["history"]))] == \
+        [name for name in boxes if name.startswith("history")]

@@ -223,3 +223,19 @@ def test_preview_draws_a_history_of_frames(primitive_build):
     sheet, boxes = contact_sheet(row, DatasetDescription.read(out))
     assert sheet.ndim == 3 and [f"history[{i}]" for i in range(len(row["history"]))] == \
         [name for name in boxes if name.startswith("history")]
+
+
+@pytest.mark.slow
+def test_recovery_rollouts_have_frames_and_rows_at_every_frame(tmp_path):
+    recipe, out = small_build(tmp_path, "recovery", **{"step_rows": "primitive", "inputs.limit": 1,
+                                                       "recovery.enabled": True, "recovery.rollouts": 1,
+                                                       "recovery.beta": 0.5})
+    assert validate(out, progress=False) == []
+    frames = frames_of(out)
+    steps = pq.read_table(sorted((out / "data" / "steps").glob("*.parquet"))).to_pylist()
+    rollouts = sorted({r["episode_id"] for r in frames if "-r" in r["episode_id"]})
+    assert rollouts, "a rollout was kept"
+    for episode_id in rollouts:
+        mine = [s for s in steps if s["episode_id"] == episode_id]
+        assert [s["frame_index"] for s in mine] == [f["frame_index"] for f in frames if f["episode_id"] == episode_id]
+        assert all(s["source"] == "recovery" for s in mine)

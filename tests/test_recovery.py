@@ -329,3 +329,20 @@ def test_an_episode_without_a_goal_is_an_input_error(demo):
     lost = dataclasses.replace(episodes[0], goals=None, reference_path=None, actions=None, locations=None)
     with pytest.raises(InputError, match="episode 1.goals"):
         recovery_rollouts(lost, scene)
+
+
+def test_rows_at_every_frame_of_a_rollout_are_labelled_with_the_oracles_plan_from_there(demo, perturbed):
+    scene, episodes, _, _ = demo
+    rollouts, _ = perturbed
+    by_id = {e.episode_id: e for e in episodes}
+    space = ActionsConfig(max_merge=3)
+    r = rollouts[0]
+    samples = recovery_step_samples(r, space, future_actions=3, history_frames=4, rows="primitive",
+                                    history_source="primitive")
+    assert [s.frame for s in samples] == list(range(len(r.episode.actions)))
+    fresh = Oracle(by_id[r.episode.extra["recovery_of"]], Collider(scene), stop_radius_m=0.5)
+    for s in samples[::3]:
+        assert s.pose == r.episode.poses[s.frame]
+        expected = future_labels(merge(fresh.plan(s.pose, r.progress[s.frame], 10), space), 0, 3, space)
+        assert [label.text for label in s.labels] == [label.text for label in expected]
+        assert s.labels[0].kind == KINDS[r.labels[s.frame]]

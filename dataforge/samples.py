@@ -150,6 +150,15 @@ def history_index_feature(recipe) -> Feature:
     return values("history_steps", pa.int32(), "step indices (within the episode) of the history frames")
 
 
+def reasoning_index_feature(recipe) -> Feature:
+    """The column of the reasoning frames' indices: merged steps, or frames (``history.source``)."""
+    if recipe.history.source == "primitive":
+        return values("frame_indices", pa.int32(), "frame indices (frame_index in table frames) of the frames: N "
+                                                   "spread uniformly over every frame of the path, one after every "
+                                                   "primitive action")
+    return values("frame_steps", pa.int32(), "step indices of the frames")
+
+
 def frame_features(recipe) -> list[Feature]:
     """The columns of table frames: one row per frame (the pose after every primitive action), in order."""
     return [
@@ -191,7 +200,7 @@ def reasoning_features(recipe) -> list[Feature]:
     """The columns of a per-episode instruction-reasoning row."""
     return _id_features(recipe) + [
         images("frames", "N frames sampled uniformly over the whole path"),
-        values("frame_steps", pa.int32(), "step indices of the frames"),
+        reasoning_index_feature(recipe),
         value("prompt", pa.string(), "the instruction-reasoning prompt; its target is `instruction`"),
     ] + conversation_features(recipe, [REASONING_TASK.name])
 
@@ -380,10 +389,12 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
                 row.update(pano_depth_mm=now.pano_depth_mm, next_pano_depth_mm=nxt.pano_depth_mm)
         nbytes = now.nbytes + nxt.nbytes + sum(len(h["bytes"]) for h in history)
         rows.append((row, nbytes))
-    frame_steps = reasoning_indices(len(step_frames), recipe.history.frames)
-    frames = [encoded[step_frames[i]].rgb for i in frame_steps]
+    # the path's frames, like the history: the merged steps' or every frame (history.source)
+    path = range(len(episode.actions)) if recipe.history.source == "primitive" else step_frames
+    picked = reasoning_indices(len(path), recipe.history.frames)
+    frames = [encoded[path[i]].rgb for i in picked]
     reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
-                 "frame_steps": list(frame_steps), "prompt": reasoning_prompt(recipe.prompts, len(frames))}
+                 reasoning_index_feature(recipe).name: list(picked), "prompt": reasoning_prompt(recipe.prompts, len(frames))}
     if recipe.prompts.conversations:
         reasoning[conversation_column(REASONING_TASK.name)] = conversation(
             reasoning["prompt"], answer(recipe.prompts, REASONING_TASK.name, episode.instruction.strip(),

@@ -239,3 +239,14 @@ def test_recovery_rollouts_have_frames_and_rows_at_every_frame(tmp_path):
         mine = [s for s in steps if s["episode_id"] == episode_id]
         assert [s["frame_index"] for s in mine] == [f["frame_index"] for f in frames if f["episode_id"] == episode_id]
         assert all(s["source"] == "recovery" for s in mine)
+
+
+def test_primitive_reasoning_frames_spread_over_every_frame(primitive_build):
+    recipe, out = primitive_build
+    frames = {r["sample_id"]: r for r in frames_of(out)}
+    reasoning = pq.read_table(sorted((out / "data" / "reasoning").glob("*.parquet"))).to_pylist()
+    for row in reasoning:
+        count = sum(r["episode_id"] == row["episode_id"] for r in frames.values())
+        assert row["frame_indices"] == history_indices(count, 4).tolist()  # over frames 0 .. count-1
+        assert [f["bytes"] for f in row["frames"]] == \
+            [frames[f"{row['sample_id']}/f{i}"]["rgb"]["bytes"] for i in row["frame_indices"]]

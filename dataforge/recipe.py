@@ -233,11 +233,6 @@ def _default_equirect_height(siblings, ctx):
     return 2 * (face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
 
 
-def _uses_primitive_frames(lookup) -> bool:
-    """Whether history or step rows are at primitive granularity; ``lookup(dotted key)`` reads the recipe."""
-    return "primitive" in (lookup("history.source"), lookup("step_rows"))
-
-
 def _referenced_steps_have_rows(source, siblings, ctx):
     if source == "merged" and siblings.get("storage") == "reference" and ctx.lookup("step_rows") == "primitive":
         yield ("history.storage reference refers to merged steps' rows, and step_rows primitive names rows by "
@@ -573,13 +568,17 @@ class Recipe(Section):
     @property
     def renders_frames(self) -> bool:
         """Whether the build renders the frame after every primitive action (not only the merged steps')."""
-        return _uses_primitive_frames(lambda key: operator.attrgetter(key)(self)) or self.writes_frames_table
+        return self._primitive or self.writes_frames_table
 
     @property
     def writes_frames_table(self) -> bool:
-        """Whether the build writes table frames (``output.frames_table``, None: its default)."""
-        table = self.output.frames_table
-        return _uses_primitive_frames(lambda key: operator.attrgetter(key)(self)) if table is None else table
+        """Whether the build writes table frames (``output.frames_table``; None: when history or rows are
+        primitive)."""
+        return self._primitive if self.output.frames_table is None else self.output.frames_table
+
+    @property
+    def _primitive(self) -> bool:
+        return "primitive" in (self.history.source, self.step_rows)
 
     def with_overrides(self, *, out: str | Path | None = None, workers: int | None = None,
                        limit: int | None = None, executor: str | None = None,

@@ -141,22 +141,27 @@ def conversation_features(recipe, tasks=None) -> list[Feature]:
             for name, flag in variants]
 
 
+def _index_feature(recipe, of_steps: tuple[str, str], of_frames: tuple[str, str]) -> Feature:
+    """An int32 list column of indices into merged steps or into frames (``history.source``): its
+    ``(name, description)`` of each."""
+    name, description = of_frames if recipe.history.source == "primitive" else of_steps
+    return values(name, pa.int32(), description)
+
+
 def history_index_feature(recipe) -> Feature:
-    """The column of the history frames' indices: merged steps, or frames (``history.source``)."""
-    if recipe.history.source == "primitive":
-        return values("history_frames", pa.int32(), "frame indices (frame_index in table frames) of the history "
-                                                    "frames: N spread uniformly over all the frames before this "
-                                                    "pose, one after every primitive action")
-    return values("history_steps", pa.int32(), "step indices (within the episode) of the history frames")
+    """The column of the history frames' indices: merged steps, or frames."""
+    return _index_feature(recipe, ("history_steps", "step indices (within the episode) of the history frames"),
+                          ("history_frames", "frame indices (frame_index in table frames) of the history frames: "
+                                             "N spread uniformly over all the frames before this pose, one after "
+                                             "every primitive action"))
 
 
 def reasoning_index_feature(recipe) -> Feature:
-    """The column of the reasoning frames' indices: merged steps, or frames (``history.source``)."""
-    if recipe.history.source == "primitive":
-        return values("frame_indices", pa.int32(), "frame indices (frame_index in table frames) of the frames: N "
-                                                   "spread uniformly over every frame of the path, one after every "
-                                                   "primitive action")
-    return values("frame_steps", pa.int32(), "step indices of the frames")
+    """The column of the reasoning frames' indices: merged steps, or frames."""
+    return _index_feature(recipe, ("frame_steps", "step indices of the frames"),
+                          ("frame_indices", "frame indices (frame_index in table frames) of the frames: N spread "
+                                            "uniformly over every frame of the path, one after every primitive "
+                                            "action"))
 
 
 def frame_features(recipe) -> list[Feature]:
@@ -394,7 +399,8 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
     picked = reasoning_indices(len(path), recipe.history.frames)
     frames = [encoded[path[i]].rgb for i in picked]
     reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
-                 reasoning_index_feature(recipe).name: list(picked), "prompt": reasoning_prompt(recipe.prompts, len(frames))}
+                 reasoning_index_feature(recipe).name: list(picked),
+                 "prompt": reasoning_prompt(recipe.prompts, len(frames))}
     if recipe.prompts.conversations:
         reasoning[conversation_column(REASONING_TASK.name)] = conversation(
             reasoning["prompt"], answer(recipe.prompts, REASONING_TASK.name, episode.instruction.strip(),

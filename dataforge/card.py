@@ -1,5 +1,5 @@
 """The dataset card (README.md) written next to the data. Its YAML header is the Hugging Face metadata:
-``configs`` (both tables, each split's files) so that ``datasets.load_dataset(<folder>)`` finds them, and
+``configs`` (every table, each split's files) so that ``datasets.load_dataset(<folder>)`` finds them, and
 licence, task and size categories and ``dataset_info`` features, so that the Hub shows and filters it."""
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ def dataset_card(description: DatasetDescription) -> str:
         f"- conventions: {conventions.frame}; quaternions {conventions.quaternion}",
         "",
         (f"Hugging Face splits: {', '.join(f'`{s}`' for s in splits)}, one per episode split; "
-         if splits != ["train"] else "Every row of both tables is in the Hugging Face split `train`; ") +
+         if splits != ["train"] else "Every row of every table is in the Hugging Face split `train`; ") +
         "the episodes' own split is the `split` column.",
         "",
         "```python",

@@ -145,6 +145,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"dataforge: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
+def _add_run_arguments(command: argparse.ArgumentParser, defaults_from: str, overwrite_help: str) -> None:
+    """The options that say how a build runs, shared by ``build`` and ``ablate``."""
+    command.add_argument("--workers", type=_at_least_one, help=f"worker processes (default: {defaults_from} workers)")
+    command.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
+    command.add_argument("--executor", choices=["local", "ray"], help=f"where shards run (default: {defaults_from})")
+    command.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
+    command.add_argument("--overwrite", action="store_true", help=overwrite_help)
+
+
 def _at_least_one(text: str) -> int:
     """An argument that counts something: a whole number >= 1."""
     try:
@@ -168,12 +177,7 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     build.add_argument("recipe", help="recipe YAML file")
     build.add_argument("--out", help="output folder (default: the recipe's output.dir)")
-    build.add_argument("--workers", type=_at_least_one, help="worker processes (default: the recipe's workers)")
-    build.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
-    build.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the recipe's)")
-    build.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
-    build.add_argument("--overwrite", action="store_true",
-                       help="replace an output folder that holds a build of another recipe")
+    _add_run_arguments(build, "the recipe's", "replace an output folder that holds a build of another recipe")
     build.set_defaults(run=_cmd_build)
 
     validate = commands.add_parser("validate", help="check a built dataset against its manifest",
@@ -185,11 +189,7 @@ def _parser() -> argparse.ArgumentParser:
     ablate = commands.add_parser("ablate", help="build every variant of an ablation study in one run",
                                  epilog=ABLATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ablate.add_argument("spec", help="ablation spec YAML (a base recipe plus a grid or list of overrides)")
-    ablate.add_argument("--workers", type=_at_least_one, help="worker processes (default: the base recipe's workers)")
-    ablate.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
-    ablate.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the base recipe's)")
-    ablate.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
-    ablate.add_argument("--overwrite", action="store_true", help="replace variant folders of other recipes")
+    _add_run_arguments(ablate, "the base recipe's", "replace variant folders of other recipes")
     ablate.set_defaults(run=_cmd_ablate)
 
     preview = commands.add_parser("preview", help="draw one sample of a built dataset as a PNG contact sheet",

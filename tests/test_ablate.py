@@ -170,7 +170,7 @@ class FailingRenderer:
 def failing_renderer(monkeypatch):
     from dataforge import render
 
-    monkeypatch.setattr(render, "_registered", {"failing": FailingRenderer})
+    monkeypatch.setattr(render._RENDERERS, "registered", {"failing": FailingRenderer})
 
 
 def test_bad_input_found_while_rendering_removes_every_variant_folder(tmp_path, failing_renderer):

@@ -310,7 +310,7 @@ def test_a_missing_step_is_a_one_line_error_naming_the_shard(eco_cubemap, tmp_pa
 
 
 def test_a_failing_exporter_leaves_nothing(eco_cubemap, tmp_path, monkeypatch):
-    monkeypatch.setattr("dataforge.exports._registered", {})  # registered for this test only
+    monkeypatch.setattr("dataforge.exports._EXPORTERS.registered", {})  # registered for this test only
 
     def half_then_fail(dataset_dir, description, out_dir, progress):
         (out_dir / "part.json").write_text("{}")

@@ -413,7 +413,7 @@ def test_checking_renderer_settings_creates_no_renderer(monkeypatch):
         def __init__(self, scene, grey=7):
             created.append(grey)
 
-    monkeypatch.setattr(render, "_registered", {"toy": Toy, "any": lambda scene, **settings: created.append(1)})
+    monkeypatch.setattr(render._RENDERERS, "registered", {"toy": Toy, "any": lambda scene, **settings: created.append(1)})
     check_renderer_settings("toy", {"grey": 3})
     check_renderer_settings("any", {"whatever": 1})  # a factory taking **settings takes every setting
     check_renderer_settings("raycast", {"threads": 2})
@@ -469,7 +469,7 @@ def test_third_party_backend_is_found_through_its_entry_point(tmp_path, monkeypa
 def test_register_renderer_overrides_by_name(monkeypatch):
     from dataforge import render
 
-    monkeypatch.setattr(render, "_registered", {})
+    monkeypatch.setattr(render._RENDERERS, "registered", {})
     created = []
     register_renderer("raycast", lambda scene, **settings: created.append(settings) or "stub")
     assert create_renderer("raycast", box_room(), anything=1) == "stub" and created == [{"anything": 1}]

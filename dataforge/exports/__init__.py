@@ -22,54 +22,39 @@ only with ``overwrite``.
 from __future__ import annotations
 
 import shutil
-from importlib import import_module, metadata
 from pathlib import Path
 from typing import Callable, Union
 
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
 from ..output_folder import outermost_missing
+from ..registry import Registry
 
 ENTRY_POINT_GROUP = "dataforge.exporters"
 
 Exporter = Callable[[Path, DatasetDescription, Path, bool], str]
 
-_BUILTINS = {
+_EXPORTERS = Registry(ENTRY_POINT_GROUP, {
     "lerobot": "dataforge.exports.lerobot:export",
     "navila": "dataforge.exports.navila:export",
     "streamvln": "dataforge.exports.streamvln:export",
-}
-_registered: dict[str, Union[Exporter, str]] = {}
+}, field="--to", kind="export format")
 
 
 def register_exporter(name: str, exporter: Union[Exporter, str]) -> None:
     """Make ``exporter`` (a callable, or its "module:attribute" path) available as ``name``, overriding any
     built-in or entry point of that name."""
-    _registered[name] = exporter
+    _EXPORTERS.register(name, exporter)
 
 
 def available_exporters() -> list[str]:
     """Sorted names of every format that ``export`` accepts."""
-    return sorted(set(_registered) | set(_BUILTINS) | set(_entry_points()))
+    return _EXPORTERS.names()
 
 
 def exporter_for(name: str) -> Exporter:
     """The exporter registered as ``name``, its module imported; InputError for an unknown name."""
-    target = _registered.get(name) or _BUILTINS.get(name)
-    if target is None:
-        entry_point = _entry_points().get(name)
-        if entry_point is None:
-            raise InputError("", "--to", f"unknown export format {name!r}; available: "
-                             + ", ".join(available_exporters()))
-        return entry_point.load()
-    if isinstance(target, str):
-        module, _, attribute = target.partition(":")
-        return getattr(import_module(module), attribute)
-    return target
-
-
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    return _EXPORTERS.load(name)
 
 
 def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = True) -> str:

@@ -24,12 +24,12 @@ and between devices, so a dataset records it.
 from __future__ import annotations
 
 import inspect
-from importlib import import_module, metadata
 from typing import Any, Callable, Mapping, Protocol, Sequence, Union, runtime_checkable
 
 import numpy as np
 
 from ..errors import InputError
+from ..registry import Registry
 from ..geometry import Camera, View
 from ..scenes import Scene
 
@@ -92,24 +92,22 @@ def shared_camera(views: Sequence[View]) -> Camera:
 
 Factory = Callable[..., Renderer]
 
-# Names resolve in this order: register_renderer() calls, the built-ins, then entry points.
-_BUILTINS = {
+_RENDERERS = Registry(ENTRY_POINT_GROUP, {
     "raycast": "dataforge.render.raycast:RaycastRenderer",
     "pybullet": "dataforge.render.pybullet_backend:PybulletRenderer",
     "gl": "dataforge.render.gl:GLRenderer",
-}
-_registered: dict[str, Union[Factory, str]] = {}
+}, field="renderer.name", kind="renderer")
 
 
 def register_renderer(name: str, factory: Union[Factory, str]) -> None:
     """Make ``factory`` (a class or callable ``factory(scene, **settings)``, or its "module:attribute" path)
     available as ``name``, overriding any built-in or entry point of that name."""
-    _registered[name] = factory
+    _RENDERERS.register(name, factory)
 
 
 def available_renderers() -> list[str]:
     """Sorted names of every renderer that ``create_renderer`` accepts."""
-    return sorted(set(_registered) | set(_BUILTINS) | set(_entry_points()))
+    return _RENDERERS.names()
 
 
 def create_renderer(name: str, scene: Scene, **settings) -> Renderer:
@@ -136,23 +134,9 @@ def check_renderer(name: str) -> str:
     return check() if check is not None else ""
 
 
-def _entry_points() -> dict[str, metadata.EntryPoint]:
-    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
-
-
 def renderer_factory(name: str) -> Factory:
     """The class (or factory) registered as ``name``, its module imported; InputError for an unknown name."""
-    target = _registered.get(name) or _BUILTINS.get(name)
-    if target is None:
-        entry_point = _entry_points().get(name)
-        if entry_point is None:
-            raise InputError("", "renderer.name", f"unknown renderer {name!r}; available: "
-                             + ", ".join(available_renderers()))
-        return entry_point.load()
-    if isinstance(target, str):
-        module, _, attribute = target.partition(":")
-        return getattr(import_module(module), attribute)
-    return target
+    return _RENDERERS.load(name)
 
 
 def _check_settings(name: str, factory: Factory, settings: Mapping[str, Any]) -> None:

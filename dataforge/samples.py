@@ -8,7 +8,6 @@ panorama only where a row needs it, the monocular frame elsewhere.
 """
 from __future__ import annotations
 
-import bisect
 import json
 import math
 import time
@@ -23,14 +22,15 @@ from . import panorama
 from .errors import InputError
 from .geometry import Camera, sensor_view
 from .images import encode_image
-from .prompts import REASONING_TASK, STEP_TASKS, reasoning_prompt, step_prompts
+from .prompts import (REASONING_TASK, STEP_TASKS, answer, conversation, conversation_column, image_answer,
+                      reasoning_prompt, step_prompts, step_variants)
 from .shards import Feature, image, images, structs, value, values
-from .actions import merge
-from .steps import StepSample, step_samples
+from .steps import StepSample, frame_step_indices, step_samples
 from .history import reasoning_indices
 
 LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.float64()), ("unit", pa.string()), ("text", pa.string())]
 PROMPT_FIELDS = [("task", pa.string()), ("with_instruction", pa.bool_()), ("text", pa.string())]
+MESSAGE_FIELDS = [("from", pa.string()), ("value", pa.string())]
 TIMED_WORD_FIELDS = [("word", pa.string()), ("start_time", pa.float64()), ("end_time", pa.float64())]
 
 # Episode fields that ``inputs.extra_columns`` carries into every row of both tables (null where an episode
@@ -70,15 +70,24 @@ class Timings:
             self.seconds[name] = self.seconds.get(name, 0.0) + secs
 
 
+# The columns that name an episode, and a pose's, in every table.
+EPISODE_FEATURES = (
+    value("split", pa.string(), "dataset split of the episode"),
+    value("scene_id", pa.string(), "scene id as written in the episode file"),
+    value("episode_id", pa.string(), "episode id"),
+    value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
+    value("instruction", pa.string(), "the navigation instruction"),
+)
+POSITION = values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)")
+ROTATION = values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]")
+
+
 def _id_features(recipe) -> list[Feature]:
     return [
-        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps) or <split>/<episode_id>"),
+        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps; f<frame_index> for rows "
+                                        "at every frame) or <split>/<episode_id>"),
         value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
-        value("split", pa.string(), "dataset split of the episode"),
-        value("scene_id", pa.string(), "scene id as written in the episode file"),
-        value("episode_id", pa.string(), "episode id"),
-        value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
-        value("instruction", pa.string(), "the navigation instruction"),
+        *EPISODE_FEATURES,
         value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
     ] + [EXTRA_FEATURES[name] for name in recipe.inputs.extra_columns]
 
@@ -96,9 +105,9 @@ def step_features(recipe) -> list[Feature]:
             value("at_merged_step", pa.bool_(), "whether a merged step starts at this pose"),
         ]
     features += [
-        values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
+        POSITION,
         value("yaw", pa.float64(), "heading in radians about +Y; 0 looks along -Z, a left turn is +yaw"),
-        values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+        ROTATION,
     ]
     if recipe.actions.tilt_step_deg is not None:
         features.append(value("pitch", pa.float64(), "sensor pitch in radians from the agent's looks, positive "
@@ -113,36 +122,61 @@ def step_features(recipe) -> list[Feature]:
                                          "look_down/stop), amount, unit (cm/degrees/null), text"),
         value("actions_text", pa.string(), "the next K merged actions in words, comma separated"),
         structs("prompts", PROMPT_FIELDS, "one prompt per enabled task and instruction variant"),
-    ]
+    ] + conversation_features(recipe)
     return features
 
 
+def conversation_features(recipe, tasks=None) -> list[Feature]:
+    """The conversation columns (``prompts.conversations``), one per enabled task and variant among
+    ``tasks`` (default: the per-step ones), each a list of {from, value} in the LLaVA form."""
+    if not recipe.prompts.conversations:
+        return []
+    variants = step_variants(recipe.tasks, recipe.prompts.with_instruction) if tasks is None else \
+        [(name, True) for name in tasks if name in recipe.tasks]
+    return [structs(conversation_column(name, flag), MESSAGE_FIELDS,
+                    f"task {name} {'with' if flag else 'without'} the instruction as a LLaVA conversation: "
+                    "[{from: human, value: prompt}, {from: gpt, value: answer}]; each <image> token stands "
+                    "for an image of the task's input columns (then of its target column in the answer), in "
+                    "order")
+            for name, flag in variants]
+
+
+def _index_feature(recipe, of_steps: tuple[str, str], of_frames: tuple[str, str]) -> Feature:
+    """An int32 list column of indices into merged steps or into frames (``history.source``): its
+    ``(name, description)`` of each."""
+    name, description = of_frames if recipe.history.source == "primitive" else of_steps
+    return values(name, pa.int32(), description)
+
+
 def history_index_feature(recipe) -> Feature:
-    """The column of the history frames' indices: merged steps, or frames (``history.source``)."""
-    if recipe.history.source == "primitive":
-        return values("history_frames", pa.int32(), "frame indices (frame_index in table frames) of the history "
-                                                    "frames: N spread uniformly over all the frames before this "
-                                                    "pose, one after every primitive action")
-    return values("history_steps", pa.int32(), "step indices (within the episode) of the history frames")
+    """The column of the history frames' indices: merged steps, or frames."""
+    return _index_feature(recipe, ("history_steps", "step indices (within the episode) of the history frames"),
+                          ("history_frames", "frame indices (frame_index in table frames) of the history frames: "
+                                             "N spread uniformly over all the frames before this pose, one after "
+                                             "every primitive action"))
+
+
+def reasoning_index_feature(recipe) -> Feature:
+    """The column of the reasoning frames' indices: merged steps, or frames."""
+    return _index_feature(recipe, ("frame_steps", "step indices of the frames"),
+                          ("frame_indices", "frame indices (frame_index in table frames) of the frames: N spread "
+                                            "uniformly over every frame of the path, one after every primitive "
+                                            "action"))
 
 
 def frame_features(recipe) -> list[Feature]:
     """The columns of table frames: one row per frame (the pose after every primitive action), in order."""
     return [
         value("sample_id", pa.string(), "unique id: <split>/<episode_id>/f<frame_index>"),
-        value("split", pa.string(), "dataset split of the episode"),
-        value("scene_id", pa.string(), "scene id as written in the episode file"),
-        value("episode_id", pa.string(), "episode id"),
-        value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
-        value("instruction", pa.string(), "the navigation instruction"),
+        *EPISODE_FEATURES,
         value("frame_index", pa.int32(), "index of the frame in the episode: the primitive actions taken before "
                                          "it; 0 = the start pose; the final stop makes no frame"),
         value("action", pa.int32(), "the primitive action that led to this frame (STOP=0 FORWARD=1 LEFT=2 "
                                     "RIGHT=3 LOOK_UP=4 LOOK_DOWN=5); -1 for frame 0"),
         value("step", pa.int32(), "the merged step this frame belongs to (its pose is where that step's "
                                   "primitives are being taken)"),
-        values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
-        values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+        POSITION,
+        ROTATION,
         image("rgb", "monocular RGB frame at this pose (as steps.rgb)"),
     ]
 
@@ -171,9 +205,9 @@ def reasoning_features(recipe) -> list[Feature]:
     """The columns of a per-episode instruction-reasoning row."""
     return _id_features(recipe) + [
         images("frames", "N frames sampled uniformly over the whole path"),
-        values("frame_steps", pa.int32(), "step indices of the frames"),
+        reasoning_index_feature(recipe),
         value("prompt", pa.string(), "the instruction-reasoning prompt; its target is `instruction`"),
-    ]
+    ] + conversation_features(recipe, [REASONING_TASK.name])
 
 
 @dataclass
@@ -240,8 +274,8 @@ class PoseRenderer:
                          for pose in poses]
             front = panorama.FACE_NAMES.index("front")
             # the level front face is the monocular frame of a pose whose camera is level too
-            faces = [front if with_panorama and self.mono_is_front_face and pose.pitch + self.mount_pitch == 0.0 else None
-                     for pose in poses]
+            shares_face = with_panorama and self.mono_is_front_face
+            faces = [front if shares_face and pose.pitch + self.mount_pitch == 0.0 else None for pose in poses]
             views = [sensor_view(pose, self.camera, self.sensor_height, self.mount_pitch)
                      for pose, face in zip(poses, faces) if face is None]
             frames = iter(self.renderer.render(views)[0] if views else ())
@@ -348,10 +382,11 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
             **({"pitch": step.pose.pitch} if recipe.actions.tilt_step_deg is not None else {}),
             "rgb": now.rgb, "history": history, history_column: list(step.history),
             "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
-            "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
-                                    recipe.future_actions, recipe.prompts.with_instruction,
-                                    recipe.panorama.format),
+            "prompts": step_prompts(recipe.tasks, recipe.prompts, episode.instruction, len(step.history),
+                                    recipe.future_actions, recipe.panorama.format),
         }
+        if recipe.prompts.conversations:
+            row.update(step_conversations(recipe, row, len(now.pano_rgb)))
         if recipe.panorama.enabled:
             row.update(pano_rgb=now.pano_rgb, pano_depth=now.pano_depth,
                        next_pano_rgb=nxt.pano_rgb, next_pano_depth=nxt.pano_depth)
@@ -359,17 +394,37 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
                 row.update(pano_depth_mm=now.pano_depth_mm, next_pano_depth_mm=nxt.pano_depth_mm)
         nbytes = now.nbytes + nxt.nbytes + sum(len(h["bytes"]) for h in history)
         rows.append((row, nbytes))
-    frame_steps = reasoning_indices(len(step_frames), recipe.history.frames)
-    frames = [encoded[step_frames[i]].rgb for i in frame_steps]
+    # the path's frames, like the history: the merged steps' or every frame (history.source)
+    path = range(len(episode.actions)) if recipe.history.source == "primitive" else step_frames
+    picked = reasoning_indices(len(path), recipe.history.frames)
+    frames = [encoded[path[i]].rgb for i in picked]
     reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
-                 "frame_steps": list(frame_steps), "prompt": reasoning_prompt(len(frames))}
+                 reasoning_index_feature(recipe).name: list(picked),
+                 "prompt": reasoning_prompt(recipe.prompts, len(frames))}
+    if recipe.prompts.conversations:
+        reasoning[conversation_column(REASONING_TASK.name)] = conversation(
+            reasoning["prompt"], answer(recipe.prompts, REASONING_TASK.name, episode.instruction.strip(),
+                                        recipe.future_actions, recipe.panorama.format))
     return rows, (reasoning, sum(len(f["bytes"]) for f in frames))
+
+
+def step_conversations(recipe, row: dict, num_faces: int) -> dict:
+    """The conversation columns of a step ``row`` (with its prompts and actions_text filled in): the prompt,
+    then the answer: the actions in words, or an image token per panorama face of the target."""
+    config = recipe.prompts
+    columns = {}
+    for prompt in row["prompts"]:
+        name = prompt["task"]
+        target = row["actions_text"] if name == "action" else image_answer(config, num_faces)
+        columns[conversation_column(name, prompt["with_instruction"])] = conversation(
+            prompt["text"], answer(config, name, target, recipe.future_actions, recipe.panorama.format))
+    return columns
 
 
 def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[tuple[dict, int]]:
     """Rows of table frames of one episode: ``[(frame_row, image_bytes)]``, one per frame in order, from its
     frame ``poses`` (``replay(episode)``) and their encoded poses by frame."""
-    starts = [action.start for action in merge(episode.actions, recipe.actions)]
+    steps = frame_step_indices(episode.actions, recipe.actions)
     rows = []
     for f, pose in enumerate(poses):
         rgb = encoded[f].rgb
@@ -377,7 +432,7 @@ def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[
                       "scene_id": episode.scene_id, "episode_id": str(episode.episode_id),
                       "trajectory_id": str(episode.trajectory_id), "instruction": episode.instruction,
                       "frame_index": f, "action": int(episode.actions[f - 1]) if f else -1,
-                      "step": bisect.bisect_right(starts, f) - 1, "position": pose.position.tolist(),
+                      "step": steps[f], "position": pose.position.tolist(),
                       "rotation": pose.quaternion.tolist(), "rgb": rgb}, len(rgb["bytes"])))
     return rows
 

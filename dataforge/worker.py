@@ -40,6 +40,7 @@ def _renderer(recipe: Recipe, plan: ShardPlan):
     scene = _scene(recipe, plan)  # a file edited since it was loaded is another Scene (get_scene's cache)
     key = (id(scene), recipe.renderer.name, json.dumps(recipe.renderer.settings, sort_keys=True))
     if _worker_renderer.get("key") != key:
+        _worker_renderer.pop("key", None)  # until the new renderer is made: a failed start leaves none cached
         if "renderer" in _worker_renderer:
             _worker_renderer.pop("renderer").close()
         _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, scene, **recipe.renderer.settings)

@@ -169,6 +169,84 @@ def test_primitive_rows_at_every_frame(tmp_path):
     assert [s["frame_index"] for s in steps] == [f["frame_index"] for f in frames]
     assert [s["sample_id"] for s in steps] == [f["sample_id"] for f in frames]
     assert [s["rgb"]["bytes"] for s in steps] == [f["rgb"]["bytes"] for f in frames]
+    from dataforge.preview import default_sample_id
+    assert default_sample_id(out) == steps[len(steps) // 2]["sample_id"]
     merged = [s for s in steps if s["at_merged_step"]]
     assert [s["step"] for s in merged] == list(range(steps[0]["num_steps"]))
     assert all(len(s["pano_rgb"]) == 4 for s in steps)
+
+
+def test_frames_table_alone_renders_the_in_between_frames_without_a_panorama(tmp_path):
+    recipe, out = small_build(tmp_path, "table", **{"output.frames_table": True, "inputs.limit": 1})
+    assert recipe.renders_frames and recipe.history.source == "merged" and recipe.step_rows == "merged"
+    assert validate(out, progress=False) == []
+    steps = pq.read_table(sorted((out / "data" / "steps").glob("*.parquet"))).to_pylist()
+    frames = frames_of(out)
+    assert len(frames) > len(steps) and "history_steps" in steps[0]
+    by_pose = {(tuple(f["position"]), tuple(f["rotation"]), f["step"]): f for f in frames}
+    for s in steps:
+        assert by_pose[(tuple(s["position"]), tuple(s["rotation"]), s["step"])]["rgb"] == s["rgb"]
+
+
+def test_a_referenced_primitive_history_needs_table_frames(tmp_path):
+    from dataforge.recipe import RecipeError
+    with pytest.raises(RecipeError, match="output.frames_table: history.storage reference with history.source "
+                                          "primitive"):
+        load_recipe(DEMO_RECIPE, {"history.source": "primitive", "history.storage": "reference",
+                                  "output.frames_table": False})
+
+
+def test_referenced_primitive_history_reads_back_from_table_frames(tmp_path):
+    import dataforge
+    _, embedded = small_build(tmp_path, "embed", **{"history.source": "primitive", "inputs.limit": 1})
+    _, referenced = small_build(tmp_path, "ref", **{"history.source": "primitive", "inputs.limit": 1,
+                                                    "history.storage": "reference"})
+    rows = pq.read_table(sorted((referenced / "data" / "steps").glob("*.parquet"))).to_pylist()
+    assert rows[4]["history"] == [] and rows[4]["history_frames"]
+    assert dataforge.open(referenced)[4]["history"] == dataforge.open(embedded)[4]["history"]
+    from dataforge.preview import default_sample_id, step_row
+    sample_id = default_sample_id(referenced)
+    assert [h["bytes"] for h in step_row(referenced, sample_id)["history"]] == \
+        [h["bytes"] for h in step_row(embedded, sample_id)["history"]]
+
+
+def test_referenced_merged_history_with_rows_at_every_frame_is_refused():
+    from dataforge.recipe import RecipeError
+    with pytest.raises(RecipeError, match="history.source: history.storage reference refers to merged steps"):
+        load_recipe(DEMO_RECIPE, {"step_rows": "primitive", "history.storage": "reference"})
+
+
+def test_preview_draws_a_history_of_frames(primitive_build):
+    from dataforge.preview import contact_sheet, default_sample_id, step_row
+    _, out = primitive_build
+    row = step_row(out, default_sample_id(out))
+    sheet, boxes = contact_sheet(row, DatasetDescription.read(out))
+    assert sheet.ndim == 3 and [f"history[{i}]" for i in range(len(row["history"]))] == \
+        [name for name in boxes if name.startswith("history")]
+
+
+@pytest.mark.slow
+def test_recovery_rollouts_have_frames_and_rows_at_every_frame(tmp_path):
+    recipe, out = small_build(tmp_path, "recovery", **{"step_rows": "primitive", "inputs.limit": 1,
+                                                       "recovery.enabled": True, "recovery.rollouts": 1,
+                                                       "recovery.beta": 0.5})
+    assert validate(out, progress=False) == []
+    frames = frames_of(out)
+    steps = pq.read_table(sorted((out / "data" / "steps").glob("*.parquet"))).to_pylist()
+    rollouts = sorted({r["episode_id"] for r in frames if "-r" in r["episode_id"]})
+    assert rollouts, "a rollout was kept"
+    for episode_id in rollouts:
+        mine = [s for s in steps if s["episode_id"] == episode_id]
+        assert [s["frame_index"] for s in mine] == [f["frame_index"] for f in frames if f["episode_id"] == episode_id]
+        assert all(s["source"] == "recovery" for s in mine)
+
+
+def test_primitive_reasoning_frames_spread_over_every_frame(primitive_build):
+    recipe, out = primitive_build
+    frames = {r["sample_id"]: r for r in frames_of(out)}
+    reasoning = pq.read_table(sorted((out / "data" / "reasoning").glob("*.parquet"))).to_pylist()
+    for row in reasoning:
+        count = sum(r["episode_id"] == row["episode_id"] for r in frames.values())
+        assert row["frame_indices"] == history_indices(count, 4).tolist()  # over frames 0 .. count-1
+        assert [f["bytes"] for f in row["frames"]] == \
+            [frames[f"{row['sample_id']}/f{i}"]["rgb"]["bytes"] for i in row["frame_indices"]]

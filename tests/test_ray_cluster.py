@@ -149,6 +149,12 @@ def _wait_for(condition, what: str, process: subprocess.Popen, timeout_s: float 
     return found
 
 
+def _running_on(log: _Lines, ip: str) -> set[str]:
+    """The shards that the driver's log says started on node ``ip`` and did not finish there."""
+    started = {m[1] for m in log.all(rf"(shard-\d+) started on node {ip} ")}
+    return started - {m[1] for m in log.all(rf"(shard-\d+) done on node {ip} ")}
+
+
 @needs_ray
 @linux_only
 @pytest.mark.slow
@@ -168,10 +174,17 @@ def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_
     try:
         _wait_for(lambda: log.first(rf"done on node {NODE2_IP} "), "node 2's first shard", driver)
         raylet = ray_cluster.raylet_pid("node2")
-        busy = _wait_for(lambda: [p for p in _children(raylet) if _proc(p, "cmdline").startswith(b"ray::_shard_task")],
-                         "node 2's second shard", driver)
-        for pid in busy:
-            os.kill(pid, signal.SIGSTOP)  # the node hangs mid-shard...
+        while True:
+            busy = _wait_for(lambda: [p for p in _children(raylet)
+                                      if _proc(p, "cmdline").startswith(b"ray::_shard_task")],
+                             "node 2's second shard", driver)
+            for pid in busy:
+                os.kill(pid, signal.SIGSTOP)  # the node hangs mid-shard...
+            time.sleep(1.0)  # (a result already on its way reaches the driver's log)
+            if _running_on(log, NODE2_IP):
+                break
+            for pid in busy:  # that shard had just finished: wait for node 2's next one
+                os.kill(pid, signal.SIGCONT)
         os.kill(raylet, signal.SIGKILL)  # ...and is gone
         for pid in busy:
             os.kill(pid, signal.SIGKILL)
@@ -181,9 +194,8 @@ def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_
             driver.kill()
     text = log.text()
 
-    started_on_node2 = {m[1] for m in log.all(rf"(shard-\d+) started on node {NODE2_IP} ")}
     done = {m[1]: m[2] for m in log.all(r"(shard-\d+) done on node ([\d.]+) ")}
-    redone = started_on_node2 - {name for name, ip in done.items() if ip == NODE2_IP}
+    redone = _running_on(log, NODE2_IP)
     assert len(done) == shards and NODE2_IP in done.values() and HEAD_IP in done.values(), text
     assert len(redone) == 1 and done[redone.pop()] == HEAD_IP, text
 

@@ -68,11 +68,11 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     for recipe in recipes:
         _check_renderer(recipe)
     first = recipes[0]
-    plan = plan_build(first)
+    plan = plan_build(first, progress=progress and first.progress)
     inputs = input_fingerprint(first, plan.inputs)
     folders = [OutputFolder(Path(recipe.output.dir)) for recipe in recipes]
     prepared: list[OutputFolder] = []  # a folder that another build holds is never cleaned up by this one
-    with ExitStack() as locks:
+    with plan, ExitStack() as locks:
         try:
             for recipe, folder in zip(recipes, folders):
                 locks.enter_context(output_lock(folder.path))

@@ -93,18 +93,19 @@ def _synthetic_episodes_read(inputs) -> int:
     return inputs.synthetic.episodes
 
 
-def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None):
+def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None, on_ground_truth=None):
     """Episodes of the recipe's inputs (streamed), split after split (``InputsConfig.split_names``),
     honouring ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the built-in
     readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
     ``tilt_step_deg`` where looks exist), the optional instruction fields ``inputs.extra_columns`` asks for and,
     when given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it
-    stopping the reading."""
+    stopping the reading. ``on_ground_truth(entries)``, when given, is told how many more ground-truth entries
+    the R2R-CE and RxR-CE readers have indexed, which they do before a split's first episode (progress)."""
     for split in recipe.inputs.split_names:
-        yield from _split_episodes(recipe, resolved, split, on_invalid)
+        yield from _split_episodes(recipe, resolved, split, on_invalid, on_ground_truth)
 
 
-def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
+def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid, on_ground_truth):
     from .trajectories import read_episodes
     from .trajectories.r2r_ce import OPTIONAL_INSTRUCTION_FIELDS
 
@@ -118,6 +119,8 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
         options["tilt_deg"] = recipe.actions.tilt_step_deg
     if resolved.format in ("r2r_ce", "rxr_ce"):
         options["instruction_fields"] = [c for c in inputs.extra_columns if c in OPTIONAL_INSTRUCTION_FIELDS]
+        if on_ground_truth is not None:
+            options["on_ground_truth"] = on_ground_truth
     if resolved.format == "rxr_ce":
         options.update(role=inputs.role, languages=inputs.languages)
     wanted = set(map(str, inputs.episode_ids)) if inputs.episode_ids else None
@@ -131,8 +134,9 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid):
         yield episode
 
 
-def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict]):
-    """``read_inputs``, its errors naming a file: the recipe's for the reader's own options (its format, ...).
+def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict], on_ground_truth=None):
+    """``read_inputs`` (passing ``on_ground_truth`` on), its errors naming a file: the recipe's for the reader's
+    own options (its format, ...).
     With on_error: skip, episodes that a built-in reader rejects are appended to ``skipped`` as
     ``{"episode_id", "reason"}``; a custom reader stops at the first one, which then cannot be skipped."""
     def skip(err: InputError) -> None:
@@ -140,7 +144,8 @@ def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict]):
                         "reason": err.one_line()})
 
     try:
-        yield from read_inputs(recipe, resolved, on_invalid=skip if recipe.on_error == "skip" else None)
+        yield from read_inputs(recipe, resolved, on_invalid=skip if recipe.on_error == "skip" else None,
+                               on_ground_truth=on_ground_truth)
     except InputError as err:
         if not err.file:
             raise InputError(recipe.source, f"inputs.{err.field}" if err.field else "inputs", err.message) from None

@@ -152,7 +152,7 @@ def _record_matches(record: dict, plan, out_dir: Path) -> bool:
     try:
         recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
-        same_episodes = sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
+        same_episodes = sorted(recorded) == sorted(plan.episode_ids)
         return same_episodes and len(files) == 2 and all(_file_matches(out_dir, f) for f in files)
     except (KeyError, TypeError, AttributeError):
         return False

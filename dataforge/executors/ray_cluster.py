@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+from itertools import islice
 from pathlib import Path
 
 from ..errors import InputError
@@ -22,6 +23,8 @@ from .scheduling import progress_bar, work_order
 
 MAX_RETRIES = 3  # reruns of a shard task whose worker process or node died (not of errors it raised)
 POLL_SECONDS = 0.25
+IN_FLIGHT_PER_CPU = 2
+MIN_IN_FLIGHT = 16
 CANCEL_WAIT_SECONDS = 10.0
 CONNECT_TIMEOUT_S = 30.0  # how long a cluster address may take to accept a connection before the build stops
 INSTALL_HINT = "pip install 'vln-dataforge[ray]'"
@@ -42,7 +45,10 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
         # attempt, so a rerun after a worker died replays them without counting any twice.
         shard_task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, num_returns="streaming")(_shard_task)
         variants_ref = ray.put(variants)
-        pending = [shard_task.remote(variants_ref, plan) for plan in work_order(plans)]
+        # Ray serializes a task's arguments when it is submitted, and a shard plan pickles as its episodes: a
+        # window of tasks is submitted, one more as each finishes, so the driver never holds every episode.
+        queued = iter(work_order(plans))
+        pending = [shard_task.remote(variants_ref, plan) for plan in islice(queued, in_flight_tasks(ray))]
         with progress_bar(total_samples, progress) as bar:
             try:
                 while pending:
@@ -56,6 +62,7 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
                                 yield value
                         if task.is_finished():
                             pending.remove(task)
+                            pending.extend(shard_task.remote(variants_ref, plan) for plan in islice(queued, 1))
             except BaseException:
                 for task in pending:
                     ray.cancel(task, force=True)
@@ -65,6 +72,12 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
     finally:
         if started_here:
             ray.shutdown()
+
+
+def in_flight_tasks(ray) -> int:
+    """How many shard tasks are submitted at a time: ``IN_FLIGHT_PER_CPU`` per CPU of the cluster now, at
+    least ``MIN_IN_FLIGHT`` (an autoscaling cluster grows on the demand it sees)."""
+    return max(MIN_IN_FLIGHT, IN_FLIGHT_PER_CPU * int(ray.cluster_resources().get("CPU", 1)))
 
 
 def _import_ray():

@@ -1,22 +1,14 @@
 """What every executor shares: the order in which shards are taken, and the one progress bar of samples."""
 from __future__ import annotations
 
-import sys
 from collections import Counter
-from contextlib import contextmanager
 
-from tqdm import tqdm
+from .. import progress
 
 
-@contextmanager
 def progress_bar(total: int, enabled: bool):
-    """A tqdm bar of samples on stderr; shown only when ``enabled`` and stderr is a terminal."""
-    bar = tqdm(total=total, unit="sample", desc="build", disable=None if enabled else True, dynamic_ncols=True,
-               file=sys.stderr, smoothing=0.1)
-    try:
-        yield bar
-    finally:
-        bar.close()
+    """The build's bar of samples on stderr; shown only when ``enabled`` and stderr is a terminal."""
+    return progress.progress_bar("build", "sample", total, enabled)
 
 
 def work_order(plans: list) -> list:

@@ -32,20 +32,22 @@ R2R_OPTIONAL_FIELDS = ("instruction_tokens",)
 
 
 def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
-                instruction_fields: Iterable[str] = (), on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+                instruction_fields: Iterable[str] = (), on_invalid: InvalidHandler | None = None,
+                on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
     """Stream the episodes of an R2R-CE split.
 
     ``path`` is the split's ``.json.gz`` file, or a directory holding ``{split}/{split}.json.gz`` or
     ``{split}.json.gz`` (``split`` defaults to the file's or the directory's name). The ground truth
     ``{split}_gt.json.gz`` beside it is loaded when present; episodes missing from it have no actions.
     ``instruction_fields``: optional instruction fields to keep in ``extra`` (``instruction_tokens``).
-    ``on_invalid(error)``: see :func:`vlnce_episodes`.
+    ``on_invalid(error)``, ``on_ground_truth(entries)``: see :func:`vlnce_episodes`.
     """
     check_step_sizes(forward_step, turn_deg)
     keep = optional_fields(instruction_fields, R2R_OPTIONAL_FIELDS)
     episodes_file, split = locate_split_file(path, split, "")
     return vlnce_episodes(episodes_file, split, functools.partial(r2r_instruction, keep=keep),
-                          action_space(forward_step, turn_deg), on_invalid=on_invalid)
+                          action_space(forward_step, turn_deg), on_invalid=on_invalid,
+                          on_ground_truth=on_ground_truth)
 
 
 def r2r_instruction(value, keep: tuple[str, ...] = ()) -> tuple[str, dict]:
@@ -98,8 +100,8 @@ def gt_file_of(episodes_file: Path) -> Path:
 
 def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: InstructionParser, space: dict,
                    keep: Callable[[dict], bool] | None = None, extra: dict | None = None,
-                   on_invalid: InvalidHandler | None = None, index: SplitIndex | None = None) \
-        -> Iterator[Episode]:
+                   on_invalid: InvalidHandler | None = None, index: SplitIndex | None = None,
+                   on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
     """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
 
     ``parse_instruction`` turns the ``instruction`` object into (text, extra); ``space`` is the action space
@@ -107,15 +109,16 @@ def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: Instructi
     ``extra`` is added to every episode's extra. ``index``: a ``SplitIndex`` shared with the files read
     before this one (another RxR role's), to refuse an id one of them already gave; its owner closes it (None:
     one of this file's own). ``on_invalid(error)``, when given, receives the InputError of a malformed episode,
-    which is then left out (file-level problems always raise).
+    which is then left out (file-level problems always raise). ``on_ground_truth(entries)``, when given, is
+    told every so often how many more ground-truth entries were indexed (before the first episode; progress).
     """
     gt_file = gt_file_of(episodes_file)
     gt = gt_file if gt_file.is_file() else None
     own_index = index is None
     if own_index:
-        index = SplitIndex(gt)
+        index = SplitIndex(gt, on_ground_truth)
     else:
-        index.load_ground_truth(gt)
+        index.load_ground_truth(gt, on_ground_truth)
     try:
         for i, record in enumerate(episode_records(episodes_file)):
             try:

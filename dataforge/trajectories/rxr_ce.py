@@ -12,7 +12,7 @@ the forward step is habitat-lab's default 0.25 m.
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from dataforge.errors import InputError
@@ -31,7 +31,8 @@ ALL_ROLES = "*"
 def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "guide",
                 languages: Iterable[str] | str | None = None, forward_step: float = 0.25, turn_deg: float = 30.0,
                 tilt_deg: float | None = 30.0, instruction_fields: Iterable[str] = (),
-                on_invalid: InvalidHandler | None = None) -> Iterator[Episode]:
+                on_invalid: InvalidHandler | None = None,
+                on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
     """Stream the episodes of an RxR-CE split for the annotation ``role``: "guide", "follower", a list of them
     (read in that order) or "*" (both, guide first).
 
@@ -40,7 +41,7 @@ def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "gui
     all). ``tilt_deg``: degrees per LOOK_UP / LOOK_DOWN (None refuses them). ``extra`` carries role, language,
     instruction_id, annotator_id and edit_distance (when given), and the ``instruction_fields`` asked for of
     timed_instruction and instruction_tokens (when the instruction has them).
-    ``on_invalid(error)``: see :func:`dataforge.trajectories.r2r_ce.vlnce_episodes`.
+    ``on_invalid(error)``, ``on_ground_truth(entries)``: see :func:`dataforge.trajectories.r2r_ce.vlnce_episodes`.
     """
     roles = role_list(role)
     check_step_sizes(forward_step, turn_deg, tilt_deg)
@@ -49,17 +50,18 @@ def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "gui
                                                                     tuple(OPTIONAL_INSTRUCTION_FIELDS)))
     files = [role_file(path, split, r, len(roles)) for r in roles]
     keep = None if wanted is None else (lambda extra: extra["language"] in wanted)
-    return role_episodes(roles, files, parse, action_space(forward_step, turn_deg, tilt_deg), keep, on_invalid)
+    return role_episodes(roles, files, parse, action_space(forward_step, turn_deg, tilt_deg), keep, on_invalid,
+                         on_ground_truth)
 
 
-def role_episodes(roles, files, parse, space: dict, keep, on_invalid) -> Iterator[Episode]:
+def role_episodes(roles, files, parse, space: dict, keep, on_invalid, on_ground_truth=None) -> Iterator[Episode]:
     """The episodes of each role's ``(file, split)`` in turn, their ids unique across the files (one
     ``SplitIndex`` for all of them)."""
     index = SplitIndex(None)
     try:
         for role, (episodes_file, role_split) in zip(roles, files):
             yield from vlnce_episodes(episodes_file, role_split, parse, space, keep, extra={"role": role},
-                                      on_invalid=on_invalid, index=index)
+                                      on_invalid=on_invalid, index=index, on_ground_truth=on_ground_truth)
     finally:
         index.close()
 

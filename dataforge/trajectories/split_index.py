@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from dataforge.errors import InputError
@@ -20,6 +21,21 @@ from dataforge.trajectories.fields import FieldError
 from dataforge.trajectories.jsonstream import object_members
 
 GT_SHAPE = "expected an object mapping episode ids to {actions, locations}"
+REPORT_ENTRIES = 1000
+
+
+def reporting(items: Iterable, on_items: Callable[[int], None] | None) -> Iterator:
+    """``items``, telling ``on_items(n)`` of every ``REPORT_ENTRIES`` passed on and of the rest at the end."""
+    if on_items is None:
+        yield from items
+        return
+    count = 0
+    for count, item in enumerate(items, 1):
+        yield item
+        if count % REPORT_ENTRIES == 0:
+            on_items(REPORT_ENTRIES)
+    if count % REPORT_ENTRIES:
+        on_items(count % REPORT_ENTRIES)
 
 
 class SplitIndex:
@@ -27,7 +43,7 @@ class SplitIndex:
     that gave each: several files may share one index (RxR-CE's roles, whose ids must be unique across them),
     each loading its own ground truth (``load_ground_truth``) before its episodes are read."""
 
-    def __init__(self, gt_file: Path | None):
+    def __init__(self, gt_file: Path | None, on_ground_truth: Callable[[int], None] | None = None):
         self._folder = tempfile.TemporaryDirectory(prefix="dataforge-split-")
         self._db = sqlite3.connect(Path(self._folder.name) / "index.sqlite")
         self._db.executescript("PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;"
@@ -35,13 +51,14 @@ class SplitIndex:
                                "CREATE TABLE seen (id TEXT PRIMARY KEY, file INTEGER) WITHOUT ROWID;")
         self._files: list[Path] = []  # seen.file indexes it
         try:
-            self.load_ground_truth(gt_file)
+            self.load_ground_truth(gt_file, on_ground_truth)
         except BaseException:
             self.close()
             raise
 
-    def load_ground_truth(self, gt_file: Path | None) -> None:
-        """Replace the ground truth with ``gt_file``'s (None: the file being read has none)."""
+    def load_ground_truth(self, gt_file: Path | None, on_ground_truth: Callable[[int], None] | None = None) -> None:
+        """Replace the ground truth with ``gt_file``'s (None: the file being read has none); ``on_ground_truth(n)``
+        is told every ``REPORT_ENTRIES`` entries indexed, and of the rest at the end (progress)."""
         with self._db:
             self._db.execute("DELETE FROM gt")
         self.has_ground_truth = gt_file is not None
@@ -49,7 +66,8 @@ class SplitIndex:
             return
         try:
             with self._db:  # one transaction; a key given twice keeps its last entry, as json.load does
-                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file))
+                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)",
+                                     reporting(object_members(gt_file), on_ground_truth))
         except FieldError:
             raise InputError(gt_file, "", GT_SHAPE) from None
 

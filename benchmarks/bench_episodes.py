@@ -1,6 +1,9 @@
-"""Reading and replaying augmented-size VLN-CE episode files: peak memory and episodes/s against their size.
+"""Reading, replaying and planning augmented-size VLN-CE episode files: peak memory and episodes/s against
+their size.
 
     python benchmarks/bench_episodes.py [--episodes 50000 500000] [--baseline 50000]
+    python benchmarks/bench_episodes.py --episodes --full --baseline --plan 50000 200000 500000 \
+        [--plan-before /path/to/an/older/checkout]
 
 Writes R2R-CE style splits of N episodes ({split}.json.gz and {split}_gt.json.gz, the ground truth in a
 shuffled order as R2R-CE's own is; about 60 actions and 35 logged locations per episode, as R2R-CE's train
@@ -9,18 +12,27 @@ record of the file with the streaming parser, looking its ground truth up in the
 (``--episodes``), and reads every episode with ``read_episodes("r2r_ce", ...)`` and replays it to poses
 (``--full``: that path is bound by checking each field and making each Pose, about 1 ms per episode on an
 idle core), printing the child's peak RSS and episodes per second. ``--baseline`` also times the old way,
-``json.load`` of both files. Memory flat in N is the target: the streaming read holds one chunk of the file
-and one episode at a time.
+``json.load`` of both files. ``--plan`` runs ``plan_build`` of an R2R-CE recipe on the split (its 800 scene
+ids resolved to empty files: planning opens no mesh) with its progress bars on a pseudo-terminal, and prints
+the planning time, the child's peak RSS, the shards and the seconds from the child's start to its first
+progress output; ``--plan-before DIR`` does the same with the dataforge checkout in DIR (an older planning,
+for comparison). Memory flat in N is the target: the streaming read holds one chunk of the file and one
+episode at a time, and planning one episode and the shard list.
 """
 from __future__ import annotations
 
 import argparse
+import fcntl
 import gzip
 import json
 import os
+import pty
+import struct
 import subprocess
 import sys
 import tempfile
+import termios
+import threading
 import time
 from pathlib import Path
 
@@ -127,22 +139,87 @@ print(len(episodes), len(gt), seconds, resource.getrusage(resource.RUSAGE_SELF).
 """
 
 
-def run_child(code: str, split: Path) -> list[str]:
+PLAN = """
+import resource, sys, time
+from dataforge.planning import plan_build
+from dataforge.recipe import load_recipe
+recipe = load_recipe(sys.argv[1])
+started = time.perf_counter()
+try:
+    plan = plan_build(recipe, progress=True)
+except TypeError:  # a planning from before its progress bars
+    plan = plan_build(recipe)
+seconds = time.perf_counter() - started
+print(sum(len(s.episodes) for s in plan.shards), len(plan.shards), seconds,
+      resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+
+def run_child(code: str, split: Path, tree: Path = ROOT) -> list[str]:
     result = subprocess.run([sys.executable, "-c", code, str(split)], capture_output=True, text=True, check=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+                            env={**os.environ, "PYTHONPATH": str(tree)})
     return result.stdout.split()
+
+
+def plan_recipe(split: Path) -> Path:
+    """An R2R-CE recipe of ``split`` beside it, its scene ids resolved to empty files under ``split/scenes``."""
+    scenes = split / "scenes"
+    for number in range(800):
+        mesh = scenes / "hm3d" / "train" / f"{number:05d}-scene{number:04d}" / f"scene{number:04d}.basis.glb"
+        mesh.parent.mkdir(parents=True, exist_ok=True)
+        mesh.touch()
+    recipe = split / "plan.yaml"
+    recipe.write_text(json.dumps({"inputs": {"format": "r2r_ce", "path": str(split), "split": "train",
+                                             "scenes_root": str(scenes), "up_axis": "y"},
+                                  "output": {"dir": str(split / "out")}}))
+    return recipe
+
+
+def run_plan(recipe: Path, tree: Path) -> tuple[list[str], float | None]:
+    """``PLAN`` in a child whose stderr is a pseudo-terminal (so that tqdm draws): its printed figures, and the
+    seconds from its start to its first output on stderr (None: it wrote none)."""
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # tqdm draws nothing 0 wide
+    started = time.perf_counter()
+    child = subprocess.Popen([sys.executable, "-c", PLAN, str(recipe)], stdout=subprocess.PIPE, stderr=follower,
+                             text=True, env={**os.environ, "PYTHONPATH": str(tree)})
+    os.close(follower)
+    first_output: list[float] = []
+
+    def drain() -> None:  # a pty that nobody reads would block the child once its buffer is full
+        while True:
+            try:
+                if not os.read(leader, 65536):
+                    return
+            except OSError:  # the child closed its end
+                return
+            if not first_output:
+                first_output.append(time.perf_counter() - started)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    out, _ = child.communicate()
+    reader.join(timeout=5)
+    os.close(leader)
+    if child.returncode:
+        raise RuntimeError(f"planning failed with exit {child.returncode}")
+    return out.split(), (first_output[0] if first_output else None)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--episodes", type=int, nargs="+", default=[50_000, 500_000],
+    parser.add_argument("--episodes", type=int, nargs="*", default=[50_000, 500_000],
                         help="sizes whose files are streamed (records and ground-truth look-ups)")
     parser.add_argument("--full", type=int, nargs="*", default=[5_000, 50_000],
                         help="sizes read into Episodes and replayed to poses")
     parser.add_argument("--baseline", type=int, nargs="*", default=[50_000],
                         help="sizes at which json.load of both files is timed too")
+    parser.add_argument("--plan", type=int, nargs="*", default=[],
+                        help="sizes planned by plan_build (progress on a pseudo-terminal)")
+    parser.add_argument("--plan-before", type=Path, default=None,
+                        help="a dataforge checkout whose plan_build is measured too, for comparison")
     args = parser.parse_args()
-    for count in sorted(set(args.episodes) | set(args.full) | set(args.baseline)):
+    for count in sorted(set(args.episodes) | set(args.full) | set(args.baseline) | set(args.plan)):
         started = time.perf_counter()
         split = write_split(bench_dir() / f"n{count}", count)
         sizes = [(split / name).stat().st_size / 1e6 for name in ("train.json.gz", "train_gt.json.gz")]
@@ -162,6 +239,14 @@ def main() -> None:
             _, _, seconds, rss = run_child(BASELINE, split)
             print(f"  json.load of both files:      {float(seconds):6.1f} s (no Episode made), peak RSS "
                   f"{int(rss) / 2 ** 20:5.0f} MiB")
+        if count in args.plan:
+            trees = [("plan_build", ROOT)] + ([("plan_build before", args.plan_before)] if args.plan_before else [])
+            for label, tree in trees:
+                (planned, shards, seconds, rss), first = run_plan(plan_recipe(split), tree)
+                assert int(planned) == count, (planned, count)
+                shown = f"{first:.1f} s" if first is not None else "none"
+                print(f"  {label + ':':<29s} {float(seconds):6.1f} s, {count / float(seconds):7.0f} episodes/s, "
+                      f"peak RSS {int(rss) / 2 ** 20:5.0f} MiB, {shards} shards, first progress output {shown}")
 
 
 if __name__ == "__main__":

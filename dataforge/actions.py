@@ -67,17 +67,7 @@ def merge(actions, space: ActionsConfig = ActionsConfig()) -> list[MergedAction]
 
     Every STOP is its own step. The merged steps cover the primitives in order without gaps.
     """
-    a = np.asarray(actions, dtype=np.int64).reshape(-1)
-    if a.size == 0:
-        return []
-    unknown = ~np.isin(a, PRIMITIVES)
-    if unknown.any():
-        raise ValueError(f"unknown action id {int(a[unknown][0])} (expected one of {PRIMITIVES})")
-    index = np.arange(a.size)
-    run_starts_here = np.ones(a.size, dtype=bool)
-    run_starts_here[1:] = (a[1:] != a[:-1]) | (a[1:] == STOP)
-    run_start = np.maximum.accumulate(np.where(run_starts_here, index, 0))
-    starts = np.flatnonzero((index - run_start) % space.max_merge == 0)
+    a, starts = merged_starts(actions, space.max_merge)
     counts = np.diff(np.append(starts, a.size))
     merged = []
     for start, count in zip(starts.tolist(), counts.tolist()):
@@ -85,6 +75,20 @@ def merge(actions, space: ActionsConfig = ActionsConfig()) -> list[MergedAction]
         amount = step_amount(space, kind, count)
         merged.append(MergedAction(kind, count, amount, UNITS[kind], start, step_text(space, kind, amount)))
     return merged
+
+
+def merged_starts(actions, max_merge: int) -> tuple[np.ndarray, np.ndarray]:
+    """``actions`` as an int64 array, and the index of the first primitive of each of its merged steps (runs of
+    at most ``max_merge`` equal primitives, every STOP its own step); ValueError on an unknown action id."""
+    a = np.asarray(actions, dtype=np.int64).reshape(-1)
+    unknown = ~np.isin(a, PRIMITIVES)
+    if unknown.any():
+        raise ValueError(f"unknown action id {int(a[unknown][0])} (expected one of {PRIMITIVES})")
+    index = np.arange(a.size)
+    run_starts_here = np.ones(a.size, dtype=bool)
+    run_starts_here[1:] = (a[1:] != a[:-1]) | (a[1:] == STOP)
+    run_start = np.maximum.accumulate(np.where(run_starts_here, index, 0))
+    return a, np.flatnonzero((index - run_start) % max_merge == 0)
 
 
 def future_labels(merged: list[MergedAction], t: int, k: int = Recipe.future_actions,

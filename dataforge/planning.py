@@ -27,7 +27,7 @@ from .errors import InputError
 from .inputs import Inputs, readable_episodes, resolve_inputs
 from .progress import progress_bar
 from .recipe import Recipe
-from .samples import episode_steps
+from .steps import step_count
 
 # Rough encoded bytes per pixel, used only to size shards before anything is rendered (measured on the demo
 # house; colormapped depth is smooth and compresses far better than RGB).
@@ -248,7 +248,7 @@ def _store_episodes(recipe: Recipe, inputs: Inputs, store: PlanStore, progress: 
                     scenes[episode.scene_id] = err
             if isinstance(scenes[episode.scene_id], InputError):
                 raise scenes[episode.scene_id]
-            steps = len(episode_steps(episode, recipe)) * rows_per_episode(recipe)
+            steps = step_count(episode, recipe.actions) * rows_per_episode(recipe)
         except InputError as err:
             err = _naming_episode(err, episode, inputs.episodes_path)
             if recipe.on_error != "skip":

@@ -4,7 +4,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from dataforge.actions import MergedAction, future_labels, merge
+from dataforge.actions import MergedAction, future_labels, merge, merged_starts
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.history import history_indices
@@ -45,16 +45,30 @@ def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
     indices (defaults: the recipe's).
     """
     space = action_space or episode_action_space(episode)
-    check_space(episode, space)
-    if episode.actions is None:
-        raise InputError("", f"episode {episode.episode_id}.actions",
-                         "missing: no ground truth; generate actions with follow_reference_path")
+    check_episode(episode, space)
     poses = replay(episode)
     merged = merge(episode.actions, space)
     return [StepSample(episode_id=episode.episode_id, step=t, num_steps=len(merged), pose=poses[action.start],
                        action=action, labels=tuple(future_labels(merged, t, future_actions, space)),
                        history=tuple(history_indices(t, history_frames, history_policy).tolist()))
             for t, action in enumerate(merged)]
+
+
+def step_count(episode: Episode, action_space: ActionsConfig | None = None) -> int:
+    """How many samples ``step_samples`` makes of ``episode``, after the same checks (the replay included),
+    without making them (planning counts the steps of every episode)."""
+    space = action_space or episode_action_space(episode)
+    check_episode(episode, space)
+    replay(episode)
+    return len(merged_starts(episode.actions, space.max_merge)[1])
+
+
+def check_episode(episode: Episode, space: ActionsConfig) -> None:
+    """InputError unless ``episode`` has actions recorded in ``space``'s step sizes."""
+    check_space(episode, space)
+    if episode.actions is None:
+        raise InputError("", f"episode {episode.episode_id}.actions",
+                         "missing: no ground truth; generate actions with follow_reference_path")
 
 
 def episode_action_space(episode: Episode) -> ActionsConfig:

@@ -1,0 +1,146 @@
+"""Planning streams: memory flat in the number of episodes, the same shards every time, resumable by shard, and
+progress shown from the start."""
+import dataclasses
+import gzip
+import io
+import json
+import pickle
+import tracemalloc
+from pathlib import Path
+
+import pytest
+
+from build_helpers import demo_cache, r2r_recipe, small_recipe  # noqa: F401
+from dataforge.inputs import read_inputs, resolve_inputs
+from dataforge.planning import StoredEpisodes, cut_shards, estimated_step_bytes, plan_build
+from dataforge.recipe import load_recipe
+from dataforge.samples import episode_steps
+from dataforge.steps import step_count
+from dataforge.trajectories import jsonstream
+
+SCENES = ("demo/b/b.glb", "demo/a/a.glb")
+
+
+def write_r2r_split(folder: Path, count: int) -> tuple[Path, Path]:
+    """An R2R-CE split "demo" of ``count`` short episodes (two forwards, a left turn, stop) alternating
+    between the two ``SCENES`` (empty files: planning opens no mesh), its ground truth in reverse order as
+    R2R-CE's is not in episode order: (episodes dir, scenes root)."""
+    scenes_root = folder / "scenes"
+    for scene in SCENES:
+        (scenes_root / scene).parent.mkdir(parents=True, exist_ok=True)
+        (scenes_root / scene).touch()
+    split = folder / "episodes" / "demo"
+    split.mkdir(parents=True)
+    with gzip.open(split / "demo.json.gz", "wt") as out:
+        out.write('{"episodes": [' + ", ".join(json.dumps({
+            "episode_id": n, "trajectory_id": n, "scene_id": SCENES[n % 2], "start_position": [n * 0.001, 0.0, 0.0],
+            "start_rotation": [0.0, 0.0, 0.0, 1.0], "goals": [{"position": [n * 0.001, 0.0, -0.5], "radius": 3.0}],
+            "instruction": {"instruction_text": f"walk ahead and turn left ({n})"}}) for n in range(1, count + 1))
+                  + "]}")
+    with gzip.open(split / "demo_gt.json.gz", "wt") as out:
+        out.write("{" + ", ".join(f'"{n}": ' + json.dumps({
+            "actions": [1, 1, 2, 0], "locations": [[n * 0.001, 0.0, -0.25 * k] for k in range(3)]})
+            for n in range(count, 0, -1)) + "}")
+    return folder / "episodes", scenes_root
+
+
+def recipe_of(folder: Path, count: int, overrides: dict | None = None):
+    episodes_dir, scenes_root = write_r2r_split(folder, count)
+    return load_recipe(r2r_recipe(folder, episodes_dir, scenes_root, {"output.shard_bytes": "1GB",
+                                                                      **(overrides or {})}))
+
+
+def planning_peak_bytes(recipe) -> int:
+    """The peak of Python's allocations while ``recipe`` is planned."""
+    tracemalloc.start()
+    try:
+        plan = plan_build(recipe)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    plan.close()
+    return peak
+
+
+@pytest.mark.slow
+def test_planning_memory_does_not_grow_with_the_number_of_episodes(tmp_path, monkeypatch):
+    monkeypatch.setattr(jsonstream, "CHUNK_CHARS", 1 << 16)  # both files span many chunks at either size
+    plan_build(recipe_of(tmp_path / "warm-up", 10)).close()  # modules imported on the first plan
+    small = planning_peak_bytes(recipe_of(tmp_path / "small", 600))
+    large = planning_peak_bytes(recipe_of(tmp_path / "large", 1_800))
+    # held in memory, as they were, the 1,200 more episodes would take 2.1 MB (1.75 KB each)
+    assert large - small < 1_000_000, (small, large)
+
+
+def test_shards_group_episodes_by_scene_then_split_in_file_order_cut_by_the_budget():
+    rows = [(0, "a", 1, 4), (0, "a", 3, 4), (0, "a", 5, 4), (1, "a", 7, 2), (0, "b", 2, 9)]  # already sorted
+    assert list(cut_shards(rows, budget_bytes=80, step_bytes=10)) == [
+        (0, "a", 1, 3, 2, 8),  # a third episode of 4 steps would pass the 8 steps the budget holds
+        (0, "a", 5, 5, 1, 4),
+        (1, "a", 7, 7, 1, 2),  # another split: another shard
+        (0, "b", 2, 2, 1, 9),  # larger than the budget: a shard of its own
+    ]
+
+
+def test_a_plan_is_the_same_every_time_and_its_shards_read_their_episodes_back(tmp_path):
+    recipe = recipe_of(tmp_path, 40)
+    recipe = dataclasses.replace(recipe, output=dataclasses.replace(  # 3 episodes of 3 steps a shard
+        recipe.output, shard_bytes=10 * estimated_step_bytes(recipe)))
+    with plan_build(recipe) as first, plan_build(recipe) as again:
+        def content(plan):
+            return [(s.name, s.split, s.scene_id, s.num_steps, s.episode_ids) for s in plan.shards]
+
+        assert content(first) == content(again)
+        assert [s.scene_id for s in first.shards] == sorted(s.scene_id for s in first.shards)
+        assert [len(s.episodes) for s in first.shards] == [3] * 6 + [2] + [3] * 6 + [2]
+        episodes = [e for s in first.shards for e in s.episodes]
+        assert sorted(int(e.episode_id) for e in episodes) == list(range(1, 41))
+        for shard in first.shards:
+            ids = [int(i) for i in shard.episode_ids]
+            assert ids == sorted(ids) and {SCENES[i % 2] for i in ids} == {shard.scene_id}  # in file order
+            assert shard.num_steps == sum(len(episode_steps(e, recipe)) for e in shard.episodes)
+
+
+def test_a_shard_plan_ships_as_its_own_episodes_not_the_store(tmp_path):
+    recipe = recipe_of(tmp_path, 10)
+    with plan_build(recipe) as plan:
+        shard = plan.shards[0]
+        assert isinstance(shard.episodes, StoredEpisodes)
+        ids = shard.episode_ids
+        shipped = pickle.loads(pickle.dumps(shard))
+    assert isinstance(shipped.episodes, list)   # readable after the plan's store is gone
+    assert [str(e.episode_id) for e in shipped.episodes] == ids == ["1", "3", "5", "7", "9"]  # scene a sorts first
+    assert shipped.episodes[0].actions == (1, 1, 2, 0)
+
+
+@pytest.mark.parametrize("max_merge", [1, 3])
+def test_the_step_count_is_the_number_of_step_samples(tmp_path, max_merge):
+    recipe = load_recipe(small_recipe(tmp_path, {"actions.max_merge": max_merge}))
+    episodes = list(read_inputs(recipe, resolve_inputs(recipe)))
+    assert [step_count(e, recipe.actions) for e in episodes] == [len(episode_steps(e, recipe)) for e in episodes]
+
+
+class Terminal(io.StringIO):
+    """stderr as a terminal of 120 columns, so that tqdm draws into it."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_planning_shows_its_progress_from_before_the_first_episode(tmp_path, monkeypatch):
+    recipe = recipe_of(tmp_path, 3_000)
+    terminal = Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    monkeypatch.setenv("COLUMNS", "120")
+    plan_build(recipe, progress=True).close()
+    shown = terminal.getvalue()
+    # the bar of episodes read is up before the ground truth is indexed, which comes before any episode
+    assert shown.index("plan: read: 0episode") < shown.index("plan: ground truth") < shown.index("3000episode")
+    assert "plan: shards: 100%" in shown and "shards=2" in shown
+
+
+def test_no_progress_is_drawn_when_not_asked_for(tmp_path, monkeypatch):
+    terminal = Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    plan_build(recipe_of(tmp_path, 5)).close()
+    assert terminal.getvalue() == ""

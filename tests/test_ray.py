@@ -42,9 +42,14 @@ def small_demo(tmp_path, monkeypatch):
 
 @needs_ray
 @pytest.mark.slow
-def test_ray_build_writes_the_same_shards_as_the_local_executor(small_demo, tmp_path):
+def test_ray_build_writes_the_same_shards_as_the_local_executor(small_demo, tmp_path, monkeypatch):
     import ray
 
+    from dataforge.executors import ray_cluster
+
+    # one task submitted at a time: each next shard is submitted as one finishes
+    monkeypatch.setattr(ray_cluster, "MIN_IN_FLIGHT", 1)
+    monkeypatch.setattr(ray_cluster, "IN_FLIGHT_PER_CPU", 0)
     recipe = small_demo()
     local = build(recipe, out=tmp_path / "local", limit=3, workers=1, progress=False)
     on_ray = build(recipe, out=tmp_path / "ray", limit=3, workers=2, executor="ray", progress=False)

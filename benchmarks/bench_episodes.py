@@ -27,6 +27,7 @@ import gzip
 import json
 import os
 import pty
+import signal
 import struct
 import subprocess
 import sys
@@ -175,35 +176,52 @@ def plan_recipe(split: Path) -> Path:
     return recipe
 
 
-def run_plan(recipe: Path, tree: Path) -> tuple[list[str], float | None]:
-    """``PLAN`` in a child whose stderr is a pseudo-terminal (so that tqdm draws): its printed figures, and the
-    seconds from its start to its first output on stderr (None: it wrote none)."""
+PLAN_BAR = b"plan: read"
+
+
+def on_pty(argv: list[str], tree: Path, until: bytes | None = None) -> tuple[str, float | None, float | None]:
+    """Run ``argv`` with the dataforge of ``tree``, its stderr a pseudo-terminal (so that tqdm draws): its
+    stdout, and the seconds from its start to its first output on stderr and to the planning bar's first
+    drawing (None: not shown). ``until``: interrupt it (SIGINT, as Ctrl-C) once it has written output holding
+    these bytes (b"": any)."""
     leader, follower = pty.openpty()
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # tqdm draws nothing 0 wide
     started = time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-c", PLAN, str(recipe)], stdout=subprocess.PIPE, stderr=follower,
-                             text=True, env={**os.environ, "PYTHONPATH": str(tree)})
+    child = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=follower, text=True,
+                             env={**os.environ, "PYTHONPATH": str(tree)})
     os.close(follower)
-    first_output: list[float] = []
+    seen: dict[bytes, float] = {}
+    stop = threading.Event()
 
     def drain() -> None:  # a pty that nobody reads would block the child once its buffer is full
         while True:
             try:
-                if not os.read(leader, 65536):
-                    return
+                data = os.read(leader, 65536)
             except OSError:  # the child closed its end
                 return
-            if not first_output:
-                first_output.append(time.perf_counter() - started)
+            if not data:
+                return
+            for marker in (b"", PLAN_BAR):
+                if marker in data:
+                    seen.setdefault(marker, time.perf_counter() - started)
+            if until is not None and until in data:
+                stop.set()
 
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
+    if until is not None:
+        stop.wait(timeout=600)
+        child.send_signal(signal.SIGINT)
     out, _ = child.communicate()
     reader.join(timeout=5)
     os.close(leader)
-    if child.returncode:
-        raise RuntimeError(f"planning failed with exit {child.returncode}")
-    return out.split(), (first_output[0] if first_output else None)
+    if child.returncode and until is None:
+        raise RuntimeError(f"{argv[:3]} failed with exit {child.returncode}")
+    return out, seen.get(b""), seen.get(PLAN_BAR)
+
+
+def shown(seconds: float | None) -> str:
+    return f"{seconds:.1f} s" if seconds is not None else "none"
 
 
 def main() -> None:
@@ -240,13 +258,20 @@ def main() -> None:
             print(f"  json.load of both files:      {float(seconds):6.1f} s (no Episode made), peak RSS "
                   f"{int(rss) / 2 ** 20:5.0f} MiB")
         if count in args.plan:
+            recipe = plan_recipe(split)
             trees = [("plan_build", ROOT)] + ([("plan_build before", args.plan_before)] if args.plan_before else [])
             for label, tree in trees:
-                (planned, shards, seconds, rss), first = run_plan(plan_recipe(split), tree)
+                out, first, _ = on_pty([sys.executable, "-c", PLAN, str(recipe)], tree)
+                planned, shards, seconds, rss = out.split()
                 assert int(planned) == count, (planned, count)
-                shown = f"{first:.1f} s" if first is not None else "none"
                 print(f"  {label + ':':<29s} {float(seconds):6.1f} s, {count / float(seconds):7.0f} episodes/s, "
-                      f"peak RSS {int(rss) / 2 ** 20:5.0f} MiB, {shards} shards, first progress output {shown}")
+                      f"peak RSS {int(rss) / 2 ** 20:5.0f} MiB, {shards} shards, first progress output "
+                      f"{shown(first)}")
+            for label, tree in [(label.replace("plan_build", "dataforge build"), tree) for label, tree in trees]:
+                _, first, bar = on_pty([sys.executable, "-m", "dataforge.cli", "build", str(recipe), "--overwrite"],
+                                       tree, until=PLAN_BAR if tree == ROOT else b"")
+                print(f"  {label + ':':<29s} first output {shown(first)} after its start, planning bar "
+                      f"{shown(bar)}")
 
 
 if __name__ == "__main__":

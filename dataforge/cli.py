@@ -24,6 +24,7 @@ A rerun on the same folder resumes: finished shards are kept, the rest is rebuil
 
 
 def _cmd_build(args) -> int:
+    _starting(args)
     from .builder import build
 
     summary = build(args.recipe, out=args.out, workers=args.workers, limit=args.limit, executor=args.executor,
@@ -64,6 +65,7 @@ Each variant is a normal dataset in <output>/<variant>; <output>/report.md has t
 
 
 def _cmd_ablate(args) -> int:
+    _starting(args)
     from .ablate import ablate
 
     report = ablate(args.spec, workers=args.workers, limit=args.limit, executor=args.executor,
@@ -193,6 +195,13 @@ def _configure_logging(verbose: int, quiet: bool) -> None:
 class Terminated(BaseException):
     """SIGTERM, raised in the build's main process: it unwinds (workers stopped, folder lock released) as
     Ctrl-C does, and the folder resumes as after one."""
+
+
+def _starting(args) -> None:
+    """A first line on a terminal at once: importing the build's modules and starting the renderer take a
+    few seconds before the planning bar (which overwrites the line) can show anything."""
+    if not args.quiet and sys.stderr.isatty():
+        print("dataforge: starting", end="\r", file=sys.stderr, flush=True)
 
 
 def _terminate_handler(main_pid: int):

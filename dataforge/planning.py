@@ -9,7 +9,7 @@ episode read is checked, replayed for its step count and written, pickled, to a 
 (``PlanStore``: SQLite in the system's temporary folder, ``TMPDIR``); the shards are then cut in one ordered
 pass over the store, and each shard's episodes are read back from it when the shard runs, or when it is
 shipped to a worker process or a Ray task (a shard plan pickles as its own episodes, never the store). Memory
-holds one episode and the shard list, whatever the number of episodes; the store takes about 1 KB of disk an
+holds one episode and the shard list, whatever the number of episodes; the store takes about 2 KB of disk an
 episode and is removed by ``BuildPlan.close``.
 """
 from __future__ import annotations

@@ -144,3 +144,13 @@ def test_no_progress_is_drawn_when_not_asked_for(tmp_path, monkeypatch):
     monkeypatch.setattr("sys.stderr", terminal)
     plan_build(recipe_of(tmp_path, 5)).close()
     assert terminal.getvalue() == ""
+
+
+def test_a_build_on_a_terminal_says_it_is_starting_before_anything_else(tmp_path, monkeypatch):
+    from dataforge.cli import main
+
+    terminal = Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    assert main(["build", str(tmp_path / "missing.yaml")]) == 2
+    assert terminal.getvalue().startswith("dataforge: starting\r")
+    assert "missing.yaml" in terminal.getvalue()

@@ -9,15 +9,17 @@ resume, cleanup) and ``metadata`` (manifest, info, card).
 """
 from __future__ import annotations
 
+import errno
+import os
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, OutOfSpace, is_out_of_space
 from .inputs import input_fingerprint
 from .metadata import finish_dataset
-from .output_folder import OutputFolder, output_lock, remove_stale_temps
+from .output_folder import BUILD_FILE, OutputFolder, output_lock, remove_stale_temps
 from .planning import BuildPlan, plan_build
 from .recipe import Recipe, load_recipe, recipe_hash
 from .samples import Timings, render_key
@@ -71,12 +73,14 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     plan = plan_build(first, progress=progress and first.progress)
     inputs = input_fingerprint(first, plan.inputs)
     folders = [OutputFolder(Path(recipe.output.dir)) for recipe in recipes]
-    prepared: list[OutputFolder] = []  # a folder that another build holds is never cleaned up by this one
-    with plan, ExitStack() as locks:
+    locked: list[OutputFolder] = []  # a folder that another build holds is never cleaned up by this one
+    prepared: list[OutputFolder] = []
+    with plan, ExitStack() as locks, _naming_a_full_disk(locked):
         try:
             for recipe, folder in zip(recipes, folders):
                 locks.enter_context(output_lock(folder.path))
-                folder.prepare(recipe_hash(recipe), inputs, overwrite)
+                locked.append(folder)
+                folder.prepare(recipe_hash(recipe), inputs, overwrite, plan.shards)
                 prepared.append(folder)
             records, timings, already_done = _run(recipes, folders, plan, progress and first.progress, address)
             _check_not_empty(first, records[0])
@@ -95,11 +99,34 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
             zip(folders, manifests, timings, already_done)]
 
 
+@contextmanager
+def _naming_a_full_disk(locked: list[OutputFolder]):
+    """Turn a full disk into ``OutOfSpace`` naming the full folder (the output folder holding the file that
+    failed, when the error says which). The folders this build holds (``locked``, filled as the block runs,
+    released after this) keep what a rerun resumes from, their build record and finished shards, and lose
+    their temporary files; a folder whose build record could not be written is removed, as after bad input."""
+    try:
+        yield
+    except OSError as err:
+        if not is_out_of_space(err):
+            raise
+        for folder in locked:
+            if (folder.path / BUILD_FILE).exists():
+                remove_stale_temps(folder.path)
+            else:
+                folder.discard()
+        failed = Path(err.filename) if isinstance(err.filename, str) else None
+        full = next((f.path for f in locked if failed and failed.is_relative_to(f.path)), None)
+        cause = os.strerror(err.errno if err.errno == errno.EDQUOT else errno.ENOSPC)
+        raise OutOfSpace(full or (failed.parent if failed else locked[-1].path if locked else Path.cwd()),
+                         cause) from None
+
+
 def _check_same_episodes(recipes: list[Recipe]) -> None:
     """Variants of one build share its plan, so they must agree on everything that makes the episodes and steps."""
     def plan_key(recipe: Recipe) -> dict:
         d = recipe.to_dict()
-        return {k: d[k] for k in ("inputs", "actions", "future_actions", "recovery", "on_error")}
+        return {k: d[k] for k in ("inputs", "actions", "future_actions", "step_rows", "recovery", "on_error")}
 
     for recipe in recipes[1:]:
         if plan_key(recipe) != plan_key(recipes[0]):

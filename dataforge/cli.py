@@ -1,7 +1,8 @@
 """The ``dataforge`` command line.
 
-Exit codes: 0 success, 1 a check failed (``validate`` found problems) or an unexpected error, 2 bad input
-(recipe, episode file, mesh, arguments): one line on stderr naming the file and the field.
+Exit codes: 0 success, 1 a check failed (``validate`` found problems), a full disk (one line naming the folder;
+a rerun resumes) or an unexpected error, 2 bad input (recipe, episode file, mesh, arguments): one line on stderr
+naming the file and the field.
 """
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ import signal
 import sys
 import traceback
 
-from .errors import InputError
+from pathlib import Path
+
+from .errors import InputError, OutOfSpace, is_out_of_space
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -105,11 +108,52 @@ def _cmd_inspect(args) -> int:
     return EXIT_OK
 
 
+EXPORT_EXAMPLES = """examples:
+  dataforge export build/r2r --to lerobot exports/r2r_lerobot     # a LeRobot v3.0 dataset
+  dataforge export build/r2r --to navila exports/r2r_navila        # NaVILA: <split>/annotations.json + frames
+  dataforge export build/r2r --to streamvln exports/r2r_streamvln  # needs the build's frames table
+OUT is written whole or not at all; an existing OUT is replaced only with --overwrite. More formats come from
+packages declaring an entry point in the group dataforge.exporters."""
+
+
+def _cmd_export(args) -> int:
+    from .exports import export
+
+    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet)} "
+          f"-> {args.out}")
+    return EXIT_OK
+
+
+class _ExportFormats:
+    """``--to``'s choices, the exporter registry's names, looked up only when ``export`` is parsed: the
+    registry reads the installed packages' entry points, which would slow every command's start."""
+
+    @staticmethod
+    def _names() -> list[str]:
+        from .exports import available_exporters
+        return available_exporters()
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with bad arguments reported as every other bad input is: one line, exit code 2."""
 
     def error(self, message: str):
         self.exit(EXIT_BAD_INPUT, f"dataforge: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+def _add_run_arguments(command: argparse.ArgumentParser, defaults_from: str, overwrite_help: str) -> None:
+    """The options that say how a build runs, shared by ``build`` and ``ablate``."""
+    command.add_argument("--workers", type=_at_least_one, help=f"worker processes (default: {defaults_from} workers)")
+    command.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
+    command.add_argument("--executor", choices=["local", "ray"], help=f"where shards run (default: {defaults_from})")
+    command.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
+    command.add_argument("--overwrite", action="store_true", help=overwrite_help)
 
 
 def _at_least_one(text: str) -> int:
@@ -135,12 +179,7 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     build.add_argument("recipe", help="recipe YAML file")
     build.add_argument("--out", help="output folder (default: the recipe's output.dir)")
-    build.add_argument("--workers", type=_at_least_one, help="worker processes (default: the recipe's workers)")
-    build.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
-    build.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the recipe's)")
-    build.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
-    build.add_argument("--overwrite", action="store_true",
-                       help="replace an output folder that holds a build of another recipe")
+    _add_run_arguments(build, "the recipe's", "replace an output folder that holds a build of another recipe")
     build.set_defaults(run=_cmd_build)
 
     validate = commands.add_parser("validate", help="check a built dataset against its manifest",
@@ -152,11 +191,7 @@ def _parser() -> argparse.ArgumentParser:
     ablate = commands.add_parser("ablate", help="build every variant of an ablation study in one run",
                                  epilog=ABLATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ablate.add_argument("spec", help="ablation spec YAML (a base recipe plus a grid or list of overrides)")
-    ablate.add_argument("--workers", type=_at_least_one, help="worker processes (default: the base recipe's workers)")
-    ablate.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
-    ablate.add_argument("--executor", choices=["local", "ray"], help="where shards run (default: the base recipe's)")
-    ablate.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
-    ablate.add_argument("--overwrite", action="store_true", help="replace variant folders of other recipes")
+    _add_run_arguments(ablate, "the base recipe's", "replace variant folders of other recipes")
     ablate.set_defaults(run=_cmd_ablate)
 
     preview = commands.add_parser("preview", help="draw one sample of a built dataset as a PNG contact sheet",
@@ -172,6 +207,15 @@ def _parser() -> argparse.ArgumentParser:
     inspect.add_argument("dataset", help="folder of a built dataset")
     inspect.add_argument("--json", action="store_true", help="print the summary as JSON")
     inspect.set_defaults(run=_cmd_inspect)
+
+    export = commands.add_parser("export", help="write a built dataset in the layout a VLN trainer reads",
+                                 epilog=EXPORT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    export.add_argument("dataset", help="folder of a built dataset")
+    export.add_argument("--to", required=True, choices=_ExportFormats(), metavar="FORMAT",
+                        help="the format to write: %(choices)s")
+    export.add_argument("out", help="output folder")
+    export.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    export.set_defaults(run=_cmd_export)
 
     for command in commands.choices.values():  # -v / -q also work after the command's name
         command.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
@@ -238,7 +282,14 @@ def _run(args) -> int:
         for line in str(err).splitlines() or [""]:
             print(f"dataforge: error: {line}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OutOfSpace as err:
+        print(f"dataforge: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
     except Exception as err:  # noqa: BLE001 - a bug or an environment problem: one line, the traceback on -v
+        if is_out_of_space(err):  # outside an output folder (the demo cache, say): name the file's folder
+            folder = Path(err.filename).parent if isinstance(err.filename, str) else Path.cwd()
+            print(f"dataforge: error: {OutOfSpace(folder)}", file=sys.stderr)
+            return EXIT_FAILED
         if args.verbose:
             traceback.print_exc()
         hint = "" if args.verbose else " (run with -v for the traceback)"

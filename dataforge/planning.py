@@ -248,7 +248,7 @@ def _store_episodes(recipe: Recipe, inputs: Inputs, store: PlanStore, progress: 
                     scenes[episode.scene_id] = err
             if isinstance(scenes[episode.scene_id], InputError):
                 raise scenes[episode.scene_id]
-            steps = step_count(episode, recipe.actions) * rows_per_episode(recipe)
+            steps = step_count(episode, recipe.actions, recipe.step_rows) * rows_per_episode(recipe)
         except InputError as err:
             err = _naming_episode(err, episode, inputs.episodes_path)
             if recipe.on_error != "skip":

@@ -66,6 +66,7 @@ Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_d
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
 Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
+Granularity = Literal["merged", "primitive"]  # observations at merged steps, or after every primitive action
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
@@ -227,9 +228,32 @@ def _columns_the_reader_has(columns, siblings, ctx):
 
 
 def _default_equirect_height(siblings, ctx):
-    # At least the cube faces' angular resolution: 180 degrees over the height vs 90 degrees over a face.
     face_size = siblings.get("face_size")
-    return 2 * (face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
+    return default_equirect_height(face_size if isinstance(face_size, int) else PanoramaConfig.face_size)
+
+
+def default_equirect_height(face_size: int) -> int:
+    """The equirect height (pixels; the width is twice it) that ``panorama.equirect_height: null`` stands for:
+    no coarser than any cube face pixel on the horizon. A face of ``face_size`` px and 90 degrees spans
+    2 / face_size radians per pixel at its centre and 1 / face_size at its edge midpoints, its finest on the
+    horizon; an equirect pixel spans pi / height radians, so height = ceil(pi * face_size) (704 for 224 px
+    faces), at most MAX_IMAGE_PX. Measured on the demo house at 224 px, our equirect projected onto the faces
+    agrees with the ray-cast faces within 10/255 on 98.4% of pixels; 2 x face_size (the faces' mean angle
+    per pixel) 95.4%, 2.5 x 97.2%."""
+    return min(math.ceil(math.pi * face_size), MAX_IMAGE_PX)
+
+
+def _referenced_steps_have_rows(source, siblings, ctx):
+    if source == "merged" and siblings.get("storage") == "reference" and ctx.lookup("step_rows") == "primitive":
+        yield ("history.storage reference refers to merged steps' rows, and step_rows primitive names rows by "
+               "frame; use source primitive (history of frames, read from table frames) or storage embed")
+
+
+def _referenced_frames_kept(frames_table, siblings, ctx):
+    if frames_table is False and ctx.lookup("history.storage") == "reference" \
+            and ctx.lookup("history.source") == "primitive":
+        yield ("history.storage reference with history.source primitive lists frames of table frames; "
+               "leave it out or set it true")
 
 
 def _default_tasks(siblings, ctx):
@@ -244,6 +268,22 @@ def _default_tasks(siblings, ctx):
 MAX_IMAGE_PX = 4096  # any image edge: camera width/height, panorama face_size/equirect_height
 MAX_SEED = 2**32 - 1  # numpy seeds are non-negative; 32 bits are plenty
 MAX_FILE_BYTES = 10**10  # a shard or a row group: 10 GB, far over what Parquet readers handle well
+
+
+class SizeCaps(NamedTuple):
+    """How much of an episode file the built-in readers read before refusing it (one line naming the file and
+    the field): inflated bytes count as a ``.gz`` file is read, so a small gzip that inflates to gigabytes is
+    stopped at the cap, not held in memory. The defaults are those of inputs.max_instruction_chars,
+    max_episode_bytes and max_episode_file_bytes, far above real data (R2R-CE val_seen's longest instruction
+    is 479 characters, its largest episode 2.2 kB, its largest ground-truth entry 5.2 kB); a 10 MB
+    instruction took 10 GB to build before these caps."""
+
+    instruction_chars: int = 50_000  # one instruction's text
+    episode_bytes: int = 16_000_000  # one episode's JSON text: a record, a ground-truth entry, a JSONL line
+    file_bytes: int = 16_000_000_000  # one episode or ground-truth file, inflated
+
+
+DEFAULT_SIZE_CAPS = SizeCaps()
 
 
 class Section:
@@ -280,11 +320,19 @@ class InputsConfig(Section):
     extra_columns: tuple[ExtraColumn, ...] | None = setting(
         None, unique=True, canonical=True, check=_columns_the_reader_has,
         auto=lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ())
+    # size caps of the built-in readers (SizeCaps); a build that passes them writes the same data whatever they are
+    max_instruction_chars: int = setting(DEFAULT_SIZE_CAPS.instruction_chars, ge=1, le=10**8, content=False)
+    max_episode_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.episode_bytes, ge=1000, le=10**10, content=False)
+    max_episode_file_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.file_bytes, ge=1000, le=10**14, content=False)
 
     @property
     def split_names(self) -> tuple[str, ...]:
         """The episode splits the build reads, in this order: ``splits``, or the one ``split``."""
         return self.splits or (self.split,)
+
+    @property
+    def size_caps(self) -> SizeCaps:
+        return SizeCaps(self.max_instruction_chars, self.max_episode_bytes, self.max_episode_file_bytes)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -340,9 +388,14 @@ class CameraConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class HistoryConfig(Section):
+    """The history frames of a sample (``history_indices`` of module history): ``frames`` spread uniformly
+    over the observations before it, which are the merged steps' (``source: merged``) or the frames after
+    every primitive action (``source: primitive``; ``steps`` module docstring)."""
+
     frames: int = setting(8, ge=0, le=64)
     policy: Literal["pad", "repeat"] = setting("pad")
     storage: Literal["embed", "reference"] = setting("embed")
+    source: Granularity = setting("merged", check=_referenced_steps_have_rows)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -350,7 +403,7 @@ class PanoramaConfig(Section):
     enabled: bool = setting(True)
     format: Literal["cubemap", "equirect"] = setting("cubemap")
     face_size: int = setting(224, ge=8, le=MAX_IMAGE_PX)
-    # width is twice the height; default 2 * face_size
+    # width is twice the height; default default_equirect_height(face_size)
     equirect_height: int | None = setting(None, ge=8, le=MAX_IMAGE_PX, auto=_default_equirect_height)
 
 
@@ -374,9 +427,102 @@ class ImagesConfig(Section):
     depth_codec: Codec = setting("png")
 
 
+# Placeholders of the prompt templates (``prompts`` module fills them in). A step task's template: the history
+# sentence ``prompts.history`` (empty without history frames) or the history images alone, the current view's
+# image, the instruction, K (future_actions) and the panorama in words; the history sentence: the images and
+# their number; the reasoning task's: its frames' images and their number; every answer: the answer (the
+# target as text, or an image token per target image), K and the panorama in words.
+STEP_PLACEHOLDERS = frozenset({"history", "history_images", "current_image", "instruction", "K", "panorama_words"})
+HISTORY_PLACEHOLDERS = frozenset({"history_images", "num_history"})
+REASONING_PLACEHOLDERS = frozenset({"frame_images", "num_frames"})
+ANSWER_PLACEHOLDERS = frozenset({"answer", "K", "panorama_words"})
+_INTRO = "You are a navigation agent in an indoor environment. "
+_WITH_INSTRUCTION = (_INTRO + 'Your instruction is: "{instruction}" {history}This is your current view: '
+                     "{current_image}. ")
+_WITHOUT_INSTRUCTION = _INTRO + "{history}This is your current view: {current_image}. "
+
+
+def _prompt_check(allowed: frozenset[str], once: tuple[frozenset[str], ...] = ()):
+    """A check that a prompt template is a str.format template using only ``allowed`` placeholders, each plain
+    (``{name}``: no conversion, format spec, index or attribute), with exactly one of each group in ``once``
+    (an image placeholder appears once, so the images and the tokens match)."""
+    def check(template, siblings, ctx):
+        try:
+            fields = [(name, conversion, spec) for _, name, spec, conversion in string.Formatter().parse(template)
+                      if name is not None]
+        except ValueError as err:
+            yield f"is not a valid template ({err}): {template!r}"
+            return
+        names = [name for name, _, _ in fields]
+        for name in sorted(set(names) - allowed):
+            yield (f"unknown placeholder {{{name}}}; the placeholders are "
+                   + ", ".join(f"{{{p}}}" for p in sorted(allowed, key=str.lower)))
+        for name, conversion, spec in fields:
+            if name in allowed and (conversion or spec):
+                yield f"write {{{name}}} plainly, without a conversion or format spec"
+        for group in once:
+            count = sum(name in group for name in names)
+            if count != 1:
+                options = " or ".join(f"{{{p}}}" for p in sorted(group))
+                yield f"must contain {options} exactly once, found {count}"
+    return check
+
+
+def _step_prompt(name: str, question: str, without_instruction: bool) -> type:
+    """The prompt section ``name`` (the module attribute that holds it, so that it pickles) of a per-step task
+    whose built-in question is ``question``; the task has a variant without the instruction when
+    ``without_instruction`` (its template may not name the instruction)."""
+    images = (frozenset({"current_image"}), frozenset({"history", "history_images"}))
+    fields = {"template": (str, setting(_WITH_INSTRUCTION + question, check=_prompt_check(STEP_PLACEHOLDERS, images))),
+              "answer": (str, setting("{answer}", check=_prompt_check(ANSWER_PLACEHOLDERS)))}
+    if without_instruction:
+        fields["without_instruction"] = (str, setting(_WITHOUT_INSTRUCTION + question, check=_prompt_check(
+            STEP_PLACEHOLDERS - {"instruction"}, images)))
+    order = ("template", "without_instruction", "answer")
+    cls = dataclasses.make_dataclass(name, [(key, *fields[key]) for key in order if key in fields],
+                                     bases=(Section,), frozen=True, kw_only=True)
+    cls.__module__ = __name__
+    return cls
+
+
+ActionPromptConfig = _step_prompt("ActionPromptConfig", "What are your next {K} actions?", False)
+PanoRgbPromptConfig = _step_prompt("PanoRgbPromptConfig", "Imagine the panorama around you now: {panorama_words}.",
+                                   True)
+PanoDepthPromptConfig = _step_prompt("PanoDepthPromptConfig", "Imagine the depth of the panorama around you now: "
+                                     "{panorama_words}.", True)
+NextPanoRgbPromptConfig = _step_prompt("NextPanoRgbPromptConfig", "Imagine the panorama around you after your "
+                                       "next action: {panorama_words}.", True)
+NextPanoDepthPromptConfig = _step_prompt("NextPanoDepthPromptConfig", "Imagine the depth of the panorama around "
+                                         "you after your next action: {panorama_words}.", True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReasoningPromptConfig(Section):
+    template: str = setting(_INTRO + "These {num_frames} frames show the path you walked, in order: {frame_images}. "
+                            "What instruction were you following?",
+                            check=_prompt_check(REASONING_PLACEHOLDERS, (frozenset({"frame_images"}),)))
+    answer: str = setting("{answer}", check=_prompt_check(ANSWER_PLACEHOLDERS - {"K", "panorama_words"}))
+
+
 @dataclass(frozen=True, kw_only=True)
 class PromptsConfig(Section):
+    """The prompt of each task: a template with named placeholders (``STEP_PLACEHOLDERS`` and the others above)
+    for the human turn, an answer template for the agent's, and for the panorama tasks a template without the
+    instruction; ``history`` is the sentence ``{history}`` stands for; ``image_token`` marks each image;
+    ``conversations`` adds a column per task and variant in the LLaVA form [{from: human, value}, {from: gpt,
+    value}]."""
+
     with_instruction: Literal["both", "with", "without"] = setting("both")
+    conversations: bool = setting(False)
+    image_token: str = setting("<image>", pattern=(re.compile(r"^\S+$"), "a token without spaces, e.g. '<image>'"))
+    history: str = setting("These are {num_history} frames from your past observations: {history_images}. ",
+                           check=_prompt_check(HISTORY_PLACEHOLDERS, (frozenset({"history_images"}),)))
+    action: ActionPromptConfig = setting(factory=ActionPromptConfig)
+    pano_rgb: PanoRgbPromptConfig = setting(factory=PanoRgbPromptConfig)
+    pano_depth: PanoDepthPromptConfig = setting(factory=PanoDepthPromptConfig)
+    next_pano_rgb: NextPanoRgbPromptConfig = setting(factory=NextPanoRgbPromptConfig)
+    next_pano_depth: NextPanoDepthPromptConfig = setting(factory=NextPanoDepthPromptConfig)
+    instruction_reasoning: ReasoningPromptConfig = setting(factory=ReasoningPromptConfig)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -420,6 +566,9 @@ class OutputConfig(Section):
                                     auto=lambda s, ctx: Path(ctx.base_dir, "build", ctx.lookup("name") or "recipe"))
     shard_bytes: ByteSize = setting(256_000_000, gt=0, le=MAX_FILE_BYTES)
     row_group_bytes: ByteSize = setting(4_000_000, gt=0, le=MAX_FILE_BYTES)
+    # table frames (one row per primitive observation); null: written when history or rows are primitive
+    # (``Recipe.writes_frames_table``; kept null, so that an override of either keeps the default right)
+    frames_table: bool | None = setting(None, check=_referenced_frames_kept)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -434,6 +583,7 @@ class Recipe(Section):
     camera: CameraConfig = setting(factory=CameraConfig)
     history: HistoryConfig = setting(factory=HistoryConfig)
     future_actions: int = setting(3, ge=1, le=100)
+    step_rows: Granularity = setting("merged")  # a step row at every merged step, or at every frame
     panorama: PanoramaConfig = setting(factory=PanoramaConfig)
     depth: DepthConfig = setting(factory=DepthConfig)
     images: ImagesConfig = setting(factory=ImagesConfig)
@@ -448,6 +598,21 @@ class Recipe(Section):
     progress: bool = setting(True, content=False)
     # The file the recipe came from, for error messages; not part of the recipe itself.
     source: str = dataclasses.field(default="", compare=False, repr=False, metadata={"internal": True})
+
+    @property
+    def renders_frames(self) -> bool:
+        """Whether the build renders the frame after every primitive action (not only the merged steps')."""
+        return self._primitive or self.writes_frames_table
+
+    @property
+    def writes_frames_table(self) -> bool:
+        """Whether the build writes table frames (``output.frames_table``; None: when history or rows are
+        primitive)."""
+        return self._primitive if self.output.frames_table is None else self.output.frames_table
+
+    @property
+    def _primitive(self) -> bool:
+        return "primitive" in (self.history.source, self.step_rows)
 
     def with_overrides(self, *, out: str | Path | None = None, workers: int | None = None,
                        limit: int | None = None, executor: str | None = None,

@@ -1,8 +1,10 @@
 """From an episode's step samples and a renderer to Parquet rows.
 
-Each pose is rendered and encoded once: step t's history frames are earlier steps' encoded frames, its
-next-step panorama is step t+1's panorama (the stop step's is its own: the agent does not move), and the
-monocular frame is the front cubemap face when the camera equals a face.
+Each pose is rendered and encoded once, keyed by its frame (``steps`` module docstring): a sample's history
+frames are earlier frames' encoded monocular images, its next-step panorama is the panorama at its
+``next_frame`` (the stop's is its own: the agent does not move), and the monocular frame is the front cubemap
+face when the camera equals a face. A build that renders every frame (``recipe.renders_frames``) renders the
+panorama only where a row needs it, the monocular frame elsewhere.
 """
 from __future__ import annotations
 
@@ -20,13 +22,15 @@ from . import panorama
 from .errors import InputError
 from .geometry import Camera, sensor_view
 from .images import encode_image
-from .prompts import REASONING_TASK, STEP_TASKS, reasoning_prompt, step_prompts
+from .prompts import (REASONING_TASK, STEP_TASKS, answer, conversation, conversation_column, image_answer,
+                      reasoning_prompt, step_prompts, step_variants)
 from .shards import Feature, image, images, structs, value, values
-from .steps import step_samples
+from .steps import StepSample, frame_step_indices, step_samples
 from .history import reasoning_indices
 
 LABEL_FIELDS = [("kind", pa.string()), ("amount", pa.float64()), ("unit", pa.string()), ("text", pa.string())]
 PROMPT_FIELDS = [("task", pa.string()), ("with_instruction", pa.bool_()), ("text", pa.string())]
+MESSAGE_FIELDS = [("from", pa.string()), ("value", pa.string())]
 TIMED_WORD_FIELDS = [("word", pa.string()), ("start_time", pa.float64()), ("end_time", pa.float64())]
 
 # Episode fields that ``inputs.extra_columns`` carries into every row of both tables (null where an episode
@@ -66,15 +70,24 @@ class Timings:
             self.seconds[name] = self.seconds.get(name, 0.0) + secs
 
 
+# The columns that name an episode, and a pose's, in every table.
+EPISODE_FEATURES = (
+    value("split", pa.string(), "dataset split of the episode"),
+    value("scene_id", pa.string(), "scene id as written in the episode file"),
+    value("episode_id", pa.string(), "episode id"),
+    value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
+    value("instruction", pa.string(), "the navigation instruction"),
+)
+POSITION = values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)")
+ROTATION = values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]")
+
+
 def _id_features(recipe) -> list[Feature]:
     return [
-        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps) or <split>/<episode_id>"),
+        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps; f<frame_index> for rows "
+                                        "at every frame) or <split>/<episode_id>"),
         value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
-        value("split", pa.string(), "dataset split of the episode"),
-        value("scene_id", pa.string(), "scene id as written in the episode file"),
-        value("episode_id", pa.string(), "episode id"),
-        value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
-        value("instruction", pa.string(), "the navigation instruction"),
+        *EPISODE_FEATURES,
         value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
     ] + [EXTRA_FEATURES[name] for name in recipe.inputs.extra_columns]
 
@@ -82,10 +95,19 @@ def _id_features(recipe) -> list[Feature]:
 def step_features(recipe) -> list[Feature]:
     """The columns of a per-step row, declared once for the schema, meta/info.json and the dataset card."""
     features = _id_features(recipe) + [
-        value("step", pa.int32(), "index of this merged step in the episode, from 0"),
-        values("position", pa.float64(), "agent base position [x, y, z] in metres, Habitat frame (Y up)"),
+        value("step", pa.int32(), "index of this merged step in the episode, from 0" if recipe.step_rows == "merged"
+              else "index of the merged step this pose belongs to, from 0"),
+    ]
+    if recipe.step_rows == "primitive":
+        features += [
+            value("frame_index", pa.int32(), "index of this pose among the episode's frames (the primitive actions "
+                                             "taken before it; frame_index in table frames); 0 = the start pose"),
+            value("at_merged_step", pa.bool_(), "whether a merged step starts at this pose"),
+        ]
+    features += [
+        POSITION,
         value("yaw", pa.float64(), "heading in radians about +Y; 0 looks along -Z, a left turn is +yaw"),
-        values("rotation", pa.float64(), "heading as a quaternion [x, y, z, w]"),
+        ROTATION,
     ]
     if recipe.actions.tilt_step_deg is not None:
         features.append(value("pitch", pa.float64(), "sensor pitch in radians from the agent's looks, positive "
@@ -94,14 +116,69 @@ def step_features(recipe) -> list[Feature]:
     features += [
         image("rgb", "current monocular RGB frame"),
         images("history", "history frames, oldest first (empty when history.storage is reference)"),
-        values("history_steps", pa.int32(), "step indices (within the episode) of the history frames"),
+        history_index_feature(recipe),
     ] + panorama_features(recipe) + [
         structs("actions", LABEL_FIELDS, "the next K merged actions: kind (forward/left/right/look_up/"
                                          "look_down/stop), amount, unit (cm/degrees/null), text"),
         value("actions_text", pa.string(), "the next K merged actions in words, comma separated"),
         structs("prompts", PROMPT_FIELDS, "one prompt per enabled task and instruction variant"),
-    ]
+    ] + conversation_features(recipe)
     return features
+
+
+def conversation_features(recipe, tasks=None) -> list[Feature]:
+    """The conversation columns (``prompts.conversations``), one per enabled task and variant among
+    ``tasks`` (default: the per-step ones), each a list of {from, value} in the LLaVA form."""
+    if not recipe.prompts.conversations:
+        return []
+    variants = step_variants(recipe.tasks, recipe.prompts.with_instruction) if tasks is None else \
+        [(name, True) for name in tasks if name in recipe.tasks]
+    return [structs(conversation_column(name, flag), MESSAGE_FIELDS,
+                    f"task {name} {'with' if flag else 'without'} the instruction as a LLaVA conversation: "
+                    "[{from: human, value: prompt}, {from: gpt, value: answer}]; each <image> token stands "
+                    "for an image of the task's input columns (then of its target column in the answer), in "
+                    "order")
+            for name, flag in variants]
+
+
+def _index_feature(recipe, of_steps: tuple[str, str], of_frames: tuple[str, str]) -> Feature:
+    """An int32 list column of indices into merged steps or into frames (``history.source``): its
+    ``(name, description)`` of each."""
+    name, description = of_frames if recipe.history.source == "primitive" else of_steps
+    return values(name, pa.int32(), description)
+
+
+def history_index_feature(recipe) -> Feature:
+    """The column of the history frames' indices: merged steps, or frames."""
+    return _index_feature(recipe, ("history_steps", "step indices (within the episode) of the history frames"),
+                          ("history_frames", "frame indices (frame_index in table frames) of the history frames: "
+                                             "N spread uniformly over all the frames before this pose, one after "
+                                             "every primitive action"))
+
+
+def reasoning_index_feature(recipe) -> Feature:
+    """The column of the reasoning frames' indices: merged steps, or frames."""
+    return _index_feature(recipe, ("frame_steps", "step indices of the frames"),
+                          ("frame_indices", "frame indices (frame_index in table frames) of the frames: N spread "
+                                            "uniformly over every frame of the path, one after every primitive "
+                                            "action"))
+
+
+def frame_features(recipe) -> list[Feature]:
+    """The columns of table frames: one row per frame (the pose after every primitive action), in order."""
+    return [
+        value("sample_id", pa.string(), "unique id: <split>/<episode_id>/f<frame_index>"),
+        *EPISODE_FEATURES,
+        value("frame_index", pa.int32(), "index of the frame in the episode: the primitive actions taken before "
+                                         "it; 0 = the start pose; the final stop makes no frame"),
+        value("action", pa.int32(), "the primitive action that led to this frame (STOP=0 FORWARD=1 LEFT=2 "
+                                    "RIGHT=3 LOOK_UP=4 LOOK_DOWN=5); -1 for frame 0"),
+        value("step", pa.int32(), "the merged step this frame belongs to (its pose is where that step's "
+                                  "primitives are being taken)"),
+        POSITION,
+        ROTATION,
+        image("rgb", "monocular RGB frame at this pose (as steps.rgb)"),
+    ]
 
 
 def panorama_features(recipe) -> list[Feature]:
@@ -128,9 +205,9 @@ def reasoning_features(recipe) -> list[Feature]:
     """The columns of a per-episode instruction-reasoning row."""
     return _id_features(recipe) + [
         images("frames", "N frames sampled uniformly over the whole path"),
-        values("frame_steps", pa.int32(), "step indices of the frames"),
+        reasoning_index_feature(recipe),
         value("prompt", pa.string(), "the instruction-reasoning prompt; its target is `instruction`"),
-    ]
+    ] + conversation_features(recipe, [REASONING_TASK.name])
 
 
 @dataclass
@@ -161,9 +238,11 @@ class EncodedPose:
 def render_key(recipe) -> str:
     """Recipes with the same key cast the same rays for the same poses and can share renders."""
     d = recipe.to_dict()
-    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery")} |
+    # the poses rendered, and which get a panorama, follow the rows' and the history's granularity
+    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery", "step_rows")} |
                       {"panorama": {k: d["panorama"][k] for k in ("enabled", "format", "face_size",
-                                                                 "equirect_height")}},
+                                                                 "equirect_height")},
+                       "renders_frames": recipe.renders_frames},
                       sort_keys=True)
 
 
@@ -180,9 +259,10 @@ class PoseRenderer:
         self.mono_is_front_face = (self.pano.enabled and self.pano.format == "cubemap"
                                    and self.camera == Camera(self.pano.face_size, self.pano.face_size, 90.0))
 
-    def render(self, poses) -> list[RenderedPose]:
+    def render(self, poses, with_panorama: bool = True) -> list[RenderedPose]:
+        """The rendered ``poses``; ``with_panorama=False`` renders the monocular frame alone."""
         with self.timings.stage("render"):
-            if not self.pano.enabled:
+            if not (self.pano.enabled and with_panorama):
                 panos = [(np.empty((0, 1, 1, 3), np.uint8), np.empty((0, 1, 1), np.float32))] * len(poses)
             elif self.pano.format == "cubemap":
                 panos = [panorama.render_cubemap(self.renderer, pose, self.pano.face_size, self.sensor_height)
@@ -194,8 +274,8 @@ class PoseRenderer:
                          for pose in poses]
             front = panorama.FACE_NAMES.index("front")
             # the level front face is the monocular frame of a pose whose camera is level too
-            faces = [front if self.mono_is_front_face and pose.pitch + self.mount_pitch == 0.0 else None
-                     for pose in poses]
+            shares_face = with_panorama and self.mono_is_front_face
+            faces = [front if shares_face and pose.pitch + self.mount_pitch == 0.0 else None for pose in poses]
             views = [sensor_view(pose, self.camera, self.sensor_height, self.mount_pitch)
                      for pose, face in zip(poses, faces) if face is None]
             frames = iter(self.renderer.render(views)[0] if views else ())
@@ -262,35 +342,51 @@ def depth_encoding(recipe) -> depth_codec.DepthEncoding:
 def episode_steps(episode, recipe):
     """The merged step samples of ``episode`` under ``recipe``'s action, history and label settings."""
     return step_samples(episode, action_space=recipe.actions, future_actions=recipe.future_actions,
-                        history_frames=recipe.history.frames, history_policy=recipe.history.policy)
+                        history_frames=recipe.history.frames, history_policy=recipe.history.policy,
+                        rows=recipe.step_rows, history_source=recipe.history.source)
 
 
-def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
-    """Rows of one episode from its step samples and their encoded poses: ``[(step_row, image_bytes)]`` and
+def panorama_frames(steps: list[StepSample]) -> list[int]:
+    """The frames whose panorama a row shows: each row's own and its next frame, in order."""
+    return sorted({frame for step in steps for frame in (step.frame, step.next_frame)})
+
+
+def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, EncodedPose]) \
+        -> tuple[list[tuple[dict, int]], tuple[dict, int]]:
+    """Rows of one episode from its step samples and their encoded poses by frame (the rows' frames and next
+    frames with their panorama, and the history frames): ``[(step_row, image_bytes)]`` and
     ``(reasoning_row, image_bytes)``."""
     ids = {
         "source": episode.source, "split": episode.split, "scene_id": episode.scene_id,
         "episode_id": str(episode.episode_id), "trajectory_id": str(episode.trajectory_id),
-        "instruction": episode.instruction, "num_steps": len(steps),
+        "instruction": episode.instruction, "num_steps": steps[0].num_steps,
         **extra_values(episode, recipe.inputs.extra_columns),
     }
     embed_history = recipe.history.storage == "embed"
+    step_frames = [step.frame for step in steps if step.at_merged_step]
+    history_frame = (lambda i: i) if recipe.history.source == "primitive" else step_frames.__getitem__
+    history_column = history_index_feature(recipe).name
+    primitive_rows = recipe.step_rows == "primitive"
     rows = []
-    for t, step in enumerate(steps):
-        now, nxt = encoded[t], encoded[min(t + 1, len(steps) - 1)]
-        history = [encoded[i].rgb for i in step.history] if embed_history else []
+    for step in steps:
+        now, nxt = encoded[step.frame], encoded[step.next_frame]
+        history = [encoded[history_frame(i)].rgb for i in step.history] if embed_history else []
         labels = [label.to_dict() for label in step.labels]
         row = {
-            **ids, "sample_id": f"{episode.split}/{episode.episode_id}/{t}", "step": t,
+            **ids, "sample_id": f"{episode.split}/{episode.episode_id}/" + (f"f{step.frame}" if primitive_rows
+                                                                             else str(step.step)),
+            "step": step.step,
+            **({"frame_index": step.frame, "at_merged_step": step.at_merged_step} if primitive_rows else {}),
             "position": step.pose.position.tolist(), "yaw": step.pose.yaw,
             "rotation": step.pose.quaternion.tolist(),
             **({"pitch": step.pose.pitch} if recipe.actions.tilt_step_deg is not None else {}),
-            "rgb": now.rgb, "history": history, "history_steps": list(step.history),
+            "rgb": now.rgb, "history": history, history_column: list(step.history),
             "actions": labels, "actions_text": ", ".join(label["text"] for label in labels),
-            "prompts": step_prompts(recipe.tasks, episode.instruction, len(step.history),
-                                    recipe.future_actions, recipe.prompts.with_instruction,
-                                    recipe.panorama.format),
+            "prompts": step_prompts(recipe.tasks, recipe.prompts, episode.instruction, len(step.history),
+                                    recipe.future_actions, recipe.panorama.format),
         }
+        if recipe.prompts.conversations:
+            row.update(step_conversations(recipe, row, len(now.pano_rgb)))
         if recipe.panorama.enabled:
             row.update(pano_rgb=now.pano_rgb, pano_depth=now.pano_depth,
                        next_pano_rgb=nxt.pano_rgb, next_pano_depth=nxt.pano_depth)
@@ -298,11 +394,47 @@ def episode_rows(episode, recipe, steps, encoded: list[EncodedPose]) -> tuple[li
                 row.update(pano_depth_mm=now.pano_depth_mm, next_pano_depth_mm=nxt.pano_depth_mm)
         nbytes = now.nbytes + nxt.nbytes + sum(len(h["bytes"]) for h in history)
         rows.append((row, nbytes))
-    frame_steps = reasoning_indices(len(steps), recipe.history.frames)
-    frames = [encoded[i].rgb for i in frame_steps]
+    # the path's frames, like the history: the merged steps' or every frame (history.source)
+    path = range(len(episode.actions)) if recipe.history.source == "primitive" else step_frames
+    picked = reasoning_indices(len(path), recipe.history.frames)
+    frames = [encoded[path[i]].rgb for i in picked]
     reasoning = {**ids, "sample_id": f"{episode.split}/{episode.episode_id}", "frames": frames,
-                 "frame_steps": list(frame_steps), "prompt": reasoning_prompt(len(frames))}
+                 reasoning_index_feature(recipe).name: list(picked),
+                 "prompt": reasoning_prompt(recipe.prompts, len(frames))}
+    if recipe.prompts.conversations:
+        reasoning[conversation_column(REASONING_TASK.name)] = conversation(
+            reasoning["prompt"], answer(recipe.prompts, REASONING_TASK.name, episode.instruction.strip(),
+                                        recipe.future_actions, recipe.panorama.format))
     return rows, (reasoning, sum(len(f["bytes"]) for f in frames))
+
+
+def step_conversations(recipe, row: dict, num_faces: int) -> dict:
+    """The conversation columns of a step ``row`` (with its prompts and actions_text filled in): the prompt,
+    then the answer: the actions in words, or an image token per panorama face of the target."""
+    config = recipe.prompts
+    columns = {}
+    for prompt in row["prompts"]:
+        name = prompt["task"]
+        target = row["actions_text"] if name == "action" else image_answer(config, num_faces)
+        columns[conversation_column(name, prompt["with_instruction"])] = conversation(
+            prompt["text"], answer(config, name, target, recipe.future_actions, recipe.panorama.format))
+    return columns
+
+
+def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[tuple[dict, int]]:
+    """Rows of table frames of one episode: ``[(frame_row, image_bytes)]``, one per frame in order, from its
+    frame ``poses`` (``replay(episode)``) and their encoded poses by frame."""
+    steps = frame_step_indices(episode.actions, recipe.actions)
+    rows = []
+    for f, pose in enumerate(poses):
+        rgb = encoded[f].rgb
+        rows.append(({"sample_id": f"{episode.split}/{episode.episode_id}/f{f}", "split": episode.split,
+                      "scene_id": episode.scene_id, "episode_id": str(episode.episode_id),
+                      "trajectory_id": str(episode.trajectory_id), "instruction": episode.instruction,
+                      "frame_index": f, "action": int(episode.actions[f - 1]) if f else -1,
+                      "step": steps[f], "position": pose.position.tolist(),
+                      "rotation": pose.quaternion.tolist(), "rgb": rgb}, len(rgb["bytes"])))
+    return rows
 
 
 def extra_values(episode, columns) -> dict:

@@ -26,6 +26,12 @@ inputs:
                                   #   timed_instruction, instruction_tokens (the two lists repeat in each row),
                                   #   geodesic_distance; r2r_ce/synthetic have only the last two; default none,
                                   #   rxr_ce [role, language, instruction_id, annotator_id, edit_distance]
+  max_instruction_chars: 50000    # size caps of the built-in readers, checked as a file is read (a .gz counts
+                                  #   inflated), each refusal one line naming the file and the field: characters
+                                  #   of one instruction, 1..10^8; default 50000
+  max_episode_bytes: 16MB         # JSON text of one episode (a record, a ground-truth entry, a JSONL line),
+                                  #   1kB..10GB; default 16MB
+  max_episode_file_bytes: 16GB    # one episode or ground-truth file, inflated, 1kB..100TB; default 16GB
   synthetic:                      # synthetic only
     seed: 0                       # integer 0..2^32-1: random seed of the house and its trajectories; default 0
     episodes: 24                  # integer 1..100000: number of episodes; default 24
@@ -51,7 +57,8 @@ renderer:
   settings: {}                    # free-form keyword arguments for the backend; default none. raycast:
                                   #   threads (1), texture_lod (true: mipmapped textures, as habitat-sim),
                                   #   supersample (1: one ray per pixel; k: k x k, RGB box-filtered);
-                                  #   pybullet: near, far, double_sided, supersample
+                                  #   pybullet: near, far, double_sided, supersample; gl: near, far,
+                                  #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample
 
 camera:                           # the monocular agent camera
   hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90
@@ -67,16 +74,24 @@ history:
                                   #   or repeat some to always give `frames`; default pad
   storage: embed                  # embed | reference: history images inside each row, or only the indices
                                   #   of earlier rows; default embed
+  source: merged                  # merged | primitive: the observations history frames are spread over: the
+                                  #   merged steps', or the frame after every primitive action (25 cm /
+                                  #   15 degrees; the seed method's "full sequence of past observations");
+                                  #   default merged (render cost: README, Primitive granularity)
 
 future_actions: 3                 # integer 1..100: future merged actions each sample predicts; default 3
+step_rows: merged                 # merged | primitive: a step row at every merged step, or at every frame
+                                  #   (labels: the next K merged actions from that pose; frame_index and
+                                  #   at_merged_step tell which); default merged
 
 panorama:
   enabled: true                   # render a panorama per step; default true
   format: cubemap                 # cubemap | equirect; default cubemap
   face_size: 224                  # cubemap face edge, pixels, 8..4096; default 224
   equirect_height: null           # equirect height, pixels, 8..4096 (width is twice this); default null =
-                                  #   2 x face_size (448 x 896 for 224 px faces): 180 / height degrees per
-                                  #   pixel, as fine as the faces' 90 / face_size
+                                  #   ceil(pi x face_size), at most 4096 (704 x 1408 for 224 px faces):
+                                  #   180 / height degrees per pixel, as fine as the faces' finest on the
+                                  #   horizon (57.3 / face_size at their edges; 115 / face_size at centres)
 
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log
@@ -101,6 +116,38 @@ tasks:                            # samples to produce; default all (without pan
 
 prompts:
   with_instruction: both          # both | with | without: prompt variants with/without the instruction
+  conversations: false            # also a column per task and variant in the LLaVA form, conversations_<task>
+                                  #   (_no_instruction for the variant without): [{from: human, value: prompt},
+                                  #   {from: gpt, value: answer}]; default false
+  image_token: "<image>"          # the token that marks each image in a prompt (and an image answer)
+  # Templates (str.format, named placeholders; an unknown one is refused when the recipe loads). Per-step
+  # tasks: {history} (the history sentence below, empty without history frames) or {history_images} (the
+  # tokens alone), {current_image}, {instruction}, {K} (future_actions), {panorama_words}; each image
+  # placeholder exactly once. Answers: {answer} (the actions in words; an image token per target image; the
+  # instruction), {K}, {panorama_words}. The defaults follow; recipes/monodream.yaml puts the history first.
+  history: "These are {num_history} frames from your past observations: {history_images}. "
+  action:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. What are your next {K} actions?'
+    answer: "{answer}"
+  pano_rgb:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the panorama around you now: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the panorama around you now: {panorama_words}."
+    answer: "{answer}"
+  pano_depth:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the depth of the panorama around you now: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the depth of the panorama around you now: {panorama_words}."
+    answer: "{answer}"
+  next_pano_rgb:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the panorama around you after your next action: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the panorama around you after your next action: {panorama_words}."
+    answer: "{answer}"
+  next_pano_depth:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the depth of the panorama around you after your next action: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the depth of the panorama around you after your next action: {panorama_words}."
+    answer: "{answer}"
+  instruction_reasoning:          # placeholders {frame_images}, {num_frames}; answer: {answer} (the instruction)
+    template: "You are a navigation agent in an indoor environment. These {num_frames} frames show the path you walked, in order: {frame_images}. What instruction were you following?"
+    answer: "{answer}"
 
 recovery:                         # DAgger-style recovery data: perturbed rollouts labelled by an oracle
   enabled: false                  # also make recovery rollouts of every episode; default false
@@ -123,6 +170,9 @@ output:
   dir: ../build/demo              # output folder; default build/<name> beside the recipe
   shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6), at most 10GB; default 256MB
   row_group_bytes: 4MB            # Parquet row group size: small, for shuffled reads; at most 10GB; default 4MB
+  frames_table: null              # true | false | null: write table frames (data/frames: one row per
+                                  #   frame, its pose, primitive action and RGB); null = when history.source
+                                  #   or step_rows is primitive
 
 workers: 1                        # integer >= 1: parallel worker processes; default 1
 executor: local                   # local | ray; default local

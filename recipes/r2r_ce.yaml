@@ -29,6 +29,8 @@ inputs:
   up_axis: z                      # y | z: the scene meshes' up axis; default z for r2r_ce/rxr_ce (MP3D is Z-up)
   limit: null                     # integer >= 1: build only the first N episodes; null = all
   episode_ids: null               # list of episode ids to keep (integers or strings); null = all
+  # max_instruction_chars / max_episode_bytes / max_episode_file_bytes: size caps (50000, 16MB, 16GB
+                                  #   inflated); see demo.yaml
   # synthetic: synthetic only
 
 actions:
@@ -46,11 +48,12 @@ actions:
     stop: "stop"                  # no placeholder
 
 renderer:
-  name: raycast                   # renderer backend (built in: raycast, pybullet); default raycast
+  name: raycast                   # renderer backend (built in: raycast, pybullet, gl); default raycast
   settings: {}                    # free-form keyword arguments for the backend; default none. raycast:
                                   #   threads (1), texture_lod (true: mipmapped textures, as habitat-sim),
                                   #   supersample (1: one ray per pixel; k: k x k, RGB box-filtered);
-                                  #   pybullet: near, far, double_sided, supersample
+                                  #   pybullet: near, far, double_sided, supersample; gl: near, far,
+                                  #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample
 
 camera:                           # the monocular agent camera
   hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90 (RGB_SENSOR.HFOV)
@@ -66,16 +69,24 @@ history:
                                   #   or repeat some to always give `frames`; default pad
   storage: embed                  # embed | reference: history images inside each row, or only the indices
                                   #   of earlier rows; default embed
+  source: merged                  # merged | primitive: the observations history frames are spread over: the
+                                  #   merged steps', or the frame after every primitive action (25 cm /
+                                  #   15 degrees; the seed method's "full sequence of past observations");
+                                  #   default merged (render cost: README, Primitive granularity)
 
 future_actions: 3                 # integer >= 1: future merged actions each sample predicts; default 3
+step_rows: merged                 # merged | primitive: a step row at every merged step, or at every frame
+                                  #   (labels: the next K merged actions from that pose; frame_index and
+                                  #   at_merged_step tell which); default merged
 
 panorama:
   enabled: true                   # render a panorama per step; default true
   format: cubemap                 # cubemap | equirect; default cubemap
   face_size: 224                  # cubemap face edge, pixels, >= 8; default 224
   equirect_height: null           # equirect height, pixels, >= 8 (width is twice this); default null =
-                                  #   2 x face_size (448 x 896 for 224 px faces): 180 / height degrees per
-                                  #   pixel, as fine as the faces' 90 / face_size
+                                  #   ceil(pi x face_size), at most 4096 (704 x 1408 for 224 px faces):
+                                  #   180 / height degrees per pixel, as fine as the faces' finest on the
+                                  #   horizon (57.3 / face_size at their edges; 115 / face_size at centres)
 
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log
@@ -100,6 +111,38 @@ tasks:                            # samples to produce; default all (without pan
 
 prompts:
   with_instruction: both          # both | with | without: prompt variants with/without the instruction
+  conversations: false            # also a column per task and variant in the LLaVA form, conversations_<task>
+                                  #   (_no_instruction for the variant without): [{from: human, value: prompt},
+                                  #   {from: gpt, value: answer}]; default false
+  image_token: "<image>"          # the token that marks each image in a prompt (and an image answer)
+  # Templates (str.format, named placeholders; an unknown one is refused when the recipe loads). Per-step
+  # tasks: {history} (the history sentence below, empty without history frames) or {history_images} (the
+  # tokens alone), {current_image}, {instruction}, {K} (future_actions), {panorama_words}; each image
+  # placeholder exactly once. Answers: {answer} (the actions in words; an image token per target image; the
+  # instruction), {K}, {panorama_words}. The defaults follow; recipes/monodream.yaml puts the history first.
+  history: "These are {num_history} frames from your past observations: {history_images}. "
+  action:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. What are your next {K} actions?'
+    answer: "{answer}"
+  pano_rgb:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the panorama around you now: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the panorama around you now: {panorama_words}."
+    answer: "{answer}"
+  pano_depth:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the depth of the panorama around you now: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the depth of the panorama around you now: {panorama_words}."
+    answer: "{answer}"
+  next_pano_rgb:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the panorama around you after your next action: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the panorama around you after your next action: {panorama_words}."
+    answer: "{answer}"
+  next_pano_depth:
+    template: 'You are a navigation agent in an indoor environment. Your instruction is: "{instruction}" {history}This is your current view: {current_image}. Imagine the depth of the panorama around you after your next action: {panorama_words}.'
+    without_instruction: "You are a navigation agent in an indoor environment. {history}This is your current view: {current_image}. Imagine the depth of the panorama around you after your next action: {panorama_words}."
+    answer: "{answer}"
+  instruction_reasoning:          # placeholders {frame_images}, {num_frames}; answer: {answer} (the instruction)
+    template: "You are a navigation agent in an indoor environment. These {num_frames} frames show the path you walked, in order: {frame_images}. What instruction were you following?"
+    answer: "{answer}"
 
 recovery:                         # DAgger-style recovery data: perturbed rollouts labelled by an oracle
   enabled: false                  # also make recovery rollouts of every episode; default false
@@ -124,6 +167,9 @@ output:
   dir: ../build/r2r_ce            # output folder; default build/<name> beside the recipe
   shard_bytes: 256MB              # target Parquet shard size: bytes or "256MB", "1GiB" (MB = 10^6); default 256MB
   row_group_bytes: 4MB            # Parquet row group size: small, for shuffled reads; default 4MB
+  frames_table: null              # true | false | null: write table frames (data/frames: one row per
+                                  #   frame, its pose, primitive action and RGB); null = when history.source
+                                  #   or step_rows is primitive
 
 workers: 1                        # integer >= 1: parallel worker processes; default 1
 executor: local                   # local | ray; default local

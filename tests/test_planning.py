@@ -113,11 +113,12 @@ def test_a_shard_plan_ships_as_its_own_episodes_not_the_store(tmp_path):
     assert shipped.episodes[0].actions == (1, 1, 2, 0)
 
 
-@pytest.mark.parametrize("max_merge", [1, 3])
-def test_the_step_count_is_the_number_of_step_samples(tmp_path, max_merge):
-    recipe = load_recipe(small_recipe(tmp_path, {"actions.max_merge": max_merge}))
+@pytest.mark.parametrize("max_merge, rows", [(1, "merged"), (3, "merged"), (3, "primitive")])
+def test_the_step_count_is_the_number_of_step_samples(tmp_path, max_merge, rows):
+    recipe = load_recipe(small_recipe(tmp_path, {"actions.max_merge": max_merge, "step_rows": rows}))
     episodes = list(read_inputs(recipe, resolve_inputs(recipe)))
-    assert [step_count(e, recipe.actions) for e in episodes] == [len(episode_steps(e, recipe)) for e in episodes]
+    assert [step_count(e, recipe.actions, rows) for e in episodes] == [len(episode_steps(e, recipe))
+                                                                      for e in episodes]
 
 
 class Terminal(io.StringIO):

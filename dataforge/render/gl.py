@@ -10,8 +10,8 @@ How it meets the contract that ``raycast`` sets (see render/__init__.py):
   24-bit z-buffer only decides what is in front; ``near`` and ``far`` (metres) bound what is drawn.
 * Colour: unlit, as shading.py defines it: the texture, the interpolated vertex colours or the flat colour,
   written to an 8-bit target (rounded to nearest). Textures are mipmapped (glGenerateMipmap) and sampled
-  trilinearly with repeat wrap (GL_LINEAR_MIPMAP_LINEAR, GL_LINEAR, GL_REPEAT) unless the part's glTF sampler
-  says otherwise, without anisotropic filtering; v = 0 is the image's bottom row, as in shading.py.
+  trilinearly with repeat wrap (GL_LINEAR_MIPMAP_LINEAR, GL_LINEAR, GL_REPEAT) unless the part's sampler
+  (``MeshPart.sampler``) says otherwise, without anisotropic filtering; v = 0 is the image's bottom row, as in shading.py.
 * Both faces of every triangle are drawn, unless ``cull_back_faces`` (for meshes whose counter-clockwise
   faces all face the viewer).
 * Culling: rasterising costs time per triangle drawn, so each part's triangles are ordered along a Morton curve
@@ -43,10 +43,11 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import View
+from ..geometry import Camera, View
+from ..gltf_samplers import TextureSampler
 from ..scenes import Scene
 from . import shared_camera
-from .shading import check_part, is_textured, part_vertex_rgb
+from .shading import check_part, check_supersample, is_textured, part_vertex_rgb, supersampled
 
 try:
     import moderngl
@@ -59,14 +60,6 @@ OCCLUSION_MIN_FACES = 1024  # chunks of fewer triangles are drawn without an occ
 FIRST_WAVE = 8  # nearest chunks drawn before any occlusion test
 BOX_MARGIN = 1e-3  # relative, and metres: an occlusion test's box is this much larger than its chunk's
 GL_VERSION = 330
-# glTF samplers use OpenGL's enums; these are glTF's defaults where the file leaves a field out.
-GL_NEAREST, GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR = 0x2600, 0x2601, 0x2703
-GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT = 0x2901, 0x812F, 0x8370
-MAG_FILTERS = (GL_NEAREST, GL_LINEAR)
-MIN_FILTERS = (GL_NEAREST, GL_LINEAR, 0x2700, 0x2701, 0x2702, GL_LINEAR_MIPMAP_LINEAR)
-WRAPS = (GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT)
-DEFAULT_SAMPLER = {"magFilter": GL_LINEAR, "minFilter": GL_LINEAR_MIPMAP_LINEAR, "wrapS": GL_REPEAT,
-                   "wrapT": GL_REPEAT}
 _GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, _GL_TEXTURE_WRAP_T = 0x0DE1, 0x2802, 0x2803
 
 _VERTEX_SHADER = """
@@ -130,7 +123,9 @@ class GLRenderer:
     from behind (counter-clockwise = front), for meshes that allow it. ``threads``: llvmpipe's rasteriser
     threads (``LP_NUM_THREADS``), fixed per process by its first context; 0 rasterises in the calling thread.
     Ignored on a GPU. ``occlusion_culling``: skip chunks hidden behind nearer ones (changes no pixel).
-    ``chunk_faces``: triangles per culling chunk.
+    ``chunk_faces``: triangles per culling chunk. ``supersample``: k renders each view at k times its width and
+    height and box-filters the RGB (misses count as black), as raycast's; depth is the pixel centres' (for even
+    k from a second render at the view's own size). 1 (default) is one sample per pixel, as habitat-sim renders.
     """
 
     name = "gl"
@@ -139,7 +134,8 @@ class GLRenderer:
     fork_safe = False
 
     def __init__(self, scene: Scene, near: float = 0.01, far: float = 1000.0, cull_back_faces: bool = False,
-                 occlusion_culling: bool = True, threads: int = 0, chunk_faces: int = CHUNK_FACES):
+                 occlusion_culling: bool = True, threads: int = 0, chunk_faces: int = CHUNK_FACES,
+                 supersample: int = 1):
         for index in range(len(scene.parts)):
             check_part(scene, index)
         self.near, self.far = float(near), float(far)
@@ -153,10 +149,11 @@ class GLRenderer:
         if int(chunk_faces) < 1:
             raise InputError("", "renderer.settings.chunk_faces",
                              f"expected a positive count, got {chunk_faces}")
+        self.supersample = check_supersample(supersample)
         self.cull_back_faces = bool(cull_back_faces)
         self.occlusion_culling = bool(occlusion_culling)
         self._mesh = SceneMesh.build(scene, int(chunk_faces))
-        self._samplers = [part_sampler(scene, index) for index in range(len(scene.parts))]
+        self._samplers = [part.sampler for part in scene.parts]
         self._gpu: _SceneResources | None = None
 
     @classmethod
@@ -173,11 +170,14 @@ class GLRenderer:
 
     def render(self, views: Sequence[View]) -> tuple[np.ndarray, np.ndarray]:
         """RGB (N, H, W, 3) uint8 and z-depth (N, H, W) float32 metres (0 = no hit) for views of one camera."""
-        camera = shared_camera(views)
-        rgb = np.empty((len(views), camera.height, camera.width, 3), np.uint8)
-        depth = np.empty((len(views), camera.height, camera.width), np.float32)
-        self._resources().draw(self, views, rgb, depth)
-        return rgb, depth
+        def render_at(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+            rgb = np.empty((len(views), camera.height, camera.width, 3), np.uint8)
+            depth = np.empty((len(views), camera.height, camera.width), np.float32)
+            seen = views if camera == views[0].camera else [View(v.origin, v.rotation, camera) for v in views]
+            self._resources().draw(self, seen, rgb, depth)
+            return rgb, depth
+
+        return supersampled(render_at, shared_camera(views), self.supersample)
 
     def close(self) -> None:
         if self._gpu is not None and self._gpu.pid == os.getpid():
@@ -320,21 +320,6 @@ def occlusion_waves(count: int) -> list[tuple[int, int]]:
     return waves
 
 
-def part_sampler(scene: Scene, index: int) -> dict:
-    """The part's glTF sampler (``MeshPart.texture_sampler``) over these defaults (glTF's wrap; trilinear
-    mipmapping where the file leaves the filters open, as habitat-sim renders); InputError for a value glTF
-    does not define."""
-    part = scene.parts[index]
-    sampler = dict(DEFAULT_SAMPLER)
-    sampler.update({k: v for k, v in (part.texture_sampler or {}).items() if k in DEFAULT_SAMPLER and v is not None})
-    for key, allowed in (("magFilter", MAG_FILTERS), ("minFilter", MIN_FILTERS), ("wrapS", WRAPS),
-                         ("wrapT", WRAPS)):
-        if sampler[key] not in allowed:
-            raise InputError(scene.path, f"parts[{index}].texture_sampler.{key}",
-                             f"expected one of {', '.join(map(str, allowed))} (glTF), got {sampler[key]!r}")
-    return sampler
-
-
 # --- the per-process context ---------------------------------------------------------------------------------
 
 
@@ -417,7 +402,7 @@ def start_error(message: str) -> str:
 
 
 class _SceneResources:
-    def __init__(self, process: _ProcessContext, mesh: SceneMesh, samplers: list[dict]):
+    def __init__(self, process: _ProcessContext, mesh: SceneMesh, samplers: list[TextureSampler]):
         self.pid = process.pid
         self.mesh = mesh
         ctx = self.ctx = process.context
@@ -538,7 +523,7 @@ class _SceneResources:
         self.framebuffers = {}
 
 
-def _texture(ctx, levels: list[np.ndarray], sampler: dict, index: int):
+def _texture(ctx, levels: list[np.ndarray], sampler: TextureSampler, index: int):
     """A mipmapped texture of ``levels`` (level 0, then the file's own mip levels, if any; bottom row first)
     with the sampler's filters and wrap modes. glGenerateMipmap makes the levels the file does not have."""
     image = levels[0]
@@ -549,16 +534,13 @@ def _texture(ctx, levels: list[np.ndarray], sampler: dict, index: int):
                                                         f"texture, {limit} px")
     texture = ctx.texture((width, height), 3, image.tobytes(), alignment=1)
     texture.build_mipmaps()
-    for level, mip in enumerate(levels[1:], start=1):
-        expected = (max(1, height >> level), max(1, width >> level))
-        if mip.shape[:2] != expected:
-            raise InputError("", f"parts[{index}].texture_mips", f"level {level} is {mip.shape[1]}x{mip.shape[0]}, "
-                                                                 f"expected {expected[1]}x{expected[0]}")
+    for level, mip in enumerate(levels[1:], start=1):  # their sizes checked by check_part
         texture.write(mip.tobytes(), level=level, alignment=1)
-    texture.filter = (sampler["minFilter"], sampler["magFilter"])
+    enums = sampler.gl_enums()
+    texture.filter = (enums["minFilter"], enums["magFilter"])
     texture.use(0)
-    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, sampler["wrapS"])
-    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_T, sampler["wrapT"])
+    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, enums["wrapS"])
+    _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_T, enums["wrapT"])
     return texture
 
 

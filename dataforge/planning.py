@@ -10,7 +10,7 @@ episode read is checked, replayed for its step count and written, pickled, to a 
 pass over the store, and each shard's episodes are read back from it when the shard runs, or when it is
 shipped to a worker process or a Ray task (a shard plan pickles as its own episodes, never the store). Memory
 holds one episode and the shard list, whatever the number of episodes; the store takes about 2 KB of disk an
-episode and is removed by ``BuildPlan.close``.
+episode and is removed by ``BuildPlan.close``; a full ``TMPDIR`` is the OSError ENOSPC naming the store's folder.
 """
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ from .inputs import Inputs, readable_episodes, resolve_inputs
 from .progress import progress_bar
 from .recipe import Recipe
 from .steps import step_count
+from .trajectories.split_index import disk_full_named
 
 # Rough encoded bytes per pixel, used only to size shards before anything is rendered (measured on the demo
 # house; colormapped depth is smooth and compresses far better than RGB).
@@ -105,7 +106,7 @@ class PlanStore:
             self._flush()
 
     def _flush(self) -> None:
-        with self._lock, self._db:
+        with self._lock, disk_full_named(self._folder.name), self._db:
             self._db.executemany("INSERT INTO episode VALUES (?, ?, ?, ?, ?, ?)", self._pending)
         self._pending = []
 
@@ -113,7 +114,7 @@ class PlanStore:
         """``(split rank, scene id, seq, steps)`` of every episode, by scene, then split rank, then read order
         (scene ids compare as ``sorted`` does: SQLite compares UTF-8 bytes, which orders as code points)."""
         self._flush()
-        with self._lock:
+        with self._lock, disk_full_named(self._folder.name):
             self._db.execute("CREATE INDEX IF NOT EXISTS by_group ON episode (scene, split, seq, steps)")
             rows = self._db.execute("SELECT split, scene, seq, steps FROM episode ORDER BY scene, split, seq")
         while True:

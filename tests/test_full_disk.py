@@ -70,7 +70,7 @@ def test_a_full_temporary_folder_while_reading_the_ground_truth_is_one_line_nami
 
 
 def test_a_full_disk_outside_the_output_folder_names_the_folder_of_the_file(tmp_path, capsys, monkeypatch):
-    def disk_full(recipe):
+    def disk_full(recipe, **options):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "cache" / "house.glb"))
 
     monkeypatch.setattr(builder, "plan_build", disk_full)  # as when the demo bundle is generated

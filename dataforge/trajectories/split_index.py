@@ -43,6 +43,17 @@ def reporting(items: Iterable, on_items: Callable[[int], None] | None) -> Iterat
         on_items(count % REPORT_ENTRIES)
 
 
+@contextmanager
+def disk_full_named(folder: str):
+    """sqlite's "database or disk is full" as the OSError ENOSPC of the database's ``folder`` (in ``TMPDIR``)."""
+    try:
+        yield
+    except sqlite3.OperationalError as err:
+        if "database or disk is full" not in str(err):
+            raise
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), folder) from None
+
+
 class SplitIndex:
     """The ground truth of one episode file at a time by episode id, and the ids seen so far with the file
     that gave each: several files may share one index (RxR-CE's roles, whose ids must be unique across them),
@@ -95,15 +106,8 @@ class SplitIndex:
             return self._files[row[0]]
         return None
 
-    @contextmanager
     def _disk_full_named(self):
-        """sqlite's "database or disk is full" as the OSError ENOSPC of the index's folder (in ``TMPDIR``)."""
-        try:
-            yield
-        except sqlite3.OperationalError as err:
-            if "database or disk is full" not in str(err):
-                raise
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), self._folder.name) from None
+        return disk_full_named(self._folder.name)
 
     def close(self) -> None:
         self._db.close()

@@ -70,12 +70,12 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     for recipe in recipes:
         _check_renderer(recipe)
     first = recipes[0]
-    plan = plan_build(first)
+    plan = plan_build(first, progress=progress and first.progress)
     inputs = input_fingerprint(first, plan.inputs)
     folders = [OutputFolder(recipe.output.dir, recipe.output.storage_options) for recipe in recipes]
     locked: list[OutputFolder] = []  # a folder that another build holds is never cleaned up by this one
     prepared: list[OutputFolder] = []
-    with ExitStack() as locks, _naming_a_full_disk(locked):
+    with plan, ExitStack() as locks, _naming_a_full_disk(locked):
         try:
             for recipe, folder in zip(recipes, folders):
                 locks.enter_context(folder.lock())

@@ -143,7 +143,7 @@ def _record_matches(record: dict, plan, storage) -> bool:
     try:
         recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
-        same_episodes = sorted(recorded) == sorted(str(e.episode_id) for e in plan.episodes)
+        same_episodes = sorted(recorded) == sorted(plan.episode_ids)
         # the same recipe (a resumed build) writes the same tables: steps, reasoning and maybe frames
         return same_episodes and {"steps", "reasoning"} <= set(record["files"]) and \
             all(_file_matches(storage, f) for f in files)

@@ -14,7 +14,7 @@ import bisect
 import dataclasses
 from dataclasses import dataclass
 
-from dataforge.actions import MergedAction, future_labels, merge
+from dataforge.actions import MergedAction, future_labels, merge, merged_starts
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.history import history_indices
@@ -72,10 +72,7 @@ def step_samples(episode: Episode, action_space: ActionsConfig | None = None,
         if given not in GRANULARITIES:
             raise ValueError(f"unknown {name} {given!r} (expected one of {GRANULARITIES})")
     space = action_space or episode_action_space(episode)
-    check_space(episode, space)
-    if episode.actions is None:
-        raise InputError("", f"episode {episode.episode_id}.actions",
-                         "missing: no ground truth; generate actions with follow_reference_path")
+    check_episode(episode, space)
     poses = replay(episode)
     merged = merge(episode.actions, space)
     starts = [action.start for action in merged]
@@ -108,6 +105,25 @@ def plan_from(actions, frame: int, space: ActionsConfig) -> list[MergedAction]:
     from the episode's first primitive). At a merged step's frame it is the episode's own merged steps from
     there: runs are cut from their first primitive."""
     return [dataclasses.replace(a, start=a.start + frame) for a in merge(list(actions)[frame:], space)]
+
+
+def step_count(episode: Episode, action_space: ActionsConfig | None = None, rows: str = "merged") -> int:
+    """How many samples ``step_samples`` makes of ``episode`` with ``rows``, after the same checks (the replay
+    included), without making them (planning counts the steps of every episode)."""
+    if rows not in GRANULARITIES:
+        raise ValueError(f"unknown rows {rows!r} (expected one of {GRANULARITIES})")
+    space = action_space or episode_action_space(episode)
+    check_episode(episode, space)
+    replay(episode)
+    return len(merged_starts(episode.actions, space.max_merge)[1]) if rows == "merged" else len(episode.actions)
+
+
+def check_episode(episode: Episode, space: ActionsConfig) -> None:
+    """InputError unless ``episode`` has actions recorded in ``space``'s step sizes."""
+    check_space(episode, space)
+    if episode.actions is None:
+        raise InputError("", f"episode {episode.episode_id}.actions",
+                         "missing: no ground truth; generate actions with follow_reference_path")
 
 
 def episode_action_space(episode: Episode) -> ActionsConfig:

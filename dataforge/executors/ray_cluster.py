@@ -21,6 +21,7 @@ import logging
 import os
 import socket
 import time
+from itertools import islice
 from typing import NamedTuple
 
 from ..errors import InputError
@@ -34,6 +35,8 @@ NODE_CHECK_SECONDS = 2.0
 # starting them: cloud nodes take minutes) before it stops with ClusterLost.
 NODE_WAIT_ENV = "DATAFORGE_RAY_NODE_WAIT_S"
 DEFAULT_NODE_WAIT_S = 600.0
+IN_FLIGHT_PER_CPU = 2
+MIN_IN_FLIGHT = 16
 CANCEL_WAIT_SECONDS = 10.0
 CONNECT_TIMEOUT_S = 30.0  # how long a cluster address may take to accept a connection before the build stops
 INSTALL_HINT = "pip install 'vln-dataforge[ray]'"
@@ -72,7 +75,11 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
         # and Ray delivers each index once, so a rerun after a worker or node died counts nothing twice.
         shard_task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, num_returns="streaming")(_shard_task)
         variants_ref = ray.put(variants)
-        pending = [_ShardRun(plan, shard_task.remote(variants_ref, plan)) for plan in work_order(plans)]
+        # Ray serializes a task's arguments when it is submitted, and a shard plan pickles as its episodes: a
+        # window of tasks is submitted, one more as each finishes, so the driver never holds every episode.
+        queued = iter(work_order(plans))
+        pending = [_ShardRun(plan, shard_task.remote(variants_ref, plan))
+                   for plan in islice(queued, in_flight_tasks(ray))]
         with progress_bar(total_samples, progress) as bar:
             try:
                 while pending:
@@ -92,6 +99,8 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
                                 yield records, timings
                         if run.task.is_finished():
                             pending.remove(run)
+                            pending.extend(_ShardRun(plan, shard_task.remote(variants_ref, plan))
+                                           for plan in islice(queued, 1))
                     nodes.check(ray.nodes, pending)
             except BaseException:
                 for run in pending:
@@ -157,6 +166,12 @@ class NodeWatch:
             raise ClusterLost(f"no node of the Ray cluster has had a free CPU for {self.wait_seconds:g} s "
                               f"({len(alive)} nodes alive, {len(pending)} shards not done); the finished "
                               f"shards are kept: rerun the build to resume ({NODE_WAIT_ENV} sets the wait)")
+
+
+def in_flight_tasks(ray) -> int:
+    """How many shard tasks are submitted at a time: ``IN_FLIGHT_PER_CPU`` per CPU of the cluster now, at
+    least ``MIN_IN_FLIGHT`` (an autoscaling cluster grows on the demand it sees)."""
+    return max(MIN_IN_FLIGHT, IN_FLIGHT_PER_CPU * int(ray.cluster_resources().get("CPU", 1)))
 
 
 def _import_ray():

@@ -34,21 +34,22 @@ R2R_OPTIONAL_FIELDS = ("instruction_tokens",)
 
 def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
                 instruction_fields: Iterable[str] = (), on_invalid: InvalidHandler | None = None,
-                size_caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
+                size_caps: SizeCaps = DEFAULT_SIZE_CAPS,
+                on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
     """Stream the episodes of an R2R-CE split.
 
     ``path`` is the split's ``.json.gz`` file, or a directory holding ``{split}/{split}.json.gz`` or
     ``{split}.json.gz`` (``split`` defaults to the file's or the directory's name). The ground truth
     ``{split}_gt.json.gz`` beside it is loaded when present; episodes missing from it have no actions.
     ``instruction_fields``: optional instruction fields to keep in ``extra`` (``instruction_tokens``).
-    ``on_invalid(error)``, ``size_caps``: see :func:`vlnce_episodes`.
+    ``on_invalid(error)``, ``size_caps``, ``on_ground_truth(entries)``: see :func:`vlnce_episodes`.
     """
     check_step_sizes(forward_step, turn_deg)
     keep = optional_fields(instruction_fields, R2R_OPTIONAL_FIELDS)
     episodes_file, split = locate_split_file(path, split, "")
     parse = functools.partial(r2r_instruction, keep=keep, max_chars=size_caps.instruction_chars)
     return vlnce_episodes(episodes_file, split, parse, action_space(forward_step, turn_deg), on_invalid=on_invalid,
-                          caps=size_caps)
+                          caps=size_caps, on_ground_truth=on_ground_truth)
 
 
 def r2r_instruction(value, keep: tuple[str, ...] = (),
@@ -104,7 +105,8 @@ def gt_file_of(episodes_file: Path) -> Path:
 def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: InstructionParser, space: dict,
                    keep: Callable[[dict], bool] | None = None, extra: dict | None = None,
                    on_invalid: InvalidHandler | None = None, index: SplitIndex | None = None,
-                   caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
+                   caps: SizeCaps = DEFAULT_SIZE_CAPS,
+                   on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
     """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
 
     ``parse_instruction`` turns the ``instruction`` object into (text, extra); ``space`` is the action space
@@ -113,15 +115,16 @@ def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: Instructi
     before this one (another RxR role's), to refuse an id one of them already gave; its owner closes it (None:
     one of this file's own). ``on_invalid(error)``, when given, receives the InputError of a malformed episode,
     which is then left out (file-level problems always raise, an episode or a file over ``caps`` among them:
-    see ``jsonstream``).
+    see ``jsonstream``). ``on_ground_truth(entries)``, when given, is told every so often how many more
+    ground-truth entries were indexed (before the first episode; progress).
     """
     gt_file = gt_file_of(episodes_file)
     gt = gt_file if gt_file.is_file() else None
     own_index = index is None
     if own_index:
-        index = SplitIndex(gt, caps)
+        index = SplitIndex(gt, caps, on_ground_truth)
     else:
-        index.load_ground_truth(gt)
+        index.load_ground_truth(gt, on_ground_truth)
     try:
         for i, record in enumerate(episode_records(episodes_file, caps)):
             try:

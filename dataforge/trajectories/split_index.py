@@ -16,6 +16,7 @@ import json
 import os
 import sqlite3
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -25,6 +26,32 @@ from dataforge.trajectories.fields import FieldError
 from dataforge.trajectories.jsonstream import object_members
 
 GT_SHAPE = "expected an object mapping episode ids to {actions, locations}"
+REPORT_ENTRIES = 1000
+
+
+def reporting(items: Iterable, on_items: Callable[[int], None] | None) -> Iterator:
+    """``items``, telling ``on_items(n)`` of every ``REPORT_ENTRIES`` passed on and of the rest at the end."""
+    if on_items is None:
+        yield from items
+        return
+    count = 0
+    for count, item in enumerate(items, 1):
+        yield item
+        if count % REPORT_ENTRIES == 0:
+            on_items(REPORT_ENTRIES)
+    if count % REPORT_ENTRIES:
+        on_items(count % REPORT_ENTRIES)
+
+
+@contextmanager
+def disk_full_named(folder: str):
+    """sqlite's "database or disk is full" as the OSError ENOSPC of the database's ``folder`` (in ``TMPDIR``)."""
+    try:
+        yield
+    except sqlite3.OperationalError as err:
+        if "database or disk is full" not in str(err):
+            raise
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), folder) from None
 
 
 class SplitIndex:
@@ -32,7 +59,8 @@ class SplitIndex:
     that gave each: several files may share one index (RxR-CE's roles, whose ids must be unique across them),
     each loading its own ground truth (``load_ground_truth``) before its episodes are read."""
 
-    def __init__(self, gt_file: Path | None, caps: SizeCaps = DEFAULT_SIZE_CAPS):
+    def __init__(self, gt_file: Path | None, caps: SizeCaps = DEFAULT_SIZE_CAPS,
+                 on_ground_truth: Callable[[int], None] | None = None):
         self.caps = caps  # on the ground-truth files' entries and sizes (see jsonstream)
         self._folder = tempfile.TemporaryDirectory(prefix="dataforge-split-")
         self._db = sqlite3.connect(Path(self._folder.name) / "index.sqlite")
@@ -41,13 +69,14 @@ class SplitIndex:
                                "CREATE TABLE seen (id TEXT PRIMARY KEY, file INTEGER) WITHOUT ROWID;")
         self._files: list[Path] = []  # seen.file indexes it
         try:
-            self.load_ground_truth(gt_file)
+            self.load_ground_truth(gt_file, on_ground_truth)
         except BaseException:
             self.close()
             raise
 
-    def load_ground_truth(self, gt_file: Path | None) -> None:
-        """Replace the ground truth with ``gt_file``'s (None: the file being read has none)."""
+    def load_ground_truth(self, gt_file: Path | None, on_ground_truth: Callable[[int], None] | None = None) -> None:
+        """Replace the ground truth with ``gt_file``'s (None: the file being read has none); ``on_ground_truth(n)``
+        is told every ``REPORT_ENTRIES`` entries indexed, and of the rest at the end (progress)."""
         with self._db:
             self._db.execute("DELETE FROM gt")
         self.has_ground_truth = gt_file is not None
@@ -55,7 +84,8 @@ class SplitIndex:
             return
         try:  # one transaction; a key given twice keeps its last entry, as json.load does
             with self._disk_full_named(), self._db:
-                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)", object_members(gt_file, self.caps))
+                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)",
+                                     reporting(object_members(gt_file, self.caps), on_ground_truth))
         except FieldError:
             raise InputError(gt_file, "", GT_SHAPE) from None
 
@@ -76,15 +106,8 @@ class SplitIndex:
             return self._files[row[0]]
         return None
 
-    @contextmanager
     def _disk_full_named(self):
-        """sqlite's "database or disk is full" as the OSError ENOSPC of the index's folder (in ``TMPDIR``)."""
-        try:
-            yield
-        except sqlite3.OperationalError as err:
-            if "database or disk is full" not in str(err):
-                raise
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), self._folder.name) from None
+        return disk_full_named(self._folder.name)
 
     def close(self) -> None:
         self._db.close()

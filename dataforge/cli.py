@@ -6,11 +6,18 @@ naming the file and the field.
 """
 from __future__ import annotations
 
-import argparse
-import logging
-import os
 import signal
 import sys
+
+# Every Ctrl-C this process receives, also one that arrives during the imports below (before main() runs) or
+# one that a finaliser swallows as "Exception ignored": main() reports each as "interrupted", exit 130.
+_INTERRUPTS: list[int] = []
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, lambda signum, frame: _INTERRUPTS.append(signum))
+
+import argparse  # noqa: E402 - the imports come after the Ctrl-C handling above
+import logging
+import os
 import traceback
 
 from pathlib import Path
@@ -261,12 +268,23 @@ def _terminate_handler(main_pid: int):
     return handle
 
 
+def _interrupt(signum, frame):
+    _INTERRUPTS.append(signum)
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
-    previous = signal.signal(signal.SIGTERM, _terminate_handler(os.getpid()))
+    previous_term = signal.signal(signal.SIGTERM, _terminate_handler(os.getpid()))
+    previous_int = signal.signal(signal.SIGINT, _interrupt)
     try:
+        if _INTERRUPTS:  # a Ctrl-C during the imports
+            raise KeyboardInterrupt
         args = _parser().parse_args(argv)
         _configure_logging(args.verbose, args.quiet)
-        return _run(args)
+        code = _run(args)
+        if _INTERRUPTS:  # swallowed on the way (a finaliser, a library's cleanup): still an interrupted run
+            raise KeyboardInterrupt
+        return code
     except KeyboardInterrupt:
         print("dataforge: interrupted", file=sys.stderr)
         return 130
@@ -274,7 +292,8 @@ def main(argv: list[str] | None = None) -> int:
         print("dataforge: terminated", file=sys.stderr)
         return 143
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, previous_term)
+        signal.signal(signal.SIGINT, previous_int)
 
 
 def _run(args) -> int:

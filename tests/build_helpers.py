@@ -90,13 +90,24 @@ def with_huge_instruction(episodes: dict, chars: int) -> bytes:
     return gzip_with_filler(prefix, b"walk ahead ", chars, suffix)
 
 
+# The child reports its own high-water mark (VmHWM) as it exits: a child's rusage ru_maxrss on Linux also counts
+# the pages it held between fork and exec, that is the test process's own size at the time.
+_MEASURED_CLI = """import atexit, runpy, sys
+peak_path = sys.argv.pop(1)
+def report():
+    with open(peak_path, "w") as out:
+        out.write(next(line for line in open("/proc/self/status") if line.startswith("VmHWM:")))
+atexit.register(report)
+runpy.run_module("dataforge.cli", run_name="__main__", alter_sys=True)
+"""
+
+
 def run_cli_measured(*argv, env: dict | None = None) -> tuple[int, str, int]:
-    """``python -m dataforge.cli *argv`` in a child process: (exit code, stderr, the child's peak resident set
-    in MiB, from its own rusage, so other children of the test process do not count)."""
-    with tempfile.TemporaryFile() as stderr:
-        child = subprocess.Popen([sys.executable, "-m", "dataforge.cli", *map(str, argv)], stdout=subprocess.DEVNULL,
-                                 stderr=stderr, env=env)
-        _, status, usage = os.wait4(child.pid, 0)
-        child.returncode = os.waitstatus_to_exitcode(status)
-        stderr.seek(0)
-        return child.returncode, stderr.read().decode(), usage.ru_maxrss // 1024  # Linux: ru_maxrss in KiB
+    """``dataforge *argv`` in a child process: (exit code, stderr, the child's own peak resident set in MiB)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        stderr_path, peak_path = Path(tmp) / "stderr", Path(tmp) / "peak"
+        with stderr_path.open("wb") as stderr:
+            code = subprocess.run([sys.executable, "-c", _MEASURED_CLI, str(peak_path), *map(str, argv)],
+                                  stdout=subprocess.DEVNULL, stderr=stderr, env=env).returncode
+        peak_kib = int(peak_path.read_text().split()[1])
+        return code, stderr_path.read_text(), peak_kib // 1024

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from contextlib import ExitStack
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 from .errors import InputError
@@ -74,8 +75,10 @@ class Trajectory:
                                      recipe.history.frames, recipe.history.policy, recipe.step_rows,
                                      recipe.history.source)
 
+    @cached_property
     def frame_poses(self) -> list:
-        """The pose of every frame, the one after each primitive action (``steps`` module docstring)."""
+        """The pose of every frame, the one after each primitive action (``steps`` module docstring); replayed
+        once, for the render and every variant's frame rows."""
         from .trajectories.replay import replay
         return replay(self.episode)
 
@@ -85,7 +88,7 @@ class Trajectory:
         steps = self.steps(recipe)
         with_panorama = set(panorama_frames(steps))
         if recipe.renders_frames:
-            return dict(enumerate(self.frame_poses())), with_panorama
+            return dict(enumerate(self.frame_poses)), with_panorama
         return {step.frame: step.pose for step in steps}, with_panorama
 
 
@@ -226,7 +229,7 @@ class _VariantWriter:
 
     def rows(self, trajectory: Trajectory, encoded: dict):
         """(step rows, reasoning row, frame rows) of ``trajectory`` from its encoded poses by frame."""
-        frames = frame_rows(trajectory.episode, self.recipe, trajectory.frame_poses(), encoded) \
+        frames = frame_rows(trajectory.episode, self.recipe, trajectory.frame_poses, encoded) \
             if self.with_frames else []
         return (*episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded), frames)
 

@@ -35,7 +35,8 @@ import pyarrow.parquet as pq
 from ..description import DatasetDescription
 from ..errors import InputError
 from ..images import decode_image
-from .rows import count_rows, episodes, progress_bar, require_columns, step_order, table_files
+from ..progress import progress_bar
+from .rows import count_rows, episodes, require_columns, step_order, table_files
 
 CODEBASE_VERSION = "v3.0"
 FPS = 1
@@ -79,7 +80,7 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
     writer, order = _DataWriter(out_dir), step_order(description)
     tasks: dict[str, int] = {}
     episode_rows, stats, split_ranges = [], _Stats(), {}
-    with progress_bar(count_rows(files), "export lerobot", progress) as bar, writer:
+    with progress_bar("export lerobot", "row", count_rows(files), progress) as bar, writer:
         for episode in episodes(dataset_dir, description, "steps", COLUMNS, order, bar):
             index = len(episode_rows)
             task = tasks.setdefault(episode.rows[0]["instruction"], len(tasks))

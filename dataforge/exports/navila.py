@@ -26,7 +26,8 @@ from pathlib import Path
 
 from ..description import DatasetDescription
 from ..errors import InputError
-from .rows import (JsonLists, count_rows, episodes, image_suffix, progress_bar, require_columns, step_order,
+from ..progress import progress_bar
+from .rows import (JsonLists, count_rows, episodes, image_suffix, require_columns, step_order,
                    table_files)
 
 COLUMNS = ("rgb", "actions", "sample_id")
@@ -39,7 +40,7 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
     require_columns(dataset_dir, description, "steps", COLUMNS, "navila")
     files = table_files(dataset_dir, description, "steps")
     order = step_order(description)
-    with progress_bar(count_rows(files), "export navila", progress) as bar, \
+    with progress_bar("export navila", "row", count_rows(files), progress) as bar, \
             JsonLists(out_dir, "annotations.json") as records:
         for episode in episodes(dataset_dir, description, "steps", COLUMNS, order, bar):
             split, episode_id = episode.key

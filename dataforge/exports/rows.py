@@ -109,12 +109,6 @@ def count_rows(files: Sequence[Path]) -> int:
     return sum(pq.ParquetFile(f).metadata.num_rows for f in files)
 
 
-def progress_bar(total: int, desc: str, progress: bool) -> tqdm:
-    """The export's bar over ``total`` rows (hidden without ``progress`` or when stderr is not a terminal, as
-    the build's)."""
-    return tqdm(total=total, desc=desc, unit="row", disable=None if progress else True)
-
-
 def episodes(dataset_dir: Path, description: DatasetDescription, table: str, columns: Sequence[str],
              order_column: str, bar: tqdm | None = None) -> Iterator[Episode]:
     """Every episode of ``table`` with ``columns`` (and the id columns), reading one row group at a time.

@@ -27,7 +27,8 @@ from pathlib import Path
 
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
-from .rows import (JsonLists, count_rows, episodes, image_suffix, progress_bar, require_columns, scene_name,
+from ..progress import progress_bar
+from .rows import (JsonLists, count_rows, episodes, image_suffix, require_columns, scene_name,
                    table_files)
 
 COLUMNS = ("rgb", "action", "sample_id")
@@ -43,7 +44,7 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
     require_columns(dataset_dir, description, "frames", COLUMNS, "streamvln")
     files = table_files(dataset_dir, description, "frames")
     frames = 0
-    with progress_bar(count_rows(files), "export streamvln", progress) as bar, \
+    with progress_bar("export streamvln", "row", count_rows(files), progress) as bar, \
             JsonLists(out_dir, "annotations.json") as annotations:
         for episode in episodes(dataset_dir, description, "frames", COLUMNS, "frame_index", bar):
             split = episode.key[0]

@@ -164,6 +164,12 @@ def reasoning_index_feature(recipe) -> Feature:
                                             "action"))
 
 
+def episode_values(episode) -> dict:
+    """The values of ``EPISODE_FEATURES`` for ``episode``'s rows."""
+    return {"split": episode.split, "scene_id": episode.scene_id, "episode_id": str(episode.episode_id),
+            "trajectory_id": str(episode.trajectory_id), "instruction": episode.instruction}
+
+
 def frame_features(recipe) -> list[Feature]:
     """The columns of table frames: one row per frame (the pose after every primitive action), in order."""
     return [
@@ -356,12 +362,8 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
     """Rows of one episode from its step samples and their encoded poses by frame (the rows' frames and next
     frames with their panorama, and the history frames): ``[(step_row, image_bytes)]`` and
     ``(reasoning_row, image_bytes)``."""
-    ids = {
-        "source": episode.source, "split": episode.split, "scene_id": episode.scene_id,
-        "episode_id": str(episode.episode_id), "trajectory_id": str(episode.trajectory_id),
-        "instruction": episode.instruction, "num_steps": steps[0].num_steps,
-        **extra_values(episode, recipe.inputs.extra_columns),
-    }
+    ids = {"source": episode.source, **episode_values(episode), "num_steps": steps[0].num_steps,
+           **extra_values(episode, recipe.inputs.extra_columns)}
     embed_history = recipe.history.storage == "embed"
     step_frames = [step.frame for step in steps if step.at_merged_step]
     history_frame = (lambda i: i) if recipe.history.source == "primitive" else step_frames.__getitem__
@@ -428,9 +430,7 @@ def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[
     rows = []
     for f, pose in enumerate(poses):
         rgb = encoded[f].rgb
-        rows.append(({"sample_id": f"{episode.split}/{episode.episode_id}/f{f}", "split": episode.split,
-                      "scene_id": episode.scene_id, "episode_id": str(episode.episode_id),
-                      "trajectory_id": str(episode.trajectory_id), "instruction": episode.instruction,
+        rows.append(({"sample_id": f"{episode.split}/{episode.episode_id}/f{f}", **episode_values(episode),
                       "frame_index": f, "action": int(episode.actions[f - 1]) if f else -1,
                       "step": steps[f], "position": pose.position.tolist(),
                       "rotation": pose.quaternion.tolist(), "rgb": rgb}, len(rgb["bytes"])))

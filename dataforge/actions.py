@@ -81,7 +81,7 @@ def merged_starts(actions, max_merge: int) -> tuple[np.ndarray, np.ndarray]:
     """``actions`` as an int64 array, and the index of the first primitive of each of its merged steps (runs of
     at most ``max_merge`` equal primitives, every STOP its own step); ValueError on an unknown action id."""
     a = np.asarray(actions, dtype=np.int64).reshape(-1)
-    unknown = ~np.isin(a, PRIMITIVES)
+    unknown = (a < 0) | (a >= len(PRIMITIVES))  # ids are 0 .. len - 1 (np.isin costs 10x more)
     if unknown.any():
         raise ValueError(f"unknown action id {int(a[unknown][0])} (expected one of {PRIMITIVES})")
     index = np.arange(a.size)

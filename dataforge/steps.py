@@ -20,7 +20,7 @@ from dataforge.geometry import Pose
 from dataforge.history import history_indices
 from dataforge.recipe import ActionsConfig, HistoryConfig, Recipe
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.replay import replay
+from dataforge.trajectories.replay import replay, replay_arrays
 
 GRANULARITIES = ("merged", "primitive")
 
@@ -114,7 +114,7 @@ def step_count(episode: Episode, action_space: ActionsConfig | None = None, rows
         raise ValueError(f"unknown rows {rows!r} (expected one of {GRANULARITIES})")
     space = action_space or episode_action_space(episode)
     check_episode(episode, space)
-    replay(episode)
+    replay_arrays(episode)
     return len(merged_starts(episode.actions, space.max_merge)[1]) if rows == "merged" else len(episode.actions)
 
 

@@ -539,3 +539,14 @@ def test_fuzzed_jsonl_lines_only_ever_raise_input_error(traj_write, lines):
     except InputError:
         return
     assert all(isinstance(ep, Episode) for ep in episodes)
+
+
+def test_coordinates_and_action_ids_of_number_subclasses_are_read_as_numbers():
+    # JSON gives int and float themselves (checked in one pass); a custom reader may give numpy numbers.
+    from dataforge.trajectories.fields import FieldError, as_actions, as_points
+
+    points = as_points([[np.float64(1.5), 2, 3.0], [4, np.float64(5.0), 6]], "locations")
+    np.testing.assert_array_equal(points, [[1.5, 2, 3], [4, 5, 6]])
+    assert as_actions([1, 2, 0], "actions") == (1, 2, 0)
+    with pytest.raises(FieldError, match=r"locations\[1\]"):
+        as_points([[1, 2, 3], [np.bool_(True), 2, 3]], "locations")

@@ -110,7 +110,8 @@ def type_name(value) -> str:
 
 
 def is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+    kind = type(value)
+    return kind is float or kind is int or (isinstance(value, (int, float)) and kind is not bool)
 
 
 def as_id(value, field: str) -> str:
@@ -164,9 +165,10 @@ def as_points(value, field: str) -> np.ndarray:
     """(N, 3) float64 positions in metres, each coordinate within +-MAX_COORDINATE_M, from a list of [x, y, z]."""
     if not isinstance(value, list):
         raise FieldError(field, f"expected a list of [x, y, z], got {type_name(value)}")
-    for i, point in enumerate(value):
-        if not (isinstance(point, list) and len(point) == 3 and all(is_number(c) for c in point)):
-            raise FieldError(f"{field}[{i}]", f"expected [x, y, z] numbers, got {short(point)}")
+    if not _plain_triples(value):
+        for i, point in enumerate(value):
+            if not (isinstance(point, list) and len(point) == 3 and all(is_number(c) for c in point)):
+                raise FieldError(f"{field}[{i}]", f"expected [x, y, z] numbers, got {short(point)}")
     try:
         points = np.array(value, dtype=np.float64).reshape(-1, 3)
     except OverflowError:
@@ -177,6 +179,17 @@ def as_points(value, field: str) -> np.ndarray:
         raise FieldError(f"{field}[{i}]", f"position is not finite or beyond {MAX_COORDINATE_M:g} m "
                                           f"(MAX_COORDINATE_M): {short(value[i])}")
     return points
+
+
+def _plain_triples(value: list) -> bool:
+    """Whether ``value`` is a list of 3-lists of JSON numbers (``int`` or ``float`` themselves): the common case,
+    checked in one pass; anything else (a number subclass, a wrong point) goes through the check point by point
+    that names what is wrong."""
+    return all(type(point) is list and len(point) == 3 for point in value) and \
+        {type(c) for point in value for c in point} <= _JSON_NUMBERS
+
+
+_JSON_NUMBERS = frozenset({int, float})
 
 
 def as_point(value, field: str) -> np.ndarray:
@@ -203,10 +216,14 @@ def as_actions(value, field: str) -> tuple[int, ...]:
     """Primitive action ids (0 stop, 1 forward, 2 left, 3 right, 4 look up, 5 look down)."""
     if not isinstance(value, list):
         raise FieldError(field, f"expected a list of action ids, got {type_name(value)}")
-    for i, action in enumerate(value):
-        if not isinstance(action, int) or isinstance(action, bool) or action not in PRIMITIVES:
-            raise FieldError(f"{field}[{i}]", f"unknown action id {short(action)} (expected one of {PRIMITIVES})")
+    if not ({type(a) for a in value} <= _INT and set(value) <= _PRIMITIVE_SET):
+        for i, action in enumerate(value):
+            if not isinstance(action, int) or isinstance(action, bool) or action not in PRIMITIVES:
+                raise FieldError(f"{field}[{i}]", f"unknown action id {short(action)} (expected one of {PRIMITIVES})")
     return tuple(int(a) for a in value)
+
+
+_INT, _PRIMITIVE_SET = frozenset({int}), frozenset(PRIMITIVES)
 
 
 def as_tokens(value, field: str) -> list[int]:
@@ -248,5 +265,5 @@ def as_goals(value, field: str) -> tuple[np.ndarray, float | None]:
 
 def short(value, limit: int = 60) -> str:
     """``repr`` of a value cut to ``limit`` characters, for error messages."""
-    text = json.dumps(value) if isinstance(value, (list, dict)) else repr(value)
+    text = json.dumps(value, default=repr) if isinstance(value, (list, dict)) else repr(value)
     return text if len(text) <= limit else text[:limit - 3] + "..."

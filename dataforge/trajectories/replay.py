@@ -52,16 +52,30 @@ def dead_reckon(start: Pose, actions, forward_step: float = 0.25, turn_deg: floa
                 tilt_deg: float | None = None) -> list[Pose]:
     """Poses before each action when every FORWARD moves exactly ``forward_step`` metres along the heading
     (no sliding, constant height)."""
+    yaws = yaws_before(start.yaw, actions, turn_deg)
+    positions = dead_reckoned_positions(start.position, actions, yaws, forward_step)
+    return to_poses(positions, yaws, pitches_before(actions, tilt_deg))
+
+
+def dead_reckoned_positions(start: np.ndarray, actions, yaws: np.ndarray, forward_step: float) -> np.ndarray:
+    """(N, 3) positions before each of the N ``actions`` from ``start`` when every FORWARD moves exactly
+    ``forward_step`` metres along the heading of the yaw before it (``yaws``: (N,) radians)."""
     a = np.asarray(actions, dtype=np.int64)
-    yaws = yaws_before(start.yaw, a, turn_deg)
     steps = np.stack([-np.sin(yaws), np.zeros_like(yaws), -np.cos(yaws)], axis=1) * forward_step
     steps[a != FORWARD] = 0.0
-    positions = start.position + np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)[:-1]])
-    return to_poses(positions, yaws, pitches_before(a, tilt_deg))
+    return start + np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)[:-1]])
 
 
 def replay(episode: Episode, forward_step: float | None = None, turn_deg: float | None = None) -> list[Pose]:
-    """The pose before each primitive action of ``episode`` (``len == len(episode.actions)``).
+    """The pose before each primitive action of ``episode`` (``len == len(episode.actions)``): see
+    ``replay_arrays``."""
+    return to_poses(*replay_arrays(episode, forward_step, turn_deg))
+
+
+def replay_arrays(episode: Episode, forward_step: float | None = None, turn_deg: float | None = None) \
+        -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 3) positions in metres, (N,) yaws and (N,) pitches in radians (neither wrapped) before each of the N
+    primitive actions of ``episode``.
 
     Explicit ``episode.poses`` give the body (position and yaw) as they are. Otherwise positions come from the
     logged ``episode.locations`` when present, else from dead reckoning; yaws accumulate turns from the start
@@ -73,13 +87,13 @@ def replay(episode: Episode, forward_step: float | None = None, turn_deg: float 
                          "(use follow_reference_path to generate them)")
     pitches = pitches_before(episode.actions, episode.tilt_step_deg)
     if episode.poses is not None:
-        return to_poses(*pose_arrays(episode.poses), pitches)
+        return (*pose_arrays(episode.poses), pitches)
     forward_step = episode.forward_step_m if forward_step is None else forward_step
     turn_deg = episode.turn_step_deg if turn_deg is None else turn_deg
-    if episode.locations is None:
-        return dead_reckon(episode.start, episode.actions, forward_step, turn_deg, episode.tilt_step_deg)
     yaws = yaws_before(episode.start.yaw, episode.actions, turn_deg)
-    return to_poses(episode.locations[forwards_before(episode.actions)], yaws, pitches)
+    if episode.locations is None:
+        return dead_reckoned_positions(episode.start.position, episode.actions, yaws, forward_step), yaws, pitches
+    return episode.locations[forwards_before(episode.actions)], yaws, pitches
 
 
 def to_poses(positions: np.ndarray, yaws: np.ndarray, pitches: np.ndarray | None = None) -> list[Pose]:

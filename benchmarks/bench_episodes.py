@@ -4,6 +4,7 @@ their size.
     python benchmarks/bench_episodes.py [--episodes 50000 500000] [--baseline 50000]
     python benchmarks/bench_episodes.py --episodes --full --baseline --plan 50000 200000 500000 \
         [--plan-before /path/to/an/older/checkout]
+    python benchmarks/bench_episodes.py --episodes --full --baseline --build 500000 [--build-seconds 60]
 
 Writes R2R-CE style splits of N episodes ({split}.json.gz and {split}_gt.json.gz, the ground truth in a
 shuffled order as R2R-CE's own is; about 60 actions and 35 logged locations per episode, as R2R-CE's train
@@ -16,7 +17,10 @@ idle core), printing the child's peak RSS and episodes per second. ``--baseline`
 ids resolved to empty files: planning opens no mesh) with its progress bars on a pseudo-terminal, and prints
 the planning time, the child's peak RSS, the shards and the seconds from the child's start to its first
 progress output; ``--plan-before DIR`` does the same with the dataforge checkout in DIR (an older planning,
-for comparison). Memory flat in N is the target: the streaming read holds one chunk of the file and one
+for comparison). ``--build`` runs ``dataforge build`` of the split (64 px, 2 workers; the scene ids linked to
+the demo house) with its progress on a pseudo-terminal, until ``--build-seconds`` after the build bar first
+counts samples, then interrupts it (as Ctrl-C): it prints when each phase first showed its progress and the
+peak memory of the build's process tree. Memory flat in N is the target: the streaming read holds one chunk of the file and one
 episode at a time, and planning one episode and the shard list.
 """
 from __future__ import annotations
@@ -27,6 +31,7 @@ import gzip
 import json
 import os
 import pty
+import re
 import signal
 import struct
 import subprocess
@@ -35,9 +40,13 @@ import tempfile
 import termios
 import threading
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
+from memory_sampler import TreeSampler
+
+from dataforge.synthetic import write_house
 
 ROOT = Path(__file__).resolve().parents[1]
 FORWARDS, TURNS = 35, 25  # per episode
@@ -165,8 +174,7 @@ def run_child(code: str, split: Path, tree: Path = ROOT) -> list[str]:
 def plan_recipe(split: Path) -> Path:
     """An R2R-CE recipe of ``split`` beside it, its scene ids resolved to empty files under ``split/scenes``."""
     scenes = split / "scenes"
-    for number in range(800):
-        mesh = scenes / "hm3d" / "train" / f"{number:05d}-scene{number:04d}" / f"scene{number:04d}.basis.glb"
+    for mesh in scene_files(scenes):
         mesh.parent.mkdir(parents=True, exist_ok=True)
         mesh.touch()
     recipe = split / "plan.yaml"
@@ -176,22 +184,57 @@ def plan_recipe(split: Path) -> Path:
     return recipe
 
 
+def scene_files(scenes: Path) -> list[Path]:
+    """The mesh paths under ``scenes`` of the 800 HM3D-style scene ids that ``episode_record`` gives."""
+    return [scenes / "hm3d" / "train" / f"{number:05d}-scene{number:04d}" / f"scene{number:04d}.basis.glb"
+            for number in range(800)]
+
+
+BUILD_PX = 64  # camera and panorama faces: the rendering is not what is measured
+
+
+def build_recipe(split: Path) -> Path:
+    """An R2R-CE recipe of ``split`` beside it that renders, on 2 workers: its 800 scene ids are links to the
+    demo house (the episodes' start positions are random, so many views look at its outside or at nothing)."""
+    house = write_house(split / "house" / "house.glb")
+    scenes = split / "linked-scenes"
+    for mesh in scene_files(scenes):
+        mesh.parent.mkdir(parents=True, exist_ok=True)
+        if not mesh.is_symlink():
+            mesh.symlink_to(house)
+    recipe = split / "build.yaml"
+    recipe.write_text(json.dumps({"inputs": {"format": "r2r_ce", "path": str(split), "split": "train",
+                                             "scenes_root": str(scenes), "up_axis": "y"},
+                                  "camera": {"width": BUILD_PX, "height": BUILD_PX},
+                                  "panorama": {"face_size": BUILD_PX}, "workers": 2,
+                                  "output": {"dir": str(split / "built")}}))
+    return recipe
+
+
 PLAN_BAR = b"plan: read"
+BUILD_BAR = re.compile(rb"build: +\d+%\|[^|]*\| *[1-9]")  # the build bar once a sample is counted
 
 
-def on_pty(argv: list[str], tree: Path, until: bytes | None = None) -> tuple[str, float | None, float | None]:
+def on_pty(argv: list[str], tree: Path, until: bytes | re.Pattern | None = None, linger_s: float = 0.0,
+           markers: dict | None = None, sampler: bool = False) \
+        -> tuple[str, dict[str, float], object]:
     """Run ``argv`` with the dataforge of ``tree``, its stderr a pseudo-terminal (so that tqdm draws): its
-    stdout, and the seconds from its start to its first output on stderr and to the planning bar's first
-    drawing (None: not shown). ``until``: interrupt it (SIGINT, as Ctrl-C) once it has written output holding
-    these bytes (b"": any)."""
+    stdout, the seconds from its start to the first output holding each of ``markers`` (bytes or a pattern;
+    b"": any output), and with ``sampler``, the ``memory_sampler.PeakMemory`` of its process tree (else None).
+    ``until``: interrupt it (SIGINT, as Ctrl-C) ``linger_s`` after it has written output holding these bytes
+    (b"": any) or matching this pattern."""
+    markers = markers or {"output": b"", "plan bar": PLAN_BAR}
     leader, follower = pty.openpty()
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # tqdm draws nothing 0 wide
     started = time.perf_counter()
     child = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=follower, text=True,
                              env={**os.environ, "PYTHONPATH": str(tree)})
     os.close(follower)
-    seen: dict[bytes, float] = {}
+    seen: dict[str, float] = {}
     stop = threading.Event()
+
+    def holds(data: bytes, marker) -> bool:
+        return marker.search(data) is not None if isinstance(marker, re.Pattern) else marker in data
 
     def drain() -> None:  # a pty that nobody reads would block the child once its buffer is full
         while True:
@@ -201,23 +244,26 @@ def on_pty(argv: list[str], tree: Path, until: bytes | None = None) -> tuple[str
                 return
             if not data:
                 return
-            for marker in (b"", PLAN_BAR):
-                if marker in data:
-                    seen.setdefault(marker, time.perf_counter() - started)
-            if until is not None and until in data:
+            for name, marker in markers.items():
+                if holds(data, marker):
+                    seen.setdefault(name, time.perf_counter() - started)
+            if until is not None and holds(data, until):
                 stop.set()
 
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
-    if until is not None:
-        stop.wait(timeout=600)
-        child.send_signal(signal.SIGINT)
-    out, _ = child.communicate()
+    with ExitStack() as stack:
+        peak = stack.enter_context(TreeSampler(child.pid)) if sampler else None
+        if until is not None:
+            stop.wait(timeout=3600)
+            time.sleep(linger_s)
+            child.send_signal(signal.SIGINT)
+        out, _ = child.communicate()
     reader.join(timeout=5)
     os.close(leader)
     if child.returncode and until is None:
         raise RuntimeError(f"{argv[:3]} failed with exit {child.returncode}")
-    return out, seen.get(b""), seen.get(PLAN_BAR)
+    return out, seen, peak.peak if peak else None
 
 
 def shown(seconds: float | None) -> str:
@@ -234,10 +280,15 @@ def main() -> None:
                         help="sizes at which json.load of both files is timed too")
     parser.add_argument("--plan", type=int, nargs="*", default=[],
                         help="sizes planned by plan_build (progress on a pseudo-terminal)")
+    parser.add_argument("--build", type=int, nargs="*", default=[],
+                        help="sizes built by `dataforge build` (scenes linked to the demo house), interrupted "
+                             "--build-seconds after the first samples are counted")
+    parser.add_argument("--build-seconds", type=float, default=60.0)
     parser.add_argument("--plan-before", type=Path, default=None,
                         help="a dataforge checkout whose plan_build is measured too, for comparison")
     args = parser.parse_args()
-    for count in sorted(set(args.episodes) | set(args.full) | set(args.baseline) | set(args.plan)):
+    for count in sorted(set(args.episodes) | set(args.full) | set(args.baseline) | set(args.plan)
+                        | set(args.build)):
         started = time.perf_counter()
         split = write_split(bench_dir() / f"n{count}", count)
         sizes = [(split / name).stat().st_size / 1e6 for name in ("train.json.gz", "train_gt.json.gz")]
@@ -261,17 +312,27 @@ def main() -> None:
             recipe = plan_recipe(split)
             trees = [("plan_build", ROOT)] + ([("plan_build before", args.plan_before)] if args.plan_before else [])
             for label, tree in trees:
-                out, first, _ = on_pty([sys.executable, "-c", PLAN, str(recipe)], tree)
+                out, seen, _ = on_pty([sys.executable, "-c", PLAN, str(recipe)], tree)
                 planned, shards, seconds, rss = out.split()
                 assert int(planned) == count, (planned, count)
                 print(f"  {label + ':':<29s} {float(seconds):6.1f} s, {count / float(seconds):7.0f} episodes/s, "
                       f"peak RSS {int(rss) / 2 ** 20:5.0f} MiB, {shards} shards, first progress output "
-                      f"{shown(first)}")
+                      f"{shown(seen.get('output'))}")
             for label, tree in [(label.replace("plan_build", "dataforge build"), tree) for label, tree in trees]:
-                _, first, bar = on_pty([sys.executable, "-m", "dataforge.cli", "build", str(recipe), "--overwrite"],
-                                       tree, until=PLAN_BAR if tree == ROOT else b"")
-                print(f"  {label + ':':<29s} first output {shown(first)} after its start, planning bar "
-                      f"{shown(bar)}")
+                _, seen, _ = on_pty([sys.executable, "-m", "dataforge.cli", "build", str(recipe), "--overwrite"],
+                                    tree, until=PLAN_BAR if tree == ROOT else b"")
+                print(f"  {label + ':':<29s} first output {shown(seen.get('output'))} after its start, planning "
+                      f"bar {shown(seen.get('plan bar'))}")
+        if count in args.build:
+            markers = {"output": b"", "plan bar": PLAN_BAR, "shards bar": b"plan: shards", "first samples": BUILD_BAR}
+            _, seen, peak = on_pty([sys.executable, "-m", "dataforge.cli", "build", str(build_recipe(split)),
+                                    "--overwrite"], ROOT, until=BUILD_BAR, linger_s=args.build_seconds,
+                                   markers=markers, sampler=True)
+            print(f"  dataforge build ({BUILD_PX} px, 2 workers): first output {shown(seen.get('output'))}, planning "
+                  f"bar {shown(seen.get('plan bar'))}, shards cut from {shown(seen.get('shards bar'))}, first "
+                  f"samples counted {shown(seen.get('first samples'))}; interrupted {args.build_seconds:.0f} s "
+                  f"later: peak RSS of one process {peak.process_rss / 2 ** 20:.0f} MiB, of the tree "
+                  f"{peak.tree_rss / 2 ** 20:.0f} MiB ({peak.processes} processes), PSS {peak.tree_pss / 2 ** 20:.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -62,6 +62,18 @@ def test_r2r_ce_split_reads_episodes_with_ground_truth(tmp_path, traj_write, tra
     assert ep.extra == {"geodesic_distance": 1.1}
 
 
+def test_a_ground_truth_key_given_twice_keeps_its_last_entry_as_json_load_does(tmp_path, traj_write,
+                                                                               traj_vlnce_episode):
+    record, gt = traj_vlnce_episode(7, turn_deg=15.0)
+    first = {**gt, "actions": [1, 1, 1, 1, 0]}
+    r2r_split(traj_write, [record])
+    text = '{"7": %s, "8": %s, "7": %s}' % (json.dumps(first), json.dumps(gt), json.dumps(gt))
+    traj_write("r2r/val_seen/val_seen_gt.json.gz", gzip.compress(text.encode()))
+    assert json.loads(text)["7"] == gt
+    (ep,) = read_r2r_ce(tmp_path / "r2r", "val_seen")
+    assert ep.actions == tuple(gt["actions"])
+
+
 def test_r2r_ce_path_may_be_the_split_folder_or_the_file(traj_write, traj_vlnce_episode):
     record, gt = traj_vlnce_episode()
     file = r2r_split(traj_write, [record], {"7": gt}, split="train")

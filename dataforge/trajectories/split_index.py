@@ -3,8 +3,10 @@
 Two things: the ground truth by episode id, and the ids seen so far (duplicates are an error). R2R-CE's
 ``{split}_gt.json.gz`` is an object keyed by episode id whose order is not the episodes' order (val_seen's
 starts "457", "731", "135" where the episodes start 1, 2, 3), so the two files cannot be walked side by side.
-Instead one streaming pass copies each ground-truth entry's JSON text, unparsed, into a temporary SQLite
-table keyed by episode id; entries are parsed when their episode asks for them. Memory stays flat in the number
+Instead one streaming pass appends each ground-truth entry's JSON text, unparsed, to a temporary SQLite
+table, indexed by episode id once it is full (half the time of inserting into a table keyed by id: 68 s
+instead of 134 s for 500K entries, whose random order makes every insert into a keyed table touch pages
+all over it); entries are parsed when their episode asks for them. Memory stays flat in the number
 of episodes; the temporary file (in the system's temporary folder, ``TMPDIR``) takes about the ground truth's
 uncompressed size and is removed by ``close``. A temporary folder that fills up is an ``OSError`` ENOSPC naming
 it, as any other full disk is.
@@ -65,7 +67,7 @@ class SplitIndex:
         self._folder = tempfile.TemporaryDirectory(prefix="dataforge-split-")
         self._db = sqlite3.connect(Path(self._folder.name) / "index.sqlite")
         self._db.executescript("PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;"
-                               "CREATE TABLE gt (id TEXT PRIMARY KEY, entry TEXT) WITHOUT ROWID;"
+                               "CREATE TABLE gt (id TEXT, entry TEXT);"
                                "CREATE TABLE seen (id TEXT PRIMARY KEY, file INTEGER) WITHOUT ROWID;")
         self._files: list[Path] = []  # seen.file indexes it
         try:
@@ -78,20 +80,22 @@ class SplitIndex:
         """Replace the ground truth with ``gt_file``'s (None: the file being read has none); ``on_ground_truth(n)``
         is told every ``REPORT_ENTRIES`` entries indexed, and of the rest at the end (progress)."""
         with self._db:
+            self._db.execute("DROP INDEX IF EXISTS gt_id")
             self._db.execute("DELETE FROM gt")
         self.has_ground_truth = gt_file is not None
         if gt_file is None:
             return
-        try:  # one transaction; a key given twice keeps its last entry, as json.load does
+        try:  # one transaction; a key given twice keeps its last entry (the highest rowid), as json.load does
             with self._disk_full_named(), self._db:
-                self._db.executemany("INSERT OR REPLACE INTO gt VALUES (?, ?)",
+                self._db.executemany("INSERT INTO gt VALUES (?, ?)",
                                      reporting(object_members(gt_file, self.caps), on_ground_truth))
+                self._db.execute("CREATE INDEX gt_id ON gt (id)")
         except FieldError:
             raise InputError(gt_file, "", GT_SHAPE) from None
 
     def ground_truth(self, episode_id: str):
         """The parsed ground-truth entry of ``episode_id``, None when it has none."""
-        row = self._db.execute("SELECT entry FROM gt WHERE id = ?", (episode_id,)).fetchone()
+        row = self._db.execute("SELECT entry FROM gt WHERE id = ? ORDER BY rowid DESC LIMIT 1", (episode_id,)).fetchone()
         return None if row is None else json.loads(row[0])
 
     def earlier_file(self, episode_id: str, file: Path) -> Path | None:

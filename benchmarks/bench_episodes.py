@@ -109,8 +109,16 @@ def write_split(folder: Path, count: int) -> Path:
     return split
 
 
-STREAM = """
-import resource, sys, time
+# A child's own peak RSS: its VmHWM. Not getrusage's ru_maxrss, which Linux carries over exec from the
+# parent's memory at fork (this script's, over 100 MiB once it has imported dataforge.synthetic).
+PEAK_RSS = """
+def peak_rss():
+    with open("/proc/self/status") as status:
+        return int(status.read().split("VmHWM:")[1].split()[0]) * 1024
+"""
+
+STREAM = PEAK_RSS + """
+import sys, time
 from pathlib import Path
 from dataforge.trajectories.jsonstream import array_items
 from dataforge.trajectories.split_index import SplitIndex
@@ -124,11 +132,11 @@ for record in array_items(split / "train.json.gz", "episodes", "episodes"):
     assert index.earlier_file(episode_id, split) is None and index.ground_truth(episode_id) is not None
     count += 1
 index.close()
-print(count, indexed, time.perf_counter() - started, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+print(count, indexed, time.perf_counter() - started, peak_rss())
 """
 
-CHILD = """
-import resource, sys, time
+CHILD = PEAK_RSS + """
+import sys, time
 from dataforge.trajectories import read_episodes, replay
 started = time.perf_counter()
 count = poses = 0
@@ -136,21 +144,21 @@ for episode in read_episodes("r2r_ce", sys.argv[1]):
     poses += len(replay(episode))
     count += 1
 seconds = time.perf_counter() - started
-print(count, poses, seconds, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+print(count, poses, seconds, peak_rss())
 """
 
-BASELINE = """
-import gzip, json, resource, sys, time
+BASELINE = PEAK_RSS + """
+import gzip, json, sys, time
 started = time.perf_counter()
 episodes = json.load(gzip.open(sys.argv[1] + "/train.json.gz"))["episodes"]
 gt = json.load(gzip.open(sys.argv[1] + "/train_gt.json.gz"))
 seconds = time.perf_counter() - started
-print(len(episodes), len(gt), seconds, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+print(len(episodes), len(gt), seconds, peak_rss())
 """
 
 
-PLAN = """
-import resource, sys, time
+PLAN = PEAK_RSS + """
+import sys, time
 from dataforge.planning import plan_build
 from dataforge.recipe import load_recipe
 recipe = load_recipe(sys.argv[1])
@@ -161,7 +169,7 @@ except TypeError:  # a planning from before its progress bars
     plan = plan_build(recipe)
 seconds = time.perf_counter() - started
 print(sum(len(s.episodes) for s in plan.shards), len(plan.shards), seconds,
-      resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+      peak_rss())
 """
 
 

@@ -18,6 +18,8 @@ if __name__ == "__main__":
 import argparse  # noqa: E402 - the imports come after the Ctrl-C handling above
 import logging
 import os
+import threading
+import time
 import traceback
 
 from pathlib import Path
@@ -25,6 +27,7 @@ from pathlib import Path
 from .errors import InputError, OutOfSpace, is_out_of_space
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143  # 128 + the signal's number, as a shell reports it
 
 BUILD_EXAMPLES = """examples:
   dataforge build recipes/demo.yaml                 # the embedded demo house, no downloads
@@ -262,15 +265,79 @@ def _terminate_handler(main_pid: int):
     (its parent stops the build)."""
     def handle(signum, frame):
         if os.getpid() == main_pid:
-            raise Terminated()
+            _stop(signum, frame, Terminated)
+            return
         signal.signal(signum, signal.SIG_DFL)
         os.kill(os.getpid(), signum)
     return handle
 
 
 def _interrupt(signum, frame):
-    _INTERRUPTS.append(signum)
-    raise KeyboardInterrupt
+    _stop(signum, frame, KeyboardInterrupt)
+
+
+class _HeldStop:
+    """A Ctrl-C or SIGTERM that arrived while the main thread was importing a module: libraries swallow an
+    exception raised inside their imports (trimesh then keeps a placeholder module that fails later, with a
+    confusing error) and a native library (open3d) interrupted in its initialisation can make the interpreter
+    exit with a wrong code (1, or death by SIGINT, after "interrupted" was printed). So the stop waits until
+    the import has ended: a thread sends the signal again every ``RETRY_S`` until the handler finds the main
+    thread outside any import."""
+
+    RETRY_S = 0.02
+
+    def __init__(self):
+        self.lock = threading.RLock()  # re-entrant: a second Ctrl-C may interrupt the handler itself
+        self.signum: int | None = None  # the held signal
+        self.delivered = False  # a redelivery is on its way to the handler
+
+    def hold(self, signum: int) -> bool:
+        """Called by the handler inside an import: True for a new stop, False for the held one redelivered."""
+        new, self.delivered = self.signum is None, False
+        if new:
+            self.signum = signum
+            threading.Thread(target=self._redeliver, name="dataforge-held-stop", daemon=True).start()
+        return new
+
+    def release(self) -> bool:
+        """Called by the handler outside imports: True when this is a fresh signal, not the held one."""
+        fresh = self.signum is None
+        self.signum, self.delivered = None, False
+        return fresh
+
+    def _redeliver(self):
+        while True:
+            time.sleep(self.RETRY_S)
+            with self.lock:
+                if self.signum is None:
+                    return
+                if not self.delivered:
+                    self.delivered = True
+                    # a real signal, not _thread.interrupt_main: it also wakes a blocking call (a wait, a sleep)
+                    signal.pthread_kill(threading.main_thread().ident, self.signum)
+
+
+_HELD = _HeldStop()
+
+
+def _importing(frame) -> bool:
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib._bootstrap"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _stop(signum: int, frame, exception: type[BaseException]) -> None:
+    """Raise ``exception`` where the main thread is now, or hold it until the import under way has ended."""
+    with _HELD.lock:
+        if _importing(frame):
+            if _HELD.hold(signum) and signum == signal.SIGINT:
+                _INTERRUPTS.append(signum)
+            return
+        if _HELD.release() and signum == signal.SIGINT:
+            _INTERRUPTS.append(signum)
+    raise exception()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -287,10 +354,10 @@ def main(argv: list[str] | None = None) -> int:
         return code
     except KeyboardInterrupt:
         print("dataforge: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Terminated:
         print("dataforge: terminated", file=sys.stderr)
-        return 143
+        return EXIT_TERMINATED
     finally:
         signal.signal(signal.SIGTERM, previous_term)
         signal.signal(signal.SIGINT, previous_int)

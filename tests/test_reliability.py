@@ -1,6 +1,7 @@
 """Resume after a crash and determinism: a build killed at any moment and run again ends with the dataset an
 uninterrupted build writes (same content hash), readers never see a partial file, and the worker count does
 not change a byte."""
+import importlib
 import os
 import shutil
 import signal
@@ -13,7 +14,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
 
-from dataforge import __version__
+from dataforge import __version__, cli
 from dataforge.builder import build
 from dataforge.planning import plan_build
 from dataforge.recipe import load_recipe
@@ -155,6 +156,38 @@ def test_a_signal_stops_the_build_with_one_line_and_it_resumes(reference, tmp_pa
     assert (code, stderr) == (expected[sent][0], [expected[sent][1]])
     if point == "sigint_mid_shard":
         assert build(recipe, out=out, progress=False).content_hash == uninterrupted.content_hash
+
+
+SWALLOWING_MODULE = """
+import os, signal, time
+try:  # as trimesh guards its optional imports: an exception raised in here would be kept, not raised
+    os.kill(os.getpid(), signal.{name})
+    busy_until = time.monotonic() + 0.3
+    while time.monotonic() < busy_until:
+        pass
+    whole = True
+except BaseException:
+    whole = False
+"""
+
+
+@pytest.mark.parametrize("name, handler, stop", [
+    ("SIGINT", lambda: cli._interrupt, KeyboardInterrupt),
+    ("SIGTERM", lambda: cli._terminate_handler(os.getpid()), cli.Terminated)], ids=["sigint", "sigterm"])
+def test_a_signal_inside_an_import_is_raised_once_the_import_has_ended(tmp_path, monkeypatch, name, handler, stop):
+    (tmp_path / f"swallowing_{name}.py").write_text(SWALLOWING_MODULE.format(name=name))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(cli, "_INTERRUPTS", [])
+    previous = signal.signal(getattr(signal, name), handler())
+    try:
+        with pytest.raises(stop):
+            importlib.import_module(f"swallowing_{name}")
+            time.sleep(5)  # the held signal wakes this sleep
+        assert sys.modules[f"swallowing_{name}"].whole
+        assert cli._INTERRUPTS == ([signal.SIGINT] if name == "SIGINT" else [])
+    finally:
+        signal.signal(getattr(signal, name), previous)
+        sys.modules.pop(f"swallowing_{name}", None)
 
 
 def copy_of(reference, tmp_path) -> tuple[Path, Path]:

@@ -149,6 +149,19 @@ def _wait_for(condition, what: str, process: subprocess.Popen, timeout_s: float 
     return found
 
 
+def _shard_tasks(raylet: int) -> list[int]:
+    """The worker processes of node ``raylet`` running a shard."""
+    return [pid for pid in _children(raylet) if _proc(pid, "cmdline").startswith(b"ray::_shard_task")]
+
+
+def _send(pids, signum: int) -> None:
+    for pid in pids:
+        try:
+            os.kill(pid, signum)
+        except ProcessLookupError:
+            pass
+
+
 def _running_on(log: _Lines, ip: str) -> set[str]:
     """The shards that the driver's log says started on node ``ip`` and did not finish there."""
     started = {m[1] for m in log.all(rf"(shard-\d+) started on node {ip} ")}
@@ -163,7 +176,7 @@ def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_
     """Node 2 dies (its raylet and its running shard task killed) once it has finished a shard and started
     another: the build finishes on the head, the shard it was running is redone there, and the dataset is
     the local executor's, with no partial file."""
-    shards = 10  # enough that node 2 still has shards to take after its first, however the two nodes race
+    shards = 10
     recipe = eco_tiny_recipe(shards)
     out = tmp_path / "on_cluster"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
@@ -171,13 +184,19 @@ def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_
                                "ray", "--address", ray_cluster.address, "--out", str(out)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     log = _Lines(driver.stdout)
+    held_on_head: set[int] = set()
     try:
-        _wait_for(lambda: log.first(rf"done on node {NODE2_IP} "), "node 2's first shard", driver)
-        raylet = ray_cluster.raylet_pid("node2")
+        head, raylet = ray_cluster.raylet_pid("head"), ray_cluster.raylet_pid("node2")
+
+        def node2_busy_after_its_first_shard() -> list[int]:
+            # the head's shard stays stopped meanwhile, so node 2 takes the next shards however the nodes race
+            for pid in set(_shard_tasks(head)) - held_on_head:
+                os.kill(pid, signal.SIGSTOP)
+                held_on_head.add(pid)
+            return _shard_tasks(raylet) if log.first(rf"done on node {NODE2_IP} ") else []
+
         while True:
-            busy = _wait_for(lambda: [p for p in _children(raylet)
-                                      if _proc(p, "cmdline").startswith(b"ray::_shard_task")],
-                             "node 2's second shard", driver)
+            busy = _wait_for(node2_busy_after_its_first_shard, "node 2's second shard", driver)
             for pid in busy:
                 os.kill(pid, signal.SIGSTOP)  # the node hangs mid-shard...
             time.sleep(1.0)  # (a result already on its way reaches the driver's log)
@@ -185,11 +204,13 @@ def test_a_node_that_dies_mid_build_has_its_shard_redone_and_the_dataset_is_the_
                 break
             for pid in busy:  # that shard had just finished: wait for node 2's next one
                 os.kill(pid, signal.SIGCONT)
+        _send(held_on_head, signal.SIGCONT)
         os.kill(raylet, signal.SIGKILL)  # ...and is gone
         for pid in busy:
             os.kill(pid, signal.SIGKILL)
         assert driver.wait(300) == 0, log.text()
     finally:
+        _send(held_on_head, signal.SIGCONT)
         if driver.poll() is None:
             driver.kill()
     text = log.text()

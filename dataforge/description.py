@@ -24,6 +24,9 @@ meta/info.json is ``to_dict()`` as indented, key-sorted JSON, readable without d
     conventions  {frame, quaternion, units}
     variant      {ablation, name, overrides}, only in a variant of ``dataforge ablate``
     recovery     {config, counts}, only when recovery trajectories were built
+    libraries    {distribution: version} of the installed packages whose code makes the bytes (image codecs,
+                 renderers, Parquet): the same recipe gives the same content hash with the same libraries
+                 (absent in datasets of older versions: read as {})
 
 The JSON sorts the features by name; a description made by ``for_build`` keeps the order the writer declared
 (the Parquet schema's), and equality does not depend on that order.
@@ -33,6 +36,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from importlib import metadata
 from typing import Any, Iterable, Iterator, Mapping
 
 from .depth import DepthEncoding
@@ -271,6 +275,7 @@ class DatasetDescription:
     conventions: Conventions = field(default_factory=Conventions)
     variant: Variant | None = None
     recovery: Recovery | None = None
+    libraries: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
@@ -304,6 +309,7 @@ class DatasetDescription:
             renderer=RendererInfo(recipe.renderer.name, tuple(devices)),
             variant=Variant(**variant) if variant else None,
             recovery=Recovery(**recovery) if recovery else None,
+            libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS),
         )
 
     @property
@@ -320,6 +326,7 @@ class DatasetDescription:
             "tasks": {name: task.to_dict() for name, task in self.tasks.items()},
             "panorama": self.panorama.to_dict(), "depth_encoding": self.depth_encoding.to_dict(),
             "renderer": self.renderer.to_dict(), "conventions": self.conventions.to_dict(),
+            "libraries": dict(sorted(self.libraries.items())),
         }
         optional = {"variant": self.variant, "recovery": self.recovery}
         return data | {key: value.to_dict() for key, value in optional.items() if value is not None}
@@ -338,6 +345,7 @@ class DatasetDescription:
             panorama=PanoramaInfo._parse(o.obj("panorama")), depth_encoding=_depth_encoding(o),
             renderer=RendererInfo._parse(o.obj("renderer")), conventions=Conventions._parse(o.obj("conventions")),
             variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
+            libraries=_versions(o),
         )
         _check_columns(description, o)
         return o.done(description)
@@ -382,6 +390,30 @@ def _depth_encoding(o: "_Object") -> DepthEncoding:
         raise o.error(f"depth_encoding.{err.args[0]}", "missing") from None
     except (TypeError, ValueError) as err:
         raise o.error("depth_encoding", str(err)) from None
+
+
+# The distributions whose code decides the bytes of a build (one import can come from either of two).
+BYTE_MAKING_DISTRIBUTIONS = ("numpy", "opencv-python-headless", "opencv-python", "pillow", "pyarrow", "trimesh",
+                             "open3d", "open3d-cpu", "pybullet", "moderngl", "scipy")
+
+
+def installed_versions(distributions: Iterable[str]) -> dict[str, str]:
+    """{distribution: version} of those of ``distributions`` that are installed."""
+    versions = {}
+    for name in distributions:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return versions
+
+
+def _versions(o: "_Object") -> dict[str, str]:
+    versions = o.get("libraries", dict, {})
+    for name, version in versions.items():
+        if not isinstance(version, str):
+            raise o.error(f"libraries.{name}", f"expected a string, got {_json_type(version)}")
+    return dict(versions)
 
 
 def _optional(o: "_Object", key: str, kind):

@@ -1,11 +1,12 @@
 """``DatasetDescription``: the typed meta/info.json that the writer produces and every reader consumes."""
 import copy
 import json
+from importlib import metadata
 from pathlib import Path
 
 import pytest
 
-from dataforge.description import DatasetDescription
+from dataforge.description import BYTE_MAKING_DISTRIBUTIONS, DatasetDescription
 from dataforge.errors import InputError
 from dataforge.panorama import FACE_NAMES
 from dataforge.recipe import load_recipe
@@ -33,6 +34,16 @@ def test_a_build_description_round_trips_through_its_json():
         read_back = DatasetDescription.from_dict(as_written(description))
         assert read_back == description
         assert read_back.to_dict() == description.to_dict()
+
+
+def test_a_build_records_the_versions_of_the_libraries_that_make_its_bytes():
+    libraries = demo_description().libraries
+    for name in ("numpy", "pillow", "pyarrow", "trimesh"):
+        assert libraries[name] == metadata.version(name)
+    assert set(libraries) <= set(BYTE_MAKING_DISTRIBUTIONS)
+    older = as_written(demo_description())
+    del older["libraries"]  # written before versions were recorded
+    assert DatasetDescription.from_dict(older).libraries == {}
 
 
 def test_image_columns_and_faces_are_derived_from_the_declarations():
@@ -88,6 +99,7 @@ def _without(data, key):
     (lambda d: d.update(colour="red"), "colour", "unknown key (written by a newer dataforge?)"),
     (lambda d: d["conventions"].update(handedness="right"), "conventions.handedness",
      "unknown key (written by a newer dataforge?)"),
+    (lambda d: d["libraries"].update(numpy=2), "libraries.numpy", "expected a string, got an integer"),
 ])
 def test_a_malformed_info_json_names_the_file_and_the_key(damage, field, message):
     data = as_written(demo_description())

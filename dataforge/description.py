@@ -35,8 +35,8 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from importlib import metadata
+from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
 from .depth import DepthEncoding

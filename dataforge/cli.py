@@ -2,7 +2,7 @@
 
 Exit codes: 0 success, 1 a check failed (``validate`` found problems), a full disk (one line naming the folder;
 a rerun resumes) or an unexpected error, 2 bad input (recipe, episode file, mesh, arguments): one line on stderr
-naming the file and the field.
+naming the file and the field, 130 Ctrl-C and 143 SIGTERM (a rerun resumes).
 """
 from __future__ import annotations
 

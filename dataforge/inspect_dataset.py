@@ -86,7 +86,16 @@ def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
         "counts": manifest["counts"], "skipped_episodes": len(manifest["skipped_episodes"]),
         "tables": {table: _table_report(table_files) for table, table_files in files.items()},
         "splits": splits, "scenes": scenes, "tasks": sorted(description.tasks), "recipe": description.recipe,
+        "renderer": description.renderer.to_dict(), "libraries": dict(sorted(description.libraries.items())),
     }
+
+
+def _made_with(report: dict) -> str:
+    """What decides the bytes besides the recipe: the renderer on its devices and the libraries' versions."""
+    renderer = report["renderer"]
+    libraries = ", ".join(f"{name} {version}" for name, version in report["libraries"].items())
+    return (f"rendered by {renderer['name']} on {', '.join(renderer['devices']) or 'no device recorded'}; "
+            f"libraries: {libraries or 'not recorded'}")
 
 
 def human_bytes(n: float) -> str:
@@ -112,6 +121,7 @@ def format_report(report: dict) -> str:
     lines = [f"{report['name']}  ({report['path']})",
              f"built by dataforge {report['dataforge_version']}; recipe {report['recipe_hash'][:12]}, "
              f"content {report['content_hash'][:12]}",
+             _made_with(report),
              f"{counts['steps']} step rows, {counts['reasoning']} reasoning rows, {counts['episodes']} episodes, "
              f"{counts['shards']} shards, {human_bytes(total)}"
              + (f"; {report['skipped_episodes']} episodes skipped" if report["skipped_episodes"] else ""),

@@ -1,5 +1,6 @@
 """``dataforge inspect``: counts, bytes per column from the Parquet footers, splits, scenes and the recipe."""
 import json
+from importlib import metadata
 
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
@@ -39,6 +40,7 @@ def test_report_counts_splits_scenes_and_recipe(eco_waypoints):
     assert report["scenes"] == {"copy/house_copy/house_copy.glb": {"episodes": 1, "steps": rows_of["3"]},
                                 "demo/house_0/house_0.glb": {"episodes": 3, "steps": steps.num_rows - rows_of["3"]}}
     assert report["recipe"] == info["recipe"]
+    assert report["renderer"] == info["renderer"] and report["libraries"] == info["libraries"]
     assert report["recipe"]["inputs"]["format"] == "waypoints_reader:read_waypoints"
     table = report["tables"]["steps"]
     assert table["files"] == 2 and table["rows"] == steps.num_rows
@@ -55,6 +57,9 @@ def test_text_report_lists_columns_splits_scenes_and_the_recipe_as_yaml(eco_wayp
     text = format_report(report)
     lines = [line.split() for line in text.splitlines()]
     assert text.splitlines()[0] == f"waypoints  ({dataset_dir})"
+    made_with = next(line for line in text.splitlines() if line.startswith("rendered by "))
+    assert made_with.startswith("rendered by raycast on open3d-embree cpu; libraries: ")
+    assert f"numpy {metadata.version('numpy')}, " in made_with and f"pyarrow {metadata.version('pyarrow')}" in made_with
     pano = report["tables"]["steps"]["columns"]["pano_rgb"]
     assert ["pano_rgb", *human_bytes(pano["bytes"]).split(), f"{100 * pano['share']:.1f}%",
             *human_bytes(pano["bytes_per_row"]).split(), *human_bytes(pano["uncompressed"]).split()] in lines

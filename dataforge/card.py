@@ -6,7 +6,7 @@ from __future__ import annotations
 import yaml
 
 from .depth import NO_HIT_RGB, DepthEncoding
-from .description import DEFAULT_TABLE, INFO, DatasetDescription
+from .description import DEFAULT_TABLE, INFO, DatasetDescription, made_with
 
 
 # The Hugging Face size bucket of a row count: (upper bound, name), the first bound above the count.
@@ -72,6 +72,7 @@ def dataset_card(description: DatasetDescription) -> str:
         f"- panorama: {panorama.format} ({', '.join(panorama.faces)}); depth: {panorama.depth}",
         f"- depth encoding: {_depth_text(d.depth_encoding)}",
         f"- conventions: {conventions.frame}; quaternions {conventions.quaternion}",
+        f"- {made_with(d.renderer.to_dict(), d.libraries)}",
         "",
         (f"Hugging Face splits: {', '.join(f'`{s}`' for s in splits)}, one per episode split; "
          if splits != ["train"] else "Every row of every table is in the Hugging Face split `train`; ") +

@@ -408,6 +408,14 @@ def installed_versions(distributions: Iterable[str]) -> dict[str, str]:
     return versions
 
 
+def made_with(renderer: Mapping, libraries: Mapping[str, str]) -> str:
+    """One line of what decides a build's bytes besides its recipe (``RendererInfo.to_dict()``, ``libraries``):
+    "rendered by raycast on open3d-embree cpu; libraries: numpy 2.4.6, ..." """
+    versions = ", ".join(f"{name} {version}" for name, version in sorted(libraries.items()))
+    return (f"rendered by {renderer['name']} on {', '.join(renderer['devices']) or 'no device recorded'}; "
+            f"libraries: {versions or 'not recorded'}")
+
+
 def _versions(o: "_Object") -> dict[str, str]:
     versions = o.get("libraries", dict, {})
     for name, version in versions.items():

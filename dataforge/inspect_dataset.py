@@ -12,7 +12,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import yaml
 
-from .description import DatasetDescription, load_meta
+from .description import DatasetDescription, load_meta, made_with
 from .storage import open_storage
 
 
@@ -90,14 +90,6 @@ def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
     }
 
 
-def _made_with(report: dict) -> str:
-    """What decides the bytes besides the recipe: the renderer on its devices and the libraries' versions."""
-    renderer = report["renderer"]
-    libraries = ", ".join(f"{name} {version}" for name, version in report["libraries"].items())
-    return (f"rendered by {renderer['name']} on {', '.join(renderer['devices']) or 'no device recorded'}; "
-            f"libraries: {libraries or 'not recorded'}")
-
-
 def human_bytes(n: float) -> str:
     """``41_713_852 -> "41.7 MB"`` (powers of 1000, as recipes count them)."""
     for unit in ("B", "kB", "MB", "GB", "TB"):
@@ -121,7 +113,7 @@ def format_report(report: dict) -> str:
     lines = [f"{report['name']}  ({report['path']})",
              f"built by dataforge {report['dataforge_version']}; recipe {report['recipe_hash'][:12]}, "
              f"content {report['content_hash'][:12]}",
-             _made_with(report),
+             made_with(report["renderer"], report["libraries"]),
              f"{counts['steps']} step rows, {counts['reasoning']} reasoning rows, {counts['episodes']} episodes, "
              f"{counts['shards']} shards, {human_bytes(total)}"
              + (f"; {report['skipped_episodes']} episodes skipped" if report["skipped_episodes"] else ""),

@@ -1,6 +1,7 @@
 """The shards read with the usual tools: Hugging Face datasets, pyarrow.dataset, DuckDB and Polars."""
 import json
 import shutil
+from importlib import metadata
 
 import numpy as np
 import pyarrow.dataset as ds
@@ -77,6 +78,13 @@ def test_card_header_names_both_tables_by_their_files(eco_cubemap):
         assert sorted(eco_cubemap.glob(data_files["path"])) == sorted(eco_cubemap / s["files"][name]["path"]
                                                                      for s in shards)
     assert "'palette'" not in card  # the card summarises the depth encoding; the palette is in info.json
+
+
+def test_the_card_says_what_made_the_bytes_the_renderer_and_the_libraries(eco_cubemap):
+    card = (eco_cubemap / "README.md").read_text()
+    (line,) = [line for line in card.splitlines() if line.startswith("- rendered by ")]
+    assert line.startswith("- rendered by raycast on open3d-embree cpu; libraries: ")
+    assert f"numpy {metadata.version('numpy')}, " in line and f"trimesh {metadata.version('trimesh')}" in line
 
 
 def test_pyarrow_dataset_filters_by_split_scene_and_episode(eco_waypoints):

@@ -93,7 +93,7 @@ def _synthetic_episodes_read(inputs) -> int:
     return inputs.synthetic.episodes
 
 
-def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None, on_ground_truth=None):
+def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None, on_ground_truth=None, on_read=None):
     """Episodes of the recipe's inputs (streamed), split after split (``InputsConfig.split_names``),
     honouring ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the built-in
     readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
@@ -101,12 +101,13 @@ def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None, on_ground_tru
     fields ``inputs.extra_columns`` asks for and, when given, ``on_invalid(error)``, which receives each
     malformed episode's InputError instead of it stopping the reading. ``on_ground_truth(entries)``, when
     given, is told how many more ground-truth entries the R2R-CE and RxR-CE readers have indexed, which they do
-    before a split's first episode (progress)."""
+    before a split's first episode (progress), and ``on_read(path, bytes_read, file_bytes)`` how far into each
+    episode file the built-in readers are (progress)."""
     for split in recipe.inputs.split_names:
-        yield from _split_episodes(recipe, resolved, split, on_invalid, on_ground_truth)
+        yield from _split_episodes(recipe, resolved, split, on_invalid, on_ground_truth, on_read)
 
 
-def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid, on_ground_truth):
+def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid, on_ground_truth, on_read):
     from .trajectories import read_episodes
     from .trajectories.r2r_ce import OPTIONAL_INSTRUCTION_FIELDS
 
@@ -117,6 +118,8 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid, on
         options["size_caps"] = inputs.size_caps
         if on_invalid is not None:
             options["on_invalid"] = on_invalid
+        if on_read is not None:
+            options["on_read"] = on_read
     if resolved.format in ("rxr_ce", "jsonl"):
         options["tilt_deg"] = recipe.actions.tilt_step_deg
     if resolved.format in ("r2r_ce", "rxr_ce"):
@@ -136,8 +139,8 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid, on
         yield episode
 
 
-def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict], on_ground_truth=None):
-    """``read_inputs`` (passing ``on_ground_truth`` on), its errors naming a file: the recipe's for the reader's
+def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict], on_ground_truth=None, on_read=None):
+    """``read_inputs`` (passing ``on_ground_truth`` and ``on_read`` on), its errors naming a file: the recipe's for the reader's
     own options (its format, ...).
     With on_error: skip, episodes that a built-in reader rejects are appended to ``skipped`` as
     ``{"episode_id", "reason"}``; a custom reader stops at the first one, which then cannot be skipped."""
@@ -147,7 +150,7 @@ def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict], on_
 
     try:
         yield from read_inputs(recipe, resolved, on_invalid=skip if recipe.on_error == "skip" else None,
-                               on_ground_truth=on_ground_truth)
+                               on_ground_truth=on_ground_truth, on_read=on_read)
     except InputError as err:
         if not err.file:
             raise InputError(recipe.source, f"inputs.{err.field}" if err.field else "inputs", err.message) from None

@@ -18,6 +18,7 @@ import pickle
 import sqlite3
 import tempfile
 import threading
+import time
 from collections.abc import Iterable, Iterator
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .inputs import Inputs, readable_episodes, resolve_inputs
-from .progress import progress_bar
+from .progress import format_interval, progress_bar
 from .recipe import Recipe
 from .steps import step_count
 from .trajectories.split_index import disk_full_named
@@ -240,7 +241,8 @@ def _store_episodes(recipe: Recipe, inputs: Inputs, store: PlanStore, progress: 
     skipped: list[dict] = []
     scenes: dict[str, Path | InputError] = {}
     splits: dict[str, int] = {}
-    for episode in readable_episodes(recipe, inputs, skipped, on_ground_truth=progress.indexed):
+    for episode in readable_episodes(recipe, inputs, skipped, on_ground_truth=progress.indexed,
+                                     on_read=progress.file_read):
         try:
             if episode.scene_id not in scenes:
                 try:
@@ -272,13 +274,16 @@ def _naming_episode(err: InputError, episode, file) -> InputError:
 
 class _ReadProgress:
     """The bar of episodes read, shown from the start, and below it, while a reader indexes a split's ground
-    truth before its first episode (R2R-CE's and RxR-CE's do), a bar of the entries indexed."""
+    truth before its first episode (R2R-CE's and RxR-CE's do), a bar of the entries indexed. The episodes'
+    count has no end, but the built-in readers tell how far into their file they are: the bar shows that
+    share and the time left to read the file, at the speed since its first chunk."""
 
     def __init__(self, enabled: bool):
         self.enabled = enabled
         self._bars = ExitStack()
         self._ground_truth: ExitStack | None = None  # holds the ground-truth bar while it is shown
         self._ground_truth_bar = None
+        self._file: tuple[Path, float, int] | None = None  # the file being read, when and where first told
 
     def __enter__(self) -> _ReadProgress:
         self._episodes = self._bars.enter_context(progress_bar("plan: read", "episode", None, self.enabled))
@@ -295,6 +300,17 @@ class _ReadProgress:
             self._ground_truth_bar = self._ground_truth.enter_context(
                 progress_bar("plan: ground truth", "entry", None, self.enabled, position=1, leave=False))
         self._ground_truth_bar.update(entries)
+
+    def file_read(self, path: Path, bytes_read: int, file_bytes: int) -> None:
+        """The reader is ``bytes_read`` bytes into the ``file_bytes`` of ``path``."""
+        now = time.monotonic()
+        if self._file is None or self._file[0] != path:
+            self._file = (path, now, bytes_read)
+        _, since, first = self._file
+        share = f"{path.name} {100 * bytes_read / max(file_bytes, 1):.0f}% read"
+        if bytes_read > first:
+            share += f", {format_interval((now - since) * (file_bytes - bytes_read) / (bytes_read - first))} left"
+        self._episodes.set_postfix_str(share, refresh=False)
 
     def read(self) -> None:
         """One more episode read and planned."""

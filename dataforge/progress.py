@@ -17,3 +17,8 @@ def progress_bar(desc: str, unit: str, total: int | None, enabled: bool, **optio
         yield bar
     finally:
         bar.close()
+
+
+def format_interval(seconds: float) -> str:
+    """``seconds`` as tqdm writes a time: 05:07, 1:02:03."""
+    return tqdm.format_interval(seconds)

@@ -37,6 +37,21 @@ def test_array_items_are_what_json_loads_gives(tmp_path, chunk, indent):
     assert list(array_items(path, "episodes", "episodes")) == DOCUMENT["episodes"]
 
 
+@pytest.mark.parametrize("suffix", [".json", ".json.gz"])
+def test_the_reading_tells_how_far_into_the_file_on_disk_it_is(tmp_path, monkeypatch, suffix):
+    monkeypatch.setattr(jsonstream, "CHUNK_CHARS", 4096)
+    rng = random.Random(0)  # random digits, so that the gzip too is large enough to be read in several goes
+    document = {"episodes": [{"episode_id": i, "x": [rng.random() for _ in range(50)]} for i in range(4000)]}
+    path = write(tmp_path / f"episodes{suffix}", json.dumps(document))
+    told = []
+    items = array_items(path, "episodes", "episodes", on_read=lambda *report: told.append(report))
+    assert [item["episode_id"] for item in items] == list(range(4000))
+    size = path.stat().st_size
+    assert {(p, total) for p, _, total in told} == {(path, size)}
+    positions = [position for _, position, _ in told]
+    assert len(set(positions)) > 5 and positions == sorted(positions) and positions[-1] == size
+
+
 def test_object_members_give_each_value_s_own_text(tmp_path, chunk):
     gt = {str(k): {"actions": [1, 2, 0], "locations": [[k, 0.5, -k]]} for k in random.Random(0).sample(range(99), 20)}
     path = write(tmp_path / "gt.json", json.dumps(gt, indent=1))

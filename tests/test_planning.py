@@ -5,6 +5,7 @@ import gzip
 import io
 import json
 import pickle
+import re
 import tracemalloc
 from pathlib import Path
 
@@ -132,11 +133,14 @@ def test_planning_shows_its_progress_from_before_the_first_episode(tmp_path, mon
     recipe = recipe_of(tmp_path, 3_000)
     terminal = Terminal()
     monkeypatch.setattr("sys.stderr", terminal)
-    monkeypatch.setenv("COLUMNS", "120")
+    monkeypatch.setenv("COLUMNS", "160")
+    monkeypatch.setattr(jsonstream, "CHUNK_CHARS", 1 << 14)  # the episode file is read in many chunks
     plan_build(recipe, progress=True).close()
     shown = terminal.getvalue()
     # the bar of episodes read is up before the ground truth is indexed, which comes before any episode
     assert shown.index("plan: read: 0episode") < shown.index("plan: ground truth") < shown.index("3000episode")
+    # and it tells how far into the episode file the reading is, and the time left to read it
+    assert re.search(r"demo\.json\.gz [1-9]\d?% read, \d\d:\d\d left", shown)
     assert "plan: shards: 100%" in shown and "shards=2" in shown
 
 

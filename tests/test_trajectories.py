@@ -14,6 +14,7 @@ from dataforge.actions import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP
 from dataforge.errors import InputError
 from dataforge.trajectories import (Episode, read_episodes, read_jsonl, read_r2r_ce, read_rxr_ce, replay,
                                     pose_arrays)
+from dataforge.trajectories.jsonl import REPORT_LINES
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "jsonl_format.md"
 
@@ -368,6 +369,19 @@ def test_jsonl_poses_alone_give_inferred_actions(traj_write):
     assert ep.actions == (LEFT, 3, FORWARD, STOP)
     assert ep.split == "dagger" and ep.source == "dagger" and ep.start.position.tolist() == [0, 0, 0]
     assert replay(ep) == list(ep.poses)
+
+
+@pytest.mark.parametrize("name", ["runs/many.jsonl", "runs/many.jsonl.gz"])
+def test_jsonl_reading_tells_how_far_into_the_file_it_is(traj_write, name):
+    lines = [jsonl_line(actions=[FORWARD, STOP], episode_id=str(i), start_position=[0, 0, i],
+                        start_rotation=[0, 0, 0, 1]) for i in range(1000)]
+    path, told = traj_write(name, lines), []
+    episodes = list(read_jsonl(path, on_read=lambda *report: told.append(report)))
+    assert len(episodes) == 1000
+    size = path.stat().st_size
+    assert {(p, total) for p, _, total in told} == {(path, size)}
+    positions = [position for _, position, _ in told]
+    assert len(told) == 1000 // REPORT_LINES + 1 and positions == sorted(positions) and positions[-1] == size
 
 
 def test_jsonl_actions_alone_are_dead_reckoned(traj_write):

@@ -24,6 +24,9 @@ from dataforge.recipe import DEFAULT_SIZE_CAPS
 
 # A reader's ``on_invalid(error)``: receives the InputError of a malformed episode, which is then left out.
 InvalidHandler = Callable[[InputError], None]
+# on_read(path, bytes_read, file_bytes): how far into an episode file on disk (compressed, for a gzip) a reader
+# is (progress)
+ReadReporter = Callable[[Path, int, int], None]
 
 
 class FieldError(ValueError):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import gzip
 import itertools
+import os
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,18 +16,19 @@ from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
+from dataforge.trajectories.fields import (FieldError, InvalidHandler, ReadReporter, as_actions, as_goals, as_id, as_point,
                                            as_instruction, as_points, as_text, as_yaw, check_step_sizes, decode_json,
                                            episode_fields, episode_label, record_id, required, type_name)
 from dataforge.trajectories.replay import infer_actions
 
 DEFAULT_GOAL_RADIUS = 3.0
 DEFAULT_SOURCE = "jsonl"
+REPORT_LINES = 256  # between two reports of the position in the file (a tell() each)
 
 
 def read_jsonl(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
                tilt_deg: float | None = None, on_invalid: InvalidHandler | None = None,
-               size_caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
+               size_caps: SizeCaps = DEFAULT_SIZE_CAPS, on_read: ReadReporter | None = None) -> Iterator[Episode]:
     """Stream the episodes of a ``.jsonl`` (or ``.jsonl.gz``) file, one per non-blank line.
 
     ``split`` is used for lines without one (default: the file name up to its first dot);
@@ -35,19 +37,22 @@ def read_jsonl(path, split: str | None = None, forward_step: float = 0.25, turn_
     ``on_invalid(error)``, when given, receives the InputError of a malformed line, which is then left out.
     ``size_caps``: a line over ``episode_bytes`` or a file over ``file_bytes`` (inflated, counted as it is read)
     is refused as soon as that much is read; an instruction over ``instruction_chars`` is a malformed line.
+    ``on_read(path, bytes_read, file_bytes)``, when given, is told every so often how far into the file the
+    reading is (progress).
     """
     check_step_sizes(forward_step, turn_deg, tilt_deg)
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "", "file not found")
     return jsonl_episodes(path, split or path.name.split(".")[0], forward_step, turn_deg, tilt_deg, on_invalid,
-                          size_caps)
+                          size_caps, on_read)
 
 
 def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float, tilt_deg: float | None = None,
-                   on_invalid: InvalidHandler | None = None, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[Episode]:
+                   on_invalid: InvalidHandler | None = None, caps: SizeCaps = DEFAULT_SIZE_CAPS,
+                   on_read: ReadReporter | None = None) -> Iterator[Episode]:
     seen: set[str] = set()
-    for number, line in numbered_lines(path, caps):
+    for number, line in numbered_lines(path, caps, on_read):
         if not line.strip():
             continue
         try:
@@ -65,15 +70,21 @@ def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float,
         yield episode
 
 
-def numbered_lines(path: Path, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[tuple[int, bytes]]:
+def numbered_lines(path: Path, caps: SizeCaps = DEFAULT_SIZE_CAPS,
+                   on_read: ReadReporter | None = None) -> Iterator[tuple[int, bytes]]:
     """(1-based line number, raw line) of a plain or gzipped file, read lazily: at most ``caps.episode_bytes``
-    of a line and ``caps.file_bytes`` of the (inflated) file are read before it is refused."""
+    of a line and ``caps.file_bytes`` of the (inflated) file are read before it is refused; ``on_read`` is
+    told how far into the file the reading is every ``REPORT_LINES`` lines."""
     opener = gzip.open if path.suffix == ".gz" else open
     number, read_bytes = 1, 0
     try:
         with opener(path, "rb") as f:
+            file = f.fileobj if isinstance(f, gzip.GzipFile) else f  # the file on disk
+            file_bytes = os.fstat(file.fileno()).st_size
             for number in itertools.count(1):
                 line = f.readline(caps.episode_bytes + 1)
+                if on_read is not None and (not line or number % REPORT_LINES == 0):
+                    on_read(path, file.tell(), file_bytes)
                 if not line:
                     return
                 read_bytes += len(line)

@@ -20,6 +20,7 @@ import gzip
 import io
 import itertools
 import json
+import os
 import re
 import zlib
 from collections.abc import Iterator
@@ -27,20 +28,22 @@ from pathlib import Path
 
 from dataforge.errors import InputError
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
-from dataforge.trajectories.fields import FieldError, type_name
+from dataforge.trajectories.fields import FieldError, ReadReporter, type_name
 
 CHUNK_CHARS = 1 << 20
 _DECODER = json.JSONDecoder()
 _WHITESPACE = re.compile(r"[ \t\n\r]*")
 
 
-def array_items(path, key: str, what: str, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[object]:
-    """The parsed items of the array at the top-level ``key`` of the object in ``path``, in file order.
+def array_items(path, key: str, what: str, caps: SizeCaps = DEFAULT_SIZE_CAPS,
+                on_read: ReadReporter | None = None) -> Iterator[object]:
+    """The parsed items of the array at the top-level ``key`` of the object in ``path``, in file order;
+    ``on_read``, when given, is told after each chunk how far into the file the reading is (progress).
 
     FieldError(key, "missing") when the object has no ``key`` (known only at its end), FieldError(key,
     "expected a list of <what>") when it is not an array, FieldError("", ...) when the file is not an object.
     """
-    reader = _Reader(Path(path), caps)
+    reader = _Reader(Path(path), caps, on_read)
     found = False
     for name in reader.object_keys():
         if name != key:
@@ -73,12 +76,15 @@ def object_members(path, caps: SizeCaps = DEFAULT_SIZE_CAPS) -> Iterator[tuple[s
 class _Reader:
     """A cursor over the decoded text of a file: ``buffer[pos:]`` is what is not consumed yet."""
 
-    def __init__(self, path: Path, caps: SizeCaps):
+    def __init__(self, path: Path, caps: SizeCaps, on_read: ReadReporter | None = None):
         self.path = path
         self.caps = caps
         self.chars_read = 0
+        self.on_read = on_read
         try:
             raw = gzip.open(path, "rb") if path.suffix == ".gz" else open(path, "rb")
+            self.file = raw.fileobj if isinstance(raw, gzip.GzipFile) else raw  # the file on disk
+            self.file_bytes = os.fstat(self.file.fileno()).st_size
         except FileNotFoundError:
             raise InputError(path, "", "file not found") from None
         except OSError as err:
@@ -190,6 +196,8 @@ class _Reader:
             self.eof = True
             return False
         self.chars_read += len(chunk)
+        if self.on_read is not None:
+            self.on_read(self.path, self.file.tell(), self.file_bytes)
         if self.chars_read > self.caps.file_bytes:
             raise InputError(self.path, "", f"inflates to over {self.caps.file_bytes} bytes, the cap on one episode "
                                             "file (inputs.max_episode_file_bytes); raise it to read this file")

@@ -18,7 +18,7 @@ from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (FieldError, InvalidHandler, as_actions, as_goals, as_id, as_point,
+from dataforge.trajectories.fields import (FieldError, InvalidHandler, ReadReporter, as_actions, as_goals, as_id, as_point,
                                            as_instruction, as_points, as_text, as_timed_words, as_tokens, as_yaw,
                                            check_step_sizes, episode_fields, episode_label, is_number,
                                            record_id, required)
@@ -34,22 +34,22 @@ R2R_OPTIONAL_FIELDS = ("instruction_tokens",)
 
 def read_r2r_ce(path, split: str | None = None, forward_step: float = 0.25, turn_deg: float = 15.0,
                 instruction_fields: Iterable[str] = (), on_invalid: InvalidHandler | None = None,
-                size_caps: SizeCaps = DEFAULT_SIZE_CAPS,
-                on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
+                size_caps: SizeCaps = DEFAULT_SIZE_CAPS, on_ground_truth: Callable[[int], None] | None = None,
+                on_read: ReadReporter | None = None) -> Iterator[Episode]:
     """Stream the episodes of an R2R-CE split.
 
     ``path`` is the split's ``.json.gz`` file, or a directory holding ``{split}/{split}.json.gz`` or
     ``{split}.json.gz`` (``split`` defaults to the file's or the directory's name). The ground truth
     ``{split}_gt.json.gz`` beside it is loaded when present; episodes missing from it have no actions.
     ``instruction_fields``: optional instruction fields to keep in ``extra`` (``instruction_tokens``).
-    ``on_invalid(error)``, ``size_caps``, ``on_ground_truth(entries)``: see :func:`vlnce_episodes`.
+    ``on_invalid(error)``, ``size_caps``, ``on_ground_truth(entries)``, ``on_read``: see :func:`vlnce_episodes`.
     """
     check_step_sizes(forward_step, turn_deg)
     keep = optional_fields(instruction_fields, R2R_OPTIONAL_FIELDS)
     episodes_file, split = locate_split_file(path, split, "")
     parse = functools.partial(r2r_instruction, keep=keep, max_chars=size_caps.instruction_chars)
     return vlnce_episodes(episodes_file, split, parse, action_space(forward_step, turn_deg), on_invalid=on_invalid,
-                          caps=size_caps, on_ground_truth=on_ground_truth)
+                          caps=size_caps, on_ground_truth=on_ground_truth, on_read=on_read)
 
 
 def r2r_instruction(value, keep: tuple[str, ...] = (),
@@ -105,8 +105,8 @@ def gt_file_of(episodes_file: Path) -> Path:
 def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: InstructionParser, space: dict,
                    keep: Callable[[dict], bool] | None = None, extra: dict | None = None,
                    on_invalid: InvalidHandler | None = None, index: SplitIndex | None = None,
-                   caps: SizeCaps = DEFAULT_SIZE_CAPS,
-                   on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
+                   caps: SizeCaps = DEFAULT_SIZE_CAPS, on_ground_truth: Callable[[int], None] | None = None,
+                   on_read: ReadReporter | None = None) -> Iterator[Episode]:
     """Episodes of a VLN-CE style file (and its ground truth when present), one at a time.
 
     ``parse_instruction`` turns the ``instruction`` object into (text, extra); ``space`` is the action space
@@ -116,7 +116,8 @@ def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: Instructi
     one of this file's own). ``on_invalid(error)``, when given, receives the InputError of a malformed episode,
     which is then left out (file-level problems always raise, an episode or a file over ``caps`` among them:
     see ``jsonstream``). ``on_ground_truth(entries)``, when given, is told every so often how many more
-    ground-truth entries were indexed (before the first episode; progress).
+    ground-truth entries were indexed (before the first episode; progress). ``on_read(path, bytes_read,
+    file_bytes)``, when given, is told after each chunk how far into the episode file the reading is (progress).
     """
     gt_file = gt_file_of(episodes_file)
     gt = gt_file if gt_file.is_file() else None
@@ -126,7 +127,7 @@ def vlnce_episodes(episodes_file: Path, split: str, parse_instruction: Instructi
     else:
         index.load_ground_truth(gt, on_ground_truth)
     try:
-        for i, record in enumerate(episode_records(episodes_file, caps)):
+        for i, record in enumerate(episode_records(episodes_file, caps, on_read)):
             try:
                 episode = _vlnce_episode(record, f"episodes[{i}]", index, episodes_file, split, parse_instruction,
                                          space, keep, extra, gt_file)
@@ -166,10 +167,10 @@ def _vlnce_episode(record, index_field: str, index: SplitIndex, episodes_file: P
         return Episode(split=split, instruction=text, **space, **fields, **motion)
 
 
-def episode_records(episodes_file: Path, caps: SizeCaps):
+def episode_records(episodes_file: Path, caps: SizeCaps, on_read: ReadReporter | None = None):
     """The records of the file's "episodes" list, streamed (see ``jsonstream``)."""
     with episode_fields(episodes_file, ""):
-        yield from array_items(episodes_file, "episodes", "episodes", caps)
+        yield from array_items(episodes_file, "episodes", "episodes", caps, on_read)
 
 
 def common_fields(record) -> dict:

@@ -18,7 +18,7 @@ from pathlib import Path
 from dataforge.errors import InputError
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (InvalidHandler, as_id, as_instruction, as_text, check_step_sizes, is_number,
+from dataforge.trajectories.fields import (InvalidHandler, ReadReporter, as_id, as_instruction, as_text, check_step_sizes, is_number,
                                            required)
 from dataforge.trajectories.r2r_ce import (OPTIONAL_INSTRUCTION_FIELDS, action_space, locate_split_file,
                                            optional_fields, optional_instruction_fields, vlnce_episodes)
@@ -33,7 +33,8 @@ def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "gui
                 languages: Iterable[str] | str | None = None, forward_step: float = 0.25, turn_deg: float = 30.0,
                 tilt_deg: float | None = 30.0, instruction_fields: Iterable[str] = (),
                 on_invalid: InvalidHandler | None = None, size_caps: SizeCaps = DEFAULT_SIZE_CAPS,
-                on_ground_truth: Callable[[int], None] | None = None) -> Iterator[Episode]:
+                on_ground_truth: Callable[[int], None] | None = None,
+                on_read: ReadReporter | None = None) -> Iterator[Episode]:
     """Stream the episodes of an RxR-CE split for the annotation ``role``: "guide", "follower", a list of them
     (read in that order) or "*" (both, guide first).
 
@@ -42,7 +43,7 @@ def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "gui
     all). ``tilt_deg``: degrees per LOOK_UP / LOOK_DOWN (None refuses them). ``extra`` carries role, language,
     instruction_id, annotator_id and edit_distance (when given), and the ``instruction_fields`` asked for of
     timed_instruction and instruction_tokens (when the instruction has them).
-    ``on_invalid(error)``, ``size_caps``, ``on_ground_truth(entries)``: see
+    ``on_invalid(error)``, ``size_caps``, ``on_ground_truth(entries)``, ``on_read``: see
     :func:`dataforge.trajectories.r2r_ce.vlnce_episodes`.
     """
     roles = role_list(role)
@@ -54,11 +55,11 @@ def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "gui
     files = [role_file(path, split, r, len(roles)) for r in roles]
     keep = None if wanted is None else (lambda extra: extra["language"] in wanted)
     return role_episodes(roles, files, parse, action_space(forward_step, turn_deg, tilt_deg), keep, on_invalid,
-                         size_caps, on_ground_truth)
+                         size_caps, on_ground_truth, on_read)
 
 
 def role_episodes(roles, files, parse, space: dict, keep, on_invalid, caps: SizeCaps,
-                  on_ground_truth=None) -> Iterator[Episode]:
+                  on_ground_truth=None, on_read: ReadReporter | None = None) -> Iterator[Episode]:
     """The episodes of each role's ``(file, split)`` in turn, their ids unique across the files (one
     ``SplitIndex`` for all of them)."""
     index = SplitIndex(None, caps)
@@ -66,7 +67,7 @@ def role_episodes(roles, files, parse, space: dict, keep, on_invalid, caps: Size
         for role, (episodes_file, role_split) in zip(roles, files):
             yield from vlnce_episodes(episodes_file, role_split, parse, space, keep, extra={"role": role},
                                       on_invalid=on_invalid, index=index, caps=caps,
-                                      on_ground_truth=on_ground_truth)
+                                      on_ground_truth=on_ground_truth, on_read=on_read)
     finally:
         index.close()
 

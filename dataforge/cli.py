@@ -261,8 +261,8 @@ def _starting(args) -> None:
 
 
 def _terminate_handler(main_pid: int):
-    """Raise Terminated in the main process; a forked worker that inherited the handler dies as by default
-    (its parent stops the build)."""
+    """Raise Terminated in the main process (once the import under way, if any, has ended: see _HeldStop); a
+    forked worker that inherited the handler dies as by default (its parent stops the build)."""
     def handle(signum, frame):
         if os.getpid() == main_pid:
             _stop(signum, frame, Terminated)
@@ -359,6 +359,8 @@ def main(argv: list[str] | None = None) -> int:
         print("dataforge: terminated", file=sys.stderr)
         return EXIT_TERMINATED
     finally:
+        with _HELD.lock:  # a Ctrl-C still held here was reported already (through _INTERRUPTS): not sent again
+            _HELD.release()
         signal.signal(signal.SIGTERM, previous_term)
         signal.signal(signal.SIGINT, previous_int)
 

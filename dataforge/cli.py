@@ -331,12 +331,12 @@ def _importing(frame) -> bool:
 def _stop(signum: int, frame, exception: type[BaseException]) -> None:
     """Raise ``exception`` where the main thread is now, or hold it until the import under way has ended."""
     with _HELD.lock:
-        if _importing(frame):
-            if _HELD.hold(signum) and signum == signal.SIGINT:
-                _INTERRUPTS.append(signum)
-            return
-        if _HELD.release() and signum == signal.SIGINT:
+        importing = _importing(frame)
+        first_delivery = _HELD.hold(signum) if importing else _HELD.release()
+        if first_delivery and signum == signal.SIGINT:
             _INTERRUPTS.append(signum)
+        if importing:
+            return
     raise exception()
 
 

@@ -140,8 +140,8 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid, on
 
 
 def readable_episodes(recipe: Recipe, resolved: Inputs, skipped: list[dict], on_ground_truth=None, on_read=None):
-    """``read_inputs`` (passing ``on_ground_truth`` and ``on_read`` on), its errors naming a file: the recipe's for the reader's
-    own options (its format, ...).
+    """``read_inputs`` (passing ``on_ground_truth`` and ``on_read`` on), its errors naming a file: the recipe's
+    for the reader's own options (its format, ...).
     With on_error: skip, episodes that a built-in reader rejects are appended to ``skipped`` as
     ``{"episode_id", "reason"}``; a custom reader stops at the first one, which then cannot be skipped."""
     def skip(err: InputError) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import os
 import zlib
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -27,6 +28,13 @@ InvalidHandler = Callable[[InputError], None]
 # on_read(path, bytes_read, file_bytes): how far into an episode file on disk (compressed, for a gzip) a reader
 # is (progress)
 ReadReporter = Callable[[Path, int, int], None]
+
+
+def disk_file(stream):
+    """The file on disk that ``stream`` reads (under a gzip, the compressed file) and its size in bytes: its
+    ``tell()`` is what a ReadReporter is told."""
+    file = stream.fileobj if isinstance(stream, gzip.GzipFile) else stream
+    return file, os.fstat(file.fileno()).st_size
 
 
 class FieldError(ValueError):

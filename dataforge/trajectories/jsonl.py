@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import gzip
 import itertools
-import os
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,9 +15,10 @@ from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (FieldError, InvalidHandler, ReadReporter, as_actions, as_goals, as_id, as_point,
-                                           as_instruction, as_points, as_text, as_yaw, check_step_sizes, decode_json,
-                                           episode_fields, episode_label, record_id, required, type_name)
+from dataforge.trajectories.fields import (FieldError, InvalidHandler, ReadReporter, as_actions, as_goals, as_id,
+                                           as_point, as_instruction, as_points, as_text, as_yaw, check_step_sizes,
+                                           decode_json, disk_file, episode_fields, episode_label, record_id, required,
+                                           type_name)
 from dataforge.trajectories.replay import infer_actions
 
 DEFAULT_GOAL_RADIUS = 3.0
@@ -79,8 +79,7 @@ def numbered_lines(path: Path, caps: SizeCaps = DEFAULT_SIZE_CAPS,
     number, read_bytes = 1, 0
     try:
         with opener(path, "rb") as f:
-            file = f.fileobj if isinstance(f, gzip.GzipFile) else f  # the file on disk
-            file_bytes = os.fstat(file.fileno()).st_size
+            file, file_bytes = disk_file(f)
             for number in itertools.count(1):
                 line = f.readline(caps.episode_bytes + 1)
                 if on_read is not None and (not line or number % REPORT_LINES == 0):

@@ -20,7 +20,6 @@ import gzip
 import io
 import itertools
 import json
-import os
 import re
 import zlib
 from collections.abc import Iterator
@@ -28,7 +27,7 @@ from pathlib import Path
 
 from dataforge.errors import InputError
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
-from dataforge.trajectories.fields import FieldError, ReadReporter, type_name
+from dataforge.trajectories.fields import FieldError, ReadReporter, disk_file, type_name
 
 CHUNK_CHARS = 1 << 20
 _DECODER = json.JSONDecoder()
@@ -83,8 +82,7 @@ class _Reader:
         self.on_read = on_read
         try:
             raw = gzip.open(path, "rb") if path.suffix == ".gz" else open(path, "rb")
-            self.file = raw.fileobj if isinstance(raw, gzip.GzipFile) else raw  # the file on disk
-            self.file_bytes = os.fstat(self.file.fileno()).st_size
+            self.file, self.file_bytes = disk_file(raw)
         except FileNotFoundError:
             raise InputError(path, "", "file not found") from None
         except OSError as err:

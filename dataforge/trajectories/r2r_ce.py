@@ -18,9 +18,9 @@ from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (FieldError, InvalidHandler, ReadReporter, as_actions, as_goals, as_id, as_point,
-                                           as_instruction, as_points, as_text, as_timed_words, as_tokens, as_yaw,
-                                           check_step_sizes, episode_fields, episode_label, is_number,
+from dataforge.trajectories.fields import (FieldError, InvalidHandler, ReadReporter, as_actions, as_goals, as_id,
+                                           as_point, as_instruction, as_points, as_text, as_timed_words, as_tokens,
+                                           as_yaw, check_step_sizes, episode_fields, episode_label, is_number,
                                            record_id, required)
 from dataforge.trajectories.jsonstream import array_items
 from dataforge.trajectories.split_index import SplitIndex

@@ -18,8 +18,8 @@ from pathlib import Path
 from dataforge.errors import InputError
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
-from dataforge.trajectories.fields import (InvalidHandler, ReadReporter, as_id, as_instruction, as_text, check_step_sizes, is_number,
-                                           required)
+from dataforge.trajectories.fields import (InvalidHandler, ReadReporter, as_id, as_instruction, as_text,
+                                           check_step_sizes, is_number, required)
 from dataforge.trajectories.r2r_ce import (OPTIONAL_INSTRUCTION_FIELDS, action_space, locate_split_file,
                                            optional_fields, optional_instruction_fields, vlnce_episodes)
 from dataforge.trajectories.split_index import SplitIndex

@@ -95,7 +95,8 @@ class SplitIndex:
 
     def ground_truth(self, episode_id: str):
         """The parsed ground-truth entry of ``episode_id``, None when it has none."""
-        row = self._db.execute("SELECT entry FROM gt WHERE id = ? ORDER BY rowid DESC LIMIT 1", (episode_id,)).fetchone()
+        row = self._db.execute("SELECT entry FROM gt WHERE id = ? ORDER BY rowid DESC LIMIT 1",
+                               (episode_id,)).fetchone()
         return None if row is None else json.loads(row[0])
 
     def earlier_file(self, episode_id: str, file: Path) -> Path | None:

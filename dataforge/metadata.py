@@ -19,7 +19,7 @@ def dataset_hash(records: list[dict]) -> str:
 
 
 def _recovery_totals(records: list[dict]) -> dict:
-    """The shards' recovery counts added up (``dropped`` per reason)."""
+    """The shards' recovery counts added up (``dropped`` per reason; lists joined)."""
     totals: dict = {}
     for record in records:
         for key, value in record.get("recovery", {}).items():
@@ -27,6 +27,8 @@ def _recovery_totals(records: list[dict]) -> dict:
                 merged = totals.setdefault(key, {})
                 for reason, count in value.items():
                     merged[reason] = merged.get(reason, 0) + count
+            elif isinstance(value, list):  # lines naming episodes: sorted, whatever order the shards finished in
+                totals[key] = sorted(totals.get(key, []) + value)
             else:
                 totals[key] = totals.get(key, 0) + value
     return totals

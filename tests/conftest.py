@@ -94,6 +94,21 @@ def scene_demo_episodes(scene_demo):
                  for name in ("demo.json.gz", "demo_gt.json.gz"))
 
 
+@pytest.fixture(scope="session")
+def scene_floors(tmp_path_factory):
+    """The multi-level scenes of ``dataforge.synthetic.floors``, written once: kind -> (scenes_root,
+    episodes_dir, jsonl file, loaded Scene, Floors layout)."""
+    from dataforge.scenes import load_scene
+    from dataforge.synthetic.floors import KINDS, make_floors, write_floors
+
+    written = {}
+    for kind in KINDS:
+        scenes_root, episodes_dir, jsonl = write_floors(tmp_path_factory.mktemp(f"scene_floors_{kind}"), kind)
+        scene = load_scene(scenes_root / "floors" / kind / f"{kind}.glb")
+        written[kind] = (scenes_root, episodes_dir, jsonl, scene, make_floors(kind))
+    return written
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Ecosystem fixtures (prefix eco_): small datasets built once per session, to read, preview and inspect.
 ECO_SMALL = {"inputs.synthetic.episodes": 3, "inputs.limit": 2, "panorama.face_size": 40, "camera.width": 48,

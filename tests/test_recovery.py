@@ -21,19 +21,12 @@ from dataforge.scenes import MeshPart, Scene, load_scene, resolve_scene_path
 from dataforge.synthetic import make_house
 from dataforge.synthetic.layout import rect_distances
 from dataforge.trajectories import read_episodes
+from scene_helpers import box_scene
 
 FACING_PLUS_X = -math.pi / 2   # forward is (-sin yaw, 0, -cos yaw)
 
 
 # ---------------------------------------------------------------------------------------------- box scenes
-
-def box_scene(*boxes) -> Scene:
-    """A 10 x 10 m floor slab (top at y = 0) and axis-aligned boxes given as (lo, hi) corners."""
-    meshes = [trimesh.creation.box(bounds=[lo, hi]) for lo, hi in [((-5, -0.1, -5), (5, 0, 5)), *boxes]]
-    mesh = trimesh.util.concatenate(meshes)
-    return Scene([MeshPart(mesh.vertices.astype(np.float32), mesh.faces.astype(np.int32),
-                           np.full(3, 128, np.uint8))], path="boxes")
-
 
 WALL = ((1.0, 0.0, -3.0), (1.2, 2.5, 3.0))   # its face toward the agent is x = 1
 

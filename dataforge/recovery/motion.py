@@ -25,6 +25,8 @@ from dataforge.scenes import Scene
 HEIGHT_SPACING = 0.1   # metres between the heights at which clearance is measured
 BISECTIONS = 6         # halvings that locate the contact point of a blocked step (to ~1 mm)
 TOLERANCE = 1e-5       # metres of float32 noise allowed in clearance and height comparisons
+MAX_SLOPE_DEG = 45.0   # steepest surface the body stands on (habitat-sim's NavMeshSettings.agent_max_slope)
+LAYER_GAP = 1e-3       # metres below a surface that the search for the next one down starts
 
 
 def body_heights(body: AgentConfig) -> np.ndarray:
@@ -60,7 +62,7 @@ class Collider:
     """
 
     def __init__(self, scene: Scene, body: AgentConfig = AgentConfig(), threads: int = 1):
-        self.body = body
+        self.scene, self.body = scene, body
         self.threads = int(threads)
         self._scene = raycasting_scene(scene)
         self._heights = body_heights(body)
@@ -94,6 +96,37 @@ class Collider:
         rays[:, 4] = -1.0
         t = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)["t_hit"].numpy()
         return np.where(t <= 2.0 * lift, points[:, 1] + lift - t, np.nan)
+
+    def floor_layers(self, columns, top: float, max_slope_deg: float = MAX_SLOPE_DEG) \
+            -> tuple[np.ndarray, np.ndarray]:
+        """Every surface the body could stand on in each vertical column ``columns`` (N, 2) (x, z), from
+        height ``top`` down: (M,) the column index and (M,) the height of each, columns in order and each
+        column's surfaces top down. A surface counts when it is no steeper than ``max_slope_deg`` and the
+        next surface above it in the column (the underside of a slab, a table top) is at least ``height_m``
+        higher, as Recast marks walkable spans; ``clearance`` then says whether the body fits there."""
+        columns = np.asarray(columns, dtype=np.float64).reshape(-1, 2)
+        origins = np.stack([columns[:, 0], np.full(len(columns), top), columns[:, 1]], axis=1)
+        active = np.arange(len(columns))
+        above = np.full(len(columns), np.inf)
+        found_column, found_height = [], []
+        while active.size:
+            rays = np.zeros((active.size, 6), np.float32)
+            rays[:, :3] = origins[active]
+            rays[:, 4] = -1.0
+            hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)
+            t = hit["t_hit"].numpy().astype(np.float64)
+            upright = np.abs(hit["primitive_normals"].numpy()[:, 1]) >= math.cos(math.radians(max_slope_deg))
+            hits = np.isfinite(t)
+            active, t, upright = active[hits], t[hits], upright[hits]
+            height = origins[active, 1] - t
+            keep = upright & (above[active] - height >= self.body.height_m - TOLERANCE)
+            found_column.append(active[keep])
+            found_height.append(height[keep])
+            above[active] = height
+            origins[active, 1] = height - LAYER_GAP  # below the surface, and any triangle sharing the edge hit
+        column, height = np.concatenate(found_column), np.concatenate(found_height)
+        order = np.lexsort((-height, column))
+        return column[order], height[order]
 
     def line_of_sight(self, starts, ends) -> np.ndarray:
         """(N,) bool: rays from ``starts`` (N, 3) to ``ends`` (N, 3) at every body height hit nothing. A quick

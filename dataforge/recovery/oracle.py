@@ -7,7 +7,7 @@ along the path: the index of the farthest point it has come within a forward ste
 cheapest point from its progress on that it can reach in a straight line (the swept cylinder is clear and
 the floor walkable, see ``Collider.sweep``); on the path that is the farthest point it sees ahead, so it cuts
 corners as a shortest-path follower does. When no point ahead is reachable in a straight line it takes the
-shortest route to one over a grid of free floor cells, and failing that heads back for the cheapest reachable
+shortest route to one over the walkable cells of every floor level (``navigation.NavGrid``), and failing that heads back for the cheapest reachable
 earlier point.
 
 Toward its target it picks the heading (of those a whole number of turn steps away) nearest the direction of
@@ -18,61 +18,18 @@ a function of the pose and the progress alone.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from dataforge.actions import FORWARD, LEFT, RIGHT, STOP
 from dataforge.geometry import Pose, forward_vector, wrap_angle, yaw_of_direction
 from dataforge.recovery.motion import Collider
+from dataforge.recovery.navigation import CELL_M, NavGrid
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.follower import path_to_goal
 
 PATH_SPACING = 0.25   # metres between resampled path points
 SWEEP_BATCH = 4       # candidate points whose straight lines are swept at once
-GRID_MARGIN = 3.0     # metres the fallback grid search extends beyond the path and the agent
-GRID_CELL = 0.05      # metres between the cells of the fallback grid search
-
-
-class FloorGrid(NamedTuple):
-    """Cells on one floor level: ``centres`` (X, Z, 3) on the floor, ``free`` (X, Z) where the agent fits,
-    ``graph`` (X*Z, X*Z) metres between neighbouring free cells (8-connected)."""
-
-    centres: np.ndarray
-    free: np.ndarray
-    graph: csr_matrix
-
-    def cells_of(self, points: np.ndarray) -> np.ndarray:
-        """(N,) flat indices of the cells holding ``points`` (N, 3), -1 outside the grid."""
-        low = self.centres[0, 0, [0, 2]]
-        cell = np.round((points[:, [0, 2]] - low) / GRID_CELL).astype(np.int64)
-        inside = np.all((cell >= 0) & (cell < self.free.shape), axis=1)
-        return np.where(inside, cell[:, 0] * self.free.shape[1] + cell[:, 1], -1)
-
-    def covers(self, position: np.ndarray) -> bool:
-        """Whether ``position`` (3,) is at least half GRID_MARGIN inside the grid."""
-        low, high = self.centres[0, 0, [0, 2]], self.centres[-1, -1, [0, 2]]
-        return bool(np.all(position[[0, 2]] >= low + GRID_MARGIN / 2)
-                    and np.all(position[[0, 2]] <= high - GRID_MARGIN / 2))
-
-
-def floor_grid(collider: Collider, area: np.ndarray, height: float) -> FloorGrid:
-    """The cells GRID_CELL apart over the floor points ``area`` (N, 2) (x, z) and GRID_MARGIN beyond, on the
-    floor within ``max_climb`` of ``height``, free where the agent fits."""
-    low = area.min(axis=0) - GRID_MARGIN
-    shape = tuple(np.ceil((area.max(axis=0) + GRID_MARGIN - low) / GRID_CELL).astype(int) + 1)
-    gx, gz = np.meshgrid(low[0] + GRID_CELL * np.arange(shape[0]), low[1] + GRID_CELL * np.arange(shape[1]),
-                         indexing="ij")
-    centres = np.stack([gx, np.full(shape, height), gz], axis=-1).reshape(-1, 3)
-    floors = collider.floor_heights(centres)
-    free = np.isfinite(floors)
-    centres[free, 1] = floors[free]
-    clearance, _ = collider.clearance(centres[free])
-    free[np.flatnonzero(free)[clearance < collider.body.radius_m]] = False
-    free = free.reshape(shape)
-    return FloorGrid(centres.reshape(*shape, 3), free, _cell_graph(free))
 
 
 class Oracle:
@@ -87,7 +44,21 @@ class Oracle:
         self.goal = np.asarray(episode.goal, dtype=np.float64)
         self.points, self.cost_after = resample_path(path_to_goal(episode), PATH_SPACING)
         self._memo: tuple[tuple, tuple[np.ndarray | None, int]] | None = None
-        self._grids: dict[int, FloorGrid] = {}
+        self.grid = NavGrid.for_scene(collider.scene, collider.body)
+
+    def unreachable(self, start) -> str | None:
+        """Where the body cannot follow the path from ``start`` (3,): the first leg between consecutive path
+        points (the start first) that no walkable route joins (a step higher than ``max_climb_m``, a gap
+        narrower than the body), as one line; None when every leg is walkable."""
+        legs = np.vstack([np.asarray(start, dtype=np.float64)[None], self.points])
+        joined = self.grid.connected(legs[:-1], legs[1:])
+        if joined.all():
+            return None
+        k = int(np.argmin(joined))
+        along = 0.0 if k == 0 else float(self.cost_after[0] - self.cost_after[k - 1])
+        body = self.collider.body
+        return (f"no walkable route from {_point(legs[k])} to {_point(legs[k + 1])}, {along:.2f} m along the "
+                f"path, for a body of radius {body.radius_m:g} m climbing at most {body.max_climb_m:g} m")
 
     def act(self, pose: Pose, progress: int = 0) -> tuple[int, int]:
         """The expert's primitive action at ``pose`` (STOP=0 FORWARD=1 LEFT=2 RIGHT=3) and its progress after
@@ -180,41 +151,16 @@ class Oracle:
         return int(turns[order[np.argmax(far_enough)]]) if far_enough.any() else None
 
     def _grid_waypoint(self, position: np.ndarray, progress: int) -> np.ndarray | None:
-        """A waypoint toward the path ahead of ``progress`` over the free cells of ``_floor_grid``: the
-        farthest cell of the shortest grid route to a path point that is reachable in a straight line. The
-        route starts from the free cells next to the agent that it reaches in a straight line. None when no
-        route exists."""
-        grid = self._floor_grid(position)
-        centres = grid.centres.reshape(-1, 3)
-        near = np.flatnonzero(grid.free.ravel() & (np.linalg.norm((centres - position)[:, [0, 2]], axis=1)
-                                                   <= 2 * GRID_CELL))
-        seeds = near[self._reachable(position, centres[near])]
-        if seeds.size == 0:
+        """A waypoint toward the path ahead of ``progress`` over the scene's walkable cells (``NavGrid``, every
+        floor level): the farthest point of the shortest route to a path point ahead that is reachable in a
+        straight line. The route starts from the free cells next to the agent on its level that it reaches in
+        a straight line. None when no route exists."""
+        near = self.grid.cells_near(position, 2 * CELL_M)
+        seeds = near[self._reachable(position, self.grid.cells[near])]
+        route = self.grid.route(seeds, self.points[progress:])
+        if route is None:
             return None
-        distance, predecessors, _ = dijkstra(grid.graph, directed=False, indices=seeds, min_only=True,
-                                             return_predecessors=True)
-        ends = grid.cells_of(self.points[progress:])
-        ends = ends[ends >= 0]
-        ends = ends[np.isfinite(distance[ends])]
-        if ends.size == 0:
-            return None
-        route = [int(ends[np.argmin(distance[ends])])]
-        while predecessors[route[-1]] >= 0:
-            route.append(int(predecessors[route[-1]]))
-        waypoints = centres[route[::-1]]
-        return waypoints[np.flatnonzero(self._reachable(position, waypoints))[-1]]
-
-    def _floor_grid(self, position: np.ndarray) -> FloorGrid:
-        """The free floor cells over the path and the agent on the agent's floor level; made once per level,
-        and again larger when the agent comes near its edge."""
-        level = round(position[1] / self.collider.body.max_climb_m)
-        grid = self._grids.get(level)
-        if grid is None or not grid.covers(position):
-            area = [self.points[:, [0, 2]], position[None, [0, 2]]]
-            if grid is not None:
-                area.append(grid.centres[[0, -1], [0, -1]][:, [0, 2]])
-            self._grids[level] = grid = floor_grid(self.collider, np.vstack(area), position[1])
-        return grid
+        return route[np.flatnonzero(self._reachable(position, route))[-1]]
 
     def _reachable(self, position: np.ndarray, points: np.ndarray) -> np.ndarray:
         """(N,) bool: the agent at ``position`` walks straight to each of ``points`` (N, 3) unblocked."""
@@ -234,17 +180,5 @@ def resample_path(waypoints: np.ndarray, spacing: float) -> tuple[np.ndarray, np
     return points, np.append(cost_after, 0.0)
 
 
-def _cell_graph(free: np.ndarray) -> csr_matrix:
-    """Sparse (X*Z, X*Z) metres between each pair of 8-connected neighbouring ``free`` (X, Z) cells."""
-    size_x, size_z = free.shape
-    index = np.arange(free.size).reshape(free.shape)
-    rows, cols, lengths = [], [], []
-    for dx, dz in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        a = index[:size_x - dx, max(0, -dz):size_z - max(0, dz)].ravel()
-        b = a + dx * size_z + dz
-        both = free.ravel()[a] & free.ravel()[b]
-        rows.append(a[both])
-        cols.append(b[both])
-        lengths.append(np.full(int(both.sum()), GRID_CELL * math.hypot(dx, dz)))
-    return csr_matrix((np.concatenate(lengths), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(free.size, free.size))
+def _point(point: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:.2f}" for v in point) + ")"

@@ -59,8 +59,10 @@ class Rollout:
 class RecoveryStats:
     """Counts over recovery rollouts; add them up across episodes with ``+``.
 
-    dropped maps a reason ("max_steps": no STOP in time, "no_route": the oracle found no way on) to a count.
-    steps and deviation_steps (primitives whose action differs from the label) count kept rollouts only.
+    dropped maps a reason ("max_steps": no STOP in time, "no_route": the oracle found no way on, or the
+    body cannot follow the path at all) to a count; no_route_at says, for each episode whose path the body
+    cannot follow, where (one line each). steps and deviation_steps (primitives whose action differs from
+    the label) count kept rollouts only.
     """
 
     episodes: int = 0
@@ -69,11 +71,12 @@ class RecoveryStats:
     dropped: Counter = field(default_factory=Counter)
     steps: int = 0
     deviation_steps: int = 0
+    no_route_at: list = field(default_factory=list)
 
     def __add__(self, other: RecoveryStats) -> RecoveryStats:
         return RecoveryStats(self.episodes + other.episodes, self.attempted + other.attempted,
                              self.kept + other.kept, self.dropped + other.dropped, self.steps + other.steps,
-                             self.deviation_steps + other.deviation_steps)
+                             self.deviation_steps + other.deviation_steps, self.no_route_at + other.no_route_at)
 
     def to_dict(self) -> dict:
         """Plain JSON-able counts."""
@@ -89,6 +92,12 @@ def recovery_rollouts(episode: Episode, scene: Scene,
         raise InputError("", f"episode {episode.episode_id}.goals", "no goal or reference path to recover toward")
     oracle = Oracle(episode, Collider(scene, config.agent), config.stop_radius_m)
     rollouts, stats = [], RecoveryStats(episodes=1)
+    blocked = oracle.unreachable(episode.start.position)
+    if blocked is not None:  # no rollout can reach the goal: say where instead of walking max_steps each
+        stats.attempted = config.rollouts
+        stats.dropped["no_route"] = config.rollouts
+        stats.no_route_at.append(f"episode {episode.episode_id}: {blocked}")
+        return rollouts, stats
     for index in range(config.rollouts):
         stats.attempted += 1
         rng = rollout_rng(config.seed, episode.episode_id, index)

@@ -62,12 +62,12 @@ def _unmerged(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
 
 def _textured(mesh: trimesh.Trimesh, name: str, image: np.ndarray) -> trimesh.Trimesh:
     """``mesh`` (one vertex per corner) with planar UVs and a material showing ``image``."""
-    material = _material(name, baseColorTexture=Image.fromarray(image))
+    material = matte_material(name, baseColorTexture=Image.fromarray(image))
     mesh.visual = trimesh.visual.TextureVisuals(uv=planar_uv(mesh, TEXTURE_TILE), material=material)
     return mesh
 
 
-def _material(name: str, rgb=(255, 255, 255), **kwargs) -> trimesh.visual.material.PBRMaterial:
+def matte_material(name: str, rgb=(255, 255, 255), **kwargs) -> trimesh.visual.material.PBRMaterial:
     """A matte (non-metallic, fully rough) PBR material, as glTF otherwise defaults to metal."""
     return trimesh.visual.material.PBRMaterial(name=name, baseColorFactor=(*rgb, 255), metallicFactor=0.0,
                                                roughnessFactor=1.0, **kwargs)
@@ -97,7 +97,7 @@ def _floor(house: House, room: int) -> trimesh.Trimesh:
 
 def _ceiling(house: House) -> trimesh.Trimesh:
     ceiling = trimesh.util.concatenate([_quad(r.cell, house.wall_height, facing_up=False) for r in house.rooms])
-    ceiling.visual = trimesh.visual.TextureVisuals(material=_material("ceiling", CEILING_RGB))
+    ceiling.visual = trimesh.visual.TextureVisuals(material=matte_material("ceiling", CEILING_RGB))
     return ceiling
 
 
@@ -119,7 +119,7 @@ def _furniture(item: Furniture) -> trimesh.Trimesh:
     if item.kind.vertex_coloured:
         mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=_vertex_paint(item, mesh.vertices))
     else:
-        mesh.visual = trimesh.visual.TextureVisuals(material=_material(item.name, item.rgb))
+        mesh.visual = trimesh.visual.TextureVisuals(material=matte_material(item.name, item.rgb))
     return mesh
 
 

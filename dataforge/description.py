@@ -24,6 +24,8 @@ meta/info.json is ``to_dict()`` as indented, key-sorted JSON, readable without d
     conventions  {frame, quaternion, units}
     variant      {ablation, name, overrides}, only in a variant of ``dataforge ablate``
     recovery     {config, counts}, only when recovery trajectories were built
+    skipped_episodes  how many episodes ``on_error: skip`` left out (listed with the reason in
+                 meta/manifest.json), only when some were
     libraries    {distribution: version} of the installed packages whose code makes the bytes (image codecs,
                  renderers, Parquet): the same recipe gives the same content hash with the same libraries
                  (absent in datasets of older versions: read as {})
@@ -276,16 +278,18 @@ class DatasetDescription:
     variant: Variant | None = None
     recovery: Recovery | None = None
     libraries: dict[str, str] = field(default_factory=dict)
+    skipped_episodes: int = 0
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
                   variant: Mapping | None = None, recovery: Mapping | None = None,
                   split_files: Mapping[str, Mapping[str, Iterable[str]]] | None = None,
-                  devices: tuple[str, ...] = ()) -> "DatasetDescription":
+                  devices: tuple[str, ...] = (), skipped_episodes: int = 0) -> "DatasetDescription":
         """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
         ``{ablation, name, overrides}`` and ``recovery`` ``{config, counts}`` as plain mappings;
         ``split_files`` {table: {split: [file]}} in a build of several splits; ``devices`` the renderer
-        devices the shards were rendered on."""
+        devices the shards were rendered on; ``skipped_episodes`` how many episodes ``on_error: skip`` left
+        out."""
         split_files = split_files or {}
         # imported here: the writer's modules load trimesh and the renderers, which a reader never needs
         from . import __version__
@@ -309,7 +313,7 @@ class DatasetDescription:
             renderer=RendererInfo(recipe.renderer.name, tuple(devices)),
             variant=Variant(**variant) if variant else None,
             recovery=Recovery(**recovery) if recovery else None,
-            libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS),
+            libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS), skipped_episodes=skipped_episodes,
         )
 
     @property
@@ -329,7 +333,8 @@ class DatasetDescription:
             "libraries": dict(sorted(self.libraries.items())),
         }
         optional = {"variant": self.variant, "recovery": self.recovery}
-        return data | {key: value.to_dict() for key, value in optional.items() if value is not None}
+        data |= {key: value.to_dict() for key, value in optional.items() if value is not None}
+        return data | ({"skipped_episodes": self.skipped_episodes} if self.skipped_episodes else {})
 
     @classmethod
     def from_dict(cls, data: Any, source: str | Path = INFO) -> "DatasetDescription":
@@ -345,7 +350,7 @@ class DatasetDescription:
             panorama=PanoramaInfo._parse(o.obj("panorama")), depth_encoding=_depth_encoding(o),
             renderer=RendererInfo._parse(o.obj("renderer")), conventions=Conventions._parse(o.obj("conventions")),
             variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
-            libraries=_versions(o),
+            libraries=_versions(o), skipped_episodes=o.get("skipped_episodes", int, 0),
         )
         _check_columns(description, o)
         return o.done(description)

@@ -72,7 +72,8 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
     devices = tuple(sorted({r["device"] for r in records if r.get("device")}))
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
                                                variant=variant, recovery=recovery,
-                                               split_files=_split_files(recipe, records), devices=devices)
+                                               split_files=_split_files(recipe, records), devices=devices,
+                                               skipped_episodes=len(all_skipped))
     for name in (MANIFEST_FILE, INFO, CARD_FILE):
         storage.check_inside(name)
     description.write(storage)

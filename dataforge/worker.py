@@ -5,11 +5,14 @@ its ``ShardPlan`` (the episodes, the resolved scene file) and the variants' reci
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+
+import numpy as np
 
 from .errors import InputError
 from .description import FRAMES_DIR, REASONING_DIR, STEPS_DIR
@@ -93,8 +96,10 @@ class Trajectory:
 
 
 def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Trajectory], object]:
-    """The trajectories whose rows ``episode`` gives: itself (unless recovery drops the oracle rows) and its
-    recovery rollouts; plus the rollouts' counts (None without recovery)."""
+    """The trajectories whose rows ``episode`` gives: itself (unless recovery drops the oracle rows; walked
+    over the floor when it has actions alone) and its recovery rollouts; plus the rollouts' counts (None
+    without recovery)."""
+    episode = on_the_floor(recipe, episode, plan)
     if not recipe.recovery.enabled:
         return [Trajectory(episode)], None
     from .recovery import recovery_rollouts
@@ -102,6 +107,41 @@ def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Traject
     rollouts, stats = recovery_rollouts(episode, _scene(recipe, plan), recipe.recovery)
     own = [Trajectory(episode)] if recipe.recovery.keep_oracle else []
     return own + [Trajectory(r.episode, r) for r in rollouts], stats
+
+
+def on_the_floor(recipe: Recipe, episode, plan: ShardPlan):
+    """``episode`` itself, or, when it has actions alone (no poses, no logged locations), with the poses of
+    an agent of ``recovery.agent``'s body walking them over the scene's floor (``recovery.motion.walk``), as
+    habitat's agent follows its navmesh: dead reckoning at the start's height would float over stairs going
+    down and sink into them going up. InputError when the start has no floor under it."""
+    if episode.actions is None or episode.poses is not None or episode.locations is not None:
+        return episode
+    from .recovery.motion import Collider, walk
+    try:
+        poses = walk(Collider(_scene(recipe, plan), recipe.recovery.agent), episode.start, episode.actions,
+                     episode.forward_step_m, episode.turn_step_deg)
+    except ValueError as err:
+        raise InputError("", f"episode {episode.episode_id}.start_position", str(err), episode.episode_id) from None
+    return dataclasses.replace(episode, poses=tuple(poses))
+
+
+def check_cameras(recipe: Recipe, plan: ShardPlan, trajectory: Trajectory, poses: dict) -> None:
+    """InputError naming the episode and the step when the camera of one of ``poses`` (by frame) is inside the
+    scene's geometry, under its floors, or over feet inside it (``Collider.inside_geometry``, the body of
+    ``recovery.agent``): its frame would show the inside of a mesh, which a trainer would take for a view."""
+    from .recovery.motion import Collider
+
+    frames = sorted(poses)
+    sensor_height = recipe.camera.sensor_height_m
+    cameras = np.array([poses[f].position for f in frames]).reshape(-1, 3) + [0.0, sensor_height, 0.0]
+    inside = Collider(_scene(recipe, plan), recipe.recovery.agent).inside_geometry(cameras, sensor_height)
+    if inside.any():
+        k = int(np.argmax(inside))
+        episode_id = trajectory.episode.episode_id
+        raise InputError("", f"episode {episode_id}", f"step {frames[k]}: the camera at "
+                         f"({', '.join(f'{v:.2f}' for v in cameras[k])}) is inside the scene's geometry, under "
+                         f"its floors or over feet inside it ({int(inside.sum())} of {len(frames)} poses are); "
+                         "refused rather than rendered", episode_id)
 
 
 def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=None) \
@@ -146,6 +186,7 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
                 rows_per_writer, samples = [[] for _ in writers], 0
                 for trajectory in made:
                     poses, with_panorama = trajectory.poses_to_render(first)
+                    check_cameras(first, plan, trajectory, poses)
                     encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses, with_panorama)
                     for writer, rows, mine in zip(writers, rows_per_writer, encoded):
                         rows.append((trajectory, *writer.rows(trajectory, mine)))

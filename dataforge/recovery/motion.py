@@ -26,6 +26,10 @@ HEIGHT_SPACING = 0.1   # metres between the heights at which clearance is measur
 BISECTIONS = 6         # halvings that locate the contact point of a blocked step (to ~1 mm)
 TOLERANCE = 1e-5       # metres of float32 noise allowed in clearance and height comparisons
 MAX_SLOPE_DEG = 45.0   # steepest surface the body stands on (habitat-sim's NavMeshSettings.agent_max_slope)
+# the axes and the cube's diagonals, for telling a point inside geometry from one in free space
+PROBE_DIRECTIONS = np.vstack([np.vstack([np.eye(3), -np.eye(3)]),
+                              np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).reshape(3, -1).T / math.sqrt(3)])
+PROBE_DOWN = 4         # the row of PROBE_DIRECTIONS pointing straight down
 LAYER_GAP = 1e-3       # metres below a surface that the search for the next one down starts
 
 
@@ -86,6 +90,21 @@ class Collider:
         found = distance[rows, nearest]
         return found, np.where(np.isfinite(found)[:, None], closest[rows, nearest], np.nan)
 
+    def fits(self, feet) -> np.ndarray:
+        """(N,) bool: the body standing at each of ``feet`` (N, 3) has no geometry nearer its axis than
+        ``radius_m`` (``clearance`` >= radius). Where nothing is inside the sphere around the body's
+        cylinder one distance query tells; ``clearance`` is asked only elsewhere (near walls)."""
+        feet = np.asarray(feet, dtype=np.float64).reshape(-1, 3)
+        body = self.body
+        middle = feet + [0.0, (body.max_climb_m + body.height_m) / 2, 0.0]
+        reach = math.hypot(body.radius_m, (body.height_m - body.max_climb_m) / 2)
+        distance = self._scene.compute_distance(o3d.core.Tensor(middle.astype(np.float32)),
+                                                nthreads=self.threads).numpy()
+        fits = distance > reach + TOLERANCE
+        near = np.flatnonzero(~fits)
+        fits[near] = self.clearance(feet[near])[0] >= body.radius_m - TOLERANCE
+        return fits
+
     def floor_heights(self, points) -> np.ndarray:
         """(N,) height of the floor under each point (N, 3) within ``max_climb_m`` above or below it, nan where
         there is none."""
@@ -101,9 +120,10 @@ class Collider:
             -> tuple[np.ndarray, np.ndarray]:
         """Every surface the body could stand on in each vertical column ``columns`` (N, 2) (x, z), from
         height ``top`` down: (M,) the column index and (M,) the height of each, columns in order and each
-        column's surfaces top down. A surface counts when it is no steeper than ``max_slope_deg`` and the
-        next surface above it in the column (the underside of a slab, a table top) is at least ``height_m``
-        higher, as Recast marks walkable spans; ``clearance`` then says whether the body fits there."""
+        column's surfaces top down. A surface counts when it faces up (by its winding, as Recast reads it:
+        the top of a ceiling is no floor), no steeper than ``max_slope_deg``, and the next surface above it
+        in the column (the underside of a slab, a table top) is at least ``height_m`` higher, as Recast
+        marks walkable spans; ``clearance`` then says whether the body fits there."""
         columns = np.asarray(columns, dtype=np.float64).reshape(-1, 2)
         origins = np.stack([columns[:, 0], np.full(len(columns), top), columns[:, 1]], axis=1)
         active = np.arange(len(columns))
@@ -115,7 +135,7 @@ class Collider:
             rays[:, 4] = -1.0
             hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)
             t = hit["t_hit"].numpy().astype(np.float64)
-            upright = np.abs(hit["primitive_normals"].numpy()[:, 1]) >= math.cos(math.radians(max_slope_deg))
+            upright = hit["primitive_normals"].numpy()[:, 1] >= math.cos(math.radians(max_slope_deg))
             hits = np.isfinite(t)
             active, t, upright = active[hits], t[hits], upright[hits]
             height = origins[active, 1] - t
@@ -127,6 +147,23 @@ class Collider:
         column, height = np.concatenate(found_column), np.concatenate(found_height)
         order = np.lexsort((-height, column))
         return column[order], height[order]
+
+    def inside_geometry(self, cameras, above_feet_m: float) -> np.ndarray:
+        """(N,) bool: each camera (N, 3), ``above_feet_m`` over the feet of its body, is inside the scene's
+        geometry, under all of it, or over feet that stand inside geometry: at least half the
+        PROBE_DIRECTIONS rays from it first meet the back of a surface, or the ray straight down meets
+        nothing, or meets a surface on the body's axis above ``max_climb_m`` over the feet (the body keeps
+        that free wherever it stands, as it keeps its clearance). Such a camera renders the inside of a mesh
+        or the underside of a floor, never a view from where the agent stands."""
+        cameras = np.asarray(cameras, dtype=np.float64).reshape(-1, 3)
+        rays = np.concatenate(np.broadcast_arrays(cameras[:, None, :], PROBE_DIRECTIONS[None]), axis=2)
+        hit = self._scene.cast_rays(o3d.core.Tensor(rays.reshape(-1, 6).astype(np.float32)), nthreads=self.threads)
+        t = hit["t_hit"].numpy().astype(np.float64).reshape(len(cameras), len(PROBE_DIRECTIONS))
+        normals = hit["primitive_normals"].numpy().reshape(*t.shape, 3)
+        backs = (np.isfinite(t) & (np.einsum("npk,pk->np", normals, PROBE_DIRECTIONS) > 0)).sum(axis=1)
+        down = t[:, PROBE_DOWN]
+        return ((2 * backs >= len(PROBE_DIRECTIONS)) | ~np.isfinite(down)
+                | (down < above_feet_m - self.body.max_climb_m - TOLERANCE))
 
     def line_of_sight(self, starts, ends) -> np.ndarray:
         """(N,) bool: rays from ``starts`` (N, 3) to ``ends`` (N, 3) at every body height hit nothing. A quick
@@ -260,6 +297,23 @@ class Collider:
             slid = self.sweep(contact[slides], targets)
             contact[slides] = np.where(slid.clear[:, None], slid.end, contact[slides])
         return contact
+
+
+def walk(collider: Collider, start: Pose, actions, forward_step: float, turn_deg: float) -> list[Pose]:
+    """The pose before each of ``actions`` of an agent moving with ``collider`` from ``start`` (its feet put
+    on the floor under it): FORWARD steps over the walkable surface (climbing, sliding or blocked as the body
+    is), LEFT and RIGHT turn, looks and STOP keep the body where it is, as habitat's agent follows its
+    navmesh. ValueError when no floor is within ``max_climb_m`` under the start."""
+    floor = collider.floor_heights(start.position[None])[0]
+    if not np.isfinite(floor):
+        raise ValueError(f"no floor within {collider.body.max_climb_m:g} m under the start "
+                         f"({', '.join(f'{v:.2f}' for v in start.position)}) for the agent to stand on")
+    pose = Pose(np.array([start.position[0], floor, start.position[2]]), start.yaw)
+    poses = [pose]
+    for action in list(actions)[:-1]:
+        pose = collider.step(pose, action, forward_step, turn_deg) if action in (FORWARD, LEFT, RIGHT) else pose
+        poses.append(pose)
+    return poses
 
 
 def _first_false(ok: np.ndarray, first: np.ndarray, counts: np.ndarray) -> np.ndarray:

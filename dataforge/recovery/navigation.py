@@ -7,7 +7,7 @@
 
 Cells lie CELL_M apart in x and z over the scene's bounds. Each (x, z) column holds a cell on every surface
 the body can stand on (``Collider.floor_layers``: rays cast down through all layers, surfaces no steeper than
-45 degrees with the body's height of headroom), free where the body's cylinder fits (``Collider.clearance``).
+45 degrees with the body's height of headroom), free where the body's cylinder fits (``Collider.fits``).
 Free cells of 8-connected neighbouring columns are linked where their heights differ by at most
 ``max_climb_m`` (so treads of a stair link, a floor and the ceiling below it do not), weighted by the 3-D
 distance between them. Distances are Dijkstra's over that graph (scipy.sparse.csgraph), then the route is
@@ -82,8 +82,7 @@ class NavGrid:
         columns_xz = low + CELL_M * np.stack([ix.ravel(), iz.ravel()], axis=1)
         column, height = collider.floor_layers(columns_xz, float(bounds[1, 1]) + 1.0)
         points = np.stack([columns_xz[column, 0], height, columns_xz[column, 1]], axis=1)
-        free = np.concatenate([collider.clearance(points[i:i + CLEARANCE_BATCH])[0]
-                               >= collider.body.radius_m - TOLERANCE
+        free = np.concatenate([collider.fits(points[i:i + CLEARANCE_BATCH])
                                for i in range(0, len(points), CLEARANCE_BATCH)] or [np.zeros(0, bool)])
         cells, columns = points[free], column[free]
         layers = _column_layers(columns, shape[0] * shape[1])

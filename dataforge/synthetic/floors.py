@@ -48,14 +48,15 @@ class Floors:
     storey_m: float
 
     def floor_heights(self, points: np.ndarray, near: np.ndarray) -> np.ndarray:
-        """(N,) the top of the box under each of ``points`` (N, 3) nearest the heights ``near`` (N,)."""
-        tops = np.full((len(points), len(self.boxes)), np.nan)
+        """(N,) the highest box top under each of ``points`` (N, 3) at most a riser above the heights
+        ``near`` (N,) (a point's height along the route, less than a riser off the tread under it)."""
+        tops = np.full((len(points), len(self.boxes)), -np.inf)
         for j, (_, lo, hi) in enumerate(self.boxes):
             inside = ((points[:, 0] >= lo[0]) & (points[:, 0] <= hi[0])
                       & (points[:, 2] >= lo[2]) & (points[:, 2] <= hi[2]))
             tops[inside, j] = hi[1]
-        off = np.where(np.isnan(tops), np.inf, np.abs(tops - near[:, None]))
-        return tops[np.arange(len(points)), off.argmin(axis=1)]
+        tops[tops > near[:, None] + self.riser_m + 1e-6] = -np.inf
+        return tops.max(axis=1)
 
 
 def make_floors(kind: str) -> Floors:

@@ -3,12 +3,16 @@
 The follower turns toward the next waypoint one turn step at a time until it faces it within half a turn
 step, moves forward one step, and moves on to the next waypoint once it is within ``waypoint_radius``
 (horizontally, so stairs do not stall it). It stops after the last waypoint (the goal), or when it runs
-out of steps. It sees no walls: the reference path is assumed to be free space, as R2R-CE's is.
+out of steps. It sees no walls: the reference path is assumed to be free space, as R2R-CE's is. Its feet are
+at the height of the path under it, or, given the scene's floor (``floor_heights``, e.g. a recovery
+``Collider``'s), on the floor under it: a path drawn through the middle of stair treads cuts through their
+edges, and a camera at sensor height over it would sit inside a step.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -20,13 +24,16 @@ MAX_STEPS = 500  # VLN-CE's episode step limit
 
 
 def follow_reference_path(episode: Episode, forward_step: float | None = None, turn_deg: float | None = None,
-                          waypoint_radius: float | None = None, max_steps: int = MAX_STEPS) -> Episode:
+                          waypoint_radius: float | None = None, max_steps: int = MAX_STEPS,
+                          floor_heights: Callable[[np.ndarray], np.ndarray] | None = None) -> Episode:
     """A copy of ``episode`` whose ``actions`` and ``poses`` (pose before each action) follow its reference
     path (then its goal, when the path does not end there), with ``source="follower"``.
 
     ``forward_step`` (metres) and ``turn_deg`` default to the episode's action space, ``waypoint_radius``
     to one forward step; at most ``max_steps`` actions, the last one STOP. The agent's height is
-    interpolated along the path segment it is on.
+    interpolated along the path segment it is on, then put on the floor when ``floor_heights`` is given
+    (points (N, 3) -> (N,) the floor's height near each, nan where there is none): ValueError naming the
+    step whose pose has no floor under it.
     """
     forward_step = episode.forward_step_m if forward_step is None else forward_step
     turn_deg = episode.turn_step_deg if turn_deg is None else turn_deg
@@ -52,8 +59,23 @@ def follow_reference_path(episode: Episode, forward_step: float | None = None, t
             position[1] = height_along(position, segment_start, waypoints[target])
     poses.append(Pose(position, yaw))
     actions.append(STOP)
+    if floor_heights is not None:
+        poses = on_floor(episode, poses, floor_heights)
     return dataclasses.replace(episode, actions=tuple(actions), poses=tuple(poses), locations=None,
                                forward_step_m=forward_step, turn_step_deg=turn_deg, source="follower")
+
+
+def on_floor(episode: Episode, poses: list[Pose], floor_heights) -> list[Pose]:
+    """``poses`` with their feet at the height ``floor_heights`` gives under them."""
+    positions = np.array([p.position for p in poses], dtype=np.float64)
+    heights = np.asarray(floor_heights(positions), dtype=np.float64)
+    missing = np.flatnonzero(~np.isfinite(heights))
+    if missing.size:
+        k = int(missing[0])
+        raise ValueError(f"episode {episode.episode_id}: step {k}: no floor under the follower at "
+                         f"({', '.join(f'{v:.2f}' for v in positions[k])})")
+    positions[:, 1] = heights
+    return [Pose(p, pose.yaw) for p, pose in zip(positions, poses)]
 
 
 def path_to_goal(episode: Episode) -> np.ndarray:

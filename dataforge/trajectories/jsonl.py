@@ -1,7 +1,8 @@
 """Trajectories from anywhere (DAgger rollouts, custom paths) as JSON Lines: one episode per line.
 
 The format is documented in docs/jsonl_format.md. A line gives per-step ``poses`` and/or primitive
-``actions``: actions are inferred from poses alone, and poses dead-reckoned from actions alone at replay.
+``actions``: actions are inferred from poses alone; a build walks actions alone over the scene's floor (the
+worker's ``on_the_floor``), a replay without a scene dead-reckons them.
 """
 from __future__ import annotations
 

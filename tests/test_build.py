@@ -242,7 +242,7 @@ def content_hash(stdout: str) -> str:
 
 @pytest.mark.slow
 def test_a_scene_file_replaced_before_a_rerun_redoes_that_scenes_shards_only(tmp_path, scene_demo, capsys, caplog):
-    from dataforge.synthetic import write_demo
+    from dataforge.synthetic import house_scene, make_house
 
     scenes_root, episodes_dir = scene_demo
     scenes_copy = tmp_path / "scenes"
@@ -255,8 +255,11 @@ def test_a_scene_file_replaced_before_a_rerun_redoes_that_scenes_shards_only(tmp
     recipe = r2r_recipe(tmp_path, split, scenes_copy, {"inputs.limit": 2})
     code, _, first = run_cli(capsys, "-q", "build", recipe)
     assert code == 0 and "in 2 shards (0 already done)" in first
-    other_scenes, _ = write_demo(tmp_path / "other", seed=1, num_episodes=1)
-    shutil.copy(next(other_scenes.rglob("*.glb")), second_scene)  # replaced (a crash could have come before)
+    # replaced by the same house with a red ceiling (a crash could have come before); another house would put
+    # the episode's poses inside its walls, which the build refuses
+    repainted = house_scene(make_house(0))
+    repainted.geometry["ceiling"].visual.material.baseColorFactor = (200, 40, 40, 255)
+    second_scene.write_bytes(repainted.export(file_type="glb"))
 
     code, _, resumed = run_cli(capsys, "-q", "build", recipe)
     assert code == 0 and "in 2 shards (1 already done)" in resumed

@@ -8,14 +8,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from dataforge.actions import FORWARD
-from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.recipe import AgentConfig
 from dataforge.recovery import Collider
 from dataforge.trajectories import follow_reference_path, read_episodes
 from dataforge.trajectories.replay import dead_reckon
 from tests.build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - autouse fixture
+from tests.scene_helpers import box_scene
 
 SENSOR_HEIGHT_M = 1.25
 
@@ -118,6 +117,12 @@ def test_inside_geometry_tells_a_camera_in_a_step_or_under_the_floor_from_one_in
                                   [False, False, True, True, True])
 
 
+def test_a_room_whose_triangles_face_outward_is_not_taken_for_the_inside_of_a_mesh():
+    scene = box_scene(((-3.0, 0.0, -2.5), (3.0, 3.0, 2.5)))   # a closed box: from inside, all backs
+    in_the_middle, near_a_wall = (0.0, 1.25, 1.0), (2.8, 1.25, 0.0)
+    assert not Collider(scene, AgentConfig()).inside_geometry([in_the_middle, near_a_wall], SENSOR_HEIGHT_M).any()
+
+
 # ---------------------------------------------------------------------------------------------- the follower
 
 def test_the_follower_stands_on_the_treads_given_the_floor(scene_floors):
@@ -142,21 +147,22 @@ def test_the_follower_refuses_a_pose_with_no_floor_under_it(scene_floors):
 
 # ---------------------------------------------------------------------------------------------- recovery
 
-def test_recovery_on_a_step_too_high_says_where_the_body_cannot_follow(tmp_path, capsys, scene_floors):
-    recipe = floors_recipe(tmp_path, scene_floors, "high_step", fmt="r2r_ce",
-                           overrides={"recovery.enabled": True, "recovery.rollouts": 2})
+def recovery_counts(folder, capsys, scene_floors, kind, rollouts) -> dict:
+    """meta/info.json's recovery counts of a build of the ``kind`` scene's R2R-CE episodes with recovery."""
+    recipe = floors_recipe(folder, scene_floors, kind, fmt="r2r_ce",
+                           overrides={"recovery.enabled": True, "recovery.rollouts": rollouts})
     code, err, _ = run_cli(capsys, "build", recipe)
     assert code == 0, err
-    counts = json.loads((tmp_path / "out" / "meta" / "info.json").read_text())["recovery"]["counts"]
+    return json.loads((folder / "out" / "meta" / "info.json").read_text())["recovery"]["counts"]
+
+
+def test_recovery_on_a_step_too_high_says_where_the_body_cannot_follow(tmp_path, capsys, scene_floors):
+    counts = recovery_counts(tmp_path, capsys, scene_floors, "high_step", rollouts=2)
     assert counts["dropped"] == {"no_route": 4} and counts["kept"] == 0
     assert [line.split(":")[0] for line in counts["no_route_at"]] == ["episode 1", "episode 2"]
     assert all("climbing at most 0.2 m" in line for line in counts["no_route_at"])
 
 
 def test_recovery_rollouts_on_the_stairs_are_all_kept(tmp_path, capsys, scene_floors):
-    recipe = floors_recipe(tmp_path, scene_floors, "straight", fmt="r2r_ce",
-                           overrides={"recovery.enabled": True, "recovery.rollouts": 1})
-    code, err, _ = run_cli(capsys, "build", recipe)
-    assert code == 0, err
-    counts = json.loads((tmp_path / "out" / "meta" / "info.json").read_text())["recovery"]["counts"]
+    counts = recovery_counts(tmp_path, capsys, scene_floors, "straight", rollouts=1)
     assert counts["kept"] == 2 and counts["dropped"] == {} and counts["no_route_at"] == []

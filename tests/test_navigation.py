@@ -10,7 +10,7 @@ from dataforge.recovery import Collider, Oracle, recovery_rollouts
 from dataforge.recovery.navigation import NavGrid
 from dataforge.scenes import load_scene, resolve_scene_path
 from dataforge.trajectories import read_episodes
-from scene_helpers import box_scene
+from tests.scene_helpers import box_scene
 
 WALL = ((1.0, 0.0, -3.0), (1.2, 2.5, 3.0))
 
@@ -25,8 +25,8 @@ def test_the_geodesic_around_a_wall_is_the_taut_string_around_its_end():
     start, goal = np.array([0.0, 0.0, 0.0]), np.array([2.5, 0.0, 0.0])
     # around the end of the wall, a radius off its corners (1, 3) and (1.2, 3)
     around = math.hypot(1.0, 3.1) + 0.2 + math.hypot(1.3, 3.1)
-    # the route is pulled taut from grid cells, not from the corners themselves: within 2.5 %
-    assert around <= grid.geodesic_distance(start, goal) <= 1.025 * around
+    # the route is pulled taut over grid cells, not round the corners themselves: within 1.5 %
+    assert around <= grid.geodesic_distance(start, goal) <= 1.015 * around
     path = grid.path(start, goal)
     assert np.abs(path[:, 2]).max() == pytest.approx(3.1, abs=0.06)   # round either end
     np.testing.assert_allclose(path[[0, -1]], [start, goal], atol=0.03)

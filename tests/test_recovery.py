@@ -17,11 +17,11 @@ from dataforge.geometry import Pose
 from dataforge.recipe import DEVIATIONS, ActionsConfig, AgentConfig, RecipeError, RecoveryConfig, recipe_from_dict
 from dataforge.recovery import (Collider, Oracle, RecoveryStats, recovery_rollouts, recovery_step_samples,
                                 rollout_rng)
-from dataforge.scenes import MeshPart, Scene, load_scene, resolve_scene_path
+from dataforge.scenes import load_scene, resolve_scene_path
 from dataforge.synthetic import make_house
 from dataforge.synthetic.layout import rect_distances
 from dataforge.trajectories import read_episodes
-from scene_helpers import box_scene
+from tests.scene_helpers import box_scene
 
 FACING_PLUS_X = -math.pi / 2   # forward is (-sin yaw, 0, -cos yaw)
 

@@ -30,6 +30,7 @@ MAX_SLOPE_DEG = 45.0   # steepest surface the body stands on (habitat-sim's NavM
 PROBE_DIRECTIONS = np.vstack([np.vstack([np.eye(3), -np.eye(3)]),
                               np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).reshape(3, -1).T / math.sqrt(3)])
 PROBE_DOWN = 4         # the row of PROBE_DIRECTIONS pointing straight down
+PROBE_REACH_M = 0.5    # how near the backs of surfaces around a camera inside a mesh are
 LAYER_GAP = 1e-3       # metres below a surface that the search for the next one down starts
 
 
@@ -151,16 +152,17 @@ class Collider:
     def inside_geometry(self, cameras, above_feet_m: float) -> np.ndarray:
         """(N,) bool: each camera (N, 3), ``above_feet_m`` over the feet of its body, is inside the scene's
         geometry, under all of it, or over feet that stand inside geometry: at least half the
-        PROBE_DIRECTIONS rays from it first meet the back of a surface, or the ray straight down meets
-        nothing, or meets a surface on the body's axis above ``max_climb_m`` over the feet (the body keeps
-        that free wherever it stands, as it keeps its clearance). Such a camera renders the inside of a mesh
-        or the underside of a floor, never a view from where the agent stands."""
+        PROBE_DIRECTIONS rays from it meet the back of a surface within PROBE_REACH_M (inside a closed mesh;
+        the reach keeps a scene whose triangles all face away, seen from the room, from counting), or the
+        ray straight down meets nothing, or meets a surface on the body's axis above ``max_climb_m`` over
+        the feet (the body keeps that free wherever it stands, as it keeps its clearance). Such a camera
+        renders the inside of a mesh or the underside of a floor, never a view from where the agent stands."""
         cameras = np.asarray(cameras, dtype=np.float64).reshape(-1, 3)
         rays = np.concatenate(np.broadcast_arrays(cameras[:, None, :], PROBE_DIRECTIONS[None]), axis=2)
         hit = self._scene.cast_rays(o3d.core.Tensor(rays.reshape(-1, 6).astype(np.float32)), nthreads=self.threads)
         t = hit["t_hit"].numpy().astype(np.float64).reshape(len(cameras), len(PROBE_DIRECTIONS))
         normals = hit["primitive_normals"].numpy().reshape(*t.shape, 3)
-        backs = (np.isfinite(t) & (np.einsum("npk,pk->np", normals, PROBE_DIRECTIONS) > 0)).sum(axis=1)
+        backs = ((t <= PROBE_REACH_M) & (np.einsum("npk,pk->np", normals, PROBE_DIRECTIONS) > 0)).sum(axis=1)
         down = t[:, PROBE_DOWN]
         return ((2 * backs >= len(PROBE_DIRECTIONS)) | ~np.isfinite(down)
                 | (down < above_feet_m - self.body.max_climb_m - TOLERANCE))

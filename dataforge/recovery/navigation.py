@@ -11,8 +11,8 @@ the body can stand on (``Collider.floor_layers``: rays cast down through all lay
 Free cells of 8-connected neighbouring columns are linked where their heights differ by at most
 ``max_climb_m`` (so treads of a stair link, a floor and the ceiling below it do not), weighted by the 3-D
 distance between them. Distances are Dijkstra's over that graph (scipy.sparse.csgraph), then the route is
-pulled straight where a straight line stays on free cells (no climb over ``max_climb_m`` between samples),
-so a geodesic is the length of a taut path, as habitat-sim's string-pulled navmesh path is. See
+pulled taut where a straight line stays on free cells (no climb over ``max_climb_m`` between samples), so a
+geodesic is the length of a taut path, as habitat-sim's string-pulled navmesh path is. See
 docs/navigation.md for how it differs from habitat's navmesh.
 """
 from __future__ import annotations
@@ -230,14 +230,22 @@ class NavGrid:
         return self._trees[goal_cell]
 
     def _pulled_taut(self, route: np.ndarray) -> np.ndarray:
-        """The points of ``route`` (R, 3) kept when, from each kept point on, the path goes straight to the
-        farthest later point that a walkable line reaches (greedy string pulling)."""
+        """The corners of ``route`` (R, 3) pulled taut: from each kept point, straight to the farthest later
+        point that a walkable line reaches (greedy string pulling); then each corner moves along the route
+        to where the lines from the corner before and to the one after are walkable and shortest."""
         kept = [0]
         while kept[-1] < len(route) - 1:
             i = kept[-1]
             ahead = np.arange(i + 2, len(route))
             reach = ahead[self.walkable(route[i], route[ahead])] if ahead.size else ahead
             kept.append(int(reach[-1]) if reach.size else i + 1)
+        for m in range(1, len(kept) - 1):
+            before, after = route[kept[m - 1]], route[kept[m + 1]]
+            between = np.arange(kept[m - 1] + 1, kept[m + 1])
+            ok = self.walkable(before, route[between]) & self.walkable(route[between], after)
+            length = (np.linalg.norm(route[between] - before, axis=1)
+                      + np.linalg.norm(after - route[between], axis=1))
+            kept[m] = int(between[ok][np.argmin(length[ok])])  # the corner itself is ok
         return route[kept]
 
 

@@ -57,6 +57,16 @@ def test_actions_alone_walk_up_and_down_the_stairs_with_the_feet_on_the_treads(t
     assert down[0, 1] == pytest.approx(layout.storey_m, abs=1e-4) and down[-1, 1] == pytest.approx(0.0, abs=1e-4)
 
 
+def test_actions_alone_from_a_start_in_mid_air_are_refused_naming_the_start(tmp_path, capsys, scene_floors):
+    line = json.loads(scene_floors["straight"][2].read_text().splitlines()[0])
+    line["start_position"][1] += 1.0
+    floating = tmp_path / "floating.jsonl"
+    floating.write_text(json.dumps(line) + "\n")
+    code, err, _ = run_cli(capsys, "build", floors_recipe(tmp_path, scene_floors, "straight", jsonl=floating))
+    assert code == 2 and len(err) == 1
+    assert "episode straight-1.start_position: no floor within 0.2 m under the start (0.50, 1.00, 0.50)" in err[0]
+
+
 def test_ground_truth_locations_build_as_they_are(tmp_path, capsys, scene_floors):
     recipe = floors_recipe(tmp_path, scene_floors, "landing", fmt="r2r_ce")
     code, err, _ = run_cli(capsys, "build", recipe)

@@ -265,7 +265,7 @@ def _link(cells: np.ndarray, layers: np.ndarray, shape: tuple[int, int], max_cli
     ``max_climb_m`` (each pair once)."""
     size_x, size_z = shape
     index = np.arange(size_x * size_z).reshape(shape)
-    rows, cols = [], []
+    rows, cols = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     for dx, dz in ((1, 0), (0, 1), (1, 1), (1, -1)):
         a = index[:size_x - dx, max(0, -dz):size_z - max(0, dz)].ravel()
         b = a + dx * size_z + dz

@@ -111,9 +111,9 @@ def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Traject
 
 def on_the_floor(recipe: Recipe, episode, plan: ShardPlan):
     """``episode`` itself, or, when it has actions alone (no poses, no logged locations), with the poses of
-    an agent of ``recovery.agent``'s body walking them over the scene's floor (``recovery.motion.walk``), as
-    habitat's agent follows its navmesh: dead reckoning at the start's height would float over stairs going
-    down and sink into them going up. InputError when the start has no floor under it."""
+    an agent of ``recovery.agent``'s body walking them over the scene's floor (the recovery motion's
+    ``walk``), as habitat's agent follows its navmesh: dead reckoning at the start's height would float over
+    stairs going down and sink into them going up. InputError when the start has no floor under it."""
     if episode.actions is None or episode.poses is not None or episode.locations is not None:
         return episode
     from .recovery.motion import Collider, walk

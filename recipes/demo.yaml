@@ -159,7 +159,10 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
   max_steps: 500                  # primitives a rollout may take, 1..10000; one that has not stopped by then is dropped
   max_burst: 2                    # longest deviation, in primitive steps, 1..100; default 2
   stop_radius_m: 0.5              # the oracle stops within this distance of the goal, metres; default 0.5
-  agent:                          # the agent's cylinder for collision checks against the scene mesh
+  agent:                          # the agent's cylinder for collision checks against the scene mesh; also
+                                  #   the body that walks episodes given as actions alone over the floor
+                                  #   and whose knees the inside-geometry check of cameras uses
+                                  #   (docs/navigation.md), with or without recovery
     radius_m: 0.1                 # metres; default 0.1 (0.18 for rxr_ce)
     height_m: 1.5                 # metres; default 1.5 (0.88 for rxr_ce)
     max_climb_m: 0.2              # the largest step up or down it takes, metres, < height_m; default 0.2

@@ -179,12 +179,16 @@ def _at_least_one(text: str) -> int:
     return number
 
 
+# -q quiets the chatter, not the answer: the result a command prints on stdout stays
+QUIET_HELP = "no progress bar; log warnings and errors only (the command's result is still printed)"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dataforge", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"dataforge {_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output: -v debug from dataforge, -vv also from the libraries used")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
+    parser.add_argument("-q", "--quiet", action="store_true", help=QUIET_HELP)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     build = commands.add_parser("build", help="build a dataset from a recipe", epilog=BUILD_EXAMPLES,
@@ -232,13 +236,12 @@ def _parser() -> argparse.ArgumentParser:
     for command in commands.choices.values():  # -v / -q also work after the command's name
         command.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
                              help="more log output (-vv also from the libraries used)")
-        command.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
-                             help="no progress bar, warnings only")
+        command.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help=QUIET_HELP)
     return parser
 
 
 def _configure_logging(verbose: int, quiet: bool) -> None:
-    """Warnings only with -q; else info, -v debug from dataforge, -vv debug from every library too."""
+    """Log warnings and errors only with -q; else info, -v debug from dataforge, -vv debug from every library too."""
     level = logging.WARNING if quiet else logging.DEBUG if verbose >= 2 else logging.INFO
     # the handler filters too: a library logger set to DEBUG (scenes.py does so for trimesh) must not leak
     handler = logging.StreamHandler()

@@ -1,5 +1,7 @@
 """A PyTorch ``Dataset`` over ``dataforge.open`` and a collate that batches rows whose history lengths differ:
 
+    import dataforge
+    import torch
     from dataforge.torch_reader import TorchDataset
     data = TorchDataset(dataforge.open("build/demo"), columns=["rgb", "history", "actions_text"])
     loader = torch.utils.data.DataLoader(data, batch_size=16, shuffle=True, num_workers=4,

@@ -1,4 +1,4 @@
-"""The README's development section states the import order of dataforge's modules; these tests hold the code
+"""The README's Modules section states the import order of dataforge's modules; these tests hold the code
 to it: every module and package is listed, each imports only modules in groups to its left, none imports
 itself back through another (no cycles, deferred imports counted)."""
 from __future__ import annotations
@@ -56,8 +56,8 @@ def unit_imports() -> dict[str, set[str]]:
 def readme_chain() -> list[list[str]]:
     """The groups of the README's import chain, left to right."""
     text = (REPO / "README.md").read_text()
-    block = re.search(r"holds the code to this chain\):\n\n```\n(.*?)```", text, re.S)
-    assert block, "README.md: the development section's import chain is missing"
+    block = re.search(r"holds the code to this chain\):\n\n```text\n(.*?)```", text, re.S)
+    assert block, "README.md: the Modules section's import chain is missing"
     return [[name.strip() for name in group.split(",")] for group in block.group(1).split("->")]
 
 

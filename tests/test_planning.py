@@ -7,13 +7,16 @@ import json
 import pickle
 import re
 import tracemalloc
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
 from build_helpers import demo_cache, r2r_recipe, small_recipe  # noqa: F401
-from dataforge.inputs import read_inputs, resolve_inputs
+from dataforge import planning
+from dataforge.inputs import read_inputs, readable_episodes, resolve_inputs
 from dataforge.planning import StoredEpisodes, cut_shards, estimated_step_bytes, plan_build
+from dataforge.progress import progress_bar
 from dataforge.recipe import load_recipe
 from dataforge.samples import episode_steps
 from dataforge.steps import step_count
@@ -135,12 +138,33 @@ def test_planning_shows_its_progress_from_before_the_first_episode(tmp_path, mon
     monkeypatch.setattr("sys.stderr", terminal)
     monkeypatch.setenv("COLUMNS", "160")
     monkeypatch.setattr(jsonstream, "CHUNK_CHARS", 1 << 14)  # the episode file is read in many chunks
+    bars, reports = {}, []  # the bars planning opens by name; (bytes read, file bytes, read bar's text) per report
+
+    @contextmanager
+    def recorded_bar(desc, *args, **kwargs):
+        with progress_bar(desc, *args, **kwargs) as bar:
+            bars[desc] = bar
+            yield bar
+
+    def reporting_reader(*args, on_read, **kwargs):
+        def report(path, bytes_read, file_bytes):  # the reader's own report, then what the bar says after it
+            on_read(path, bytes_read, file_bytes)
+            reports.append((bytes_read, file_bytes, str(bars["plan: read"])))
+        return readable_episodes(*args, on_read=report, **kwargs)
+
+    monkeypatch.setattr(planning, "progress_bar", recorded_bar)
+    monkeypatch.setattr(planning, "readable_episodes", reporting_reader)
     plan_build(recipe, progress=True).close()
     shown = terminal.getvalue()
     # the bar of episodes read is up before the ground truth is indexed, which comes before any episode
     assert shown.index("plan: read: 0episode") < shown.index("plan: ground truth") < shown.index("3000episode")
-    # and it tells how far into the episode file the reading is, and the time left to read it
-    assert re.search(r"demo\.json\.gz [1-9]\d?% read, \d\d:\d\d left", shown)
+    # after each report of the reader, the bar tells how far into the episode file it is, and from the
+    # second report on (a speed needs two), the time left to read it
+    episode_file = tmp_path / "episodes" / "demo" / "demo.json.gz"
+    assert len(reports) > 10 and reports[-1][:2] == (episode_file.stat().st_size,) * 2
+    for n, (bytes_read, file_bytes, text) in enumerate(reports):
+        share = f"demo.json.gz {round(100 * bytes_read / file_bytes)}% read"
+        assert share in text and (n == 0 or re.search(re.escape(share) + r", \d\d:\d\d left", text))
     assert "plan: shards: 100%" in shown and "shards=2" in shown
 
 

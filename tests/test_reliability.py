@@ -105,7 +105,7 @@ def test_a_build_killed_with_sigkill_resumes_to_the_uninterrupted_dataset(refere
     process.send_signal(signal.SIGKILL)
     assert process.wait() == -signal.SIGKILL
     assert not (out / "meta" / "manifest.json").exists()
-    assert len(workers_pids) >= (workers if workers > 1 else 0)
+    assert len(workers_pids) == (workers if workers > 1 else 0)  # one worker runs in the build process
     deadline = time.monotonic() + 2
     while any(running(pid) for pid in workers_pids) and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -118,44 +118,75 @@ def test_a_build_killed_with_sigkill_resumes_to_the_uninterrupted_dataset(refere
     assert hidden_parquet(out) == [] and validate(out, progress=False) == []
 
 
-def interpreter_start_s() -> float:
-    """Seconds until a fresh interpreter has imported dataforge.cli here (a loaded machine takes over one):
-    before that a signal meets Python's own startup, not dataforge."""
-    started = time.monotonic()
-    subprocess.run([sys.executable, "-c", "import dataforge.cli"], check=True)
-    return time.monotonic() - started
+# Runs ``dataforge build`` (cli.main) in a process that signals itself at an exact phase of the build:
+# while the build's modules import trimesh, after planning has read its first episode, or after the first
+# episode of the second shard is written (the shard then half done). At exit it prints what it saw.
+SIGNALLING_BUILD = """
+import atexit, os, signal, sys
+phase, sent = sys.argv[1], getattr(signal, sys.argv[2])
 
+def send():
+    os.kill(os.getpid(), sent)
 
-SIGNAL_POINTS = {
-    # name: (signal, seconds after the interpreter is up, or None for "once a shard is being written")
-    "sigint_during_imports": (signal.SIGINT, 0.05),
-    "sigint_while_planning": (signal.SIGINT, 0.5),
-    "sigint_mid_shard": (signal.SIGINT, None),
-    "sigterm_mid_shard": (signal.SIGTERM, None),
-}
+if phase == "imports":
+    class SignalWhileImporting:  # asked for trimesh's spec by the import system: inside the import
+        def find_spec(self, name, path=None, target=None):
+            if name == "trimesh":
+                sys.meta_path.remove(self)
+                send()
+    sys.meta_path.insert(0, SignalWhileImporting())
+    atexit.register(lambda: print("trimesh whole:", hasattr(sys.modules.get("trimesh"), "load")))
+elif phase == "planning":
+    from dataforge import planning
+    read = planning._ReadProgress.read
+    def read_then_signal(progress):
+        read(progress)
+        planning._ReadProgress.read = read
+        send()
+    planning._ReadProgress.read = read_then_signal
+elif phase == "shard":
+    from dataforge.executors import local
+    run_shard = local.run_shard
+    def run_shard_signalling(variants, plan, on_episode=None):
+        def episode_done(samples):
+            on_episode(samples)
+            send()
+        return run_shard(variants, plan, on_episode=episode_done if plan.index == 1 else on_episode)
+    local.run_shard = run_shard_signalling
+
+from dataforge import cli
+sys.exit(cli.main(sys.argv[3:]))
+"""
+
+SIGNAL_POINTS = {"sigint_during_imports": ("imports", signal.SIGINT),
+                 "sigint_while_planning": ("planning", signal.SIGINT),
+                 "sigint_mid_shard": ("shard", signal.SIGINT),
+                 "sigterm_mid_shard": ("shard", signal.SIGTERM)}
+STOPPED = {signal.SIGINT: (130, "dataforge: interrupted"), signal.SIGTERM: (143, "dataforge: terminated")}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("point", SIGNAL_POINTS)
 def test_a_signal_stops_the_build_with_one_line_and_it_resumes(reference, tmp_path, point):
     recipe, _, uninterrupted = reference
-    sent, delay_s = SIGNAL_POINTS[point]
-    out = tmp_path / "out"
-    start_s = interpreter_start_s() if delay_s is not None else 0.0
-    process = start_build(recipe, out, 1, tmp_path / "stderr.txt")
-    if delay_s is not None:
-        time.sleep(start_s + delay_s)
-    else:
-        deadline = time.monotonic() + 60
-        while not hidden_parquet(out) and process.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.005)
-    process.send_signal(sent)
-    code = process.wait(timeout=60)
-    stderr = (tmp_path / "stderr.txt").read_text().splitlines()
-    expected = {signal.SIGINT: (130, "dataforge: interrupted"), signal.SIGTERM: (143, "dataforge: terminated")}
-    assert (code, stderr) == (expected[sent][0], [expected[sent][1]])
-    if point == "sigint_mid_shard":
-        assert build(recipe, out=out, progress=False).content_hash == uninterrupted.content_hash
+    phase, sent = SIGNAL_POINTS[point]
+    out, temporary = tmp_path / "out", tmp_path / "tmp"
+    temporary.mkdir()
+    run = subprocess.run([sys.executable, "-c", SIGNALLING_BUILD, phase, sent.name, "-q", "build", str(recipe),
+                          "--out", str(out), "--workers", "1"], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "TMPDIR": str(temporary)})
+    assert (run.returncode, run.stderr.splitlines()) == (STOPPED[sent][0], [STOPPED[sent][1]])
+    assert list(temporary.iterdir()) == []  # the plan store and any ground-truth index are gone
+    if phase == "imports":  # the stop waited for the import it landed in, and came before any work
+        assert run.stdout.splitlines() == ["trimesh whole: True"]
+        assert not out.exists()
+    elif phase == "planning":  # nothing is written before every episode is planned
+        assert not out.exists()
+    else:  # the first shard is done, the second was half written: only its temporary files are gone
+        assert sorted(p.name for p in (out / "meta" / "shards").iterdir()) == ["shard-00000.json"]
+        assert hidden_parquet(out) == [] and not (out / "meta" / "manifest.json").exists()
+        resumed = build(recipe, out=out, progress=False)
+        assert (resumed.shards_skipped_done, resumed.content_hash) == (1, uninterrupted.content_hash)
 
 
 SWALLOWING_MODULE = """

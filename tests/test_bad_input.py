@@ -23,10 +23,17 @@ from hypothesis import strategies as st
 
 from dataforge.builder import build
 from dataforge.errors import InputError
-from dataforge.recipe import Recipe, RecipeError, recipe_from_dict, schema_paths
+from dataforge.recipe import RecipeError, recipe_from_dict, schema_paths
 from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
 
 DELETE = object()
+
+
+def value_at(data: dict, dotted: str):
+    """The value at ``"a.b.c"`` in nested ``data``; None where a part is missing or not a mapping."""
+    for part in dotted.split("."):
+        data = data.get(part) if isinstance(data, dict) else None
+    return data
 
 
 def edited(data: dict, changes: dict) -> dict:
@@ -417,8 +424,27 @@ def test_any_recipe_data_gives_a_recipe_or_a_recipe_error_with_one_line_per_prob
         lines = str(err).splitlines()
         assert len(lines) == len(err.problems) >= 1
         assert all(line.startswith("fuzz.yaml: ") and "\n" not in line for line in lines)
-    else:
-        assert isinstance(recipe, Recipe)
+    else:  # what was given is what the recipe holds, and the recipe reads back as itself
+        given = {dotted: value for dotted, value in changes.items() if dotted in schema_paths()
+                 and isinstance(value, (bool, int, float)) and value_at(data, dotted) is value}
+        assert {dotted: value_at(recipe.to_dict(), dotted) for dotted in given} == given
+        assert recipe_from_dict(recipe.to_dict(), "/elsewhere", source="again.yaml").to_dict() == recipe.to_dict()
+
+
+SYNTHETIC = {"inputs": {"format": "synthetic"}}
+SWITCHES = [dotted for dotted in schema_paths()  # the settings whose default is true or false
+            if isinstance(value_at(recipe_from_dict(SYNTHETIC, "/recipes", source="x.yaml").to_dict(), dotted), bool)]
+
+
+def test_the_switches_are_the_recipes_on_off_settings():
+    assert set(SWITCHES) >= {"panorama.enabled", "depth.raw_mm", "prompts.conversations", "recovery.enabled"}
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.dictionaries(st.sampled_from(SWITCHES), st.booleans()))
+def test_any_setting_of_the_switches_gives_the_recipe_that_holds_it(switches):
+    recipe = recipe_from_dict(edited(SYNTHETIC, switches), "/recipes", source="fuzz.yaml")
+    assert {dotted: value_at(recipe.to_dict(), dotted) for dotted in switches} == switches
 
 
 @pytest.mark.parametrize("argv, message", [

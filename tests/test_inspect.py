@@ -76,11 +76,27 @@ def test_human_bytes_uses_powers_of_1000():
 
 
 def test_cli_inspect_prints_text_or_json(eco_cubemap, capsys):
+    manifest = json.loads((eco_cubemap / "meta" / "manifest.json").read_text())
+    info = json.loads((eco_cubemap / "meta" / "info.json").read_text())
+    steps = ds.dataset(eco_cubemap / "data" / "steps").to_table(columns=["episode_id"])
+    step_bytes = sum(p.stat().st_size for p in (eco_cubemap / "data" / "steps").glob("*.parquet"))
+    episodes = len(set(steps.column("episode_id").to_pylist()))
     assert main(["inspect", str(eco_cubemap)]) == 0
-    text = capsys.readouterr().out
-    assert text == format_report(inspect_dataset(eco_cubemap))
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"{info['recipe']['name']}  ({eco_cubemap})"
+    assert lines[1] == f"built by dataforge {info['dataforge_version']}; recipe {info['recipe_hash'][:12]}, " \
+                       f"content {manifest['content_hash'][:12]}"
+    assert lines[3].startswith(f"{steps.num_rows} step rows, {episodes} reasoning rows, {episodes} episodes, "
+                               f"{len(manifest['shards'])} shards, ")
+    assert f"steps: {steps.num_rows} rows in {len(list((eco_cubemap / 'data' / 'steps').glob('*.parquet')))} " \
+           f"files, {human_bytes(step_bytes)}" in lines
     assert main(["inspect", str(eco_cubemap), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(inspect_dataset(eco_cubemap)))
+    report = json.loads(capsys.readouterr().out)
+    assert report["counts"] == {"shards": len(manifest["shards"]), "episodes": episodes, "steps": steps.num_rows,
+                                "reasoning": episodes}
+    assert (report["name"], report["path"], report["content_hash"]) == (info["recipe"]["name"], str(eco_cubemap),
+                                                                        manifest["content_hash"])
+    assert report["recipe"] == info["recipe"] and report["tables"]["steps"]["bytes"] == step_bytes
 
 
 def test_cli_inspect_of_a_folder_that_is_no_dataset_is_bad_input(tmp_path, capsys):

@@ -11,7 +11,7 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from dataforge.actions import FORWARD, KINDS, LEFT, RIGHT, STOP, future_labels, merge
+from dataforge.actions import FORWARD, KINDS, LEFT, RIGHT, STOP
 from dataforge.errors import InputError
 from dataforge.geometry import Pose
 from dataforge.recipe import DEVIATIONS, ActionsConfig, AgentConfig, RecipeError, RecoveryConfig, recipe_from_dict
@@ -23,6 +23,27 @@ from dataforge.synthetic.layout import rect_distances
 from dataforge.trajectories import read_episodes
 
 FACING_PLUS_X = -math.pi / 2   # forward is (-sin yaw, 0, -cos yaw)
+
+
+def in_words(actions: list[int]) -> list[str]:
+    """Primitive actions merged and worded by hand from the default wording: a run of one action merges up to
+    three primitives of 25 cm / 15 degrees, and a stop stands alone and ends the list."""
+    words = {FORWARD: ("move forward", "cm", 25), LEFT: ("turn left", "degrees", 15),
+             RIGHT: ("turn right", "degrees", 15)}
+    labels, i = [], 0
+    while i < len(actions) and actions[i] != STOP:
+        run = 1
+        while run < 3 and i + run < len(actions) and actions[i + run] == actions[i]:
+            run += 1
+        verb, unit, amount = words[actions[i]]
+        labels.append(f"{verb} {amount * run} {unit}")
+        i += run
+    return labels + ["stop"] * (i < len(actions))
+
+
+def first_three_in_words(plan: list[int]) -> list[str]:
+    """The three labels a step predicts from the oracle's primitive plan: padded with stop past its end."""
+    return (in_words(plan) + ["stop"] * 3)[:3]
 
 
 # ---------------------------------------------------------------------------------------------- box scenes
@@ -218,15 +239,14 @@ def test_step_samples_merge_what_was_done_and_label_it_with_the_oracles_plan(dem
     disagreements = 0
     for r in rollouts[:2]:
         samples = recovery_step_samples(r, space, future_actions=3, history_frames=4)
-        merged = merge(r.episode.actions, space)
-        assert [s.action for s in samples] == merged and samples[-1].action.kind == "stop"
+        assert [s.action.text for s in samples] == in_words(r.episode.actions)
+        assert samples[-1].action.kind == "stop"
         fresh = Oracle(by_id[r.episode.extra["recovery_of"]], Collider(scene), stop_radius_m=0.5)
         for s in samples[::2]:
             start = s.action.start
             assert s.pose == r.episode.poses[start] and s.episode_id == r.episode.episode_id
             plan = fresh.plan(s.pose, r.progress[start], 10)
-            expected = future_labels(merge(plan, space), 0, 3, space)
-            assert [label.text for label in s.labels] == [label.text for label in expected]
+            assert [label.text for label in s.labels] == first_three_in_words(plan)
             assert s.labels[0].kind == KINDS[r.labels[start]]
             disagreements += s.labels[0].kind != s.action.kind
     assert disagreements > 0
@@ -343,6 +363,6 @@ def test_rows_at_every_frame_of_a_rollout_are_labelled_with_the_oracles_plan_fro
     fresh = Oracle(by_id[r.episode.extra["recovery_of"]], Collider(scene), stop_radius_m=0.5)
     for s in samples[::3]:
         assert s.pose == r.episode.poses[s.frame]
-        expected = future_labels(merge(fresh.plan(s.pose, r.progress[s.frame], 10), space), 0, 3, space)
-        assert [label.text for label in s.labels] == [label.text for label in expected]
+        plan = fresh.plan(s.pose, r.progress[s.frame], 10)
+        assert [label.text for label in s.labels] == first_three_in_words(plan)
         assert s.labels[0].kind == KINDS[r.labels[s.frame]]

@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from dataforge.errors import InputError
 from dataforge.recipe import SizeCaps
 from dataforge.trajectories import read_jsonl, read_r2r_ce
 from build_helpers import (MIB, demo_cache, gzip_with_filler, r2r_recipe, run_cli, run_cli_measured,  # noqa: F401
@@ -85,13 +86,20 @@ def test_each_cap_is_a_recipe_setting(split, capsys, setting, value, which, mess
 def test_a_cap_raised_in_the_call_reads_what_the_default_refuses(split, scene_demo_episodes, tmp_path):
     split(with_huge_instruction(scene_demo_episodes[0], 60_000))
     path = split.files["episodes"]
-    with pytest.raises(Exception, match="60000 characters, over the cap of 50000"):
+    with pytest.raises(InputError) as refused:
         next(iter(read_r2r_ce(path)))
+    assert (refused.value.file, refused.value.field) == (str(path),
+                                                         "episodes[0] (episode_id=1).instruction.instruction_text")
+    assert refused.value.message == ("60000 characters, over the cap of 50000 on one instruction "
+                                     "(inputs.max_instruction_chars); raise it to read this episode")
     assert len(next(iter(read_r2r_ce(path, size_caps=SizeCaps(instruction_chars=60_000)))).instruction) == 60_000
 
 
 def test_a_whitespace_bomb_is_stopped_at_the_file_cap(tmp_path):
     bomb = tmp_path / "demo.jsonl.gz"
     bomb.write_bytes(gzip_with_filler(b"", b"\n", 64 * MIB, b""))
-    with pytest.raises(Exception, match=r"demo.jsonl.gz: inflates to over 1000000 bytes.*max_episode_file_bytes"):
+    with pytest.raises(InputError) as refused:
         list(read_jsonl(bomb, size_caps=SizeCaps(file_bytes=1_000_000)))
+    assert (refused.value.file, refused.value.field, refused.value.message) == (
+        str(bomb), "", "inflates to over 1000000 bytes, the cap on one episode file (inputs.max_episode_file_bytes); "
+                       "raise it to read this file")

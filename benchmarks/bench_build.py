@@ -44,6 +44,7 @@ DEFAULT_SHARD_BYTES, DEFAULT_ROW_GROUP_BYTES = _DEFAULTS.shard_bytes, _DEFAULTS.
 # after, under the same machine load. With ray_workers, Ray is started first and each of its workers imports
 # dataforge and the renderer (timed apart): a local build's timer starts with those imports done too (the
 # child imports them, and forked workers inherit them), so both executors' timers hold only the build.
+BUILT = "built"  # the child's line once its build is done (before the floor, which is not sampled)
 _CHILD = r"""
 import json, sys, time
 args = json.loads(sys.argv[1])
@@ -59,7 +60,9 @@ s = build(args["recipe"], out=args["out"], limit=args["limit"], workers=args["wo
 cpu = time.process_time() - cpu
 floor = None
 if args["floor"]:
-    from bench_build import floor_seconds
+    from bench_build import BUILT, floor_seconds
+    print(BUILT, flush=True)
+    sys.stdin.readline()  # the parent has stopped sampling this process: the floor is not the build's
     floor = floor_seconds(args["recipe"], args["limit"])
 print(json.dumps({"samples": s.samples, "episodes": s.episodes, "shards": s.shards, "seconds": s.seconds,
                   "cpu_seconds": cpu, "timings": s.timings, "content_hash": s.content_hash,
@@ -134,22 +137,28 @@ def prepare_inputs(recipe_path: Path) -> None:
 def build_in_child(recipe: Path, out: Path, *, limit: int | None = None, workers: int | None = None,
                    executor: str | None = None, ray_workers: int | None = None, floor: bool = False):
     """Build ``recipe`` into ``out`` in a child process; returns (its summary dict, PeakMemory of its process
-    tree). ``ray_workers``: start a local Ray with that many CPUs before the (timed) build. ``floor``: then
-    measure ``floor_seconds`` (summary["floor"]); "cpu_seconds" is the build's CPU time in the child process
+    tree while it built). ``ray_workers``: start a local Ray with that many CPUs before the (timed) build.
+    ``floor``: then measure ``floor_seconds`` (summary["floor"]), after the sampling has stopped, so that the
+    peak and the cores used are the build's alone; "cpu_seconds" is the build's CPU time in the child process
     itself, all of it with one worker (the inline executor)."""
     args = dict(recipe=str(recipe), out=str(out), limit=limit, workers=workers, executor=executor,
                 ray_workers=ray_workers, floor=floor, benchmarks=str(Path(__file__).parent))
     started, machine_busy = time.perf_counter(), machine_busy_seconds()
-    child = subprocess.Popen([sys.executable, "-c", _CHILD, json.dumps(args)], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, json.dumps(args)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     with TreeSampler(child.pid) as sampler:
-        stdout, stderr = child.communicate()
+        if floor:  # sampled until the child says its build is done; it waits for the go before the floor
+            next((line for line in child.stdout if line.strip() == BUILT), None)
+        else:
+            stdout, stderr = child.communicate()
+        wall, busy = time.perf_counter() - started, machine_busy_seconds() - machine_busy
+    if floor:
+        stdout, stderr = child.communicate("go\n")
     if child.returncode:
         raise RuntimeError(f"benchmark build of {recipe} failed:\n{stderr}")
     summary = json.loads(stdout.strip().splitlines()[-1])
-    wall = time.perf_counter() - started
     own = sampler.peak.cpu_seconds / wall
-    summary["cores_used"] = {"build": own, "others": max(0.0, (machine_busy_seconds() - machine_busy) / wall - own)}
+    summary["cores_used"] = {"build": own, "others": max(0.0, busy / wall - own)}
     return summary, sampler.peak
 
 

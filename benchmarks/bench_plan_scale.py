@@ -15,7 +15,9 @@ the r2r_ce recipe (224 px, 256 MB shards):
 - resume with every shard done: ``build`` on that folder (planning included, and the sha256 of every kept
   file, as resume verifies them), which renders nothing;
 - the cost of a sample at 224 px: a real build of ``cost-episodes`` episodes on one worker, and from it the
-  projected wall time of the whole build on N cores (perfect scaling; Ray measured 1.79x on 2).
+  projected wall time of the whole build on one core. No projection to more cores is made: it would need a
+  speed-up measured on that many cores, and this script measures none (``benchmarks/run.py`` measures the
+  2 vs 1 workers speed-up, local and on Ray, next to the machine's own).
 """
 from __future__ import annotations
 
@@ -44,7 +46,6 @@ from dataforge.synthetic import write_demo
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "r2r_ce.yaml"
 SPLIT = "train"
-CORES = (1, 2, 16, 64, 256)
 R2R_CE_TRAIN_SAMPLES = 320_000  # about 30 merged steps an episode; the demo house's routes are longer
 
 
@@ -174,8 +175,7 @@ def run(root: Path, args) -> None:
           f"({per_sample_s * 1e3:.0f} ms a sample, scene load included)")
     for what, count in ((f"these {samples} samples", samples), (f"R2R-CE train's ~{R2R_CE_TRAIN_SAMPLES} samples",
                                                                   R2R_CE_TRAIN_SAMPLES)):
-        print(f"projected wall time of {what}: " + ", ".join(f"{n} cores {_duration(count * per_sample_s / n)}"
-                                                                 for n in CORES))
+        print(f"projected wall time of {what} on one core: {_duration(count * per_sample_s)}")
 
 
 def _duration(seconds: float) -> str:

@@ -197,8 +197,10 @@ def ray_rows(table: Table, sizes: Sizes, root) -> None:
 GL_RATIO_TARGET = 2.0  # gl's build samples/s over raycast's, 224 px, 2 workers, demo house
 
 
-def gl_build_rows(table: Table, sizes: Sizes, root, raycast: dict, machine: list[float]) -> None:
-    """The 224 px local builds again with renderer.name: gl, and their throughput over raycast's."""
+def gl_build_rows(table: Table, sizes: Sizes, root, raycast: dict) -> None:
+    """The 224 px local builds again with renderer.name: gl, and their throughput over raycast's; the machine's
+    own 2 vs 1 process speed-up is measured again just before them, for their speed-up row."""
+    machine = parallel_speedups(sizes.machine_pairs)
     results = throughput(FULL_FACE, sizes.limit_224, (1, 2), root, shard_bytes=ONE_EPISODE_SHARDS[FULL_FACE],
                          repeats=sizes.local_repeats, renderer="gl")
     for workers, (summary, _) in results.items():
@@ -320,7 +322,7 @@ def run_all(table: Table, sizes: Sizes, root) -> None:
     machine = parallel_speedups(sizes.machine_pairs)
     local = local_builds(table, FULL_FACE, sizes.limit_224, (1, 2), root, sizes.local_repeats)
     speedup(table, f"local, {FULL_FACE} px, {sizes.limit_224} episodes", local, machine)
-    gl_build_rows(table, sizes, root, local, machine)
+    gl_build_rows(table, sizes, root, local)
     shipped_demo_balance(table)
     memory_build(table, sizes, root / "memory-224")
     large = local_builds(table, 448, sizes.limit_448, (1,), root)

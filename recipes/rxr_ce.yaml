@@ -82,7 +82,7 @@ history:
   source: merged                  # merged | primitive: the observations history frames are spread over: the
                                   #   merged steps', or the frame after every primitive action (25 cm /
                                   #   15 degrees; the seed method's "full sequence of past observations");
-                                  #   default merged (render cost: README, Primitive granularity)
+                                  #   default merged (render cost: docs/scale.md)
 
 future_actions: 3                 # integer >= 1: future merged actions each sample predicts; default 3
 step_rows: merged                 # merged | primitive: a step row at every merged step, or at every frame

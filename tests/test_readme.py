@@ -138,6 +138,30 @@ def test_what_the_demo_prints_is_what_a_build_prints(readme_folder):
     assert f" from {demo['inputs']['synthetic']['episodes']} episodes " in shown[0]
 
 
+def test_the_layout_the_readme_shows_is_what_a_build_writes(readme_folder):
+    built = readme_folder[0] / "build" / "demo"
+    section = README.read_text().split("## Layout of a built dataset", 1)[1]
+    shown = re.findall(r"^<out>/(\S+)(.*)$", FENCE.search(section).group(2), re.M)
+    with_frames_table = [path for path, what in shown if "output.frames_table" in what]
+    assert with_frames_table == ["data/frames/shard-00000.parquet"]  # the demo builds no frames table
+    assert [path for path, _ in shown if not (built / path).is_file()] == with_frames_table
+    written = sorted(str(p.relative_to(built)) for p in built.rglob("*") if p.is_file())
+    shown_kinds = {re.sub(r"\d{5}", "*", path) for path, _ in shown}
+    assert [path for path in written if re.sub(r"\d{5}", "*", path) not in shown_kinds] == []
+
+
+def test_the_columns_of_a_sample_are_those_the_readme_lists(readme_folder):
+    import pyarrow.parquet as pq
+
+    built = readme_folder[0] / "build" / "demo"
+    table = README.read_text().split("a row of `data/steps` holds:\n\n", 1)[1].split("\n\n", 1)[0]
+    rows = [line.split("|")[1:3] for line in table.splitlines()[2:]]
+    # a row that says "with <setting>" or names inputs.extra_columns is there only when the recipe asks
+    always = {name for names, what in rows if not what.strip().startswith("with ")
+              and "inputs.extra_columns" not in what for name in re.findall(r"`(\w+)`", names)}
+    assert always == set(pq.read_schema(next((built / "data" / "steps").glob("*.parquet"))).names)
+
+
 def test_the_minimal_r2r_ce_recipe_reads_the_layout_the_readme_gives(traj_r2r_ce_dir, tmp_path):
     from dataforge.recipe import load_recipe
     from dataforge.trajectories import read_episodes

@@ -17,7 +17,8 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
 RUN_LANGUAGES = {"bash", "python"}
-SHOWN_LANGUAGES = {"text", "yaml"}  # output, layouts and recipes: shown, not run
+SHOWN_LANGUAGES = {"text", "yaml", ""}  # output, layouts, recipes and the module chain: shown, not run
+COMMAND = re.compile(r"^\s*(\$ |\./dev|dataforge |python|pip |import |from \w+ import)", re.M)
 NOT_RUN, NEEDS_R2R_CE = "not run", "needs r2r_ce"
 MARKER = re.compile(r"<!-- readme-test: (not run|needs r2r_ce): (\S.*?) -->")
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```\n", re.S | re.M)
@@ -54,6 +55,7 @@ PRINTS = {"dataforge build recipes/demo.yaml --limit 1 --out build/demo-small": 
 
 def test_every_block_has_a_known_language_and_every_marker_a_block():
     assert [str(b) for b in BLOCKS if b.language not in RUN_LANGUAGES | SHOWN_LANGUAGES] == []
+    assert [str(b) for b in BLOCKS if b.language == "" and COMMAND.search(b.code)] == []  # commands say bash
     text = README.read_text()
     markers = [m.start() for m in re.finditer(r"<!-- readme-test", text)]
     attached = [text.rindex("<!-- readme-test", 0, text.index(f"```{b.language}\n{b.code}"))

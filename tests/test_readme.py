@@ -164,6 +164,24 @@ def test_the_columns_of_a_sample_are_those_the_readme_lists(readme_folder):
     assert always == set(pq.read_schema(next((built / "data" / "steps").glob("*.parquet"))).names)
 
 
+def test_the_command_synopses_are_the_clis_commands_and_options(capsys):
+    from dataforge.cli import main
+
+    section = README.read_text().split("\n## Commands\n", 1)[1]
+    synopses = [line.split("#")[0].split() for line in FENCE.search(section).group(2).splitlines()]
+    assert {words[0] for words in synopses} == {"dataforge"}
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    commands = capsys.readouterr().out.split("\n  COMMAND\n", 1)[1].split("\n\n", 1)[0]
+    listed = re.findall(r"^    (\w+) ", commands, re.M)
+    assert sorted(words[1] for words in synopses) == sorted(listed)
+    for words in synopses:
+        with pytest.raises(SystemExit):
+            main([words[1], "--help"])
+        usage = capsys.readouterr().out
+        assert [w for w in re.findall(r"--?[a-z][\w-]*", " ".join(words[2:])) if w not in usage] == []
+
+
 def test_the_minimal_r2r_ce_recipe_reads_the_layout_the_readme_gives(traj_r2r_ce_dir, tmp_path):
     from dataforge.recipe import load_recipe
     from dataforge.trajectories import read_episodes

@@ -9,6 +9,7 @@ import shlex
 import subprocess
 import sys
 from dataclasses import dataclass
+from importlib.util import find_spec
 from pathlib import Path
 
 import pytest
@@ -19,8 +20,8 @@ README = REPO / "README.md"
 RUN_LANGUAGES = {"bash", "python"}
 SHOWN_LANGUAGES = {"text", "yaml", ""}  # output, layouts, recipes and the module chain: shown, not run
 COMMAND = re.compile(r"^\s*(\$ |\./dev|dataforge |python|pip |import |from \w+ import)", re.M)
-NOT_RUN, NEEDS_R2R_CE = "not run", "needs r2r_ce"
-MARKER = re.compile(r"<!-- readme-test: (not run|needs r2r_ce): (\S.*?) -->")
+NOT_RUN, NEEDS_R2R_CE, NEEDS_TORCH = "not run", "needs r2r_ce", "needs torch"
+MARKER = re.compile(r"<!-- readme-test: (not run|needs r2r_ce|needs torch): (\S.*?) -->")
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```\n", re.S | re.M)
 
 
@@ -29,7 +30,7 @@ class Block:
     line: int  # of the opening fence, 1-based
     language: str
     code: str
-    marker: str | None  # NOT_RUN, NEEDS_R2R_CE or None
+    marker: str | None  # NOT_RUN, NEEDS_R2R_CE, NEEDS_TORCH or None
     reason: str | None
 
     def __str__(self) -> str:
@@ -113,7 +114,7 @@ def readme_folder(tmp_path_factory, eco_cache, request):
 @pytest.mark.parametrize("block", RUN_BLOCKS, ids=str)
 def test_the_readme_block_runs(block, readme_folder):
     folder, env, _, has_r2r_ce = readme_folder
-    if block.marker == NEEDS_R2R_CE and not has_r2r_ce:
+    if block.marker == NEEDS_R2R_CE and not has_r2r_ce or block.marker == NEEDS_TORCH and not find_spec("torch"):
         pytest.skip(f"{block}: {block.reason}")
     argv = ["bash", "-euo", "pipefail", "-c", block.code] if block.language == "bash" else [sys.executable, "-c",
                                                                                              block.code]

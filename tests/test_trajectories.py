@@ -543,7 +543,11 @@ def test_fuzzed_fields_only_ever_raise_input_error(traj_write, traj_vlnce_episod
         episodes = list(read_r2r_ce(file))
     except InputError:
         return
-    assert all(isinstance(ep, Episode) for ep in episodes)
+    [episode] = episodes  # read as the (mutated) record and its ground truth say, or refused
+    assert (episode.episode_id, episode.scene_id, episode.instruction) == (
+        str(record["episode_id"]), record["scene_id"], record["instruction"]["instruction_text"])
+    np.testing.assert_array_equal(episode.start.position, record["start_position"])
+    assert episode.actions == (tuple(gt["actions"]) if episode.episode_id == "7" else None)
 
 
 @fuzz
@@ -564,7 +568,9 @@ def test_fuzzed_jsonl_lines_only_ever_raise_input_error(traj_write, lines):
         episodes = list(read_jsonl(file))
     except InputError:
         return
-    assert all(isinstance(ep, Episode) for ep in episodes)
+    # every line is an episode, in order, with the line's id, scene and instruction
+    assert [(e.episode_id, e.scene_id, e.instruction) for e in episodes] == [
+        (str(line["episode_id"]), line["scene_id"], line["instruction"]) for line in lines]
 
 
 def test_coordinates_and_action_ids_of_number_subclasses_are_read_as_numbers():

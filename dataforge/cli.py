@@ -131,7 +131,8 @@ packages declaring an entry point in the group dataforge.exporters."""
 def _cmd_export(args) -> int:
     from .exports import export
 
-    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet)} "
+    options = {"fps": args.fps} if args.fps is not None else {}
+    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet, **options)} "
           f"-> {args.out}")
     return EXIT_OK
 
@@ -227,6 +228,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="the format to write: %(choices)s")
     export.add_argument("out", help="output folder")
     export.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    export.add_argument("--fps", type=int, help="frames per second of the lerobot and internnav exports' "
+                                                "timestamps (default 1)")
     export.set_defaults(run=_cmd_export)
 
     for command in commands.choices.values():  # -v / -q also work after the command's name

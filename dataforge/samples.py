@@ -184,7 +184,8 @@ def frame_features(recipe) -> list[Feature]:
         POSITION,
         ROTATION,
         image("rgb", "monocular RGB frame at this pose (as steps.rgb)"),
-    ]
+    ] + ([image("depth_mm", "monocular depth at this pose: z-depth, 16-bit PNG, millimetres, 0 = no hit "
+                            "(depth.raw_mm)")] if recipe.depth.raw_mm else [])
 
 
 def panorama_features(recipe) -> list[Feature]:
@@ -218,13 +219,15 @@ def reasoning_features(recipe) -> list[Feature]:
 
 @dataclass
 class RenderedPose:
-    """What one pose looks like: ``rgb`` (H, W, 3) uint8 monocular frame, ``pano_rgb`` (F, h, w, 3) uint8 and
-    ``pano_depth`` (F, h, w) float32 metres (faces: z-depth; equirect: range), F = 4 faces or 1 equirect."""
+    """What one pose looks like: ``rgb`` (H, W, 3) uint8 monocular frame and ``depth`` (H, W) float32 its
+    z-depth in metres, ``pano_rgb`` (F, h, w, 3) uint8 and ``pano_depth`` (F, h, w) float32 metres (faces:
+    z-depth; equirect: range), F = 4 faces or 1 equirect."""
 
     rgb: np.ndarray
     pano_rgb: np.ndarray
     pano_depth: np.ndarray
     rgb_is_face: int | None = None  # the pano face that ``rgb`` is, so it is encoded once
+    depth: np.ndarray | None = None
 
 
 @dataclass
@@ -235,10 +238,13 @@ class EncodedPose:
     pano_rgb: list[dict]
     pano_depth: list[dict]
     pano_depth_mm: list[dict]
+    depth_mm: dict | None = None  # the monocular depth, where table frames keeps it (depth.raw_mm)
 
     @property
     def nbytes(self) -> int:
-        return sum(len(img["bytes"]) for img in [self.rgb, *self.pano_rgb, *self.pano_depth, *self.pano_depth_mm])
+        mono_depth = [self.depth_mm] if self.depth_mm is not None else []
+        return sum(len(img["bytes"]) for img in [self.rgb, *mono_depth, *self.pano_rgb, *self.pano_depth,
+                                                 *self.pano_depth_mm])
 
 
 def render_key(recipe) -> str:
@@ -284,9 +290,11 @@ class PoseRenderer:
             faces = [front if shares_face and pose.pitch + self.mount_pitch == 0.0 else None for pose in poses]
             views = [sensor_view(pose, self.camera, self.sensor_height, self.mount_pitch)
                      for pose, face in zip(poses, faces) if face is None]
-            frames = iter(self.renderer.render(views)[0] if views else ())
-            mono = [rgb[face] if face is not None else next(frames) for (rgb, _), face in zip(panos, faces)]
-        return [RenderedPose(m, rgb, depth, face) for m, (rgb, depth), face in zip(mono, panos, faces)]
+            frames, depths = (iter(images) for images in (self.renderer.render(views) if views else ((), ())))
+            mono = [(rgb[face], depth[face]) if face is not None else (next(frames), next(depths))
+                    for (rgb, depth), face in zip(panos, faces)]
+        return [RenderedPose(m, rgb, depth, face, m_depth)
+                for (m, m_depth), (rgb, depth), face in zip(mono, panos, faces)]
 
 
 class PoseEncoder:
@@ -300,6 +308,7 @@ class PoseEncoder:
     def __init__(self, recipe, timings: Timings):
         self.images = recipe.images
         self.raw_mm = recipe.depth.raw_mm
+        self.mono_mm = recipe.depth.raw_mm and recipe.writes_frames_table
         self.encoding = depth_encoding(recipe)
         self.timings = timings
 
@@ -312,7 +321,9 @@ class PoseEncoder:
                                  self._encode_depth, rendered)
             raw = self._shared(shared, ("mm",), self._encode_mm, rendered) if self.raw_mm \
                 else [[] for _ in rendered]
-        return [EncodedPose(mono, faces, d, mm) for (mono, faces), d, mm in zip(rgb, depth, raw)]
+            mono_mm = self._shared(shared, ("mono mm",), self._encode_mono_mm, rendered) if self.mono_mm \
+                else [None] * len(rendered)
+        return [EncodedPose(mono, faces, d, mm, m) for (mono, faces), d, mm, m in zip(rgb, depth, raw, mono_mm)]
 
     @staticmethod
     def _shared(shared: dict, key: tuple, encode_one, rendered: list[RenderedPose]) -> list:
@@ -331,6 +342,9 @@ class PoseEncoder:
 
     def _encode_mm(self, r: RenderedPose) -> list[dict]:
         return [self._image(depth_codec.encode_mm(d), "png") for d in r.pano_depth]
+
+    def _encode_mono_mm(self, r: RenderedPose) -> dict:
+        return self._image(depth_codec.encode_mm(r.depth), "png")
 
     def _image(self, pixels: np.ndarray, codec: str) -> dict:
         quality = None if codec == "png" else self.images.quality
@@ -433,7 +447,9 @@ def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[
         rows.append(({"sample_id": f"{episode.split}/{episode.episode_id}/f{f}", **episode_values(episode),
                       "frame_index": f, "action": int(episode.actions[f - 1]) if f else -1,
                       "step": steps[f], "position": pose.position.tolist(),
-                      "rotation": pose.quaternion.tolist(), "rgb": rgb}, len(rgb["bytes"])))
+                      "rotation": pose.quaternion.tolist(), "rgb": rgb,
+                      **({"depth_mm": encoded[f].depth_mm} if recipe.depth.raw_mm else {})},
+                     len(rgb["bytes"]) + (len(encoded[f].depth_mm["bytes"]) if recipe.depth.raw_mm else 0)))
     return rows
 
 

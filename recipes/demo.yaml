@@ -98,7 +98,8 @@ depth:
   dmin: 0.1                       # metres, > 0 and < dmax; default 0.1
   dmax: 10.0                      # metres; default 10.0
   colormap: turbo                 # turbo | jet | gray; default turbo
-  raw_mm: false                   # also store lossless 16-bit depth in millimetres; default false
+  raw_mm: false                   # also store lossless 16-bit depth in millimetres (the panorama's, and the
+                                  #   monocular camera's in table frames); default false
 
 images:
   codec: jpeg                     # jpeg | png | webp for RGB images; default jpeg

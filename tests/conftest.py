@@ -147,6 +147,14 @@ def eco_frames(tmp_path_factory, eco_cache):
 
 
 @pytest.fixture(scope="session")
+def eco_merged_frames(tmp_path_factory, eco_cache):
+    """Like ``eco_cubemap`` with merged-step rows, the table frames and lossless depth (``depth.raw_mm``:
+    the frames' monocular depth too), without panorama."""
+    return _eco_build_demo(tmp_path_factory, eco_cache, "eco_merged_frames", {
+        "output.frames_table": True, "depth.raw_mm": True, "panorama.enabled": False, "tasks": ["action"]})
+
+
+@pytest.fixture(scope="session")
 def eco_waypoints(tmp_path_factory, scene_demo):
     """A dataset with two splits (train: 3 episodes, val: 1) in two scenes, read from a waypoints CSV by the
     custom reader examples/waypoints_reader.py: ``(dataset_dir, recipe_path)``. Scene ``demo/house_0`` holds

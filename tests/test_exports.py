@@ -93,9 +93,11 @@ def test_lerobot_export_loads_as_lerobot_reads_it(eco_cubemap, steps, tmp_path):
         assert np.allclose(item["observation.images.rgb"], decode_image(step["rgb"]["bytes"]).transpose(2, 0, 1) / 255)
         assert np.allclose(item["observation.state"], [*step["position"], step["yaw"]], atol=1e-6)
         label = step["actions"][0]
-        assert item["action"] == [{"stop": 0, "forward": 1, "left": 2, "right": 3}[label["kind"]],
-                                  label["amount"] or 0.0]
+        assert item["action"] == {"stop": 0, "forward": 1, "left": 2, "right": 3}[label["kind"]]
+        assert info["features"]["action"]["names"][item["action"]] == label["kind"]
+        assert item["action.amount"] == (label["amount"] or 0.0)
     assert info["splits"] == {"demo": "0:2"}
+    assert info["features"]["action"]["dtype"] == "int64" and hf.features["action"].dtype == "int64"
     assert info["features"]["observation.images.rgb"]["shape"] == (36, 48, 3)
 
     pixels = np.stack([decode_image(s["rgb"]["bytes"]) for s in steps]) / 255.0
@@ -221,6 +223,62 @@ def test_streamvln_export_loads_as_vln_action_dataset_reads_it(eco_frames, steps
         for t, step in enumerate(merged):
             start = len(primitive_actions(labels[:t]))
             assert Path(video, "rgb", video_files[start]).read_bytes() == step["rgb"]["bytes"]
+
+
+def test_lerobot_export_has_a_frame_per_primitive_action_where_the_build_has_table_frames(eco_merged_frames,
+                                                                                        tmp_path, capsys):
+    frames = table_rows(eco_merged_frames, "frames", ["episode_id", "frame_index", "action", "position",
+                                                      "rotation", "rgb", "depth_mm", "instruction"])
+    code, _, out = run_cli(capsys, "-q", "export", eco_merged_frames, "--to", "lerobot", tmp_path / "lerobot",
+                           "--fps", "5")
+    info, tasks, episodes, stats, hf = lerobot_load(tmp_path / "lerobot", tmp_path / "hf_cache")
+
+    assert code == 0 and "one per primitive action" in out
+    assert len(hf) == info["total_frames"] == len(frames) and info["fps"] == 5
+    assert info["features"]["action"]["names"][:4] == ["stop", "forward", "left", "right"]
+    assert "action.amount" not in info["features"]
+    assert info["features"]["observation.images.depth"]["dtype"] == "image"
+    for i, frame in enumerate(frames):
+        item = lerobot_item(tasks, hf, i)
+        assert item["frame_index"] == frame["frame_index"] and item["timestamp"] == pytest.approx(frame["frame_index"] / 5)
+        nxt = frames[i + 1] if i + 1 < len(frames) else None
+        # the primitive taken at this frame is the one that led to the next frame; the last frame's is stop
+        taken = nxt["action"] if nxt is not None and nxt["episode_id"] == frame["episode_id"] else 0
+        assert item["action"] == taken and isinstance(item["action"], int)
+        assert np.allclose(item["observation.state"][:3], frame["position"], atol=1e-6)
+        assert np.allclose(item["observation.images.rgb"], decode_image(frame["rgb"]["bytes"]).transpose(2, 0, 1) / 255)
+        depth = np.asarray(hf[i]["observation.images.depth"])
+        assert depth.shape == (36, 48) and np.array_equal(depth, decode_image(frame["depth_mm"]["bytes"]))
+    ends = [i for i, f in enumerate(frames) if i + 1 == len(frames) or frames[i + 1]["episode_id"] != f["episode_id"]]
+    assert [hf[i]["action"] for i in ends] == [0, 0]
+    assert sorted(set(hf["action"])) == [0, 1, 2, 3]
+    # the depth is the scene's, in millimetres: metres in the sensor's range, 0 only where no surface was hit
+    all_depth = np.stack([decode_image(f["depth_mm"]["bytes"]) for f in frames])
+    assert all_depth.dtype == np.uint16 and 100 < np.median(all_depth[all_depth > 0]) < 20_000
+
+
+def test_navila_history_is_a_frame_after_every_primitive_action(eco_merged_frames, tmp_path):
+    steps = table_rows(eco_merged_frames, "steps", ["sample_id", "episode_id", "step", "actions"])
+    frames = table_rows(eco_merged_frames, "frames", ["episode_id", "frame_index", "step", "rgb"])
+    export(eco_merged_frames, "navila", tmp_path / "navila", progress=False)
+    image_folder = tmp_path / "navila" / "demo"
+    records = json.loads((image_folder / "annotations.json").read_text())
+
+    assert [r["sample_id"] for r in records] == [s["sample_id"] for s in steps]
+    for record, step in zip(records, steps):
+        mine = [f for f in frames if f["episode_id"] == step["episode_id"]]
+        start = min(f["frame_index"] for f in mine if f["step"] == step["step"])  # where the merged step begins
+        labels = [s["actions"][0] for s in steps if s["episode_id"] == step["episode_id"]][:step["step"]]
+        assert start == len(primitive_actions(labels))  # the primitives of the steps before it
+        assert [Path(image_folder, p).read_bytes() for p in record["frames"]] == \
+            [f["rgb"]["bytes"] for f in mine[:start + 1]]
+        assert record["image"] == record["frames"][-1]
+    # LazyVLNCEDataset.lengths / modality_lengths (llava/data/dataset.py, same commit): multimodal records
+    lengths = [sum(len(c["value"].split()) for c in r["conversations"]) + (128 if "image" in r else 0) for r in records]
+    modality = [sum(len(c["value"].split()) for c in r["conversations"]) * (1 if "image" in r else -1)
+                for r in records]
+    assert all(length > 128 for length in lengths) and all(m > 0 for m in modality)
+    assert len(records[-1]["frames"]) == sum(f["episode_id"] == steps[-1]["episode_id"] for f in frames)
 
 
 def test_rows_at_every_frame_export_a_sample_per_frame(eco_frames, tmp_path):

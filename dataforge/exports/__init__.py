@@ -21,6 +21,7 @@ only with ``overwrite``.
 """
 from __future__ import annotations
 
+import inspect
 import shutil
 from pathlib import Path
 from typing import Callable, Union
@@ -57,15 +58,17 @@ def exporter_for(name: str) -> Exporter:
     return _EXPORTERS.load(name)
 
 
-def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = True) -> str:
+def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = True, **options) -> str:
     """Export the build in ``dataset_dir`` to format ``to`` in folder ``out``; the exporter's summary line.
+    ``options`` (such as ``fps``) go to the exporter as keyword arguments, refused where it takes none such.
 
     InputError (nothing written) for an unknown format, a folder that is not a finished build, an ``out`` that
-    exists (without ``overwrite``) or that holds or lies inside the dataset; the exporter's own InputError
-    leaves nothing behind either.
+    exists (without ``overwrite``) or that holds or lies inside the dataset, an option the exporter does not
+    take; the exporter's own InputError leaves nothing behind either.
     """
     dataset_dir, out = Path(dataset_dir), Path(out)
     exporter = exporter_for(to)
+    _check_options(exporter, to, options)
     description = DatasetDescription.read(dataset_dir)
     _check_out(dataset_dir, out, overwrite)
     temp, old = out.parent / f".{out.name}.export-tmp", out.parent / f".{out.name}.export-old"
@@ -74,7 +77,7 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
         shutil.rmtree(stale, ignore_errors=True)
     try:
         temp.mkdir(parents=True)
-        summary = exporter(dataset_dir, description, temp, progress)
+        summary = exporter(dataset_dir, description, temp, progress, **options)
         if out.exists():
             out.rename(old)
         temp.rename(out)
@@ -85,6 +88,13 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
         raise
     shutil.rmtree(old, ignore_errors=True)
     return summary
+
+
+def _check_options(exporter: Exporter, to: str, options: dict) -> None:
+    accepted = inspect.signature(exporter).parameters
+    for name in options:
+        if name not in accepted:
+            raise InputError("", f"--{name}", f"the {to} export takes no {name}")
 
 
 def _check_out(dataset_dir: Path, out: Path, overwrite: bool) -> None:

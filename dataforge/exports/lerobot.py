@@ -14,14 +14,19 @@ lerobot` gives), src/lerobot/datasets/:
   ``DEFAULT_DATA_PATH``, ``create_empty_dataset_info``; compute_stats.py: image stats per channel in [0, 1]
   with shape (3, 1, 1), every stat with min, max, mean, std, count, q01, q10, q50, q90, q99.
 
-A LeRobot frame per steps row: per merged step, or per frame with ``step_rows: primitive``.
-Features: ``observation.images.rgb`` (the step's frame, its stored bytes), ``observation.state`` [x, y, z, yaw]
-(metres, radians, Habitat frame), ``action`` [action_id, amount] (the merged action taken at the step: id 0
-stop, 1 forward, 2 left, 3 right, 4 look up, 5 look down; amount in cm or degrees, 0 for stop). A task is an
-instruction; ``fps`` is 1 (a step has no duration), so ``timestamp`` is the step index in seconds. Episodes keep
-their dataforge ids (``split``, ``scene_id``, ``episode_id``, ``trajectory_id``) as extra columns of
-meta/episodes, and info.json's ``splits`` maps each split to its range of episode indices. Stats are exact over
-every frame (images from per-channel histograms of all pixels) rather than LeRobot's sample.
+A LeRobot frame per primitive action where the build has the frames table (frame f: the pose after f
+primitive actions, ``action`` the primitive taken there, the final stop at the last frame), else per steps row
+(``action`` the merged action taken at the step, ``action.amount`` its centimetres or degrees, 0 for stop).
+``action`` is the integer action id (int64, not float, so that LeRobot's normalisation can leave it alone),
+its names listed in info.json's feature (``names``: id i is ``names[i]``): 0 stop, 1 forward, 2 left, 3 right,
+4 look up, 5 look down. ``observation.images.rgb`` is the frame (its stored bytes), ``observation.state``
+[x, y, z, yaw] (metres, radians, Habitat frame), ``observation.images.depth`` the monocular depth where the
+frames table has it (16-bit PNG, millimetres, its stored bytes; LeRobot decodes it as an image). A task is an
+instruction; ``fps`` is a setting (``--fps``, default 1: a step has no duration), ``timestamp`` is the frame
+index / fps. Episodes keep their dataforge ids (``split``, ``scene_id``, ``episode_id``, ``trajectory_id``) as
+extra columns of meta/episodes, and info.json's ``splits`` maps each split to its range of episode indices.
+Stats are exact over every frame (images from per-channel histograms of all pixels) rather than LeRobot's
+sample; depth images have no stats (LeRobot's image stats are of RGB in [0, 1]).
 """
 from __future__ import annotations
 
@@ -34,57 +39,78 @@ import pyarrow.parquet as pq
 
 from ..description import DatasetDescription
 from ..errors import InputError
+from ..geometry import quaternion_to_yaw
 from ..images import decode_image
 from ..progress import progress_bar
 from .rows import count_rows, episodes, require_columns, step_order, table_files
 
 CODEBASE_VERSION = "v3.0"
-FPS = 1
+FPS = 1  # frames per second: LeRobot's info.json holds an integer
 CHUNKS_SIZE = 1000  # files per chunk folder (lerobot DEFAULT_CHUNK_SIZE)
 DATA_FILE_MB = 100  # a data file is closed after the episode that takes it past this (DEFAULT_DATA_FILE_SIZE_IN_MB)
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
-COLUMNS = ("rgb", "position", "yaw", "actions", "sample_id")
-ACTION_IDS = {"stop": 0, "forward": 1, "left": 2, "right": 3, "look_up": 4, "look_down": 5}
+STEP_COLUMNS = ("rgb", "position", "yaw", "actions", "sample_id")
+FRAME_COLUMNS = ("rgb", "position", "rotation", "action", "sample_id")
+DEPTH_COLUMN = "depth_mm"  # table frames' monocular depth, where the build has it (depth.raw_mm)
+ACTION_NAMES = ("stop", "forward", "left", "right", "look_up", "look_down")  # the id is the index
+ACTION_IDS = {name: i for i, name in enumerate(ACTION_NAMES)}
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 IMAGE_KEY = "observation.images.rgb"
+DEPTH_KEY = "observation.images.depth"
+AMOUNT_KEY = "action.amount"
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+_SCALAR = {"dtype": None, "shape": [1], "names": None}
+_INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
-def features(height: int, width: int) -> dict:
-    """info.json's features: each with dtype, shape and names."""
+def features(height: int, width: int, per_primitive: bool = False, depth: bool = False) -> dict:
+    """info.json's features: each with dtype, shape and names (``action``: its id's names, id i ``names[i]``)."""
+    image = {"shape": [height, width, 3], "names": ["height", "width", "channels"]}
     return {
-        IMAGE_KEY: {"dtype": "image", "shape": [height, width, 3], "names": ["height", "width", "channels"]},
+        IMAGE_KEY: {"dtype": "image", **image},
+        **({DEPTH_KEY: {"dtype": "image", "shape": [height, width, 1], "names": ["height", "width", "channels"]}}
+           if depth else {}),
         "observation.state": {"dtype": "float32", "shape": [4], "names": ["x", "y", "z", "yaw"]},
-        "action": {"dtype": "float32", "shape": [2], "names": ["action_id", "amount"]},
-        "timestamp": {"dtype": "float32", "shape": [1], "names": None},
-        "frame_index": {"dtype": "int64", "shape": [1], "names": None},
-        "episode_index": {"dtype": "int64", "shape": [1], "names": None},
-        "index": {"dtype": "int64", "shape": [1], "names": None},
-        "task_index": {"dtype": "int64", "shape": [1], "names": None},
+        "action": {"dtype": "int64", "shape": [1], "names": list(ACTION_NAMES)},
+        **({} if per_primitive else {AMOUNT_KEY: {**_SCALAR, "dtype": "float32"}}),
+        "timestamp": {**_SCALAR, "dtype": "float32"},
+        **{name: {**_SCALAR, "dtype": "int64"} for name in _INDEX_COLUMNS[1:]},
     }
 
 
-DATA_SCHEMA = pa.schema([
-    (IMAGE_KEY, IMAGE_TYPE), ("observation.state", pa.list_(pa.float32(), 4)),
-    ("action", pa.list_(pa.float32(), 2)), ("timestamp", pa.float32()), ("frame_index", pa.int64()),
-    ("episode_index", pa.int64()), ("index", pa.int64()), ("task_index", pa.int64()),
-])
+def data_schema(per_primitive: bool, depth: bool) -> pa.Schema:
+    return pa.schema([
+        (IMAGE_KEY, IMAGE_TYPE), *([(DEPTH_KEY, IMAGE_TYPE)] if depth else []),
+        ("observation.state", pa.list_(pa.float32(), 4)), ("action", pa.int64()),
+        *([] if per_primitive else [(AMOUNT_KEY, pa.float32())]), ("timestamp", pa.float32()),
+        *[(name, pa.int64()) for name in _INDEX_COLUMNS[1:]],
+    ])
 
 
-def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool) -> str:
-    require_columns(dataset_dir, description, "steps", COLUMNS, "lerobot")
+def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool,
+           fps: int = FPS) -> str:
+    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
+        raise InputError("", "--fps", f"must be an integer >= 1, got {fps!r}")
+    per_primitive = "frames" in description.tables
+    table, order = ("frames", "frame_index") if per_primitive else ("steps", step_order(description))
+    columns = FRAME_COLUMNS if per_primitive else STEP_COLUMNS
+    require_columns(dataset_dir, description, table, columns, "lerobot")
+    depth = per_primitive and DEPTH_COLUMN in description.tables["frames"].features
+    columns += (DEPTH_COLUMN,) if depth else ()
     camera = description.recipe["camera"]
     shape = (camera["height"], camera["width"], 3)
-    files = table_files(dataset_dir, description, "steps")
-    writer, order = _DataWriter(out_dir), step_order(description)
+    schema = data_schema(per_primitive, depth)
+    files = table_files(dataset_dir, description, table)
+    writer = _DataWriter(out_dir, schema)
     tasks: dict[str, int] = {}
     episode_rows, stats, split_ranges = [], _Stats(), {}
     with progress_bar("export lerobot", "row", count_rows(files), progress) as bar, writer:
-        for episode in episodes(dataset_dir, description, "steps", COLUMNS, order, bar):
+        for episode in episodes(dataset_dir, description, table, columns, order, bar):
             index = len(episode_rows)
             task = tasks.setdefault(episode.rows[0]["instruction"], len(tasks))
-            frames = _frames(episode, order, index, writer.frames, task, shape, stats)
+            values = [_frame_values(episode, t, order, per_primitive) for t in range(len(episode.rows))]
+            frames = _frames(episode, values, order, index, writer.frames, task, shape, stats, schema, fps)
             chunk, file = writer.write(frames)
             first = episode.rows[0]
             episode_rows.append({
@@ -94,32 +120,48 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
                 "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
                 **{key: first[key] for key in ("split", "scene_id", "episode_id", "trajectory_id")}})
             _extend_range(split_ranges, first["split"], index, episode.file)
-    _write_meta(out_dir, shape, tasks, episode_rows, stats, split_ranges, writer.frames)
-    return f"LeRobot v3.0 dataset: {writer.frames} frames, {len(episode_rows)} episodes, {len(tasks)} tasks"
+    _write_meta(out_dir, features(shape[0], shape[1], per_primitive, depth), tasks, episode_rows, stats,
+                split_ranges, writer.frames, fps)
+    unit = "primitive action" if per_primitive else "merged step"
+    return (f"LeRobot v3.0 dataset: {writer.frames} frames (one per {unit}), {len(episode_rows)} episodes, "
+            f"{len(tasks)} tasks")
 
 
-def _frames(episode, order: str, episode_index: int, start: int, task: int, shape: tuple,
-            stats: "_Stats") -> pa.Table:
-    """The episode's LeRobot frames (rows of DATA_SCHEMA), numbered by column ``order``, global indices from
-    ``start``; adds them to ``stats``."""
-    columns = {name: [] for name in DATA_SCHEMA.names}
-    for row in episode.rows:
+def _frame_values(episode, t: int, order: str, per_primitive: bool) -> dict:
+    """The state and action of row ``t`` of ``episode``: per primitive, the primitive taken at frame t (the
+    action that led to frame t + 1; the final stop at the last frame), else the merged action and its amount."""
+    row = episode.rows[t]
+    if per_primitive:
+        try:
+            yaw = quaternion_to_yaw(row["rotation"])
+        except ValueError as err:
+            raise InputError(episode.file, f"{row['sample_id']}.rotation", str(err)) from None
+        action = episode.rows[t + 1]["action"] if t + 1 < len(episode.rows) else ACTION_IDS["stop"]
+        return {"observation.state": [*row["position"], yaw], "action": action}
+    label = row["actions"][0]
+    if label["kind"] not in ACTION_IDS:
+        raise InputError(episode.file, f"{row['sample_id']}.actions", f"unknown action {label['kind']!r}")
+    return {"observation.state": [*row["position"], row["yaw"]], "action": ACTION_IDS[label["kind"]],
+            AMOUNT_KEY: label["amount"] or 0.0}
+
+
+def _frames(episode, values: list[dict], order: str, episode_index: int, start: int, task: int, shape: tuple,
+            stats: "_Stats", schema: pa.Schema, fps: int) -> pa.Table:
+    """The episode's LeRobot frames (rows of ``schema``) from their state and action ``values``, numbered by
+    column ``order``, global indices from ``start``; adds them to ``stats``."""
+    columns = {name: [] for name in schema.names}
+    for row, value in zip(episode.rows, values):
         data = row["rgb"]["bytes"]
         pixels = _pixels(data, shape, episode.file, row["sample_id"])
-        label = row["actions"][0]
-        if label["kind"] not in ACTION_IDS:
-            raise InputError(episode.file, f"{row['sample_id']}.actions", f"unknown action {label['kind']!r}")
-        values = {
-            IMAGE_KEY: {"bytes": data, "path": None},
-            "observation.state": [*row["position"], row["yaw"]],
-            "action": [ACTION_IDS[label["kind"]], label["amount"] or 0.0],
-            "timestamp": row[order] / FPS, "frame_index": row[order], "episode_index": episode_index,
-            "index": start + row[order], "task_index": task,
-        }
-        for name, value in values.items():
-            columns[name].append(value)
+        value = {**value, IMAGE_KEY: {"bytes": data, "path": None},
+                 "timestamp": row[order] / fps, "frame_index": row[order], "episode_index": episode_index,
+                 "index": start + row[order], "task_index": task}
+        if DEPTH_KEY in columns:
+            value[DEPTH_KEY] = {"bytes": row[DEPTH_COLUMN]["bytes"], "path": None}
+        for name in schema.names:
+            columns[name].append(value[name])
         stats.add_image(pixels)
-    table = pa.table(columns, schema=DATA_SCHEMA)
+    table = pa.table(columns, schema=schema)
     stats.add_numbers(table)
     return table
 
@@ -146,8 +188,8 @@ def _extend_range(ranges: dict, split: str, index: int, file: Path) -> None:
 class _DataWriter:
     """data/chunk-CCC/file-FFF.parquet, a new file once one passes DATA_FILE_MB; ``frames`` written so far."""
 
-    def __init__(self, out_dir: Path):
-        self.out_dir, self.frames, self._number, self._bytes = out_dir, 0, -1, 0
+    def __init__(self, out_dir: Path, schema: pa.Schema):
+        self.out_dir, self.schema, self.frames, self._number, self._bytes = out_dir, schema, 0, -1, 0
         self._writer: pq.ParquetWriter | None = None
 
     def write(self, table: pa.Table) -> tuple[int, int]:
@@ -156,7 +198,7 @@ class _DataWriter:
             self._number += 1
             path = self.out_dir / DATA_PATH.format(**self._indices())
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = pq.ParquetWriter(path, DATA_SCHEMA, compression="snappy")
+            self._writer = pq.ParquetWriter(path, self.schema, compression="snappy")
             self._bytes = 0
         self._writer.write_table(table)
         self.frames += len(table)
@@ -195,7 +237,9 @@ class _Stats:
         self.images += 1
 
     def add_numbers(self, table: pa.Table) -> None:
-        for name in DATA_SCHEMA.names[1:]:
+        for name in table.column_names:
+            if pa.types.is_struct(table.schema.field(name).type):  # images
+                continue
             column = table.column(name).combine_chunks()
             values = np.asarray(column.flatten() if pa.types.is_fixed_size_list(column.type) else column,
                                 dtype=np.float64).reshape(len(table), -1)
@@ -239,17 +283,17 @@ def _quantile_key(q: float) -> str:
     return f"q{int(round(q * 100)):02d}"
 
 
-def _write_meta(out_dir: Path, shape: tuple, tasks: dict, episode_rows: list, stats: "_Stats",
-                split_ranges: dict, frames: int) -> None:
+def _write_meta(out_dir: Path, features: dict, tasks: dict, episode_rows: list, stats: "_Stats",
+                split_ranges: dict, frames: int, fps: int) -> None:
     """meta/: info.json, stats.json, episodes and tasks."""
     meta = out_dir / "meta"
     (meta / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
     info = {
         "codebase_version": CODEBASE_VERSION, "robot_type": None, "total_episodes": len(episode_rows),
         "total_frames": frames, "total_tasks": len(tasks), "chunks_size": CHUNKS_SIZE,
-        "data_files_size_in_mb": DATA_FILE_MB, "video_files_size_in_mb": 200, "fps": FPS,
+        "data_files_size_in_mb": DATA_FILE_MB, "video_files_size_in_mb": 200, "fps": fps,
         "splits": {split: f"{start}:{stop}" for split, (start, stop) in split_ranges.items()},
-        "data_path": DATA_PATH, "video_path": None, "features": features(shape[0], shape[1]),
+        "data_path": DATA_PATH, "video_path": None, "features": features,
     }
     (meta / "info.json").write_text(json.dumps(info, indent=4) + "\n")
     (meta / "stats.json").write_text(json.dumps(stats.to_dict(), indent=4) + "\n")

@@ -124,6 +124,7 @@ EXPORT_EXAMPLES = """examples:
   dataforge export build/r2r --to lerobot exports/r2r_lerobot     # a LeRobot v3.0 dataset
   dataforge export build/r2r --to navila exports/r2r_navila        # NaVILA: <split>/annotations.json + frames
   dataforge export build/r2r --to streamvln exports/r2r_streamvln  # needs the build's frames table
+  dataforge export build/r2r --to internnav exports/r2r_internnav  # frames table and depth.raw_mm
 OUT is written whole or not at all; an existing OUT is replaced only with --overwrite. More formats come from
 packages declaring an entry point in the group dataforge.exporters."""
 

@@ -320,9 +320,101 @@ def test_each_split_is_a_lerobot_split_and_a_navila_folder(eco_waypoints, tmp_pa
 
 
 # ---------------------------------------------------------------------------------------------------------
+# InternNav
+def internnav_keys(dataset_path: Path) -> list[str]:
+    """InternRobotics/InternNav e0fa33a8e0dabe5333788f0f59bd492a8c5a7a18 internnav/utils/lerobot_as_lmdb.py
+    ``LerobotAsLmdb.get_all_keys``: ``<scene>_<chunk>_<episode>`` for each data/chunk-*/episode_*.parquet."""
+    keys = []
+    for scan in os.listdir(dataset_path):
+        for scene_index in os.listdir(os.path.join(dataset_path, scan)):
+            data_dir = os.path.join(dataset_path, scan, scene_index, "data")
+            for chunk_dir in os.listdir(data_dir):
+                if chunk_dir.startswith("chunk-"):
+                    for file in os.listdir(os.path.join(data_dir, chunk_dir)):
+                        if file.startswith("episode_") and file.endswith(".parquet"):
+                            episode_idx = int(file.split("_")[1].split(".")[0])
+                            keys.append("{}_{:03d}_{:06d}".format(scene_index, int(chunk_dir.split("-")[1]),
+                                                                  episode_idx))
+    return keys
+
+
+def internnav_data(dataset_path: Path, key: str) -> dict:
+    """``LerobotAsLmdb.get_data_by_key`` (same file and commit): the parquet's columns, the tasks of the
+    episode's task range in episodes_stats.jsonl, the rgb and depth npy stacks."""
+    import pandas as pd
+
+    parts = key.split("_")
+    scene_index, chunk_idx, episode_idx = "_".join(parts[:-2]), int(parts[-2]), int(parts[-1])
+    dataset_name = next(dn for dn in os.listdir(dataset_path) if scene_index in os.listdir(dataset_path / dn))
+    base = dataset_path / dataset_name / scene_index
+    chunk = "chunk-{:03d}".format(chunk_idx)
+    df = pd.read_parquet(base / "data" / chunk / "episode_{:06d}.parquet".format(episode_idx))
+    task_min = task_max = 0
+    for line in (base / "meta" / "episodes_stats.jsonl").read_text().splitlines():
+        stats_data = json.loads(line.strip())
+        if stats_data.get("episode_index") == episode_idx:
+            task_min, task_max = stats_data["task_index"]["min"], stats_data["task_index"]["max"]
+            break
+    tasks = [json.loads(line) for line in (base / "meta" / "tasks.jsonl").read_text().splitlines()]
+    episodes_in_json = [t for t in tasks if t.get("task_index") is not None and task_min <= t["task_index"] <= task_max]
+    video = base / "videos" / chunk
+    return {
+        "camera": {k: np.array(df[f"observation.camera_{k}"].tolist()) for k in ("position", "orientation", "yaw")},
+        "robot": {k: np.array(df[f"observation.robot_{k}"].tolist()) for k in ("position", "orientation", "yaw")},
+        "progress": np.array(df["observation.progress"].tolist()), "step": np.array(df["observation.step"].tolist()),
+        "action": df["observation.action"].tolist(), "episodes_in_json": episodes_in_json,
+        "finish_status": episodes_in_json[-1].get("finish_status"),
+        "rgb": np.load(video / "observation.images.rgb" / "episode_{:06d}.npy".format(episode_idx)),
+        "depth": np.load(video / "observation.images.depth" / "episode_{:06d}.npy".format(episode_idx)),
+    }
+
+
+def test_internnav_export_reads_as_lerobot_as_lmdb_reads_it(eco_merged_frames, tmp_path, capsys):
+    from dataforge.geometry import quaternion_to_yaw
+
+    frames = table_rows(eco_merged_frames, "frames", ["episode_id", "scene_id", "instruction", "frame_index",
+                                                      "action", "position", "rotation", "rgb", "depth_mm"])
+    code, _, out = run_cli(capsys, "-q", "export", eco_merged_frames, "--to", "internnav", tmp_path / "inav")
+    root = tmp_path / "inav" / "demo"  # one root per split, the dataset's folder in it
+    keys = internnav_keys(root)
+
+    assert code == 0 and out.startswith("InternNav (LeRobot v2.1 per scene): 2 episodes in 1 scene folder(s)")
+    assert sorted(keys) == ["house_0_000_000000", "house_0_000_000001"]
+    for key, episode_id in zip(sorted(keys), ("1", "2")):
+        data = internnav_data(root, key)
+        mine = [f for f in frames if f["episode_id"] == episode_id]
+        assert data["finish_status"] == "success"
+        assert [t["instruction_text"] for t in data["episodes_in_json"]] == [mine[0]["instruction"]]
+        # CMALerobotDataset / base.py _create_new_data: gt_actions = action, prev_actions = [0] + action[:-1]
+        gt_actions = np.array(data["action"])
+        assert gt_actions.tolist() == [f["action"] for f in mine[1:]] + [0]
+        assert np.concatenate([[0], gt_actions[:-1]]).tolist() == [0] + [f["action"] for f in mine[1:]]
+        assert np.array_equal(data["rgb"], np.stack([decode_image(f["rgb"]["bytes"]) for f in mine]))
+        depth = np.expand_dims(data["depth"], -1)  # [N, H, W] -> [N, H, W, 1], as _create_new_data does
+        assert depth.shape == (len(mine), 36, 48, 1) and depth.dtype == np.float32
+        assert np.allclose(data["depth"], np.stack([decode_image(f["depth_mm"]["bytes"]) for f in mine]) / 1000)
+        assert np.allclose(data["robot"]["position"], [f["position"] for f in mine])
+        assert np.allclose(data["camera"]["position"], [[x, y + 1.25, z] for x, y, z in (f["position"] for f in mine)])
+        assert np.allclose(data["robot"]["yaw"], [quaternion_to_yaw(f["rotation"]) for f in mine])
+        assert np.allclose(data["camera"]["orientation"], data["robot"]["orientation"])  # a level camera
+        assert data["step"].tolist() == list(range(len(mine)))
+        assert data["progress"][0] == 0 and data["progress"][-1] == 1 and np.all(np.diff(data["progress"]) > 0)
+
+
+def test_internnav_refuses_a_build_without_depth(eco_frames, tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "export", eco_frames, "--to", "internnav", tmp_path / "out")
+    assert code == 2 and err == [f"dataforge: error: {eco_frames / 'meta/info.json'}: tables.frames.features."
+                                 "depth_mm: missing: InternNav reads a depth image per frame; rebuild with "
+                                 "`depth: {raw_mm: true}`"]
+    code, err, _ = run_cli(capsys, "export", eco_frames, "--to", "navila", tmp_path / "out", "--fps", "5")
+    assert code == 2 and err == ["dataforge: error: --fps: the navila export takes no fps"]
+    assert os.listdir(tmp_path) == []
+
+
+# ---------------------------------------------------------------------------------------------------------
 # What every export promises
 @pytest.mark.parametrize("fmt, build", [("lerobot", "eco_cubemap"), ("navila", "eco_cubemap"),
-                                        ("streamvln", "eco_frames")])
+                                        ("streamvln", "eco_frames"), ("internnav", "eco_merged_frames")])
 def test_export_is_deterministic_and_refuses_an_existing_out(fmt, build, tmp_path, capsys, request):
     dataset = request.getfixturevalue(build)
     first, second = tmp_path / "a", tmp_path / "b"

@@ -36,6 +36,7 @@ ENTRY_POINT_GROUP = "dataforge.exporters"
 Exporter = Callable[[Path, DatasetDescription, Path, bool], str]
 
 _EXPORTERS = Registry(ENTRY_POINT_GROUP, {
+    "internnav": "dataforge.exports.internnav:export",
     "lerobot": "dataforge.exports.lerobot:export",
     "navila": "dataforge.exports.navila:export",
     "streamvln": "dataforge.exports.streamvln:export",

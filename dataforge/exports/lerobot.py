@@ -152,7 +152,7 @@ def _frames(episode, values: list[dict], order: str, episode_index: int, start: 
     columns = {name: [] for name in schema.names}
     for row, value in zip(episode.rows, values):
         data = row["rgb"]["bytes"]
-        pixels = _pixels(data, shape, episode.file, row["sample_id"])
+        pixels = frame_pixels(data, shape, episode.file, row["sample_id"])
         value = {**value, IMAGE_KEY: {"bytes": data, "path": None},
                  "timestamp": row[order] / fps, "frame_index": row[order], "episode_index": episode_index,
                  "index": start + row[order], "task_index": task}
@@ -166,7 +166,7 @@ def _frames(episode, values: list[dict], order: str, episode_index: int, start: 
     return table
 
 
-def _pixels(data: bytes, shape: tuple, file: Path, sample_id: str) -> np.ndarray:
+def frame_pixels(data: bytes, shape: tuple, file: Path, sample_id: str) -> np.ndarray:
     try:
         pixels = decode_image(data)
     except ValueError as err:
@@ -223,6 +223,13 @@ class _DataWriter:
         self.close()
 
 
+def column_values(table: pa.Table, name: str) -> np.ndarray:
+    """(rows, n) float64: column ``name`` of ``table``, a number or a fixed-size list of n per row."""
+    column = table.column(name).combine_chunks()
+    return np.asarray(column.flatten() if pa.types.is_fixed_size_list(column.type) else column,
+                      dtype=np.float64).reshape(len(table), -1)
+
+
 class _Stats:
     """Exact stats of every frame: the numeric columns' values, per-channel pixel histograms."""
 
@@ -240,10 +247,7 @@ class _Stats:
         for name in table.column_names:
             if pa.types.is_struct(table.schema.field(name).type):  # images
                 continue
-            column = table.column(name).combine_chunks()
-            values = np.asarray(column.flatten() if pa.types.is_fixed_size_list(column.type) else column,
-                                dtype=np.float64).reshape(len(table), -1)
-            self.numbers.setdefault(name, []).append(values)
+            self.numbers.setdefault(name, []).append(column_values(table, name))
 
     def to_dict(self) -> dict:
         stats = {IMAGE_KEY: _histogram_stats(self.histogram, self.images)}

@@ -74,9 +74,8 @@ def dataset_card(description: DatasetDescription) -> str:
         f"- conventions: {conventions.frame}; quaternions {conventions.quaternion}",
         f"- {made_with(d.renderer.to_dict(), d.libraries)}",
         "",
-        (f"Hugging Face splits: {', '.join(f'`{s}`' for s in splits)}, one per episode split; "
-         if splits != ["train"] else "Every row of every table is in the Hugging Face split `train`; ") +
-        "the episodes' own split is the `split` column.",
+        f"Hugging Face splits: {', '.join(f'`{s}`' for s in splits)}, the episode splits (each row's `split` "
+        "column), the same names as `dataforge.open(..., split=...)` takes.",
         "",
         "```python",
         "from datasets import load_dataset",

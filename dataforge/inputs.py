@@ -35,18 +35,19 @@ def synthetic_cache_dir() -> Path:
     return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "synthetic"
 
 
-def _synthetic_bundle(synthetic, episodes: int) -> tuple[Path, Path]:
-    """(scenes root, episodes dir) of a generated demo bundle of ``episodes`` episodes, generating it once
-    (atomically) if needed."""
+def _synthetic_bundle(synthetic, episodes: int, splits: tuple[str, ...]) -> tuple[Path, Path]:
+    """(scenes root, episodes dir) of a generated demo bundle of ``episodes`` episodes under each split name
+    of ``splits`` (the same episodes in each), generating it once (atomically) if needed."""
     from .synthetic import write_demo
 
-    name = f"seed{synthetic.seed}-episodes{episodes}-{synthetic.up_axis}up-v{__version__}"
+    named = "" if splits == ("demo",) else "-" + "+".join(splits)
+    name = f"seed{synthetic.seed}-episodes{episodes}-{synthetic.up_axis}up{named}-v{__version__}"
     root = synthetic_cache_dir() / name
     if not root.exists():
         _remove_abandoned_temps(root)
         temp = root.with_name(f".{name}.{os.getpid()}.tmp")
         shutil.rmtree(temp, ignore_errors=True)
-        write_demo(temp, seed=synthetic.seed, num_episodes=episodes, up_axis=synthetic.up_axis)
+        write_demo(temp, seed=synthetic.seed, num_episodes=episodes, up_axis=synthetic.up_axis, splits=splits)
         try:
             temp.rename(root)
         except OSError:  # another build generated it first: same bytes, keep theirs
@@ -79,7 +80,8 @@ def resolve_inputs(recipe: Recipe) -> Inputs:
     to the current folder); generates the demo bundle for ``format: synthetic`` the first time."""
     inputs = recipe.inputs
     if inputs.format == "synthetic":
-        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic, _synthetic_episodes_read(inputs))
+        scenes_root, episodes_dir = _synthetic_bundle(inputs.synthetic, _synthetic_episodes_read(inputs),
+                                                      inputs.split_names)
         return Inputs("r2r_ce", episodes_dir, scenes_root)
     return Inputs(inputs.format, inputs.path, inputs.scenes_root or Path.cwd())
 

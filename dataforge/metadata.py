@@ -37,14 +37,13 @@ def _tables(records: list[dict]) -> list[str]:
     return list(dict.fromkeys(table for record in records for table in record["files"]))
 
 
-def _split_files(recipe: Recipe, records: list[dict]) -> dict | None:
-    """{table: {split: [file]}} of a build of several splits (``inputs.splits``), in shard order; None
-    otherwise. Every split is listed, also one whose episodes were all skipped (with no files)."""
-    if not recipe.inputs.splits:
-        return None
+def _split_files(recipe: Recipe, records: list[dict]) -> dict:
+    """{table: {split: [file]}}, in shard order: the episode splits are the Hugging Face splits, with one
+    name everywhere (rows' ``split``, the card, ``dataforge.open(split=...)``). Every split is listed, also
+    one whose episodes were all skipped (with no files)."""
     ordered = sorted(records, key=lambda r: r["index"])
     return {table: {split: [r["files"][table]["path"] for r in ordered if r["split"] == split]
-                    for split in recipe.inputs.splits} for table in _tables(records)}
+                    for split in recipe.inputs.split_names} for table in _tables(records)}
 
 
 def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[dict], digest: str,

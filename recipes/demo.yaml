@@ -11,7 +11,8 @@ license: unknown                  # Hugging Face licence id for the card; defaul
 inputs:
   format: synthetic               # required: r2r_ce | rxr_ce | jsonl | synthetic | "package.module:function"
   # path: ../data/...             # episodes file or folder; required except for synthetic
-  split: demo                     # split name; default "demo" for synthetic, "val_seen" otherwise
+  split: demo                     # split name; default "demo" for synthetic, "val_seen" otherwise; the
+                                  #   rows' split and the Hugging Face split (synthetic: any name, e.g. train)
   # splits: [train, val_seen]     # several splits in one build, each a Hugging Face split (split is then
                                   #   not read); limit counts per split; default none
   # role: guide                   # rxr_ce only: guide | follower | [guide, follower] | "*" (both); default guide

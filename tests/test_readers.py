@@ -8,6 +8,7 @@ import pyarrow.dataset as ds
 import pytest
 import yaml
 
+import dataforge
 from dataforge.images import decode_image
 
 
@@ -58,12 +59,16 @@ def test_load_dataset_streams(eco_cubemap):
 def test_load_dataset_of_the_folder_reads_the_card_configs(eco_cubemap, tmp_path):
     datasets = pytest.importorskip("datasets")
     counts = manifest(eco_cubemap)["counts"]
-    steps = datasets.load_dataset(str(eco_cubemap), split="train", cache_dir=str(tmp_path))
-    assert steps.num_rows == counts["steps"] and "pano_rgb" in steps.column_names
-    reasoning = datasets.load_dataset(str(eco_cubemap), "reasoning", split="train", cache_dir=str(tmp_path))
+    # the Hugging Face split is the episodes' split: the name in every row, and the one dataforge.open takes
+    steps = datasets.load_dataset(str(eco_cubemap), split="demo", cache_dir=str(tmp_path))
+    assert steps.num_rows == counts["steps"] == len(dataforge.open(eco_cubemap, split="demo"))
+    assert set(steps["split"]) == {"demo"} and "pano_rgb" in steps.column_names
+    with pytest.raises(ValueError, match="Unknown split"):
+        datasets.load_dataset(str(eco_cubemap), split="train", cache_dir=str(tmp_path))
+    reasoning = datasets.load_dataset(str(eco_cubemap), "reasoning", split="demo", cache_dir=str(tmp_path))
     assert reasoning.num_rows == counts["episodes"]
     assert {frame.size for frame in reasoning[0]["frames"]} == {(48, 36)}
-    streamed = datasets.load_dataset(str(eco_cubemap), "reasoning", split="train", streaming=True)
+    streamed = datasets.load_dataset(str(eco_cubemap), "reasoning", split="demo", streaming=True)
     assert [r["sample_id"] for r in streamed] == reasoning["sample_id"]
 
 
@@ -75,8 +80,8 @@ def test_card_header_names_both_tables_by_their_files(eco_cubemap):
     shards = manifest(eco_cubemap)["shards"]
     for name, config in configs.items():
         (data_files,) = config["data_files"]
-        assert sorted(eco_cubemap.glob(data_files["path"])) == sorted(eco_cubemap / s["files"][name]["path"]
-                                                                     for s in shards)
+        assert data_files["split"] == "demo"
+        assert data_files["path"] == [s["files"][name]["path"] for s in shards]
     assert "'palette'" not in card  # the card summarises the depth encoding; the palette is in info.json
 
 
@@ -128,3 +133,21 @@ def test_polars_reads_lists_of_image_structs(eco_waypoints):
     assert per_scene == {"demo/house_0/house_0.glb": 3, "copy/house_copy/house_copy.glb": 1}
     faces = frame["pano_rgb"][0]
     assert len(faces) == 4 and decode_image(faces[0]["bytes"]).shape == (32, 32, 3)
+
+
+def test_a_synthetic_build_of_split_train_is_split_train_everywhere(eco_small, tmp_path, monkeypatch):
+    datasets = pytest.importorskip("datasets")
+    from pathlib import Path
+
+    from dataforge.builder import build
+    from dataforge.recipe import load_recipe
+
+    monkeypatch.setenv("DATAFORGE_CACHE", str(tmp_path / "cache"))
+    recipe = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml").with_overrides(
+        out=tmp_path / "out", overrides={**eco_small, "inputs.split": "train", "inputs.limit": 1,
+                                         "panorama.enabled": False, "tasks": ["action"]})
+    build(recipe, progress=False)
+    rows = dataforge.open(tmp_path / "out", split="train")
+    steps = datasets.load_dataset(str(tmp_path / "out"), split="train", cache_dir=str(tmp_path / "hf"))
+    assert len(rows) == steps.num_rows > 0 and set(steps["split"]) == {"train"}
+    assert rows[0]["sample_id"].startswith("train/")

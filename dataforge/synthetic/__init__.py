@@ -39,14 +39,17 @@ def write_episodes(directory, seed: int = 0, num_episodes: int = 10, split: str 
     return _write_episodes(make_house(seed), directory, num_episodes, split, scene_id or demo_scene_id(seed))
 
 
-def write_demo(root, seed: int = 0, num_episodes: int = 10, up_axis: str = "y") -> tuple[Path, Path]:
-    """The whole demo bundle under ``root``: the house in ``root/scenes/`` and episodes of split "demo" in
-    ``root/episodes/``. Returns (scenes root, episodes directory); the same arguments give the same bytes."""
+def write_demo(root, seed: int = 0, num_episodes: int = 10, up_axis: str = "y",
+               splits: tuple[str, ...] = ("demo",)) -> tuple[Path, Path]:
+    """The whole demo bundle under ``root``: the house in ``root/scenes/`` and the episodes in
+    ``root/episodes/``, the same ones under each split name of ``splits``. Returns (scenes root, episodes
+    directory); the same arguments give the same bytes."""
     root = Path(root)
     scenes_root, episodes_dir = root / "scenes", root / "episodes"
     house = make_house(seed)
     _write_house(house, scenes_root / demo_scene_id(seed), up_axis)
-    _write_episodes(house, episodes_dir, num_episodes, "demo", demo_scene_id(seed))
+    for split in splits:
+        _write_episodes(house, episodes_dir, num_episodes, split, demo_scene_id(seed))
     return scenes_root, episodes_dir
 
 

@@ -4,6 +4,8 @@
     for episode in dataforge.read_episodes("r2r_ce", "data/R2R_VLNCE_v1-3_preprocessed", split="val_seen"):
         steps = dataforge.step_samples(episode)       # merged steps: pose, action labels, history indices
     summary = dataforge.build("recipes/demo.yaml")   # a whole dataset from a recipe
+    rows = dataforge.open("build/demo")                # random access to its rows
+    batches = dataforge.loader("build/demo", batch_size=16, shuffle=True)   # a torch DataLoader (needs torch)
 """
 from importlib import import_module
 
@@ -18,7 +20,7 @@ _EXPORTS = {
     "history_indices": "history", "reasoning_indices": "history",
     "load_recipe": "recipe", "Recipe": "recipe", "ActionsConfig": "recipe",
     "build": "builder", "ablate": "ablate", "validate": "validate", "DatasetDescription": "description",
-    "open": "reader", "Dataset": "reader",
+    "open": "reader", "Dataset": "reader", "loader": "torch_reader",
     "load_scene": "scenes", "create_renderer": "render",
 }
 __all__ = sorted(_EXPORTS) + ["__version__"]

@@ -5,6 +5,7 @@
     len(ds); row = ds[17]                              # a dict; image columns hold the encoded bytes
     row = ds.lookup("val_seen/1/3")                    # by sample_id
     row = ds.get(17, decode=True)                      # images decoded (see ``decode``)
+    batches = dataforge.loader(ds, batch_size=16)      # a torch DataLoader (dataforge.torch_reader)
     ds.description.tables["steps"].image_columns       # the DatasetDescription of meta/info.json
 
 A row costs one row-group read (a few MB with the default ``output.row_group_bytes``); the last row group

@@ -1,9 +1,9 @@
-"""A PyTorch ``Dataset`` over ``dataforge.open`` and a collate that batches rows whose history lengths differ:
+"""PyTorch batches of a build: a ``DataLoader`` with the collate its history needs, or items of a fixed length
+that PyTorch's default collate takes:
 
-    from dataforge.torch_reader import TorchDataset
-    data = TorchDataset(dataforge.open("build/demo"), columns=["rgb", "history", "actions_text"])
-    loader = torch.utils.data.DataLoader(data, batch_size=16, shuffle=True, num_workers=4,
-                                         collate_fn=data.collate)
+    import dataforge
+    loader = dataforge.loader("build/demo", batch_size=16, shuffle=True, num_workers=4,
+                              columns=["rgb", "history", "actions_text"])     # a torch DataLoader
     batch = next(iter(loader))
     batch["rgb"]           # (B, 3, H, W) uint8
     batch["history"]       # (B, N, 3, H, W) uint8, N = the recipe's history.frames; zeros where padded
@@ -11,8 +11,16 @@
     batch["pano_depth_mm"] # (B, F, H, W) int32 millimetres (or float32 metres with depth_unit="m")
     batch["actions_text"]  # list of B strings; numbers become tensors, everything else lists
 
+    data = TorchDataset(dataforge.open("build/demo"), columns=[...])          # the same, by hand:
+    torch.utils.data.DataLoader(data, batch_size=16, collate_fn=data.collate)
+    data = TorchDataset(dataforge.open("build/demo"), columns=[...], fixed_history=True)
+    torch.utils.data.DataLoader(data, batch_size=16)    # each item padded to N frames with its history_mask
+
 Early steps have fewer than N history frames (``history.policy: pad``), which PyTorch's default collate
-cannot stack. Each DataLoader worker reads with its own file handles (``dataforge.reader``).
+cannot stack: ``collate`` pads them, or ``fixed_history`` pads each item. Columns whose values are lists of
+records with nulls (``actions``, ``prompts``) are lists in a batch; leave them out of ``columns`` under the
+default collate, which refuses them. Each DataLoader worker reads with its own file handles
+(``dataforge.reader``).
 """
 from __future__ import annotations
 
@@ -25,16 +33,31 @@ try:
 except ImportError:  # torch is optional: only this module needs it
     raise ImportError("dataforge.torch_reader needs the package torch (pip install torch)") from None
 
+from .description import DEFAULT_TABLE
 from .reader import Dataset
 
 HISTORY = "history"
 DEPTH_UNITS = {"mm": None, "m": 1e-3}  # 16-bit depth PNG values are millimetres
 
 
-class TorchDataset(torch.utils.data.Dataset):
-    """Decoded rows of ``dataset`` (only ``columns`` when given), with ``collate`` for its history length."""
+def loader(dataset, batch_size: int = 1, columns: Sequence[str] | None = None, depth_unit: str = "mm",
+           table: str = DEFAULT_TABLE, split: str | None = None, **dataloader_options) -> torch.utils.data.DataLoader:
+    """A ``torch.utils.data.DataLoader`` of the decoded rows of ``dataset`` (a ``dataforge.open`` Dataset, or
+    the build's folder or URI with ``table`` and ``split``), batched by ``TorchDataset.collate``;
+    ``dataloader_options`` (shuffle, num_workers, ...) go to the DataLoader."""
+    if not isinstance(dataset, Dataset):
+        dataset = Dataset(dataset, table, split)
+    data = TorchDataset(dataset, columns, depth_unit)
+    return torch.utils.data.DataLoader(data, batch_size=batch_size, collate_fn=data.collate, **dataloader_options)
 
-    def __init__(self, dataset: Dataset, columns: Sequence[str] | None = None, depth_unit: str = "mm"):
+
+class TorchDataset(torch.utils.data.Dataset):
+    """Decoded rows of ``dataset`` (only ``columns`` when given), with ``collate`` for its history length;
+    with ``fixed_history`` each item is already what ``collate`` makes of it, one row without the batch
+    dimension (``history`` padded to N frames, ``history_mask``), for PyTorch's default collate."""
+
+    def __init__(self, dataset: Dataset, columns: Sequence[str] | None = None, depth_unit: str = "mm",
+                 fixed_history: bool = False):
         unknown = sorted(set(columns or ()) - set(dataset.info.features))
         if unknown:
             raise ValueError(f"no column {unknown} in {dataset.table}; it has {sorted(dataset.info.features)}")
@@ -42,13 +65,17 @@ class TorchDataset(torch.utils.data.Dataset):
         recipe = dataset.description.recipe
         frame = (recipe["camera"]["height"], recipe["camera"]["width"], 3)  # history frames are rgb frames
         self.collate = HistoryCollate(recipe["history"]["frames"], frame, depth_unit)
+        self.fixed_history = fixed_history
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def __getitem__(self, index: int) -> dict:
         row = self.dataset.get(index, decode_images=True)
-        return row if self.columns is None else {c: row[c] for c in self.columns}
+        row = row if self.columns is None else {c: row[c] for c in self.columns}
+        if not self.fixed_history:
+            return row
+        return {key: value[0] for key, value in self.collate([row]).items()}  # a batch of one, unbatched
 
 
 class HistoryCollate:

@@ -81,6 +81,35 @@ def test_torch_batches_pad_history_with_a_mask(eco_cubemap):
     assert sum(len(b["step"]) for b in loader) == len(data)  # every row once, through forked workers
 
 
+def test_dataforge_loader_is_a_dataloader_with_the_collate_its_history_needs(eco_cubemap):
+    torch = pytest.importorskip("torch")
+
+    loader = dataforge.loader(eco_cubemap, batch_size=4, columns=["rgb", "history", "step", "actions_text"])
+    batch = next(iter(loader))
+    assert isinstance(loader, torch.utils.data.DataLoader)
+    assert batch["history"].shape == (4, 4, 3, 36, 48) and batch["history_mask"].sum(1).tolist() == [0, 1, 2, 3]
+    assert batch["step"].tolist() == [0, 1, 2, 3] and len(batch["actions_text"]) == 4
+    val = dataforge.loader(eco_cubemap, batch_size=100, split="demo", columns=["step"])
+    assert sum(len(b["step"]) for b in val) == len(dataforge.open(eco_cubemap))
+
+
+def test_fixed_history_items_batch_with_the_default_collate(eco_cubemap):
+    torch = pytest.importorskip("torch")
+    from dataforge.torch_reader import TorchDataset
+
+    columns = ["rgb", "history", "step", "position", "actions_text"]
+    fixed = TorchDataset(dataforge.open(eco_cubemap), columns=columns, fixed_history=True)
+    item = fixed[2]
+    assert item["history"].shape == (4, 3, 36, 48) and item["history_mask"].tolist() == [True, True, False, False]
+    batch = next(iter(torch.utils.data.DataLoader(fixed, batch_size=4)))  # torch's default collate
+    padded = TorchDataset(dataforge.open(eco_cubemap), columns=columns)
+    expected = padded.collate([padded[i] for i in range(4)])
+    assert batch.keys() == expected.keys()
+    for key in ("rgb", "history", "history_mask", "step", "position"):
+        assert torch.equal(batch[key], expected[key]), key
+    assert batch["actions_text"] == expected["actions_text"]
+
+
 def test_torch_collate_gives_depth_as_int32_or_float_metres():
     torch = pytest.importorskip("torch")
     from dataforge.torch_reader import HistoryCollate

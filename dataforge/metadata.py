@@ -39,11 +39,13 @@ def _tables(records: list[dict]) -> list[str]:
 
 def _split_files(recipe: Recipe, records: list[dict]) -> dict:
     """{table: {split: [file]}}, in shard order: the episode splits are the Hugging Face splits, with one
-    name everywhere (rows' ``split``, the card, ``dataforge.open(split=...)``). Every split is listed, also
-    one whose episodes were all skipped (with no files)."""
+    name everywhere (rows' ``split``, the card, ``dataforge.open(split=...)``). Every split of the recipe is
+    listed, also one whose episodes were all skipped (with no files)."""
     ordered = sorted(records, key=lambda r: r["index"])
+    # a custom reader may give episodes splits of their own, beside the recipe's
+    splits = dict.fromkeys([*recipe.inputs.split_names, *(r["split"] for r in ordered)])
     return {table: {split: [r["files"][table]["path"] for r in ordered if r["split"] == split]
-                    for split in recipe.inputs.split_names} for table in _tables(records)}
+                    for split in splits} for table in _tables(records)}
 
 
 def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[dict], digest: str,

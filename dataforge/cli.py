@@ -130,11 +130,14 @@ packages declaring an entry point in the group dataforge.exporters."""
 
 
 def _cmd_export(args) -> int:
-    from .exports import export
+    from .exports import export, trainer_mismatch
 
     options = {"fps": args.fps} if args.fps is not None else {}
     print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet, **options)} "
           f"-> {args.out}")
+    mismatch = trainer_mismatch(args.dataset, args.to)
+    if mismatch is not None:
+        print(f"dataforge: warning: {mismatch}", file=sys.stderr)
     return EXIT_OK
 
 

@@ -91,6 +91,13 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
     return summary
 
 
+def trainer_mismatch(dataset_dir, to: str) -> str | None:
+    """One line saying how the build in ``dataset_dir`` differs in camera or granularity from what the trainer
+    of format ``to`` was trained on (its exporter module's ``TRAINED_ON``), or None."""
+    trained_on = getattr(inspect.getmodule(exporter_for(to)), "TRAINED_ON", None)
+    return trained_on.mismatch(DatasetDescription.read(Path(dataset_dir))) if trained_on is not None else None
+
+
 def _check_options(exporter: Exporter, to: str, options: dict) -> None:
     accepted = inspect.signature(exporter).parameters
     for name in options:

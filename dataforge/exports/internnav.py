@@ -51,7 +51,7 @@ from ..geometry import quaternion_to_yaw
 from ..images import decode_image
 from ..progress import progress_bar
 from .lerobot import ACTION_IDS, column_values, frame_pixels
-from .rows import count_rows, episodes, require_columns, scene_name, table_files
+from .rows import TrainedOn, count_rows, episodes, require_columns, scene_name, table_files
 
 CODEBASE_VERSION = "v2.1"
 FPS = 1
@@ -71,6 +71,8 @@ SCHEMA = pa.schema([
     ("index", pa.int64()), ("task_index", pa.int64()),
 ])
 DEPTH_SETTING = "depth: {raw_mm: true}"
+TRAINED_ON = TrainedOn("InternNav", 640, 480, 79.0, True, "InternNav 1a4287c scripts/eval/configs/vln_r2r.yaml",
+                       "recipes/internnav.yaml")
 _DTYPES = {pa.float64(): "float64", pa.float32(): "float32", pa.int64(): "int64"}
 
 

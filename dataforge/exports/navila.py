@@ -29,11 +29,14 @@ from pathlib import Path
 from ..description import DatasetDescription
 from ..errors import InputError
 from ..progress import progress_bar
-from .rows import (JsonLists, count_rows, episodes, image_suffix, require_columns, step_order,
+from .rows import (JsonLists, TrainedOn, count_rows, episodes, image_suffix, require_columns, step_order,
                    table_files)
 
 COLUMNS = ("rgb", "actions", "sample_id")
 FRAME_COLUMNS = ("rgb", "step", "sample_id")
+# NaVILA's evaluation/habitat_extensions/config/vlnce_task.yaml (RGB_SENSOR; as in its forks' copies)
+TRAINED_ON = TrainedOn("NaVILA", 512, 512, 90.0, True, "NaVILA evaluation/habitat_extensions/config/vlnce_task.yaml",
+                       "recipes/navila.yaml")
 # NaVILA's action words; the recipe's own wording may differ, and NaVILA's parser reads only these
 WORDS = {"forward": "move forward {amount} cm", "left": "turn left {amount} degrees",
          "right": "turn right {amount} degrees", "stop": "stop"}

@@ -161,3 +161,32 @@ def scene_name(scene_id: str) -> str:
     "mp3d/17DRP5sb8fy/17DRP5sb8fy.glb" -> "17DRP5sb8fy"); the file's stem for a bare file name."""
     parts = scene_id.split("/")
     return parts[-2] if len(parts) >= 2 else Path(scene_id).stem
+
+
+@dataclass(frozen=True)
+class TrainedOn:
+    """The sensor and granularity a trainer's published data and configs use (``source`` names the file), which
+    ``mismatch`` compares with a build's."""
+
+    trainer: str
+    width_px: int
+    height_px: int
+    hfov_deg: float
+    per_primitive: bool  # a frame after every primitive action (table frames), not per merged step
+    source: str
+    preset: str  # the recipe with this sensor
+
+    def mismatch(self, description: DatasetDescription) -> str | None:
+        """One line saying how the build's camera or granularity differs from this, or None when it does not."""
+        camera = description.recipe["camera"]
+        differences = []
+        if (camera["width"], camera["height"], camera["hfov_deg"]) != (self.width_px, self.height_px, self.hfov_deg):
+            differences.append(f"its camera is {camera['width']}x{camera['height']} HFOV {camera['hfov_deg']:g}, "
+                               f"{self.trainer} trained on {self.width_px}x{self.height_px} HFOV {self.hfov_deg:g}")
+        if self.per_primitive and "frames" not in description.tables:
+            differences.append(f"it has a frame per merged step, {self.trainer} trained on a frame after every "
+                               "primitive action (output.frames_table: true)")
+        if not differences:
+            return None
+        return (f"dataset {description.name!r}: {'; '.join(differences)} ({self.source}; recipe {self.preset} "
+                "has that sensor)")

@@ -28,12 +28,14 @@ from pathlib import Path
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
 from ..progress import progress_bar
-from .rows import (JsonLists, count_rows, episodes, image_suffix, require_columns, scene_name,
+from .rows import (JsonLists, TrainedOn, count_rows, episodes, image_suffix, require_columns, scene_name,
                    table_files)
 
 COLUMNS = ("rgb", "action", "sample_id")
 PRIMITIVES = {1, 2, 3}  # FORWARD, LEFT, RIGHT: what can lead to a frame (the stop is implied, no frame)
 FRAMES_SETTING = "output: {frames_table: true}"
+TRAINED_ON = TrainedOn("StreamVLN", 640, 480, 79.0, True, "StreamVLN 0796d50 config/vln_r2r.yaml",
+                       "recipes/streamvln.yaml")
 
 
 def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool) -> str:

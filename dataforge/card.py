@@ -73,6 +73,7 @@ def dataset_card(description: DatasetDescription) -> str:
         f"- depth encoding: {_depth_text(d.depth_encoding)}",
         f"- conventions: {conventions.frame}; quaternions {conventions.quaternion}",
         f"- {made_with(d.renderer.to_dict(), d.libraries)}",
+        *([balance_line(d.balance)] if d.balance is not None else []),
         "",
         f"Hugging Face splits: {', '.join(f'`{s}`' for s in splits)}, the episode splits (each row's `split` "
         "column), the same names as `dataforge.open(..., split=...)` takes.",
@@ -99,6 +100,18 @@ def dataset_card(description: DatasetDescription) -> str:
         for column, feature in table.features.items():
             lines.append(f"| {column} | `{feature.dtype}` | {feature.description} |")
     return "\n".join(lines) + "\n"
+
+
+def balance_line(balance) -> str:
+    """The card's line on action rebalancing: how, and the rows per class before and after."""
+    config = balance.config
+    target = config["target"] if config["target"] == "uniform" else \
+        " : ".join(f"{name} {weight:g}" for name, weight in config["target"].items())
+    counts = {when: ", ".join(f"{name} {n}" for name, n in c.items())
+              for when, c in (("before", balance.counts_before), ("after", balance.counts_after))}
+    return (f"- action balance: by {config['by']} to {target}, by {config['method']} (seed {config['seed']}); "
+            f"samples per class before: {counts['before']}; after: {counts['after']} (`{balance.file}`: one row "
+            "per sample, duplicates refer to their row's images; `dataforge.open(DIR, balanced=True)`)")
 
 
 def _depth_text(encoding: DepthEncoding) -> str:

@@ -24,6 +24,7 @@ meta/info.json is ``to_dict()`` as indented, key-sorted JSON, readable without d
     conventions  {frame, quaternion, units}
     variant      {ablation, name, overrides}, only in a variant of ``dataforge ablate``
     recovery     {config, counts}, only when recovery trajectories were built
+    balance      {config, file, counts_before, counts_after}, only with ``rebalance.by`` (``dataforge.balance``)
     libraries    {distribution: version} of the installed packages whose code makes the bytes (image codecs,
                  renderers, Parquet): the same recipe gives the same content hash with the same libraries
                  (absent in datasets of older versions: read as {})
@@ -242,6 +243,26 @@ class Recovery:
 
 
 @dataclass(frozen=True)
+class Balance:
+    """The recipe's ``rebalance`` section, the index file it wrote and the rows per class before and after
+    (``dataforge.balance``)."""
+
+    config: dict[str, Any]
+    file: str
+    counts_before: dict[str, int]
+    counts_after: dict[str, int]
+
+    def to_dict(self) -> dict:
+        return {"config": self.config, "file": self.file, "counts_before": self.counts_before,
+                "counts_after": self.counts_after}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "Balance":
+        return o.done(cls(o.get("config", dict), o.get("file", str), o.get("counts_before", dict),
+                          o.get("counts_after", dict)))
+
+
+@dataclass(frozen=True)
 class RendererInfo:
     """The backend that rendered the build and the devices it ran on (``Renderer.device`` of each worker:
     "open3d-embree cpu", an OpenGL renderer string, ...): different backends or devices give different bytes."""
@@ -275,11 +296,12 @@ class DatasetDescription:
     conventions: Conventions = field(default_factory=Conventions)
     variant: Variant | None = None
     recovery: Recovery | None = None
+    balance: Balance | None = None
     libraries: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
-                  variant: Mapping | None = None, recovery: Mapping | None = None,
+                  variant: Mapping | None = None, recovery: Mapping | None = None, balance: Mapping | None = None,
                   split_files: Mapping[str, Mapping[str, Iterable[str]]] | None = None,
                   devices: tuple[str, ...] = ()) -> "DatasetDescription":
         """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
@@ -309,6 +331,7 @@ class DatasetDescription:
             renderer=RendererInfo(recipe.renderer.name, tuple(devices)),
             variant=Variant(**variant) if variant else None,
             recovery=Recovery(**recovery) if recovery else None,
+            balance=Balance(**balance) if balance else None,
             libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS),
         )
 
@@ -328,7 +351,7 @@ class DatasetDescription:
             "renderer": self.renderer.to_dict(), "conventions": self.conventions.to_dict(),
             "libraries": dict(sorted(self.libraries.items())),
         }
-        optional = {"variant": self.variant, "recovery": self.recovery}
+        optional = {"variant": self.variant, "recovery": self.recovery, "balance": self.balance}
         return data | {key: value.to_dict() for key, value in optional.items() if value is not None}
 
     @classmethod
@@ -345,7 +368,7 @@ class DatasetDescription:
             panorama=PanoramaInfo._parse(o.obj("panorama")), depth_encoding=_depth_encoding(o),
             renderer=RendererInfo._parse(o.obj("renderer")), conventions=Conventions._parse(o.obj("conventions")),
             variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
-            libraries=_versions(o),
+            balance=_optional(o, "balance", Balance), libraries=_versions(o),
         )
         _check_columns(description, o)
         return o.done(description)

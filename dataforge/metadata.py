@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 
+from .balance import BALANCE_FILE, write_balance
 from .description import INFO, DatasetDescription
 from .output_folder import CARD_FILE, MANIFEST_FILE
 from .recipe import Recipe
@@ -69,8 +70,13 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
     if recipe.recovery.enabled:
         recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
     devices = tuple(sorted({r["device"] for r in records if r.get("device")}))
+    balance = None
+    if recipe.rebalance.by != "none":
+        storage.check_inside(BALANCE_FILE)
+        steps = [r["files"]["steps"]["path"] for r in sorted(records, key=lambda r: r["index"])]
+        balance = write_balance(storage, steps, recipe.rebalance)
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
-                                               variant=variant, recovery=recovery,
+                                               variant=variant, recovery=recovery, balance=balance,
                                                split_files=_split_files(recipe, records), devices=devices)
     for name in (MANIFEST_FILE, INFO, CARD_FILE):
         storage.check_inside(name)

@@ -5,6 +5,7 @@
     len(ds); row = ds[17]                              # a dict; image columns hold the encoded bytes
     row = ds.lookup("val_seen/1/3")                    # by sample_id
     row = ds.get(17, decode=True)                      # images decoded (see ``decode``)
+    ds = dataforge.open("build/demo", balanced=True)   # each row as often as recipe.rebalance asks
     batches = dataforge.loader(ds, batch_size=16)      # a torch DataLoader (dataforge.torch_reader)
     ds.description.tables["steps"].image_columns       # the DatasetDescription of meta/info.json
 
@@ -30,11 +31,12 @@ from .storage import open_storage
 
 
 def open(dataset_dir, table: str = DEFAULT_TABLE, split: str | None = None,  # noqa: A001
-         storage_options: dict | None = None) -> "Dataset":
+         storage_options: dict | None = None, balanced: bool = False) -> "Dataset":
     """The rows of ``table`` ("steps" or "reasoning") of the build in ``dataset_dir`` (a folder, or an object
     store URI such as ``s3://bucket/prefix`` with ``storage_options`` as in a recipe), only those of the
-    episode split ``split`` when given."""
-    return Dataset(dataset_dir, table, split, storage_options)
+    episode split ``split`` when given; with ``balanced`` (steps of a build with ``rebalance``) each row as
+    many times as the balance index ``meta/balance.parquet`` lists it (``dataforge.balance``)."""
+    return Dataset(dataset_dir, table, split, storage_options, balanced)
 
 
 def decode(value):
@@ -50,7 +52,7 @@ class Dataset:
     """The rows of one table of a build, by position or by ``sample_id``."""
 
     def __init__(self, dataset_dir, table: str = DEFAULT_TABLE, split: str | None = None,
-                 storage_options: dict | None = None):
+                 storage_options: dict | None = None, balanced: bool = False):
         self._location, self._storage_options = dataset_dir, storage_options
         self.storage = open_storage(dataset_dir, storage_options)
         self.dir = self.storage.location
@@ -70,6 +72,21 @@ class Dataset:
         self._frames: Dataset | None = None  # table frames, opened when a row's history refers to it
         if split is not None and not len(self._places):
             raise InputError(f"{self.dir}/meta/info.json", "split", f"no rows of split {split!r} in {table}")
+        self.balanced = balanced
+        if balanced:
+            self._places = self._balanced_places()
+
+    def _balanced_places(self) -> np.ndarray:
+        """The places of the rows the balance index lists, each as often as it lists it, in its order (rows
+        of other splits left out)."""
+        balance = self.description.balance
+        if self.table != "steps" or balance is None:
+            raise InputError(f"{self.dir}/meta/info.json", "balance",
+                             f"no balance index of table {self.table}: balanced reads need a build of steps "
+                             "with rebalance.by set in the recipe")
+        index = pq.read_table(self.storage.open_input(balance.file), columns=["sample_id"]).column(0).to_pylist()
+        by_id = {sample_id: i for i, sample_id in enumerate(self._column("sample_id"))}
+        return self._places[[by_id[s] for s in index if s in by_id]].reshape(-1, 3)
 
     def _index(self, files: list[str], split: str | None) -> np.ndarray:
         """(n, 3) int64: file, row group and row of each position, in file order."""

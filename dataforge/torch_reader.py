@@ -41,12 +41,14 @@ DEPTH_UNITS = {"mm": None, "m": 1e-3}  # 16-bit depth PNG values are millimetres
 
 
 def loader(dataset, batch_size: int = 1, columns: Sequence[str] | None = None, depth_unit: str = "mm",
-           table: str = DEFAULT_TABLE, split: str | None = None, **dataloader_options) -> torch.utils.data.DataLoader:
+           table: str = DEFAULT_TABLE, split: str | None = None, balanced: bool = False,
+           **dataloader_options) -> torch.utils.data.DataLoader:
     """A ``torch.utils.data.DataLoader`` of the decoded rows of ``dataset`` (a ``dataforge.open`` Dataset, or
-    the build's folder or URI with ``table`` and ``split``), batched by ``TorchDataset.collate``;
-    ``dataloader_options`` (shuffle, num_workers, ...) go to the DataLoader."""
+    the build's folder or URI with ``table``, ``split`` and ``balanced`` as ``dataforge.open`` takes them),
+    batched by ``TorchDataset.collate``; ``dataloader_options`` (shuffle, num_workers, ...) go to the
+    DataLoader."""
     if not isinstance(dataset, Dataset):
-        dataset = Dataset(dataset, table, split)
+        dataset = Dataset(dataset, table, split, balanced=balanced)
     data = TorchDataset(dataset, columns, depth_unit)
     return torch.utils.data.DataLoader(data, batch_size=batch_size, collate_fn=data.collate, **dataloader_options)
 

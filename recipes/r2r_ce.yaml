@@ -163,6 +163,17 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
     slide: true                   # a blocked forward step slides along the obstacle or stays; default true
                                   #   (HABITAT_SIM_V0.ALLOW_SLIDING: True)
 
+rebalance:                        # action rebalancing of the step rows (NaVILA duplicates samples of rare actions)
+  by: none                        # none | first_action | merged_action: the class of a row is the kind of its
+                                  #   first future action (forward, left, right, stop, ...) or that whole merged
+                                  #   action ("forward 75", "left 45", "stop"); none = off; default none
+  target: uniform                 # uniform, or a weight per class, e.g. {forward: 3.5, left: 2, right: 2,
+                                  #   stop: 1.5} (NaVid's ratio); a class it leaves out keeps its rows
+  method: duplicate               # duplicate | subsample: grow the other classes to the largest's share, or draw
+                                  #   them down to the smallest's; duplicates refer to their row's images (an
+                                  #   index, meta/balance.parquet; dataforge.open(DIR, balanced=True)); default duplicate
+  seed: 0                         # integer 0..2^32-1: which rows are drawn; default 0
+
 output:
   dir: ../build/r2r_ce            # output folder, or an object store prefix (s3://bucket/prefix); default
                                   #   build/<name> beside the recipe

@@ -18,7 +18,8 @@ Layout, per split (each one a NaVILA dataset: ``data_path`` <split>/annotations.
     <split>/annotations.json         [{video_id, frames, image, q, a, conversations, sample_id}, ...]
     <split>/<episode_id>/frame_<f>.jpg    the frame's rgb, its stored bytes (.png/.webp when so encoded)
 
-One record per row of the steps table. Where the build has the frames table, ``frames`` are the frames after
+One record per row of the steps table (per sample of the balance index where the recipe rebalances: a row
+as many times as it lists it, with ``copy`` 0, 1, ...; the copies share the frame files). Where the build has the frames table, ``frames`` are the frames after
 every primitive action up to the row's pose (``frame_<f>``, f its frame index), as NaVILA's agent sees them;
 otherwise the merged steps' frames up to the row (``frame_<t>``, t its step). ``image`` is the current frame.
 """
@@ -29,8 +30,8 @@ from pathlib import Path
 from ..description import DatasetDescription
 from ..errors import InputError
 from ..progress import progress_bar
-from .rows import (JsonLists, TrainedOn, count_rows, episodes, image_suffix, require_columns, step_order,
-                   table_files)
+from .rows import (JsonLists, TrainedOn, count_rows, episodes, image_suffix, require_columns, sample_copies,
+                   step_order, table_files)
 
 COLUMNS = ("rgb", "actions", "sample_id")
 FRAME_COLUMNS = ("rgb", "step", "sample_id")
@@ -48,6 +49,7 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
         return _export_primitive(dataset_dir, description, out_dir, progress)
     files = table_files(dataset_dir, description, "steps")
     order = step_order(description)
+    copies = sample_copies(dataset_dir, description)
     with progress_bar("export navila", "row", count_rows(files), progress) as bar, \
             JsonLists(out_dir, "annotations.json") as records:
         for episode in episodes(dataset_dir, description, "steps", COLUMNS, order, bar):
@@ -55,8 +57,8 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
             frames = []
             for row in episode.rows:
                 frames.append(_write_frame(out_dir, episode, row, row[order]))
-                records.add(split, _record(episode_id, list(frames), row, episode.file))
-    return records.summary("NaVILA samples")
+                _add(records, split, _record(episode_id, list(frames), row, episode.file), copies)
+    return _summary(records, copies)
 
 
 def _export_primitive(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool) -> str:
@@ -64,6 +66,7 @@ def _export_primitive(dataset_dir: Path, description: DatasetDescription, out_di
     require_columns(dataset_dir, description, "frames", FRAME_COLUMNS, "navila")
     frame_files, steps_files = (table_files(dataset_dir, description, t) for t in ("frames", "steps"))
     order = step_order(description)
+    copies = sample_copies(dataset_dir, description)
     with progress_bar("export navila", "row", count_rows(frame_files) + count_rows(steps_files), progress) as bar, \
             JsonLists(out_dir, "annotations.json") as records:
         names, starts = {}, {}  # per episode: its frames' file names; the first frame of each merged step
@@ -78,9 +81,22 @@ def _export_primitive(dataset_dir: Path, description: DatasetDescription, out_di
                 raise InputError(episode.file, "episode_id", f"episode {episode.name}: not in table frames")
             for row in episode.rows:
                 frame = row[order] if order == "frame_index" else _step_start(starts[episode.key], row, episode)
-                records.add(episode.key[0], _record(episode.key[1], names[episode.key][:frame + 1], row,
-                                                    episode.file))
-    return records.summary("NaVILA samples")
+                _add(records, episode.key[0], _record(episode.key[1], names[episode.key][:frame + 1], row,
+                                                      episode.file), copies)
+    return _summary(records, copies)
+
+
+def _add(records: JsonLists, split: str, record: dict, copies) -> None:
+    """Add ``record``, as many times as the balance index lists its row (``copy`` 0, 1, ...), once without one."""
+    if copies is None:
+        records.add(split, record)
+        return
+    for copy in range(copies[record["sample_id"]]):
+        records.add(split, {**record, "copy": copy})
+
+
+def _summary(records: JsonLists, copies) -> str:
+    return records.summary("NaVILA samples") + (" (balanced: meta/balance.parquet)" if copies is not None else "")
 
 
 def _step_start(starts: dict, row: dict, episode) -> int:

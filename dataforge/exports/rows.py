@@ -8,6 +8,7 @@ only the columns asked for, grouped into episodes.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -102,6 +103,15 @@ class JsonLists:
     def summary(self, what: str) -> str:
         """"<n> <what> in <k> split(s) (<names>)"."""
         return f"{sum(self.counts.values())} {what} in {len(self.counts)} split(s) ({', '.join(self.counts)})"
+
+
+def sample_copies(dataset_dir: Path, description: DatasetDescription) -> Counter | None:
+    """How many samples each steps row is in the build's balance index (``recipe.rebalance``; a row it drops
+    is 0), or None for a build without one."""
+    if description.balance is None:
+        return None
+    ids = pq.read_table(Path(dataset_dir) / description.balance.file, columns=["sample_id"]).column(0)
+    return Counter(ids.to_pylist())
 
 
 def count_rows(files: Sequence[Path]) -> int:

@@ -456,6 +456,29 @@ class RecoveryConfig(Section):
     agent: AgentConfig = setting(factory=AgentConfig)
 
 
+def _balance_weights(target, siblings, ctx):
+    if isinstance(target, Mapping):
+        if not target:
+            yield "an empty mapping; give a weight per class, or uniform"
+        for name, weight in target.items():
+            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not weight > 0:
+                yield f".{name}", f"a weight must be a number > 0, got {weight!r}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class RebalanceConfig(Section):
+    """Action rebalancing of the step rows (``dataforge.balance``): by the kind of the first future action
+    (``first_action``: forward, left, right, stop, ...) or the whole merged action (``merged_action``:
+    "forward 75", "left 45", ..., "stop"), to ``target`` (uniform, or a weight per class such as {forward: 3.5,
+    left: 2, right: 2, stop: 1.5}; a class it leaves out keeps its rows as they are), by duplicating rows
+    (the largest class stays) or subsampling them (the smallest stays), drawn with ``seed``."""
+
+    by: Literal["none", "first_action", "merged_action"] = setting("none")
+    target: Literal["uniform"] | JSONMapping = setting("uniform", check=_balance_weights)
+    method: Literal["duplicate", "subsample"] = setting("duplicate")
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+
+
 @dataclass(frozen=True, kw_only=True)
 class OutputConfig(Section):
     dir: Location | None = setting(None, content=False,
@@ -489,6 +512,7 @@ class Recipe(Section):
                                              check=_tasks_need_panorama)
     prompts: PromptsConfig = setting(factory=PromptsConfig)
     recovery: RecoveryConfig = setting(factory=RecoveryConfig)
+    rebalance: RebalanceConfig = setting(factory=RebalanceConfig)
     output: OutputConfig = setting(factory=OutputConfig)
     workers: int = setting(1, ge=1, content=False)
     executor: Literal["local", "ray"] = setting("local", content=False)

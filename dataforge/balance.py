@@ -85,7 +85,7 @@ def write_balance(storage, step_files: list[str], config) -> dict:
     table, before, after = balance_index(sample_ids, labels, config)
     staged = storage.staging_path(BALANCE_FILE)
     staged.parent.mkdir(parents=True, exist_ok=True)
-    temp = staged.with_name(staged.name + ".tmp")
+    temp = staged.with_name(f".{staged.name}.{os.getpid()}.tmp")  # a killed writer's is cleaned as the others
     pq.write_table(table, temp)
     os.replace(temp, staged)
     storage.publish(staged, BALANCE_FILE)

@@ -12,6 +12,7 @@ import dataforge
 from dataforge.ablate import ablate
 from dataforge.balance import multiplicities, target_counts
 from dataforge.errors import InputError
+from dataforge.validate import validate
 from dataforge.exports import export
 from export_helpers import table_rows
 
@@ -100,6 +101,7 @@ def test_a_balanced_build_lists_its_samples_and_counts_before_and_after(balanced
     assert Counter(row["actions"][0]["kind"] for row in (data[i] for i in range(len(data)))) == \
         Counter(balance["counts_after"])
     assert len(dataforge.open(folder)) == len(rows)  # unbalanced reads are every row once
+    assert validate(folder, progress=False) == []
 
     card = (folder / "README.md").read_text()
     (line,) = [line for line in card.splitlines() if line.startswith("- action balance:")]

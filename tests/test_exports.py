@@ -494,3 +494,24 @@ def test_an_exporter_plugin_is_found_by_its_entry_point(eco_cubemap, tmp_path, m
         sys.modules.pop("ids_export", None)
     assert code == 0 and out.startswith("114 ids ->")
     assert (tmp_path / "ids" / "ids.txt").read_text().splitlines()[0] == "demo/1/0"
+
+
+def test_internnav_camera_orientation_is_the_robot_heading_then_the_camera_pitch(eco_merged_frames, tmp_path):
+    import dataclasses
+
+    import pandas as pd
+    from scipy.spatial.transform import Rotation
+
+    from dataforge.description import DatasetDescription
+    from dataforge.exports.internnav import export as internnav_export
+
+    description = DatasetDescription.read(eco_merged_frames)
+    camera = {**description.recipe["camera"], "pitch_deg": -30.0}  # a camera looking 30 degrees down
+    tilted = dataclasses.replace(description, recipe={**description.recipe, "camera": camera})
+    internnav_export(eco_merged_frames, tilted, tmp_path, False)
+    df = pd.read_parquet(tmp_path / "demo" / "demo" / "house_0" / "data" / "chunk-000" / "episode_000000.parquet")
+    robot, cam = (np.array(df[f"observation.{k}_orientation"].tolist()) for k in ("robot", "camera"))
+    expected = (Rotation.from_quat(robot) * Rotation.from_euler("x", -30, degrees=True)).as_quat()
+    assert np.allclose(np.abs(np.sum(cam * expected, axis=1)), 1.0)  # the same rotation (q and -q alike)
+    forward = Rotation.from_quat(cam).apply([0.0, 0.0, -1.0])
+    assert np.allclose(forward[:, 1], -0.5)  # looking down 30 degrees: sin(-30) of the view is vertical

@@ -47,11 +47,11 @@ import pyarrow.parquet as pq
 from ..depth import decode_mm
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
-from ..geometry import quaternion_to_yaw
 from ..images import decode_image
 from ..progress import progress_bar
-from .lerobot import ACTION_IDS, column_values, frame_pixels
-from .rows import TrainedOn, count_rows, episodes, require_columns, scene_name, table_files
+from .lerobot import column_values, frame_pixels
+from .rows import (TrainedOn, check_fps, count_rows, episodes, frame_yaw, primitive_taken, require_columns,
+                   scene_name, table_files)
 
 CODEBASE_VERSION = "v2.1"
 FPS = 1
@@ -78,8 +78,7 @@ _DTYPES = {pa.float64(): "float64", pa.float32(): "float32", pa.int64(): "int64"
 
 def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool,
            fps: int = FPS) -> str:
-    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
-        raise InputError("", "--fps", f"must be an integer >= 1, got {fps!r}")
+    check_fps(fps)
     source = Path(dataset_dir) / INFO
     if "frames" not in description.tables:
         raise InputError(source, "tables.frames", f"dataset {description.name!r} has no frame per primitive "
@@ -112,13 +111,9 @@ def _columns(episode, camera: dict) -> dict:
     rows, last = episode.rows, len(episode.rows) - 1
     height, pitch = camera["sensor_height_m"], math.radians(camera["pitch_deg"])
     pitch_q = np.array([math.sin(pitch / 2), 0.0, 0.0, math.cos(pitch / 2)])  # about +X: positive looks up
-    columns = {name: [] for name in SCHEMA.names[:9]}
+    columns = {name: [] for name in SCHEMA.names if name.startswith("observation.")}
     for f, row in enumerate(rows):
-        try:
-            yaw = quaternion_to_yaw(row["rotation"])
-        except ValueError as err:
-            raise InputError(episode.file, f"{row['sample_id']}.rotation", str(err)) from None
-        action = rows[f + 1]["action"] if f < last else ACTION_IDS["stop"]
+        yaw, action = frame_yaw(episode, f), primitive_taken(episode, f)
         if action not in ACTIONS:
             raise InputError(episode.file, f"{row['sample_id']}.action", f"InternNav has no action {action} "
                                                                          "(its actions: 0 stop, 1 forward, "

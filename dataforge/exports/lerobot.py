@@ -39,10 +39,10 @@ import pyarrow.parquet as pq
 
 from ..description import DatasetDescription
 from ..errors import InputError
-from ..geometry import quaternion_to_yaw
 from ..images import decode_image
 from ..progress import progress_bar
-from .rows import count_rows, episodes, require_columns, step_order, table_files
+from .rows import (check_fps, count_rows, episodes, frame_yaw, primitive_taken, require_columns, step_order,
+                   table_files)
 
 CODEBASE_VERSION = "v3.0"
 FPS = 1  # frames per second: LeRobot's info.json holds an integer
@@ -90,8 +90,7 @@ def data_schema(per_primitive: bool, depth: bool) -> pa.Schema:
 
 def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, progress: bool,
            fps: int = FPS) -> str:
-    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
-        raise InputError("", "--fps", f"must be an integer >= 1, got {fps!r}")
+    check_fps(fps)
     per_primitive = "frames" in description.tables
     table, order = ("frames", "frame_index") if per_primitive else ("steps", step_order(description))
     columns = FRAME_COLUMNS if per_primitive else STEP_COLUMNS
@@ -109,7 +108,7 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
         for episode in episodes(dataset_dir, description, table, columns, order, bar):
             index = len(episode_rows)
             task = tasks.setdefault(episode.rows[0]["instruction"], len(tasks))
-            values = [_frame_values(episode, t, order, per_primitive) for t in range(len(episode.rows))]
+            values = [_frame_values(episode, t, per_primitive) for t in range(len(episode.rows))]
             frames = _frames(episode, values, order, index, writer.frames, task, shape, stats, schema, fps)
             chunk, file = writer.write(frames)
             first = episode.rows[0]
@@ -127,17 +126,12 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
             f"{len(tasks)} tasks")
 
 
-def _frame_values(episode, t: int, order: str, per_primitive: bool) -> dict:
+def _frame_values(episode, t: int, per_primitive: bool) -> dict:
     """The state and action of row ``t`` of ``episode``: per primitive, the primitive taken at frame t (the
     action that led to frame t + 1; the final stop at the last frame), else the merged action and its amount."""
     row = episode.rows[t]
     if per_primitive:
-        try:
-            yaw = quaternion_to_yaw(row["rotation"])
-        except ValueError as err:
-            raise InputError(episode.file, f"{row['sample_id']}.rotation", str(err)) from None
-        action = episode.rows[t + 1]["action"] if t + 1 < len(episode.rows) else ACTION_IDS["stop"]
-        return {"observation.state": [*row["position"], yaw], "action": action}
+        return {"observation.state": [*row["position"], frame_yaw(episode, t)], "action": primitive_taken(episode, t)}
     label = row["actions"][0]
     if label["kind"] not in ACTION_IDS:
         raise InputError(episode.file, f"{row['sample_id']}.actions", f"unknown action {label['kind']!r}")

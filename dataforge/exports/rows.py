@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
+from ..geometry import quaternion_to_yaw
 
 ID_COLUMNS = ("split", "scene_id", "episode_id", "trajectory_id", "instruction")
 _SUFFIXES = ((b"\xff\xd8\xff", ".jpg"), (b"\x89PNG\r\n\x1a\n", ".png"))
@@ -112,6 +113,27 @@ def sample_copies(dataset_dir: Path, description: DatasetDescription) -> Counter
         return None
     ids = pq.read_table(Path(dataset_dir) / description.balance.file, columns=["sample_id"]).column(0)
     return Counter(ids.to_pylist())
+
+
+def check_fps(fps) -> None:
+    """InputError unless ``fps`` (``--fps``) is an integer >= 1."""
+    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
+        raise InputError("", "--fps", f"must be an integer >= 1, got {fps!r}")
+
+
+def primitive_taken(episode: Episode, f: int) -> int:
+    """The primitive action taken at frame ``f`` of an episode of table frames: the one that led to frame
+    f + 1 (its ``action``), the stop (0) at the last frame."""
+    return episode.rows[f + 1]["action"] if f + 1 < len(episode.rows) else 0
+
+
+def frame_yaw(episode: Episode, f: int) -> float:
+    """The heading (radians about +Y) of frame ``f``'s ``rotation``; InputError naming the row otherwise."""
+    row = episode.rows[f]
+    try:
+        return quaternion_to_yaw(row["rotation"])
+    except ValueError as err:
+        raise InputError(episode.file, f"{row['sample_id']}.rotation", str(err)) from None
 
 
 def count_rows(files: Sequence[Path]) -> int:

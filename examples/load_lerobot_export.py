@@ -5,7 +5,7 @@
 
 Prints the dataset's size, the first frame's features, and a sample with history (two frames back) and the
 next actions (LeRobot's ``delta_timestamps`` in seconds: ``fps`` is 1 unless exported with ``--fps``, so one
-second is one step). ``action`` is the action id; ``dataset.features["action"]["names"]`` names each id.
+second is one step). ``action`` is the action id; ``dataset.features["action"]["labels"]`` names each id.
 """
 import sys
 
@@ -22,7 +22,7 @@ def main(root: str) -> None:
     windows = LeRobotDataset("dataforge/export", root=root, delta_timestamps={
         "observation.images.rgb": [-2 * step, -step, 0.0], "action": [0.0, step, 2 * step]})
     sample = windows[1]
-    names = dataset.features["action"]["names"]
+    names = dataset.features["action"]["labels"]
     print(f"frame 1: images {tuple(sample['observation.images.rgb'].shape)}, padded "
           f"{sample['observation.images.rgb_is_pad'].tolist()}; next actions "
           f"{[names[int(a)] for a in sample['action'].reshape(-1).tolist()]}")

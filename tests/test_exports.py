@@ -94,7 +94,7 @@ def test_lerobot_export_loads_as_lerobot_reads_it(eco_cubemap, steps, tmp_path):
         assert np.allclose(item["observation.state"], [*step["position"], step["yaw"]], atol=1e-6)
         label = step["actions"][0]
         assert item["action"] == {"stop": 0, "forward": 1, "left": 2, "right": 3}[label["kind"]]
-        assert info["features"]["action"]["names"][item["action"]] == label["kind"]
+        assert info["features"]["action"]["labels"][item["action"]] == label["kind"]
         assert item["action.amount"] == (label["amount"] or 0.0)
     assert info["splits"] == {"demo": "0:2"}
     assert info["features"]["action"]["dtype"] == "int64" and hf.features["action"].dtype == "int64"
@@ -235,7 +235,7 @@ def test_lerobot_export_has_a_frame_per_primitive_action_where_the_build_has_tab
 
     assert code == 0 and "one per primitive action" in out
     assert len(hf) == info["total_frames"] == len(frames) and info["fps"] == 5
-    assert info["features"]["action"]["names"][:4] == ["stop", "forward", "left", "right"]
+    assert info["features"]["action"]["labels"][:4] == ["stop", "forward", "left", "right"]
     assert "action.amount" not in info["features"]
     assert info["features"]["observation.images.depth"]["dtype"] == "image"
     for i, frame in enumerate(frames):

@@ -18,7 +18,7 @@ A LeRobot frame per primitive action where the build has the frames table (frame
 primitive actions, ``action`` the primitive taken there, the final stop at the last frame), else per steps row
 (``action`` the merged action taken at the step, ``action.amount`` its centimetres or degrees, 0 for stop).
 ``action`` is the integer action id (int64, not float, so that LeRobot's normalisation can leave it alone),
-its names listed in info.json's feature (``names``: id i is ``names[i]``): 0 stop, 1 forward, 2 left, 3 right,
+named in info.json's feature (``labels``: id i is ``labels[i]``): 0 stop, 1 forward, 2 left, 3 right,
 4 look up, 5 look down. ``observation.images.rgb`` is the frame (its stored bytes), ``observation.state``
 [x, y, z, yaw] (metres, radians, Habitat frame), ``observation.images.depth`` the monocular depth where the
 frames table has it (16-bit PNG, millimetres, its stored bytes; LeRobot decodes it as an image). A task is an
@@ -65,14 +65,15 @@ _INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_in
 
 
 def features(height: int, width: int, per_primitive: bool = False, depth: bool = False) -> dict:
-    """info.json's features: each with dtype, shape and names (``action``: its id's names, id i ``names[i]``)."""
+    """info.json's features: each with dtype, shape and names (``action`` also ``labels``: id i is ``labels[i]``)."""
     image = {"shape": [height, width, 3], "names": ["height", "width", "channels"]}
     return {
         IMAGE_KEY: {"dtype": "image", **image},
         **({DEPTH_KEY: {"dtype": "image", "shape": [height, width, 1], "names": ["height", "width", "channels"]}}
            if depth else {}),
         "observation.state": {"dtype": "float32", "shape": [4], "names": ["x", "y", "z", "yaw"]},
-        "action": {"dtype": "int64", "shape": [1], "names": list(ACTION_NAMES)},
+        # names per dimension, as LeRobot's features have them; labels: the action of each id
+        "action": {"dtype": "int64", "shape": [1], "names": ["action_id"], "labels": list(ACTION_NAMES)},
         **({} if per_primitive else {AMOUNT_KEY: {**_SCALAR, "dtype": "float32"}}),
         "timestamp": {**_SCALAR, "dtype": "float32"},
         **{name: {**_SCALAR, "dtype": "int64"} for name in _INDEX_COLUMNS[1:]},

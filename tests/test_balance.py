@@ -10,7 +10,7 @@ import yaml
 
 import dataforge
 from dataforge.ablate import ablate
-from dataforge.balance import multiplicities, target_counts
+from dataforge.balance import action_class, multiplicities, target_counts
 from dataforge.errors import InputError
 from dataforge.validate import validate
 from dataforge.exports import export
@@ -43,6 +43,25 @@ def test_multiplicities_hit_the_targets_and_are_seeded():
     assert len(draws) > 1  # the seed picks which rows get the extra copies
     down = multiplicities(labels, {"forward": 3, "left": 2, "stop": 2}, seed=1)
     assert down[:10].sum() == 3 and set(down.tolist()) <= {0, 1}  # subsampling keeps a row at most once
+
+
+def test_a_row_is_classed_by_its_first_action_or_the_whole_merged_action():
+    forward, stop = {"kind": "forward", "amount": 75.0, "unit": "cm"}, {"kind": "stop", "amount": None, "unit": None}
+    assert [action_class(forward, "first_action"), action_class(stop, "first_action")] == ["forward", "stop"]
+    assert [action_class(forward, "merged_action"), action_class(stop, "merged_action")] == ["forward 75", "stop"]
+
+
+def test_a_bad_rebalance_setting_is_one_line_naming_its_key():
+    from pathlib import Path
+
+    from dataforge.recipe import RecipeError, load_recipe
+
+    demo = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml")
+    with pytest.raises(RecipeError) as err:
+        demo.with_overrides(overrides={"rebalance.target": {"forward": -1, "stop": 1}})
+    assert str(err.value).endswith("rebalance.target.forward: a weight must be a number > 0, got -1")
+    with pytest.raises(RecipeError, match="rebalance.method: expected one of 'duplicate', 'subsample'"):
+        demo.with_overrides(overrides={"rebalance.method": "oversample"})
 
 
 @pytest.fixture(scope="module")

@@ -4,11 +4,15 @@
 
 Built in: ``streamvln`` (StreamVLN's VLNActionDataset: annotations.json + one video folder of frames per
 episode, a frame per primitive action; needs the build's ``frames`` table), ``navila`` (NaVILA's
-LazyVLNCEDataset: one record per merged step with the frame paths up to it, the instruction and the next
-action in words) and ``lerobot`` (a LeRobot v3.0 dataset, one LeRobot frame per merged step). Each module
-names the file and commit of the reader it follows.
+LazyVLNCEDataset: one record per steps row with the frame paths up to it, every primitive action's where the
+build has table frames, the instruction and the next action in words), ``lerobot`` (a LeRobot v3.0 dataset,
+one LeRobot frame per primitive action where the build has table frames, else per merged step) and
+``internnav`` (InternNav's LerobotAsLmdb: LeRobot v2.1 folders per scene, a row and rgb and depth arrays per
+primitive action). Each module names the file and commit of the reader it follows, and those whose trainer
+has one sensor and granularity declare it (``TRAINED_ON``: ``trainer_mismatch`` says how a build differs).
 
-An exporter is a callable ``exporter(dataset_dir, description, out_dir, progress) -> str``: it reads the build
+An exporter is a callable ``exporter(dataset_dir, description, out_dir, progress, **options) -> str`` (options
+such as ``fps``, only those it declares as keyword parameters): it reads the build
 in ``dataset_dir`` (``description`` is its ``DatasetDescription``), writes everything into ``out_dir`` (an empty
 folder that exists), shows a tqdm bar unless ``progress`` is false, and returns a one-line summary of what it
 wrote; bad input is an ``InputError`` naming the file and the field. Another package adds one by declaring an
@@ -100,6 +104,8 @@ def trainer_mismatch(dataset_dir, to: str) -> str | None:
 
 def _check_options(exporter: Exporter, to: str, options: dict) -> None:
     accepted = inspect.signature(exporter).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in accepted.values()):
+        return
     for name in options:
         if name not in accepted:
             raise InputError("", f"--{name}", f"the {to} export takes no {name}")

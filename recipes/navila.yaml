@@ -3,8 +3,9 @@
 #   dataforge build recipes/navila.yaml && dataforge export build/navila --to navila exports/navila
 #
 # Needs R2R-CE and the Matterport3D meshes on disk, as recipes/r2r_ce.yaml describes. The sensor and motion
-# are NaVILA's VLN-CE evaluation's: evaluation/habitat_extensions/config/vlnce_task.yaml of NaVILA (as its
-# forks carry it): RGB_SENSOR 512 x 512, HFOV 90, FORWARD_STEP_SIZE 0.25, TURN_ANGLE 15; answers merge up to
+# are NaVILA's VLN-CE evaluation's: evaluation/habitat_extensions/config/vlnce_task.yaml of NaVILA (read in
+# two forks of AnjieCheng/NaVILA that agree, D3fy-Crypto/NaVILA 42a221a and WGZ-W/Navila-W fd0f2ea): RGB_SENSOR
+# 512 x 512, HFOV 90, FORWARD_STEP_SIZE 0.25, TURN_ANGLE 15 (its DEPTH_SENSOR is 256 x 256); answers merge up to
 # 3 primitives ("move forward 75 cm"). NaVILA's agent keeps a frame after every primitive action as its
 # history, so table frames is written and the export's history is those frames. It reads no panorama.
 # Every key left out has the default recipes/demo.yaml lists.

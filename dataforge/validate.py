@@ -3,7 +3,8 @@
 Checks, per shard: the files exist with the recorded size and sha256, row counts, the columns (names and
 types) are the features in meta/info.json, every image decodes, every panorama column has one image per
 face, and every episode is complete (steps 0..num_steps-1 exactly once and one reasoning row). Also the counts
-and the content hash of the dataset, files under data/ that the manifest does not list (such as a killed
+and the content hash of the dataset, the balance index (``rebalance``) against the steps and its counts,
+files under data/ that the manifest does not list (such as a killed
 build's hidden temporary files) and temporary files anywhere else (``meta/.info.json.*.tmp``).
 Every problem is one line that starts with the file (relative to the dataset folder) it is about.
 """
@@ -11,9 +12,11 @@ from __future__ import annotations
 
 import fnmatch
 import json
+from collections import Counter
 from pathlib import Path, PurePosixPath
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
@@ -56,6 +59,8 @@ def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = T
         except (KeyError, TypeError, AttributeError) as err:
             problems.append(f"{MANIFEST}: shards[{i}]: malformed record, no {err}")
     _check_totals(manifest, description, shards, problems)
+    if description.balance is not None:
+        _check_balance(storage, description.balance, shards, problems)
     for relative in storage.list_files("data"):
         if relative not in listed:
             problems.append(f"{relative}: not listed in the manifest (left by an interrupted build?)")
@@ -99,6 +104,24 @@ def _check_shard(storage, shard: dict, description: DatasetDescription, decode_i
     if with_reasoning and reasoning is not None and \
             sorted(reasoning.column("episode_id").to_pylist()) != sorted(shard["episodes"]):
         problems.append(f"{files['reasoning']['path']}: reasoning rows do not match the shard's episodes")
+
+
+def _check_balance(storage, balance, shards: list[dict], problems: list[str]) -> None:
+    """The balance index lists only steps rows, as many of each class as meta/info.json says."""
+    try:
+        index = pq.read_table(storage.open_input(balance.file), columns=["sample_id", "label"])
+    except (OSError, pa.ArrowInvalid) as err:
+        problems.append(f"{balance.file}: unreadable ({str(err).splitlines()[0]})")
+        return
+    rows = {sample_id for shard in shards for sample_id in
+            pq.read_table(storage.open_input(shard["files"]["steps"]["path"]), columns=["sample_id"]).column(0).to_pylist()}
+    unknown = sorted(set(index.column("sample_id").to_pylist()) - rows)
+    if unknown:
+        problems.append(f"{balance.file}: samples of no steps row: {unknown[:3]}")
+    counts = dict(sorted(Counter(index.column("label").to_pylist()).items()))
+    if counts != dict(sorted(balance.counts_after.items())):
+        problems.append(f"{balance.file}: {counts} samples per class, {INFO} balance.counts_after says "
+                        f"{balance.counts_after}")
 
 
 def _check_frames(name: str, episodes: list[str], frames, problems: list[str]) -> None:

@@ -140,6 +140,21 @@ def test_the_navila_export_repeats_a_duplicated_sample_and_shares_its_frames(bal
     assert frame_files == sorted(p.relative_to(tmp_path / "plain") for p in (tmp_path / "plain").rglob("*.jpg"))
 
 
+def test_validate_checks_the_balance_index_against_the_steps(balanced_pair, tmp_path):
+    import shutil
+
+    import pyarrow as pa
+
+    folder = shutil.copytree(balanced_pair[0]["duplicate"], tmp_path / "copy")
+    index = pq.read_table(folder / "meta" / "balance.parquet")
+    pq.write_table(index.slice(1), folder / "meta" / "balance.parquet")  # one sample fewer
+    (problem,) = validate(folder, progress=False)
+    assert problem.startswith("meta/balance.parquet: {") and "balance.counts_after says" in problem
+    stray = index.set_column(0, "sample_id", pa.array(["demo/99/0"] + index.column(0).to_pylist()[1:]))
+    pq.write_table(stray, folder / "meta" / "balance.parquet")
+    assert validate(folder, progress=False) == ["meta/balance.parquet: samples of no steps row: ['demo/99/0']"]
+
+
 def test_balanced_reads_of_a_build_without_rebalance_are_refused(eco_cubemap):
     with pytest.raises(InputError, match="balance: no balance index of table steps"):
         dataforge.open(eco_cubemap, balanced=True)

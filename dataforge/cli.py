@@ -124,15 +124,20 @@ EXPORT_EXAMPLES = """examples:
   dataforge export build/r2r --to lerobot exports/r2r_lerobot     # a LeRobot v3.0 dataset
   dataforge export build/r2r --to navila exports/r2r_navila        # NaVILA: <split>/annotations.json + frames
   dataforge export build/r2r --to streamvln exports/r2r_streamvln  # needs the build's frames table
+  dataforge export build/r2r --to internnav exports/r2r_internnav  # frames table and depth.raw_mm
 OUT is written whole or not at all; an existing OUT is replaced only with --overwrite. More formats come from
 packages declaring an entry point in the group dataforge.exporters."""
 
 
 def _cmd_export(args) -> int:
-    from .exports import export
+    from .exports import export, trainer_mismatch
 
-    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet)} "
+    options = {"fps": args.fps} if args.fps is not None else {}
+    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet, **options)} "
           f"-> {args.out}")
+    mismatch = trainer_mismatch(args.dataset, args.to)
+    if mismatch is not None:
+        print(f"dataforge: warning: {mismatch}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -231,6 +236,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="the format to write: %(choices)s")
     export.add_argument("out", help="output folder")
     export.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    export.add_argument("--fps", type=int, help="frames per second of the lerobot and internnav exports' "
+                                                "timestamps (default 1)")
     export.set_defaults(run=_cmd_export)
 
     for command in commands.choices.values():  # -v / -q also work after the command's name

@@ -4,11 +4,15 @@
 
 Built in: ``streamvln`` (StreamVLN's VLNActionDataset: annotations.json + one video folder of frames per
 episode, a frame per primitive action; needs the build's ``frames`` table), ``navila`` (NaVILA's
-LazyVLNCEDataset: one record per merged step with the frame paths up to it, the instruction and the next
-action in words) and ``lerobot`` (a LeRobot v3.0 dataset, one LeRobot frame per merged step). Each module
-names the file and commit of the reader it follows.
+LazyVLNCEDataset: one record per steps row with the frame paths up to it, every primitive action's where the
+build has table frames, the instruction and the next action in words), ``lerobot`` (a LeRobot v3.0 dataset,
+one LeRobot frame per primitive action where the build has table frames, else per merged step) and
+``internnav`` (InternNav's LerobotAsLmdb: LeRobot v2.1 folders per scene, a row and rgb and depth arrays per
+primitive action). Each module names the file and commit of the reader it follows, and those whose trainer
+has one sensor and granularity declare it (``TRAINED_ON``: ``trainer_mismatch`` says how a build differs).
 
-An exporter is a callable ``exporter(dataset_dir, description, out_dir, progress) -> str``: it reads the build
+An exporter is a callable ``exporter(dataset_dir, description, out_dir, progress, **options) -> str`` (options
+such as ``fps``, only those it declares as keyword parameters): it reads the build
 in ``dataset_dir`` (``description`` is its ``DatasetDescription``), writes everything into ``out_dir`` (an empty
 folder that exists), shows a tqdm bar unless ``progress`` is false, and returns a one-line summary of what it
 wrote; bad input is an ``InputError`` naming the file and the field. Another package adds one by declaring an
@@ -21,6 +25,7 @@ only with ``overwrite``.
 """
 from __future__ import annotations
 
+import inspect
 import shutil
 from pathlib import Path
 from typing import Callable, Union
@@ -35,6 +40,7 @@ ENTRY_POINT_GROUP = "dataforge.exporters"
 Exporter = Callable[[Path, DatasetDescription, Path, bool], str]
 
 _EXPORTERS = Registry(ENTRY_POINT_GROUP, {
+    "internnav": "dataforge.exports.internnav:export",
     "lerobot": "dataforge.exports.lerobot:export",
     "navila": "dataforge.exports.navila:export",
     "streamvln": "dataforge.exports.streamvln:export",
@@ -57,15 +63,17 @@ def exporter_for(name: str) -> Exporter:
     return _EXPORTERS.load(name)
 
 
-def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = True) -> str:
+def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = True, **options) -> str:
     """Export the build in ``dataset_dir`` to format ``to`` in folder ``out``; the exporter's summary line.
+    ``options`` (such as ``fps``) go to the exporter as keyword arguments, refused where it takes none such.
 
     InputError (nothing written) for an unknown format, a folder that is not a finished build, an ``out`` that
-    exists (without ``overwrite``) or that holds or lies inside the dataset; the exporter's own InputError
-    leaves nothing behind either.
+    exists (without ``overwrite``) or that holds or lies inside the dataset, an option the exporter does not
+    take; the exporter's own InputError leaves nothing behind either.
     """
     dataset_dir, out = Path(dataset_dir), Path(out)
     exporter = exporter_for(to)
+    _check_options(exporter, to, options)
     description = DatasetDescription.read(dataset_dir)
     _check_out(dataset_dir, out, overwrite)
     temp, old = out.parent / f".{out.name}.export-tmp", out.parent / f".{out.name}.export-old"
@@ -74,7 +82,7 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
         shutil.rmtree(stale, ignore_errors=True)
     try:
         temp.mkdir(parents=True)
-        summary = exporter(dataset_dir, description, temp, progress)
+        summary = exporter(dataset_dir, description, temp, progress, **options)
         if out.exists():
             out.rename(old)
         temp.rename(out)
@@ -85,6 +93,22 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
         raise
     shutil.rmtree(old, ignore_errors=True)
     return summary
+
+
+def trainer_mismatch(dataset_dir, to: str) -> str | None:
+    """One line saying how the build in ``dataset_dir`` differs in camera or granularity from what the trainer
+    of format ``to`` was trained on (its exporter module's ``TRAINED_ON``), or None."""
+    trained_on = getattr(inspect.getmodule(exporter_for(to)), "TRAINED_ON", None)
+    return trained_on.mismatch(DatasetDescription.read(Path(dataset_dir))) if trained_on is not None else None
+
+
+def _check_options(exporter: Exporter, to: str, options: dict) -> None:
+    accepted = inspect.signature(exporter).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in accepted.values()):
+        return
+    for name in options:
+        if name not in accepted:
+            raise InputError("", f"--{name}", f"the {to} export takes no {name}")
 
 
 def _check_out(dataset_dir: Path, out: Path, overwrite: bool) -> None:

@@ -8,6 +8,7 @@ only the columns asked for, grouped into episodes.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -17,6 +18,7 @@ from tqdm import tqdm
 
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
+from ..geometry import quaternion_to_yaw
 
 ID_COLUMNS = ("split", "scene_id", "episode_id", "trajectory_id", "instruction")
 _SUFFIXES = ((b"\xff\xd8\xff", ".jpg"), (b"\x89PNG\r\n\x1a\n", ".png"))
@@ -104,6 +106,36 @@ class JsonLists:
         return f"{sum(self.counts.values())} {what} in {len(self.counts)} split(s) ({', '.join(self.counts)})"
 
 
+def sample_copies(dataset_dir: Path, description: DatasetDescription) -> Counter | None:
+    """How many samples each steps row is in the build's balance index (``recipe.rebalance``; a row it drops
+    is 0), or None for a build without one."""
+    if description.balance is None:
+        return None
+    ids = pq.read_table(Path(dataset_dir) / description.balance.file, columns=["sample_id"]).column(0)
+    return Counter(ids.to_pylist())
+
+
+def check_fps(fps) -> None:
+    """InputError unless ``fps`` (``--fps``) is an integer >= 1."""
+    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
+        raise InputError("", "--fps", f"must be an integer >= 1, got {fps!r}")
+
+
+def primitive_taken(episode: Episode, f: int) -> int:
+    """The primitive action taken at frame ``f`` of an episode of table frames: the one that led to frame
+    f + 1 (its ``action``), the stop (0) at the last frame."""
+    return episode.rows[f + 1]["action"] if f + 1 < len(episode.rows) else 0
+
+
+def frame_yaw(episode: Episode, f: int) -> float:
+    """The heading (radians about +Y) of frame ``f``'s ``rotation``; InputError naming the row otherwise."""
+    row = episode.rows[f]
+    try:
+        return quaternion_to_yaw(row["rotation"])
+    except ValueError as err:
+        raise InputError(episode.file, f"{row['sample_id']}.rotation", str(err)) from None
+
+
 def count_rows(files: Sequence[Path]) -> int:
     """Rows in ``files``, from their footers."""
     return sum(pq.ParquetFile(f).metadata.num_rows for f in files)
@@ -161,3 +193,32 @@ def scene_name(scene_id: str) -> str:
     "mp3d/17DRP5sb8fy/17DRP5sb8fy.glb" -> "17DRP5sb8fy"); the file's stem for a bare file name."""
     parts = scene_id.split("/")
     return parts[-2] if len(parts) >= 2 else Path(scene_id).stem
+
+
+@dataclass(frozen=True)
+class TrainedOn:
+    """The sensor and granularity a trainer's published data and configs use (``source`` names the file), which
+    ``mismatch`` compares with a build's."""
+
+    trainer: str
+    width_px: int
+    height_px: int
+    hfov_deg: float
+    per_primitive: bool  # a frame after every primitive action (table frames), not per merged step
+    source: str
+    preset: str  # the recipe with this sensor
+
+    def mismatch(self, description: DatasetDescription) -> str | None:
+        """One line saying how the build's camera or granularity differs from this, or None when it does not."""
+        camera = description.recipe["camera"]
+        differences = []
+        if (camera["width"], camera["height"], camera["hfov_deg"]) != (self.width_px, self.height_px, self.hfov_deg):
+            differences.append(f"its camera is {camera['width']}x{camera['height']} HFOV {camera['hfov_deg']:g}, "
+                               f"{self.trainer} trained on {self.width_px}x{self.height_px} HFOV {self.hfov_deg:g}")
+        if self.per_primitive and "frames" not in description.tables:
+            differences.append(f"it has a frame per merged step, {self.trainer} trained on a frame after every "
+                               "primitive action (output.frames_table: true)")
+        if not differences:
+            return None
+        return (f"dataset {description.name!r}: {'; '.join(differences)} ({self.source}; recipe {self.preset} "
+                "has that sensor)")

@@ -142,7 +142,7 @@ def _check_renderer(recipe: Recipe) -> None:
 
     try:
         check_renderer_settings(recipe.renderer.name, recipe.renderer.settings)
-        check_renderer(recipe.renderer.name)
+        check_renderer(recipe.renderer.name, recipe.renderer.settings)
     except InputError as err:
         raise InputError(err.file or recipe.source, err.field, err.message) from None
 

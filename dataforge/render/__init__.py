@@ -9,14 +9,15 @@ Depth is z-depth (distance along the camera's optical axis), 0.0 where a ray hit
 call share one ``Camera``. Backends that can cast arbitrary rays (needed for a directly ray-cast equirect
 panorama) also implement ``cast_rays``; see ``RayCaster``.
 
-Backends register by name: the built-ins ("raycast", the default, "pybullet" and "gl"), any third-party package that
+Backends register by name: the built-ins ("raycast", the default, "pybullet", "gl" and "warp"), any third-party package that
 declares an entry point in the group ``dataforge.renderers`` (``name = "package.module:RendererClass"``), and
 ``register_renderer`` calls. ``create_renderer(name, scene, **settings)`` passes the settings (a recipe's
 ``renderer.settings``) to the backend's constructor, e.g. ``threads=2`` for raycast.
 
 Two optional members tell where and on what a backend renders (the built-ins have both):
 ``check_available()``, a classmethod, returns the ``device`` string the backend would use and raises InputError
-(one line naming the backend and what to install) when it cannot start here; it is cheap and leaves nothing
+(one line naming the backend and what to install) when it cannot start here (parameters it takes, such as the
+warp backend's ``device``, get the recipe's settings of those names); it is cheap and leaves nothing
 behind, so a build calls it (through ``check_renderer``) before any episode work. ``device``, a property, names
 what renders, e.g. "open3d-embree cpu" or an OpenGL renderer string: results differ in bytes between backends
 and between devices, so a dataset records it.
@@ -96,6 +97,7 @@ _RENDERERS = Registry(ENTRY_POINT_GROUP, {
     "raycast": "dataforge.render.raycast:RaycastRenderer",
     "pybullet": "dataforge.render.pybullet_backend:PybulletRenderer",
     "gl": "dataforge.render.gl:GLRenderer",
+    "warp": "dataforge.render.warp_backend:WarpRenderer",
 }, field="renderer.name", kind="renderer")
 
 
@@ -127,11 +129,16 @@ def check_renderer_settings(name: str, settings: Mapping[str, Any]) -> None:
     _check_settings(name, renderer_factory(name), settings)
 
 
-def check_renderer(name: str) -> str:
+def check_renderer(name: str, settings: Mapping[str, Any] | None = None) -> str:
     """The device string of renderer ``name`` if it can start here ("" for a backend without
-    ``check_available``); InputError (one line naming the backend and the missing package) otherwise."""
+    ``check_available``); InputError (one line naming the backend and the missing package) otherwise.
+    ``settings``: the recipe's ``renderer.settings``, of which those that ``check_available`` takes as
+    parameters are passed on (e.g. the warp backend's ``device``)."""
     check = getattr(renderer_factory(name), "check_available", None)
-    return check() if check is not None else ""
+    if check is None:
+        return ""
+    taken = inspect.signature(check).parameters
+    return check(**{key: value for key, value in (settings or {}).items() if key in taken})
 
 
 def renderer_factory(name: str) -> Factory:

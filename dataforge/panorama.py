@@ -64,6 +64,17 @@ def render_cubemap(renderer: Renderer, pose: Pose, face_size: int, sensor_height
     return renderer.render(cubemap_views(pose, face_size, sensor_height, faces))
 
 
+def render_cubemaps(renderer: Renderer, poses: Sequence[Pose], face_size: int,
+                    sensor_height: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``render_cubemap`` of each pose, every face of every pose in one ``render`` call (a GPU backend casts
+    them in one launch)."""
+    if not poses:
+        return []
+    rgb, depth = renderer.render([view for pose in poses for view in cubemap_views(pose, face_size, sensor_height)])
+    faces = len(FACE_NAMES)
+    return [(rgb[i:i + faces], depth[i:i + faces]) for i in range(0, len(rgb), faces)]
+
+
 @lru_cache(maxsize=8)
 def equirect_directions(height: int, width: int) -> np.ndarray:
     """(H, W, 3) float32 unit ray directions through the equirect's pixel centres, camera frame (read-only)."""

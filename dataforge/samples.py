@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -271,8 +273,7 @@ class PoseRenderer:
             if not (self.pano.enabled and with_panorama):
                 panos = [(np.empty((0, 1, 1, 3), np.uint8), np.empty((0, 1, 1), np.float32))] * len(poses)
             elif self.pano.format == "cubemap":
-                panos = [panorama.render_cubemap(self.renderer, pose, self.pano.face_size, self.sensor_height)
-                         for pose in poses]
+                panos = panorama.render_cubemaps(self.renderer, poses, self.pano.face_size, self.sensor_height)
             else:
                 h = self.pano.equirect_height
                 panos = [tuple(a[None] for a in panorama.render_equirect(self.renderer, pose, h, 2 * h,
@@ -317,7 +318,8 @@ class PoseEncoder:
     @staticmethod
     def _shared(shared: dict, key: tuple, encode_one, rendered: list[RenderedPose]) -> list:
         if key not in shared:
-            shared[key] = [encode_one(r) for r in rendered]
+            shared[key] = list(encoding_pool().map(encode_one, rendered)) if len(rendered) > 1 \
+                else [encode_one(r) for r in rendered]
         return shared[key]
 
     def _encode_rgb(self, r: RenderedPose) -> tuple[dict, list[dict]]:
@@ -335,6 +337,20 @@ class PoseEncoder:
     def _image(self, pixels: np.ndarray, codec: str) -> dict:
         quality = None if codec == "png" else self.images.quality
         return _image_value(encode_image(pixels, codec, quality))
+
+
+# Threads per process that encode a batch's poses in parallel: cv2.imencode and numpy release the GIL, so a
+# worker whose renderer is fast (a GPU) is not held up by its JPEG / PNG encoding. Results keep the poses'
+# order, so the bytes do not depend on the count.
+ENCODE_THREADS = min(16, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+_pool: dict = {}
+
+
+def encoding_pool() -> ThreadPoolExecutor:
+    """This process's encoding threads (a forked child makes its own: threads do not survive a fork)."""
+    if _pool.get("pid") != os.getpid():
+        _pool.update(pid=os.getpid(), pool=ThreadPoolExecutor(ENCODE_THREADS, thread_name_prefix="encode"))
+    return _pool["pool"]
 
 
 def _image_value(data: bytes) -> dict:

@@ -53,12 +53,13 @@ actions:
     stop: "stop"                  # no placeholder
 
 renderer:
-  name: raycast                   # renderer backend (built in: raycast, pybullet, gl); default raycast
+  name: raycast                   # renderer backend (built in: raycast, pybullet, gl, warp); default raycast
   settings: {}                    # free-form keyword arguments for the backend; default none. raycast:
                                   #   threads (1), texture_lod (true: mipmapped textures, as habitat-sim),
                                   #   supersample (1: one ray per pixel; k: k x k, RGB box-filtered);
                                   #   pybullet: near, far, double_sided, supersample; gl: near, far,
-                                  #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample
+                                  #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample;
+                                  #   warp: device (cuda | cuda:N | cpu; default cuda), texture_lod, supersample
 
 camera:                           # the monocular agent camera
   hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90

@@ -133,9 +133,9 @@ def _warp_version():
     return warp.__version__
 
 
-def test_a_build_on_the_cpu_device_is_raycasts_dataset_and_records_the_device(tmp_path, eco_small, eco_cache,
-                                                                              monkeypatch):
-    """In two spawned workers; the bytes may differ from raycast's only where a pixel does."""
+@pytest.mark.slow
+def test_a_build_on_the_cpu_device_records_the_device(tmp_path, eco_small, eco_cache, monkeypatch):
+    """In two spawned workers, each of which records its device."""
     from pathlib import Path
 
     from dataforge.builder import build
@@ -172,3 +172,29 @@ def test_a_device_setting_that_names_no_device_is_rejected(device):
     with pytest.raises(InputError) as caught:
         create_renderer("warp", checker_floor()[0], device=device)
     assert caught.value.field == "renderer.settings.device" and "cuda:N" in caught.value.message
+
+
+@pytest.mark.slow
+def test_the_gpu_benchmark_runs_tiny_on_the_cpu_device():
+    """benchmarks/gpu.py, as run on a GPU machine but tiny and on Warp's CPU device: the device, then each
+    scene's builds side by side with their time split, warp alone, and the speed-up against raycast."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu.py"
+    done = subprocess.run([sys.executable, str(script), "--device", "cpu", "--tiny", "--backends", "warp,raycast"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith(f"device: warp {_warp_version()} cpu; CPU: ")
+    assert lines[1].split()[:8] == ["scene", "backend", "wrk", "samples/s", "render", "encode", "write", "other"]
+    rows = [re.match(r"(demo house|MP3D-size stand-in) +(warp cpu|raycast cpu) +1 +([\d.]+) +([\d.]+) +([\d.]+) "
+                     r"+([\d.]+) +([\d.]+) +(\d+)$", line) for line in lines[2:6]]
+    assert [(m[1], m[2]) for m in rows] == [("demo house", "warp cpu"), ("demo house", "raycast cpu"),
+                                            ("MP3D-size stand-in", "warp cpu"), ("MP3D-size stand-in", "raycast cpu")]
+    assert all(float(m[3]) > 0 and float(m[4]) > 0 and int(m[8]) > 0 for m in rows)
+    assert lines[6].startswith("warp alone, demo house (3576 triangles): ")
+    assert "GPU memory: none (CPU device)" in lines[7]
+    assert re.match(r"MP3D-size stand-in: warp [\d.]+ samples/s = [\d.]+x raycast on 1 cores; goal", lines[-1])

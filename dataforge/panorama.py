@@ -114,6 +114,17 @@ def render_equirect(renderer: Renderer, pose: Pose, height: int, width: int, sen
     return faces_to_equirect(rgb, height, width), faces_to_equirect(zdepth_to_range(depth), height, width)
 
 
+def render_equirects(renderer: Renderer, poses: Sequence[Pose], height: int, width: int,
+                     sensor_height: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``render_equirect`` of each pose; a renderer with ``cast_rays`` casts every pose's rays in one call."""
+    if not poses or not isinstance(renderer, RayCaster):
+        return [render_equirect(renderer, pose, height, width, sensor_height) for pose in poses]
+    origins, directions = zip(*(equirect_rays(pose, height, width, sensor_height) for pose in poses))
+    rgb, distance = cast_pixel_rays(renderer, np.stack(origins), np.stack(directions),
+                                    max(math.pi / height, 2.0 * math.pi / width))
+    return list(zip(rgb, distance))
+
+
 @lru_cache(maxsize=8)
 def _range_per_zdepth(face_size: int) -> np.ndarray:
     """(S, S) float32: the length of each face pixel's ray scaled to z = -1, i.e. range / z-depth."""

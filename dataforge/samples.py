@@ -276,9 +276,8 @@ class PoseRenderer:
                 panos = panorama.render_cubemaps(self.renderer, poses, self.pano.face_size, self.sensor_height)
             else:
                 h = self.pano.equirect_height
-                panos = [tuple(a[None] for a in panorama.render_equirect(self.renderer, pose, h, 2 * h,
-                                                                          self.sensor_height))
-                         for pose in poses]
+                panos = [tuple(a[None] for a in pano)
+                         for pano in panorama.render_equirects(self.renderer, poses, h, 2 * h, self.sensor_height)]
             front = panorama.FACE_NAMES.index("front")
             # the level front face is the monocular frame of a pose whose camera is level too
             shares_face = with_panorama and self.mono_is_front_face

@@ -168,3 +168,30 @@ def test_without_a_panorama_the_rows_have_no_panorama_columns(tmp_path):
     assert not [c for c in table.column_names if "pano" in c]
     assert {p["task"] for p in table.column("prompts")[0].as_py()} == {"action"}
     assert decode_image(table.column("rgb")[0].as_py()["bytes"]).shape == (24, 32, 3)
+
+
+def test_a_batch_of_poses_encodes_to_the_same_bytes_on_one_thread_or_many(monkeypatch):
+    """The encoding threads (samples.encoding_pool) change when images are encoded, never their bytes or
+    order: the rows of a build are the same for any thread count."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+    from pathlib import Path
+
+    from dataforge import samples
+
+    recipe = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml")
+    rng = np.random.default_rng(3)
+    rendered = [samples.RenderedPose(rng.integers(0, 256, (24, 32, 3), np.uint8),
+                                     rng.integers(0, 256, (4, 16, 16, 3), np.uint8),
+                                     rng.uniform(0.0, 8.0, (4, 16, 16)).astype(np.float32)) for _ in range(6)]
+
+    def encoded_with(threads):
+        monkeypatch.setattr(samples, "_pool", {"pid": os.getpid(), "pool": ThreadPoolExecutor(threads)})
+        return samples.PoseEncoder(recipe, samples.Timings()).encode(rendered)
+
+    one, many = encoded_with(1), encoded_with(4)
+    assert [pose.rgb["bytes"] for pose in many] == [pose.rgb["bytes"] for pose in one]
+    for images in ("pano_rgb", "pano_depth"):
+        assert [[face["bytes"] for face in getattr(pose, images)] for pose in many] == \
+               [[face["bytes"] for face in getattr(pose, images)] for pose in one]
+    assert [decode_image(pose.rgb["bytes"]).shape for pose in many] == [(24, 32, 3)] * 6

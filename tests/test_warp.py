@@ -198,3 +198,17 @@ def test_the_gpu_benchmark_runs_tiny_on_the_cpu_device():
     assert lines[6].startswith("warp alone, demo house (3576 triangles): ")
     assert "GPU memory: none (CPU device)" in lines[7]
     assert re.match(r"MP3D-size stand-in: warp [\d.]+ samples/s = [\d.]+x raycast on 1 cores; goal", lines[-1])
+
+
+@pytest.mark.slow
+def test_the_kernels_compile_for_a_cuda_gpu_without_one(tmp_path):
+    """NVRTC (in the warp-lang wheel) compiles the module for an H100 (sm_90) here, with no GPU or driver: a
+    kernel that only the CUDA compiler rejects fails on every machine, not first on a GPU node."""
+    import warp
+
+    from dataforge.render import warp_backend
+
+    warp_backend.start_warp()
+    compiled = warp.compile_aot_module(warp_backend, arch=90, module_dir=tmp_path, use_ptx=False)
+    assert [path.suffixes[-2:] for path in compiled] == [[".sm90", ".cubin"]]
+    assert compiled[0].stat().st_size > 0

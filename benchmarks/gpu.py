@@ -116,6 +116,34 @@ def warp_alone(scene_path: Path, device: str, face: int, chunk_poses: int, repea
             "triangles": sum(len(p.faces) for p in scene.parts), **memory}
 
 
+def encoding_alone(scene_path: Path, face: int, poses: int, repeats: int) -> dict[int, float]:
+    """ms per pose to encode a batch of ``poses`` rendered demo-house poses (4 faces and the monocular frame,
+    recipes/demo.yaml's codecs) on 1 thread and on ``samples.ENCODE_THREADS``."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from dataforge import samples
+
+    recipe = load_recipe(DEMO_RECIPE)
+    scene = load_scene(scene_path)
+    rooms = make_house(0).rooms
+    with create_renderer("raycast", scene) as renderer:
+        rendered = []
+        for k in range(poses):
+            pose = Pose([rooms[k % len(rooms)].centre[0], 0.0, rooms[k % len(rooms)].centre[1]], 0.5 * k)
+            rgb, depth = renderer.render(cubemap_views(pose, face, 1.25))
+            rendered.append(samples.RenderedPose(rgb[0], rgb, depth, 0))
+    times = {}
+    for threads in sorted({1, samples.ENCODE_THREADS}):
+        samples._pool.update(pid=os.getpid(), pool=ThreadPoolExecutor(threads))
+        encoder = samples.PoseEncoder(recipe, samples.Timings())
+        started = time.perf_counter()
+        for _ in range(repeats):
+            encoder.encode(rendered)
+        times[threads] = 1e3 * (time.perf_counter() - started) / (repeats * poses)
+    samples._pool.clear()
+    return times
+
+
 def row_text(scene: str, backend: str, workers: int, row: dict | str) -> str:
     if isinstance(row, str):
         return f"{scene:<24} {backend:<22} {workers:>3}  {row}"
@@ -181,6 +209,10 @@ def main():
                       else "GPU memory: none (CPU device)")
             print(f"warp alone, {label} ({alone['triangles']} triangles): {alone['views_per_s']:.0f} views/s, "
                   f"{alone['rays_per_s'] / 1e6:.1f} Mrays/s in launches of 32 views; {memory}", flush=True)
+        encode_ms = encoding_alone(demo_scenes / demo_scene_id(0), face, 8, 1 if args.tiny else 5)
+        print("encoding alone, a batch of 8 poses: " + ", ".join(
+            f"{ms:.1f} ms per pose on {threads} thread{'s' if threads > 1 else ''}" for threads, ms in encode_ms.items()),
+            flush=True)
         for label in ("demo house", "MP3D-size stand-in") if {"warp", "raycast"} <= set(wanted) else ():
             warp_rate, cpu_rate = rates[label, "warp"], rates[label, "raycast"]
             print(f"{label}: warp {warp_rate:.1f} samples/s = {warp_rate / cpu_rate:.1f}x raycast on {cpu_workers} "

@@ -11,7 +11,6 @@ import math
 import multiprocessing
 import subprocess
 import sys
-import tempfile
 import textwrap
 
 import cv2
@@ -24,22 +23,14 @@ from dataforge.geometry import Camera, Pose, View, rotation_x, rotation_y
 from dataforge.panorama import cubemap_views
 from dataforge.render import check_renderer, create_renderer, gl
 from dataforge.scenes import MeshPart, Scene, load_scene
-from dataforge.synthetic import make_house, write_house
+from render_helpers import SENSOR_HEIGHT, demo_house
 
 GL_LINEAR, GL_NEAREST = 0x2601, 0x2600
 GL_REPEAT, GL_CLAMP_TO_EDGE, GL_MIRRORED_REPEAT = 0x2901, 0x812F, 0x8370
-SENSOR_HEIGHT = 1.25
 FACE = Camera(224, 224, 90.0)
 
 
 # --- scenes and measures --------------------------------------------------------------------------------------
-
-
-def demo_house():
-    with tempfile.TemporaryDirectory() as tmp:
-        scene = load_scene(write_house(f"{tmp}/house.glb", seed=0))
-    poses = [Pose([room.centre[0], 0.0, room.centre[1]], 0.7 * k) for k, room in enumerate(make_house(0).rooms)]
-    return scene, [view for pose in poses for view in cubemap_views(pose, 128, SENSOR_HEIGHT)]
 
 
 def textured_glb(path):

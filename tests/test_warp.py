@@ -10,7 +10,6 @@ equirect: hit or miss the same on every pixel, depth within 1.2e-5 m (at 40 m), 
 and equal on 99.59-99.99 % of them.
 """
 import math
-import tempfile
 
 import numpy as np
 import pytest
@@ -20,19 +19,11 @@ from dataforge.geometry import Camera, Pose, View, rotation_x, rotation_y
 from dataforge.panorama import cubemap_views, equirect_rays
 from dataforge.render import check_renderer, create_renderer
 from dataforge.scenes import MeshPart, Scene, load_scene
-from dataforge.synthetic import make_house, write_house
+from render_helpers import SENSOR_HEIGHT, demo_house
 
 pytest.importorskip("warp", reason="the warp backend needs warp-lang (pip install 'dataforge[gpu]')")
 
-SENSOR_HEIGHT = 1.25
 FACE = Camera(224, 224, 90.0)
-
-
-def demo_house():
-    with tempfile.TemporaryDirectory() as tmp:
-        scene = load_scene(write_house(f"{tmp}/house.glb", seed=0))
-    poses = [Pose([room.centre[0], 0.0, room.centre[1]], 0.7 * k) for k, room in enumerate(make_house(0).rooms)]
-    return scene, [view for pose in poses for view in cubemap_views(pose, 128, SENSOR_HEIGHT)]
 
 
 def crates(path):

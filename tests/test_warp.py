@@ -143,11 +143,15 @@ def test_a_build_on_the_cpu_device_records_the_device(tmp_path, eco_small, eco_c
     assert (renderer.name, renderer.devices) == ("warp", (f"warp {_warp_version()} cpu",))
 
 
-def test_a_cuda_device_that_does_not_start_is_one_line_naming_the_setting():
-    import warp
+def cuda_devices() -> int:
+    from dataforge.render import warp_backend
 
-    warp.init()
-    if warp.get_cuda_device_count() > 0:
+    warp_backend.start_warp()
+    return warp_backend.wp.get_cuda_device_count()
+
+
+def test_a_cuda_device_that_does_not_start_is_one_line_naming_the_setting():
+    if cuda_devices() > 0:
         pytest.skip("this machine has a CUDA device")
     scene, _ = checker_floor()
     for start in (lambda: create_renderer("warp", scene), lambda: check_renderer("warp", {})):
@@ -156,6 +160,21 @@ def test_a_cuda_device_that_does_not_start_is_one_line_naming_the_setting():
         assert caught.value.field == "renderer.settings.device"
         assert "cannot start device 'cuda'" in caught.value.message and "device: cpu" in caught.value.message
         assert "\n" not in caught.value.one_line()
+
+
+def test_a_build_asking_for_cuda_where_none_starts_fails_in_one_line_and_writes_nothing(tmp_path, capsys,
+                                                                                      eco_cache, monkeypatch):
+    from build_helpers import run_cli, small_recipe
+
+    if cuda_devices() > 0:
+        pytest.skip("this machine has a CUDA device")
+    monkeypatch.setenv("DATAFORGE_CACHE", str(eco_cache))
+    recipe = small_recipe(tmp_path, {"renderer.name": "warp"})
+    code, errors, _ = run_cli(capsys, "build", recipe)
+    assert code == 2 and len(errors) == 1
+    assert errors[0].startswith(f"dataforge: error: {recipe}: renderer.settings.device: the warp renderer cannot "
+                                "start device 'cuda' (Warp found 0 CUDA devices")
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("device", ["gpu", "cuda:x", 0])

@@ -58,6 +58,13 @@ def agreement_scene(request, scene_textured_glb, tex_transformed_glb):
             "sampler quads": lambda: sampler_quads(tex_transformed_glb[0])}[request.param]()
 
 
+def cuda_devices() -> int:
+    from dataforge.render import warp_backend
+
+    warp_backend.start_warp()
+    return warp_backend.wp.get_cuda_device_count()
+
+
 def assert_same_pixels(expected, actual):
     """``actual`` (RGB, depth or t) is ``expected`` within this module's tolerance."""
     (rgb, depth), (rgb_warp, depth_warp) = expected, actual
@@ -70,9 +77,13 @@ def assert_same_pixels(expected, actual):
     assert (difference == 0).mean() >= 0.995
 
 
-def test_renders_the_pixels_raycast_renders(agreement_scene):
+@pytest.mark.parametrize("device", ["cpu", "cuda"])
+def test_renders_the_pixels_raycast_renders(agreement_scene, device):
+    """On the CPU device everywhere; on a CUDA device where there is one (the same kernels through NVRTC)."""
+    if device == "cuda" and cuda_devices() == 0:
+        pytest.skip("no CUDA device here")
     scene, views = agreement_scene
-    with create_renderer("raycast", scene) as raycast, create_renderer("warp", scene, device="cpu") as warp:
+    with create_renderer("raycast", scene) as raycast, create_renderer("warp", scene, device=device) as warp:
         expected, actual = raycast.render(views), warp.render(views)
     assert actual[0].shape == expected[0].shape and actual[0].dtype == np.uint8
     assert actual[1].shape == expected[1].shape and actual[1].dtype == np.float32
@@ -141,13 +152,6 @@ def test_a_build_on_the_cpu_device_records_the_device(tmp_path, eco_small, eco_c
     assert summary.shards >= 2 and summary.samples > 0
     renderer = DatasetDescription.read(summary.out_dir).renderer  # each worker's device, once
     assert (renderer.name, renderer.devices) == ("warp", (f"warp {_warp_version()} cpu",))
-
-
-def cuda_devices() -> int:
-    from dataforge.render import warp_backend
-
-    warp_backend.start_warp()
-    return warp_backend.wp.get_cuda_device_count()
 
 
 def test_a_cuda_device_that_does_not_start_is_one_line_naming_the_setting():

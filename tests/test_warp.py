@@ -1,9 +1,8 @@
 """The warp backend (NVIDIA Warp kernels, run here on their CPU device) against the ray caster: the same pixels.
 
 Both cast every pixel-centre ray, take the nearest hit from either side and shade it with the same tables
-and arithmetic, so they differ only by float rounding in the ray-triangle test (Embree's and Warp's) and in
-the kernels' float operations (the compiler may fuse a multiply and an add). The tolerance: hit or miss the same
-on at least 99.99 % of pixels, depth within 1e-4 m where both hit, RGB within 1 on at least 99.99 % of the
+and arithmetic, so they differ only by float rounding in the ray-triangle tests (Embree's and Warp's
+barycentric coordinates). The tolerance: hit or miss the same on at least 99.99 % of pixels, depth within 1e-4 m where both hit, RGB within 1 on at least 99.99 % of the
 pixels and equal on at least 99.5 %. Measured (Warp 1.20.1, CPU device) on the demo house, a glb with node
 transforms, glTF samplers of every kind, a far checker floor, without mipmaps, supersampled and in a ray-cast
 equirect: hit or miss the same on every pixel, depth within 1.2e-5 m (at 40 m), RGB within 1 on every pixel

@@ -40,6 +40,9 @@ except ImportError as err:
                                           "pip install 'dataforge[gpu]' (or warp-lang), or use renderer.name: "
                                           "raycast") from None
 
+# No fused multiply-adds (CUDA's default): numpy and OpenCV round each product, and so do these kernels.
+wp.set_module_options({"fuse_fp": False})
+
 REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT = wp.constant(0), wp.constant(1), wp.constant(2)
 _WRAPS = {"repeat": REPEAT, "clamp_to_edge": CLAMP_TO_EDGE, "mirrored_repeat": MIRRORED_REPEAT}
 NO_HIT_T = wp.constant(1.0e30)  # farthest hit searched, in units of the ray direction's length

@@ -158,7 +158,8 @@ def main():
     parser.add_argument("--tiny", action="store_true", help="seconds, not minutes: 32 px, 1 episode, 1 worker")
     parser.add_argument("--episodes", type=int, default=24, help="episodes each build renders")
     parser.add_argument("--gpu-workers", type=int, default=None,
-                        help="warp build workers, all on the one device (default: half the cores, at most 8)")
+                        help="warp build workers, all on the one device (default: one per core, at most 16: "
+                             "encoding and rows take CPU time that a GPU does not)")
     parser.add_argument("--backends", default="warp,gl,raycast", help="comma-separated, of warp, gl, raycast")
     parser.add_argument("--keep", action="store_true", help="keep the benchmark files")
     args = parser.parse_args()
@@ -167,7 +168,7 @@ def main():
     episodes = 1 if args.tiny else args.episodes
     wanted = args.backends.split(",")
     cpu_workers = 1 if args.tiny else cores
-    gpu_workers = 1 if args.tiny else (args.gpu_workers or max(1, min(8, cores // 2)))
+    gpu_workers = 1 if args.tiny else (args.gpu_workers or min(16, cores))
     subdivisions = 1 if args.tiny else 3
 
     try:

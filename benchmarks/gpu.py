@@ -4,7 +4,7 @@
     python benchmarks/gpu.py --device cpu --tiny   # the same run in seconds, Warp's CPU device (a test runs it)
 
 It prints the device, then for the demo house and an MP3D-size stand-in (the demo house tiled 2 x 2, every
-triangle subdivided 3 times: about 0.9 M triangles), the samples/s of a build (recipes/demo.yaml at 224 px,
+triangle subdivided 3 times: about 0.9 M triangles; its 10 textures enlarged to 2048 x 2048), the samples/s of a build (recipes/demo.yaml at 224 px,
 the same episodes) with ``warp`` on the device, ``gl`` (where an EGL context starts: NVIDIA's EGL on a GPU
 machine, llvmpipe elsewhere) and ``raycast`` on all CPU cores, side by side, each with its time split per
 sample (render, encode, write: milliseconds summed over the build's workers; "other" is the rest of the
@@ -41,17 +41,25 @@ from dataforge.synthetic import demo_scene_id, make_house, write_demo
 STAGES = ("render", "encode", "write")
 
 
-def write_standin(demo_glb: Path, path: Path, subdivisions: int, tiles: int = 2) -> Path:
-    """The demo house with every triangle subdivided ``subdivisions`` times (x 4 each), tiled ``tiles`` x
-    ``tiles`` (tile (0, 0) where the house was, so its episodes still walk inside it), as a glb at ``path``."""
+def write_standin(demo_glb: Path, path: Path, subdivisions: int, texture_px: int | None, tiles: int = 2) -> Path:
+    """The demo house with every triangle subdivided ``subdivisions`` times (x 4 each), its textures enlarged
+    to ``texture_px`` square (None: as they are), tiled ``tiles`` x ``tiles`` (tile (0, 0) where the house
+    was, so its episodes still walk inside it), as a glb at ``path``."""
     import trimesh
+    from PIL import Image
 
     house = trimesh.load(demo_glb, force="scene")
     (x0, _, z0), (x1, _, z1) = house.bounds
-    dense = {}
+    dense, enlarged = {}, {}
     for name, mesh in house.geometry.items():
         for _ in range(subdivisions):
             mesh = mesh.subdivide()
+        material = getattr(mesh.visual, "material", None)
+        image = getattr(material, "baseColorTexture", None)
+        if texture_px and image is not None:
+            if id(image) not in enlarged:
+                enlarged[id(image)] = image.resize((texture_px, texture_px), Image.BILINEAR)
+            material.baseColorTexture = enlarged[id(image)]
         dense[name] = mesh
     town = trimesh.Scene()
     for i in range(tiles):
@@ -180,7 +188,8 @@ def main():
     with bench_dir("gpu", args.keep) as root:
         demo_scenes, episodes_dir = write_demo(root / "demo", seed=0, num_episodes=episodes, up_axis="y")
         standin_scenes = root / "standin"
-        write_standin(demo_scenes / demo_scene_id(0), standin_scenes / demo_scene_id(0), subdivisions)
+        write_standin(demo_scenes / demo_scene_id(0), standin_scenes / demo_scene_id(0), subdivisions,
+                      None if args.tiny else 2048)
         recipe = benchmark_recipe(root / "recipe.yaml", episodes_dir, face)
         gl_device = gl_error = None
         if "gl" in wanted:

@@ -64,6 +64,17 @@ def render_cubemap(renderer: Renderer, pose: Pose, face_size: int, sensor_height
     return renderer.render(cubemap_views(pose, face_size, sensor_height, faces))
 
 
+def render_cubemaps(renderer: Renderer, poses: Sequence[Pose], face_size: int,
+                    sensor_height: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``render_cubemap`` of each pose, every face of every pose in one ``render`` call (a GPU backend casts
+    them in one launch)."""
+    if not poses:
+        return []
+    rgb, depth = renderer.render([view for pose in poses for view in cubemap_views(pose, face_size, sensor_height)])
+    faces = len(FACE_NAMES)
+    return [(rgb[i:i + faces], depth[i:i + faces]) for i in range(0, len(rgb), faces)]
+
+
 @lru_cache(maxsize=8)
 def equirect_directions(height: int, width: int) -> np.ndarray:
     """(H, W, 3) float32 unit ray directions through the equirect's pixel centres, camera frame (read-only)."""
@@ -101,6 +112,17 @@ def render_equirect(renderer: Renderer, pose: Pose, height: int, width: int, sen
     face_size = face_size or math.ceil(width / math.pi)
     rgb, depth = render_cubemap(renderer, pose, face_size, sensor_height, CUBE_FACES)
     return faces_to_equirect(rgb, height, width), faces_to_equirect(zdepth_to_range(depth), height, width)
+
+
+def render_equirects(renderer: Renderer, poses: Sequence[Pose], height: int, width: int,
+                     sensor_height: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``render_equirect`` of each pose; a renderer with ``cast_rays`` casts every pose's rays in one call."""
+    if not poses or not isinstance(renderer, RayCaster):
+        return [render_equirect(renderer, pose, height, width, sensor_height) for pose in poses]
+    origins, directions = zip(*(equirect_rays(pose, height, width, sensor_height) for pose in poses))
+    rgb, distance = cast_pixel_rays(renderer, np.stack(origins), np.stack(directions),
+                                    max(math.pi / height, 2.0 * math.pi / width))
+    return list(zip(rgb, distance))
 
 
 @lru_cache(maxsize=8)

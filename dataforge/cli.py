@@ -124,15 +124,20 @@ EXPORT_EXAMPLES = """examples:
   dataforge export build/r2r --to lerobot exports/r2r_lerobot     # a LeRobot v3.0 dataset
   dataforge export build/r2r --to navila exports/r2r_navila        # NaVILA: <split>/annotations.json + frames
   dataforge export build/r2r --to streamvln exports/r2r_streamvln  # needs the build's frames table
+  dataforge export build/r2r --to internnav exports/r2r_internnav  # frames table and depth.raw_mm
 OUT is written whole or not at all; an existing OUT is replaced only with --overwrite. More formats come from
 packages declaring an entry point in the group dataforge.exporters."""
 
 
 def _cmd_export(args) -> int:
-    from .exports import export
+    from .exports import export, trainer_mismatch
 
-    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet)} "
+    options = {"fps": args.fps} if args.fps is not None else {}
+    print(f"{export(args.dataset, args.to, args.out, overwrite=args.overwrite, progress=not args.quiet, **options)} "
           f"-> {args.out}")
+    mismatch = trainer_mismatch(args.dataset, args.to)
+    if mismatch is not None:
+        print(f"dataforge: warning: {mismatch}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -179,12 +184,16 @@ def _at_least_one(text: str) -> int:
     return number
 
 
+# -q quiets the chatter, not the answer: the result a command prints on stdout stays
+QUIET_HELP = "no progress bar; log warnings and errors only (the command's result is still printed)"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dataforge", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"dataforge {_version()}")
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output: -v debug from dataforge, -vv also from the libraries used")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
+    parser.add_argument("-q", "--quiet", action="store_true", help=QUIET_HELP)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     build = commands.add_parser("build", help="build a dataset from a recipe", epilog=BUILD_EXAMPLES,
@@ -227,18 +236,19 @@ def _parser() -> argparse.ArgumentParser:
                         help="the format to write: %(choices)s")
     export.add_argument("out", help="output folder")
     export.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    export.add_argument("--fps", type=int, help="frames per second of the lerobot and internnav exports' "
+                                                "timestamps (default 1)")
     export.set_defaults(run=_cmd_export)
 
     for command in commands.choices.values():  # -v / -q also work after the command's name
         command.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
                              help="more log output (-vv also from the libraries used)")
-        command.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
-                             help="no progress bar, warnings only")
+        command.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help=QUIET_HELP)
     return parser
 
 
 def _configure_logging(verbose: int, quiet: bool) -> None:
-    """Warnings only with -q; else info, -v debug from dataforge, -vv debug from every library too."""
+    """Log warnings and errors only with -q; else info, -v debug from dataforge, -vv debug from every library too."""
     level = logging.WARNING if quiet else logging.DEBUG if verbose >= 2 else logging.INFO
     # the handler filters too: a library logger set to DEBUG (scenes.py does so for trimesh) must not leak
     handler = logging.StreamHandler()

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -184,7 +186,8 @@ def frame_features(recipe) -> list[Feature]:
         POSITION,
         ROTATION,
         image("rgb", "monocular RGB frame at this pose (as steps.rgb)"),
-    ]
+    ] + ([image("depth_mm", "monocular depth at this pose: z-depth, 16-bit PNG, millimetres, 0 = no hit "
+                            "(depth.raw_mm)")] if recipe.depth.raw_mm else [])
 
 
 def panorama_features(recipe) -> list[Feature]:
@@ -218,13 +221,15 @@ def reasoning_features(recipe) -> list[Feature]:
 
 @dataclass
 class RenderedPose:
-    """What one pose looks like: ``rgb`` (H, W, 3) uint8 monocular frame, ``pano_rgb`` (F, h, w, 3) uint8 and
-    ``pano_depth`` (F, h, w) float32 metres (faces: z-depth; equirect: range), F = 4 faces or 1 equirect."""
+    """What one pose looks like: ``rgb`` (H, W, 3) uint8 monocular frame and ``depth`` (H, W) float32 its
+    z-depth in metres, ``pano_rgb`` (F, h, w, 3) uint8 and ``pano_depth`` (F, h, w) float32 metres (faces:
+    z-depth; equirect: range), F = 4 faces or 1 equirect."""
 
     rgb: np.ndarray
     pano_rgb: np.ndarray
     pano_depth: np.ndarray
     rgb_is_face: int | None = None  # the pano face that ``rgb`` is, so it is encoded once
+    depth: np.ndarray | None = None
 
 
 @dataclass
@@ -235,10 +240,13 @@ class EncodedPose:
     pano_rgb: list[dict]
     pano_depth: list[dict]
     pano_depth_mm: list[dict]
+    depth_mm: dict | None = None  # the monocular depth, where table frames keeps it (depth.raw_mm)
 
     @property
     def nbytes(self) -> int:
-        return sum(len(img["bytes"]) for img in [self.rgb, *self.pano_rgb, *self.pano_depth, *self.pano_depth_mm])
+        mono_depth = [self.depth_mm] if self.depth_mm is not None else []
+        return sum(len(img["bytes"]) for img in [self.rgb, *mono_depth, *self.pano_rgb, *self.pano_depth,
+                                                 *self.pano_depth_mm])
 
 
 def render_key(recipe) -> str:
@@ -271,22 +279,22 @@ class PoseRenderer:
             if not (self.pano.enabled and with_panorama):
                 panos = [(np.empty((0, 1, 1, 3), np.uint8), np.empty((0, 1, 1), np.float32))] * len(poses)
             elif self.pano.format == "cubemap":
-                panos = [panorama.render_cubemap(self.renderer, pose, self.pano.face_size, self.sensor_height)
-                         for pose in poses]
+                panos = panorama.render_cubemaps(self.renderer, poses, self.pano.face_size, self.sensor_height)
             else:
                 h = self.pano.equirect_height
-                panos = [tuple(a[None] for a in panorama.render_equirect(self.renderer, pose, h, 2 * h,
-                                                                          self.sensor_height))
-                         for pose in poses]
+                panos = [tuple(a[None] for a in pano)
+                         for pano in panorama.render_equirects(self.renderer, poses, h, 2 * h, self.sensor_height)]
             front = panorama.FACE_NAMES.index("front")
             # the level front face is the monocular frame of a pose whose camera is level too
             shares_face = with_panorama and self.mono_is_front_face
             faces = [front if shares_face and pose.pitch + self.mount_pitch == 0.0 else None for pose in poses]
             views = [sensor_view(pose, self.camera, self.sensor_height, self.mount_pitch)
                      for pose, face in zip(poses, faces) if face is None]
-            frames = iter(self.renderer.render(views)[0] if views else ())
-            mono = [rgb[face] if face is not None else next(frames) for (rgb, _), face in zip(panos, faces)]
-        return [RenderedPose(m, rgb, depth, face) for m, (rgb, depth), face in zip(mono, panos, faces)]
+            frames, depths = (iter(images) for images in (self.renderer.render(views) if views else ((), ())))
+            mono = [(rgb[face], depth[face]) if face is not None else (next(frames), next(depths))
+                    for (rgb, depth), face in zip(panos, faces)]
+        return [RenderedPose(m, rgb, depth, face, m_depth)
+                for (m, m_depth), (rgb, depth), face in zip(mono, panos, faces)]
 
 
 class PoseEncoder:
@@ -300,6 +308,7 @@ class PoseEncoder:
     def __init__(self, recipe, timings: Timings):
         self.images = recipe.images
         self.raw_mm = recipe.depth.raw_mm
+        self.mono_mm = recipe.depth.raw_mm and recipe.writes_frames_table
         self.encoding = depth_encoding(recipe)
         self.timings = timings
 
@@ -312,12 +321,15 @@ class PoseEncoder:
                                  self._encode_depth, rendered)
             raw = self._shared(shared, ("mm",), self._encode_mm, rendered) if self.raw_mm \
                 else [[] for _ in rendered]
-        return [EncodedPose(mono, faces, d, mm) for (mono, faces), d, mm in zip(rgb, depth, raw)]
+            mono_mm = self._shared(shared, ("mono mm",), self._encode_mono_mm, rendered) if self.mono_mm \
+                else [None] * len(rendered)
+        return [EncodedPose(mono, faces, d, mm, m) for (mono, faces), d, mm, m in zip(rgb, depth, raw, mono_mm)]
 
     @staticmethod
     def _shared(shared: dict, key: tuple, encode_one, rendered: list[RenderedPose]) -> list:
         if key not in shared:
-            shared[key] = [encode_one(r) for r in rendered]
+            shared[key] = list(encoding_pool().map(encode_one, rendered)) if len(rendered) > 1 \
+                else [encode_one(r) for r in rendered]
         return shared[key]
 
     def _encode_rgb(self, r: RenderedPose) -> tuple[dict, list[dict]]:
@@ -332,9 +344,26 @@ class PoseEncoder:
     def _encode_mm(self, r: RenderedPose) -> list[dict]:
         return [self._image(depth_codec.encode_mm(d), "png") for d in r.pano_depth]
 
+    def _encode_mono_mm(self, r: RenderedPose) -> dict:
+        return self._image(depth_codec.encode_mm(r.depth), "png")
+
     def _image(self, pixels: np.ndarray, codec: str) -> dict:
         quality = None if codec == "png" else self.images.quality
         return _image_value(encode_image(pixels, codec, quality))
+
+
+# Threads per process that encode a batch's poses in parallel: cv2.imencode and numpy release the GIL, so a
+# worker whose renderer is fast (a GPU) is not held up by its JPEG / PNG encoding. Results keep the poses'
+# order, so the bytes do not depend on the count.
+ENCODE_THREADS = min(16, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+_pool: dict = {}
+
+
+def encoding_pool() -> ThreadPoolExecutor:
+    """This process's encoding threads (a forked child makes its own: threads do not survive a fork)."""
+    if _pool.get("pid") != os.getpid():
+        _pool.update(pid=os.getpid(), pool=ThreadPoolExecutor(ENCODE_THREADS, thread_name_prefix="encode"))
+    return _pool["pool"]
 
 
 def _image_value(data: bytes) -> dict:
@@ -433,7 +462,9 @@ def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[
         rows.append(({"sample_id": f"{episode.split}/{episode.episode_id}/f{f}", **episode_values(episode),
                       "frame_index": f, "action": int(episode.actions[f - 1]) if f else -1,
                       "step": steps[f], "position": pose.position.tolist(),
-                      "rotation": pose.quaternion.tolist(), "rgb": rgb}, len(rgb["bytes"])))
+                      "rotation": pose.quaternion.tolist(), "rgb": rgb,
+                      **({"depth_mm": encoded[f].depth_mm} if recipe.depth.raw_mm else {})},
+                     len(rgb["bytes"]) + (len(encoded[f].depth_mm["bytes"]) if recipe.depth.raw_mm else 0)))
     return rows
 
 

@@ -46,7 +46,7 @@ def measure(name: str, scene: Scene, starts: np.ndarray, goals: np.ndarray) -> N
     NavGrid.build(Collider(scene, AgentConfig()), scene.bounds)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    held = grid.cells.nbytes + grid.columns.nbytes + grid.layers.nbytes + sum(
+    held = grid.cells.nbytes + grid.layers.nbytes + sum(
         a.nbytes for a in (grid.graph.data, grid.graph.indices, grid.graph.indptr))
     began = time.perf_counter()
     lengths = [grid.geodesic_distance(s, g) for s, g in zip(starts, goals)]

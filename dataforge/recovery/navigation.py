@@ -6,8 +6,9 @@
     grid.snap(points), grid.floor_heights(points)   # the nearest free cell; the floor under each point
 
 Cells lie CELL_M apart in x and z over the scene's bounds. Each (x, z) column holds a cell on every surface
-the body can stand on (``Collider.floor_layers``: rays cast down through all layers, surfaces no steeper than
-45 degrees with the body's height of headroom), free where the body's cylinder fits (``Collider.fits``).
+the body can stand on (``Collider.floor_layers``: rays cast down through all layers, surfaces facing up no
+steeper than 45 degrees with the body's height of headroom), free where the body's cylinder fits
+(``Collider.fits``).
 Free cells of 8-connected neighbouring columns are linked where their heights differ by at most
 ``max_climb_m`` (so treads of a stair link, a floor and the ceiling below it do not), weighted by the 3-D
 distance between them. Distances are Dijkstra's over that graph (scipy.sparse.csgraph), then the route is
@@ -32,7 +33,7 @@ from dataforge.scenes import Scene
 
 CELL_M = 0.05            # metres between cells (habitat-sim's NavMeshSettings.cell_size)
 CLEARANCE_BATCH = 65536  # cells whose clearance is measured at once (bounds the query's memory)
-LINE_SAMPLE_M = CELL_M / 2
+LINE_SAMPLE_M = CELL_M / 2  # metres between the samples of a straight line checked for walking
 GOAL_CACHE = 8           # Dijkstra trees kept per grid, by goal cell
 
 
@@ -40,16 +41,15 @@ GOAL_CACHE = 8           # Dijkstra trees kept per grid, by goal cell
 class NavGrid:
     """Free floor cells of a scene for one body.
 
-    cells: (C, 3) floor points of the free cells; columns: (C,) the flat (x, z) column index of each
-    (``ix * shape[1] + iz``); layers: (X*Z, L) the cells of each column top down, -1 past the last;
-    origin: (2,) the (x, z) of column (0, 0); graph: (C, C) metres between linked cells (upper triangle).
+    cells: (C, 3) floor points of the free cells; layers: (X*Z, L) the cells of each (x, z) column (flat
+    index ``ix * shape[1] + iz``) top down, -1 past the last; origin: (2,) the (x, z) of column (0, 0);
+    graph: (C, C) metres between linked cells (each pair once).
     """
 
     body: AgentConfig
     origin: np.ndarray
     shape: tuple[int, int]
     cells: np.ndarray
-    columns: np.ndarray
     layers: np.ndarray
     graph: csr_matrix
     _trees: dict = field(default_factory=dict, repr=False)
@@ -86,8 +86,7 @@ class NavGrid:
                                for i in range(0, len(points), CLEARANCE_BATCH)] or [np.zeros(0, bool)])
         cells, columns = points[free], column[free]
         layers = _column_layers(columns, shape[0] * shape[1])
-        return cls(collider.body, low, shape, cells, columns,
-                   layers, _link(cells, layers, shape, collider.body.max_climb_m))
+        return cls(collider.body, low, shape, cells, layers, _link(cells, layers, shape, collider.body.max_climb_m))
 
     # ------------------------------------------------------------------ queries
 

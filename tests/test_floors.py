@@ -157,10 +157,10 @@ def test_the_follower_refuses_a_pose_with_no_floor_under_it(scene_floors):
 
 # ---------------------------------------------------------------------------------------------- recovery
 
-def recovery_counts(folder, capsys, scene_floors, kind, rollouts) -> dict:
+def recovery_counts(folder, capsys, scene_floors, kind, rollouts, overrides=None) -> dict:
     """meta/info.json's recovery counts of a build of the ``kind`` scene's R2R-CE episodes with recovery."""
-    recipe = floors_recipe(folder, scene_floors, kind, fmt="r2r_ce",
-                           overrides={"recovery.enabled": True, "recovery.rollouts": rollouts})
+    recipe = floors_recipe(folder, scene_floors, kind, fmt="r2r_ce", overrides={
+        "recovery.enabled": True, "recovery.rollouts": rollouts, **(overrides or {})})
     code, err, _ = run_cli(capsys, "build", recipe)
     assert code == 0, err
     return json.loads((folder / "out" / "meta" / "info.json").read_text())["recovery"]["counts"]
@@ -173,6 +173,8 @@ def test_recovery_on_a_step_too_high_says_where_the_body_cannot_follow(tmp_path,
     assert all("climbing at most 0.2 m" in line for line in counts["no_route_at"])
 
 
-def test_recovery_rollouts_on_the_stairs_are_all_kept(tmp_path, capsys, scene_floors):
-    counts = recovery_counts(tmp_path, capsys, scene_floors, "straight", rollouts=1)
+@pytest.mark.parametrize("kind, max_climb_m", [("straight", 0.2), ("landing", 0.2), ("landing", 0.3)])
+def test_recovery_rollouts_on_the_stairs_are_all_kept(tmp_path, capsys, scene_floors, kind, max_climb_m):
+    counts = recovery_counts(tmp_path, capsys, scene_floors, kind, rollouts=1,
+                             overrides={"recovery.agent.max_climb_m": max_climb_m})
     assert counts["kept"] == 2 and counts["dropped"] == {} and counts["no_route_at"] == []

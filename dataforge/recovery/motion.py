@@ -29,8 +29,12 @@ MAX_SLOPE_DEG = 45.0   # steepest surface the body stands on (habitat-sim's NavM
 # the axes and the cube's diagonals, for telling a point inside geometry from one in free space
 PROBE_DIRECTIONS = np.vstack([np.vstack([np.eye(3), -np.eye(3)]),
                               np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).reshape(3, -1).T / math.sqrt(3)])
-PROBE_DOWN = 4         # the row of PROBE_DIRECTIONS pointing straight down
 PROBE_REACH_M = 0.5    # how near the backs of surfaces around a camera inside a mesh are
+# where rays straight down start around a camera, in body radii: the axis and four points half a radius off
+DOWN_OFFSETS = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, -0.5]])
+# metres a pose's feet may be under the floor (habitat's navmesh follows the surface within 0.2 m, its
+# detail_sample_max_error, and runs under stair nosings) before the floor counts as above its knees
+FLOOR_SLACK_M = 0.2
 LAYER_GAP = 1e-3       # metres below a surface that the search for the next one down starts
 
 
@@ -153,19 +157,25 @@ class Collider:
         """(N,) bool: each camera (N, 3), ``above_feet_m`` over the feet of its body, is inside the scene's
         geometry, under all of it, or over feet that stand inside geometry: at least half the
         PROBE_DIRECTIONS rays from it meet the back of a surface within PROBE_REACH_M (inside a closed mesh;
-        the reach keeps a scene whose triangles all face away, seen from the room, from counting), or the
-        ray straight down meets nothing, or meets a surface on the body's axis above ``max_climb_m`` over
-        the feet (the body keeps that free wherever it stands, as it keeps its clearance). Such a camera
-        renders the inside of a mesh or the underside of a floor, never a view from where the agent stands."""
+        the reach keeps a scene whose triangles all face away, seen from the room, from counting), or none
+        of the DOWN_OFFSETS rays straight down meets anything (under everything: a crack in a mesh lets one
+        through, not five), or every one meets a surface on the body's axis more than ``max_climb_m`` plus
+        FLOOR_SLACK_M over the feet (the body keeps that free wherever it stands). Such a camera renders the
+        inside of a mesh or the underside of a floor, never a view from where the agent stands."""
         cameras = np.asarray(cameras, dtype=np.float64).reshape(-1, 3)
-        rays = np.concatenate(np.broadcast_arrays(cameras[:, None, :], PROBE_DIRECTIONS[None]), axis=2)
-        hit = self._scene.cast_rays(o3d.core.Tensor(rays.reshape(-1, 6).astype(np.float32)), nthreads=self.threads)
-        t = hit["t_hit"].numpy().astype(np.float64).reshape(len(cameras), len(PROBE_DIRECTIONS))
-        normals = hit["primitive_normals"].numpy().reshape(*t.shape, 3)
-        backs = ((t <= PROBE_REACH_M) & (np.einsum("npk,pk->np", normals, PROBE_DIRECTIONS) > 0)).sum(axis=1)
-        down = t[:, PROBE_DOWN]
-        return ((2 * backs >= len(PROBE_DIRECTIONS)) | ~np.isfinite(down)
-                | (down < above_feet_m - self.body.max_climb_m - TOLERANCE))
+        around = np.concatenate(np.broadcast_arrays(cameras[:, None, :], PROBE_DIRECTIONS[None]), axis=2)
+        down = np.concatenate(np.broadcast_arrays(cameras[:, None, :] + self.body.radius_m * DOWN_OFFSETS,
+                                                  np.array([0.0, -1.0, 0.0])), axis=2)
+        rays = np.concatenate([around, down], axis=1).reshape(-1, 6).astype(np.float32)
+        hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)
+        t = hit["t_hit"].numpy().astype(np.float64).reshape(len(cameras), -1)
+        normals = hit["primitive_normals"].numpy().reshape(*t.shape, 3)[:, :len(PROBE_DIRECTIONS)]
+        t_around, t_down = t[:, :len(PROBE_DIRECTIONS)], t[:, len(PROBE_DIRECTIONS):]
+        facing = np.einsum("npk,pk->np", normals, PROBE_DIRECTIONS)
+        backs = ((t_around <= PROBE_REACH_M) & (facing > 0)).sum(axis=1)
+        floor = np.where(np.isfinite(t_down), t_down, -np.inf).max(axis=1)   # the farthest: nearest the feet
+        knees = above_feet_m - self.body.max_climb_m - FLOOR_SLACK_M
+        return (2 * backs >= len(PROBE_DIRECTIONS)) | ~np.isfinite(floor) | (floor < knees - TOLERANCE)
 
     def line_of_sight(self, starts, ends) -> np.ndarray:
         """(N,) bool: rays from ``starts`` (N, 3) to ``ends`` (N, 3) at every body height hit nothing. A quick

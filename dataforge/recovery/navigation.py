@@ -59,9 +59,9 @@ class NavGrid:
     # ------------------------------------------------------------------ construction
 
     @classmethod
-    def for_scene(cls, scene: Scene, body: AgentConfig = AgentConfig()) -> NavGrid:
+    def for_scene(cls, scene: Scene, body: AgentConfig = AgentConfig(), threads: int = 1) -> NavGrid:
         """The grid of ``scene`` for ``body``, built once per Scene object and body (the last two scenes are
-        kept, as ``scenes.get_scene`` keeps two)."""
+        kept, as ``scenes.get_scene`` keeps two) with ``threads`` ray-casting threads (0 = all cores)."""
         for ref, grids in _GRIDS:
             if ref() is scene:
                 break
@@ -70,7 +70,7 @@ class NavGrid:
             _GRIDS.insert(0, (weakref.ref(scene), grids))
             del _GRIDS[_GRID_CACHE_SIZE:]
         if body not in grids:
-            grids[body] = cls.build(Collider(scene, body), scene.bounds)
+            grids[body] = cls.build(Collider(scene, body, threads), scene.bounds)
         return grids[body]
 
     @classmethod

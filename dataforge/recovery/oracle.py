@@ -44,7 +44,7 @@ class Oracle:
         self.goal = np.asarray(episode.goal, dtype=np.float64)
         self.points, self.cost_after = resample_path(path_to_goal(episode), PATH_SPACING)
         self._memo: tuple[tuple, tuple[np.ndarray | None, int]] | None = None
-        self.grid = NavGrid.for_scene(collider.scene, collider.body)
+        self.grid = NavGrid.for_scene(collider.scene, collider.body, collider.threads)
 
     def unreachable(self, start) -> str | None:
         """Where the body cannot follow the path from ``start`` (3,): the first leg between consecutive path

@@ -48,3 +48,9 @@ def is_out_of_space(err: BaseException) -> bool:
     if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
         return True
     return isinstance(err, OSError) and any(os.strerror(code) in str(err) for code in (errno.ENOSPC, errno.EDQUOT))
+
+
+class PolicyError(InputError):
+    """A policy in the closed loop (``dagger.policy``) raised, did not answer in time or answered with an
+    unknown action: one line naming the policy and the episode, exit code 2, never skipped (``on_error: skip``
+    skips bad episodes, not a broken policy)."""

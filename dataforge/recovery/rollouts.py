@@ -43,7 +43,8 @@ class Rollout:
     episode: the rollout as an Episode (source "recovery", episode_id "<episode_id>-r<k>"): ``poses`` are the
         recorded poses before each primitive (the last is where it stopped), ``actions`` the primitives taken.
     labels: the oracle's primitive at each pose (``len == len(episode.actions)``, the last is STOP).
-    progress: the oracle's progress along the path at each pose, before it decides there (its label).
+    progress: the oracle's progress along the path at each pose, before it decides there (its label); a
+        closed-loop (dagger) rollout adds one, its progress after deciding at the last pose.
     deviations: the deviation kind in progress at each primitive, None where there was none.
     oracle: the episode's expert, bound to the scene, for planning labels from the recorded poses.
     """
@@ -165,13 +166,7 @@ def perturbed_walk(oracle: Oracle, start: Pose, config: RecoveryConfig, rng: np.
     while len(actions) < config.max_steps:
         progress.append(now)
         label, now = oracle.act(pose, now)
-        if burst is not None and not burst.goes_on(label):
-            burst = None
-        if burst is None and rng.random() < config.beta:
-            burst = Deviation.start(label, config, rng)
-        action, kind = (label, None) if burst is None else (burst.action, burst.kind)
-        if burst is not None:
-            burst = burst.advance(label)
+        action, kind, burst = deviate(burst, label, config, rng)
         poses.append(pose)
         actions.append(action)
         labels.append(label)
@@ -181,6 +176,20 @@ def perturbed_walk(oracle: Oracle, start: Pose, config: RecoveryConfig, rng: np.
             return ((poses, actions, labels, progress, kinds), None) if at_goal else (None, "no_route")
         pose = oracle.step(pose, action)
     return None, "max_steps"
+
+
+def deviate(burst: Deviation | None, label: int, config: RecoveryConfig, rng: np.random.Generator) \
+        -> tuple[int, str | None, Deviation | None]:
+    """One step of a perturbed expert whose action here is ``label``, inside the deviation ``burst`` (None:
+    none in progress): ``(action taken, deviation kind or None, the deviation after this step)``. Outside a
+    deviation one starts with probability ``config.beta``."""
+    if burst is not None and not burst.goes_on(label):
+        burst = None
+    if burst is None and rng.random() < config.beta:
+        burst = Deviation.start(label, config, rng)
+    if burst is None:
+        return label, None, None
+    return burst.action, burst.kind, burst.advance(label)
 
 
 @dataclass(frozen=True)

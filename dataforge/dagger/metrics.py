@@ -1,0 +1,80 @@
+"""Closed-loop metrics of one rollout, as VLN-CE defines them (habitat_extensions/measures.py and habitat-lab's
+nav measures), over the positions the agent visited and their distances to the goal:
+
+- ``distance_to_goal`` (navigation error): the geodesic distance from where the agent ended to the goal;
+- ``success``: 1 when the agent called STOP less than ``success_distance_m`` (3 m) from the goal, else 0;
+- ``oracle_success``: 1 when any visited position was less than ``success_distance_m`` from the goal;
+- ``spl``: success * d0 / max(d0, path_length), d0 the geodesic distance from the start to the goal;
+- ``ndtw``: exp(-DTW(path, reference) / (|reference| * d_th)), d_th = ``success_distance_m``, DTW with
+  Euclidean point distances over the path without repeated consecutive positions (Ilharco et al. 2019);
+- ``sdtw``: success * ndtw;
+- ``path_length``: the sum of Euclidean distances between consecutive positions, metres;
+- ``steps``: the actions taken, STOP included (VLN-CE's steps_taken).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SUCCESS_DISTANCE_M = 3.0  # VLN-CE's SUCCESS_DISTANCE (and nDTW's d_th)
+
+
+def path_length_m(positions) -> float:
+    """Metres along the polyline ``positions`` (N, 3)."""
+    points = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def without_repeats(positions) -> np.ndarray:
+    """(M, 3) ``positions`` without a position equal to the one before it (turns in place, blocked steps)."""
+    points = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    keep = np.ones(len(points), bool)
+    keep[1:] = np.any(points[1:] != points[:-1], axis=1)
+    return points[keep]
+
+
+def dtw_m(path, reference) -> float:
+    """Dynamic time warping distance (metres) between ``path`` (N, 3) and ``reference`` (M, 3): the least sum
+    of Euclidean distances over a monotone alignment of both from first to last point."""
+    a = np.asarray(path, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(reference, dtype=np.float64).reshape(-1, 3)
+    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    total = np.full((len(a) + 1, len(b) + 1), np.inf)
+    total[0, 0] = 0.0
+    for i in range(1, len(a) + 1):
+        row, above = total[i], total[i - 1]
+        # min(above-left, above) for every column at once; the left neighbour needs a running pass
+        diagonal_or_up = np.minimum(above[:-1], above[1:]) + cost[i - 1]
+        for j in range(1, len(b) + 1):
+            row[j] = min(diagonal_or_up[j - 1], row[j - 1] + cost[i - 1, j - 1])
+    return float(total[-1, -1])
+
+
+def ndtw(path, reference, threshold_m: float = SUCCESS_DISTANCE_M) -> float:
+    """Normalised DTW of ``path`` against ``reference`` (repeated consecutive path positions dropped)."""
+    reference = np.asarray(reference, dtype=np.float64).reshape(-1, 3)
+    return math.exp(-dtw_m(without_repeats(path), reference) / (len(reference) * threshold_m))
+
+
+def closed_loop_metrics(positions, start_distance_m: float, final_distance_m: float, nearest_distance_m: float,
+                        reference, stopped: bool, success_distance_m: float = SUCCESS_DISTANCE_M) -> dict:
+    """The metrics of one rollout: ``positions`` (N, 3) the agent's position at the start and after each
+    action (N = steps + 1); geodesic metres to the goal from the start (d0), from the last position and from
+    the visited position nearest to it (oracle navigation error); ``reference`` (M, 3) the reference path's
+    dense locations; ``stopped`` whether it ended by calling STOP (not by running out of steps)."""
+    length = path_length_m(positions)
+    success = int(bool(stopped) and final_distance_m < success_distance_m)
+    normalised = ndtw(positions, reference, success_distance_m)
+    return {
+        "distance_to_goal": float(final_distance_m),
+        "success": success,
+        "oracle_success": int(nearest_distance_m < success_distance_m),
+        # habitat-lab's SPL; a start at the goal (d0 = 0) that does not move is 0 / 0 there: its success here
+        "spl": success * start_distance_m / max(start_distance_m, length) if max(start_distance_m, length) > 0
+        else float(success),
+        "ndtw": normalised,
+        "sdtw": success * normalised,
+        "path_length": length,
+        "steps": len(np.asarray(positions).reshape(-1, 3)) - 1,
+    }

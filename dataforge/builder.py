@@ -37,6 +37,7 @@ class BuildSummary:
     content_hash: str
     bytes: int = 0
     skipped_episodes: list = field(default_factory=list)
+    dagger: dict | None = None  # the closed-loop metrics' summary (meta/manifest.json's dagger.metrics)
 
     @property
     def samples_per_second(self) -> float:
@@ -69,6 +70,7 @@ def build_variants(recipes: list[Recipe], *, labels: list[dict | None] | None = 
     _check_same_episodes(recipes)
     for recipe in recipes:
         _check_renderer(recipe)
+        _check_policy(recipe)
     first = recipes[0]
     plan = plan_build(first, progress=progress and first.progress)
     inputs = input_fingerprint(first, plan.inputs)
@@ -126,12 +128,14 @@ def _check_same_episodes(recipes: list[Recipe]) -> None:
     """Variants of one build share its plan, so they must agree on everything that makes the episodes and steps."""
     def plan_key(recipe: Recipe) -> dict:
         d = recipe.to_dict()
-        return {k: d[k] for k in ("inputs", "actions", "future_actions", "step_rows", "recovery", "on_error")}
+        return {k: d[k] for k in ("inputs", "actions", "future_actions", "step_rows", "recovery", "dagger",
+                                  "on_error")}
 
     for recipe in recipes[1:]:
         if plan_key(recipe) != plan_key(recipes[0]):
             raise InputError(recipe.source, "inputs", "every variant of one build must read the same episodes "
-                                                      "with the same actions, recovery and on_error settings")
+                                                      "with the same actions, recovery, dagger and on_error "
+                                                      "settings")
 
 
 def _check_renderer(recipe: Recipe) -> None:
@@ -145,6 +149,18 @@ def _check_renderer(recipe: Recipe) -> None:
         check_renderer(recipe.renderer.name)
     except InputError as err:
         raise InputError(err.file or recipe.source, err.field, err.message) from None
+
+
+def _check_policy(recipe: Recipe) -> None:
+    """The recipe's policy factory found (imported) before any episode is read: a misspelt name is one line
+    naming dagger.policy, not a failure in every worker."""
+    if recipe.dagger.enabled:
+        from .policies import policy_factory
+
+        try:
+            policy_factory(recipe.dagger.policy)
+        except InputError as err:
+            raise InputError(recipe.source, err.field, err.message) from None
 
 
 def _run(recipes: list[Recipe], folders: list[OutputFolder], plan: BuildPlan, progress: bool,
@@ -174,8 +190,9 @@ def _run(recipes: list[Recipe], folders: list[OutputFolder], plan: BuildPlan, pr
 
 
 def _check_not_empty(recipe: Recipe, records: dict[str, dict]) -> None:
-    """With on_error: skip, a build in which every episode failed is an error, not an empty dataset."""
-    if not any(r["files"]["steps"]["rows"] for r in records.values()):
+    """With on_error: skip, a build in which every episode failed is an error, not an empty dataset (closed-loop
+    rollouts that the keep filters all dropped still made their rows of table rollouts)."""
+    if not any(r["files"]["steps"]["rows"] or r.get("dagger", {}).get("rollouts") for r in records.values()):
         reasons = [s["reason"] for r in records.values() for s in r["skipped"]]
         raise InputError(recipe.source, "inputs", "every episode failed" +
                          (f"; the first: {reasons[0]}" if reasons else ""))
@@ -188,4 +205,5 @@ def _summary(out_dir: Path, plan: BuildPlan, manifest: dict, timings: Timings, a
                         shards=len(plan.shards), shards_skipped_done=already_done,
                         seconds=seconds, timings=timings.seconds, content_hash=manifest["content_hash"],
                         bytes=sum(f["bytes"] for r in records for f in r["files"].values()),
-                        skipped_episodes=manifest["skipped_episodes"])
+                        skipped_episodes=manifest["skipped_episodes"],
+                        dagger=manifest["dagger"]["metrics"] if "dagger" in manifest else None)

@@ -95,6 +95,10 @@ def dataset_card(description: DatasetDescription) -> str:
     ]
     for name, task in d.tasks.items():
         lines.append(f"| {name} | {', '.join(task.inputs)} | {task.target} |")
+    if d.dagger is not None:
+        lines += ["", "## Closed-loop metrics", "", _dagger_text(d.dagger), "", "| metric | mean |", "| --- | --- |"]
+        lines += [f"| {name} | {value:g} |" for name, value in d.dagger.metrics.items()
+                  if isinstance(value, float)]
     for name, table in tables.items():
         lines += ["", f"## Columns of `{name}`", "", "| column | type | description |", "| --- | --- | --- |"]
         for column, feature in table.features.items():
@@ -107,3 +111,13 @@ def _depth_text(encoding: DepthEncoding) -> str:
     return (f"`{encoding.mode}` from {encoding.dmin:g} m to {encoding.dmax:g} m through the "
             f"`{encoding.colormap}` palette ({encoding.levels} colours, listed in {INFO} "
             f"`depth_encoding`); black {NO_HIT_RGB} = no hit")
+
+
+def _dagger_text(dagger) -> str:
+    """Who drove the rollouts and the metrics' one-line summary (VLN-CE's definitions, docs/dagger.md)."""
+    from .dagger import summary_line
+
+    config = dagger.config
+    return (f"Rollouts of policy `{config['policy']}`, DAgger round {config['round']} (beta = {config['p']}^round), "
+            f"labelled with the {'expert' if config['labels'] == 'expert' else 'executed'} actions: "
+            f"{summary_line(dagger.metrics)}; one row per rollout in table `rollouts`.")

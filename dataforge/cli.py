@@ -37,12 +37,12 @@ BUILD_EXAMPLES = """examples:
 A rerun on the same folder resumes: finished shards are kept, the rest is rebuilt."""
 
 
-def _cmd_build(args) -> int:
+def _cmd_build(args, recipe=None) -> int:
     _starting(args)
     from .builder import build
 
-    summary = build(args.recipe, out=args.out, workers=args.workers, limit=args.limit, executor=args.executor,
-                    address=args.address, overwrite=args.overwrite, progress=not args.quiet)
+    summary = build(recipe or args.recipe, out=args.out, workers=args.workers, limit=args.limit,
+                    executor=args.executor, address=args.address, overwrite=args.overwrite, progress=not args.quiet)
     stages = ", ".join(f"{name} {secs:.1f}s" for name, secs in summary.timings.items())
     print(f"built {summary.samples} samples from {summary.episodes} episodes in {summary.shards} shards "
           f"({summary.shards_skipped_done} already done) in {summary.seconds:.1f}s "
@@ -50,7 +50,31 @@ def _cmd_build(args) -> int:
     print(f"content hash {summary.content_hash}")
     if summary.skipped_episodes:
         print(f"skipped {len(summary.skipped_episodes)} episodes (listed in meta/manifest.json)")
+    if summary.dagger is not None:
+        from .dagger import summary_line
+        print(f"closed loop: {summary_line(summary.dagger)}; {summary.dagger['policy_observations']} observations "
+              f"in {summary.dagger['policy_calls']} policy calls (table rollouts)")
     return EXIT_OK
+
+
+ROLLOUT_EXAMPLES = """examples:
+  dataforge rollout recipes/dagger.yaml                     # the recipe's dagger.policy, round and filters
+  dataforge rollout recipes/dagger.yaml --policy random --limit 4 --out /tmp/random4
+  dataforge rollout recipes/dagger.yaml --policy mypkg.nav:make_policy --round 1
+Builds the rollouts' rows as a build does (every task, table frames, exports) and table rollouts, one row of
+closed-loop metrics per rollout; prints their summary. See docs/dagger.md."""
+
+
+def _cmd_rollout(args) -> int:
+    from .errors import InputError
+    from .recipe import load_recipe
+
+    recipe = load_recipe(args.recipe)
+    overrides = {"dagger.policy": args.policy, "dagger.round": args.round}
+    recipe = recipe.with_overrides(overrides={k: v for k, v in overrides.items() if v is not None})
+    if not recipe.dagger.enabled:
+        raise InputError(recipe.source, "dagger.policy", "no policy to roll out: set dagger.policy or give --policy")
+    return _cmd_build(args, recipe)
 
 
 VALIDATE_EXAMPLES = """examples:
@@ -168,15 +192,20 @@ def _add_run_arguments(command: argparse.ArgumentParser, defaults_from: str, ove
     command.add_argument("--overwrite", action="store_true", help=overwrite_help)
 
 
-def _at_least_one(text: str) -> int:
-    """An argument that counts something: a whole number >= 1."""
-    try:
-        number = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {number}")
-    return number
+def _at_least(minimum: int):
+    """An argument that counts or numbers something: a whole number >= ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            number = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if number < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {number}")
+        return number
+    return parse
+
+
+_at_least_one, _at_least_zero = _at_least(1), _at_least(0)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -193,6 +222,17 @@ def _parser() -> argparse.ArgumentParser:
     build.add_argument("--out", help="output folder or s3://bucket/prefix (default: the recipe's output.dir)")
     _add_run_arguments(build, "the recipe's", "replace an output folder that holds a build of another recipe")
     build.set_defaults(run=_cmd_build)
+
+    rollout = commands.add_parser("rollout", help="roll out a policy with the expert (DAgger) and build its data "
+                                                  "and closed-loop metrics", epilog=ROLLOUT_EXAMPLES,
+                                  formatter_class=argparse.RawDescriptionHelpFormatter)
+    rollout.add_argument("recipe", help="recipe YAML file")
+    rollout.add_argument("--policy", help="the policy (default: the recipe's dagger.policy): expert, random, "
+                                          "perturbed, replay, an entry point or package.module:factory")
+    rollout.add_argument("--round", type=_at_least_zero, help="DAgger round: beta = dagger.p ** round")
+    rollout.add_argument("--out", help="output folder or s3://bucket/prefix (default: the recipe's output.dir)")
+    _add_run_arguments(rollout, "the recipe's", "replace an output folder that holds a build of another recipe")
+    rollout.set_defaults(run=_cmd_rollout)
 
     validate = commands.add_parser("validate", help="check a built dataset against its manifest",
                                    epilog=VALIDATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -24,6 +24,8 @@ meta/info.json is ``to_dict()`` as indented, key-sorted JSON, readable without d
     conventions  {frame, quaternion, units}
     variant      {ablation, name, overrides}, only in a variant of ``dataforge ablate``
     recovery     {config, counts}, only when recovery trajectories were built
+    dagger       {config, metrics}, only when closed-loop rollouts were built: the recipe's dagger section and
+                 the metrics' means over every rollout (``dagger.metrics.summary``), policy calls and observations
     libraries    {distribution: version} of the installed packages whose code makes the bytes (image codecs,
                  renderers, Parquet): the same recipe gives the same content hash with the same libraries
                  (absent in datasets of older versions: read as {})
@@ -49,6 +51,7 @@ DEFAULT_TABLE = "steps"  # the Hugging Face config that ``load_dataset(<folder>)
 STEPS_DIR = "data/steps"
 REASONING_DIR = "data/reasoning"
 FRAMES_DIR = "data/frames"  # table frames: one row per primitive observation (recipe.writes_frames_table)
+ROLLOUTS_DIR = "data/rollouts"  # table rollouts: one row of closed-loop metrics per rollout (recipe.dagger)
 PANORAMA_DEPTH = {"cubemap": "z-depth per face", "equirect": "euclidean range along each pixel's ray"}
 EQUIRECT_FACES = ("equirect",)
 
@@ -242,6 +245,21 @@ class Recovery:
 
 
 @dataclass(frozen=True)
+class Dagger:
+    """The recipe's ``dagger`` section and the closed-loop metrics over the build's rollouts (means, counts)."""
+
+    config: dict[str, Any]
+    metrics: dict[str, Any]
+
+    def to_dict(self) -> dict:
+        return {"config": self.config, "metrics": self.metrics}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "Dagger":
+        return o.done(cls(o.get("config", dict), o.get("metrics", dict)))
+
+
+@dataclass(frozen=True)
 class RendererInfo:
     """The backend that rendered the build and the devices it ran on (``Renderer.device`` of each worker:
     "open3d-embree cpu", an OpenGL renderer string, ...): different backends or devices give different bytes."""
@@ -276,10 +294,11 @@ class DatasetDescription:
     variant: Variant | None = None
     recovery: Recovery | None = None
     libraries: dict[str, str] = field(default_factory=dict)
+    dagger: Dagger | None = None
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
-                  variant: Mapping | None = None, recovery: Mapping | None = None,
+                  variant: Mapping | None = None, recovery: Mapping | None = None, dagger: Mapping | None = None,
                   split_files: Mapping[str, Mapping[str, Iterable[str]]] | None = None,
                   devices: tuple[str, ...] = ()) -> "DatasetDescription":
         """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
@@ -289,6 +308,7 @@ class DatasetDescription:
         split_files = split_files or {}
         # imported here: the writer's modules load trimesh and the renderers, which a reader never needs
         from . import __version__
+        from .dagger import rollout_features
         from .panorama import FACE_NAMES
         from .samples import (depth_encoding, frame_features, panorama_features, reasoning_features, step_features,
                               task_info)
@@ -301,7 +321,9 @@ class DatasetDescription:
                     "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features(recipe),
                                               split_files.get("reasoning")),
                     **({"frames": TableInfo.of(f"{FRAMES_DIR}/*.parquet", frame_features(recipe),
-                                               split_files.get("frames"))} if recipe.writes_frames_table else {})},
+                                               split_files.get("frames"))} if recipe.writes_frames_table else {}),
+                    **({"rollouts": TableInfo.of(f"{ROLLOUTS_DIR}/*.parquet", rollout_features(),
+                                                 split_files.get("rollouts"))} if recipe.dagger.enabled else {})},
             tasks={name: TaskInfo.from_dict(task, path=f"tasks.{name}") for name, task in task_info(recipe).items()},
             panorama=PanoramaInfo(pano.format, FACE_NAMES if pano.format == "cubemap" else EQUIRECT_FACES,
                                   PANORAMA_DEPTH[pano.format], tuple(f.name for f in panorama_features(recipe))),
@@ -310,6 +332,7 @@ class DatasetDescription:
             variant=Variant(**variant) if variant else None,
             recovery=Recovery(**recovery) if recovery else None,
             libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS),
+            dagger=Dagger(**dagger) if dagger else None,
         )
 
     @property
@@ -328,7 +351,7 @@ class DatasetDescription:
             "renderer": self.renderer.to_dict(), "conventions": self.conventions.to_dict(),
             "libraries": dict(sorted(self.libraries.items())),
         }
-        optional = {"variant": self.variant, "recovery": self.recovery}
+        optional = {"variant": self.variant, "recovery": self.recovery, "dagger": self.dagger}
         return data | {key: value.to_dict() for key, value in optional.items() if value is not None}
 
     @classmethod
@@ -345,7 +368,7 @@ class DatasetDescription:
             panorama=PanoramaInfo._parse(o.obj("panorama")), depth_encoding=_depth_encoding(o),
             renderer=RendererInfo._parse(o.obj("renderer")), conventions=Conventions._parse(o.obj("conventions")),
             variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
-            libraries=_versions(o),
+            libraries=_versions(o), dagger=_optional(o, "dagger", Dagger),
         )
         _check_columns(description, o)
         return o.done(description)

@@ -18,11 +18,11 @@ def dataset_hash(records: list[dict]) -> str:
     return h.hexdigest()
 
 
-def _recovery_totals(records: list[dict]) -> dict:
-    """The shards' recovery counts added up (``dropped`` per reason)."""
+def _totals(records: list[dict], section: str) -> dict:
+    """The shards' counts under ``section`` (recovery, dagger) added up (``dropped`` per reason)."""
     totals: dict = {}
     for record in records:
-        for key, value in record.get("recovery", {}).items():
+        for key, value in record.get(section, {}).items():
             if isinstance(value, dict):
                 merged = totals.setdefault(key, {})
                 for reason, count in value.items():
@@ -66,10 +66,17 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
     }
     recovery = None
     if recipe.recovery.enabled:
-        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
+        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _totals(records, "recovery")}
+    dagger = None
+    if recipe.dagger.enabled:
+        from .dagger import summary
+        totals = _totals(records, "dagger")
+        metrics = {**summary(totals), "policy_calls": totals.get("policy_calls", 0),
+                   "policy_observations": totals.get("policy_observations", 0)}
+        dagger = manifest["dagger"] = {"config": recipe.to_dict()["dagger"], "metrics": metrics}
     devices = tuple(sorted({r["device"] for r in records if r.get("device")}))
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
-                                               variant=variant, recovery=recovery,
+                                               variant=variant, recovery=recovery, dagger=dagger,
                                                split_files=_split_files(recipe, records), devices=devices)
     for name in (MANIFEST_FILE, INFO, CARD_FILE):
         storage.check_inside(name)

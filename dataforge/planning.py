@@ -194,9 +194,12 @@ def cut_shards(in_shard_order: Iterable[tuple[int, str, int, int]], budget_bytes
 
 
 def rows_per_episode(recipe: Recipe) -> int:
-    """How many trajectories' rows an episode gives: itself and its recovery rollouts (an estimate for shard
-    sizes and progress: a rollout's length differs from the episode's, and dropped rollouts give none)."""
+    """How many trajectories' rows an episode gives: itself and its recovery or closed-loop rollouts (an
+    estimate for shard sizes and progress: a rollout's length differs from the episode's, and dropped rollouts
+    give none)."""
     recovery = recipe.recovery
+    if recipe.dagger.enabled:
+        return recipe.dagger.keep_oracle + 1
     return (recovery.keep_oracle + recovery.rollouts) if recovery.enabled else 1
 
 

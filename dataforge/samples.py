@@ -86,7 +86,8 @@ def _id_features(recipe) -> list[Feature]:
     return [
         value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps; f<frame_index> for rows "
                                         "at every frame) or <split>/<episode_id>"),
-        value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
+        value("source", pa.string(), "where the trajectory comes from: oracle (reference), recovery or "
+                                    "dagger (a closed-loop rollout)"),
         *EPISODE_FEATURES,
         value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
     ] + [EXTRA_FEATURES[name] for name in recipe.inputs.extra_columns]
@@ -245,7 +246,8 @@ def render_key(recipe) -> str:
     """Recipes with the same key cast the same rays for the same poses and can share renders."""
     d = recipe.to_dict()
     # the poses rendered, and which get a panorama, follow the rows' and the history's granularity
-    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery", "step_rows")} |
+    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery", "dagger",
+                                         "step_rows")} |
                       {"panorama": {k: d["panorama"][k] for k in ("enabled", "format", "face_size",
                                                                  "equirect_height")},
                        "renders_frames": recipe.renders_frames},

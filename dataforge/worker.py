@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
-from .errors import InputError
-from .description import FRAMES_DIR, REASONING_DIR, STEPS_DIR
+from .errors import InputError, PolicyError
+from .description import FRAMES_DIR, REASONING_DIR, ROLLOUTS_DIR, STEPS_DIR
 from .output_folder import shard_record_name
 from .planning import ShardPlan
 from .prompts import REASONING_TASK
@@ -92,9 +92,19 @@ class Trajectory:
         return {step.frame: step.pose for step in steps}, with_panorama
 
 
-def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Trajectory], object]:
-    """The trajectories whose rows ``episode`` gives: itself (unless recovery drops the oracle rows) and its
-    recovery rollouts; plus the rollouts' counts (None without recovery)."""
+def trajectories(recipe: Recipe, episode, plan: ShardPlan, closed_loop=None) -> tuple[list[Trajectory], object]:
+    """The trajectories whose rows ``episode`` gives: itself (unless recovery or dagger drop the oracle rows),
+    its recovery rollouts, or its closed-loop rollout ``closed_loop`` (a ``dagger.RolloutResult``, or the
+    InputError that made it fail) when kept; plus the rollouts' counts (None without recovery)."""
+    if recipe.dagger.enabled:
+        if isinstance(closed_loop, InputError):
+            raise closed_loop
+        own = [Trajectory(episode)] if recipe.dagger.keep_oracle else []
+        if not closed_loop.kept:
+            return own, None
+        # classic DAgger labels each pose with the expert's plan; StreamVLN with the actions taken
+        labelled = closed_loop.rollout if recipe.dagger.labels == "expert" else None
+        return own + [Trajectory(closed_loop.episode, labelled)], None
     if not recipe.recovery.enabled:
         return [Trajectory(episode)], None
     from .recovery import recovery_rollouts
@@ -102,6 +112,51 @@ def trajectories(recipe: Recipe, episode, plan: ShardPlan) -> tuple[list[Traject
     rollouts, stats = recovery_rollouts(episode, _scene(recipe, plan), recipe.recovery)
     own = [Trajectory(episode)] if recipe.recovery.keep_oracle else []
     return own + [Trajectory(r.episode, r) for r in rollouts], stats
+
+
+def _batches(episodes, size: int):
+    """``episodes`` in lists of ``size``."""
+    batch = []
+    for episode in episodes:
+        batch.append(episode)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def closed_loop(recipe: Recipe, batch: list, plan: ShardPlan, renderer, timings: Timings) \
+        -> tuple[dict, tuple[int, int]]:
+    """The closed-loop rollouts of ``batch`` (``recipe.dagger``), by episode id: a ``dagger.RolloutResult``,
+    or the InputError of an episode that cannot have one (no goal); and the policy's (calls, observations).
+    A policy's failure raises PolicyError."""
+    from .dagger import Eyes, run_rollouts, worker_policy
+    from .recovery.navigation import NavGrid
+
+    config = recipe.dagger
+    results: dict = {}
+    runnable, calls = [], (0, 0)
+    for episode in batch:
+        if episode.goal is None:
+            results[str(episode.episode_id)] = InputError("", f"episode {episode.episode_id}.goals",
+                                                          "no goal to roll out toward", str(episode.episode_id))
+        else:
+            runnable.append(episode)
+    if runnable:
+        scene = _scene(recipe, plan)
+        grid = NavGrid.for_scene(scene, config.agent)
+
+        def distances(episode, points):
+            return [grid.geodesic_distance(point, episode.goal) for point in points]
+
+        with timings.stage("rollout"):
+            policy = worker_policy(config, recipe.source)
+            for result in run_rollouts(runnable, scene, Eyes(renderer.renderer, recipe.camera), config, policy,
+                                       distances):
+                results[str(result.episode.extra["dagger_of"])] = result
+        calls = (policy.calls, policy.observations)
+    return results, calls
 
 
 def run_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan, on_episode=None) \
@@ -132,34 +187,42 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
         for writer in writers:
             writer.open(stack)
         renderer = scene_error = None
-        for episode in plan.episodes:
-            try:
-                if scene_error is not None:  # the shard's one scene did not load: no need to read it again
-                    raise scene_error
-                if renderer is None:
-                    try:
-                        renderer = PoseRenderer(first, _renderer(first, plan), timings[0])
-                    except InputError as err:
-                        scene_error = err
+        for batch in _batches(plan.episodes, first.dagger.batch_size if first.dagger.enabled else 1):
+            rollouts: dict = {}
+            result = None
+            for episode in batch:
+                try:
+                    if scene_error is not None:  # the shard's one scene did not load: no need to read it again
+                        raise scene_error
+                    if renderer is None:
+                        try:
+                            renderer = PoseRenderer(first, _renderer(first, plan), timings[0])
+                        except InputError as err:
+                            scene_error = err
+                            raise
+                    if first.dagger.enabled and not rollouts:
+                        rollouts, calls = closed_loop(first, batch, plan, renderer, timings[0])
+                        for writer in writers:
+                            writer.policy_calls(*calls)
+                    result = rollouts.get(str(episode.episode_id))
+                    made, stats = trajectories(first, episode, plan, result)
+                    rows_per_writer, samples = [[] for _ in writers], 0
+                    for trajectory in made:
+                        poses, with_panorama = trajectory.poses_to_render(first)
+                        encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses, with_panorama)
+                        for writer, rows, mine in zip(writers, rows_per_writer, encoded):
+                            rows.append((trajectory, *writer.rows(trajectory, mine)))
+                        samples += len(trajectory.steps(first))
+                except InputError as err:
+                    if first.on_error != "skip" or isinstance(err, PolicyError):
                         raise
-                made, stats = trajectories(first, episode, plan)
-                rows_per_writer, samples = [[] for _ in writers], 0
-                for trajectory in made:
-                    poses, with_panorama = trajectory.poses_to_render(first)
-                    encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses, with_panorama)
-                    for writer, rows, mine in zip(writers, rows_per_writer, encoded):
-                        rows.append((trajectory, *writer.rows(trajectory, mine)))
-                    samples += len(trajectory.steps(first))
-            except InputError as err:
-                if first.on_error != "skip":
-                    raise
-                for writer in writers:
-                    writer.skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
-                yield 0
-                continue
-            for writer, rows in zip(writers, rows_per_writer):
-                writer.write(episode, rows, stats)
-            yield samples
+                    for writer in writers:
+                        writer.skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
+                    yield 0
+                    continue
+                for writer, rows in zip(writers, rows_per_writer):
+                    writer.write(episode, rows, stats, result)
+                yield samples
         for writer in writers:
             writer.flush()
     device = getattr(renderer.renderer, "device", "") if renderer is not None else ""
@@ -210,11 +273,14 @@ class _VariantWriter:
         self.episodes: list[str] = []  # the episodes whose rows are in the shard (with their rollouts)
         self.skipped: list[dict] = []
         self.recovery = None
+        self.with_rollouts = recipe.dagger.enabled
+        self.dagger: dict = {"rollouts": 0, "kept": 0, "policy_calls": 0, "policy_observations": 0}
 
     def open(self, stack: ExitStack) -> None:
         row_group = self.recipe.output.row_group_bytes
         folders = {"steps": STEPS_DIR, "reasoning": REASONING_DIR,
-                   **({"frames": FRAMES_DIR} if self.with_frames else {})}
+                   **({"frames": FRAMES_DIR} if self.with_frames else {}),
+                   **({"rollouts": ROLLOUTS_DIR} if self.with_rollouts else {})}
         self.files = {kind: f"{folder}/{self.plan.name}.parquet" for kind, folder in folders.items()}
         for relative in (*self.files.values(), shard_record_name(self.plan.name)):
             self.storage.check_inside(relative)
@@ -226,6 +292,10 @@ class _VariantWriter:
         if self.with_frames:
             self.frames_out = stack.enter_context(
                 ShardWriter(self.staged["frames"], arrow_schema(frame_features(self.recipe)), row_group))
+        if self.with_rollouts:
+            from .dagger import rollout_features
+            self.rollouts_out = stack.enter_context(
+                ShardWriter(self.staged["rollouts"], arrow_schema(rollout_features()), row_group))
 
     def rows(self, trajectory: Trajectory, encoded: dict):
         """(step rows, reasoning row, frame rows) of ``trajectory`` from its encoded poses by frame."""
@@ -233,9 +303,13 @@ class _VariantWriter:
             if self.with_frames else []
         return (*episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded), frames)
 
-    def write(self, source, made: list, recovery_stats) -> None:
+    def policy_calls(self, calls: int, observations: int) -> None:
+        self.dagger["policy_calls"] += calls
+        self.dagger["policy_observations"] += observations
+
+    def write(self, source, made: list, recovery_stats, closed_loop=None) -> None:
         """Write the rows of the plan's episode ``source``: ``made`` [(trajectory, step rows, reasoning row,
-        frame rows)]."""
+        frame rows)], and its closed-loop rollout's row (a ``dagger.RolloutResult``) when it has one."""
         with self.timings.stage("write"):
             for trajectory, rows, reasoning, frames in made:
                 self.frames.extend(frames)
@@ -244,6 +318,13 @@ class _VariantWriter:
                 if self.with_reasoning:
                     self.reasoning_out.add(*reasoning)
                 self.episodes.append(str(trajectory.episode.episode_id))
+            if closed_loop is not None:
+                from .dagger import METRIC_COLUMNS, rollout_row
+                self.rollouts_out.add(rollout_row(closed_loop, self.recipe.dagger), 0)
+                self.dagger["rollouts"] += 1
+                self.dagger["kept"] += int(closed_loop.kept)
+                for name in METRIC_COLUMNS:
+                    self.dagger[name] = self.dagger.get(name, 0) + closed_loop.metrics[name]
         self.sources.append(str(source.episode_id))
         if recovery_stats is not None:
             self.recovery = recovery_stats if self.recovery is None else self.recovery + recovery_stats
@@ -257,13 +338,16 @@ class _VariantWriter:
                 for row, nbytes in sorted(self.frames, key=lambda item: item[0]["episode_id"]):
                     self.frames_out.add(row, nbytes)
                 self.frames_out.flush()
+            if self.with_rollouts:
+                self.rollouts_out.flush()
 
     def finish(self, device: str) -> dict:
         """Publish the shard's files, then its record (which makes the shard done); returns the record.
         ``device`` is the renderer's (records are not hashed: a shard rendered on another device shows in
         meta/info.json, not in the content hash)."""
         rows = {"steps": self.steps_out.rows, "reasoning": self.reasoning_out.rows,
-                **({"frames": self.frames_out.rows} if self.with_frames else {})}
+                **({"frames": self.frames_out.rows} if self.with_frames else {}),
+                **({"rollouts": self.rollouts_out.rows} if self.with_rollouts else {})}
         record = {
             "name": self.plan.name, "index": self.plan.index, "split": self.plan.split,
             "scene_id": self.plan.scene_id, "device": device,
@@ -273,6 +357,8 @@ class _VariantWriter:
         }
         if self.recipe.recovery.enabled:
             record["recovery"] = self.recovery.to_dict() if self.recovery is not None else {}
+        if self.with_rollouts:
+            record["dagger"] = self.dagger
         for kind, relative in self.files.items():
             self.storage.publish(self.staged[kind], relative)
         self.storage.write_json_atomic(shard_record_name(self.plan.name), record)

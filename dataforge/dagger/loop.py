@@ -28,7 +28,7 @@ from ..policies import Observation, action_queue, observes, policy_factory
 from ..recovery import Collider, Oracle, Rollout, rollout_rng
 from ..trajectories.episode import Episode
 from ..trajectories.replay import replay
-from .metrics import closed_loop_metrics, path_length_m, without_repeats
+from .metrics import METRIC_COLUMNS, closed_loop_metrics, path_length_m, without_repeats
 
 SOURCE = "dagger"
 _worker = {"index": 0}  # this process's worker index (set by the executor that starts it)
@@ -50,13 +50,15 @@ class RolloutResult:
     """One rollout: ``episode`` (source "dagger"), ``rollout`` the recovery-style Rollout whose ``labels`` are
     the expert's action at each pose (what classic DAgger labels it with), ``metrics`` its row of table
     rollouts, ``kept`` whether it passed the keep filters, ``interventions`` where the expert took over
-    (primitive indices)."""
+    (indices of the actions it took instead)."""
 
     episode: Episode
     rollout: Rollout
     metrics: dict
     kept: bool
     interventions: tuple[int, ...]
+    positions: np.ndarray        # (N, 3) the start, then the position after each action taken
+    expert_acted: tuple[bool, ...]  # per action taken
 
 
 class PolicyCall:
@@ -310,7 +312,20 @@ def _result(walk: _Walk, config, distances) -> RolloutResult:
     expert_steps = sum(actor == "expert" for actor in walk.actors)
     metrics.update(collisions=walk.collisions, interventions=len(walk.interventions), expert_steps=expert_steps,
                    policy_steps=len(walk.actors) - expert_steps, stopped=walk.stopped)
-    return RolloutResult(rollout_episode, rollout, metrics, kept, tuple(walk.interventions))
+    return RolloutResult(rollout_episode, rollout, metrics, kept, tuple(walk.interventions), positions,
+                         tuple(actor == "expert" for actor in walk.actors))
+
+
+def rollout_row(result: RolloutResult, config) -> dict:
+    """The row of table rollouts (``metrics.rollout_features``) of ``result``, rolled out under ``config``."""
+    episode = result.episode
+    return {"sample_id": f"{episode.split}/{episode.episode_id}", "split": episode.split,
+            "scene_id": episode.scene_id, "episode_id": str(episode.episode_id),
+            "source_episode_id": str(episode.extra["dagger_of"]), "round": config.round, "policy": config.policy,
+            "beta": beta(config.p, config.round), "kept": result.kept, "stopped": result.metrics["stopped"],
+            **{name: result.metrics[name] for name in METRIC_COLUMNS},
+            "path": result.positions.reshape(-1).tolist(), "expert_acted": list(result.expert_acted),
+            "intervention_steps": list(result.interventions)}
 
 
 def _goal_distances(episode: Episode, positions: np.ndarray, distances, success_distance_m: float) \
@@ -321,7 +336,7 @@ def _goal_distances(episode: Episode, positions: np.ndarray, distances, success_
     unique = without_repeats(positions)
     straight = np.linalg.norm(unique - np.asarray(episode.goal), axis=1)
     near = unique[straight < success_distance_m]
-    ends = distances(episode, np.concatenate([positions[[0, -1]], near]))
+    ends = np.asarray(distances(episode, np.concatenate([positions[[0, -1]], near])), dtype=np.float64)
     nearest = float(ends[1:].min())  # the last position counts, near or not
     return float(ends[0]), float(ends[1]), min(nearest, float(ends[0]))
 

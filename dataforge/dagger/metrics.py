@@ -78,3 +78,66 @@ def closed_loop_metrics(positions, start_distance_m: float, final_distance_m: fl
         "path_length": length,
         "steps": len(np.asarray(positions).reshape(-1, 3)) - 1,
     }
+
+
+# The columns of table rollouts: one row per rollout, its closed-loop metrics (VLN-CE's names).
+METRIC_COLUMNS = ("distance_to_goal", "success", "oracle_success", "spl", "ndtw", "sdtw", "path_length", "steps",
+                  "collisions", "interventions", "expert_steps", "policy_steps")
+
+
+def rollout_features() -> list:
+    """The columns of table rollouts (data/rollouts), declared once for the schema, meta/info.json and the card."""
+    import pyarrow as pa
+
+    from ..shards import value, values
+
+    return [
+        value("sample_id", pa.string(), "<split>/<rollout episode id>: the rollout's rows in the other tables "
+                                        "carry this episode id (absent there when the keep filters dropped it)"),
+        value("split", pa.string(), "dataset split of the episode"),
+        value("scene_id", pa.string(), "scene id as written in the episode file"),
+        value("episode_id", pa.string(), "the rollout's episode id: <source episode id>-d<round>"),
+        value("source_episode_id", pa.string(), "the episode the rollout follows the instruction of"),
+        value("round", pa.int32(), "DAgger round (dagger.round)"),
+        value("policy", pa.string(), "the policy that drove it (dagger.policy)"),
+        value("beta", pa.float64(), "probability that the expert acted at a decision: p^round"),
+        value("kept", pa.bool_(), "whether the rollout passed the keep filters (its rows are in the dataset)"),
+        value("stopped", pa.bool_(), "whether it ended by calling STOP (false: it ran out of dagger.max_steps)"),
+        value("distance_to_goal", pa.float64(), "geodesic metres from where it ended to the goal (navigation error)"),
+        value("success", pa.int32(), "1 when it called STOP less than dagger.success_distance_m (3 m) from the goal"),
+        value("oracle_success", pa.int32(), "1 when any position it visited was less than 3 m from the goal"),
+        value("spl", pa.float64(), "success * d0 / max(d0, path_length), d0 the geodesic start-goal distance"),
+        value("ndtw", pa.float64(), "exp(-DTW(path, reference) / (|reference| * 3 m)) (Ilharco et al. 2019)"),
+        value("sdtw", pa.float64(), "success * ndtw"),
+        value("path_length", pa.float64(), "metres walked: the sum of distances between consecutive positions"),
+        value("steps", pa.int32(), "actions taken, STOP included"),
+        value("collisions", pa.int32(), "forward steps that geometry blocked or deflected (slid)"),
+        value("interventions", pa.int32(), "times the expert took over (a run of disagreements, a STOP far from "
+                                           "the goal)"),
+        value("expert_steps", pa.int32(), "actions the expert took (beta draws and interventions)"),
+        value("policy_steps", pa.int32(), "actions the policy took"),
+        values("path", pa.float64(), "the positions visited, flattened [x0, y0, z0, x1, ...] metres (Habitat "
+                                     "frame): the start, then the position after each action"),
+        values("expert_acted", pa.bool_(), "per action taken, whether the expert took it (else the policy)"),
+        values("intervention_steps", pa.int32(), "indices of the actions the expert took when it took over"),
+    ]
+
+
+def summary(totals: dict) -> dict:
+    """Means of the metrics over the rollouts from their ``totals`` (``rollouts``, ``kept`` and each metric's
+    sum over the rollouts, as the shards record them)."""
+    count = totals.get("rollouts", 0)
+    means = {name: round(totals.get(name, 0) / count, 6) if count else None for name in METRIC_COLUMNS}
+    return {"rollouts": count, "kept": totals.get("kept", 0), **means}
+
+
+def summary_line(metrics: dict) -> str:
+    """The summary in one line, as the run prints it and the card shows it."""
+    if not metrics.get("rollouts"):
+        return "no rollouts"
+    return (f"{metrics['rollouts']} rollouts ({metrics['kept']} kept): success {metrics['success']:.3f}, "
+            f"spl {metrics['spl']:.3f}, oracle_success {metrics['oracle_success']:.3f}, "
+            f"ndtw {metrics['ndtw']:.3f}, sdtw {metrics['sdtw']:.3f}, "
+            f"distance_to_goal {metrics['distance_to_goal']:.2f} m, path_length {metrics['path_length']:.2f} m, "
+            f"steps {metrics['steps']:.1f}, collisions {metrics['collisions']:.2f}, "
+            f"interventions {metrics['interventions']:.2f} per rollout")

@@ -39,10 +39,14 @@ def _run_inline(variants, plans, total_samples, progress):
             yield run_shard(variants, plan, on_episode=bar.update)
 
 
-def _init_worker(progress_queue, abort, parent_pid: int):
+def _init_worker(progress_queue, abort, parent_pid: int, started):
     global _progress_queue, _abort
     _progress_queue, _abort = progress_queue, abort
     _die_with_parent(parent_pid)
+    with started.get_lock():  # the worker's index, for the factory of a closed-loop policy (dataforge.dagger)
+        index, started.value = started.value, started.value + 1
+    from ..dagger import set_worker_index
+    set_worker_index(index)
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -92,7 +96,7 @@ def _run_processes(variants, plans, total_samples, progress):
     workers = min(variants[0][0].workers, len(plans))
     with progress_bar(total_samples, progress) as bar, \
             ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                initargs=(progress_queue, abort, os.getpid())) as pool:
+                                initargs=(progress_queue, abort, os.getpid(), context.Value("i", 0))) as pool:
         pending = {pool.submit(_run_in_worker, variants, plan) for plan in plans}
         try:
             while pending:

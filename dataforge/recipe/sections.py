@@ -29,7 +29,7 @@ __all__ = ["ReaderFormat", "Language", "Role", "ExtraColumn", "Task", "Axis", "C
            "HISTORY_PLACEHOLDERS", "REASONING_PLACEHOLDERS", "ANSWER_PLACEHOLDERS", "ActionPromptConfig",
            "PanoRgbPromptConfig", "PanoDepthPromptConfig", "NextPanoRgbPromptConfig",
            "NextPanoDepthPromptConfig", "ReasoningPromptConfig", "PromptsConfig", "AgentConfig",
-           "RecoveryConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash", "apply_overrides",
+           "RecoveryConfig", "DaggerConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash", "apply_overrides",
            "schema_paths"]
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
@@ -43,6 +43,7 @@ Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
 Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
 Granularity = Literal["merged", "primitive"]  # observations at merged steps, or after every primitive action
+DaggerLabels = Literal["expert", "executed"]  # what labels a closed-loop rollout's poses (classic DAgger, StreamVLN)
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
@@ -456,6 +457,57 @@ class RecoveryConfig(Section):
     agent: AgentConfig = setting(factory=AgentConfig)
 
 
+# a built-in or entry-point policy name, or "package.module:factory"
+POLICY_NAME = (re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*(:[A-Za-z_][A-Za-z0-9_]*)?$"),
+               "a policy name or 'package.module:factory'")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DaggerConfig(Section):
+    """Closed-loop rollouts driven by a policy mixed with the expert (``dataforge.dagger``); a recipe whose
+    ``policy`` is set builds them (docs/dagger.md).
+
+    policy: the factory (built-in expert, random, perturbed, replay; an entry point of dataforge.policies;
+    "package.module:factory"), called once per worker as ``factory(worker_index, device, **policy_settings)``.
+    round and p: the expert acts at a decision with probability beta = p^round (0 when p = 0), drawn from seed,
+    the episode id and the round; expert_actions: primitives it takes per draw. intervene_after: policy actions
+    in a row unlike the expert's after which the expert takes over for takeover_steps (null: never); stop_far_m:
+    a policy STOP this far or farther from the goal hands over to the expert instead (null: the rollout ends
+    there). max_steps: actions a rollout may take. labels: each pose labelled with the expert's next actions
+    (expert, classic DAgger) or with the actions taken (executed, StreamVLN). Keep filters: keep_within_m (the
+    end nearer the goal than this), max_path_ratio (path length at most this times the reference's); null:
+    no filter; every rollout has its row in table rollouts either way. keep_oracle: also the episodes' own rows.
+    success_distance_m: success and nDTW's threshold (VLN-CE's 3 m); stop_radius_m: the expert stops this near
+    the goal; agent: the body that moves; batch_size: episodes a worker runs at once (the policy sees them in
+    one call); policy_timeout_s: a reset or act call that takes longer fails the build.
+    """
+
+    policy: str | None = setting(None, pattern=POLICY_NAME)
+    policy_settings: JSONMapping = setting(factory=dict)
+    device: str = setting("cpu")
+    round: int = setting(0, ge=0, le=1000)
+    p: float = setting(0.9, ge=0, le=1)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    expert_actions: int = setting(1, ge=1, le=100)
+    intervene_after: int | None = setting(12, ge=1)
+    takeover_steps: int = setting(10, ge=1, le=10_000)
+    stop_far_m: float | None = setting(3.0, gt=0)
+    max_steps: int = setting(500, ge=1, le=10_000)
+    labels: DaggerLabels = setting("expert")
+    keep_within_m: float | None = setting(None, gt=0)
+    max_path_ratio: float | None = setting(None, gt=0)
+    keep_oracle: bool = setting(False)
+    success_distance_m: float = setting(3.0, gt=0)
+    stop_radius_m: float = setting(0.5, gt=0)
+    agent: AgentConfig = setting(factory=AgentConfig)
+    batch_size: int = setting(8, ge=1, le=4096, content=False)
+    policy_timeout_s: float = setting(300.0, gt=0, content=False)
+
+    @property
+    def enabled(self) -> bool:
+        return self.policy is not None
+
+
 @dataclass(frozen=True, kw_only=True)
 class OutputConfig(Section):
     dir: Location | None = setting(None, content=False,
@@ -489,6 +541,7 @@ class Recipe(Section):
                                              check=_tasks_need_panorama)
     prompts: PromptsConfig = setting(factory=PromptsConfig)
     recovery: RecoveryConfig = setting(factory=RecoveryConfig)
+    dagger: DaggerConfig = setting(factory=DaggerConfig)
     output: OutputConfig = setting(factory=OutputConfig)
     workers: int = setting(1, ge=1, content=False)
     executor: Literal["local", "ray"] = setting("local", content=False)

@@ -114,7 +114,7 @@ def _depth_text(encoding: DepthEncoding) -> str:
 
 
 def _dagger_text(dagger) -> str:
-    """Who drove the rollouts and the metrics' one-line summary (VLN-CE's definitions, docs/dagger.md)."""
+    """Who drove the rollouts and the metrics' one-line summary (VLN-CE's definitions)."""
     from .dagger import summary_line
 
     config = dagger.config

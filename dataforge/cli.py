@@ -58,11 +58,11 @@ def _cmd_build(args, recipe=None) -> int:
 
 
 ROLLOUT_EXAMPLES = """examples:
-  dataforge rollout recipes/dagger.yaml                     # the recipe's dagger.policy, round and filters
-  dataforge rollout recipes/dagger.yaml --policy random --limit 4 --out /tmp/random4
-  dataforge rollout recipes/dagger.yaml --policy mypkg.nav:make_policy --round 1
+  dataforge rollout recipes/demo_dagger.yaml                     # the recipe's dagger.policy, round and filters
+  dataforge rollout recipes/demo_dagger.yaml --policy random --limit 4 --out /tmp/random4
+  dataforge rollout recipes/demo_dagger.yaml --policy mypkg.nav:make_policy --round 1
 Builds the rollouts' rows as a build does (every task, table frames, exports) and table rollouts, one row of
-closed-loop metrics per rollout; prints their summary. See docs/dagger.md."""
+closed-loop metrics per rollout; prints their summary. The guide: docs, DAgger."""
 
 
 def _cmd_rollout(args) -> int:

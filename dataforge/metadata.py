@@ -66,7 +66,8 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
     }
     recovery = None
     if recipe.recovery.enabled:
-        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _totals(records, "recovery")}
+        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"],
+                                           "counts": _totals(records, "recovery")}
     dagger = None
     if recipe.dagger.enabled:
         from .dagger import summary

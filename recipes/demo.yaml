@@ -166,6 +166,42 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
     slide: true                   # a blocked forward step slides along the obstacle or stays (Habitat's
                                   #   ALLOW_SLIDING); default true, false for rxr_ce
 
+dagger:                           # closed-loop rollouts: a policy in the loop with the expert (docs/dagger.md)
+  policy: null                    # the policy: expert | random | perturbed | replay | an entry point of
+                                  #   dataforge.policies | "package.module:factory"; null = no rollouts.
+                                  #   `dataforge rollout` (--policy) runs it; so does build when it is set
+  policy_settings: {}             # keyword arguments of the factory, factory(worker_index, device, **these):
+                                  #   random {seed, stop_probability}, perturbed {seed, beta, deviations,
+                                  #   max_burst}, replay {path: a JSONL file of {episode_id, actions}}
+  device: cpu                     # the device string given to the factory (cuda, cuda:1, ...); default cpu
+  round: 0                        # DAgger round, integer >= 0 (--round); default 0
+  p: 0.9                          # the expert acts at a decision with probability beta = p^round (StreamVLN's
+                                  #   dagger_p: round 0 is the expert alone); p = 0: the policy alone; default 0.9
+  seed: 0                         # integer 0..2^32-1: with the episode id and round, seeds the beta draws
+  expert_actions: 1               # primitives the expert takes per draw, 1..100 (StreamVLN: 4); default 1
+  intervene_after: 12             # policy actions in a row unlike the expert's after which the expert takes
+                                  #   over, >= 1; null = never; default 12
+  takeover_steps: 10              # primitives the expert drives when it takes over, 1..10000; default 10
+  stop_far_m: 3.0                 # a policy STOP this far or farther from the goal hands over to the expert
+                                  #   (not taken), metres; null = the rollout ends there; default 3.0
+  max_steps: 500                  # actions a rollout may take, STOP included, 1..10000; default 500
+  labels: expert                  # expert | executed: each pose labelled with the expert's next actions
+                                  #   (classic DAgger) or with the actions taken (StreamVLN); default expert
+  keep_within_m: null             # keep a rollout only if it ends nearer the goal than this, metres (StreamVLN:
+                                  #   0.5); null = no filter; every rollout has its row in table rollouts
+  max_path_ratio: null            # keep a rollout only if its path is at most this times the reference's
+                                  #   length; null = no filter; default null
+  keep_oracle: false              # also the episodes' own (oracle) rows; default false
+  success_distance_m: 3.0         # success and nDTW's threshold, metres (VLN-CE's SUCCESS_DISTANCE); default 3.0
+  stop_radius_m: 0.5              # the expert stops within this distance of the goal, metres; default 0.5
+  agent:                          # the body that moves (as recovery.agent)
+    radius_m: 0.1                 # metres; default 0.1 (0.18 for rxr_ce)
+    height_m: 1.5                 # metres; default 1.5 (0.88 for rxr_ce)
+    max_climb_m: 0.2              # metres, < height_m; default 0.2
+    slide: true                   # slide along what blocks a forward step; default true, false for rxr_ce
+  batch_size: 8                   # episodes of a shard a worker runs at once (one policy call for all); default 8
+  policy_timeout_s: 300           # a reset or act call that takes longer fails the build, seconds; default 300
+
 output:
   dir: ../build/demo              # output folder, or an object store prefix (s3://bucket/prefix); default
                                   #   build/<name> beside the recipe

@@ -1,7 +1,8 @@
 """Closed-loop rollouts (DAgger, as StreamVLN runs it) with a policy of the user's in the loop, and VLN-CE's
 closed-loop metrics. ``loop``: the batched loop; ``metrics``: the metrics and table rollouts' columns.
 
-    results = run_rollouts(episodes, scene, eyes, recipe.dagger, worker_policy(recipe.dagger), distances)
+    policy = worker_policy(recipe.dagger)
+    results = run_rollouts(episodes, scene, eyes, recipe.dagger, policy, distances)
 """
 from .loop import (SOURCE, Eyes, PolicyCall, RolloutResult, beta, reference_locations, rollout_row,
                    run_rollouts, set_worker_index, worker_policy)

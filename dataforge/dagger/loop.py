@@ -7,8 +7,9 @@ primitives with probability beta = p^round (seeded per episode and round), other
 policy is called once for every episode of the batch that waits for it. The expert takes over for
 ``takeover_steps`` primitives after ``intervene_after`` policy actions in a row that differ from its own, and
 when the policy calls STOP ``stop_far_m`` or more from the goal (the STOP is not taken). The agent moves with the
-collision-aware motion (``recovery.motion``; sliding or not as ``dagger.agent.slide``). A rollout ends with a
-STOP, or after ``max_steps`` actions (then a STOP at its last pose closes the Episode; it is not a success).
+collision-aware motion (``Collider`` of the recovery package; sliding or not as ``dagger.agent.slide``). A
+rollout ends with a STOP, or after ``max_steps`` actions (then a STOP at its last pose closes the Episode; it is
+not a success).
 """
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """The built-in policies: ``expert`` (the loop's expert), ``random`` (seeded), ``perturbed`` (the expert with
 the recovery deviations: wrong turns, skipped turns, extra forwards) and ``replay`` (actions read from a file,
-for a model served elsewhere). Each factory takes ``(worker_index, device, **settings)`` (``dagger.policy_settings``)."""
+for a model served elsewhere). Each factory takes ``(worker_index, device, **settings)``
+(``dagger.policy_settings``)."""
 from __future__ import annotations
 
 import json

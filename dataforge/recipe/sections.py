@@ -29,7 +29,8 @@ __all__ = ["ReaderFormat", "Language", "Role", "ExtraColumn", "Task", "Axis", "C
            "HISTORY_PLACEHOLDERS", "REASONING_PLACEHOLDERS", "ANSWER_PLACEHOLDERS", "ActionPromptConfig",
            "PanoRgbPromptConfig", "PanoDepthPromptConfig", "NextPanoRgbPromptConfig",
            "NextPanoDepthPromptConfig", "ReasoningPromptConfig", "PromptsConfig", "AgentConfig",
-           "RecoveryConfig", "DaggerConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash", "apply_overrides",
+           "RecoveryConfig", "DaggerConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash",
+           "apply_overrides",
            "schema_paths"]
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
@@ -465,7 +466,7 @@ POLICY_NAME = (re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*(:[A-Za-z_][A-Za-z0-9_]*
 @dataclass(frozen=True, kw_only=True)
 class DaggerConfig(Section):
     """Closed-loop rollouts driven by a policy mixed with the expert (``dataforge.dagger``); a recipe whose
-    ``policy`` is set builds them (docs/dagger.md).
+    ``policy`` is set builds them (the DAgger guide in docs).
 
     policy: the factory (built-in expert, random, perturbed, replay; an entry point of dataforge.policies;
     "package.module:factory"), called once per worker as ``factory(worker_index, device, **policy_settings)``.

@@ -1,0 +1,66 @@
+"""Policies of the closed-loop tests, named in recipes as ``dagger_helpers:<factory>`` (tests/ is on the path
+of the test process, and of a subprocess given it in PYTHONPATH)."""
+import threading
+
+from dataforge.actions import STOP
+
+RELEASE = threading.Event()  # what the hanging policy waits for; the test sets it once the build has failed
+CALLS: list[list[str]] = []  # episode ids of each act() call of ``recording``
+
+
+class _Policy:
+    observes = frozenset()
+
+    def reset(self, episode):
+        pass
+
+
+class StopAtOnce(_Policy):
+    def act(self, observations):
+        return [STOP for _ in observations]
+
+
+class Raising(_Policy):
+    def act(self, observations):
+        raise RuntimeError("the model ran out of memory")
+
+
+class Hanging(_Policy):
+    def act(self, observations):
+        RELEASE.wait()
+        return [STOP for _ in observations]
+
+
+class UnknownAction(_Policy):
+    def act(self, observations):
+        return [7 for _ in observations]
+
+
+class Recording(_Policy):
+    """Looks at the RGB frame (so the loop renders it) and goes forward three primitives at a time."""
+
+    observes = frozenset({"rgb"})
+
+    def act(self, observations):
+        CALLS.append([(o.episode_id, o.rgb.shape, str(o.rgb.dtype)) for o in observations])
+        return [[1, 1, 1] for _ in observations]
+
+
+def stop_at_once(worker_index, device):
+    return StopAtOnce()
+
+
+def raising(worker_index, device):
+    return Raising()
+
+
+def hanging(worker_index, device):
+    return Hanging()
+
+
+def unknown_action(worker_index, device):
+    return UnknownAction()
+
+
+def recording(worker_index, device):
+    return Recording()

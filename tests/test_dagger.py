@@ -1,0 +1,275 @@
+"""Closed-loop rollouts (dataforge.dagger): the metrics as VLN-CE defines them, the built-in policies, the loop's
+rollouts through the build (every table, resume, determinism) and a broken policy's one-line error."""
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from dataforge.builder import build
+from dataforge.dagger import beta, closed_loop_metrics, dtw_m, ndtw, path_length_m
+from dataforge.recipe import load_recipe
+from dataforge.validate import validate
+from build_helpers import demo_cache, run_cli, small_recipe  # noqa: F401 - demo_cache is an autouse fixture
+import dagger_helpers
+
+TESTS = Path(__file__).resolve().parent
+# 32 px, no panorama, the action task alone: a closed-loop build of three demo episodes in a few seconds
+TINY = {"camera.width": 32, "camera.height": 32, "panorama.enabled": False, "tasks": ["action"],
+        "history.frames": 2, "inputs.synthetic.episodes": 3, "output.shard_bytes": "100kB"}
+
+
+def tiny(folder: Path, **dagger) -> Path:
+    return small_recipe(folder, {**TINY, **{f"dagger.{k}": v for k, v in dagger.items()}})
+
+
+def planned(recipe_path: Path) -> tuple:
+    """The recipe, and its episodes with their loaded scene: (recipe, [(episode, scene)])."""
+    from dataforge.planning import plan_build
+    from dataforge.scenes import get_scene
+
+    recipe = load_recipe(recipe_path)
+    with plan_build(recipe) as plan:
+        return recipe, [(episode, get_scene(shard.scene_path, recipe.inputs.up_axis))
+                        for shard in plan.shards for episode in shard.episodes]
+
+
+@pytest.fixture(scope="module")
+def demo_episode(tmp_path_factory, eco_cache):
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("DATAFORGE_CACHE", str(eco_cache))
+        return planned(tiny(tmp_path_factory.mktemp("episode")))[1][0][0]
+
+
+def rollout_rows(out: Path) -> list[dict]:
+    return [row for f in sorted((out / "data" / "rollouts").glob("*.parquet")) for row in pq.read_table(f).to_pylist()]
+
+
+# ---------------------------------------------------------------- metrics on hand-made paths
+
+def test_path_length_sums_the_straight_segments():
+    assert path_length_m([[0, 0, 0], [3, 0, 0], [3, 0, 4]]) == pytest.approx(7.0)
+
+
+def test_dtw_of_a_path_against_a_shorter_reference_aligns_the_middle_point_to_its_nearest():
+    path = [[0, 0, 0], [1, 0, 0], [2, 0, 0]]
+    reference = [[0, 0, 0], [2, 0, 0]]
+    # (0,0) 0 + (1,0) or (1,1) 1 + (2,1) 0: the least monotone alignment costs 1 metre
+    assert dtw_m(path, reference) == pytest.approx(1.0)
+    assert ndtw(path, reference) == pytest.approx(math.exp(-1.0 / (2 * 3.0)))
+
+
+def test_ndtw_drops_repeated_positions_and_is_one_on_the_reference_itself():
+    reference = [[0, 0, 0], [0, 0, -1], [0, 0, -2]]
+    stuttering = [[0, 0, 0], [0, 0, 0], [0, 0, -1], [0, 0, -1], [0, 0, -2]]
+    assert ndtw(stuttering, reference) == 1.0
+
+
+def test_dtw_of_an_offset_path_is_the_sum_of_its_offsets():
+    reference = np.array([[0, 0, 0], [0, 0, -1], [0, 0, -2], [0, 0, -3]], float)
+    offset = reference + [0.5, 0, 0]
+    assert dtw_m(offset, reference) == pytest.approx(4 * 0.5)
+
+
+def test_metrics_of_a_stop_short_of_the_goal_follow_vln_ce():
+    # walked 4 m along x toward a goal 6 m away (geodesic = straight), stopped 2 m from it
+    positions = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [4, 0, 0], [4, 0, 0]]
+    reference = [[0, 0, 0], [2, 0, 0], [4, 0, 0], [6, 0, 0]]
+    metrics = closed_loop_metrics(positions, start_distance_m=6.0, final_distance_m=2.0, nearest_distance_m=2.0,
+                                  reference=reference, stopped=True)
+    dtw = 0 + 1 + 0 + 1 + 0 + 2  # (0,0) (1,0|1) (2,1) (3,1|2) (4,2) then the reference's (6, 0) against (4, 0)
+    assert metrics["distance_to_goal"] == 2.0 and metrics["success"] == 1 and metrics["oracle_success"] == 1
+    assert metrics["path_length"] == pytest.approx(4.0)
+    assert metrics["spl"] == pytest.approx(1 * 6.0 / max(6.0, 4.0))
+    assert metrics["ndtw"] == pytest.approx(math.exp(-dtw / (4 * 3.0)))
+    assert metrics["sdtw"] == pytest.approx(metrics["ndtw"])
+    assert metrics["steps"] == 5
+
+
+def test_no_success_without_stop_or_beyond_three_metres_but_oracle_success_counts_the_nearest():
+    positions = [[0, 0, 0], [0, 0, -2], [0, 0, -4]]
+    reference = [[0, 0, 0], [0, 0, -5]]
+    ran_out = closed_loop_metrics(positions, 5.0, 1.0, 1.0, reference, stopped=False)
+    assert ran_out["success"] == 0 and ran_out["spl"] == 0 and ran_out["sdtw"] == 0 and ran_out["oracle_success"] == 1
+    overshot = closed_loop_metrics(positions, 5.0, 3.0, 2.5, reference, stopped=True)
+    assert overshot["success"] == 0 and overshot["oracle_success"] == 1  # strictly less than 3 m, as VLN-CE
+    detour = closed_loop_metrics(positions, 2.0, 0.5, 0.5, reference, stopped=True)
+    assert detour["spl"] == pytest.approx(2.0 / 4.0)
+
+
+def test_beta_is_p_to_the_round_and_zero_for_p_zero():
+    assert beta(0.9, 0) == 1.0 and beta(0.9, 2) == pytest.approx(0.81) and beta(0.0, 0) == 0.0
+
+
+# ---------------------------------------------------------------- the built-in policies
+
+def observation(episode_id="7", expert_action=1):
+    from dataforge.geometry import Pose
+    from dataforge.policies import Observation
+    return Observation(episode_id, 0, Pose(np.zeros(3), 0.0), "go", (), expert_action)
+
+
+def test_the_random_policy_repeats_an_episode_s_actions_after_a_reset(demo_episode):
+    from dataforge.policies import policy_factory
+    episode = demo_episode
+    runs = []
+    for _ in range(2):
+        policy = policy_factory("random")(0, "cpu", seed=3)
+        policy.reset(episode)
+        runs.append([policy.act([observation(str(episode.episode_id))])[0] for _ in range(20)])
+    assert runs[0] == runs[1] and set(runs[0]) <= {0, 1, 2, 3} and len(set(runs[0])) > 1
+
+
+def test_the_perturbed_policy_is_the_expert_at_beta_zero_and_deviates_at_beta_one(demo_episode):
+    from dataforge.policies import policy_factory
+    episode = demo_episode
+    calm, wild = (policy_factory("perturbed")(0, "cpu", beta=b) for b in (0.0, 1.0))
+    for policy in (calm, wild):
+        policy.reset(episode)
+    assert [calm.act([observation(str(episode.episode_id), a)])[0] for a in (1, 2, 3, 1)] == [1, 2, 3, 1]
+    # a wrong turn turns against the expert's turn; a skipped turn goes forward instead
+    assert all(wild.act([observation(str(episode.episode_id), 2)])[0] in (1, 3) for _ in range(5))
+
+
+def test_an_unknown_policy_name_is_one_line_naming_dagger_policy(tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path), "--policy", "no_such_policy")
+    assert code == 2 and len(err) == 1
+    assert "dagger.policy" in err[0] and "no_such_policy" in err[0] and "expert" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_rollout_without_a_policy_says_how_to_name_one(tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path))
+    assert code == 2 and len(err) == 1 and "dagger.policy" in err[0] and "--policy" in err[0]
+
+
+# ---------------------------------------------------------------- the loop through a build
+
+def test_the_expert_policy_reaches_every_demo_goal(tmp_path, capsys):
+    recipe = small_recipe(tmp_path, {**TINY, "inputs.synthetic.episodes": 6, "dagger.policy": "expert",
+                                     "dagger.p": 0.0})
+    code, err, out = run_cli(capsys, "-q", "build", recipe)
+    assert code == 0, err
+    rows = rollout_rows(tmp_path / "out")
+    assert len(rows) == 6
+    for row in rows:
+        assert row["success"] == 1 and row["spl"] >= 0.95 and row["stopped"], row["episode_id"]
+        assert row["policy_steps"] == row["steps"] and row["expert_steps"] == 0 and row["interventions"] == 0
+    assert "closed loop: 6 rollouts (6 kept): success 1.000" in out
+
+
+def test_a_policy_that_stops_at_once_fails_at_the_geodesic_start_goal_distance(tmp_path, capsys):
+    from dataforge.recovery.navigation import NavGrid
+
+    recipe = tiny(tmp_path, policy="dagger_helpers:stop_at_once", p=0.0, stop_far_m=None)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    loaded, episodes = planned(recipe)
+    rows = {row["source_episode_id"]: row for row in rollout_rows(tmp_path / "out")}
+    assert len(rows) == 3
+    for episode, scene in episodes:
+        row = rows[str(episode.episode_id)]
+        geodesic = NavGrid.for_scene(scene, loaded.dagger.agent).geodesic_distance(episode.start.position,
+                                                                                  episode.goal)
+        assert row["success"] == 0 and row["spl"] == 0 and row["steps"] == 1 and row["path_length"] == 0
+        assert row["distance_to_goal"] == pytest.approx(geodesic) and geodesic > 3.0
+
+
+def test_rollouts_go_through_every_table_and_validate(tmp_path, capsys):
+    recipe = small_recipe(tmp_path, {**TINY, "output.frames_table": True, "dagger.policy": "perturbed",
+                                     "dagger.round": 1, "dagger.p": 0.5, "dagger.keep_oracle": True})
+    code, err, _ = run_cli(capsys, "-q", "build", recipe)
+    assert code == 0, err
+    out = tmp_path / "out"
+    steps = pq.read_table(out / "data" / "steps").to_pylist()
+    frames = pq.read_table(out / "data" / "frames").to_pylist()
+    rollouts = rollout_rows(out)
+    assert {r["episode_id"] for r in steps if r["source"] == "dagger"} == {r["episode_id"] for r in rollouts} \
+        == {r["episode_id"] for r in frames if r["episode_id"].endswith("-d1")}
+    assert {r["source"] for r in steps} == {"oracle", "dagger"}
+    for row in rollouts:  # beta 0.5: both drove
+        assert row["expert_steps"] and row["policy_steps"] and row["round"] == 1 and row["policy"] == "perturbed"
+        assert len(row["path"]) == 3 * (row["steps"] + 1) and len(row["expert_acted"]) == row["steps"]
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["dagger"]["metrics"]["rollouts"] == 3 and "rollouts" in info["tables"]
+    assert "## Closed-loop metrics" in (out / "README.md").read_text()
+    assert validate(out, progress=False) == []
+
+
+def test_the_policy_sees_the_batch_s_rgb_frames_in_one_call_and_its_queued_actions_are_taken(tmp_path, capsys):
+    dagger_helpers.CALLS.clear()
+    recipe = small_recipe(tmp_path, {**TINY, "output.shard_bytes": "10MB", **{f"dagger.{k}": v for k, v in dict(
+        policy="dagger_helpers:recording", p=0.0, stop_far_m=None, intervene_after=None, max_steps=7,
+        batch_size=3).items()}})
+    code, err, out = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    # 7 steps of queued triples: asked at steps 0, 3 and 6, each time for the three episodes at once
+    assert [len(call) for call in dagger_helpers.CALLS] == [3, 3, 3]
+    assert all(shape == (32, 32, 3) and dtype == "uint8" for call in dagger_helpers.CALLS for _, shape, dtype in call)
+    for row in rollout_rows(tmp_path / "out"):
+        assert row["steps"] == 7 and not row["stopped"] and row["success"] == 0
+    assert "9 observations in 3 policy calls" in out
+
+
+def test_replayed_actions_labelled_as_executed_are_the_rows_actions(tmp_path, capsys):
+    actions = tmp_path / "actions.jsonl"
+    actions.write_text("".join(json.dumps({"episode_id": str(i), "actions": [1, 1, 2, 2, 1, 0]}) + "\n"
+                               for i in (1, 2, 3)))
+    recipe = small_recipe(tmp_path, {**TINY, "future_actions": 1, "actions.max_merge": 1, "dagger.policy": "replay",
+                                     "dagger.policy_settings": {"path": str(actions)}, "dagger.p": 0.0,
+                                     "dagger.stop_far_m": None, "dagger.labels": "executed"})
+    code, err, _ = run_cli(capsys, "-q", "build", recipe)
+    assert code == 0, err
+    steps = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
+    for episode_id in ("1-d0", "2-d0", "3-d0"):
+        texts = [row["actions_text"] for row in steps if row["episode_id"] == episode_id]
+        assert texts == ["move forward 25 cm", "move forward 25 cm", "turn left 15 degrees", "turn left 15 degrees",
+                         "move forward 25 cm", "stop"]
+    assert all(row["steps"] == 6 and row["stopped"] for row in rollout_rows(tmp_path / "out"))
+
+
+@pytest.mark.parametrize("policy, says", [
+    ("dagger_helpers:raising", "act() raised RuntimeError: the model ran out of memory"),
+    ("dagger_helpers:hanging", "act() gave no answer within 0.5 s (dagger.policy_timeout_s)"),
+    ("dagger_helpers:unknown_action", "act() returned an unknown action 7"),
+])
+def test_a_broken_policy_is_one_line_naming_it_and_the_episode_and_nothing_is_done(tmp_path, capsys, policy, says):
+    recipe = tiny(tmp_path, policy=policy, p=0.0, batch_size=1, policy_timeout_s=0.5)
+    dagger_helpers.RELEASE.clear()
+    try:
+        code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--limit", "2")
+    finally:
+        dagger_helpers.RELEASE.set()
+    assert code == 2 and len(err) == 1, err
+    assert f"policy '{policy}' on episode 1: {says}" in err[0] and "dagger.policy" in err[0]
+    assert not (tmp_path / "out" / "meta" / "manifest.json").exists()
+    assert not list((tmp_path / "out").glob("meta/shards/*.json"))
+
+
+@pytest.mark.slow
+def test_a_deterministic_policy_gives_the_same_bytes_on_a_rerun_and_after_a_sigkill(tmp_path):
+    recipe = tiny(tmp_path, policy="perturbed", round=1, p=0.5)
+    first = build(recipe, out=tmp_path / "first", progress=False)
+    again = build(recipe, out=tmp_path / "again", progress=False)
+    assert again.content_hash == first.content_hash and first.shards == 3
+    out = tmp_path / "killed"
+    with (tmp_path / "stderr.txt").open("w") as stderr:
+        process = subprocess.Popen([sys.executable, "-m", "dataforge.cli", "-q", "rollout", str(recipe), "--out",
+                                    str(out)], stdout=subprocess.DEVNULL, stderr=stderr)
+    deadline = time.monotonic() + 120
+    while not (out / "meta" / "shards" / "shard-00000.json").exists():
+        assert process.poll() is None, (tmp_path / "stderr.txt").read_text()
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    process.send_signal(signal.SIGKILL)
+    assert process.wait() == -signal.SIGKILL
+    assert not (out / "meta" / "manifest.json").exists()
+    resumed = build(recipe, out=out, progress=False)
+    assert resumed.shards_skipped_done >= 1 and resumed.content_hash == first.content_hash
+    assert rollout_rows(out) == rollout_rows(tmp_path / "first")

@@ -200,6 +200,12 @@ def test_rollouts_go_through_every_table_and_validate(tmp_path, capsys):
     assert info["dagger"]["metrics"]["rollouts"] == 3 and "rollouts" in info["tables"]
     assert "## Closed-loop metrics" in (out / "README.md").read_text()
     assert validate(out, progress=False) == []
+    code, err, _ = run_cli(capsys, "-q", "export", out, "--to", "streamvln", tmp_path / "streamvln")
+    assert code == 0, err
+    videos = {a["video"]: a for a in json.loads((tmp_path / "streamvln" / "demo" / "annotations.json").read_text())}
+    rollout = videos["images/house_0_demo_000001_d1"]  # beside the episode's own, house_0_demo_000001
+    assert rollout["id"] == 1 and "images/house_0_demo_000001" in videos
+    assert len(rollout["actions"]) == len(list((tmp_path / "streamvln" / "demo" / rollout["video"] / "rgb").iterdir()))
 
 
 def test_the_policy_sees_the_batch_s_rgb_frames_in_one_call_and_its_queued_actions_are_taken(tmp_path, capsys):

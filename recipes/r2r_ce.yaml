@@ -198,6 +198,7 @@ dagger:                           # closed-loop rollouts: a policy in the loop w
     slide: true                   # slide along what blocks a forward step; default true, false for rxr_ce
   batch_size: 8                   # episodes of a shard a worker runs at once (one policy call for all); default 8
   policy_timeout_s: 300           # a reset or act call that takes longer fails the build, seconds; default 300
+  num_gpus: 0                     # GPUs each Ray task asks for (executor: ray), so a GPU policy gets one; default 0
 
 output:
   dir: ../build/r2r_ce            # output folder, or an object store prefix (s3://bucket/prefix); default

@@ -73,7 +73,10 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
         # A streaming generator task reports where it runs and each episode's samples as it goes, with no extra
         # process (an actor counting them cost a worker's start-up). Its yields are the same in every attempt,
         # and Ray delivers each index once, so a rerun after a worker or node died counts nothing twice.
-        shard_task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, num_returns="streaming")(_shard_task)
+        # a closed-loop policy may need a GPU per task (dagger.num_gpus): Ray then sets CUDA_VISIBLE_DEVICES
+        dagger = variants[0][0].dagger
+        shard_task = ray.remote(num_cpus=1, num_gpus=dagger.num_gpus if dagger.enabled else 0,
+                                max_retries=MAX_RETRIES, num_returns="streaming")(_shard_task)
         variants_ref = ray.put(variants)
         # Ray serializes a task's arguments when it is submitted, and a shard plan pickles as its episodes: a
         # window of tasks is submitted, one more as each finishes, so the driver never holds every episode.

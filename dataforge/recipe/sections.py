@@ -480,7 +480,8 @@ class DaggerConfig(Section):
     no filter; every rollout has its row in table rollouts either way. keep_oracle: also the episodes' own rows.
     success_distance_m: success and nDTW's threshold (VLN-CE's 3 m); stop_radius_m: the expert stops this near
     the goal; agent: the body that moves; batch_size: episodes a worker runs at once (the policy sees them in
-    one call); policy_timeout_s: a reset or act call that takes longer fails the build.
+    one call); policy_timeout_s: a reset or act call that takes longer fails the build; num_gpus: GPUs each
+    Ray task asks for (executor ray).
     """
 
     policy: str | None = setting(None, pattern=POLICY_NAME)
@@ -503,6 +504,7 @@ class DaggerConfig(Section):
     agent: AgentConfig = setting(factory=AgentConfig)
     batch_size: int = setting(8, ge=1, le=4096, content=False)
     policy_timeout_s: float = setting(300.0, gt=0, content=False)
+    num_gpus: float = setting(0.0, ge=0, content=False)
 
     @property
     def enabled(self) -> bool:

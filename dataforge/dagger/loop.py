@@ -60,6 +60,7 @@ class RolloutResult:
     interventions: tuple[int, ...]
     positions: np.ndarray        # (N, 3) the start, then the position after each action taken
     expert_acted: tuple[bool, ...]  # per action taken
+    reference: np.ndarray        # (M, 3) the source episode's dense reference locations (nDTW's)
 
 
 class PolicyCall:
@@ -314,7 +315,7 @@ def _result(walk: _Walk, config, distances) -> RolloutResult:
     metrics.update(collisions=walk.collisions, interventions=len(walk.interventions), expert_steps=expert_steps,
                    policy_steps=len(walk.actors) - expert_steps, stopped=walk.stopped)
     return RolloutResult(rollout_episode, rollout, metrics, kept, tuple(walk.interventions), positions,
-                         tuple(actor == "expert" for actor in walk.actors))
+                         tuple(actor == "expert" for actor in walk.actors), reference)
 
 
 def rollout_row(result: RolloutResult, config) -> dict:
@@ -326,7 +327,9 @@ def rollout_row(result: RolloutResult, config) -> dict:
             "beta": beta(config.p, config.round), "kept": result.kept, "stopped": result.metrics["stopped"],
             **{name: result.metrics[name] for name in METRIC_COLUMNS},
             "path": result.positions.reshape(-1).tolist(), "expert_acted": list(result.expert_acted),
-            "intervention_steps": list(result.interventions)}
+            "intervention_steps": list(result.interventions),
+            "reference": result.reference.reshape(-1).tolist(),
+            "goal": np.asarray(episode.goal, dtype=np.float64).tolist()}
 
 
 def _goal_distances(episode: Episode, positions: np.ndarray, distances, success_distance_m: float) \

@@ -120,6 +120,9 @@ def rollout_features() -> list:
                                      "frame): the start, then the position after each action"),
         values("expert_acted", pa.bool_(), "per action taken, whether the expert took it (else the policy)"),
         values("intervention_steps", pa.int32(), "indices of the actions the expert took when it took over"),
+        values("reference", pa.float64(), "the reference path's dense locations that nDTW compares with, "
+                                          "flattened [x0, y0, z0, ...] metres"),
+        values("goal", pa.float64(), "the goal [x, y, z] in metres"),
     ]
 
 

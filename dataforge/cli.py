@@ -117,13 +117,17 @@ def _cmd_ablate(args) -> int:
 PREVIEW_EXAMPLES = """examples:
   dataforge preview build/demo                          # middle step of the first episode -> preview.png
   dataforge preview build/demo --sample demo/3/10 -o step10.png
+  dataforge preview build/dagger --map demo/3-d1 -o map.png   # a rollout: who drove, where the expert took over
 The sheet shows the history frames and the current frame, the panorama (RGB above depth) at t and t+1,
 the depth colour scale, the instruction and the next actions; every image at its stored size."""
 
 
 def _cmd_preview(args) -> int:
-    from .preview import default_sample_id, preview
+    from .preview import default_sample_id, map_preview, preview
 
+    if args.map:
+        print(f"{args.map} -> {map_preview(args.dataset, args.output, args.map)}")
+        return EXIT_OK
     sample_id = args.sample or default_sample_id(args.dataset)
     print(f"{sample_id} -> {preview(args.dataset, args.output, sample_id)}")
     return EXIT_OK
@@ -251,6 +255,9 @@ def _parser() -> argparse.ArgumentParser:
     preview.add_argument("dataset", help="folder of a built dataset, or its s3://bucket/prefix")
     preview.add_argument("--sample", help="sample id <split>/<episode_id>/<step> (default: the middle step of "
                                           "the first episode)")
+    preview.add_argument("--map", metavar="EPISODE", help="draw the top-down map of episode <split>/<episode_id> "
+                                                           "instead: the floor plan from the mesh, the reference "
+                                                           "path, the path taken, where the expert took over")
     preview.add_argument("-o", "--output", default="preview.png", help="PNG to write (default: preview.png)")
     preview.set_defaults(run=_cmd_preview)
 

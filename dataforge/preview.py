@@ -38,7 +38,7 @@ import pyarrow.parquet as pq
 from PIL import Image, ImageDraw, ImageFont
 
 from .depth import DepthEncoding, palette
-from .description import DatasetDescription
+from .description import INFO, DatasetDescription
 from .errors import InputError
 from .images import decode_image, encode_image
 from .inspect_dataset import shard_files
@@ -66,9 +66,11 @@ FONT_DIRS = ("/usr/share/fonts", "/usr/local/share/fonts", "~/.local/share/fonts
 
 # ---------------------------------------------------------------- finding samples
 
-def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] | None = None) -> dict[str, dict]:
+def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] | None = None,
+              strict: bool = True) -> dict[str, dict]:
     """``{sample_id: row}`` for the given ids: each file's sample_id column is scanned, then only the row
-    groups holding a wanted id are read. InputError (field ``sample``) for an id the dataset lacks."""
+    groups holding a wanted id are read. InputError (field ``sample``) for an id the dataset lacks, unless
+    not ``strict`` (then it is left out)."""
     wanted, found = set(sample_ids), {}
     for path in shard_files(dataset_dir, table):
         if len(found) == len(wanted):
@@ -83,7 +85,7 @@ def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] 
             for i in np.asarray(hits)[groups == g].tolist():
                 found[ids[i]] = rows[i - starts[g]]
     missing = sorted(wanted - set(found))
-    if missing:
+    if missing and strict:
         raise InputError(dataset_dir, "sample", f"no {table} sample {missing[0]!r}; ids are "
                          + ("<split>/<episode_id>/<step>" if table == "steps" else "<split>/<episode_id>"))
     return found
@@ -346,3 +348,150 @@ def panorama_preview(dataset_dir, out_png, sample_id: str | None = None) -> Path
     sample_id = sample_id or default_sample_id(dataset_dir)
     row = read_rows(dataset_dir, [sample_id], columns=["sample_id", "pano_rgb", "pano_depth"])[sample_id]
     return _write_png(panorama_sheet(row, description)[0], out_png)
+
+
+# ---------------------------------------------------------------- top-down maps
+
+MAP_PX_PER_M = 40          # map scale; a larger scene is drawn smaller, to at most MAP_MAX_PX a side
+MAP_MAX_PX = 1200
+MAP_MARGIN_M = 1.0         # floor shown around the paths and the goal
+FLOOR_BAND_M = 0.5         # reachable floor cells this far above or below the path's heights are drawn
+WALKABLE, REFERENCE, EXPERT, POLICY, TAKEOVER, GOAL, START = ((92, 92, 92), (80, 160, 255), (80, 220, 120),
+                                                              (255, 160, 0), (235, 50, 50), (235, 50, 50),
+                                                              (245, 245, 245))
+
+
+@dataclass(frozen=True)
+class TopDown:
+    """What a map shows of one episode: ``path`` (N, 3) the positions taken (the start, then after each
+    action), ``expert_acted`` (N - 1,) who took each action (None for a plain episode: its own path),
+    ``reference`` (M, 3), ``goal`` (3,), ``takeovers`` the action indices where the expert took over, and a
+    caption line."""
+
+    scene_id: str
+    path: np.ndarray
+    reference: np.ndarray
+    goal: np.ndarray
+    expert_acted: tuple[bool, ...] | None
+    takeovers: tuple[int, ...]
+    caption: str
+
+
+def episode_top_down(dataset_dir, episode: str) -> TopDown:
+    """The ``TopDown`` of ``episode`` ("<split>/<episode_id>"): a closed-loop rollout from table rollouts
+    (the path taken, who drove, the reference, where the expert took over), any other episode from its rows
+    (table frames where the build has it, else its step rows: the path is its own reference)."""
+    description = DatasetDescription.read(dataset_dir)
+    if "rollouts" in description.tables:
+        rows = read_rows(dataset_dir, [episode], "rollouts", strict=False)
+        if episode in rows:
+            row = rows[episode]
+            caption = (f"{episode} | {row['policy']} round {row['round']} | success {row['success']} | "
+                       f"spl {row['spl']:.2f} | ndtw {row['ndtw']:.2f} | {row['distance_to_goal']:.2f} m to the goal "
+                       f"| {row['interventions']} takeovers")
+            return TopDown(row["scene_id"], np.reshape(row["path"], (-1, 3)), np.reshape(row["reference"], (-1, 3)),
+                           np.asarray(row["goal"]), tuple(row["expert_acted"]), tuple(row["intervention_steps"]),
+                           caption)
+    table, order = ("frames", "frame_index") if "frames" in description.tables else ("steps", "step")
+    split, _, episode_id = episode.partition("/")
+    rows = []
+    for path in shard_files(dataset_dir, table):
+        found = pq.read_table(path, columns=["split", "episode_id", "scene_id", order, "position"],
+                              filters=[("episode_id", "==", episode_id), ("split", "==", split)]).to_pylist()
+        rows += found
+    if not rows:
+        raise InputError(dataset_dir, "map", f"no episode {episode!r} in the dataset (give <split>/<episode_id>)")
+    rows.sort(key=lambda r: r[order])
+    positions = np.array([r["position"] for r in rows], dtype=np.float64)
+    return TopDown(rows[0]["scene_id"], positions, positions, positions[-1], None, (),
+                   f"{episode} | its own path ({table} rows)")
+
+
+def floor_cells(description: DatasetDescription, view: TopDown) -> np.ndarray:
+    """(C, 3) the floor cells that the start of ``view`` can walk to (``recovery.navigation.NavGrid`` of the
+    dataset's scene for the recipe's body: every level, stairs included), within FLOOR_BAND_M of the heights
+    its path passes: the floor plan from the mesh (a table top, a floor above or below is not on it)."""
+    from .inputs import resolve_inputs
+    from .recipe import recipe_from_dict
+    from .recovery.navigation import NavGrid
+    from .scenes import get_scene, resolve_scene_path
+
+    recipe = recipe_from_dict(description.recipe, ".", source=f"{INFO} recipe")
+    scene = get_scene(resolve_scene_path(resolve_inputs(recipe).scenes_root, view.scene_id), recipe.inputs.up_axis)
+    grid = NavGrid.for_scene(scene, recipe.dagger.agent)
+    cells = grid.cells
+    reachable = grid.connected(cells, np.broadcast_to(view.path[0], cells.shape))
+    heights = view.path[:, 1]
+    return cells[reachable & (cells[:, 1] >= heights.min() - FLOOR_BAND_M) & (cells[:, 1] <= heights.max()
+                                                                              + FLOOR_BAND_M)]
+
+
+def top_down_map(view: TopDown, cells: np.ndarray) -> tuple[np.ndarray, "MapFrame"]:
+    """The map image (H, W, 3) of ``view`` over the floor ``cells`` (``floor_cells``), and its frame (metres to
+    pixels): walkable floor grey, the reference path blue, the path taken green where the expert acted and
+    orange where the policy did (a plain episode's path is its reference), the takeovers as red rings, the
+    start white, the goal a red dot inside a ring of 3 m (VLN-CE's success distance)."""
+    from .dagger import SUCCESS_DISTANCE_M
+    from .recovery.navigation import CELL_M
+
+    points = np.vstack([view.path, view.reference, view.goal[None]])
+    frame = MapFrame.around(points[:, [0, 2]])
+    canvas = np.empty((frame.height, frame.width, 3), np.uint8)
+    canvas[:] = BACKGROUND
+    cell_px = max(1, math.ceil(CELL_M * frame.scale))
+    for x, y in frame.pixels(cells):
+        canvas[max(y, 0):y + cell_px, max(x, 0):x + cell_px] = WALKABLE
+    cv2.polylines(canvas, [frame.pixels(view.reference)], False, REFERENCE, 2, cv2.LINE_AA)
+    path = frame.pixels(view.path)
+    for i in range(len(path) - 1):
+        colour = REFERENCE if view.expert_acted is None else EXPERT if view.expert_acted[i] else POLICY
+        cv2.line(canvas, tuple(map(int, path[i])), tuple(map(int, path[i + 1])), colour, 2, cv2.LINE_AA)
+    for step in view.takeovers:
+        cv2.circle(canvas, tuple(map(int, path[step])), 6, TAKEOVER, 2, cv2.LINE_AA)
+    goal = tuple(map(int, frame.pixels(view.goal[None])[0]))
+    cv2.circle(canvas, goal, max(2, int(round(SUCCESS_DISTANCE_M * frame.scale))), GOAL, 1, cv2.LINE_AA)
+    cv2.circle(canvas, goal, 5, GOAL, -1, cv2.LINE_AA)
+    cv2.circle(canvas, tuple(map(int, path[0])), 5, START, -1, cv2.LINE_AA)
+    return canvas, frame
+
+
+@dataclass(frozen=True)
+class MapFrame:
+    """Metres (x, z) to map pixels: ``scale`` px per metre, the (x, z) of pixel (0, 0); north (-Z, the way
+    a zero yaw faces) is up."""
+
+    origin: tuple[float, float]
+    scale: float
+    width: int
+    height: int
+
+    @classmethod
+    def around(cls, xz: np.ndarray) -> "MapFrame":
+        low, high = xz.min(axis=0) - MAP_MARGIN_M, xz.max(axis=0) + MAP_MARGIN_M
+        scale = min(MAP_PX_PER_M, MAP_MAX_PX / float(max(high - low)))
+        width, height = (int(math.ceil(float(v) * scale)) + 1 for v in high - low)
+        return cls((float(low[0]), float(low[1])), scale, width, height)
+
+    def pixels(self, points) -> np.ndarray:
+        """(N, 2) int32 pixel (column, row) of each point (N, 3)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return np.round((points[:, [0, 2]] - self.origin) * self.scale).astype(np.int32)
+
+
+def map_sheet(view: TopDown, cells: np.ndarray) -> tuple[np.ndarray, dict[str, Box]]:
+    """The map of ``view`` with its caption above and the legend below."""
+    image, frame = top_down_map(view, cells)
+    sheet = _Sheet(width=max(image.shape[1] + 2 * MARGIN, MIN_TEXT_WIDTH))
+    sheet.add_text(view.caption)
+    sheet.add_images([("map", f"scene {view.scene_id}", image, MARGIN)])
+    sheet.add_text(f"grey: the floor walkable from the start (from the mesh), north (-Z) up, {frame.scale:.0f} px "
+                   "a metre; white: start; red: goal (ring: 3 m); blue: reference path; path taken: green where "
+                   "the expert acted, orange where the policy did; red rings: the expert took over", MUTED)
+    return sheet.draw()
+
+
+def map_preview(dataset_dir, out_png, episode: str) -> Path:
+    """Write the top-down map of ``episode`` ("<split>/<episode_id>") of the dataset in ``dataset_dir`` to the
+    PNG ``out_png``; returns its path."""
+    view = episode_top_down(dataset_dir, episode)
+    return _write_png(map_sheet(view, floor_cells(DatasetDescription.read(dataset_dir), view))[0], out_png)

@@ -181,12 +181,20 @@ def test_a_policy_that_stops_at_once_fails_at_the_geodesic_start_goal_distance(t
         assert row["distance_to_goal"] == pytest.approx(geodesic) and geodesic > 3.0
 
 
-def test_rollouts_go_through_every_table_and_validate(tmp_path, capsys):
-    recipe = small_recipe(tmp_path, {**TINY, "output.frames_table": True, "dagger.policy": "perturbed",
-                                     "dagger.round": 1, "dagger.p": 0.5, "dagger.keep_oracle": True})
-    code, err, _ = run_cli(capsys, "-q", "build", recipe)
-    assert code == 0, err
-    out = tmp_path / "out"
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory, eco_cache):
+    """A build of the perturbed policy at beta 0.5 (round 1) with the episodes' own rows and table frames."""
+    folder = tmp_path_factory.mktemp("mixed")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("DATAFORGE_CACHE", str(eco_cache))
+        recipe = small_recipe(folder, {**TINY, "output.frames_table": True, "dagger.policy": "perturbed",
+                                       "dagger.round": 1, "dagger.p": 0.5, "dagger.keep_oracle": True})
+        build(recipe, progress=False)
+    return folder / "out"
+
+
+def test_rollouts_go_through_every_table_and_validate(mixed, tmp_path, capsys):
+    out = mixed
     steps = pq.read_table(out / "data" / "steps").to_pylist()
     frames = pq.read_table(out / "data" / "frames").to_pylist()
     rollouts = rollout_rows(out)
@@ -279,3 +287,51 @@ def test_a_deterministic_policy_gives_the_same_bytes_on_a_rerun_and_after_a_sigk
     resumed = build(recipe, out=out, progress=False)
     assert resumed.shards_skipped_done >= 1 and resumed.content_hash == first.content_hash
     assert rollout_rows(out) == rollout_rows(tmp_path / "first")
+
+
+# ---------------------------------------------------------------- the top-down map
+
+def map_of(out: Path, episode: str):
+    from dataforge.description import DatasetDescription
+    from dataforge.preview import episode_top_down, floor_cells, top_down_map
+
+    view = episode_top_down(out, episode)
+    image, frame = top_down_map(view, floor_cells(DatasetDescription.read(out), view))
+    return view, image, frame
+
+
+def colour_at(image, frame, point) -> tuple:
+    x, y = frame.pixels(np.asarray(point)[None])[0]
+    return tuple(int(v) for v in image[y, x])
+
+
+def test_a_rollout_s_map_shows_the_floor_the_reference_who_drove_and_the_goal(mixed):
+    from dataforge.preview import BACKGROUND, EXPERT, GOAL, POLICY, START, WALKABLE
+
+    row = next(r for r in rollout_rows(mixed) if r["episode_id"] == "1-d1")
+    view, image, frame = map_of(mixed, "demo/1-d1")
+    path = np.reshape(row["path"], (-1, 3))
+    np.testing.assert_array_equal(view.path, path)
+    assert colour_at(image, frame, path[0]) == START and colour_at(image, frame, row["goal"]) == GOAL
+    # the middle of each forward step is drawn in its driver's colour (but where a later step crosses it)
+    drivers = [(EXPERT if by_expert else POLICY, colour_at(image, frame, (path[i] + path[i + 1]) / 2))
+               for i, by_expert in enumerate(row["expert_acted"])
+               if np.linalg.norm(path[i + 1] - path[i]) > 0.2
+               and min(np.linalg.norm((path[i] + path[i + 1]) / 2 - p) for p in (path[0], row["goal"])) > 0.3]
+    assert {driver for driver, _ in drivers} == {EXPERT, POLICY}
+    assert sum(driver == drawn for driver, drawn in drivers) >= 0.8 * len(drivers)
+    colours = {tuple(int(v) for v in pixel) for pixel in image.reshape(-1, 3)}
+    assert WALKABLE in colours and BACKGROUND in colours  # floor, and walls or furniture beside it
+
+
+def test_a_plain_episode_s_map_is_its_own_path(mixed, tmp_path, capsys):
+    from dataforge.preview import REFERENCE, START
+
+    view, image, frame = map_of(mixed, "demo/1")
+    assert view.expert_acted is None and len(view.path) > 10
+    assert colour_at(image, frame, view.path[0]) == START
+    assert colour_at(image, frame, view.path[len(view.path) // 2]) == REFERENCE
+    code, err, out = run_cli(capsys, "preview", mixed, "--map", "demo/1-d1", "-o", tmp_path / "map.png")
+    assert code == 0 and (tmp_path / "map.png").stat().st_size > 0, err
+    code, err, _ = run_cli(capsys, "preview", mixed, "--map", "demo/99")
+    assert code == 2 and len(err) == 1 and "no episode 'demo/99'" in err[0]

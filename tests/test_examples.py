@@ -1,4 +1,5 @@
-"""The examples/ folder: a plain-pyarrow reader script, a PyTorch Dataset and a custom trajectory reader."""
+"""The examples/ folder: a plain-pyarrow reader script, a PyTorch Dataset, a custom trajectory reader and a
+DAgger loop."""
 import importlib.util
 import json
 import subprocess
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.dataset as ds
+import pyarrow.parquet as pq
 import pytest
 
 from dataforge.depth import DepthEncoding, decode_rgb
@@ -141,3 +143,21 @@ def test_custom_reader_names_the_file_line_and_column_of_a_bad_row(tmp_path, mon
     paths.write_text("episode_id,scene_id,waypoints\n")
     with pytest.raises(InputError, match="missing column.*split, instruction"):
         list(read_episodes("waypoints_reader:read_waypoints", paths))
+
+
+# ---------------------------------------------------------------- dagger_loop.py
+
+def test_dagger_loop_trains_a_policy_and_prints_the_metrics_of_each_round(tmp_path, eco_cache, monkeypatch, capsys):
+    pytest.importorskip("torch")
+    monkeypatch.setenv("DATAFORGE_CACHE", str(eco_cache))
+    example = load_example("dagger_loop")
+    results = example.main(["--out", str(tmp_path), "--episodes", "2", "--rounds", "2", "--epochs", "1"])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("round 0: ") and "expert samples from 2 episodes" in lines[0]
+    assert [line.split(":")[0] for line in lines[1:]] == ["round 1", "round 2"]
+    for round_index, metrics in enumerate(results, 1):
+        assert metrics["rollouts"] == 2 and metrics["policy_calls"] > 0  # beta 0.5, 0.25: the policy drove
+        assert f"beta {0.5 ** round_index:.3f}" in lines[round_index]
+        assert f"success {metrics['success']:.2f}, spl {metrics['spl']:.2f}" in lines[round_index]
+        rows = pq.read_table(tmp_path / f"round{round_index}" / "data" / "rollouts").to_pylist()
+        assert {row["round"] for row in rows} == {round_index} and {row["policy"] for row in rows} == {"tiny_cnn"}

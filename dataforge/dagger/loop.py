@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import queue
 import threading
 from dataclasses import dataclass, field
 from typing import Callable
@@ -63,12 +64,43 @@ class RolloutResult:
     reference: np.ndarray        # (M, 3) the source episode's dense reference locations (nDTW's)
 
 
+class _CallThread:
+    """A daemon thread that runs one call at a time for a policy (one started per policy, not per call: starting
+    a thread costs milliseconds on a busy machine), so that a call that hangs cannot keep the process up."""
+
+    def __init__(self):
+        self.calls: queue.SimpleQueue = queue.SimpleQueue()
+        self.stuck = False  # a call outlived its time limit: the thread is lost to it
+        threading.Thread(target=self._serve, name="dataforge-policy", daemon=True).start()
+
+    def _serve(self):
+        while True:
+            function, argument, answer, finished = self.calls.get()
+            try:
+                answer["value"] = function(argument)
+            except BaseException as err:  # noqa: BLE001 - reported as the policy's error
+                answer["error"] = err
+            finally:
+                finished.set()
+
+    def run(self, function, argument, timeout_s: float) -> dict:
+        """``{"value": ...}`` or ``{"error": exception}``; ``{}`` when the call took more than ``timeout_s``."""
+        answer: dict = {}
+        finished = threading.Event()
+        self.calls.put((function, argument, answer, finished))
+        if not finished.wait(timeout_s):
+            self.stuck = True
+            return {}
+        return answer
+
+
 class PolicyCall:
     """Calls a policy's methods with a time limit, turning any failure into a PolicyError naming the policy
-    and the episode. A call runs in a daemon thread so that a policy that hangs cannot keep the process up."""
+    and the episode. Calls run in the policy's daemon thread (``_CallThread``)."""
 
-    def __init__(self, policy, name: str, timeout_s: float, source: str = ""):
+    def __init__(self, policy, name: str, timeout_s: float, source: str = "", thread: _CallThread | None = None):
         self.policy, self.name, self.timeout_s, self.source = policy, name, float(timeout_s), source
+        self.thread = thread if thread is not None and not thread.stuck else _CallThread()
         self.calls = 0
         self.observations = 0
 
@@ -78,25 +110,14 @@ class PolicyCall:
                            episode_ids[0] if len(episode_ids) == 1 else None)
 
     def __call__(self, method: str, argument, episode_ids: list[str]):
-        answer: dict = {}
-        finished = threading.Event()
-
-        def run():
-            try:
-                answer["value"] = getattr(self.policy, method)(argument)
-            except BaseException as err:  # noqa: BLE001 - reported as the policy's error
-                answer["error"] = err
-            finally:
-                finished.set()
-
-        threading.Thread(target=run, name=f"dataforge-policy-{method}", daemon=True).start()
-        if not finished.wait(self.timeout_s):
+        answer = self.thread.run(getattr(self.policy, method), argument, self.timeout_s)
+        if not answer:
             raise self.error(episode_ids, f"{method}() gave no answer within {self.timeout_s:g} s "
                                           "(dagger.policy_timeout_s)")
         if "error" in answer:
             err = answer["error"]
             raise self.error(episode_ids, f"{method}() raised {type(err).__name__}: {' '.join(str(err).split())}")
-        return answer.get("value")
+        return answer["value"]
 
     def act(self, observations: list[Observation]) -> list[list[int]]:
         ids = [o.episode_id for o in observations]
@@ -134,8 +155,10 @@ def worker_policy(config, source: str = "") -> PolicyCall:
         except ValueError as err:
             raise PolicyError(source, "dagger.policy", f"policy {config.policy!r} {err}") from None
         _policies.clear()  # one policy held per worker
-        _policies[key] = policy
-    call = PolicyCall(_policies[key], config.policy, config.policy_timeout_s, source)
+        _policies[key] = (policy, None)
+    policy, thread = _policies[key]
+    call = PolicyCall(policy, config.policy, config.policy_timeout_s, source, thread)
+    _policies[key] = (policy, call.thread)
     return call
 
 

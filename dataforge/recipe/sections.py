@@ -486,7 +486,7 @@ class DaggerConfig(Section):
 
     policy: str | None = setting(None, pattern=POLICY_NAME)
     policy_settings: JSONMapping = setting(factory=dict)
-    device: str = setting("cpu")
+    device: str = setting("cpu", content=False)
     round: int = setting(0, ge=0, le=1000)
     p: float = setting(0.9, ge=0, le=1)
     seed: int = setting(0, ge=0, le=MAX_SEED)

@@ -64,3 +64,12 @@ def unknown_action(worker_index, device):
 
 def recording(worker_index, device):
     return Recording()
+
+
+class Spinning(_Policy):
+    def act(self, observations):
+        return [2 for _ in observations]  # LEFT, forever
+
+
+def spinning(worker_index, device):
+    return Spinning()

@@ -248,6 +248,31 @@ def test_replayed_actions_labelled_as_executed_are_the_rows_actions(tmp_path, ca
     assert all(row["steps"] == 6 and row["stopped"] for row in rollout_rows(tmp_path / "out"))
 
 
+def test_a_stop_far_from_the_goal_hands_over_to_the_expert_until_a_stop_counts(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="dagger_helpers:stop_at_once", p=0.0, stop_far_m=3.0, takeover_steps=5)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    for row in rollout_rows(tmp_path / "out"):
+        # every decision of the policy is a STOP: refused (the expert drives 5 steps) until one is within 3 m
+        assert row["interventions"] >= 1 and row["success"] == 1 and row["distance_to_goal"] < 3.0
+        assert row["policy_steps"] == 1 and not row["expert_acted"][-1] and row["stopped"]
+        takeovers = row["intervention_steps"]
+        assert takeovers == list(range(0, 5 * len(takeovers), 5))
+        assert all(row["expert_acted"][:-1])
+
+
+def test_a_run_of_disagreements_hands_over_to_the_expert(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="dagger_helpers:spinning", p=0.0, intervene_after=3, takeover_steps=4,
+                  stop_far_m=None, max_steps=60)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    for row in rollout_rows(tmp_path / "out"):
+        acted = row["expert_acted"]
+        assert row["interventions"] >= 2
+        for step in row["intervention_steps"]:  # three policy turns (the last one replaced), then the expert
+            assert acted[step - 2:step] == [False, False] and all(acted[step:step + 4])
+
+
 @pytest.mark.parametrize("policy, says", [
     ("dagger_helpers:raising", "act() raised RuntimeError: the model ran out of memory"),
     ("dagger_helpers:hanging", "act() gave no answer within 0.5 s (dagger.policy_timeout_s)"),

@@ -73,3 +73,11 @@ class Spinning(_Policy):
 
 def spinning(worker_index, device):
     return Spinning()
+
+
+def logged(worker_index, device):
+    """StopAtOnce, after appending "<worker_index> <device>" to the file named by $DAGGER_FACTORY_LOG."""
+    import os
+    with open(os.environ["DAGGER_FACTORY_LOG"], "a") as log:
+        log.write(f"{worker_index} {device}\n")
+    return StopAtOnce()

@@ -248,6 +248,40 @@ def test_replayed_actions_labelled_as_executed_are_the_rows_actions(tmp_path, ca
     assert all(row["steps"] == 6 and row["stopped"] for row in rollout_rows(tmp_path / "out"))
 
 
+def test_with_expert_labels_the_first_row_says_what_the_expert_does_at_the_start(tmp_path, capsys):
+    from dataforge.actions import KINDS
+    from dataforge.recovery import Collider, Oracle
+
+    actions = tmp_path / "actions.jsonl"
+    actions.write_text("".join(json.dumps({"episode_id": str(i), "actions": [3, 3, 3, 0]}) + "\n" for i in (1, 2, 3)))
+    recipe = small_recipe(tmp_path, {**TINY, "future_actions": 1, "actions.max_merge": 1, "dagger.policy": "replay",
+                                     "dagger.policy_settings": {"path": str(actions)}, "dagger.p": 0.0,
+                                     "dagger.stop_far_m": None, "dagger.labels": "expert"})
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    loaded, episodes = planned(recipe)
+    steps = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
+    firsts = []
+    for episode, scene in episodes:
+        expert = Oracle(episode, Collider(scene, loaded.dagger.agent), loaded.dagger.stop_radius_m)
+        first = next(row for row in steps if row["episode_id"] == f"{episode.episode_id}-d0" and row["step"] == 0)
+        firsts.append(first["actions"][0]["kind"])
+        assert firsts[-1] == KINDS[expert.act(episode.start, 0)[0]]
+    assert set(firsts) != {"right"}  # not the replayed (executed) action
+
+
+def test_the_factory_is_called_once_per_worker_process_with_its_index_and_the_device(tmp_path, capsys,
+                                                                                     monkeypatch):
+    log = tmp_path / "factory.log"
+    monkeypatch.setenv("DAGGER_FACTORY_LOG", str(log))
+    recipe = tiny(tmp_path, policy="dagger_helpers:logged", p=0.0, stop_far_m=None, device="cuda:7")
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--workers", "2")
+    assert code == 0, err
+    calls = log.read_text().splitlines()  # three shards on two workers: one call per worker that ran one
+    assert 1 <= len(calls) == len(set(calls)) and set(calls) <= {"0 cuda:7", "1 cuda:7"}
+    assert len(rollout_rows(tmp_path / "out")) == 3
+
+
 def test_a_stop_far_from_the_goal_hands_over_to_the_expert_until_a_stop_counts(tmp_path, capsys):
     recipe = tiny(tmp_path, policy="dagger_helpers:stop_at_once", p=0.0, stop_far_m=3.0, takeover_steps=5)
     code, err, _ = run_cli(capsys, "-q", "rollout", recipe)

@@ -9,6 +9,6 @@ from .loop import (SOURCE, Eyes, PolicyCall, RolloutResult, beta, reference_loca
 from .metrics import (METRIC_COLUMNS, SUCCESS_DISTANCE_M, closed_loop_metrics, dtw_m, ndtw, path_length_m,
                       rollout_features, summary, summary_line)
 
-__all__ = ["SOURCE", "Eyes", "PolicyCall", "RolloutResult", "beta", "reference_locations", "rollout_row", "run_rollouts",
-           "set_worker_index", "worker_policy", "METRIC_COLUMNS", "SUCCESS_DISTANCE_M", "closed_loop_metrics",
+__all__ = ["SOURCE", "Eyes", "PolicyCall", "RolloutResult", "beta", "reference_locations", "rollout_row",
+           "run_rollouts", "set_worker_index", "worker_policy", "METRIC_COLUMNS", "SUCCESS_DISTANCE_M", "closed_loop_metrics",
            "dtw_m", "ndtw", "path_length_m", "rollout_features", "summary", "summary_line"]

@@ -87,6 +87,7 @@ def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
         "tables": {table: _table_report(table_files) for table, table_files in files.items()},
         "splits": splits, "scenes": scenes, "tasks": sorted(description.tasks), "recipe": description.recipe,
         "renderer": description.renderer.to_dict(), "libraries": dict(sorted(description.libraries.items())),
+        **({"closed_loop": description.dagger.metrics} if description.dagger is not None else {}),
     }
 
 
@@ -118,6 +119,9 @@ def format_report(report: dict) -> str:
              f"{counts['shards']} shards, {human_bytes(total)}"
              + (f"; {report['skipped_episodes']} episodes skipped" if report["skipped_episodes"] else ""),
              f"tasks: {', '.join(report['tasks'])}"]
+    if "closed_loop" in report:
+        from .dagger import summary_line
+        lines.append(f"closed loop: {summary_line(report['closed_loop'])}")
     for name, table in report["tables"].items():
         lines += ["", f"{name}: {table['rows']} rows in {table['files']} files, {human_bytes(table['bytes'])}"]
         lines += _rows(("column", "on disk", "share", "per row", "uncompressed"),

@@ -103,6 +103,13 @@ def test_no_success_without_stop_or_beyond_three_metres_but_oracle_success_count
     assert detour["spl"] == pytest.approx(2.0 / 4.0)
 
 
+def test_rxr_ce_rollouts_move_without_sliding_as_vln_ce_s_rxr_task():
+    recipes = TESTS.parent / "recipes"
+    rxr, r2r = load_recipe(recipes / "rxr_ce.yaml").dagger.agent, load_recipe(recipes / "r2r_ce.yaml").dagger.agent
+    assert (rxr.radius_m, rxr.height_m, rxr.slide) == (0.18, 0.88, False)
+    assert (r2r.radius_m, r2r.height_m, r2r.slide) == (0.1, 1.5, True)
+
+
 def test_beta_is_p_to_the_round_and_zero_for_p_zero():
     assert beta(0.9, 0) == 1.0 and beta(0.9, 2) == pytest.approx(0.81) and beta(0.0, 0) == 0.0
 
@@ -207,6 +214,8 @@ def test_rollouts_go_through_every_table_and_validate(mixed, tmp_path, capsys):
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["dagger"]["metrics"]["rollouts"] == 3 and "rollouts" in info["tables"]
     assert "## Closed-loop metrics" in (out / "README.md").read_text()
+    code, err, report = run_cli(capsys, "inspect", out)
+    assert code == 0 and "closed loop: 3 rollouts (3 kept): success " in report, err
     assert validate(out, progress=False) == []
     code, err, _ = run_cli(capsys, "-q", "export", out, "--to", "streamvln", tmp_path / "streamvln")
     assert code == 0, err

@@ -291,6 +291,25 @@ def test_the_factory_is_called_once_per_worker_process_with_its_index_and_the_de
     assert len(rollout_rows(tmp_path / "out")) == 3
 
 
+def test_keep_filters_drop_the_rows_of_failed_rollouts_but_not_their_metrics(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="dagger_helpers:stop_at_once", p=0.0, stop_far_m=None, keep_within_m=0.5,
+                  keep_oracle=True)
+    code, err, out = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    rows = rollout_rows(tmp_path / "out")
+    assert len(rows) == 3 and not any(row["kept"] for row in rows)
+    steps = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
+    assert {row["source"] for row in steps} == {"oracle"}  # the episodes' own rows alone
+    assert "closed loop: 3 rollouts (0 kept): success 0.000" in out
+    only_rollouts = tmp_path / "ratio"
+    only_rollouts.mkdir()
+    code, err, _ = run_cli(capsys, "-q", "rollout", tiny(only_rollouts, policy="expert", p=0.0, max_path_ratio=0.5))
+    assert code == 0, err  # no path is half the reference's: a dataset of metrics alone, no step rows
+    assert not any(row["kept"] for row in rollout_rows(only_rollouts / "out"))
+    assert json.loads((only_rollouts / "out" / "meta" / "info.json").read_text())["counts"]["steps"] == 0
+    assert validate(only_rollouts / "out", progress=False) == []
+
+
 def test_a_stop_far_from_the_goal_hands_over_to_the_expert_until_a_stop_counts(tmp_path, capsys):
     recipe = tiny(tmp_path, policy="dagger_helpers:stop_at_once", p=0.0, stop_far_m=3.0, takeover_steps=5)
     code, err, _ = run_cli(capsys, "-q", "rollout", recipe)

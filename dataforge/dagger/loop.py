@@ -241,7 +241,7 @@ def run_rollouts(episodes: list[Episode], scene, eyes: Eyes | None, config, poli
         for walk in active:
             if id(walk) in seen and "frames" in wanted:
                 walk.frames.append(seen[id(walk)][0])
-            _take(walk, _choose(walk, config, distances), config, collider)
+            _take(walk, _choose(walk, config, distances), config)
     return [_result(w, config, distances) for w in walks]
 
 
@@ -281,7 +281,8 @@ def _choose(walk: _Walk, config, distances) -> tuple[int, str]:
     return action, "policy"
 
 
-def _take(walk: _Walk, choice: tuple[int, str], config, collider: Collider) -> None:
+def _take(walk: _Walk, choice: tuple[int, str], config) -> None:
+    """Record the pose and take ``choice`` (action, who), with the collision-aware motion."""
     action, actor = choice
     if actor == "expert":
         if walk.takeover_left:

@@ -81,3 +81,18 @@ def logged(worker_index, device):
     with open(os.environ["DAGGER_FACTORY_LOG"], "a") as log:
         log.write(f"{worker_index} {device}\n")
     return StopAtOnce()
+
+
+class Seeing(_Policy):
+    """Observes RGB, depth and the frames so far, records what it got, goes forward."""
+
+    observes = frozenset({"rgb", "depth", "frames"})
+
+    def act(self, observations):
+        CALLS.append([(o.episode_id, o.step, len(o.frames), o.depth.shape, str(o.depth.dtype),
+                       float(o.depth.max()), o.instruction, o.rgb.shape) for o in observations])
+        return [1 for _ in observations]
+
+
+def seeing(worker_index, device):
+    return Seeing()

@@ -240,6 +240,19 @@ def test_the_policy_sees_the_batch_s_rgb_frames_in_one_call_and_its_queued_actio
     assert "9 observations in 3 policy calls" in out
 
 
+def test_a_policy_may_observe_depth_in_metres_and_every_earlier_frame(tmp_path, capsys):
+    dagger_helpers.CALLS.clear()
+    recipe = tiny(tmp_path, policy="dagger_helpers:seeing", p=0.0, stop_far_m=None, intervene_after=None,
+                  max_steps=3)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--limit", "1")
+    assert code == 0, err
+    calls = [entry for call in dagger_helpers.CALLS for entry in call]
+    assert [(step, frames) for _, step, frames, *_ in calls] == [(0, 0), (1, 1), (2, 2)]
+    for _, _, _, shape, dtype, deepest, instruction, rgb_shape in calls:
+        assert shape == (32, 32) and dtype == "float32" and 0.5 < deepest < 20.0  # metres inside the house
+        assert rgb_shape == (32, 32, 3) and instruction
+
+
 def test_replayed_actions_labelled_as_executed_are_the_rows_actions(tmp_path, capsys):
     actions = tmp_path / "actions.jsonl"
     actions.write_text("".join(json.dumps({"episode_id": str(i), "actions": [1, 1, 2, 2, 1, 0]}) + "\n"

@@ -151,6 +151,15 @@ def test_an_unknown_policy_name_is_one_line_naming_dagger_policy(tmp_path, capsy
     assert not (tmp_path / "out").exists()
 
 
+def test_a_factory_that_cannot_start_is_one_line_naming_its_settings(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="replay", policy_settings={"path": str(tmp_path / "missing.jsonl")})
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 2 and len(err) == 1, err
+    assert "dagger.policy: policy 'replay' did not start with dagger.policy_settings" in err[0]
+    assert "FileNotFoundError" in err[0] and "missing.jsonl" in err[0]
+    assert not (tmp_path / "out" / "meta" / "manifest.json").exists()
+
+
 def test_a_rollout_without_a_policy_says_how_to_name_one(tmp_path, capsys):
     code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path))
     assert code == 2 and len(err) == 1 and "dagger.policy" in err[0] and "--policy" in err[0]

@@ -148,7 +148,8 @@ def worker_policy(config, source: str = "") -> PolicyCall:
         try:
             policy = factory(_worker["index"], config.device, **config.policy_settings)
         except Exception as err:  # noqa: BLE001 - the user's factory: one line naming it
-            raise PolicyError(source, "dagger.policy", f"policy {config.policy!r} did not start: "
+            raise PolicyError(source, "dagger.policy", f"policy {config.policy!r} did not start with "
+                                                        f"dagger.policy_settings {config.policy_settings}: "
                                                         f"{type(err).__name__}: {' '.join(str(err).split())}") from None
         try:
             observes(policy)

@@ -160,6 +160,12 @@ def test_a_factory_that_cannot_start_is_one_line_naming_its_settings(tmp_path, c
     assert not (tmp_path / "out" / "meta" / "manifest.json").exists()
 
 
+def test_recovery_and_dagger_rollouts_are_built_apart(tmp_path, capsys):
+    recipe = small_recipe(tmp_path, {**TINY, "recovery.enabled": True})
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--policy", "expert")
+    assert code == 2 and len(err) == 1 and "dagger.policy: one build makes one kind of rollout" in err[0]
+
+
 def test_a_rollout_without_a_policy_says_how_to_name_one(tmp_path, capsys):
     code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path))
     assert code == 2 and len(err) == 1 and "dagger.policy" in err[0] and "--policy" in err[0]

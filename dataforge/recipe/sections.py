@@ -458,6 +458,11 @@ class RecoveryConfig(Section):
     agent: AgentConfig = setting(factory=AgentConfig)
 
 
+def _not_with_recovery(policy, siblings, ctx):
+    if policy is not None and ctx.lookup("recovery.enabled") is True:
+        yield "one build makes one kind of rollout: set recovery.enabled false here, and build recovery apart"
+
+
 # a built-in or entry-point policy name, or "package.module:factory"
 POLICY_NAME = (re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*(:[A-Za-z_][A-Za-z0-9_]*)?$"),
                "a policy name or 'package.module:factory'")
@@ -484,7 +489,7 @@ class DaggerConfig(Section):
     Ray task asks for (executor ray).
     """
 
-    policy: str | None = setting(None, pattern=POLICY_NAME)
+    policy: str | None = setting(None, pattern=POLICY_NAME, check=_not_with_recovery)
     policy_settings: JSONMapping = setting(factory=dict)
     device: str = setting("cpu", content=False)
     round: int = setting(0, ge=0, le=1000)

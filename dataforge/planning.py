@@ -14,6 +14,7 @@ episode and is removed by ``BuildPlan.close``; a full ``TMPDIR`` is the OSError 
 """
 from __future__ import annotations
 
+import dataclasses
 import pickle
 import sqlite3
 import tempfile
@@ -203,7 +204,7 @@ def rows_per_episode(recipe: Recipe) -> int:
 def plan_build(recipe: Recipe, progress: bool = False) -> BuildPlan:
     """Read and replay every episode (which validates them) and group them into shards. An episode that
     fails (its scene is missing, it has no actions, ...) stops the planning with an InputError, or with
-    ``on_error: skip`` is left out and listed as ``{"episode_id", "reason"}``. Groups are by scene (sorted) and
+    ``on_error: skip`` is left out and listed as ``{"episode_id", "reason"}``. Groups are by scene (its canonical id, sorted: the spellings of one scene's id are one group) and
     split (in the order read), episodes in file order, each cut into shards of at most ``output.shard_bytes``
     (estimated): a shard holds one split, so that each split is a list of files (a Hugging Face split).
 
@@ -235,22 +236,21 @@ def plan_build(recipe: Recipe, progress: bool = False) -> BuildPlan:
 def _store_episodes(recipe: Recipe, inputs: Inputs, store: PlanStore, progress: _ReadProgress) \
         -> tuple[list[dict], dict[str, Path], list[str]]:
     """Read, check and replay every episode into ``store``; returns the skipped episodes, the usable scenes'
-    files by id and the splits in the order first read."""
-    from .scenes import resolve_scene_path
-
+    files by canonical id (``scenes.canonical_scene_id``, which the stored episodes carry as their
+    ``scene_id``) and the splits in the order first read."""
     skipped: list[dict] = []
-    scenes: dict[str, Path | InputError] = {}
+    located: dict[str, tuple[str, Path] | InputError] = {}  # scene id as written -> canonical id and file
     splits: dict[str, int] = {}
     for episode in readable_episodes(recipe, inputs, skipped, on_ground_truth=progress.indexed,
                                      on_read=progress.file_read):
         try:
-            if episode.scene_id not in scenes:
-                try:
-                    scenes[episode.scene_id] = resolve_scene_path(inputs.scenes_root, episode.scene_id)
-                except InputError as err:
-                    scenes[episode.scene_id] = err
-            if isinstance(scenes[episode.scene_id], InputError):
-                raise scenes[episode.scene_id]
+            if episode.scene_id not in located:
+                located[episode.scene_id] = _locate_scene(inputs.scenes_root, episode.scene_id)
+            if isinstance(located[episode.scene_id], InputError):
+                raise located[episode.scene_id]
+            canonical, _ = located[episode.scene_id]
+            if canonical != episode.scene_id:
+                episode = dataclasses.replace(episode, scene_id=canonical)
             steps = step_count(episode, recipe.actions, recipe.step_rows) * rows_per_episode(recipe)
         except InputError as err:
             err = _naming_episode(err, episode, inputs.episodes_path)
@@ -260,7 +260,18 @@ def _store_episodes(recipe: Recipe, inputs: Inputs, store: PlanStore, progress: 
             continue
         store.add(episode, splits.setdefault(episode.split, len(splits)), steps)
         progress.read()
-    return skipped, {k: v for k, v in scenes.items() if not isinstance(v, InputError)}, list(splits)
+    return skipped, dict(v for v in located.values() if not isinstance(v, InputError)), list(splits)
+
+
+def _locate_scene(scenes_root: Path, scene_id: str) -> tuple[str, Path] | InputError:
+    """The canonical id and the file of the scene an episode names, or the InputError saying why there is none."""
+    from .scenes import canonical_scene_id, resolve_scene_path
+
+    try:
+        path = resolve_scene_path(scenes_root, scene_id)
+    except InputError as err:
+        return err
+    return canonical_scene_id(scenes_root, path), path
 
 
 def _naming_episode(err: InputError, episode, file) -> InputError:

@@ -73,7 +73,8 @@ class Timings:
 # The columns that name an episode, and a pose's, in every table.
 EPISODE_FEATURES = (
     value("split", pa.string(), "dataset split of the episode"),
-    value("scene_id", pa.string(), "scene id as written in the episode file"),
+    value("scene_id", pa.string(), "the scene's mesh file below inputs.scenes_root, one id per scene however "
+                                    "the episode file spells it (bare HM3D ids, a data/scene_datasets/ prefix)"),
     value("episode_id", pa.string(), "episode id"),
     value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
     value("instruction", pa.string(), "the navigation instruction"),

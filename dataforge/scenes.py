@@ -7,6 +7,7 @@ same way and none of them touches trimesh.
 from __future__ import annotations
 
 import logging
+import os
 import posixpath
 import re
 from contextlib import contextmanager
@@ -177,6 +178,16 @@ def resolve_scene_path(scenes_root, scene_id: str) -> Path:
     raise InputError(root, "scene_id", f"no scene file for {scene_id!r}; tried {tried}, and no folder {name} or "
                                        f"<nnnnn>-{name} holding {name}.basis.glb or {name}.glb within "
                                        f"{SCENE_SEARCH_DEPTH} levels of the scenes root")
+
+
+def canonical_scene_id(scenes_root, scene_path) -> str:
+    """The one id of the scene file ``scene_path`` (as ``resolve_scene_path`` found it under ``scenes_root``):
+    its path below the root, "/"-separated and normalised, whatever spelling of the id led to it
+    ("TEEsavR23oF", "00800-TEEsavR23oF", "data/scene_datasets/hm3d/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"
+    -> "hm3d/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"), so that one scene is one shard group and one
+    stored ``scene_id``. An id already written that way (R2R-CE's "mp3d/<scan>/<scan>.glb") is kept as is."""
+    relative = Path(os.path.normpath(scene_path)).relative_to(os.path.normpath(scenes_root))
+    return relative.as_posix()
 
 
 def _check_stays_under_root(root: Path, scene_id: str) -> None:

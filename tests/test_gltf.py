@@ -191,7 +191,7 @@ def test_the_hm3d_recipe_builds_from_basis_glb_scenes_named_by_bare_ids(tmp_path
     summary = dataforge.build(recipe, progress=False)
     assert summary.episodes == 2 and summary.skipped_episodes == []
     rows = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
-    assert {row["scene_id"] for row in rows} == {episode["scene_id"] for episode in episodes}
+    assert {row["scene_id"] for row in rows} == {"hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"}
 
 
 def test_quantised_positions_are_scaled_by_their_node_as_khr_mesh_quantization_has_it(tmp_path):

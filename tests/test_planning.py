@@ -22,19 +22,20 @@ from dataforge.trajectories import jsonstream
 SCENES = ("demo/b/b.glb", "demo/a/a.glb")
 
 
-def write_r2r_split(folder: Path, count: int) -> tuple[Path, Path]:
-    """An R2R-CE split "demo" of ``count`` short episodes (two forwards, a left turn, stop) alternating
-    between the two ``SCENES`` (empty files: planning opens no mesh), its ground truth in reverse order as
-    R2R-CE's is not in episode order: (episodes dir, scenes root)."""
+def write_r2r_split(folder: Path, count: int, scene_ids=SCENES, scene_files=SCENES) -> tuple[Path, Path]:
+    """An R2R-CE split "demo" of ``count`` short episodes (two forwards, a left turn, stop) cycling through
+    ``scene_ids`` (episode n has scene_ids[n % len]), the ``scene_files`` empty files under the scenes root
+    (planning opens no mesh), its ground truth in reverse order as R2R-CE's is not in episode order:
+    (episodes dir, scenes root)."""
     scenes_root = folder / "scenes"
-    for scene in SCENES:
+    for scene in scene_files:
         (scenes_root / scene).parent.mkdir(parents=True, exist_ok=True)
         (scenes_root / scene).touch()
     split = folder / "episodes" / "demo"
     split.mkdir(parents=True)
     with gzip.open(split / "demo.json.gz", "wt") as out:
         out.write('{"episodes": [' + ", ".join(json.dumps({
-            "episode_id": n, "trajectory_id": n, "scene_id": SCENES[n % 2], "start_position": [n * 0.001, 0.0, 0.0],
+            "episode_id": n, "trajectory_id": n, "scene_id": scene_ids[n % len(scene_ids)], "start_position": [n * 0.001, 0.0, 0.0],
             "start_rotation": [0.0, 0.0, 0.0, 1.0], "goals": [{"position": [n * 0.001, 0.0, -0.5], "radius": 3.0}],
             "instruction": {"instruction_text": f"walk ahead and turn left ({n})"}}) for n in range(1, count + 1))
                   + "]}")
@@ -100,6 +101,18 @@ def test_a_plan_is_the_same_every_time_and_its_shards_read_their_episodes_back(t
             ids = [int(i) for i in shard.episode_ids]
             assert ids == sorted(ids) and {SCENES[i % 2] for i in ids} == {shard.scene_id}  # in file order
             assert shard.num_steps == sum(len(episode_steps(e, recipe)) for e in shard.episodes)
+
+
+def test_one_scene_spelt_three_ways_is_one_shard_group_with_one_canonical_scene_id(tmp_path):
+    hm3d = "hm3d/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"
+    spellings = (f"data/scene_datasets/{hm3d}", "00800-TEEsavR23oF", "TEEsavR23oF", "./" + hm3d)
+    episodes_dir, scenes_root = write_r2r_split(tmp_path, 8, scene_ids=spellings, scene_files=(hm3d,))
+    recipe = load_recipe(r2r_recipe(tmp_path, episodes_dir, scenes_root, {"output.shard_bytes": "1GB"}))
+    with plan_build(recipe) as plan:
+        (shard,) = plan.shards
+        assert shard.scene_id == hm3d and shard.scene_path == scenes_root / hm3d
+        assert shard.episode_ids == [str(n) for n in range(1, 9)]   # one group, in file order
+        assert {episode.scene_id for episode in shard.episodes} == {hm3d}
 
 
 def test_a_shard_plan_ships_as_its_own_episodes_not_the_store(tmp_path):

@@ -9,7 +9,7 @@ from PIL import Image
 
 from dataforge.errors import InputError
 from dataforge.gltf_samplers import TextureSampler
-from dataforge.scenes import get_scene, load_scene, resolve_scene_path
+from dataforge.scenes import canonical_scene_id, get_scene, load_scene, resolve_scene_path
 from dataforge.synthetic import write_house
 
 CHECKER = np.kron(np.array([[[255, 0, 0], [0, 0, 255]], [[0, 255, 0], [255, 255, 0]]], dtype=np.uint8),
@@ -267,6 +267,18 @@ def test_hm3d_scene_ids_resolve_as_paths_folder_names_or_bare_ids(tmp_path):
     scene_file("twice/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb")
     with pytest.raises(InputError, match="'TEEsavR23oF' is ambiguous: .*train/00800-TEEsavR23oF.*val/00800"):
         resolve_scene_path(tmp_path / "twice", "TEEsavR23oF")
+
+
+def test_every_spelling_of_a_scene_id_has_the_scene_file_below_the_root_as_its_canonical_id(tmp_path):
+    hm3d = "hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"
+    (tmp_path / hm3d).parent.mkdir(parents=True)
+    (tmp_path / hm3d).touch()
+    (tmp_path / "mp3d" / "abc").mkdir(parents=True)
+    (tmp_path / "mp3d" / "abc" / "abc.glb").touch()
+    for scene_id, canonical in [("TEEsavR23oF", hm3d), ("00800-TEEsavR23oF", hm3d), (hm3d, hm3d),
+                                (f"data/scene_datasets/{hm3d}", hm3d), ("hm3d/train/../train/" + hm3d[11:], hm3d),
+                                ("mp3d/abc/abc.glb", "mp3d/abc/abc.glb"), ("abc", "mp3d/abc/abc.glb")]:
+        assert canonical_scene_id(tmp_path, resolve_scene_path(tmp_path, scene_id)) == canonical, scene_id
 
 
 def test_gltf_samplers_are_read_per_material_and_default_to_trilinear_repeat(tex_transformed_glb):

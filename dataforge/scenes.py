@@ -88,7 +88,11 @@ SCENE_SEARCH_DEPTH = 3  # <root>/hm3d/<split>/<nnnnn>-<id>/
 _SCENE_INDEXES: dict[str, dict[str, list[Path]]] = {}
 GLTF_SUFFIXES = {".glb", ".gltf"}
 
-DEFAULT_RGB = np.asarray(trimesh.visual.color.DEFAULT_COLOR[:3], dtype=np.uint8)
+DEFAULT_RGB = np.asarray(trimesh.visual.color.DEFAULT_COLOR[:3], dtype=np.uint8)  # obj / ply without a colour
+# A glTF primitive without a material has the specification's default material: baseColorFactor (1, 1, 1, 1)
+# and no texture. habitat-sim does the same: such a mesh node keeps its empty material id, the key of its
+# default material, whose base colour is 1.0 (ResourceManager::initDefaultMaterials / buildDefaultMaterial).
+GLTF_DEFAULT_RGB = np.full(3, 255, dtype=np.uint8)
 
 # Habitat's rotation of a Z-up file into its Y-up frame: (x, y, z) -> (x, z, -y), -90 degrees about X.
 Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -369,8 +373,9 @@ def _gltf_surfaces(path: Path):
             kind, attributes = "vertex", {"vertex_colors": colours}
         else:
             kind = "flat"
-        own = None
-        if material is not None:
+        if material is None:
+            own = _Material("vertex_colors" if kind == "vertex" else "default", GLTF_DEFAULT_RGB)
+        else:
             texture = material.texture if kind == "texture" else None
             own = _Material(material.name, material.rgb, texture and texture.levels, texture and texture.sampler)
         yield _Surface((kind, primitive.material), kind, own, primitive.positions, primitive.faces,

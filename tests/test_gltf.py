@@ -12,7 +12,7 @@ import pytest
 import dataforge
 
 from dataforge.errors import InputError
-from dataforge.geometry import Pose
+from dataforge.geometry import Camera, Pose, View
 from dataforge.panorama import cubemap_views
 from dataforge.recipe import load_recipe
 from dataforge.render import create_renderer
@@ -206,3 +206,21 @@ def test_quantised_positions_are_scaled_by_their_node_as_khr_mesh_quantization_h
     (part,) = load_scene(write(tmp_path / "quantised.glb", writer.glb())).parts
     np.testing.assert_allclose(part.vertices, [[1, 0, 0], [2, 0, 0], [1, 2, 0], [1, 0, -3]], atol=1e-6)
     assert part.faces.tolist() == [[0, 1, 2], [2, 1, 3]]   # the strip's second triangle keeps its winding
+
+
+@pytest.mark.parametrize("backend", ["raycast", "pybullet", "gl"])
+def test_a_primitive_without_a_material_renders_with_gltfs_default_material_white(tmp_path, backend):
+    writer = GlbWriter()
+    corners = np.array([[-5, -5, -2], [5, -5, -2], [5, 5, -2], [-5, 5, -2]], np.float32)   # fills the view
+    position = writer.accessor(corners, writer.view(corners.tobytes()), "VEC3")
+    indices = np.array([0, 1, 2, 0, 2, 3], np.uint16)
+    index = writer.accessor(indices, writer.view(indices.tobytes()), "SCALAR")
+    writer.json["meshes"].append({"primitives": [{"attributes": {"POSITION": position}, "indices": index}]})
+    writer.json["nodes"].append({"mesh": 0})
+    writer.json["scenes"][0]["nodes"].append(0)
+    scene = load_scene(write(tmp_path / "no_material.glb", writer.glb()))
+    view = View(np.zeros(3), np.eye(3), Camera(16, 16, 90.0))
+    with create_renderer(backend, scene) as renderer:
+        rgb, depth = renderer.render([view])
+    assert np.all(depth > 0)
+    assert rgb.min() == 255   # baseColorFactor (1, 1, 1, 1), not trimesh's grey 102

@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from .recipe import (PLAIN_NAME, JSONMapping, PathValue, Recipe, RecipeError, Section, is_uri, load_recipe,
                      read_yaml, section_from_dict, setting)
@@ -121,9 +123,12 @@ def _variants(spec: AblationSpec) -> list[tuple[str, dict]]:
         [(v.name, dict(v.set)) for v in spec.variants or ()]
 
 
-def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablation:
+def load_ablation(spec_path: str | Path, out: str | Path | None = None,
+                  overrides: Mapping[str, Any] | None = None) -> Ablation:
     """Read and validate an ablation spec and every variant recipe it describes (before any work); ``out``
-    replaces the spec's output folder. RecipeError (one line per problem, naming the spec and the key)."""
+    replaces the spec's output folder; dotted ``overrides`` (``--set``) apply to the base recipe, so to every
+    variant, and may not name a key a variant sets. RecipeError (one line per problem, naming the spec and
+    the key)."""
     spec_path = Path(spec_path)
     source = str(spec_path)
     data = read_yaml(spec_path, "ablation spec")
@@ -140,22 +145,33 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablat
     if is_uri(str(out)):  # its report and previews are local files; Path() would make a folder named "s3:"
         raise RecipeError(source, [("--out", f"an ablation writes a local folder, not {out}")])
     out_dir = Path(out).resolve() if out is not None else spec.output
-    base = load_recipe(spec.base)
-    variants = [Variant(n, o, load_recipe(spec.base, overrides=o).with_overrides(out=out_dir / n))
+    overrides = dict(overrides or {})
+    clashes = sorted({key for _, o in pairs for key in overrides for varied in o if _overlap(key, varied)})
+    if clashes:
+        raise RecipeError(source, [(f"--set {key}", "the study's variants set this key; leave it to them")
+                                   for key in clashes])
+    base = load_recipe(spec.base, overrides)
+    variants = [Variant(n, o, load_recipe(spec.base, overrides={**overrides, **o}).with_overrides(out=out_dir / n))
                 for n, o in pairs]
     return Ablation(spec.name, spec_path, base, out_dir, variants)
 
 
+def _overlap(key: str, other: str) -> bool:
+    """Whether dotted keys ``key`` and ``other`` name the same setting or one lies inside the other."""
+    return key == other or other.startswith(key + ".") or key.startswith(other + ".")
+
+
 def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int | None = None,
            limit: int | None = None, executor: str | None = None, address: str | None = None,
-           overwrite: bool = False, progress: bool = True, previews: bool = True) -> AblationReport:
-    """Build every variant of the spec (into ``out`` instead of the spec's output when given) through
-    ``builder.build_variants``, as ``build`` does one recipe; returns the report (also written to
-    <output>/report.md)."""
+           overwrite: bool = False, progress: bool = True, previews: bool = True,
+           overrides: Mapping[str, Any] | None = None) -> AblationReport:
+    """Build every variant of the spec (into ``out`` instead of the spec's output when given; with dotted
+    ``overrides`` on the base recipe, see ``load_ablation``) through ``builder.build_variants``, as ``build``
+    does one recipe; returns the report (also written to <output>/report.md)."""
     from .builder import build_variants
 
     started = time.perf_counter()
-    ablation = load_ablation(spec_path, out)
+    ablation = load_ablation(spec_path, out, overrides)
     recipes = [v.recipe.with_overrides(workers=workers, limit=limit, executor=executor) for v in ablation.variants]
     labels = [{"ablation": ablation.name, "name": v.name, "overrides": v.overrides} for v in ablation.variants]
     summaries = build_variants(recipes, labels=labels, address=address, overwrite=overwrite, progress=progress)

@@ -13,8 +13,10 @@ import errno
 import os
 import time
 from contextlib import ExitStack, contextmanager
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from .errors import InputError, OutOfSpace, is_out_of_space
 from .inputs import input_fingerprint
@@ -45,15 +47,21 @@ class BuildSummary:
 
 def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None = None, limit: int | None = None,
           executor: str | None = None, address: str | None = None, overwrite: bool = False,
-          progress: bool = True) -> BuildSummary:
+          progress: bool = True, overrides: Mapping[str, Any] | None = None) -> BuildSummary:
     """Build the dataset a recipe describes; arguments override the recipe's output.dir, workers, limit and
-    executor. Returns a summary with counts, time per stage and the content hash.
+    executor, and dotted ``overrides`` ({"camera.width": 640}, the command line's ``--set``) any setting, as if
+    the recipe file said so (applied before its defaults are filled in, so those that depend on a value set
+    here follow it; part of the recipe's hash). Returns a summary with counts, time per stage and the content
+    hash.
 
     Every episode is read and checked before anything is written. A rerun on the folder of an interrupted
     build of the same recipe keeps its finished shards and redoes the rest; bad input found while rendering
     (a broken mesh, say) raises InputError after removing what this build created.
     """
-    recipe = recipe_or_path if isinstance(recipe_or_path, Recipe) else load_recipe(recipe_or_path)
+    if isinstance(recipe_or_path, Recipe):
+        recipe = recipe_or_path.with_overrides(overrides=overrides)
+    else:
+        recipe = load_recipe(recipe_or_path, overrides)
     recipe = recipe.with_overrides(out=out, workers=workers, limit=limit, executor=executor)
     return build_variants([recipe], address=address, overwrite=overwrite, progress=progress)[0]
 

@@ -1,6 +1,6 @@
-"""The ``dataforge`` command line.
+"""The dataforge command line.
 
-Exit codes: 0 success, 1 a check failed (``validate`` found problems), a full disk (one line naming the folder;
+Exit codes: 0 success, 1 a check failed (validate found problems), a full disk (one line naming the folder;
 a rerun resumes) or an unexpected error, 2 bad input (recipe, episode file, mesh, arguments): one line on stderr
 naming the file and the field, 130 Ctrl-C and 143 SIGTERM (a rerun resumes).
 """
@@ -33,6 +33,7 @@ BUILD_EXAMPLES = """examples:
   dataforge build recipes/demo.yaml                 # the embedded demo house, no downloads
   dataforge build recipes/r2r_ce.yaml --workers 2   # R2R-CE with two worker processes
   dataforge build recipes/demo.yaml --limit 4 --out /tmp/demo4 --overwrite
+  dataforge build recipes/demo.yaml --set camera.width=320 --set depth.encoding=log   # settings changed here
   dataforge build recipes/demo.yaml --out s3://bucket/vln/demo   # object storage (AWS_* variables)
 A rerun on the same folder resumes: finished shards are kept, the rest is rebuilt."""
 
@@ -42,7 +43,8 @@ def _cmd_build(args) -> int:
     from .builder import build
 
     summary = build(args.recipe, out=args.out, workers=args.workers, limit=args.limit, executor=args.executor,
-                    address=args.address, overwrite=args.overwrite, progress=not args.quiet)
+                    address=args.address, overwrite=args.overwrite, progress=not args.quiet,
+                    overrides=_set_options(args, args.recipe))
     stages = ", ".join(f"{name} {secs:.1f}s" for name, secs in summary.timings.items())
     print(f"built {summary.samples} samples from {summary.episodes} episodes in {summary.shards} shards "
           f"({summary.shards_skipped_done} already done) in {summary.seconds:.1f}s "
@@ -84,7 +86,8 @@ def _cmd_ablate(args) -> int:
     from .ablate import ablate
 
     report = ablate(args.spec, workers=args.workers, limit=args.limit, executor=args.executor,
-                    address=args.address, overwrite=args.overwrite, progress=not args.quiet)
+                    address=args.address, overwrite=args.overwrite, progress=not args.quiet,
+                    overrides=_set_options(args, args.spec))
     print(report.markdown())
     print(f"report: {report.ablation.out_dir / 'report.md'}")
     return EXIT_OK
@@ -166,6 +169,16 @@ def _add_run_arguments(command: argparse.ArgumentParser, defaults_from: str, ove
     command.add_argument("--executor", choices=["local", "ray"], help=f"where shards run (default: {defaults_from})")
     command.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
     command.add_argument("--overwrite", action="store_true", help=overwrite_help)
+    command.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set_options",
+                         help="set a recipe setting by its dotted key, as if the recipe said so (repeatable; the "
+                              "value is read as YAML: --set camera.width=640 --set inputs.languages=[en-US]); "
+                              "checked like the recipe and part of its hash")
+
+
+def _set_options(args, source: str) -> dict:
+    """The ``--set`` options as dotted overrides (RecipeError naming ``source`` for a malformed one)."""
+    from .recipe import set_options
+    return set_options(args.set_options, source)
 
 
 def _at_least_one(text: str) -> int:

@@ -25,12 +25,12 @@ that pydantic skips when another key of the same section is bad, so not every pr
 Importing it takes 441 ms of CPU against 229 ms (median of 5 fresh interpreters, dataforge's package and
 PyYAML included in both), and it adds a compiled dependency. So the in-house validator stays.
 """
-from .loading import MAX_YAML_DEPTH, MAX_YAML_VALUES, load_recipe, read_yaml
+from .loading import MAX_YAML_DEPTH, MAX_YAML_VALUES, load_recipe, read_yaml, set_options
 from .sections import *  # noqa: F401,F403 (the sections, Recipe and the recipe's constants)
 from .sections import __all__ as _section_names
 from .settings import (PLAIN_NAME, ByteSize, CustomReader, JSONMapping, Location, PathValue, Problem, RecipeError,
                        Section, is_uri, parse_size, section_from_dict, setting)
 
-__all__ = ["MAX_YAML_DEPTH", "MAX_YAML_VALUES", "load_recipe", "read_yaml", *_section_names, "PLAIN_NAME",
+__all__ = ["MAX_YAML_DEPTH", "MAX_YAML_VALUES", "load_recipe", "read_yaml", "set_options", *_section_names, "PLAIN_NAME",
            "ByteSize", "CustomReader", "JSONMapping", "Location", "PathValue", "Problem", "RecipeError", "Section",
            "is_uri", "parse_size", "section_from_dict", "setting"]

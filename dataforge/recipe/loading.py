@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import re
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,28 @@ def load_recipe(path: str | os.PathLike, overrides: Mapping[str, Any] | None = N
     if overrides:
         data = apply_overrides(top_mapping(data, source), overrides, source=source)
     return recipe_from_dict(data, Path(path).expanduser().parent, source=source)
+
+
+def set_options(options: Iterable[str], source: str) -> dict[str, Any]:
+    """Command-line ``--set KEY=VALUE`` options as dotted overrides (for ``load_recipe``): each VALUE is read
+    as YAML, as the recipe's own values are ("640" a number, "1e-3" a float, "[en-US, hi-IN]" a list, "null" or
+    nothing the default); a KEY given twice keeps its last value. RecipeError naming ``source`` and each bad
+    option (no "=", no key, a value that is not YAML); the keys and values are checked when the recipe loads."""
+    overrides: dict[str, Any] = {}
+    problems = []
+    for option in options:
+        key, equals, text = option.partition("=")
+        key = key.strip()
+        if not equals or not key:
+            problems.append((f"--set {option}", "expected KEY=VALUE with a dotted recipe key, e.g. camera.width=640"))
+            continue
+        try:
+            overrides[key] = _parse_yaml(text, source)
+        except RecipeError as err:
+            problems.append((f"--set {key}", err.message))
+    if problems:
+        raise RecipeError(source, problems)
+    return overrides
 
 
 def read_yaml(path: str | os.PathLike, what: str = "recipe") -> Any:

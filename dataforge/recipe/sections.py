@@ -516,10 +516,11 @@ class Recipe(Section):
                        limit: int | None = None, executor: str | None = None,
                        overrides: Mapping[str, Any] | None = None) -> Recipe:
         """A validated copy with command-line values (None keeps the recipe's; ``out`` is relative to the
-        current folder) and dotted ``overrides`` such as {"depth.encoding": "linear"}."""
-        wanted = {"output.dir": out, "workers": workers, "inputs.limit": limit, "executor": executor,
-                  **(overrides or {})}
-        overrides = {k: (str(v) if isinstance(v, Path) else v) for k, v in wanted.items() if v is not None}
+        current folder) and dotted ``overrides`` such as {"depth.encoding": "linear"} (a None there: the
+        setting's default)."""
+        wanted = {"output.dir": out, "workers": workers, "inputs.limit": limit, "executor": executor}
+        overrides = {k: (str(v) if isinstance(v, Path) else v) for k, v in
+                     [*((k, v) for k, v in wanted.items() if v is not None), *(overrides or {}).items()]}
         if not overrides:
             return self
         data = apply_overrides(self.to_dict(), overrides, source=self.source)

@@ -25,6 +25,7 @@ from typing import Any
 
 from .recipe import (PLAIN_NAME, JSONMapping, PathValue, Recipe, RecipeError, Section, is_uri, load_recipe,
                      read_yaml, section_from_dict, setting)
+from .recipe.settings import overlap
 from .samples import render_key
 from .shards import write_text_atomic
 
@@ -146,7 +147,7 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None,
         raise RecipeError(source, [("--out", f"an ablation writes a local folder, not {out}")])
     out_dir = Path(out).resolve() if out is not None else spec.output
     overrides = dict(overrides or {})
-    clashes = sorted({key for _, o in pairs for key in overrides for varied in o if _overlap(key, varied)})
+    clashes = sorted({key for _, o in pairs for key in overrides for varied in o if overlap(key, varied)})
     if clashes:
         raise RecipeError(source, [(f"--set {key}", "the study's variants set this key; leave it to them")
                                    for key in clashes])
@@ -154,11 +155,6 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None,
     variants = [Variant(n, o, load_recipe(spec.base, overrides={**overrides, **o}).with_overrides(out=out_dir / n))
                 for n, o in pairs]
     return Ablation(spec.name, spec_path, base, out_dir, variants)
-
-
-def _overlap(key: str, other: str) -> bool:
-    """Whether dotted keys ``key`` and ``other`` name the same setting or one lies inside the other."""
-    return key == other or other.startswith(key + ".") or key.startswith(other + ".")
 
 
 def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int | None = None,

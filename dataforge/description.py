@@ -276,6 +276,7 @@ class DatasetDescription:
     variant: Variant | None = None
     recovery: Recovery | None = None
     libraries: dict[str, str] = field(default_factory=dict)
+    format_defaults: dict[str, Any] = field(default_factory=dict)  # settings filled in for the episode format
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
@@ -310,6 +311,7 @@ class DatasetDescription:
             variant=Variant(**variant) if variant else None,
             recovery=Recovery(**recovery) if recovery else None,
             libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS),
+            format_defaults=recipe.format_default_values(),
         )
 
     @property
@@ -326,7 +328,7 @@ class DatasetDescription:
             "tasks": {name: task.to_dict() for name, task in self.tasks.items()},
             "panorama": self.panorama.to_dict(), "depth_encoding": self.depth_encoding.to_dict(),
             "renderer": self.renderer.to_dict(), "conventions": self.conventions.to_dict(),
-            "libraries": dict(sorted(self.libraries.items())),
+            "libraries": dict(sorted(self.libraries.items())), "format_defaults": self.format_defaults,
         }
         optional = {"variant": self.variant, "recovery": self.recovery}
         return data | {key: value.to_dict() for key, value in optional.items() if value is not None}
@@ -345,7 +347,7 @@ class DatasetDescription:
             panorama=PanoramaInfo._parse(o.obj("panorama")), depth_encoding=_depth_encoding(o),
             renderer=RendererInfo._parse(o.obj("renderer")), conventions=Conventions._parse(o.obj("conventions")),
             variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
-            libraries=_versions(o),
+            libraries=_versions(o), format_defaults=o.get("format_defaults", dict, {}),
         )
         _check_columns(description, o)
         return o.done(description)

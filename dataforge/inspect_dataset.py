@@ -6,6 +6,7 @@ and the recipe it was built from.
 """
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 
@@ -87,6 +88,7 @@ def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
         "tables": {table: _table_report(table_files) for table, table_files in files.items()},
         "splits": splits, "scenes": scenes, "tasks": sorted(description.tasks), "recipe": description.recipe,
         "renderer": description.renderer.to_dict(), "libraries": dict(sorted(description.libraries.items())),
+        "format_defaults": description.format_defaults,
     }
 
 
@@ -126,6 +128,9 @@ def format_report(report: dict) -> str:
     for title, key in (("split", "splits"), ("scene", "scenes")):
         lines += [""] + _rows((title, "episodes", "steps"),
                               [(value, c["episodes"], c["steps"]) for value, c in report[key].items()], indent="")
+    if report["format_defaults"]:
+        lines += ["", f"filled in by the defaults of inputs.format {report['recipe']['inputs']['format']}:"] + \
+            [f"  {path}: {json.dumps(value)}" for path, value in report["format_defaults"].items()]
     recipe = yaml.safe_dump(report["recipe"], sort_keys=False, default_flow_style=False).rstrip().splitlines()
     lines += ["", "recipe:"] + ["  " + line for line in recipe]
     return "\n".join(lines) + "\n"

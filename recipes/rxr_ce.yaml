@@ -65,11 +65,12 @@ renderer:
                                   #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample
 
 camera:                           # the monocular agent camera
-  hfov_deg: 79                    # horizontal field of view, degrees, 0 < x < 180; default 90 (RGB_SENSOR.HFOV: 79)
-  width: 640                      # pixels, >= 8; default 224 (RGB_SENSOR.WIDTH: 640)
-  height: 480                     # pixels, >= 8; default 224 (RGB_SENSOR.HEIGHT: 480)
-  sensor_height_m: 0.88           # camera height above the agent's base, metres, > 0; default 1.25
-                                  #   (RGB_SENSOR.POSITION: [0, 0.88, 0])
+  hfov_deg: 79                    # horizontal field of view, degrees, 0 < x < 180; default 79 for rxr_ce
+                                  #   episodes (RGB_SENSOR.HFOV), 90 for the others
+  width: 640                      # pixels, >= 8; default 640 for rxr_ce (RGB_SENSOR.WIDTH), else 224
+  height: 480                     # pixels, >= 8; default 480 for rxr_ce (RGB_SENSOR.HEIGHT), else 224
+  sensor_height_m: 0.88           # camera height above the agent's base, metres, > 0; default 0.88 for
+                                  #   rxr_ce (RGB_SENSOR.POSITION: [0, 0.88, 0]), else 1.25
   pitch_deg: 0                    # camera pitch, degrees, positive up, -90..90; the looks add to it; the
                                   #   panorama stays level; default 0
 
@@ -100,9 +101,9 @@ panorama:
 
 depth:
   encoding: log                   # linear | inverse | log: how metres map to colour levels; default log
-  dmin: 0.1                       # metres, > 0 and < dmax; default 0.1
-  dmax: 10.0                      # metres; default 10.0 (the encoding's range; VLN-CE's RxR depth sensor
-                                  #   clips to MIN_DEPTH 0.5, MAX_DEPTH 5.0: set dmin/dmax to match it)
+  dmin: 0.5                       # metres, > 0 and < dmax; default 0.5 for rxr_ce (DEPTH_SENSOR.MIN_DEPTH),
+                                  #   else 0.1
+  dmax: 5.0                       # metres; default 5.0 for rxr_ce (DEPTH_SENSOR.MAX_DEPTH), else 10.0
   colormap: turbo                 # turbo | jet | gray; default turbo
   raw_mm: false                   # also store lossless 16-bit depth in millimetres; default false
 

@@ -64,7 +64,8 @@ def rxr_build(tmp_path_factory, scene_demo, scene_demo_episodes):
         "inputs": {"format": "rxr_ce", "path": "rxr", "role": "*", "scenes_root": str(scenes_root), "up_axis": "y",
                    "extra_columns": ALL_COLUMNS},
         "actions": {"turn_step_deg": 15},  # the demo episodes turn 15 degrees; looks keep RxR-CE's 30
-        "camera": {"width": 48, "height": 48}, "panorama": {"face_size": 48}, "history": {"frames": 2},
+        # HFOV 90, so that a level frame is the panorama's front face; the sensor stays at RxR-CE's 0.88 m
+        "camera": {"width": 48, "height": 48, "hfov_deg": 90}, "panorama": {"face_size": 48}, "history": {"frames": 2},
         "images": {"codec": "png"}, "output": {"dir": "out"},
     }
     (tmp / "recipe.yaml").write_text(yaml.safe_dump(recipe))
@@ -122,7 +123,7 @@ def test_looks_are_labelled_and_pitch_the_monocular_frame(rxr_build, scene_demo)
     renderer = create_renderer("raycast", scene)
     for row in (rows[up], rows[up + 1], rows[down + 1]):
         pose = Pose(row["position"], row["yaw"], row["pitch"])
-        (expected,), _ = renderer.render([sensor_view(pose, Camera(48, 48, 90.0), 1.25)])
+        (expected,), _ = renderer.render([sensor_view(pose, Camera(48, 48, 90.0), 0.88)])
         frame = decode_image(row["rgb"]["bytes"])
         assert np.array_equal(frame, expected) and (row["pitch"] == 0.0) == (row["rgb"] == row["pano_rgb"][1])
     renderer.close()
@@ -149,3 +150,31 @@ def test_a_mounted_camera_pitch_tilts_every_frame(tmp_path, scene_demo):
         (expected,), _ = renderer.render([view])
         assert np.array_equal(decode_image(row["rgb"]["bytes"]), expected)
     renderer.close()
+
+
+def test_a_minimal_rxr_ce_recipe_renders_with_vln_ces_rxr_camera_and_inspect_names_what_the_format_filled_in(
+        tmp_path, scene_demo, scene_demo_episodes):
+    from dataforge.inspect_dataset import format_report, inspect_dataset
+
+    scenes_root, _ = scene_demo
+    records, gt = scene_demo_episodes
+    shortest = min(records["episodes"], key=lambda r: len(gt[str(r["episode_id"])]["actions"]))
+    episode_id = str(shortest["episode_id"])
+    write_gz(tmp_path / "rxr" / "val_seen" / "val_seen_guide.json.gz", {"episodes": [rxr_record(shortest, "en-US", 7)]})
+    write_gz(tmp_path / "rxr" / "val_seen" / "val_seen_guide_gt.json.gz", {episode_id: gt[episode_id]})
+    (tmp_path / "recipe.yaml").write_text(yaml.safe_dump({
+        "inputs": {"format": "rxr_ce", "path": "rxr", "scenes_root": str(scenes_root), "up_axis": "y"},
+        "actions": {"turn_step_deg": 15},  # the demo episodes turn 15 degrees
+        "panorama": {"enabled": False}, "history": {"frames": 0}, "tasks": ["action"], "output": {"dir": "out"}}))
+    build(tmp_path / "recipe.yaml", progress=False)
+    row = pads.dataset(tmp_path / "out" / "data" / "steps", format="parquet").head(1).to_pylist()[0]
+    assert decode_image(row["rgb"]["bytes"]).shape == (480, 640, 3)
+    report = inspect_dataset(tmp_path / "out")
+    camera = {key: report["format_defaults"][f"camera.{key}"] for key in ("width", "height", "hfov_deg",
+                                                                             "sensor_height_m")}
+    assert camera == {"width": 640, "height": 480, "hfov_deg": 79.0, "sensor_height_m": 0.88}
+    assert (report["format_defaults"]["depth.dmin"], report["format_defaults"]["depth.dmax"]) == (0.5, 5.0)
+    assert report["format_defaults"]["actions.tilt_step_deg"] == 30.0
+    assert "actions.turn_step_deg" not in report["format_defaults"]   # the recipe gave it
+    text = format_report(report)
+    assert "filled in by the defaults of inputs.format rxr_ce:" in text and "  camera.width: 640" in text

@@ -105,16 +105,26 @@ def _tasks_need_panorama(tasks, siblings, ctx):
                 yield f"[{i}]", f"task {task!r} needs panorama.enabled: true"
 
 
-def _default_up_axis(siblings, ctx):
+def _up_axis_of(siblings, ctx):
     if siblings.get("format") in MP3D_FORMATS:
         return "z"
     synthetic = siblings.get("synthetic")
     return synthetic.values["up_axis"] if isinstance(synthetic, Draft) else "y"
 
 
+def _by_format(auto):
+    """An ``auto`` default that depends on the episode format (``inputs.format``), recorded as such
+    (``Recipe.format_defaults``; inspect shows them)."""
+    return settings.following("inputs.format", auto)
+
+
+_default_up_axis = _by_format(_up_axis_of)
+
+
 def _on_rxr_ce(value):
-    """An ``auto`` default: ``value`` for RxR-CE episodes, the field's declared default otherwise."""
-    return lambda siblings, ctx: value if ctx.lookup("inputs.format") == "rxr_ce" else None
+    """An ``auto`` default: ``value`` for RxR-CE episodes (VLN-CE's RxR task config,
+    habitat_extensions/config/rxr_vlnce_english_task.yaml), the field's declared default otherwise."""
+    return _by_format(lambda siblings, ctx: value if ctx.lookup("inputs.format") == "rxr_ce" else None)
 
 
 def _tilt_needs_looks(tilt, siblings, ctx):
@@ -201,13 +211,15 @@ class SyntheticConfig(Section):
 class InputsConfig(Section):
     format: ReaderFormat = setting(required=True)
     path: PathValue | None = setting(None, required_unless=("format", ("synthetic",)))
-    split: str | None = setting(None, auto=lambda s, ctx: "demo" if s.get("format") == "synthetic" else "val_seen")
+    split: str | None = setting(None, auto=_by_format(lambda s, ctx: "demo" if s.get("format") == "synthetic"
+                                                     else "val_seen"))
     # several splits in one build (each its own Hugging Face split); when given, ``split`` is not read
     splits: tuple[str, ...] | None = setting(None, min_items=1, unique=True)
     role: Literal["guide", "follower", "*"] | tuple[Role, ...] | None = setting(
-        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=lambda s, ctx: "guide")
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=_by_format(lambda s, ctx: "guide"))
     languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
-                                                     unique=True, canonical=True, auto=lambda s, ctx: RXR_LANGUAGES)
+                                                     unique=True, canonical=True,
+                                                     auto=_by_format(lambda s, ctx: RXR_LANGUAGES))
     scenes_root: PathValue | None = setting(None)
     up_axis: Axis | None = setting(None, auto=_default_up_axis)
     limit: int | None = setting(None, ge=1)
@@ -215,7 +227,7 @@ class InputsConfig(Section):
     synthetic: SyntheticConfig | None = setting(None, only=("format", ("synthetic",)))
     extra_columns: tuple[ExtraColumn, ...] | None = setting(
         None, unique=True, canonical=True, check=_columns_the_reader_has,
-        auto=lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ())
+        auto=_by_format(lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ()))
     # size caps of the built-in readers (SizeCaps); a build that passes them writes the same data whatever they are
     max_instruction_chars: int = setting(DEFAULT_SIZE_CAPS.instruction_chars, ge=1, le=10**8, content=False)
     max_episode_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.episode_bytes, ge=1000, le=10**10, content=False)
@@ -270,10 +282,13 @@ class RendererConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig(Section):
-    hfov_deg: float = setting(90.0, gt=0, lt=180)
-    width: int = setting(224, ge=8, le=MAX_IMAGE_PX)
-    height: int = setting(224, ge=8, le=MAX_IMAGE_PX)
-    sensor_height_m: float = setting(1.25, gt=0)
+    """The monocular camera. The defaults are VLN-CE's R2R-CE RGB sensor (vlnce_task.yaml: 224 x 224, HFOV 90,
+    1.25 m); RxR-CE episodes get its RxR one (rxr_vlnce_english_task.yaml: 640 x 480, HFOV 79, 0.88 m)."""
+
+    hfov_deg: float | None = setting(90.0, gt=0, lt=180, auto=_on_rxr_ce(79.0))  # null: the default
+    width: int | None = setting(224, ge=8, le=MAX_IMAGE_PX, auto=_on_rxr_ce(640))
+    height: int | None = setting(224, ge=8, le=MAX_IMAGE_PX, auto=_on_rxr_ce(480))
+    sensor_height_m: float | None = setting(1.25, gt=0, auto=_on_rxr_ce(0.88))
     pitch_deg: float = setting(0.0, ge=-90, le=90)  # mounted pitch, positive up; looks add to it
 
     def pinhole(self):
@@ -310,8 +325,9 @@ class DepthConfig(Section):
     black that marks no hit."""
 
     encoding: Literal["linear", "inverse", "log"] = setting("log")
-    dmin: float = setting(0.1, gt=0, check=_less_than("dmax"))
-    dmax: float = setting(10.0, gt=0)
+    # RxR-CE's depth sensor spans 0.5 to 5 m (MIN_DEPTH, MAX_DEPTH of VLN-CE's RxR task config)
+    dmin: float | None = setting(0.1, gt=0, check=_less_than("dmax"), auto=_on_rxr_ce(0.5))  # null: the default
+    dmax: float | None = setting(10.0, gt=0, auto=_on_rxr_ce(5.0))
     colormap: Literal["turbo", "jet", "gray"] = setting("turbo")
     raw_mm: bool = setting(False)
 
@@ -496,6 +512,10 @@ class Recipe(Section):
     progress: bool = setting(True, content=False)
     # The file the recipe came from, for error messages; not part of the recipe itself.
     source: str = dataclasses.field(default="", compare=False, repr=False, metadata={"internal": True})
+    # The settings the file left out that took the default of its episode format (``_by_format``), as dotted
+    # paths; not part of the recipe itself either.
+    format_defaults: tuple[str, ...] = dataclasses.field(default=(), compare=False, repr=False,
+                                                         metadata={"internal": True})
 
     @property
     def renders_frames(self) -> bool:
@@ -524,14 +544,28 @@ class Recipe(Section):
         if not overrides:
             return self
         data = apply_overrides(self.to_dict(), overrides, source=self.source)
-        return recipe_from_dict(data, Path.cwd(), source=self.source)
+        recipe = recipe_from_dict(data, Path.cwd(), source=self.source)
+        kept = [path for path in self.format_defaults if not any(settings.overlap(path, k) for k in overrides)]
+        return dataclasses.replace(recipe, format_defaults=tuple(sorted({*kept, *recipe.format_defaults})))
+
+    def format_default_values(self) -> dict[str, Any]:
+        """{dotted path: value} of ``format_defaults``, the settings filled in for the episode format."""
+        plain = self.to_dict()
+        values = {}
+        for path in self.format_defaults:
+            node = plain
+            for part in path.split("."):
+                node = node[part]
+            values[path] = node
+        return values
 
 
 def recipe_from_dict(data: Mapping[str, Any], base_dir: str | os.PathLike, source: str = "<recipe>") -> Recipe:
     """Validate a recipe already read into plain Python (YAML/JSON types); relative paths resolve against
     ``base_dir``; ``source`` names the file in messages and gives the default name (its stem)."""
-    recipe = section_from_dict(Recipe, top_mapping(data, source), base_dir, source)
-    return dataclasses.replace(recipe, source=source)
+    filled: dict[str, str] = {}
+    recipe = section_from_dict(Recipe, top_mapping(data, source), base_dir, source, filled)
+    return dataclasses.replace(recipe, source=source, format_defaults=tuple(sorted(filled)))
 
 
 def recipe_hash(recipe: Recipe) -> str:

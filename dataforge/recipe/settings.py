@@ -91,7 +91,8 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
     required_unless=(sibling, values): must be given unless the sibling field has one of ``values``.
     only=(sibling, values): may be given only when the sibling has one of ``values``; None otherwise.
     auto(siblings, ctx): the default when absent or null, computed once explicit values are known; an auto that
-    returns None keeps the declared default (which is also what a section built directly in Python holds).
+    returns None keeps the declared default (which is also what a section built directly in Python holds); one
+    made by ``following`` records what it fills in (``section_from_dict``'s ``filled``).
     check(value, siblings, ctx): yields messages, or (path suffix, message) pairs, for cross-field rules.
     content=False: the field does not change the built data, so ``recipe_hash`` ignores it.
     """
@@ -124,6 +125,20 @@ class Draft(NamedTuple):
 INVALID = object()  # marks a value that already produced a problem
 
 
+def following(key: str, auto: Callable[[dict, "Context"], Any]) -> Callable[[dict, "Context"], Any]:
+    """``auto`` as a default that follows the setting at dotted ``key`` (inputs.format, say): the values it
+    fills in are recorded, so a build can say which settings took the default of that key's value."""
+    def follow(siblings, ctx):
+        return auto(siblings, ctx)
+    follow.follows = key
+    return follow
+
+
+def overlap(key: str, other: str) -> bool:
+    """Whether dotted keys ``key`` and ``other`` name the same setting or one lies inside the other."""
+    return key == other or other.startswith(key + ".") or key.startswith(other + ".")
+
+
 class Context:
     def __init__(self, root: type, base_dir: Path, default_name: str):
         self.root_cls = root  # the section type at the top of the file: Recipe, or another (an ablation spec)
@@ -133,6 +148,7 @@ class Context:
         self.root: dict = {}
         self.deferred: list[Callable[[], None]] = []  # auto defaults, run once explicit values are in
         self.checks: list[Callable[[], None]] = []  # cross-field rules, run last
+        self.filled: dict[str, str] = {}  # dotted path -> the key whose default it took (``following``)
 
     def report(self, path: str, message: str) -> None:
         self.problems.append(Problem(path, message))
@@ -145,10 +161,12 @@ class Context:
         return None if node is INVALID or isinstance(node, Draft) else node
 
 
-def section_from_dict(cls: type, data: Mapping[str, Any], base_dir: str | os.PathLike, source: str):
+def section_from_dict(cls: type, data: Mapping[str, Any], base_dir: str | os.PathLike, source: str,
+                      filled: dict[str, str] | None = None):
     """Validate ``data`` into the section type ``cls`` (a Recipe, or a file of another kind declared with
     Section and ``setting``) by the rules above; relative paths resolve against ``base_dir``; ``source`` names
-    the file in messages and gives the default name (its stem). Raises RecipeError listing every problem."""
+    the file in messages and gives the default name (its stem). Raises RecipeError listing every problem.
+    ``filled``, when given, receives {dotted path: key followed} of each value a ``following`` default filled in."""
     default_name = Path(source).stem if not source.startswith("<") else "recipe"
     ctx = Context(cls, Path(os.path.abspath(Path(base_dir).expanduser())), default_name)
     draft = _section(cls, data, "", ctx, values=ctx.root)
@@ -158,6 +176,8 @@ def section_from_dict(cls: type, data: Mapping[str, Any], base_dir: str | os.Pat
         check()
     if ctx.problems:
         raise RecipeError(source, ctx.problems)
+    if filled is not None:
+        filled.update(ctx.filled)
     return _build(draft)
 
 
@@ -310,6 +330,8 @@ def _resolve_absent(f: dataclasses.Field, section: type | None, values: dict, pa
     elif "auto" in rules:
         value = rules["auto"](values, ctx)
         values[f.name] = f.default if value is None else value
+        if value is not None and hasattr(rules["auto"], "follows"):
+            ctx.filled[path] = rules["auto"].follows
 
 
 def _check_field(f: dataclasses.Field, given: bool, values: dict, path: str, ctx: Context) -> None:

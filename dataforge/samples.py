@@ -49,6 +49,15 @@ EXTRA_FEATURES = {feature.name: feature for feature in (
     value("geodesic_distance", pa.float64(), "geodesic distance from the start to the goal in metres "
                                              "(VLN-CE info.geodesic_distance)"),
 )}
+# RxR-CE's instruction_tokens are strings (VLN-CE's ExtendedInstructionData: Optional[List[str]]), R2R-CE's ids.
+RXR_TOKENS = values("instruction_tokens", pa.string(), "the instruction's tokens (RxR-CE instruction_tokens, "
+                                                       "strings as VLN-CE reads them)")
+
+
+def extra_features(columns, reader_format: str | None = None) -> list[Feature]:
+    """The features of the extra ``columns`` of a build reading ``reader_format`` episodes (``inputs.format``)."""
+    return [RXR_TOKENS if name == RXR_TOKENS.name and reader_format == "rxr_ce" else EXTRA_FEATURES[name]
+            for name in columns]
 
 
 @dataclass
@@ -90,7 +99,7 @@ def _id_features(recipe) -> list[Feature]:
         value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
         *EPISODE_FEATURES,
         value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
-    ] + [EXTRA_FEATURES[name] for name in recipe.inputs.extra_columns]
+    ] + extra_features(recipe.inputs.extra_columns, recipe.inputs.format)
 
 
 def step_features(recipe) -> list[Feature]:
@@ -364,7 +373,7 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
     frames with their panorama, and the history frames): ``[(step_row, image_bytes)]`` and
     ``(reasoning_row, image_bytes)``."""
     ids = {"source": episode.source, **episode_values(episode), "num_steps": steps[0].num_steps,
-           **extra_values(episode, recipe.inputs.extra_columns)}
+           **extra_values(episode, recipe.inputs.extra_columns, recipe.inputs.format)}
     embed_history = recipe.history.storage == "embed"
     step_frames = [step.frame for step in steps if step.at_merged_step]
     history_frame = (lambda i: i) if recipe.history.source == "primitive" else step_frames.__getitem__
@@ -438,13 +447,14 @@ def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[
     return rows
 
 
-def extra_values(episode, columns) -> dict:
-    """``episode.extra``'s values of the extra ``columns`` (None where it lacks one); InputError naming the
-    field when a value does not fit its column's type (a custom reader's ``extra``)."""
+def extra_values(episode, columns, reader_format: str | None = None) -> dict:
+    """``episode.extra``'s values of the extra ``columns`` (None where it lacks one) in a build reading
+    ``reader_format`` episodes; InputError naming the field when a value does not fit its column's type (a
+    custom reader's ``extra``, integer tokens in an RxR-CE file)."""
     row = {}
-    for name in columns:
-        item = episode.extra.get(name)
-        arrow_type = EXTRA_FEATURES[name].arrow_type
+    for feature in extra_features(columns, reader_format):
+        name, item = feature.name, episode.extra.get(feature.name)
+        arrow_type = feature.arrow_type
         try:
             pa.array([item], type=arrow_type)
         except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, OverflowError):

@@ -115,6 +115,22 @@ def test_without_panorama_the_default_tasks_need_none():
     assert recipe.tasks == ("action", "instruction_reasoning")
 
 
+@pytest.mark.parametrize("given, role, languages", [
+    ({"role": "*"}, ("guide", "follower"), RXR_LANGUAGES),
+    ({"role": ["*"], "languages": ["*"]}, ("guide", "follower"), RXR_LANGUAGES),
+    ({"role": ["follower", "*"], "languages": "*"}, ("guide", "follower"), RXR_LANGUAGES),
+    ({"role": ["follower"], "languages": ["hi-IN", "*"]}, ("follower",), RXR_LANGUAGES),
+])
+def test_vln_ces_wildcard_stands_for_every_role_and_every_language(given, role, languages):
+    """VLN-CE's DATASET.ROLES and LANGUAGES take "*" (alone or in the list) for all of them
+    (habitat_extensions/task.py: ALL_ROLES_MASK, ALL_LANGUAGES_MASK); the recipe holds what it stands for."""
+    recipe = recipe_from_dict({"inputs": {"format": "rxr_ce", "path": "x", **given}}, ".")
+    assert (recipe.inputs.role, recipe.inputs.languages) == (role, languages)
+    spelled_out = recipe_from_dict({"inputs": {"format": "rxr_ce", "path": "x", "role": list(role),
+                                               "languages": list(languages)}}, ".")
+    assert recipe_hash(recipe) == recipe_hash(spelled_out)
+
+
 def test_shipped_recipes_match_their_benchmarks_and_document_every_key():
     r2r, rxr = load_recipe(RECIPES / "r2r_ce.yaml"), load_recipe(RECIPES / "rxr_ce.yaml")
     camera = r2r.camera
@@ -233,15 +249,15 @@ BAD_RECIPES = [
     (SYNTH + "output: {shard_bytes: -1GB}\n", "output.shard_bytes", "cannot read '-1GB' as a size"),
     (SYNTH + "output: {row_group_bytes: 0}\n", "output.row_group_bytes", "must be > 0 and <= 10000000000, got 0"),
     ("inputs: {format: rxr_ce, path: x, languages: [en-US, en-GB]}\n", "inputs.languages[1]",
-     "expected one of 'en-US', 'en-IN', 'hi-IN', 'te-IN', got 'en-GB'"),
+     "expected one of 'en-US', 'en-IN', 'hi-IN', 'te-IN', '*', got 'en-GB'"),
     ("inputs: {format: rxr_ce, path: x, languages: [hi-IN, hi-IN]}\n", "inputs.languages[1]", "listed twice"),
-    ("inputs: {format: rxr_ce, path: x, languages: en-US}\n", "inputs.languages", "expected a list or null"),
+    ("inputs: {format: rxr_ce, path: x, languages: en-US}\n", "inputs.languages", "expected one of '*', got 'en-US'"),
     ("inputs: {format: r2r_ce, path: x, role: guide}\n", "inputs.role",
      "only valid with inputs.format 'rxr_ce', not 'r2r_ce'"),
     ("inputs: {format: r2r_ce, path: x, languages: [en-US]}\n", "inputs.languages", "only valid with"),
     ("inputs: {format: rxr_ce, path: x, role: all}\n", "inputs.role", "expected one of 'guide', 'follower', '*'"),
     ("inputs: {format: rxr_ce, path: x, role: [guide, leader]}\n", "inputs.role[1]",
-     "expected one of 'guide', 'follower', got 'leader'"),
+     "expected one of 'guide', 'follower', '*', got 'leader'"),
     ("inputs: {format: rxr_ce, path: x, role: [guide, guide]}\n", "inputs.role[1]", "listed twice"),
     ("inputs: {format: r2r_ce, path: x, extra_columns: [language]}\n", "inputs.extra_columns[0]",
      "r2r_ce episodes have no language; they have instruction_tokens, geodesic_distance"),

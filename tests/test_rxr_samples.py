@@ -8,6 +8,7 @@ import json
 import math
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.dataset as pads
 import pytest
 import yaml
@@ -32,7 +33,7 @@ def rxr_record(record, language, instruction_id):
     return {**record, "instruction": {
         "instruction_id": instruction_id, "instruction_text": text, "language": language,
         "annotator_id": f"annotator-{instruction_id}", "edit_distance": 0.25, "timed_instruction": words,
-        "instruction_tokens": list(range(len(words)))}}
+        "instruction_tokens": text.lower().split()}}   # strings, as VLN-CE's RxR-CE episodes declare them
 
 
 def with_looks(actions):
@@ -102,6 +103,7 @@ def test_the_description_declares_the_extra_columns_and_the_pitch_as_written(rxr
         features = description.tables[table].features
         assert set(features) == set(schema.names)
         assert set(ALL_COLUMNS) <= set(features)
+        assert schema.field("instruction_tokens").type == pa.list_(pa.string())   # VLN-CE's List[str]
     assert description.tables["steps"].features["pitch"].dtype == "double"
     assert "pitch" not in description.tables["reasoning"].features
 

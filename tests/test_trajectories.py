@@ -279,16 +279,26 @@ def test_rxr_ce_keeps_the_timed_instruction_and_tokens_when_asked(traj_write, tr
     (ep,) = read_rxr_ce(root, "val_seen", instruction_fields=["timed_instruction", "instruction_tokens"])
     assert ep.extra["timed_instruction"] == [{"word": "text", "start_time": 0.5, "end_time": 0.9},
                                              {"word": "in", "start_time": None, "end_time": None}]
-    assert ep.extra["instruction_tokens"] == [4, 7]
+    assert ep.extra["instruction_tokens"] == ["4", "7"]   # RxR-CE's tokens are strings (VLN-CE: List[str])
     with pytest.raises(InputError) as err:
         read_rxr_ce(root, "val_seen", instruction_fields=["timed_instructions"])
     assert err.value.field == "instruction_fields"
 
 
+def test_rxr_ce_takes_string_tokens_as_vln_ce_declares_them(traj_write, traj_vlnce_episode):
+    record, gt = traj_vlnce_episode(1, instruction={**rxr_instruction("en-US", 9),
+                                                    "instruction_tokens": ["walk", "to", "the", "sofa"]})
+    traj_write("rxr/val_seen/val_seen_guide.json.gz", {"episodes": [record]})
+    root = traj_write("rxr/val_seen/val_seen_guide_gt.json.gz", {"1": gt}).parents[1]
+    (ep,) = read_rxr_ce(root, "val_seen", instruction_fields=["instruction_tokens"])
+    assert ep.extra["instruction_tokens"] == ["walk", "to", "the", "sofa"]
+
+
 @pytest.mark.parametrize("field, value, where", [
     ("timed_instruction", [{"word": "go", "start_time": "0.5"}], "timed_instruction[0].start_time"),
     ("timed_instruction", [{"start_time": 0.5}], "timed_instruction[0].word"),
-    ("instruction_tokens", ["go", "left"], "instruction_tokens"),
+    ("instruction_tokens", ["go", 3], "instruction_tokens"),
+    ("instruction_tokens", [1.5], "instruction_tokens"),
 ])
 def test_rxr_ce_bad_optional_instruction_field_names_it(traj_write, traj_vlnce_episode, field, value, where):
     record, _ = traj_vlnce_episode(2, instruction={**rxr_instruction("en-US", 9), field: value})

@@ -46,6 +46,7 @@ Granularity = Literal["merged", "primitive"]  # observations at merged steps, or
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
+RXR_ROLES: tuple[str, ...] = typing.get_args(Role)  # in the order "*" reads them (VLN-CE's annotation_roles)
 EXTRA_COLUMNS: tuple[str, ...] = typing.get_args(ExtraColumn)
 # What each built-in reader puts in Episode.extra (the synthetic episodes are R2R-CE files); jsonl and custom
 # readers may carry any of them.
@@ -215,11 +216,13 @@ class InputsConfig(Section):
                                                      else "val_seen"))
     # several splits in one build (each its own Hugging Face split); when given, ``split`` is not read
     splits: tuple[str, ...] | None = setting(None, min_items=1, unique=True)
-    role: Literal["guide", "follower", "*"] | tuple[Role, ...] | None = setting(
-        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=_by_format(lambda s, ctx: "guide"))
-    languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
-                                                     unique=True, canonical=True,
-                                                     auto=_by_format(lambda s, ctx: RXR_LANGUAGES))
+    # VLN-CE's "*" (alone or in a list: DATASET.ROLES, DATASET.LANGUAGES) is every role, every language
+    role: Literal[Role, "*"] | tuple[Literal[Role, "*"], ...] | None = setting(
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=_by_format(lambda s, ctx: "guide"),
+        wildcard=("*", RXR_ROLES))
+    languages: Literal["*"] | tuple[Literal[Language, "*"], ...] | None = setting(
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, canonical=True,
+        auto=_by_format(lambda s, ctx: RXR_LANGUAGES), wildcard=("*", RXR_LANGUAGES))
     scenes_root: PathValue | None = setting(None)
     up_axis: Axis | None = setting(None, auto=_default_up_axis)
     limit: int | None = setting(None, ge=1)

@@ -83,7 +83,8 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
             unique: bool = False, canonical: bool = False, required: bool = False,
             required_unless: tuple[str, tuple] | None = None, only: tuple[str, tuple] | None = None,
             auto: Callable[[dict, "Context"], Any] | None = None,
-            check: Callable[[Any, dict, "Context"], Iterable] | None = None, content: bool = True):
+            check: Callable[[Any, dict, "Context"], Iterable] | None = None, content: bool = True,
+            wildcard: tuple[str, Any] | None = None):
     """A dataclass field plus the rules the loader applies to it.
 
     ge/gt/le/lt: number bounds. pattern: (regex, what it means) for strings. min_items / unique: for lists;
@@ -95,10 +96,13 @@ def setting(default: Any = dataclasses.MISSING, *, factory: Callable[[], Any] | 
     made by ``following`` records what it fills in (``section_from_dict``'s ``filled``).
     check(value, siblings, ctx): yields messages, or (path suffix, message) pairs, for cross-field rules.
     content=False: the field does not change the built data, so ``recipe_hash`` ignores it.
+    wildcard=(mask, meaning): the mask alone, or anywhere in a list, stands for ``meaning`` (VLN-CE's "*" for
+    every role or language), which is what the recipe then holds.
     """
     rules = {k: v for k, v in dict(ge=ge, gt=gt, le=le, lt=lt, pattern=pattern, min_items=min_items,
                                     unique=unique, canonical=canonical, required=required,
-                                    required_unless=required_unless, only=only, auto=auto, check=check).items()
+                                    required_unless=required_unless, only=only, auto=auto, check=check,
+                                    wildcard=wildcard).items()
              if v is not None and v is not False}
     rules["content"] = content
     if factory is not None:
@@ -361,6 +365,10 @@ def _constrained(value: Any, rules: Mapping, hint: Any, path: str, ctx: Context)
     """``value`` after the field's bounds, pattern and list rules; INVALID (reported) when it breaks one."""
     if value is INVALID or value is None:
         return value
+    if "wildcard" in rules:
+        mask, meaning = rules["wildcard"]
+        if value == mask or (isinstance(value, tuple) and mask in value):
+            return meaning
     message = _bounds_problem(value, rules) if isinstance(value, (int, float)) and not isinstance(value, bool) \
         else None
     if message is None and "pattern" in rules and isinstance(value, str) and not rules["pattern"][0].search(value):
@@ -378,7 +386,8 @@ def _constrained(value: Any, rules: Mapping, hint: Any, path: str, ctx: Context)
         ctx.report(path, message)
         return INVALID
     if rules.get("canonical"):
-        order = typing.get_args(typing.get_args(_strip_none(hint))[0])
+        listed = next(m for m in (_union_args(hint) or (hint,)) if typing.get_origin(m) is tuple)
+        order = typing.get_args(typing.get_args(listed)[0])
         value = tuple(sorted(value, key=order.index))
     return value
 

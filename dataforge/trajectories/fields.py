@@ -237,10 +237,12 @@ def as_actions(value, field: str) -> tuple[int, ...]:
 _INT, _PRIMITIVE_SET = frozenset({int}), frozenset(PRIMITIVES)
 
 
-def as_tokens(value, field: str) -> list[int]:
-    """Instruction token ids (VLN-CE's ``instruction_tokens``: indices into the split's vocabulary)."""
-    if not isinstance(value, list) or not all(isinstance(t, int) and not isinstance(t, bool) for t in value):
-        raise FieldError(field, f"expected a list of integer token ids, got {short(value)}")
+def as_tokens(value, field: str) -> list[int] | list[str]:
+    """Instruction tokens (VLN-CE's ``instruction_tokens``): R2R-CE's integer ids into the split's vocabulary,
+    or strings, as VLN-CE's RxR-CE episodes declare them (``List[str]``); one kind per list."""
+    if not isinstance(value, list) or not (all(isinstance(t, int) and not isinstance(t, bool) for t in value)
+                                           or all(isinstance(t, str) for t in value)):
+        raise FieldError(field, f"expected a list of integer token ids or of strings, got {short(value)}")
     return list(value)
 
 

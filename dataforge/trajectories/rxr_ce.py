@@ -4,7 +4,7 @@ multilingual instructions, 30 degree turns and 30 degree looks.
 As VLN-CE reads them (``habitat_extensions/task.py``, ``RxRVLNCEDatasetV1``): one file per annotation role,
 several roles (or ``"*"``, all of them) read one after the other into one set of episodes, whose ids must then
 be unique across the files; the instruction's ``instruction_text``, ``instruction_id``, ``language``,
-``annotator_id``, ``edit_distance``, ``timed_instruction`` and ``instruction_tokens``
+``annotator_id``, ``edit_distance``, ``timed_instruction`` and ``instruction_tokens`` (strings, as it declares them)
 (``ExtendedInstructionData``). The action space is ``rxr_vlnce_english_task.yaml``'s: ``TURN_ANGLE: 30``,
 ``TILT_ANGLE: 30``, ``POSSIBLE_ACTIONS: [STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, LOOK_UP, LOOK_DOWN]``, and
 the forward step is habitat-lab's default 0.25 m.
@@ -122,4 +122,7 @@ def rxr_instruction(value, keep: tuple[str, ...] = (),
     if is_number(value.get("edit_distance")):
         extra["edit_distance"] = float(value["edit_distance"])
     text = as_instruction(required(value, "instruction_text", field), f"{field}.instruction_text", max_chars)
-    return text, {**extra, **optional_instruction_fields(value, keep)}
+    optional = optional_instruction_fields(value, keep)
+    if "instruction_tokens" in optional:  # strings, as VLN-CE declares them (ExtendedInstructionData: List[str])
+        optional["instruction_tokens"] = [str(token) for token in optional["instruction_tokens"]]
+    return text, {**extra, **optional}

@@ -157,7 +157,7 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None,
     return Ablation(spec.name, spec_path, base, out_dir, variants)
 
 
-def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int | None = None,
+def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int | str | None = None,
            limit: int | None = None, executor: str | None = None, address: str | None = None,
            overwrite: bool = False, progress: bool = True, previews: bool = True,
            overrides: Mapping[str, Any] | None = None) -> AblationReport:

@@ -45,8 +45,8 @@ class BuildSummary:
         return self.samples / self.seconds if self.seconds else 0.0
 
 
-def build(recipe_or_path, *, out: str | Path | None = None, workers: int | None = None, limit: int | None = None,
-          executor: str | None = None, address: str | None = None, overwrite: bool = False,
+def build(recipe_or_path, *, out: str | Path | None = None, workers: int | str | None = None,
+          limit: int | None = None, executor: str | None = None, address: str | None = None, overwrite: bool = False,
           progress: bool = True, overrides: Mapping[str, Any] | None = None) -> BuildSummary:
     """Build the dataset a recipe describes; arguments override the recipe's output.dir, workers, limit and
     executor, and dotted ``overrides`` ({"camera.width": 640}, the command line's ``--set``) any setting, as if

@@ -164,7 +164,8 @@ class _Parser(argparse.ArgumentParser):
 
 def _add_run_arguments(command: argparse.ArgumentParser, defaults_from: str, overwrite_help: str) -> None:
     """The options that say how a build runs, shared by ``build`` and ``ablate``."""
-    command.add_argument("--workers", type=_at_least_one, help=f"worker processes (default: {defaults_from} workers)")
+    command.add_argument("--workers", type=_workers, help=f"worker processes, or auto for one per usable core "
+                                                          f"(default: {defaults_from} workers)")
     command.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
     command.add_argument("--executor", choices=["local", "ray"], help=f"where shards run (default: {defaults_from})")
     command.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
@@ -179,6 +180,11 @@ def _set_options(args, source: str) -> dict:
     """The ``--set`` options as dotted overrides (RecipeError naming ``source`` for a malformed one)."""
     from .recipe import set_options
     return set_options(args.set_options, source)
+
+
+def _workers(text: str) -> int | str:
+    """``--workers``: auto, or a whole number >= 1."""
+    return text if text == "auto" else _at_least_one(text)
 
 
 def _at_least_one(text: str) -> int:

@@ -204,9 +204,10 @@ def rows_per_episode(recipe: Recipe) -> int:
 def plan_build(recipe: Recipe, progress: bool = False) -> BuildPlan:
     """Read and replay every episode (which validates them) and group them into shards. An episode that
     fails (its scene is missing, it has no actions, ...) stops the planning with an InputError, or with
-    ``on_error: skip`` is left out and listed as ``{"episode_id", "reason"}``. Groups are by scene (its canonical id, sorted: the spellings of one scene's id are one group) and
-    split (in the order read), episodes in file order, each cut into shards of at most ``output.shard_bytes``
-    (estimated): a shard holds one split, so that each split is a list of files (a Hugging Face split).
+    ``on_error: skip`` is left out and listed as ``{"episode_id", "reason"}``. Groups are by scene (its
+    canonical id, sorted: the spellings of one scene's id are one group) and split (in the order read),
+    episodes in file order, each cut into shards of at most ``output.shard_bytes`` (estimated): a shard holds
+    one split, so that each split is a list of files (a Hugging Face split).
 
     ``progress``: a bar on stderr of the episodes read (and ground-truth entries indexed) from the start, then
     of the episodes cut into shards. The caller closes the plan (``with plan_build(recipe) as plan``)."""

@@ -5,6 +5,7 @@ its ``ShardPlan`` (the episodes, the resolved scene file) and the variants' reci
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -126,43 +127,129 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
     """``run_shard`` as a generator: yields the number of samples written after each of the plan's episodes
     (0 for a skipped one) and returns ``(records, timings)``. Closing it early leaves no shard file."""
     timings = [Timings() for _ in variants]
-    first = variants[0][0]
+    writers = [_VariantWriter(recipe, out_dir, plan, t) for (recipe, out_dir), t in zip(variants, timings)]
+    encoders = [PoseEncoder(recipe, t) for (recipe, _), t in zip(variants, timings)]
+    made = _EpisodeMaker(variants, plan, encoders, timings[0])
+    with ExitStack() as stack:
+        for writer in writers:
+            writer.open(stack)
+        for episode in plan.episodes:
+            outcome = made.episode(episode)
+            for writer, rows in zip(writers, outcome.rows):
+                writer.add(outcome, rows)
+            yield outcome.samples
+        for writer in writers:
+            writer.flush()
+    return [writer.finish(made.device) for writer in writers], timings
+
+
+@dataclass
+class EpisodeOutcome:
+    """What one of a plan's episodes gave: per variant its rows ``[(trajectory's episode id, step rows,
+    reasoning row, frame rows)]`` (empty lists when it was skipped, for ``skipped`` the reason), the recovery
+    rollouts' counts (None without recovery) and the number of step samples. Plain data: a part of a shard
+    made in another process comes back as a list of them (``run_part``)."""
+
+    episode_id: str
+    rows: list
+    stats: object = None
+    samples: int = 0
+    skipped: str | None = None
+
+
+class _EpisodeMaker:
+    """Renders and encodes a plan's episodes one at a time, for every variant's encoder (the first variant's
+    recipe says what to render); an episode that fails with ``on_error: skip`` is an outcome with its reason."""
+
+    def __init__(self, variants: list[tuple[Recipe, Path]], plan: ShardPlan, encoders: list[PoseEncoder],
+                 render_timings: Timings):
+        self.recipes = [recipe for recipe, _ in variants]
+        self.plan, self.encoders, self.render_timings = plan, encoders, render_timings
+        self.renderer = self.scene_error = None
+
+    @property
+    def device(self) -> str:
+        return getattr(self.renderer.renderer, "device", "") if self.renderer is not None else ""
+
+    def episode(self, episode) -> EpisodeOutcome:
+        first = self.recipes[0]
+        try:
+            if self.scene_error is not None:  # the shard's one scene did not load: no need to read it again
+                raise self.scene_error
+            if self.renderer is None:
+                try:
+                    self.renderer = PoseRenderer(first, _renderer(first, self.plan), self.render_timings)
+                except InputError as err:
+                    self.scene_error = err
+                    raise
+            made, stats = trajectories(first, episode, self.plan)
+            rows_per_variant, samples = [[] for _ in self.recipes], 0
+            for trajectory in made:
+                poses, with_panorama = trajectory.poses_to_render(first)
+                encoded = _render_and_encode(self.renderer, self.encoders, poses, with_panorama)
+                for recipe, rows, mine in zip(self.recipes, rows_per_variant, encoded):
+                    rows.append((str(trajectory.episode.episode_id), *_rows(recipe, trajectory, mine)))
+                samples += len(trajectory.steps(first))
+        except InputError as err:
+            if first.on_error != "skip":
+                raise
+            return EpisodeOutcome(str(episode.episode_id), [[] for _ in self.recipes], skipped=err.one_line())
+        return EpisodeOutcome(str(episode.episode_id), rows_per_variant, stats, samples)
+
+
+def _rows(recipe: Recipe, trajectory: Trajectory, encoded: dict):
+    """(step rows, reasoning row, frame rows) of ``trajectory`` under ``recipe`` from its encoded poses by
+    frame."""
+    frames = frame_rows(trajectory.episode, recipe, trajectory.frame_poses, encoded) \
+        if recipe.writes_frames_table else []
+    return (*episode_rows(trajectory.episode, recipe, trajectory.steps(recipe), encoded), frames)
+
+
+def split_plan(plan: ShardPlan, parts: int) -> list[ShardPlan]:
+    """``plan`` cut into at most ``parts`` plans of consecutive episodes (as even in count as can be), for
+    several workers to share one shard's episodes: ``run_part`` makes each, ``assemble_shard`` writes the
+    shard from their outcomes in order, the same bytes as ``run_shard`` of the whole plan."""
+    episodes = list(plan.episodes)
+    parts = max(1, min(parts, len(episodes)))
+    bounds = [round(i * len(episodes) / parts) for i in range(parts + 1)]
+    return [dataclasses.replace(plan, episodes=episodes[start:end], num_steps=0)
+            for start, end in zip(bounds, bounds[1:])]
+
+
+def run_part(variants: list[tuple[Recipe, Path]], part: ShardPlan, on_episode=None) \
+        -> tuple[list[EpisodeOutcome], list[Timings], str]:
+    """Render and encode the episodes of ``part`` (of ``split_plan``) for every variant, writing nothing:
+    their outcomes in order, the time per stage per variant and the renderer's device."""
+    timings = [Timings() for _ in variants]
+    encoders = [PoseEncoder(recipe, t) for (recipe, _), t in zip(variants, timings)]
+    made = _EpisodeMaker(variants, part, encoders, timings[0])
+    outcomes = []
+    for episode in part.episodes:
+        outcomes.append(made.episode(episode))
+        if on_episode:
+            on_episode(outcomes[-1].samples)
+    return outcomes, timings, made.device
+
+
+def assemble_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan,
+                   parts: list[tuple[list[EpisodeOutcome], list[Timings], str]]) -> tuple[list[dict], list[Timings]]:
+    """Write the shard ``plan`` for every variant from the ``run_part`` results of its ``split_plan`` parts,
+    in order; returns what ``run_shard`` does (the parts' times summed, the writing added)."""
+    timings = [Timings() for _ in variants]
+    for _, part_timings, _ in parts:
+        for total, part in zip(timings, part_timings):
+            total.add(part)
     writers = [_VariantWriter(recipe, out_dir, plan, t) for (recipe, out_dir), t in zip(variants, timings)]
     with ExitStack() as stack:
         for writer in writers:
             writer.open(stack)
-        renderer = scene_error = None
-        for episode in plan.episodes:
-            try:
-                if scene_error is not None:  # the shard's one scene did not load: no need to read it again
-                    raise scene_error
-                if renderer is None:
-                    try:
-                        renderer = PoseRenderer(first, _renderer(first, plan), timings[0])
-                    except InputError as err:
-                        scene_error = err
-                        raise
-                made, stats = trajectories(first, episode, plan)
-                rows_per_writer, samples = [[] for _ in writers], 0
-                for trajectory in made:
-                    poses, with_panorama = trajectory.poses_to_render(first)
-                    encoded = _render_and_encode(renderer, [w.encoder for w in writers], poses, with_panorama)
-                    for writer, rows, mine in zip(writers, rows_per_writer, encoded):
-                        rows.append((trajectory, *writer.rows(trajectory, mine)))
-                    samples += len(trajectory.steps(first))
-            except InputError as err:
-                if first.on_error != "skip":
-                    raise
-                for writer in writers:
-                    writer.skipped.append({"episode_id": str(episode.episode_id), "reason": err.one_line()})
-                yield 0
-                continue
-            for writer, rows in zip(writers, rows_per_writer):
-                writer.write(episode, rows, stats)
-            yield samples
+        for outcomes, _, _ in parts:
+            for outcome in outcomes:
+                for writer, rows in zip(writers, outcome.rows):
+                    writer.add(outcome, rows)
         for writer in writers:
             writer.flush()
-    device = getattr(renderer.renderer, "device", "") if renderer is not None else ""
+    device = next((device for _, _, device in parts if device), "")
     return [writer.finish(device) for writer in writers], timings
 
 
@@ -197,12 +284,11 @@ def _file_record(staged: Path, relative: str, rows: int) -> dict:
 
 
 class _VariantWriter:
-    """The encoder and the shard files (one per table) of one variant of a shard."""
+    """The shard files (one per table) of one variant of a shard."""
 
     def __init__(self, recipe: Recipe, out_dir, plan: ShardPlan, timings: Timings):
         self.recipe, self.plan, self.timings = recipe, plan, timings
         self.storage = open_storage(out_dir, recipe.output.storage_options)
-        self.encoder = PoseEncoder(recipe, timings)
         self.with_reasoning = REASONING_TASK.name in recipe.tasks
         self.with_frames = recipe.writes_frames_table
         self.frames: list[tuple[dict, int]] = []  # table frames' rows, written sorted when the shard is done
@@ -227,26 +313,23 @@ class _VariantWriter:
             self.frames_out = stack.enter_context(
                 ShardWriter(self.staged["frames"], arrow_schema(frame_features(self.recipe)), row_group))
 
-    def rows(self, trajectory: Trajectory, encoded: dict):
-        """(step rows, reasoning row, frame rows) of ``trajectory`` from its encoded poses by frame."""
-        frames = frame_rows(trajectory.episode, self.recipe, trajectory.frame_poses, encoded) \
-            if self.with_frames else []
-        return (*episode_rows(trajectory.episode, self.recipe, trajectory.steps(self.recipe), encoded), frames)
-
-    def write(self, source, made: list, recovery_stats) -> None:
-        """Write the rows of the plan's episode ``source``: ``made`` [(trajectory, step rows, reasoning row,
-        frame rows)]."""
+    def add(self, outcome: EpisodeOutcome, made: list) -> None:
+        """Write this variant's rows of one of the plan's episodes (``made``: its part of ``outcome.rows``),
+        or record it as skipped."""
+        if outcome.skipped is not None:
+            self.skipped.append({"episode_id": outcome.episode_id, "reason": outcome.skipped})
+            return
         with self.timings.stage("write"):
-            for trajectory, rows, reasoning, frames in made:
+            for episode_id, rows, reasoning, frames in made:
                 self.frames.extend(frames)
                 for row, nbytes in rows:
                     self.steps_out.add(row, nbytes)
                 if self.with_reasoning:
                     self.reasoning_out.add(*reasoning)
-                self.episodes.append(str(trajectory.episode.episode_id))
-        self.sources.append(str(source.episode_id))
-        if recovery_stats is not None:
-            self.recovery = recovery_stats if self.recovery is None else self.recovery + recovery_stats
+                self.episodes.append(episode_id)
+        self.sources.append(outcome.episode_id)
+        if outcome.stats is not None:
+            self.recovery = outcome.stats if self.recovery is None else self.recovery + outcome.stats
 
     def flush(self) -> None:
         with self.timings.stage("write"):

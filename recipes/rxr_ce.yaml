@@ -186,7 +186,9 @@ output:
                                   #   frame, its pose, primitive action and RGB); null = when history.source
                                   #   or step_rows is primitive
 
-workers: 1                        # integer >= 1: parallel worker processes; default 1
+workers: auto                     # auto | integer >= 1: parallel worker processes; default auto, one per core
+                                  #   this process may use (os.sched_getaffinity); a build of fewer shards
+                                  #   than workers has them share its shards' episodes (same bytes)
 executor: local                   # local | ray; default local
 on_error: stop                    # stop | skip: on a bad episode, stop the build or skip the episode
 progress: true                    # show progress bars; default true

@@ -314,3 +314,33 @@ def test_several_splits_in_one_build_are_each_a_hugging_face_split(tmp_path, sce
     datasets = pytest.importorskip("datasets")
     val = datasets.load_dataset(str(out), "steps", split="val_seen")
     assert set(val["split"]) == {"val_seen"}
+
+
+def _files(dataset: Path) -> dict[str, bytes]:
+    return {str(path.relative_to(dataset)): path.read_bytes() for path in sorted((dataset / "data").rglob("*"))
+            if path.is_file()}
+
+
+def test_two_workers_share_a_one_shard_build_and_write_the_same_bytes_as_one(tmp_path, monkeypatch):
+    from dataforge.executors import local
+
+    parts_file = tmp_path / "parts.txt"
+
+    def recording_run_part(variants, part, on_episode=None):   # runs in the forked workers
+        with parts_file.open("a") as out:
+            out.write(" ".join(str(e.episode_id) for e in part.episodes) + "\n")
+        return run_part(variants, part, on_episode)
+
+    run_part = local.run_part
+    monkeypatch.setattr(local, "run_part", recording_run_part)
+    recipe = load_recipe(small_recipe(tmp_path, {"inputs.synthetic.episodes": 5, "output.shard_bytes": "1GB",
+                                                 "camera.width": 32, "camera.height": 32,
+                                                 "panorama.face_size": 32}))
+    one = build(recipe, out=tmp_path / "one", workers=1, progress=False)
+    assert not parts_file.exists()
+    two = build(recipe, out=tmp_path / "two", workers=2, progress=False)
+    assert one.shards == two.shards == 1
+    # two workers, two parts each, of consecutive episodes in the shard's order
+    assert sorted(parts_file.read_text().splitlines()) == ["1", "2", "3 4", "5"]
+    assert two.content_hash == one.content_hash
+    assert _files(tmp_path / "two") == _files(tmp_path / "one")

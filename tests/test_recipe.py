@@ -65,7 +65,7 @@ def test_minimal_recipe_gets_the_method_defaults(tmp_path):
     assert recipe.tasks == TASKS and recipe.prompts.with_instruction == "both"
     assert recipe.output.dir == tmp_path / "build" / "mini"
     assert (recipe.output.shard_bytes, recipe.output.row_group_bytes) == (256_000_000, 4_000_000)
-    assert (recipe.workers, recipe.executor, recipe.on_error, recipe.progress) == (1, "local", "stop", True)
+    assert (recipe.workers, recipe.executor, recipe.on_error, recipe.progress) == ("auto", "local", "stop", True)
 
 
 def test_demo_recipe_lists_exactly_the_defaults():
@@ -461,3 +461,15 @@ def test_every_recipe_key_named_in_a_message_or_docstring_exists():
                 not is_free_form(key):
             wrong.append(f"{where}: {mention}: {key} has no keys below it")
     assert wrong == []
+
+
+def test_workers_default_to_auto_the_cores_this_process_may_use(monkeypatch):
+    import os
+
+    recipe = recipe_from_dict({"inputs": {"format": "synthetic"}}, ".")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 2, 5})   # as taskset -c 0,2,5 would leave it
+    assert recipe.workers == "auto" and recipe.worker_count == 3
+    assert recipe_from_dict({"inputs": {"format": "synthetic"}, "workers": 4}, ".").worker_count == 4
+    with pytest.raises(RecipeError, match="workers: expected one of 'auto', got 'all'"):
+        recipe_from_dict({"inputs": {"format": "synthetic"}, "workers": "all"}, ".")
+    assert recipe_hash(recipe) == recipe_hash(recipe.with_overrides(workers=1))   # not part of the content

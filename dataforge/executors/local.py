@@ -1,5 +1,10 @@
 """Shards in this process or in local worker processes.
 
+A build with fewer shards than workers has its workers share the shards' episodes: each shard is cut into
+parts of consecutive episodes (``worker.split_plan``, about two per worker), the workers render and encode the
+parts, and this process writes each shard from its parts in order (``worker.assemble_shard``): the same files,
+byte for byte, as one worker writing the whole shard, so a small build uses every core.
+
 Local worker processes die with the build process and stop after their current episode when the build
 fails, so nothing keeps writing into an output folder once its build is gone.
 """
@@ -13,7 +18,7 @@ import signal
 import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-from ..worker import run_shard
+from ..worker import assemble_shard, run_part, run_shard, split_plan
 from .scheduling import progress_bar, work_order
 
 _progress_queue = None
@@ -26,8 +31,8 @@ class BuildAborted(Exception):
 
 
 def run_local(variants, plans, total_samples: int, progress: bool = True):
-    """Run ``plans`` in this process (one worker, or one shard) or in ``workers`` forked worker processes."""
-    if variants[0][0].workers == 1 or len(plans) == 1:
+    """Run ``plans`` in this process (one worker, or one episode) or in ``workers`` forked worker processes."""
+    if variants[0][0].worker_count == 1 or (len(plans) == 1 and len(plans[0].episodes) == 1):
         yield from _run_inline(variants, plans, total_samples, progress)
     else:
         yield from _run_processes(variants, plans, total_samples, progress)
@@ -65,6 +70,13 @@ def _run_in_worker(variants, plan):
     return run_shard(variants, plan, on_episode=_report)
 
 
+def _run_part_in_worker(variants, part):
+    return run_part(variants, part, on_episode=_report)
+
+
+PARTS_PER_WORKER = 2  # a shard shared by workers is cut into about this many parts per worker, to even them out
+
+
 def _mp_context(recipe):
     # fork starts workers in milliseconds and shares the imported modules; renderers are created inside each
     # worker, never inherited. Elsewhere (macOS, Windows), and for a backend whose native library does not
@@ -89,17 +101,33 @@ def _run_processes(variants, plans, total_samples, progress):
         _preload_renderer(variants[0][0])
     plans = work_order(plans)
     progress_queue, abort = context.Queue(), context.Event()
-    workers = min(variants[0][0].workers, len(plans))
+    workers = variants[0][0].worker_count
+    # fewer shards than workers: the workers share each shard's episodes (the module docstring)
+    parts = {plan.name: split_plan(plan, -(-PARTS_PER_WORKER * workers // len(plans))) for plan in plans} \
+        if len(plans) < workers else {}
     with progress_bar(total_samples, progress) as bar, \
-            ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                initargs=(progress_queue, abort, os.getpid())) as pool:
-        pending = {pool.submit(_run_in_worker, variants, plan) for plan in plans}
+            ProcessPoolExecutor(min(workers, sum(map(len, parts.values())) or len(plans)), mp_context=context,
+                                initializer=_init_worker, initargs=(progress_queue, abort, os.getpid())) as pool:
+        if parts:
+            tasks = {pool.submit(_run_part_in_worker, variants, part): (plan, i)
+                     for plan in plans for i, part in enumerate(parts[plan.name])}
+        else:
+            tasks = {pool.submit(_run_in_worker, variants, plan): (plan, None) for plan in plans}
+        made: dict[str, dict] = {plan.name: {} for plan in plans}  # a shared shard's parts made so far
+        pending = set(tasks)
         try:
             while pending:
                 finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
                 _drain(progress_queue, bar)
                 for future in finished:
-                    yield future.result()
+                    plan, part = tasks[future]
+                    if part is None:
+                        yield future.result()
+                        continue
+                    made[plan.name][part] = future.result()
+                    if len(made[plan.name]) == len(parts[plan.name]):
+                        done = made.pop(plan.name)
+                        yield assemble_shard(variants, plan, [done[i] for i in range(len(done))])
             _drain(progress_queue, bar)
         except BaseException:
             abort.set()

@@ -68,7 +68,7 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
     """
     ray = _import_ray()
     nodes = NodeWatch(node_wait_seconds())
-    started_here = connect(address, variants[0][0].workers)
+    started_here = connect(address, variants[0][0].worker_count)
     try:
         # A streaming generator task reports where it runs and each episode's samples as it goes, with no extra
         # process (an actor counting them cost a worker's start-up). Its yields are the same in every attempt,

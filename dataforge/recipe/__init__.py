@@ -31,6 +31,6 @@ from .sections import __all__ as _section_names
 from .settings import (PLAIN_NAME, ByteSize, CustomReader, JSONMapping, Location, PathValue, Problem, RecipeError,
                        Section, is_uri, parse_size, section_from_dict, setting)
 
-__all__ = ["MAX_YAML_DEPTH", "MAX_YAML_VALUES", "load_recipe", "read_yaml", "set_options", *_section_names, "PLAIN_NAME",
-           "ByteSize", "CustomReader", "JSONMapping", "Location", "PathValue", "Problem", "RecipeError", "Section",
-           "is_uri", "parse_size", "section_from_dict", "setting"]
+__all__ = ["MAX_YAML_DEPTH", "MAX_YAML_VALUES", "load_recipe", "read_yaml", "set_options", *_section_names,
+           "PLAIN_NAME", "ByteSize", "CustomReader", "JSONMapping", "Location", "PathValue", "Problem",
+           "RecipeError", "Section", "is_uri", "parse_size", "section_from_dict", "setting"]

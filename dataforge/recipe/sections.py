@@ -21,7 +21,7 @@ from .settings import (PLAIN_NAME, ByteSize, CustomReader, Draft, JSONMapping, L
                        plain, section_from_dict, setting, top_mapping, with_dotted)
 
 __all__ = ["ReaderFormat", "Language", "Role", "ExtraColumn", "Task", "Axis", "Codec", "Deviation",
-           "Granularity", "MP3D_FORMATS", "RXR_LANGUAGES", "EXTRA_COLUMNS", "READER_COLUMNS",
+           "Granularity", "MP3D_FORMATS", "RXR_LANGUAGES", "RXR_ROLES", "EXTRA_COLUMNS", "READER_COLUMNS",
            "RXR_DEFAULT_COLUMNS", "TASKS", "DEVIATIONS", "PANORAMA_TASKS", "default_equirect_height",
            "MAX_IMAGE_PX", "MAX_SEED", "MAX_FILE_BYTES", "SizeCaps", "DEFAULT_SIZE_CAPS", "SyntheticConfig",
            "InputsConfig", "WordingConfig", "ActionsConfig", "RendererConfig", "CameraConfig",
@@ -30,7 +30,7 @@ __all__ = ["ReaderFormat", "Language", "Role", "ExtraColumn", "Task", "Axis", "C
            "PanoRgbPromptConfig", "PanoDepthPromptConfig", "NextPanoRgbPromptConfig",
            "NextPanoDepthPromptConfig", "ReasoningPromptConfig", "PromptsConfig", "AgentConfig",
            "RecoveryConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash", "apply_overrides",
-           "schema_paths"]
+           "schema_paths", "usable_cores"]
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
 Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
@@ -509,7 +509,7 @@ class Recipe(Section):
     prompts: PromptsConfig = setting(factory=PromptsConfig)
     recovery: RecoveryConfig = setting(factory=RecoveryConfig)
     output: OutputConfig = setting(factory=OutputConfig)
-    workers: int = setting(1, ge=1, content=False)
+    workers: int | Literal["auto"] = setting("auto", ge=1, content=False)  # auto: the usable cores
     executor: Literal["local", "ray"] = setting("local", content=False)
     on_error: Literal["stop", "skip"] = setting("stop")
     progress: bool = setting(True, content=False)
@@ -519,6 +519,11 @@ class Recipe(Section):
     # paths; not part of the recipe itself either.
     format_defaults: tuple[str, ...] = dataclasses.field(default=(), compare=False, repr=False,
                                                          metadata={"internal": True})
+
+    @property
+    def worker_count(self) -> int:
+        """``workers``, with auto the number of cores this process may run on (os.sched_getaffinity)."""
+        return usable_cores() if self.workers == "auto" else self.workers
 
     @property
     def renders_frames(self) -> bool:
@@ -535,7 +540,7 @@ class Recipe(Section):
     def _primitive(self) -> bool:
         return "primitive" in (self.history.source, self.step_rows)
 
-    def with_overrides(self, *, out: str | Path | None = None, workers: int | None = None,
+    def with_overrides(self, *, out: str | Path | None = None, workers: int | str | None = None,
                        limit: int | None = None, executor: str | None = None,
                        overrides: Mapping[str, Any] | None = None) -> Recipe:
         """A validated copy with command-line values (None keeps the recipe's; ``out`` is relative to the
@@ -561,6 +566,14 @@ class Recipe(Section):
                 node = node[part]
             values[path] = node
         return values
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask: a container's or taskset's limit), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # no sched_getaffinity (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
 
 
 def recipe_from_dict(data: Mapping[str, Any], base_dir: str | os.PathLike, source: str = "<recipe>") -> Recipe:

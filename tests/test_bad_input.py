@@ -66,7 +66,7 @@ RECIPE_CASES = {
     "unknown nested key": ({"camera.fov": 90}, "camera.fov", "unknown key"),
     "key in the wrong section": ({"camera.dmin": 0.5}, "camera.dmin", "did you mean 'depth.dmin'?"),
     "string for an integer": ({"camera.width": "wide"}, "camera.width", "expected an integer or null, got 'wide'"),
-    "float for an integer": ({"workers": 1.5}, "workers", "expected an integer, got 1.5"),
+    "float for an integer": ({"workers": 1.5}, "workers", "expected an integer or one of 'auto', got 1.5"),
     "bool for a number": ({"depth.dmax": True}, "depth.dmax", "expected a number or null, got true"),
     "mapping for a number": ({"actions.forward_step_m": {"m": 1}}, "actions.forward_step_m", "got a mapping"),
     "list for a section": ({"depth": [1, 2]}, "depth", "expected a mapping, got a list"),

@@ -170,7 +170,7 @@ def test_with_on_error_skip_a_scene_that_does_not_load_is_read_once_per_shard(tm
     loads = []
     monkeypatch.setattr(scenes, "load_scene", lambda path, up_axis: loads.append(path) or load_scene(path, up_axis))
     recipe = r2r_recipe(tmp_path, split, tmp_path / "scenes", {"inputs.limit": 3, "on_error": "skip",
-                                                              "output.shard_bytes": "1GB"})
+                                                              "output.shard_bytes": "1GB", "workers": 1})
     summary = build(recipe, progress=False)
     assert [s["episode_id"] for s in summary.skipped_episodes] == ["2", "3"] and summary.episodes == 1
     assert [Path(p).name for p in loads].count("broken.glb") == 1

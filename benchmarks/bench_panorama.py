@@ -3,11 +3,16 @@
 
     python benchmarks/bench_panorama.py [--repeat 10]
     python benchmarks/bench_panorama.py --equirect-sizes 2 2.5 3.1416 [--face-size 224]
+    python benchmarks/bench_panorama.py --equirect-sources [--face-size 224] [--poses 3]
 
 Prints median milliseconds per call; first calls (which build and cache the remap tables) are listed apart.
 ``--equirect-sizes`` takes heights in units of the face size, renders the demo house's room centres with
 ``raycast`` and prints, per height, the share of face pixels that the equirect projected onto the faces
 (py360convert e2p) matches within 10/255, and the CPU time per equirect against a cubemap's.
+``--equirect-sources`` compares two ways for ``raycast`` to make the default equirect of ``--face-size`` faces
+(ceil(pi x face) x twice that): casting its rays directly, and rendering the six cube faces (at some size and
+supersampling) resampled into it as ``gl`` and ``pybullet`` do; each against a reference cast at 3 x 3 rays per
+pixel and box-filtered: mean absolute RGB error, the share of pixels within 10/255 and the CPU time.
 """
 from __future__ import annotations
 
@@ -146,12 +151,80 @@ def bench_equirect_sizes(heights_per_face, face_size, sensor_height_m=1.25):
                   f"{100 * np.mean(agree):.1f}% of face pixels within 10/255 (worst face {100 * np.min(agree):.1f}%)")
 
 
+def bench_equirect_sources(face_size, num_poses, sensor_height_m=1.25, reference_k=3):
+    import tempfile
+    from pathlib import Path
+
+    from dataforge.geometry import Pose
+    from dataforge.recipe import default_equirect_height
+    from dataforge.render import cast_pixel_rays, create_renderer
+    from dataforge.render.shading import box_filter
+    from dataforge.scenes import load_scene
+    from dataforge.synthetic import make_house, write_demo
+
+    scenes_root, _ = write_demo(Path(tempfile.mkdtemp()), seed=0, num_episodes=1, up_axis="y")
+    scene = load_scene(scenes_root / "demo" / "house_0" / "house_0.glb")
+    poses = [Pose([room.centre[0], 0.0, room.centre[1]], 0.7 * k)
+             for k, room in enumerate(make_house(0).rooms)][:num_poses]
+    height = default_equirect_height(face_size)
+    width = 2 * height
+
+    def direct(renderer, pose, k=1):
+        origins, dirs = panorama.equirect_rays(pose, k * height, k * width, sensor_height_m)
+        rgb, _ = cast_pixel_rays(renderer, origins, dirs, max(math.pi / height, 2 * math.pi / width) / k)
+        return rgb if k == 1 else box_filter(rgb[None], k)[0]
+
+    def from_faces(renderer, pose, size):
+        rgb, _ = panorama.render_cubemap(renderer, pose, size, sensor_height_m, CUBE_FACES)
+        return panorama.faces_to_equirect(rgb, height, width)
+
+    big_face = math.ceil(width / math.pi)
+    methods = [("direct cast (the default)", 1, lambda r, p: direct(r, p), height * width),
+               ("direct cast, 2 x 2 rays a pixel", 1, lambda r, p: direct(r, p, 2), 4 * height * width)]
+    for size in (face_size, big_face):
+        for k in (1, 2):
+            methods.append((f"6 faces {size} px, supersample {k}, resampled", k,
+                            (lambda s: lambda r, p: from_faces(r, p, s))(size), 6 * (k * size) ** 2))
+    print(f"equirect {height} x {width} from {face_size} px faces, demo house, {len(poses)} room centres, "
+          f"raycast; reference: {reference_k} x {reference_k} rays a pixel, box-filtered")
+    renderers = {}
+    with create_renderer("raycast", scene) as plain:
+        references = [direct(plain, pose, reference_k) for pose in poses]
+        panorama.render_cubemap(plain, poses[0], face_size, sensor_height_m)
+        start = time.process_time()
+        for pose in poses:
+            panorama.render_cubemap(plain, pose, face_size, sensor_height_m)
+        print(f"  {'for scale: the cubemap (4 faces, no equirect)':42s} {4 * face_size ** 2 / 1e6:5.2f} M rays "
+              f"{1e3 * (time.process_time() - start) / len(poses):6.0f} ms CPU")
+        for label, k, make, rays in methods:
+            renderer = renderers.setdefault(k, plain if k == 1 else create_renderer("raycast", scene, supersample=k))
+            make(renderer, poses[0])  # caches (ray tables, remap maps) built outside the timing
+            errors, within, cpu_s = [], [], 0.0
+            for pose, reference in zip(poses, references):
+                start = time.process_time()
+                image = make(renderer, pose)
+                cpu_s += time.process_time() - start
+                diff = np.abs(image.astype(int) - reference)
+                errors.append(diff.mean())
+                within.append((diff.max(axis=-1) <= 10).mean())
+            print(f"  {label:42s} {rays / 1e6:5.2f} M rays {1e3 * cpu_s / len(poses):6.0f} ms CPU   "
+                  f"mean |error| {np.mean(errors):5.2f} levels, {100 * np.mean(within):5.1f}% within 10/255")
+        for renderer in renderers.values():
+            if renderer is not plain:
+                renderer.close()
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=10)
     parser.add_argument("--equirect-sizes", type=float, nargs="+", metavar="HEIGHT_PER_FACE")
     parser.add_argument("--face-size", type=int, default=224)
+    parser.add_argument("--equirect-sources", action="store_true")
+    parser.add_argument("--poses", type=int, default=3)
     args = parser.parse_args()
+    if args.equirect_sources:
+        bench_equirect_sources(args.face_size, args.poses)
+        return
     if args.equirect_sizes:
         bench_equirect_sizes(args.equirect_sizes, args.face_size)
         return

@@ -36,6 +36,7 @@ def test_set_changes_the_build_as_the_recipe_file_would_and_its_hash(tmp_path, c
     ("camera.width", "--set camera.width", "expected KEY=VALUE"),
     ("=640", "--set =640", "expected KEY=VALUE"),
     ("camera.width=[1", "--set camera.width", "invalid YAML"),
+    ("inputs.role=*", "--set inputs.role", "quote a string that YAML reads otherwise: inputs.role=\"'*'\""),
     ("camera.widht=640", "camera.widht", "unknown key"),
     ("camera.width=0", "camera.width", ">= 8"),
     ("camera.width=wide", "camera.width", "expected"),
@@ -60,3 +61,11 @@ def test_ablate_takes_set_for_every_variant_but_not_for_a_key_the_variants_vary(
     ablation = load_ablation(spec, overrides={"camera.width": 40})
     assert [v.recipe.camera.width for v in ablation.variants] == [40, 40]
     assert [v.recipe.depth.encoding for v in ablation.variants] == ["linear", "log"]
+
+
+def test_set_takes_vln_ces_quoted_wildcard_and_yaml_lists(tmp_path):
+    from dataforge.recipe import set_options
+
+    assert set_options(["inputs.role='*'", "inputs.languages=[en-US, hi-IN]", "depth.dmin=1e-1", "camera.width="],
+                       "recipe.yaml") == {"inputs.role": "*", "inputs.languages": ["en-US", "hi-IN"],
+                                          "depth.dmin": 0.1, "camera.width": None}

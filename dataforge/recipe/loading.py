@@ -40,8 +40,9 @@ def set_options(options: Iterable[str], source: str) -> dict[str, Any]:
             continue
         try:
             overrides[key] = _parse_yaml(text, source)
-        except RecipeError as err:
-            problems.append((f"--set {key}", err.message))
+        except RecipeError as err:  # "*" (VLN-CE's wildcard) is a YAML alias unless quoted
+            problems.append((f"--set {key}", f"{err.message.split(', but found')[0]}; quote a string that YAML "
+                                             f"reads otherwise: {key}=\"'{text}'\""))
     if problems:
         raise RecipeError(source, problems)
     return overrides

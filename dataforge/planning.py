@@ -28,7 +28,7 @@ from pathlib import Path
 from .errors import InputError
 from .inputs import Inputs, readable_episodes, resolve_inputs
 from .progress import format_interval, progress_bar
-from .recipe import Recipe
+from .recipe import SCENE_ID_AS_WRITTEN, Recipe
 from .steps import step_count
 from .trajectories.split_index import disk_full_named
 
@@ -250,7 +250,10 @@ def _store_episodes(recipe: Recipe, inputs: Inputs, store: PlanStore, progress: 
             if isinstance(located[episode.scene_id], InputError):
                 raise located[episode.scene_id]
             canonical, _ = located[episode.scene_id]
-            if canonical != episode.scene_id:
+            if SCENE_ID_AS_WRITTEN in recipe.inputs.extra_columns:
+                episode = dataclasses.replace(episode, scene_id=canonical,
+                                              extra={**episode.extra, SCENE_ID_AS_WRITTEN: episode.scene_id})
+            elif canonical != episode.scene_id:
                 episode = dataclasses.replace(episode, scene_id=canonical)
             steps = step_count(episode, recipe.actions, recipe.step_rows) * rows_per_episode(recipe)
         except InputError as err:

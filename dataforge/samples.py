@@ -48,6 +48,8 @@ EXTRA_FEATURES = {feature.name: feature for feature in (
                                              "(VLN-CE instruction_tokens)"),
     value("geodesic_distance", pa.float64(), "geodesic distance from the start to the goal in metres "
                                              "(VLN-CE info.geodesic_distance)"),
+    value("scene_id_as_written", pa.string(), "the scene id as the episode file wrote it (scene_id is the "
+                                              "canonical one: the scene file's path below inputs.scenes_root)"),
 )}
 # RxR-CE's instruction_tokens are strings (VLN-CE's ExtendedInstructionData: Optional[List[str]]), R2R-CE's ids.
 RXR_TOKENS = values("instruction_tokens", pa.string(), "the instruction's tokens (RxR-CE instruction_tokens, "

@@ -187,11 +187,12 @@ def test_the_hm3d_recipe_builds_from_basis_glb_scenes_named_by_bare_ids(tmp_path
         "inputs.path": str(tmp_path / "scalevln"), "inputs.scenes_root": str(tmp_path / "scene_datasets"),
         "inputs.up_axis": "y",   # the test room is written Y-up, as glTF defines; HM3D's scans are Z-up
         "camera.width": 32, "camera.height": 32, "panorama.face_size": 32, "workers": 1,
-        "output.dir": str(tmp_path / "out")})
+        "inputs.extra_columns": ["scene_id_as_written"], "output.dir": str(tmp_path / "out")})
     summary = dataforge.build(recipe, progress=False)
     assert summary.episodes == 2 and summary.skipped_episodes == []
     rows = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
     assert {row["scene_id"] for row in rows} == {"hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"}
+    assert {row["scene_id_as_written"] for row in rows} == {episode["scene_id"] for episode in episodes}
 
 
 def test_quantised_positions_are_scaled_by_their_node_as_khr_mesh_quantization_has_it(tmp_path):

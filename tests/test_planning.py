@@ -35,8 +35,8 @@ def write_r2r_split(folder: Path, count: int, scene_ids=SCENES, scene_files=SCEN
     split.mkdir(parents=True)
     with gzip.open(split / "demo.json.gz", "wt") as out:
         out.write('{"episodes": [' + ", ".join(json.dumps({
-            "episode_id": n, "trajectory_id": n, "scene_id": scene_ids[n % len(scene_ids)], "start_position": [n * 0.001, 0.0, 0.0],
-            "start_rotation": [0.0, 0.0, 0.0, 1.0], "goals": [{"position": [n * 0.001, 0.0, -0.5], "radius": 3.0}],
+            "episode_id": n, "trajectory_id": n, "scene_id": scene_ids[n % len(scene_ids)],
+            "start_position": [n * 0.001, 0.0, 0.0], "start_rotation": [0.0, 0.0, 0.0, 1.0], "goals": [{"position": [n * 0.001, 0.0, -0.5], "radius": 3.0}],
             "instruction": {"instruction_text": f"walk ahead and turn left ({n})"}}) for n in range(1, count + 1))
                   + "]}")
     with gzip.open(split / "demo_gt.json.gz", "wt") as out:
@@ -113,6 +113,12 @@ def test_one_scene_spelt_three_ways_is_one_shard_group_with_one_canonical_scene_
         assert shard.scene_id == hm3d and shard.scene_path == scenes_root / hm3d
         assert shard.episode_ids == [str(n) for n in range(1, 9)]   # one group, in file order
         assert {episode.scene_id for episode in shard.episodes} == {hm3d}
+        assert not any("scene_id_as_written" in episode.extra for episode in shard.episodes)
+    # the spelling of the file, when asked for as a column
+    with plan_build(recipe.with_overrides(overrides={"inputs.extra_columns": ["scene_id_as_written"]})) as plan:
+        (shard,) = plan.shards
+        assert [episode.extra["scene_id_as_written"] for episode in shard.episodes] == \
+            [spellings[n % len(spellings)] for n in range(1, 9)]
 
 
 def test_a_shard_plan_ships_as_its_own_episodes_not_the_store(tmp_path):

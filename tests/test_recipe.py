@@ -260,7 +260,7 @@ BAD_RECIPES = [
      "expected one of 'guide', 'follower', '*', got 'leader'"),
     ("inputs: {format: rxr_ce, path: x, role: [guide, guide]}\n", "inputs.role[1]", "listed twice"),
     ("inputs: {format: r2r_ce, path: x, extra_columns: [language]}\n", "inputs.extra_columns[0]",
-     "r2r_ce episodes have no language; they have instruction_tokens, geodesic_distance"),
+     "r2r_ce episodes have no language; they have instruction_tokens, geodesic_distance, scene_id_as_written"),
     ("inputs: {format: rxr_ce, path: x, extra_columns: [langauge]}\n", "inputs.extra_columns[0]",
      "did you mean 'language'?"),
     ("inputs: {format: r2r_ce, path: x}\nactions: {tilt_step_deg: 30}\n", "actions.tilt_step_deg",

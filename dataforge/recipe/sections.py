@@ -30,14 +30,15 @@ __all__ = ["ReaderFormat", "Language", "Role", "ExtraColumn", "Task", "Axis", "C
            "PanoRgbPromptConfig", "PanoDepthPromptConfig", "NextPanoRgbPromptConfig",
            "NextPanoDepthPromptConfig", "ReasoningPromptConfig", "PromptsConfig", "AgentConfig",
            "RecoveryConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash", "apply_overrides",
-           "schema_paths", "usable_cores"]
+           "schema_paths", "usable_cores", "SCENE_ID_AS_WRITTEN"]
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
 Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
 Role = Literal["guide", "follower"]
 # Episode fields a build can carry as columns (Episode.extra; declared as columns in samples.EXTRA_FEATURES).
 ExtraColumn = Literal["role", "language", "instruction_id", "annotator_id", "edit_distance", "timed_instruction",
-                      "instruction_tokens", "geodesic_distance"]
+                      "instruction_tokens", "geodesic_distance", "scene_id_as_written"]
+SCENE_ID_AS_WRITTEN = "scene_id_as_written"  # the extra column that planning fills in (the scene id as written)
 Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth", "instruction_reasoning"]
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
@@ -50,8 +51,8 @@ RXR_ROLES: tuple[str, ...] = typing.get_args(Role)  # in the order "*" reads the
 EXTRA_COLUMNS: tuple[str, ...] = typing.get_args(ExtraColumn)
 # What each built-in reader puts in Episode.extra (the synthetic episodes are R2R-CE files); jsonl and custom
 # readers may carry any of them.
-READER_COLUMNS = {"r2r_ce": ("instruction_tokens", "geodesic_distance"),
-                  "synthetic": ("instruction_tokens", "geodesic_distance"),
+READER_COLUMNS = {"r2r_ce": ("instruction_tokens", "geodesic_distance", "scene_id_as_written"),
+                  "synthetic": ("instruction_tokens", "geodesic_distance", "scene_id_as_written"),
                   "rxr_ce": EXTRA_COLUMNS}
 # Kept by default: RxR's small per-instruction fields; the lists (timed_instruction, instruction_tokens) only
 # when asked, since each row would repeat them.

@@ -237,13 +237,20 @@ def as_actions(value, field: str) -> tuple[int, ...]:
 _INT, _PRIMITIVE_SET = frozenset({int}), frozenset(PRIMITIVES)
 
 
-def as_tokens(value, field: str) -> list[int] | list[str]:
-    """Instruction tokens (VLN-CE's ``instruction_tokens``): R2R-CE's integer ids into the split's vocabulary,
-    or strings, as VLN-CE's RxR-CE episodes declare them (``List[str]``); one kind per list."""
+def as_tokens(value, field: str) -> list[int]:
+    """Instruction token ids (R2R-CE's ``instruction_tokens``: indices into the split's vocabulary)."""
+    if not isinstance(value, list) or not all(isinstance(t, int) and not isinstance(t, bool) for t in value):
+        raise FieldError(field, f"expected a list of integer token ids, got {short(value)}")
+    return list(value)
+
+
+def as_token_strings(value, field: str) -> list[str]:
+    """Instruction tokens as strings, as VLN-CE declares RxR-CE's (``ExtendedInstructionData.instruction_tokens:
+    List[str]``); integer tokens are written as their decimal strings, one kind per list."""
     if not isinstance(value, list) or not (all(isinstance(t, int) and not isinstance(t, bool) for t in value)
                                            or all(isinstance(t, str) for t in value)):
-        raise FieldError(field, f"expected a list of integer token ids or of strings, got {short(value)}")
-    return list(value)
+        raise FieldError(field, f"expected a list of string (or integer) tokens, got {short(value)}")
+    return [str(token) for token in value]
 
 
 def as_timed_words(value, field: str) -> list[dict]:

@@ -68,9 +68,10 @@ def optional_fields(names: Iterable[str], offered: tuple[str, ...]) -> tuple[str
     return names
 
 
-def optional_instruction_fields(value: dict, keep: tuple[str, ...]) -> dict:
-    """The ``keep`` optional fields of an ``instruction`` object, converted; absent or null ones are left out."""
-    return {name: OPTIONAL_INSTRUCTION_FIELDS[name](value[name], f"instruction.{name}")
+def optional_instruction_fields(value: dict, keep: tuple[str, ...], parsers=OPTIONAL_INSTRUCTION_FIELDS) -> dict:
+    """The ``keep`` optional fields of an ``instruction`` object, converted by ``parsers`` (name -> parse);
+    absent or null ones are left out."""
+    return {name: parsers[name](value[name], f"instruction.{name}")
             for name in keep if value.get(name) is not None}
 
 

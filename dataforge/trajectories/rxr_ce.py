@@ -19,7 +19,7 @@ from dataforge.errors import InputError
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (InvalidHandler, ReadReporter, as_id, as_instruction, as_text,
-                                           check_step_sizes, is_number, required)
+                                           as_token_strings, check_step_sizes, is_number, required)
 from dataforge.trajectories.r2r_ce import (OPTIONAL_INSTRUCTION_FIELDS, action_space, locate_split_file,
                                            optional_fields, optional_instruction_fields, vlnce_episodes)
 from dataforge.trajectories.split_index import SplitIndex
@@ -27,6 +27,8 @@ from dataforge.trajectories.split_index import SplitIndex
 LANGUAGES = ("en-US", "en-IN", "hi-IN", "te-IN")
 ROLES = ("guide", "follower")
 ALL_ROLES = "*"
+# RxR-CE's tokens are strings (VLN-CE's ExtendedInstructionData.instruction_tokens: List[str]); R2R-CE's are ids
+RXR_INSTRUCTION_FIELDS = {**OPTIONAL_INSTRUCTION_FIELDS, "instruction_tokens": as_token_strings}
 
 
 def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "guide",
@@ -122,7 +124,4 @@ def rxr_instruction(value, keep: tuple[str, ...] = (),
     if is_number(value.get("edit_distance")):
         extra["edit_distance"] = float(value["edit_distance"])
     text = as_instruction(required(value, "instruction_text", field), f"{field}.instruction_text", max_chars)
-    optional = optional_instruction_fields(value, keep)
-    if "instruction_tokens" in optional:  # strings, as VLN-CE declares them (ExtendedInstructionData: List[str])
-        optional["instruction_tokens"] = [str(token) for token in optional["instruction_tokens"]]
-    return text, {**extra, **optional}
+    return text, {**extra, **optional_instruction_fields(value, keep, RXR_INSTRUCTION_FIELDS)}

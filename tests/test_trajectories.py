@@ -347,6 +347,11 @@ def test_r2r_ce_keeps_instruction_tokens_when_asked(tmp_path, traj_write, traj_v
     with pytest.raises(InputError) as err:
         read_r2r_ce(tmp_path / "r2r", "val_seen", instruction_fields=["timed_instruction"])
     assert err.value.field == "instruction_fields" and "['instruction_tokens']" in err.value.message
+    record["instruction"]["instruction_tokens"] = ["walk", "ahead"]   # R2R-CE's are vocabulary ids
+    r2r_split(traj_write, [record], {"7": gt})
+    with pytest.raises(InputError) as err:
+        list(read_r2r_ce(tmp_path / "r2r", "val_seen", instruction_fields=["instruction_tokens"]))
+    assert err.value.field.endswith("instruction.instruction_tokens") and "integer token ids" in err.value.message
 
 
 def test_rxr_ce_instruction_needs_its_fields(traj_write, traj_vlnce_episode):

@@ -11,7 +11,8 @@ license: unknown                  # Hugging Face licence id for the card; defaul
 inputs:
   format: synthetic               # required: r2r_ce | rxr_ce | jsonl | synthetic | "package.module:function"
   # path: ../data/...             # episodes file or folder; required except for synthetic
-  split: demo                     # split name; default "demo" for synthetic, "val_seen" otherwise
+  split: demo                     # split name; default "demo" for synthetic, "val_seen" otherwise; the
+                                  #   rows' split and the Hugging Face split (synthetic: any name, e.g. train)
   # splits: [train, val_seen]     # several splits in one build, each a Hugging Face split (split is then
                                   #   not read); limit counts per split; default none
   # role: guide                   # rxr_ce only: guide | follower | [guide, follower] | "*" (both); default guide
@@ -53,12 +54,13 @@ actions:
     stop: "stop"                  # no placeholder
 
 renderer:
-  name: raycast                   # renderer backend (built in: raycast, pybullet, gl); default raycast
+  name: raycast                   # renderer backend (built in: raycast, pybullet, gl, warp); default raycast
   settings: {}                    # free-form keyword arguments for the backend; default none. raycast:
                                   #   threads (1), texture_lod (true: mipmapped textures, as habitat-sim),
                                   #   supersample (1: one ray per pixel; k: k x k, RGB box-filtered);
                                   #   pybullet: near, far, double_sided, supersample; gl: near, far,
-                                  #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample
+                                  #   cull_back_faces, occlusion_culling, threads, chunk_faces, supersample;
+                                  #   warp: device (cuda | cuda:N | cpu; default cuda), texture_lod, supersample
 
 camera:                           # the monocular agent camera
   hfov_deg: 90                    # horizontal field of view, degrees, 0 < x < 180; default 90
@@ -77,7 +79,7 @@ history:
   source: merged                  # merged | primitive: the observations history frames are spread over: the
                                   #   merged steps', or the frame after every primitive action (25 cm /
                                   #   15 degrees; the seed method's "full sequence of past observations");
-                                  #   default merged (render cost: README, Primitive granularity)
+                                  #   default merged (render cost: docs/scale.md)
 
 future_actions: 3                 # integer 1..100: future merged actions each sample predicts; default 3
 step_rows: merged                 # merged | primitive: a step row at every merged step, or at every frame
@@ -98,7 +100,8 @@ depth:
   dmin: 0.1                       # metres, > 0 and < dmax; default 0.1
   dmax: 10.0                      # metres; default 10.0
   colormap: turbo                 # turbo | jet | gray; default turbo
-  raw_mm: false                   # also store lossless 16-bit depth in millimetres; default false
+  raw_mm: false                   # also store lossless 16-bit depth in millimetres (the panorama's, and the
+                                  #   monocular camera's in table frames); default false
 
 images:
   codec: jpeg                     # jpeg | png | webp for RGB images; default jpeg
@@ -165,6 +168,17 @@ recovery:                         # DAgger-style recovery data: perturbed rollou
     max_climb_m: 0.2              # the largest step up or down it takes, metres, < height_m; default 0.2
     slide: true                   # a blocked forward step slides along the obstacle or stays (Habitat's
                                   #   ALLOW_SLIDING); default true, false for rxr_ce
+
+rebalance:                        # action rebalancing of the step rows (NaVILA duplicates samples of rare actions)
+  by: none                        # none | first_action | merged_action: the class of a row is the kind of its
+                                  #   first future action (forward, left, right, stop, ...) or that whole merged
+                                  #   action ("forward 75", "left 45", "stop"); none = off; default none
+  target: uniform                 # uniform, or a weight per class, e.g. {forward: 3.5, left: 2, right: 2,
+                                  #   stop: 1.5} (NaVid's ratio); a class it leaves out keeps its rows
+  method: duplicate               # duplicate | subsample: grow the other classes to the largest's share, or draw
+                                  #   them down to the smallest's; duplicates refer to their row's images (an
+                                  #   index, meta/balance.parquet; dataforge.open(DIR, balanced=True)); default duplicate
+  seed: 0                         # integer 0..2^32-1: which rows are drawn; default 0
 
 output:
   dir: ../build/demo              # output folder, or an object store prefix (s3://bucket/prefix); default

@@ -209,8 +209,11 @@ def test_quantised_positions_are_scaled_by_their_node_as_khr_mesh_quantization_h
     assert part.faces.tolist() == [[0, 1, 2], [2, 1, 3]]   # the strip's second triangle keeps its winding
 
 
-@pytest.mark.parametrize("backend", ["raycast", "pybullet", "gl"])
-def test_a_primitive_without_a_material_renders_with_gltfs_default_material_white(tmp_path, backend):
+@pytest.mark.parametrize("backend, settings", [("raycast", {}), ("pybullet", {}), ("gl", {}),
+                                               ("warp", {"device": "cpu"})])
+def test_a_primitive_without_a_material_renders_with_gltfs_default_material_white(tmp_path, backend, settings):
+    if backend == "warp":
+        pytest.importorskip("warp", reason="the warp backend needs warp-lang")
     writer = GlbWriter()
     corners = np.array([[-5, -5, -2], [5, -5, -2], [5, 5, -2], [-5, 5, -2]], np.float32)   # fills the view
     position = writer.accessor(corners, writer.view(corners.tobytes()), "VEC3")
@@ -221,7 +224,7 @@ def test_a_primitive_without_a_material_renders_with_gltfs_default_material_whit
     writer.json["scenes"][0]["nodes"].append(0)
     scene = load_scene(write(tmp_path / "no_material.glb", writer.glb()))
     view = View(np.zeros(3), np.eye(3), Camera(16, 16, 90.0))
-    with create_renderer(backend, scene) as renderer:
+    with create_renderer(backend, scene, **settings) as renderer:
         rgb, depth = renderer.render([view])
     assert np.all(depth > 0)
     assert rgb.min() == 255   # baseColorFactor (1, 1, 1, 1), not trimesh's grey 102

@@ -320,6 +320,7 @@ class DatasetDescription:
     libraries: dict[str, str] = field(default_factory=dict)
     skipped_episodes: int = 0
     dagger: Dagger | None = None
+    format_defaults: dict[str, Any] = field(default_factory=dict)  # settings filled in for the episode format
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
@@ -361,6 +362,7 @@ class DatasetDescription:
             balance=Balance(**balance) if balance else None,
             libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS), skipped_episodes=skipped_episodes,
             dagger=Dagger(**dagger) if dagger else None,
+            format_defaults=recipe.format_default_values(),
         )
 
     @property
@@ -377,7 +379,7 @@ class DatasetDescription:
             "tasks": {name: task.to_dict() for name, task in self.tasks.items()},
             "panorama": self.panorama.to_dict(), "depth_encoding": self.depth_encoding.to_dict(),
             "renderer": self.renderer.to_dict(), "conventions": self.conventions.to_dict(),
-            "libraries": dict(sorted(self.libraries.items())),
+            "libraries": dict(sorted(self.libraries.items())), "format_defaults": self.format_defaults,
         }
         optional = {"variant": self.variant, "recovery": self.recovery, "dagger": self.dagger,
                     "balance": self.balance}
@@ -401,6 +403,7 @@ class DatasetDescription:
             balance=_optional(o, "balance", Balance), libraries=_versions(o),
             skipped_episodes=o.get("skipped_episodes", int, 0),
             dagger=_optional(o, "dagger", Dagger),
+            format_defaults=o.get("format_defaults", dict, {}),
         )
         _check_columns(description, o)
         return o.done(description)

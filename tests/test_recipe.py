@@ -65,7 +65,7 @@ def test_minimal_recipe_gets_the_method_defaults(tmp_path):
     assert recipe.tasks == TASKS and recipe.prompts.with_instruction == "both"
     assert recipe.output.dir == tmp_path / "build" / "mini"
     assert (recipe.output.shard_bytes, recipe.output.row_group_bytes) == (256_000_000, 4_000_000)
-    assert (recipe.workers, recipe.executor, recipe.on_error, recipe.progress) == (1, "local", "stop", True)
+    assert (recipe.workers, recipe.executor, recipe.on_error, recipe.progress) == ("auto", "local", "stop", True)
 
 
 def test_demo_recipe_lists_exactly_the_defaults():
@@ -113,6 +113,22 @@ def test_lists_are_canonical_and_yaml_exponents_are_numbers(tmp_path):
 def test_without_panorama_the_default_tasks_need_none():
     recipe = recipe_from_dict({"inputs": {"format": "synthetic"}, "panorama": {"enabled": False}}, ".")
     assert recipe.tasks == ("action", "instruction_reasoning")
+
+
+@pytest.mark.parametrize("given, role, languages", [
+    ({"role": "*"}, ("guide", "follower"), RXR_LANGUAGES),
+    ({"role": ["*"], "languages": ["*"]}, ("guide", "follower"), RXR_LANGUAGES),
+    ({"role": ["follower", "*"], "languages": "*"}, ("guide", "follower"), RXR_LANGUAGES),
+    ({"role": ["follower"], "languages": ["hi-IN", "*"]}, ("follower",), RXR_LANGUAGES),
+])
+def test_vln_ces_wildcard_stands_for_every_role_and_every_language(given, role, languages):
+    """VLN-CE's DATASET.ROLES and LANGUAGES take "*" (alone or in the list) for all of them
+    (habitat_extensions/task.py: ALL_ROLES_MASK, ALL_LANGUAGES_MASK); the recipe holds what it stands for."""
+    recipe = recipe_from_dict({"inputs": {"format": "rxr_ce", "path": "x", **given}}, ".")
+    assert (recipe.inputs.role, recipe.inputs.languages) == (role, languages)
+    spelled_out = recipe_from_dict({"inputs": {"format": "rxr_ce", "path": "x", "role": list(role),
+                                               "languages": list(languages)}}, ".")
+    assert recipe_hash(recipe) == recipe_hash(spelled_out)
 
 
 def test_shipped_recipes_match_their_benchmarks_and_document_every_key():
@@ -207,11 +223,11 @@ BAD_RECIPES = [
     (SYNTH + "depth: {dmni: 0.2}\n", "depth.dmni", "did you mean 'dmin'?"),
     (SYNTH + "dmin: 0.2\n", "dmin", "did you mean 'depth.dmin'?"),
     (SYNTH + "camera: {widht: 320}\n", "camera.widht", "did you mean 'width'?"),
-    (SYNTH + "camera: {width: '224'}\n", "camera.width", "expected an integer, got '224'"),
-    (SYNTH + "camera: {width: 224.5}\n", "camera.width", "expected an integer, got 224.5"),
+    (SYNTH + "camera: {width: '224'}\n", "camera.width", "expected an integer or null, got '224'"),
+    (SYNTH + "camera: {width: 224.5}\n", "camera.width", "expected an integer or null, got 224.5"),
     (SYNTH + "history: {frames: true}\n", "history.frames", "expected an integer, got true"),
-    (SYNTH + "camera: {hfov_deg: yes}\n", "camera.hfov_deg", "expected a number, got true"),
-    (SYNTH + "camera: {width: null}\n", "camera.width", "expected an integer, got null"),
+    (SYNTH + "camera: {hfov_deg: yes}\n", "camera.hfov_deg", "expected a number or null, got true"),
+    (SYNTH + "history: {frames: null}\n", "history.frames", "expected an integer, got null"),
     (SYNTH + "panorama: {format: equirectangular}\n", "panorama.format", "did you mean 'equirect'?"),
     (SYNTH + "depth: {encoding: logarithmic}\n", "depth.encoding", "one of 'linear', 'inverse', 'log'"),
     (SYNTH + "executor: slurm\n", "executor", "expected one of 'local', 'ray', got 'slurm'"),
@@ -233,18 +249,18 @@ BAD_RECIPES = [
     (SYNTH + "output: {shard_bytes: -1GB}\n", "output.shard_bytes", "cannot read '-1GB' as a size"),
     (SYNTH + "output: {row_group_bytes: 0}\n", "output.row_group_bytes", "must be > 0 and <= 10000000000, got 0"),
     ("inputs: {format: rxr_ce, path: x, languages: [en-US, en-GB]}\n", "inputs.languages[1]",
-     "expected one of 'en-US', 'en-IN', 'hi-IN', 'te-IN', got 'en-GB'"),
+     "expected one of 'en-US', 'en-IN', 'hi-IN', 'te-IN', '*', got 'en-GB'"),
     ("inputs: {format: rxr_ce, path: x, languages: [hi-IN, hi-IN]}\n", "inputs.languages[1]", "listed twice"),
-    ("inputs: {format: rxr_ce, path: x, languages: en-US}\n", "inputs.languages", "expected a list or null"),
+    ("inputs: {format: rxr_ce, path: x, languages: en-US}\n", "inputs.languages", "expected one of '*', got 'en-US'"),
     ("inputs: {format: r2r_ce, path: x, role: guide}\n", "inputs.role",
      "only valid with inputs.format 'rxr_ce', not 'r2r_ce'"),
     ("inputs: {format: r2r_ce, path: x, languages: [en-US]}\n", "inputs.languages", "only valid with"),
     ("inputs: {format: rxr_ce, path: x, role: all}\n", "inputs.role", "expected one of 'guide', 'follower', '*'"),
     ("inputs: {format: rxr_ce, path: x, role: [guide, leader]}\n", "inputs.role[1]",
-     "expected one of 'guide', 'follower', got 'leader'"),
+     "expected one of 'guide', 'follower', '*', got 'leader'"),
     ("inputs: {format: rxr_ce, path: x, role: [guide, guide]}\n", "inputs.role[1]", "listed twice"),
     ("inputs: {format: r2r_ce, path: x, extra_columns: [language]}\n", "inputs.extra_columns[0]",
-     "r2r_ce episodes have no language; they have instruction_tokens, geodesic_distance"),
+     "r2r_ce episodes have no language; they have instruction_tokens, geodesic_distance, scene_id_as_written"),
     ("inputs: {format: rxr_ce, path: x, extra_columns: [langauge]}\n", "inputs.extra_columns[0]",
      "did you mean 'language'?"),
     ("inputs: {format: r2r_ce, path: x}\nactions: {tilt_step_deg: 30}\n", "actions.tilt_step_deg",
@@ -445,3 +461,15 @@ def test_every_recipe_key_named_in_a_message_or_docstring_exists():
                 not is_free_form(key):
             wrong.append(f"{where}: {mention}: {key} has no keys below it")
     assert wrong == []
+
+
+def test_workers_default_to_auto_the_cores_this_process_may_use(monkeypatch):
+    import os
+
+    recipe = recipe_from_dict({"inputs": {"format": "synthetic"}}, ".")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 2, 5})   # as taskset -c 0,2,5 would leave it
+    assert recipe.workers == "auto" and recipe.worker_count == 3
+    assert recipe_from_dict({"inputs": {"format": "synthetic"}, "workers": 4}, ".").worker_count == 4
+    with pytest.raises(RecipeError, match="workers: expected one of 'auto', got 'all'"):
+        recipe_from_dict({"inputs": {"format": "synthetic"}, "workers": "all"}, ".")
+    assert recipe_hash(recipe) == recipe_hash(recipe.with_overrides(workers=1))   # not part of the content

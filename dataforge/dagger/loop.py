@@ -237,8 +237,8 @@ def run_rollouts(episodes: list[Episode], scene, eyes: Eyes | None, config, poli
             seen = {}
         if asking:
             answers = policy.act([_observation(w, seen.get(id(w)), wanted) for w in asking])
-            for walk, queue in zip(asking, answers):
-                walk.queue = queue
+            for walk, answer in zip(asking, answers):
+                walk.queue = answer
         for walk in active:
             if id(walk) in seen and "frames" in wanted:
                 walk.frames.append(seen[id(walk)][0])

@@ -228,8 +228,8 @@ def shard_work(variants: list[tuple[Recipe, Path]], plan: ShardPlan):
         for writer in writers:
             writer.open(stack)
         for outcome in made.episodes(plan.episodes):
-            for writer, rows in zip(writers, outcome.rows):
-                writer.add(outcome, rows)
+            for writer, (rows, rollout) in zip(writers, outcome.per_variant()):
+                writer.add(outcome, rows, rollout)
             yield outcome.samples
         for writer in writers:
             writer.flush()
@@ -249,8 +249,12 @@ class EpisodeOutcome:
     stats: object = None
     samples: int = 0
     skipped: str | None = None
-    closed_loop: object = None  # its closed-loop rollout (a ``dagger.RolloutResult``) when it has one
+    rollout_rows: list | None = None  # per variant its closed-loop rollout's row of table rollouts, if any
     policy_calls: tuple[int, int] = (0, 0)  # the policy's (calls, observations) made for it and its batch
+
+    def per_variant(self):
+        """(rows, rollout row or None) of each variant, in order."""
+        return zip(self.rows, self.rollout_rows or [None] * len(self.rows))
 
 
 class _EpisodeMaker:
@@ -306,8 +310,11 @@ class _EpisodeMaker:
                 raise
             return EpisodeOutcome(str(episode.episode_id), [[] for _ in self.recipes], skipped=err.one_line(),
                                   policy_calls=calls)
-        closed = result if not isinstance(result, InputError) else None
-        return EpisodeOutcome(str(episode.episode_id), rows_per_variant, stats, samples, closed_loop=closed,
+        rollout_rows = None
+        if result is not None and not isinstance(result, InputError):
+            from .dagger import rollout_row
+            rollout_rows = [rollout_row(result, recipe.dagger) for recipe in self.recipes]
+        return EpisodeOutcome(str(episode.episode_id), rows_per_variant, stats, samples, rollout_rows=rollout_rows,
                               policy_calls=calls)
 
 
@@ -359,8 +366,8 @@ def assemble_shard(variants: list[tuple[Recipe, Path]], plan: ShardPlan,
             writer.open(stack)
         for outcomes, _, _ in parts:
             for outcome in outcomes:
-                for writer, rows in zip(writers, outcome.rows):
-                    writer.add(outcome, rows)
+                for writer, (rows, rollout) in zip(writers, outcome.per_variant()):
+                    writer.add(outcome, rows, rollout)
         for writer in writers:
             writer.flush()
     device = next((device for _, _, device in parts if device), "")
@@ -434,7 +441,7 @@ class _VariantWriter:
             self.rollouts_out = stack.enter_context(
                 ShardWriter(self.staged["rollouts"], arrow_schema(rollout_features()), row_group))
 
-    def add(self, outcome: EpisodeOutcome, made: list) -> None:
+    def add(self, outcome: EpisodeOutcome, made: list, rollout: dict | None = None) -> None:
         """Write this variant's rows of one of the plan's episodes (``made``: its part of ``outcome.rows``),
         or record it as skipped; and its closed-loop rollout's row."""
         self.dagger["policy_calls"] += outcome.policy_calls[0]
@@ -450,13 +457,13 @@ class _VariantWriter:
                 if self.with_reasoning:
                     self.reasoning_out.add(*reasoning)
                 self.episodes.append(episode_id)
-            if outcome.closed_loop is not None:
-                from .dagger import METRIC_COLUMNS, rollout_row
-                self.rollouts_out.add(rollout_row(outcome.closed_loop, self.recipe.dagger), 0)
+            if rollout is not None:
+                from .dagger import METRIC_COLUMNS
+                self.rollouts_out.add(rollout, 0)
                 self.dagger["rollouts"] += 1
-                self.dagger["kept"] += int(outcome.closed_loop.kept)
+                self.dagger["kept"] += int(rollout["kept"])
                 for name in METRIC_COLUMNS:
-                    self.dagger[name] = self.dagger.get(name, 0) + outcome.closed_loop.metrics[name]
+                    self.dagger[name] = self.dagger.get(name, 0) + rollout[name]
         self.sources.append(outcome.episode_id)
         if outcome.stats is not None:
             self.recovery = outcome.stats if self.recovery is None else self.recovery + outcome.stats

@@ -22,7 +22,8 @@ import dagger_helpers
 TESTS = Path(__file__).resolve().parent
 # 32 px, no panorama, the action task alone: a closed-loop build of three demo episodes in a few seconds
 TINY = {"camera.width": 32, "camera.height": 32, "panorama.enabled": False, "tasks": ["action"],
-        "history.frames": 2, "inputs.synthetic.episodes": 3, "output.shard_bytes": "100kB"}
+        "history.frames": 2, "inputs.synthetic.episodes": 3, "output.shard_bytes": "100kB",
+        "workers": 1}  # one process: the helper policies record their calls in this one
 
 
 def tiny(folder: Path, **dagger) -> Path:
@@ -402,6 +403,15 @@ def test_a_deterministic_policy_gives_the_same_bytes_on_a_rerun_and_after_a_sigk
     resumed = build(recipe, out=out, progress=False)
     assert resumed.shards_skipped_done >= 1 and resumed.content_hash == first.content_hash
     assert rollout_rows(out) == rollout_rows(tmp_path / "first")
+
+
+def test_two_workers_sharing_one_shard_roll_out_the_same_bytes_as_one(tmp_path):
+    recipe = small_recipe(tmp_path, {**TINY, "output.shard_bytes": "10MB", "inputs.synthetic.episodes": 4,
+                                     "dagger.policy": "perturbed", "dagger.round": 1, "dagger.p": 0.5})
+    one = build(recipe, out=tmp_path / "one", workers=1, progress=False)
+    two = build(recipe, out=tmp_path / "two", workers=2, progress=False)
+    assert one.shards == two.shards == 1 and two.content_hash == one.content_hash
+    assert rollout_rows(tmp_path / "two") == rollout_rows(tmp_path / "one")
 
 
 # ---------------------------------------------------------------- the top-down map

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import math
 import queue
 import threading
@@ -35,6 +36,9 @@ from .metrics import METRIC_COLUMNS, closed_loop_metrics, path_length_m, without
 SOURCE = "dagger"
 _worker = {"index": 0}  # this process's worker index (set by the executor that starts it)
 _policies: dict = {}
+# A forked worker makes its own policy: the parent's call thread does not exist in the child (a call would wait
+# on it for ever), and a model on a GPU does not survive a fork.
+os.register_at_fork(after_in_child=_policies.clear)
 
 
 def set_worker_index(index: int) -> None:

@@ -121,6 +121,25 @@ def referenced_file_field(name: str) -> str:
     return "material" if suffix == ".mtl" else "mesh"
 
 
+def referenced_files(path) -> list[Path]:
+    """The files a .glb / .gltf file refers to (buffers and images by uri, data: URIs left out), from its JSON
+    alone; [] when the JSON does not read (``read_gltf`` reports why)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            start = handle.read(20)
+            if start[:4] == GLB_MAGIC:
+                length, kind = struct.unpack_from("<II", start, 12)
+                document = json.loads(handle.read(length)) if kind == JSON_CHUNK else {}
+            else:
+                document = json.loads(start + handle.read())
+        specs = [*document.get("buffers", []), *document.get("images", [])]
+        uris = [spec["uri"] for spec in specs if isinstance(spec.get("uri"), str)]
+    except (OSError, ValueError, struct.error, AttributeError):
+        return []
+    return sorted({path.parent / unquote(uri) for uri in uris if not uri.startswith("data:")})
+
+
 def decoder(extension: str, path):
     """The imported decoder module of ``extension``; InputError naming its package when it is missing."""
     module, package = DECODER_PACKAGES[extension]

@@ -21,7 +21,8 @@ import numpy as np
 import trimesh
 
 from .errors import InputError
-from .gltf import read_gltf, referenced_file_field
+from . import scene_cache
+from .gltf import read_gltf, referenced_file_field, referenced_files
 from .gltf_samplers import TextureSampler
 
 
@@ -41,6 +42,9 @@ class MeshPart:
         (H, W, 3) uint8 RGB half the size of the one before; None when the file has none.
     texture_sampler: the glTF sampler object of ``texture`` (magFilter, minFilter, wrapS, wrapT as the glTF
         spec numbers them; {} = the defaults: linear filtering, repeat); None when the file is not glTF.
+    mip_levels: every level of ``texture`` below level 0 down to 1 x 1 as ``mip_chain`` makes them (the file's
+        own, then halvings), when the decoded-scene cache holds them (memory-mapped, shared by every process);
+        None: the renderer that needs them makes them.
     """
 
     vertices: np.ndarray
@@ -52,6 +56,7 @@ class MeshPart:
     name: str = ""
     texture_mips: list[np.ndarray] | None = None
     texture_sampler: dict | None = None
+    mip_levels: tuple | None = None
 
     @property
     def sampler(self) -> TextureSampler:
@@ -79,7 +84,7 @@ class Scene:
 
 
 UP_AXES = ("y", "z")
-SCENE_CACHE_SIZE = 2  # decoded mp3d / HM3D textures take hundreds of MB per scene
+SCENE_CACHE_SIZE = 1  # a worker renders one scene at a time; an MP3D / HM3D scene takes hundreds of MB
 SCENE_DATASETS_PREFIX = ("data", "scene_datasets")
 SCENE_FILE_SUFFIXES = (".basis.glb", ".glb")  # HM3D's habitat file first, its plain glb second
 HM3D_FOLDER = re.compile(r"(\d{5})-(\w+)")     # "00800-TEEsavR23oF" holds TEEsavR23oF.basis.glb
@@ -135,10 +140,13 @@ def _check_sampler(path, part: MeshPart) -> None:
 
 
 def get_scene(path, up_axis: str = "y") -> Scene:
-    """``load_scene`` through a per-process LRU cache of ``SCENE_CACHE_SIZE`` scenes.
+    """``load_scene`` through a per-process cache of the last ``SCENE_CACHE_SIZE`` scenes (``release_scenes``
+    empties it) and, for glTF files, the decoded-scene cache (``scene_cache``): the scene's arrays memory-mapped
+    from the entry of this file, decoded and written there first when there is none.
 
     Keyed by resolved path, up axis and modification time, so a worker loads each scene once and an edited
-    file is loaded again. The returned arrays are read-only because every caller shares them.
+    file is loaded again. The returned arrays are read-only because every caller (and, mapped, every process)
+    shares them.
     """
     resolved = Path(path).resolve()
     try:
@@ -146,6 +154,11 @@ def get_scene(path, up_axis: str = "y") -> Scene:
     except OSError as err:
         raise InputError(path, "mesh", f"cannot read the mesh file: {err.strerror or err}") from None
     return _cached_scene(str(resolved), up_axis, mtime_ns)
+
+
+def release_scenes() -> None:
+    """Let go of the scenes ``get_scene`` keeps, so that their memory is freed once no caller holds them."""
+    _cached_scene.cache_clear()
 
 
 def resolve_scene_path(scenes_root, scene_id: str) -> Path:
@@ -233,6 +246,9 @@ def _folders(root: Path, depth: int):
 
 @functools.lru_cache(maxsize=SCENE_CACHE_SIZE)
 def _cached_scene(path: str, up_axis: str, mtime_ns: int) -> Scene:
+    folder = scene_cache.cache_folder()
+    if folder is not None and Path(path).suffix.lower() in GLTF_SUFFIXES:
+        return _mapped_scene(Path(path), up_axis, folder)
     scene = load_scene(path, up_axis)
     for part in scene.parts:
         for array in (part.vertices, part.faces, part.color, part.vertex_colors, part.uv, part.texture,
@@ -240,6 +256,106 @@ def _cached_scene(path: str, up_axis: str, mtime_ns: int) -> Scene:
             if array is not None:
                 array.setflags(write=False)
     return scene
+
+
+def mip_chain(texture: np.ndarray, own_levels=()) -> tuple[np.ndarray, ...]:
+    """Levels 1.. of ``texture``'s (H, W, 3) uint8 mip pyramid down to 1 x 1, read-only, as OpenGL has them
+    after an upload of the file's ``own_levels`` (``MeshPart.texture_mips``) and glGenerateMipmap: the file's
+    own levels where it has them, below those halvings of level 0 (each halving level k's width and height,
+    rounded down, at least 1 texel, with a box filter)."""
+    own = tuple(np.ascontiguousarray(level, dtype=np.uint8) for level in own_levels)
+    if len(own) == max(texture.shape[:2]).bit_length() - 1:  # the file has every level down to 1 x 1
+        return own
+    levels = []
+    level = texture
+    while level.shape[0] > 1 or level.shape[1] > 1:
+        size = (max(1, level.shape[1] // 2), max(1, level.shape[0] // 2))
+        # INTER_AREA at an exact halving is the 2 x 2 box mean; an odd edge is area-weighted.
+        level = cv2.resize(level, size, interpolation=cv2.INTER_AREA).reshape(size[1], size[0], 3)
+        level.setflags(write=False)
+        levels.append(level)
+    return own + tuple(levels[len(own):])
+
+
+_PART_ARRAYS = ("vertices", "faces", "color", "vertex_colors", "uv", "texture")
+
+
+def _mapped_scene(path: Path, up_axis: str, folder: Path) -> Scene:
+    """The scene of a glTF file from its decoded-scene cache entry, which is written first when missing or
+    not whole (by one process at a time: the others wait for it and map what it wrote)."""
+    _up_axis_rotation(path, up_axis)
+    _check_mesh_file(path)
+    entry = scene_cache.entry_path(folder, _decoded_from(path, up_axis))
+    found = scene_cache.read_entry(entry)
+    if found is None:
+        try:
+            with scene_cache.writer_lock(entry):
+                found = scene_cache.read_entry(entry)  # another process may have written it while this one waited
+                if found is None:
+                    scene = load_scene(path, up_axis)
+                    scene_cache.write_entry(entry, *_scene_arrays(scene))
+                    del scene  # freed before it is mapped back: one copy at a time
+                    found = scene_cache.read_entry(entry)
+        except OSError as err:
+            raise InputError(folder, scene_cache.CACHE_ENV, f"cannot write the decoded-scene cache: "
+                             f"{err.strerror or err}; set {scene_cache.CACHE_ENV} to another folder, or to "
+                             f"{scene_cache.OFF}") from None
+    if found is None:
+        raise InputError(path, "mesh", f"the decoded-scene cache entry {entry} does not read back as written "
+                                       f"(set {scene_cache.CACHE_ENV}=off to build without the cache)")
+    return _scene_from_arrays(*found, str(path))
+
+
+def _decoded_from(path: Path, up_axis: str) -> dict:
+    """What a glTF file's decoded arrays depend on: the file and the files it refers to (path, size,
+    modification time), the up axis, and the versions of dataforge and of the decoding libraries."""
+    from . import __version__
+
+    files = {}
+    for file in (path, *referenced_files(path)):
+        try:
+            stat = file.stat()
+            files[str(file)] = [stat.st_size, stat.st_mtime_ns]
+        except OSError:
+            files[str(file)] = None  # load_scene reports it
+    return {"files": files, "up_axis": up_axis, "dataforge": __version__, "libraries": _decoder_versions()}
+
+
+@functools.cache
+def _decoder_versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {"numpy": np.__version__, "opencv": cv2.__version__}
+    for distribution in ("Pillow", "opengl_basisu", "DracoPy", "meshopt"):
+        try:
+            versions[distribution] = version(distribution)
+        except PackageNotFoundError:
+            versions[distribution] = None
+    return versions
+
+
+def _scene_arrays(scene: Scene) -> tuple[dict[str, np.ndarray], dict]:
+    """A scene as named arrays (each part's, and every textured part's ``mip_chain``) and a JSON description."""
+    arrays, parts = {}, []
+    for index, part in enumerate(scene.parts):
+        for name in _PART_ARRAYS:
+            if getattr(part, name) is not None:
+                arrays[f"{index}.{name}"] = getattr(part, name)
+        chain = () if part.texture is None else mip_chain(part.texture, part.texture_mips or ())
+        arrays.update((f"{index}.mip{level}", mip) for level, mip in enumerate(chain, start=1))
+        parts.append({"name": part.name, "sampler": part.texture_sampler, "own_mips": len(part.texture_mips or ()),
+                      "mip_levels": len(chain)})
+    return arrays, {"parts": parts}
+
+
+def _scene_from_arrays(arrays: dict[str, np.ndarray], description: dict, path: str) -> Scene:
+    parts = []
+    for index, spec in enumerate(description["parts"]):
+        chain = tuple(arrays[f"{index}.mip{level}"] for level in range(1, spec["mip_levels"] + 1))
+        parts.append(MeshPart(**{name: arrays.get(f"{index}.{name}") for name in _PART_ARRAYS},
+                              name=spec["name"], texture_sampler=spec["sampler"],
+                              texture_mips=list(chain[:spec["own_mips"]]) or None, mip_levels=chain or None))
+    return Scene(parts=parts, path=path)
 
 
 def _up_axis_rotation(path, up_axis: str) -> np.ndarray:

@@ -5,6 +5,9 @@ its ``ShardPlan`` (the episodes, the resolved scene file) and the variants' reci
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import gc
 import json
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -38,15 +41,53 @@ def _renderer(recipe: Recipe, plan: ShardPlan):
     """The worker's renderer for ``plan``'s scene: one scene is kept loaded per worker process."""
     from .render import create_renderer
 
-    scene = _scene(recipe, plan)  # a file edited since it was loaded is another Scene (get_scene's cache)
-    key = (id(scene), recipe.renderer.name, json.dumps(recipe.renderer.settings, sort_keys=True))
+    key = (_scene_file_key(plan.scene_path), recipe.inputs.up_axis, recipe.renderer.name,
+           json.dumps(recipe.renderer.settings, sort_keys=True))
     if _worker_renderer.get("key") != key:
-        _worker_renderer.pop("key", None)  # until the new renderer is made: a failed start leaves none cached
-        if "renderer" in _worker_renderer:
-            _worker_renderer.pop("renderer").close()
-        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, scene, **recipe.renderer.settings)
-        _worker_renderer.update(key=key, scene=scene)  # held, so that its id is not another scene's
+        release_scene()  # before the next one loads: a worker never holds two scenes' textures
+        renderer = create_renderer(recipe.renderer.name, _scene(recipe, plan), **recipe.renderer.settings)
+        _worker_renderer.update(key=key, renderer=renderer)  # a failed start leaves none cached
     return _worker_renderer["renderer"]
+
+
+def _scene_file_key(path) -> tuple:
+    """A scene file as ``get_scene`` keys it (resolved path, modification time): an edited file is another."""
+    resolved = Path(path).resolve()
+    try:
+        return str(resolved), resolved.stat().st_mtime_ns
+    except OSError:  # get_scene reports it
+        return str(resolved), None
+
+
+def release_scene() -> None:
+    """Close the worker's renderer, let go of its scene and return the freed memory to the system."""
+    from .scenes import release_scenes
+
+    _worker_renderer.pop("key", None)
+    renderer = _worker_renderer.pop("renderer", None)
+    if renderer is not None:
+        renderer.close()
+    del renderer
+    release_scenes()
+    gc.collect()  # the scene's arrays may sit in reference cycles (dataclasses, closures)
+    return_freed_memory()
+
+
+def return_freed_memory() -> None:
+    """Hand memory that this process freed back to the system (glibc's malloc_trim; a no-op elsewhere): glibc
+    otherwise keeps hundreds of MB of a freed scene in its arenas."""
+    if _libc_trim is not None:
+        _libc_trim(0)
+
+
+def _load_malloc_trim():
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+_libc_trim = _load_malloc_trim()
 
 
 @dataclass

@@ -3,6 +3,22 @@
 import pytest
 
 
+@pytest.fixture(scope="session", autouse=True)
+def session_scene_cache(tmp_path_factory):
+    """A session folder for the decoded-scene cache (``DATAFORGE_SCENE_CACHE``, inherited by the builds' child
+    processes), so tests leave nothing in the home folder."""
+    import os
+
+    folder = tmp_path_factory.mktemp("scene_cache")
+    before = os.environ.get("DATAFORGE_SCENE_CACHE")
+    os.environ["DATAFORGE_SCENE_CACHE"] = str(folder)
+    yield folder
+    if before is None:
+        os.environ.pop("DATAFORGE_SCENE_CACHE")
+    else:
+        os.environ["DATAFORGE_SCENE_CACHE"] = before
+
+
 @pytest.fixture(scope="session")
 def traj_r2r_ce_dir():
     """The R2R-CE data directory (holding val_seen/), from DATAFORGE_R2R_CE_DIR or <repo>/../shared/data/r2r_ce;

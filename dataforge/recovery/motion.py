@@ -20,7 +20,7 @@ import open3d as o3d
 from dataforge.actions import FORWARD, LEFT, RIGHT, STOP
 from dataforge.geometry import Pose
 from dataforge.recipe import AgentConfig
-from dataforge.scenes import Scene
+from dataforge.scenes import SCENE_CACHE_SIZE, Scene
 
 HEIGHT_SPACING = 0.1   # metres between the heights at which clearance is measured
 BISECTIONS = 6         # halvings that locate the contact point of a blocked step (to ~1 mm)
@@ -242,12 +242,12 @@ def _first_false(ok: np.ndarray, first: np.ndarray, counts: np.ndarray) -> np.nd
 
 
 _SCENES: list[tuple[weakref.ref, o3d.t.geometry.RaycastingScene]] = []
-_SCENE_CACHE_SIZE = 2
 
 
 def raycasting_scene(scene: Scene) -> o3d.t.geometry.RaycastingScene:
-    """The open3d ray-casting structure of ``scene``'s parts, built once per Scene object (the last two are
-    kept, as scenes.get_scene keeps two scenes)."""
+    """The open3d ray-casting structure of ``scene``'s parts, built once per Scene object (as many are kept as
+    scenes.get_scene keeps scenes, and none of a scene that is gone)."""
+    _SCENES[:] = [(ref, built) for ref, built in _SCENES if ref() is not None]
     for ref, built in _SCENES:
         if ref() is scene:
             return built
@@ -256,5 +256,5 @@ def raycasting_scene(scene: Scene) -> o3d.t.geometry.RaycastingScene:
         built.add_triangles(o3d.core.Tensor(np.ascontiguousarray(part.vertices, dtype=np.float32)),
                             o3d.core.Tensor(np.ascontiguousarray(part.faces, dtype=np.uint32)))
     _SCENES.insert(0, (weakref.ref(scene), built))
-    del _SCENES[_SCENE_CACHE_SIZE:]
+    del _SCENES[SCENE_CACHE_SIZE:]
     return built

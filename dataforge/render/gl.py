@@ -60,6 +60,7 @@ OCCLUSION_MIN_FACES = 1024  # chunks of fewer triangles are drawn without an occ
 FIRST_WAVE = 8  # nearest chunks drawn before any occlusion test
 BOX_MARGIN = 1e-3  # relative, and metres: an occlusion test's box is this much larger than its chunk's
 GL_VERSION = 330
+UPLOAD_ROWS = 64  # texture rows flipped and written at a time
 _GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, _GL_TEXTURE_WRAP_T = 0x0DE1, 0x2802, 0x2803
 
 _VERTEX_SHADER = """
@@ -209,7 +210,8 @@ class SceneMesh:
     part, by chunk.
     Chunk k covers faces ``chunk_start[k]:chunk_start[k + 1]`` of part ``chunk_part[k]`` and lies within the box
     ``chunk_centre[k] +- chunk_half[k]``. textures: per part, its (H, W, 3) uint8 image and the file's own mip
-    levels below it (if any), each with the bottom row first (OpenGL's order); None when untextured.
+    levels below it (if any), the scene's own arrays (top row first; no copies: they may be memory-mapped from
+    the decoded-scene cache, shared by every worker); None when untextured.
     """
 
     vertices: np.ndarray
@@ -228,8 +230,7 @@ class SceneMesh:
             attribute = np.zeros((len(part.vertices), 3), np.float32)
             if is_textured(part):
                 attribute[:, :2] = part.uv
-                textures.append([np.ascontiguousarray(level[::-1], np.uint8)
-                                 for level in [part.texture, *(part.texture_mips or [])]])
+                textures.append([part.texture, *(part.texture_mips or [])])
             else:
                 attribute[:] = part_vertex_rgb(part)
                 textures.append(None)
@@ -524,7 +525,7 @@ class _SceneResources:
 
 
 def _texture(ctx, levels: list[np.ndarray], sampler: TextureSampler, index: int):
-    """A mipmapped texture of ``levels`` (level 0, then the file's own mip levels, if any; bottom row first)
+    """A mipmapped texture of ``levels`` (level 0, then the file's own mip levels, if any; top row first)
     with the sampler's filters and wrap modes. glGenerateMipmap makes the levels the file does not have."""
     image = levels[0]
     height, width = image.shape[:2]
@@ -532,16 +533,26 @@ def _texture(ctx, levels: list[np.ndarray], sampler: TextureSampler, index: int)
     if max(height, width) > limit:
         raise InputError("", f"parts[{index}].texture", f"{width}x{height} exceeds this OpenGL's largest "
                                                         f"texture, {limit} px")
-    texture = ctx.texture((width, height), 3, image.tobytes(), alignment=1)
+    texture = ctx.texture((width, height), 3, None, alignment=1)
+    _upload_flipped(texture, image, 0)
     texture.build_mipmaps()
     for level, mip in enumerate(levels[1:], start=1):  # their sizes checked by check_part
-        texture.write(mip.tobytes(), level=level, alignment=1)
+        _upload_flipped(texture, mip, level)
     enums = sampler.gl_enums()
     texture.filter = (enums["minFilter"], enums["magFilter"])
     texture.use(0)
     _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_S, enums["wrapS"])
     _gl().glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_WRAP_T, enums["wrapT"])
     return texture
+
+
+def _upload_flipped(texture, image: np.ndarray, level: int) -> None:
+    """Write ``image`` (H, W, 3) uint8, top row first, to mip ``level`` of ``texture`` bottom row first
+    (OpenGL's order), ``UPLOAD_ROWS`` rows at a time: what is copied to flip it is a band, never the image."""
+    height, width = image.shape[:2]
+    for top in range(0, height, UPLOAD_ROWS):
+        band = np.ascontiguousarray(image[top:top + UPLOAD_ROWS][::-1], np.uint8)
+        texture.write(band, viewport=(0, height - top - len(band), width, len(band)), level=level, alignment=1)
 
 
 @functools.lru_cache(maxsize=1)

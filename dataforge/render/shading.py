@@ -146,7 +146,8 @@ class SceneColors:
                 corners[faces, :, :2] = part.uv[part.faces]
                 face_texture[faces] = len(self.textures)
                 self.textures.append(MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler,
-                                                mipmaps=texture_lod, own_levels=part.texture_mips or ()))
+                                                mipmaps=texture_lod, own_levels=part.texture_mips or (),
+                                                chain=part.mip_levels))
                 if texture_lod:
                     self.footprint_normals[faces] = footprint_normals(part)
             else:

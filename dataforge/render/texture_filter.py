@@ -23,40 +23,32 @@ import cv2
 import numpy as np
 
 from ..gltf_samplers import TextureSampler
+from ..scenes import mip_chain
 
 _REMAP_COLUMNS = 1024  # cv2.remap takes maps of fewer than 32767 columns
 _pyramids: dict[int, tuple[np.ndarray, ...]] = {}
 
 
-def mip_pyramid(texture: np.ndarray, own_levels: Sequence[np.ndarray] = ()) -> tuple[np.ndarray, ...]:
+def mip_pyramid(texture: np.ndarray, own_levels: Sequence[np.ndarray] = (),
+                chain: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
     """Every level of ``texture``'s (H, W, 3) uint8 pyramid, level 0 being ``texture`` itself, levels 1.. the
     file's ``own_levels`` (``MeshPart.texture_mips``: a KTX2 file's) where it has them and halvings of level 0
-    below those, as OpenGL has them after glGenerateMipmap and an upload of the file's levels.
+    below those (``scenes.mip_chain``), as OpenGL has them after glGenerateMipmap and an upload of the file's
+    levels.
 
-    Levels 1.. are built once per texture array and kept (read-only) for as long as the array lives, so the
+    ``chain``: levels 1.. made already (``MeshPart.mip_levels``, mapped from the decoded-scene cache). Without
+    it levels 1.. are built once per texture array and kept (read-only) for as long as the array lives, so the
     renderers of one scene share them.
     """
+    if chain is not None:
+        return (texture, *chain)
     key = id(texture)
     levels = _pyramids.get(key)
     if levels is None:
-        own = tuple(np.ascontiguousarray(level, dtype=np.uint8) for level in own_levels)
-        complete = len(own) == max(texture.shape[:2]).bit_length() - 1  # the file has every level down to 1 x 1
-        levels = own if complete else own + _halvings(texture)[len(own):]
+        levels = mip_chain(texture, own_levels)
         _pyramids[key] = levels
         weakref.finalize(texture, _pyramids.pop, key, None)
     return (texture,) + levels
-
-
-def _halvings(texture: np.ndarray) -> tuple[np.ndarray, ...]:
-    levels = []
-    level = texture
-    while level.shape[0] > 1 or level.shape[1] > 1:
-        size = (max(1, level.shape[1] // 2), max(1, level.shape[0] // 2))
-        # INTER_AREA at an exact halving is the 2 x 2 box mean; an odd edge is area-weighted.
-        level = cv2.resize(level, size, interpolation=cv2.INTER_AREA).reshape(size[1], size[0], 3)
-        level.setflags(write=False)
-        levels.append(level)
-    return tuple(levels)
 
 
 def sample_texture(texture: np.ndarray, uv: np.ndarray, texel_filter: str = "linear", wrap_s: str = "repeat",
@@ -130,7 +122,7 @@ def lod_slots(lod: np.ndarray, top, nearest_levels, magnify_below, split_magnifi
 
 class MipTexture:
     """A texture, its pyramid (unless ``mipmaps`` is False or the sampler has none; ``own_levels``: the file's
-    levels below level 0, see ``mip_pyramid``) and its sampler, sampled per slot (see ``lod_slots``).
+    levels below level 0, ``chain``: levels 1.. made already, see ``mip_pyramid``) and its sampler, sampled per slot (see ``lod_slots``).
 
     top: the highest level (0 without mipmapping); nearest_levels: the level is picked, not blended
     (``*_mipmap_nearest``); magnify_below: the level of detail up to which a sample is magnified;
@@ -138,9 +130,9 @@ class MipTexture:
     """
 
     def __init__(self, texture: np.ndarray, sampler: TextureSampler = TextureSampler(), mipmaps: bool = True,
-                 own_levels: Sequence[np.ndarray] = ()):
+                 own_levels: Sequence[np.ndarray] = (), chain: Sequence[np.ndarray] | None = None):
         self.sampler = sampler
-        self.levels = mip_pyramid(texture, own_levels) if sampler.mipmapped and mipmaps else (texture,)
+        self.levels = mip_pyramid(texture, own_levels, chain) if sampler.mipmapped and mipmaps else (texture,)
         self.top = len(self.levels) - 1
         self.texel_filter = sampler.min_filter.split("_")[0]  # of minified samples
         self.nearest_levels = sampler.min_filter.endswith("_mipmap_nearest")

@@ -1,0 +1,145 @@
+"""The decoded-scene cache: a scene's arrays written once per scene file, memory-mapped read-only afterwards;
+builds with a warm cache write the bytes a cold one does; an entry that is not whole is decoded again."""
+import os
+import weakref
+
+import numpy as np
+import pytest
+
+from dataforge import scene_cache, scenes, worker
+from dataforge.builder import build
+from dataforge.recipe import load_recipe
+from dataforge.planning import ShardPlan
+from dataforge.scenes import get_scene, load_scene, release_scenes
+from dataforge.synthetic import write_house
+from build_helpers import DEMO_RECIPE, demo_cache, small_recipe  # noqa: F401
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An empty cache folder of this test's own; nothing held from an earlier test."""
+    folder = tmp_path / "scene-cache"
+    monkeypatch.setenv(scene_cache.CACHE_ENV, str(folder))
+    worker.release_scene()
+    yield folder
+    worker.release_scene()
+
+
+def entries(folder):
+    return sorted(folder.glob(f"*{scene_cache.SUFFIX}"))
+
+
+def assert_same_parts(got, expected):
+    assert len(got.parts) == len(expected.parts)
+    for mine, theirs in zip(got.parts, expected.parts):
+        for name in ("vertices", "faces", "color", "vertex_colors", "uv", "texture"):
+            a, b = getattr(mine, name), getattr(theirs, name)
+            assert (a is None) == (b is None), name
+            if a is not None:
+                assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), name
+        assert (mine.name, mine.texture_sampler) == (theirs.name, theirs.texture_sampler)
+
+
+def test_a_scene_loads_from_its_entry_mapped_read_only_with_its_mip_levels(cache, tmp_path):
+    house = write_house(tmp_path / "house.glb", seed=1, up_axis="z")
+    first = get_scene(house, up_axis="z")
+    assert len(entries(cache)) == 1
+    release_scenes()
+    again = get_scene(house, up_axis="z")
+    assert again is not first
+    assert_same_parts(again, load_scene(house, up_axis="z"))
+    textured = [part for part in again.parts if part.texture is not None]
+    assert textured
+    for part in textured:
+        assert not part.texture.flags.writeable and not part.texture.flags.owndata  # a view of the mapping
+        height = part.texture.shape[0]
+        assert [level.shape[0] for level in part.mip_levels] == [height >> k for k in range(1, height.bit_length())]
+        two = part.texture[:2, :2].astype(np.float64).mean(axis=(0, 1))  # the 2 x 2 box mean, rounded
+        assert np.abs(part.mip_levels[0][0, 0] - two).max() <= 0.5 + 1e-9
+
+
+def test_another_up_axis_or_an_edited_file_is_another_entry(cache, tmp_path):
+    house = write_house(tmp_path / "house.glb", seed=1)
+    get_scene(house)
+    get_scene(house, up_axis="z")
+    assert len(entries(cache)) == 2
+    stat = house.stat()
+    os.utime(house, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000_000))
+    get_scene(house)
+    assert len(entries(cache)) == 3
+
+
+@pytest.mark.parametrize("damage", ["flip a texture byte", "truncate", "garbage"])
+def test_an_entry_that_is_not_whole_is_decoded_and_written_again_not_used(cache, tmp_path, damage, caplog):
+    house = write_house(tmp_path / "house.glb", seed=2)
+    textured = next(i for i, part in enumerate(get_scene(house).parts) if part.texture is not None)
+    release_scenes()
+    (entry,) = entries(cache)
+    data = bytearray(entry.read_bytes())
+    if damage == "flip a texture byte":
+        arrays, _ = scene_cache.read_entry(entry)
+        level0 = arrays[f"{textured}.texture"]
+        at = data.find(level0.tobytes())  # where the texture's bytes lie in the file
+        del arrays, level0
+        data[at + 100] ^= 0xFF
+    elif damage == "truncate":
+        del data[len(data) // 2:]
+    else:
+        data[:] = b"not an entry at all"
+    entry.write_bytes(bytes(data))
+    loaded = get_scene(house)
+    assert_same_parts(loaded, load_scene(house))
+    assert "decoding the scene again" in caplog.text
+    assert scene_cache.read_entry(entry) is not None  # written again, whole
+
+
+def test_a_build_with_a_warm_cache_writes_the_bytes_of_one_with_a_cold_cache_and_decodes_nothing(
+        cache, tmp_path, monkeypatch):
+    for name in ("cold", "warm", "off"):
+        (tmp_path / name).mkdir()
+    cold = build(small_recipe(tmp_path / "cold"), limit=2, progress=False)
+    (entry,) = entries(cache)
+    written = entry.stat()
+    worker.release_scene()  # as a fresh worker process: nothing held in memory
+
+    def no_decoding(*args, **kwargs):
+        raise AssertionError("a warm cache decodes nothing")
+
+    monkeypatch.setattr(scenes, "load_scene", no_decoding)
+    warm = build(small_recipe(tmp_path / "warm"), limit=2, progress=False)
+    monkeypatch.undo()
+    monkeypatch.setenv(scene_cache.CACHE_ENV, scene_cache.OFF)
+    worker.release_scene()
+    uncached = build(small_recipe(tmp_path / "off"), limit=2, progress=False)
+    assert warm.content_hash == cold.content_hash == uncached.content_hash
+    assert (entry.stat().st_ino, entry.stat().st_mtime_ns) == (written.st_ino, written.st_mtime_ns)
+
+
+def test_a_worker_lets_go_of_a_scene_before_it_loads_the_next(cache, tmp_path):
+    recipe = load_recipe(DEMO_RECIPE)
+    plans = [ShardPlan(index=i, split="demo", scene_id=f"house_{i}.glb", episodes=[], num_steps=0,
+                       scene_path=write_house(tmp_path / f"house_{i}.glb", seed=i)) for i in range(2)]
+    worker._renderer(recipe, plans[0])
+    held = weakref.ref(get_scene(plans[0].scene_path))
+    loads = []
+    original = scenes._mapped_scene
+
+    def loading(*args):
+        loads.append(held() is None)  # whether the first scene is gone by the time the next one loads
+        return original(*args)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(scenes, "_mapped_scene", loading)
+        assert worker._renderer(recipe, plans[0]) is worker._renderer(recipe, plans[0])  # kept while the same
+        assert loads == []
+        worker._renderer(recipe, plans[1])
+    assert loads == [True]
+
+
+def test_the_gl_renderer_uploads_from_the_scenes_arrays_and_keeps_no_copies(cache, tmp_path):
+    gl = pytest.importorskip("dataforge.render.gl")
+    scene = get_scene(write_house(tmp_path / "house.glb", seed=1))
+    mesh = gl.SceneMesh.build(scene, gl.CHUNK_FACES)
+    for part, levels in zip(scene.parts, mesh.textures):
+        if part.texture is not None:
+            assert levels[0] is part.texture

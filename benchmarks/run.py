@@ -1,7 +1,7 @@
 """The dataforge benchmark suite: one table of build speed, scaling, memory, renderers and panoramas.
 
-    python benchmarks/run.py            # about 10 minutes on 2 cores
-    python benchmarks/run.py --quick    # about 3 minutes, smaller builds; speed targets not judged
+    python benchmarks/run.py            # about 15 minutes on 2 cores
+    python benchmarks/run.py --quick    # about 6 minutes, smaller builds; speed targets not judged
 
 Builds run the demo house (recipes/demo.yaml at the sizes each row names) in fresh child processes (see
 bench_build.py); progress goes to stderr, the table to stdout. Each speed row says how many cores the build
@@ -29,6 +29,7 @@ from bench_build import (DEMO_RECIPE, FULL_FACE, bench_dir, per_sample_ms, ray_s
                          steps_bytes_per_row, throughput)
 from bench_machine import parallel_speedups, summary_text
 from bench_memory import memory_growth
+from bench_scene_memory import scene_memory, summary_lines
 
 GIB, MIB = 2 ** 30, 2 ** 20
 BUSY_CORES = 0.25  # other processes' load above which speed verdicts are withheld
@@ -48,16 +49,20 @@ class Sizes:
     machine_pairs: int   # 1 vs 2 process measurements of the machine itself before each speed-up
     memory_episodes: tuple[int, int]
     memory_face: int
+    scene_workers: tuple[int, ...]     # raycast workers at once on the MP3D-size stand-in (bench_scene_memory.py)
+    scene_gl_workers: tuple[int, ...]  # the same for gl
     render_repeat: int
     panorama_repeat: int
 
 
 FULL = Sizes(limit_224=10, memory_limit=16, memory_shard="120MB", limit_448=4, ray_limit=10,
              local_repeats=3, ray_repeats=2, machine_pairs=3,
-             memory_episodes=(100, 1000), memory_face=16, render_repeat=3, panorama_repeat=10)
+             memory_episodes=(100, 1000), memory_face=16, scene_workers=(1, 2, 4), scene_gl_workers=(1, 2),
+             render_repeat=3, panorama_repeat=10)
 QUICK = Sizes(limit_224=4, memory_limit=4, memory_shard="30MB", limit_448=1, ray_limit=4,
               local_repeats=1, ray_repeats=1, machine_pairs=1,
-              memory_episodes=(30, 300), memory_face=16, render_repeat=1, panorama_repeat=3)
+              memory_episodes=(30, 300), memory_face=16, scene_workers=(1, 2), scene_gl_workers=(1,),
+              render_repeat=1, panorama_repeat=3)
 
 
 class Table:
@@ -180,6 +185,15 @@ def memory_growth_rows(table: Table, sizes: Sizes, root, full_bytes_per_row: flo
               f"{m_few.process_rss / MIB:.0f} vs {m_many.process_rss / MIB:.0f} MiB ({100 * growth:+.1f} %)")
 
 
+def scene_memory_rows(table: Table, sizes: Sizes, root) -> None:
+    """Per-worker and per-machine memory on the MP3D-size stand-in, raycast and gl, one scene and 4 in turn."""
+    renderers = ("raycast", "gl")
+    results = scene_memory(root, renderers, sizes.scene_workers, sizes.scene_gl_workers)
+    for measurement, value, target, met in summary_lines(results, renderers, sizes.scene_workers,
+                                                         sizes.scene_gl_workers):
+        table.add(measurement, value, target, met)
+
+
 def ray_rows(table: Table, sizes: Sizes, root) -> None:
     if importlib.util.find_spec("ray") is None:
         table.add("Ray executor", "skipped: Ray is not installed (pip install 'vln-dataforge[ray]')")
@@ -283,7 +297,7 @@ def panorama_rows(table: Table, repeat: int) -> None:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="smaller builds, about 3 minutes; speed targets are not judged")
+    parser.add_argument("--quick", action="store_true", help="smaller builds, about 6 minutes; speed targets are not judged")
     parser.add_argument("--keep", action="store_true", help="keep the built datasets and print their folder")
     args = parser.parse_args()
     sizes = QUICK if args.quick else FULL
@@ -327,6 +341,7 @@ def run_all(table: Table, sizes: Sizes, root) -> None:
     peak(table, "448 px, 1 worker, one-episode shards", large[1][1], target=False)
     ray_rows(table, sizes, root)
     memory_growth_rows(table, sizes, root / "memory", steps_bytes_per_row(root / f"local-{FULL_FACE}-1"))
+    scene_memory_rows(table, sizes, root / "scene-memory")
     renderer_rows(table, sizes.render_repeat)
     scale_rows(table)
     panorama_rows(table, sizes.panorama_repeat)

@@ -75,19 +75,28 @@ def release_scene() -> None:
 
 def return_freed_memory() -> None:
     """Hand memory that this process freed back to the system (glibc's malloc_trim; a no-op elsewhere): glibc
-    otherwise keeps hundreds of MB of a freed scene in its arenas."""
-    if _libc_trim is not None:
-        _libc_trim(0)
+    otherwise keeps hundreds of MB of a freed scene in its arenas. Also fixes glibc's mmap threshold at
+    ``MMAP_THRESHOLD_BYTES``: glibc raises it (up to 32 MiB) whenever a block that large is freed, after which
+    the next scene's blocks (the GL driver's copy of a 2048 px texture is 21 MiB) come from the heap, where
+    what the scene after frees stays; above a fixed threshold every block is mapped and unmapped on its own."""
+    if _libc is not None:
+        _libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+        _libc.malloc_trim(0)
 
 
-def _load_malloc_trim():
+MMAP_THRESHOLD_BYTES = 4 * 2 ** 20
+_M_MMAP_THRESHOLD = -3  # glibc's malloc.h
+
+
+def _load_glibc():
     try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):  # not glibc
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
         return None
+    return libc if hasattr(libc, "malloc_trim") and hasattr(libc, "mallopt") else None  # glibc's, not musl's
 
 
-_libc_trim = _load_malloc_trim()
+_libc = _load_glibc()
 
 
 @dataclass

@@ -106,7 +106,7 @@ def read_entry(entry: Path) -> tuple[dict[str, np.ndarray], dict] | None:
     try:
         with open(entry, "rb") as handle:
             mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
-    except (FileNotFoundError, ValueError):  # ValueError: an empty file cannot be mapped
+    except (OSError, ValueError):  # none there or none readable (writing it says why); an empty one cannot be mapped
         return None
     problem = _problem(mapped)
     if isinstance(problem, str):

@@ -457,3 +457,23 @@ def test_a_files_own_mip_levels_are_used(backend):
         rgb, depth = renderer.render([View([0.0, 0.0, 0.0], np.eye(3), Camera(64, 64, 90.0))])
     assert depth[0, 32, 32] == pytest.approx(40.0)
     np.testing.assert_array_equal(rgb[0, 32, 32], [0, 180, 0])
+
+
+def test_a_texture_of_several_upload_bands_shows_its_rows_top_to_bottom():
+    """A texture taller than the rows uploaded at a time (the last band a part of one), each row a red level of
+    its own, on a wall that spans the view exactly with nearest magnification: each texel row covers 2 pixel
+    rows, in the image's order."""
+    from dataforge.render.gl import UPLOAD_ROWS
+
+    rows = 2 * UPLOAD_ROWS + 22
+    texture = np.zeros((rows, 2, 3), np.uint8)
+    texture[..., 0] = np.arange(rows)[:, None]
+    camera = Camera(8, 2 * rows, 90.0)
+    half = camera.height / camera.width  # the wall's half height at 1 m, HFOV 90: half its width times the aspect
+    corners = np.array([[-1, -half, -1], [1, -half, -1], [1, half, -1], [-1, half, -1]], np.float32)
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    part = MeshPart(corners, np.array([[0, 1, 2], [0, 2, 3]], np.int32), np.zeros(3, np.uint8), uv=uv,
+                    texture=texture, texture_sampler={"magFilter": GL_NEAREST})
+    with create_renderer("gl", Scene([part])) as renderer:
+        rgb, _ = renderer.render([View([0.0, 0.0, 0.0], np.eye(3), camera)])
+    np.testing.assert_array_equal(rgb[0, :, 4, 0], np.repeat(np.arange(rows), 2))

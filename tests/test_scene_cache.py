@@ -8,6 +8,7 @@ import pytest
 
 from dataforge import scene_cache, scenes, worker
 from dataforge.builder import build
+from dataforge.errors import InputError
 from dataforge.recipe import load_recipe
 from dataforge.planning import ShardPlan
 from dataforge.scenes import get_scene, load_scene, release_scenes
@@ -112,6 +113,7 @@ def test_a_build_with_a_warm_cache_writes_the_bytes_of_one_with_a_cold_cache_and
     worker.release_scene()
     uncached = build(small_recipe(tmp_path / "off"), limit=2, progress=False)
     assert warm.content_hash == cold.content_hash == uncached.content_hash
+    assert entries(cache) == [entry]  # the build without the cache wrote none
     assert (entry.stat().st_ino, entry.stat().st_mtime_ns) == (written.st_ino, written.st_mtime_ns)
 
 
@@ -143,3 +145,13 @@ def test_the_gl_renderer_uploads_from_the_scenes_arrays_and_keeps_no_copies(cach
     for part, levels in zip(scene.parts, mesh.textures):
         if part.texture is not None:
             assert levels[0] is part.texture
+
+
+def test_a_cache_folder_that_cannot_be_written_is_a_one_line_error_naming_the_setting(tmp_path, monkeypatch):
+    house = write_house(tmp_path / "house.glb", seed=1)
+    (tmp_path / "a-file").write_text("")
+    monkeypatch.setenv(scene_cache.CACHE_ENV, str(tmp_path / "a-file" / "cache"))
+    release_scenes()
+    with pytest.raises(InputError, match=f"{scene_cache.CACHE_ENV}: cannot write the decoded-scene cache: .*"
+                                         f"set {scene_cache.CACHE_ENV} to another folder, or to off"):
+        get_scene(house)

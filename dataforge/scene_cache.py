@@ -77,7 +77,11 @@ def writer_lock(entry: Path):
 
 
 def write_entry(entry: Path, arrays: dict[str, np.ndarray], description: dict) -> None:
-    """Write ``arrays`` and ``description`` (JSON-able) to ``entry`` atomically (temporary file, fsync, rename)."""
+    """Write ``arrays`` and ``description`` (JSON-able) to ``entry`` atomically (temporary file, fsync, rename).
+    Called with ``writer_lock`` held, so any other temporary file of the entry was left by a writer that was
+    killed: it is removed."""
+    for abandoned in entry.parent.glob(f".{entry.name}.*.tmp"):
+        abandoned.unlink(missing_ok=True)
     index, offset = {}, 0
     for name, array in arrays.items():
         index[name] = {"dtype": array.dtype.str, "shape": list(array.shape), "offset": offset,

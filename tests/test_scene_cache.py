@@ -59,6 +59,18 @@ def test_a_scene_loads_from_its_entry_mapped_read_only_with_its_mip_levels(cache
         assert np.abs(part.mip_levels[0][0, 0] - two).max() <= 0.5 + 1e-9
 
 
+def test_a_killed_writers_temporary_file_is_removed_when_the_entry_is_written(cache, tmp_path):
+    house = write_house(tmp_path / "house.glb", seed=1)
+    get_scene(house)
+    release_scenes()
+    (entry,) = entries(cache)
+    entry.write_bytes(b"not an entry")  # so that it is written again
+    abandoned = cache / f".{entry.name}.99999999.tmp"
+    abandoned.write_bytes(b"half an entry")
+    get_scene(house)
+    assert entries(cache) == [entry] and not abandoned.exists()
+
+
 def test_another_up_axis_or_an_edited_file_is_another_entry(cache, tmp_path):
     house = write_house(tmp_path / "house.glb", seed=1)
     get_scene(house)

@@ -230,7 +230,7 @@ def scene_memory(root: Path, renderers, workers, gl_workers, cubemaps: int = 2, 
         results["cold"]["worker"] = measure("raycast", [paths[0]], 1, cubemaps, empty)["reports"][0][0]
         shutil.rmtree(empty)
     warm([paths[k] for k in range(SCENES)] + [paths["flat"]], cache)
-    results["textures"] = texture_bytes(paths[0], cache)
+    results["textures"], results["texture_px"] = texture_bytes(paths[0], cache), texture
     for renderer in renderers:
         counts = workers if renderer == "raycast" else gl_workers
         for kind in ("textured", "flat"):
@@ -245,8 +245,9 @@ def summary_lines(results: dict, renderers, workers, gl_workers) -> list[tuple[s
     """(measurement, value, target, met: bool or None) rows of ``scene_memory``'s results."""
     tex, mips, count, triangles = results["textures"]
     one_copy = tex + mips
-    rows = [(f"MP3D-size stand-in: {triangles:,} triangles, {count} textures of 2048 px", f"decoded textures "
-             f"{tex / MIB:.0f} MiB + mip levels {mips / MIB:.0f} MiB = {one_copy / MIB:.0f} MiB", "", None)]
+    rows = [(f"MP3D-size stand-in: {triangles:,} triangles, {count} textures of {results['texture_px']} px",
+             f"decoded textures {tex / MIB:.0f} MiB + mip levels {mips / MIB:.0f} MiB = {one_copy / MIB:.0f} MiB",
+             "", None)]
     cold = results.get("cold")
     if cold:
         worker = cold["worker"]

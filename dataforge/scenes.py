@@ -148,12 +148,17 @@ def get_scene(path, up_axis: str = "y") -> Scene:
     file is loaded again. The returned arrays are read-only because every caller (and, mapped, every process)
     shares them.
     """
+    return _cached_scene(*scene_file_key(path), up_axis)
+
+
+def scene_file_key(path) -> tuple[str, int]:
+    """(resolved path, modification time in ns) of a scene file, what ``get_scene`` keys it by: an edited file is
+    another scene. InputError when the file cannot be read."""
     resolved = Path(path).resolve()
     try:
-        mtime_ns = resolved.stat().st_mtime_ns
+        return str(resolved), resolved.stat().st_mtime_ns
     except OSError as err:
         raise InputError(path, "mesh", f"cannot read the mesh file: {err.strerror or err}") from None
-    return _cached_scene(str(resolved), up_axis, mtime_ns)
 
 
 def release_scenes() -> None:
@@ -245,7 +250,7 @@ def _folders(root: Path, depth: int):
 
 
 @functools.lru_cache(maxsize=SCENE_CACHE_SIZE)
-def _cached_scene(path: str, up_axis: str, mtime_ns: int) -> Scene:
+def _cached_scene(path: str, mtime_ns: int, up_axis: str) -> Scene:
     folder = scene_cache.cache_folder()
     if folder is not None and Path(path).suffix.lower() in GLTF_SUFFIXES:
         return _mapped_scene(Path(path), up_axis, folder)

@@ -40,23 +40,15 @@ def _scene(recipe: Recipe, plan: ShardPlan):
 def _renderer(recipe: Recipe, plan: ShardPlan):
     """The worker's renderer for ``plan``'s scene: one scene is kept loaded per worker process."""
     from .render import create_renderer
+    from .scenes import scene_file_key
 
-    key = (_scene_file_key(plan.scene_path), recipe.inputs.up_axis, recipe.renderer.name,
+    key = (scene_file_key(plan.scene_path), recipe.inputs.up_axis, recipe.renderer.name,
            json.dumps(recipe.renderer.settings, sort_keys=True))
     if _worker_renderer.get("key") != key:
         release_scene()  # before the next one loads: a worker never holds two scenes' textures
         renderer = create_renderer(recipe.renderer.name, _scene(recipe, plan), **recipe.renderer.settings)
         _worker_renderer.update(key=key, renderer=renderer)  # a failed start leaves none cached
     return _worker_renderer["renderer"]
-
-
-def _scene_file_key(path) -> tuple:
-    """A scene file as ``get_scene`` keys it (resolved path, modification time): an edited file is another."""
-    resolved = Path(path).resolve()
-    try:
-        return str(resolved), resolved.stat().st_mtime_ns
-    except OSError:  # get_scene reports it
-        return str(resolved), None
 
 
 def release_scene() -> None:

@@ -6,9 +6,11 @@ same way and none of them touches trimesh.
 """
 from __future__ import annotations
 
+import hashlib
 import logging
 import posixpath
 import re
+import sys
 from contextlib import contextmanager
 
 import functools
@@ -313,7 +315,8 @@ def _mapped_scene(path: Path, up_axis: str, folder: Path) -> Scene:
 
 def _decoded_from(path: Path, up_axis: str) -> dict:
     """What a glTF file's decoded arrays depend on: the file and the files it refers to (path, size,
-    modification time), the up axis, and the versions of dataforge and of the decoding libraries."""
+    modification time), the up axis, the code that decodes them (dataforge's version and the sha256 of the
+    modules, which a source tree's version does not tell apart) and the versions of the decoding libraries."""
     from . import __version__
 
     files = {}
@@ -323,7 +326,19 @@ def _decoded_from(path: Path, up_axis: str) -> dict:
             files[str(file)] = [stat.st_size, stat.st_mtime_ns]
         except OSError:
             files[str(file)] = None  # load_scene reports it
-    return {"files": files, "up_axis": up_axis, "dataforge": __version__, "libraries": _decoder_versions()}
+    return {"files": files, "up_axis": up_axis, "dataforge": [__version__, _decoder_code()],
+            "libraries": _decoder_versions()}
+
+
+@functools.cache
+def _decoder_code() -> str:
+    """sha256 of the modules whose code makes a scene's arrays (this one, gltf, gltf_samplers)."""
+    from . import gltf, gltf_samplers
+
+    digest = hashlib.sha256()
+    for module in (sys.modules[__name__], gltf, gltf_samplers):
+        digest.update(Path(module.__file__).read_bytes())
+    return digest.hexdigest()
 
 
 @functools.cache

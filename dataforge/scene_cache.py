@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
+
 try:
     import fcntl
 except ImportError:  # not POSIX: concurrent writers each write, the last rename wins (same bytes)
@@ -53,6 +55,33 @@ def cache_folder() -> Path | None:
     if setting:
         return Path(setting)
     return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "scenes"
+
+
+def cached_arrays(entry: Path, make) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays (read-only, memory-mapped) and description of ``entry``, made by ``make()`` -> (arrays,
+    description) and written first when the entry is missing or not whole, by one process at a time (the others
+    wait for it, then map what it wrote). InputError naming ``CACHE_ENV`` when the cache cannot be written."""
+    found = read_entry(entry)
+    if found is None:
+        try:
+            with writer_lock(entry):
+                found = read_entry(entry)  # another process may have written it while this one waited
+                if found is None:
+                    write_entry(entry, *make())  # what make() made is freed before it is mapped back
+                    found = read_entry(entry)
+        except OSError as err:
+            raise InputError(entry.parent, CACHE_ENV, f"cannot write the decoded-scene cache: {err.strerror or err}; "
+                                                      f"set {CACHE_ENV} to another folder, or to {OFF}") from None
+    if found is None:
+        raise InputError(entry, CACHE_ENV, f"the decoded-scene cache entry does not read back as written (set "
+                                           f"{CACHE_ENV}={OFF} to build without the cache)")
+    return found
+
+
+def derived_entry(entry: Path, name: str) -> Path:
+    """The entry of arrays made from those of ``entry`` (a renderer's tables of the scene), called ``name``:
+    it names what made them (their code's hash), so that other code makes another entry."""
+    return entry.with_name(f"{entry.name.removesuffix(SUFFIX)}-{name}{SUFFIX}")
 
 
 def entry_path(folder: Path, identity: dict) -> Path:

@@ -69,10 +69,13 @@ class MeshPart:
 
 @dataclass
 class Scene:
-    """A loaded scene: its ``parts`` and the ``path`` it came from (for error messages and cache keys)."""
+    """A loaded scene: its ``parts`` and the ``path`` it came from (for error messages and cache keys);
+    ``cache_entry`` the decoded-scene cache entry its arrays are mapped from (None: not cached, and for a Scene
+    made of other parts), next to which a renderer may keep tables of its own (``scene_cache.derived_entry``)."""
 
     parts: list[MeshPart]
     path: str = ""
+    cache_entry: Path | None = None
 
     @property
     def bounds(self) -> np.ndarray:
@@ -293,24 +296,8 @@ def _mapped_scene(path: Path, up_axis: str, folder: Path) -> Scene:
     _up_axis_rotation(path, up_axis)
     _check_mesh_file(path)
     entry = scene_cache.entry_path(folder, _decoded_from(path, up_axis))
-    found = scene_cache.read_entry(entry)
-    if found is None:
-        try:
-            with scene_cache.writer_lock(entry):
-                found = scene_cache.read_entry(entry)  # another process may have written it while this one waited
-                if found is None:
-                    scene = load_scene(path, up_axis)
-                    scene_cache.write_entry(entry, *_scene_arrays(scene))
-                    del scene  # freed before it is mapped back: one copy at a time
-                    found = scene_cache.read_entry(entry)
-        except OSError as err:
-            raise InputError(folder, scene_cache.CACHE_ENV, f"cannot write the decoded-scene cache: "
-                             f"{err.strerror or err}; set {scene_cache.CACHE_ENV} to another folder, or to "
-                             f"{scene_cache.OFF}") from None
-    if found is None:
-        raise InputError(path, "mesh", f"the decoded-scene cache entry {entry} does not read back as written "
-                                       f"(set {scene_cache.CACHE_ENV}=off to build without the cache)")
-    return _scene_from_arrays(*found, str(path))
+    arrays, description = scene_cache.cached_arrays(entry, lambda: _scene_arrays(load_scene(path, up_axis)))
+    return _scene_from_arrays(arrays, description, str(path), entry)
 
 
 def _decoded_from(path: Path, up_axis: str) -> dict:
@@ -368,14 +355,14 @@ def _scene_arrays(scene: Scene) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, {"parts": parts}
 
 
-def _scene_from_arrays(arrays: dict[str, np.ndarray], description: dict, path: str) -> Scene:
+def _scene_from_arrays(arrays: dict[str, np.ndarray], description: dict, path: str, entry: Path) -> Scene:
     parts = []
     for index, spec in enumerate(description["parts"]):
         chain = tuple(arrays[f"{index}.mip{level}"] for level in range(1, spec["mip_levels"] + 1))
         parts.append(MeshPart(**{name: arrays.get(f"{index}.{name}") for name in _PART_ARRAYS},
                               name=spec["name"], texture_sampler=spec["sampler"],
                               texture_mips=list(chain[:spec["own_mips"]]) or None, mip_levels=chain or None))
-    return Scene(parts=parts, path=path)
+    return Scene(parts=parts, path=path, cache_entry=entry)
 
 
 def _up_axis_rotation(path, up_axis: str) -> np.ndarray:

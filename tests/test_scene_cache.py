@@ -111,8 +111,8 @@ def test_a_build_with_a_warm_cache_writes_the_bytes_of_one_with_a_cold_cache_and
     for name in ("cold", "warm", "off"):
         (tmp_path / name).mkdir()
     cold = build(small_recipe(tmp_path / "cold"), limit=2, progress=False)
-    (entry,) = entries(cache)
-    written = entry.stat()
+    written = {entry: (entry.stat().st_ino, entry.stat().st_mtime_ns) for entry in entries(cache)}
+    assert len(written) == 2  # the scene's arrays, the raycast renderer's tables
     worker.release_scene()  # as a fresh worker process: nothing held in memory
 
     def no_decoding(*args, **kwargs):
@@ -125,8 +125,7 @@ def test_a_build_with_a_warm_cache_writes_the_bytes_of_one_with_a_cold_cache_and
     worker.release_scene()
     uncached = build(small_recipe(tmp_path / "off"), limit=2, progress=False)
     assert warm.content_hash == cold.content_hash == uncached.content_hash
-    assert entries(cache) == [entry]  # the build without the cache wrote none
-    assert (entry.stat().st_ino, entry.stat().st_mtime_ns) == (written.st_ino, written.st_mtime_ns)
+    assert {entry: (entry.stat().st_ino, entry.stat().st_mtime_ns) for entry in entries(cache)} == written
 
 
 def test_a_worker_lets_go_of_a_scene_before_it_loads_the_next(cache, tmp_path):
@@ -167,3 +166,24 @@ def test_a_cache_folder_that_cannot_be_written_is_a_one_line_error_naming_the_se
     with pytest.raises(InputError, match=f"{scene_cache.CACHE_ENV}: cannot write the decoded-scene cache: .*"
                                          f"set {scene_cache.CACHE_ENV} to another folder, or to off"):
         get_scene(house)
+
+
+def test_the_raycast_shading_tables_are_shared_through_the_cache_and_render_the_same(cache, tmp_path):
+    from dataforge.geometry import Pose
+    from dataforge.panorama import cubemap_views
+    from dataforge.render import create_renderer
+
+    house = write_house(tmp_path / "house.glb", seed=1)
+    views = cubemap_views(Pose([1.0, 0.0, 1.0], 0.4), 32, 1.25)
+    with create_renderer("raycast", load_scene(house)) as uncached:
+        expected = uncached.render(views)
+    scene = get_scene(house)
+    with create_renderer("raycast", scene) as first:  # writes the tables next to the scene's entry
+        first.render(views)
+    assert len(entries(cache)) == 2
+    with create_renderer("raycast", scene) as second:
+        tables = second._colors
+        assert not tables.face_affine.flags.owndata and not tables.face_affine.flags.writeable  # mapped
+        got = second.render(views)
+    np.testing.assert_array_equal(got[0], expected[0])
+    np.testing.assert_array_equal(got[1], expected[1])

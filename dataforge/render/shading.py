@@ -7,10 +7,14 @@ per hit from its ray cone.
 """
 from __future__ import annotations
 
+import functools
+import hashlib
+from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
 
+from .. import scene_cache
 from ..errors import InputError
 from ..geometry import Camera
 from ..scenes import MeshPart, Scene
@@ -125,7 +129,8 @@ class RayCones(NamedTuple):
 class SceneColors:
     """Colour of any surface point of a scene, addressed as (part, triangle, Embree hit coordinates).
 
-    Built once per scene: every triangle stores its colour attribute (uv for textured parts, RGB otherwise) as
+    Built once per scene (the per-triangle tables once per machine for a scene in the decoded-scene cache, see
+    ``shared_face_tables``): every triangle stores its colour attribute (uv for textured parts, RGB otherwise) as
     the affine map a + u (b - a) + v (c - a) of the hit coordinates (u, v), so shading N hits takes three
     gathers, four array operations and one texture-filtering call per texture and mip level seen. With
     ``texture_lod`` each textured triangle also stores its unit normal divided by its level-0 texels per metre
@@ -136,29 +141,16 @@ class SceneColors:
     def __init__(self, scene: Scene, texture_lod: bool = True):
         parts = scene.parts
         self.face_offsets = np.cumsum([0] + [len(p.faces) for p in parts]).astype(np.int64)
-        corners = np.zeros((int(self.face_offsets[-1]), 3, 3), np.float32)  # uv fills the first 2 channels
-        face_texture = np.full(len(corners), -1, np.int32)
-        self.textures: list[MipTexture] = []
-        self.footprint_normals = np.zeros((len(corners), 3), np.float32) if texture_lod else None
-        for part, start in zip(parts, self.face_offsets):
-            faces = slice(start, start + len(part.faces))
-            if is_textured(part):
-                corners[faces, :, :2] = part.uv[part.faces]
-                face_texture[faces] = len(self.textures)
-                self.textures.append(MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler,
-                                                mipmaps=texture_lod, own_levels=part.texture_mips or (),
-                                                chain=part.mip_levels))
-                if texture_lod:
-                    self.footprint_normals[faces] = footprint_normals(part)
-            else:
-                corners[faces] = part_vertex_rgb(part)[part.faces]
-        # (3, F, 3): value at corner a, then b - a and c - a, each contiguous for fast gathers.
-        self.face_affine = np.stack([corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]])
+        self.textures = [MipTexture(np.ascontiguousarray(part.texture, dtype=np.uint8), part.sampler,
+                                    mipmaps=texture_lod, own_levels=part.texture_mips or (), chain=part.mip_levels)
+                         for part in parts if is_textured(part)]
+        tables = shared_face_tables(scene, texture_lod)
+        self.face_affine, self.footprint_normals = tables["face_affine"], tables.get("footprint_normals")
         # Hits sort by a key (texture + 1) * slots + slot (slot: see lod_slots), so each texture level's hits are
         # one contiguous run; int16 keys sort by radix, several times faster than int32.
         self.slots = max((texture.top for texture in self.textures), default=0) + 2
         self.key_dtype = np.int16 if (len(self.textures) + 1) * self.slots < 2 ** 15 else np.int32
-        self.face_texture = (face_texture + 1).astype(self.key_dtype)  # 0 = untextured
+        self.face_texture = tables["face_texture"].astype(self.key_dtype)  # 0 = untextured
         columns = zip((0, False, 0.0, False), *((t.top, t.nearest_levels, t.magnify_below, t.split_magnified)
                                                   for t in self.textures))
         self._samplers = tuple(_per_texture(list(values), dtype)
@@ -231,6 +223,53 @@ class SceneColors:
         values += along_ac
         values += np.take(a, faces, axis=0)
         return values
+
+
+def shared_face_tables(scene: Scene, texture_lod: bool) -> dict[str, np.ndarray]:
+    """``face_tables`` of ``scene``, memory-mapped from the decoded-scene cache (written next to the scene's
+    entry by the first process that needs them, named by this module's code) when the scene is cached there:
+    one copy per machine, as the scene's textures."""
+    if scene.cache_entry is None:
+        return face_tables(scene, texture_lod)
+    name = f"shading-{'lod' if texture_lod else 'nolod'}-{_code_digest()}"
+    entry = scene_cache.derived_entry(Path(scene.cache_entry), name)
+    return scene_cache.cached_arrays(entry, lambda: (face_tables(scene, texture_lod), {}))[0]
+
+
+def face_tables(scene: Scene, texture_lod: bool) -> dict[str, np.ndarray]:
+    """Per triangle of the scene, parts one after another: "face_affine" (3, F, 3) float32, the colour
+    attribute at corner a, then b - a and c - a (uv in the first 2 channels of a textured part's); "face_texture"
+    (F,) int32, 1 + the index of the part's texture among the textured parts, 0 untextured; with
+    ``texture_lod`` "footprint_normals" (F, 3) float32 (``footprint_normals``; 0 on untextured parts)."""
+    parts = scene.parts
+    count = sum(len(p.faces) for p in parts)
+    corners = np.zeros((count, 3, 3), np.float32)
+    face_texture = np.zeros(count, np.int32)
+    normals = np.zeros((count, 3), np.float32) if texture_lod else None
+    start, textures = 0, 0
+    for part in parts:
+        faces = slice(start, start + len(part.faces))
+        start += len(part.faces)
+        if is_textured(part):
+            corners[faces, :, :2] = part.uv[part.faces]
+            textures += 1
+            face_texture[faces] = textures
+            if texture_lod:
+                normals[faces] = footprint_normals(part)
+        else:
+            corners[faces] = part_vertex_rgb(part)[part.faces]
+    # Each of a, b - a, c - a contiguous, for fast gathers.
+    tables = {"face_affine": np.stack([corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]]),
+              "face_texture": face_texture}
+    if texture_lod:
+        tables["footprint_normals"] = normals
+    return tables
+
+
+@functools.cache
+def _code_digest() -> str:
+    """sha256 (16 hex digits) of this module, which makes the face tables: other code, other tables."""
+    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]
 
 
 def _per_texture(values: list, dtype) -> np.ndarray:

@@ -15,6 +15,7 @@ from pathlib import Path
 from . import __version__
 from .errors import InputError
 from .recipe import Recipe
+from .scene_cache import cache_root
 from .shards import file_sha256
 
 BUILT_IN_FORMATS = ("r2r_ce", "rxr_ce", "jsonl")
@@ -31,8 +32,8 @@ class Inputs:
 
 
 def synthetic_cache_dir() -> Path:
-    """Where generated demo houses and episodes are kept: $DATAFORGE_CACHE or ~/.cache/dataforge."""
-    return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "synthetic"
+    """Where generated demo houses and episodes are kept: ``synthetic`` under ``scene_cache.cache_root()``."""
+    return cache_root() / "synthetic"
 
 
 def _synthetic_bundle(synthetic, episodes: int) -> tuple[Path, Path]:

@@ -47,14 +47,18 @@ SUFFIX = ".arrays"
 log = logging.getLogger(__name__)
 
 
+def cache_root() -> Path:
+    """Where dataforge keeps what it makes once per machine (the demo bundle, decoded scenes): $DATAFORGE_CACHE
+    or ~/.cache/dataforge."""
+    return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge"))
+
+
 def cache_folder() -> Path | None:
     """The folder of the decoded-scene cache (see the module docstring); None when it is turned off."""
     setting = os.environ.get(CACHE_ENV, "")
     if setting.strip().lower() == OFF:
         return None
-    if setting:
-        return Path(setting)
-    return Path(os.environ.get("DATAFORGE_CACHE", Path.home() / ".cache" / "dataforge")) / "scenes"
+    return Path(setting) if setting else cache_root() / "scenes"
 
 
 def cached_arrays(entry: Path, make) -> tuple[dict[str, np.ndarray], dict]:

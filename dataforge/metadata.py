@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 
+from .balance import BALANCE_FILE, write_balance
 from .description import INFO, DatasetDescription
 from .output_folder import CARD_FILE, MANIFEST_FILE
 from .recipe import Recipe
@@ -19,7 +20,7 @@ def dataset_hash(records: list[dict]) -> str:
 
 
 def _recovery_totals(records: list[dict]) -> dict:
-    """The shards' recovery counts added up (``dropped`` per reason)."""
+    """The shards' recovery counts added up (``dropped`` per reason; lists joined)."""
     totals: dict = {}
     for record in records:
         for key, value in record.get("recovery", {}).items():
@@ -27,6 +28,8 @@ def _recovery_totals(records: list[dict]) -> dict:
                 merged = totals.setdefault(key, {})
                 for reason, count in value.items():
                     merged[reason] = merged.get(reason, 0) + count
+            elif isinstance(value, list):  # lines naming episodes: sorted, whatever order the shards finished in
+                totals[key] = sorted(totals.get(key, []) + value)
             else:
                 totals[key] = totals.get(key, 0) + value
     return totals
@@ -37,14 +40,15 @@ def _tables(records: list[dict]) -> list[str]:
     return list(dict.fromkeys(table for record in records for table in record["files"]))
 
 
-def _split_files(recipe: Recipe, records: list[dict]) -> dict | None:
-    """{table: {split: [file]}} of a build of several splits (``inputs.splits``), in shard order; None
-    otherwise. Every split is listed, also one whose episodes were all skipped (with no files)."""
-    if not recipe.inputs.splits:
-        return None
+def _split_files(recipe: Recipe, records: list[dict]) -> dict:
+    """{table: {split: [file]}}, in shard order: the episode splits are the Hugging Face splits, with one
+    name everywhere (rows' ``split``, the card, ``dataforge.open(split=...)``). Every split of the recipe is
+    listed, also one whose episodes were all skipped (with no files)."""
     ordered = sorted(records, key=lambda r: r["index"])
+    # a custom reader may give episodes splits of their own, beside the recipe's
+    splits = dict.fromkeys([*recipe.inputs.split_names, *(r["split"] for r in ordered)])
     return {table: {split: [r["files"][table]["path"] for r in ordered if r["split"] == split]
-                    for split in recipe.inputs.splits} for table in _tables(records)}
+                    for split in splits} for table in _tables(records)}
 
 
 def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[dict], digest: str,
@@ -68,9 +72,15 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
     if recipe.recovery.enabled:
         recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
     devices = tuple(sorted({r["device"] for r in records if r.get("device")}))
+    balance = None
+    if recipe.rebalance.by != "none":
+        storage.check_inside(BALANCE_FILE)
+        steps = [r["files"]["steps"]["path"] for r in sorted(records, key=lambda r: r["index"])]
+        balance = write_balance(storage, steps, recipe.rebalance)
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
-                                               variant=variant, recovery=recovery,
-                                               split_files=_split_files(recipe, records), devices=devices)
+                                               variant=variant, recovery=recovery, balance=balance,
+                                               split_files=_split_files(recipe, records), devices=devices,
+                                               skipped_episodes=len(all_skipped))
     for name in (MANIFEST_FILE, INFO, CARD_FILE):
         storage.check_inside(name)
     description.write(storage)

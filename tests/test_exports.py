@@ -93,9 +93,11 @@ def test_lerobot_export_loads_as_lerobot_reads_it(eco_cubemap, steps, tmp_path):
         assert np.allclose(item["observation.images.rgb"], decode_image(step["rgb"]["bytes"]).transpose(2, 0, 1) / 255)
         assert np.allclose(item["observation.state"], [*step["position"], step["yaw"]], atol=1e-6)
         label = step["actions"][0]
-        assert item["action"] == [{"stop": 0, "forward": 1, "left": 2, "right": 3}[label["kind"]],
-                                  label["amount"] or 0.0]
+        assert item["action"] == {"stop": 0, "forward": 1, "left": 2, "right": 3}[label["kind"]]
+        assert info["features"]["action"]["labels"][item["action"]] == label["kind"]
+        assert item["action.amount"] == (label["amount"] or 0.0)
     assert info["splits"] == {"demo": "0:2"}
+    assert info["features"]["action"]["dtype"] == "int64" and hf.features["action"].dtype == "int64"
     assert info["features"]["observation.images.rgb"]["shape"] == (36, 48, 3)
 
     pixels = np.stack([decode_image(s["rgb"]["bytes"]) for s in steps]) / 255.0
@@ -223,6 +225,62 @@ def test_streamvln_export_loads_as_vln_action_dataset_reads_it(eco_frames, steps
             assert Path(video, "rgb", video_files[start]).read_bytes() == step["rgb"]["bytes"]
 
 
+def test_lerobot_export_has_a_frame_per_primitive_action_where_the_build_has_table_frames(eco_merged_frames,
+                                                                                        tmp_path, capsys):
+    frames = table_rows(eco_merged_frames, "frames", ["episode_id", "frame_index", "action", "position",
+                                                      "rotation", "rgb", "depth_mm", "instruction"])
+    code, _, out = run_cli(capsys, "-q", "export", eco_merged_frames, "--to", "lerobot", tmp_path / "lerobot",
+                           "--fps", "5")
+    info, tasks, episodes, stats, hf = lerobot_load(tmp_path / "lerobot", tmp_path / "hf_cache")
+
+    assert code == 0 and "one per primitive action" in out
+    assert len(hf) == info["total_frames"] == len(frames) and info["fps"] == 5
+    assert info["features"]["action"]["labels"][:4] == ["stop", "forward", "left", "right"]
+    assert "action.amount" not in info["features"]
+    assert info["features"]["observation.images.depth"]["dtype"] == "image"
+    for i, frame in enumerate(frames):
+        item = lerobot_item(tasks, hf, i)
+        assert item["frame_index"] == frame["frame_index"] and item["timestamp"] == pytest.approx(frame["frame_index"] / 5)
+        nxt = frames[i + 1] if i + 1 < len(frames) else None
+        # the primitive taken at this frame is the one that led to the next frame; the last frame's is stop
+        taken = nxt["action"] if nxt is not None and nxt["episode_id"] == frame["episode_id"] else 0
+        assert item["action"] == taken and isinstance(item["action"], int)
+        assert np.allclose(item["observation.state"][:3], frame["position"], atol=1e-6)
+        assert np.allclose(item["observation.images.rgb"], decode_image(frame["rgb"]["bytes"]).transpose(2, 0, 1) / 255)
+        depth = np.asarray(hf[i]["observation.images.depth"])
+        assert depth.shape == (36, 48) and np.array_equal(depth, decode_image(frame["depth_mm"]["bytes"]))
+    ends = [i for i, f in enumerate(frames) if i + 1 == len(frames) or frames[i + 1]["episode_id"] != f["episode_id"]]
+    assert [hf[i]["action"] for i in ends] == [0, 0]
+    assert sorted(set(hf["action"])) == [0, 1, 2, 3]
+    # the depth is the scene's, in millimetres: metres in the sensor's range, 0 only where no surface was hit
+    all_depth = np.stack([decode_image(f["depth_mm"]["bytes"]) for f in frames])
+    assert all_depth.dtype == np.uint16 and 100 < np.median(all_depth[all_depth > 0]) < 20_000
+
+
+def test_navila_history_is_a_frame_after_every_primitive_action(eco_merged_frames, tmp_path):
+    steps = table_rows(eco_merged_frames, "steps", ["sample_id", "episode_id", "step", "actions"])
+    frames = table_rows(eco_merged_frames, "frames", ["episode_id", "frame_index", "step", "rgb"])
+    export(eco_merged_frames, "navila", tmp_path / "navila", progress=False)
+    image_folder = tmp_path / "navila" / "demo"
+    records = json.loads((image_folder / "annotations.json").read_text())
+
+    assert [r["sample_id"] for r in records] == [s["sample_id"] for s in steps]
+    for record, step in zip(records, steps):
+        mine = [f for f in frames if f["episode_id"] == step["episode_id"]]
+        start = min(f["frame_index"] for f in mine if f["step"] == step["step"])  # where the merged step begins
+        labels = [s["actions"][0] for s in steps if s["episode_id"] == step["episode_id"]][:step["step"]]
+        assert start == len(primitive_actions(labels))  # the primitives of the steps before it
+        assert [Path(image_folder, p).read_bytes() for p in record["frames"]] == \
+            [f["rgb"]["bytes"] for f in mine[:start + 1]]
+        assert record["image"] == record["frames"][-1]
+    # LazyVLNCEDataset.lengths / modality_lengths (llava/data/dataset.py, same commit): multimodal records
+    lengths = [sum(len(c["value"].split()) for c in r["conversations"]) + (128 if "image" in r else 0) for r in records]
+    modality = [sum(len(c["value"].split()) for c in r["conversations"]) * (1 if "image" in r else -1)
+                for r in records]
+    assert all(length > 128 for length in lengths) and all(m > 0 for m in modality)
+    assert len(records[-1]["frames"]) == sum(f["episode_id"] == steps[-1]["episode_id"] for f in frames)
+
+
 def test_rows_at_every_frame_export_a_sample_per_frame(eco_frames, tmp_path):
     rows = table_rows(eco_frames, "steps", ["sample_id", "episode_id", "frame_index", "rgb"])
     export(eco_frames, "navila", tmp_path / "navila", progress=False)
@@ -262,9 +320,101 @@ def test_each_split_is_a_lerobot_split_and_a_navila_folder(eco_waypoints, tmp_pa
 
 
 # ---------------------------------------------------------------------------------------------------------
+# InternNav
+def internnav_keys(dataset_path: Path) -> list[str]:
+    """InternRobotics/InternNav e0fa33a8e0dabe5333788f0f59bd492a8c5a7a18 internnav/utils/lerobot_as_lmdb.py
+    ``LerobotAsLmdb.get_all_keys``: ``<scene>_<chunk>_<episode>`` for each data/chunk-*/episode_*.parquet."""
+    keys = []
+    for scan in os.listdir(dataset_path):
+        for scene_index in os.listdir(os.path.join(dataset_path, scan)):
+            data_dir = os.path.join(dataset_path, scan, scene_index, "data")
+            for chunk_dir in os.listdir(data_dir):
+                if chunk_dir.startswith("chunk-"):
+                    for file in os.listdir(os.path.join(data_dir, chunk_dir)):
+                        if file.startswith("episode_") and file.endswith(".parquet"):
+                            episode_idx = int(file.split("_")[1].split(".")[0])
+                            keys.append("{}_{:03d}_{:06d}".format(scene_index, int(chunk_dir.split("-")[1]),
+                                                                  episode_idx))
+    return keys
+
+
+def internnav_data(dataset_path: Path, key: str) -> dict:
+    """``LerobotAsLmdb.get_data_by_key`` (same file and commit): the parquet's columns, the tasks of the
+    episode's task range in episodes_stats.jsonl, the rgb and depth npy stacks."""
+    import pandas as pd
+
+    parts = key.split("_")
+    scene_index, chunk_idx, episode_idx = "_".join(parts[:-2]), int(parts[-2]), int(parts[-1])
+    dataset_name = next(dn for dn in os.listdir(dataset_path) if scene_index in os.listdir(dataset_path / dn))
+    base = dataset_path / dataset_name / scene_index
+    chunk = "chunk-{:03d}".format(chunk_idx)
+    df = pd.read_parquet(base / "data" / chunk / "episode_{:06d}.parquet".format(episode_idx))
+    task_min = task_max = 0
+    for line in (base / "meta" / "episodes_stats.jsonl").read_text().splitlines():
+        stats_data = json.loads(line.strip())
+        if stats_data.get("episode_index") == episode_idx:
+            task_min, task_max = stats_data["task_index"]["min"], stats_data["task_index"]["max"]
+            break
+    tasks = [json.loads(line) for line in (base / "meta" / "tasks.jsonl").read_text().splitlines()]
+    episodes_in_json = [t for t in tasks if t.get("task_index") is not None and task_min <= t["task_index"] <= task_max]
+    video = base / "videos" / chunk
+    return {
+        "camera": {k: np.array(df[f"observation.camera_{k}"].tolist()) for k in ("position", "orientation", "yaw")},
+        "robot": {k: np.array(df[f"observation.robot_{k}"].tolist()) for k in ("position", "orientation", "yaw")},
+        "progress": np.array(df["observation.progress"].tolist()), "step": np.array(df["observation.step"].tolist()),
+        "action": df["observation.action"].tolist(), "episodes_in_json": episodes_in_json,
+        "finish_status": episodes_in_json[-1].get("finish_status"),
+        "rgb": np.load(video / "observation.images.rgb" / "episode_{:06d}.npy".format(episode_idx)),
+        "depth": np.load(video / "observation.images.depth" / "episode_{:06d}.npy".format(episode_idx)),
+    }
+
+
+def test_internnav_export_reads_as_lerobot_as_lmdb_reads_it(eco_merged_frames, tmp_path, capsys):
+    from dataforge.geometry import quaternion_to_yaw
+
+    frames = table_rows(eco_merged_frames, "frames", ["episode_id", "scene_id", "instruction", "frame_index",
+                                                      "action", "position", "rotation", "rgb", "depth_mm"])
+    code, _, out = run_cli(capsys, "-q", "export", eco_merged_frames, "--to", "internnav", tmp_path / "inav")
+    root = tmp_path / "inav" / "demo"  # one root per split, the dataset's folder in it
+    keys = internnav_keys(root)
+
+    assert code == 0 and out.startswith("InternNav (LeRobot v2.1 per scene): 2 episodes in 1 scene folder(s)")
+    assert sorted(keys) == ["house_0_000_000000", "house_0_000_000001"]
+    for key, episode_id in zip(sorted(keys), ("1", "2")):
+        data = internnav_data(root, key)
+        mine = [f for f in frames if f["episode_id"] == episode_id]
+        assert data["finish_status"] == "success"
+        assert [t["instruction_text"] for t in data["episodes_in_json"]] == [mine[0]["instruction"]]
+        # CMALerobotDataset / base.py _create_new_data: gt_actions = action, prev_actions = [0] + action[:-1]
+        gt_actions = np.array(data["action"])
+        assert gt_actions.tolist() == [f["action"] for f in mine[1:]] + [0]
+        assert np.concatenate([[0], gt_actions[:-1]]).tolist() == [0] + [f["action"] for f in mine[1:]]
+        assert np.array_equal(data["rgb"], np.stack([decode_image(f["rgb"]["bytes"]) for f in mine]))
+        depth = np.expand_dims(data["depth"], -1)  # [N, H, W] -> [N, H, W, 1], as _create_new_data does
+        assert depth.shape == (len(mine), 36, 48, 1) and depth.dtype == np.float32
+        assert np.allclose(data["depth"], np.stack([decode_image(f["depth_mm"]["bytes"]) for f in mine]) / 1000)
+        assert np.allclose(data["robot"]["position"], [f["position"] for f in mine])
+        assert np.allclose(data["camera"]["position"], [[x, y + 1.25, z] for x, y, z in (f["position"] for f in mine)])
+        assert np.allclose(data["robot"]["yaw"], [quaternion_to_yaw(f["rotation"]) for f in mine])
+        assert np.allclose(data["camera"]["orientation"], data["robot"]["orientation"])  # a level camera
+        assert data["step"].tolist() == list(range(len(mine)))
+        assert data["progress"][0] == 0 and data["progress"][-1] == 1 and np.all(np.diff(data["progress"]) > 0)
+
+
+def test_internnav_refuses_a_build_without_depth(eco_frames, tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "export", eco_frames, "--to", "internnav", tmp_path / "out")
+    assert code == 2 and err == [f"dataforge: error: {eco_frames / 'meta/info.json'}: tables.frames.features."
+                                 "depth_mm: missing: InternNav reads a depth image per frame; rebuild with "
+                                 "`depth: {raw_mm: true}`"]
+    code, err, _ = run_cli(capsys, "export", eco_frames, "--to", "navila", tmp_path / "out", "--fps", "5")
+    assert code == 2 and err == ["dataforge: error: --fps: the navila export takes no fps"]
+    assert os.listdir(tmp_path) == []
+
+
+# ---------------------------------------------------------------------------------------------------------
 # What every export promises
 @pytest.mark.parametrize("fmt, build", [("lerobot", "eco_cubemap"), ("navila", "eco_cubemap"),
-                                        ("streamvln", "eco_frames")])
+                                        ("streamvln", "eco_frames"), ("internnav", "eco_merged_frames")])
 def test_export_is_deterministic_and_refuses_an_existing_out(fmt, build, tmp_path, capsys, request):
     dataset = request.getfixturevalue(build)
     first, second = tmp_path / "a", tmp_path / "b"
@@ -344,3 +494,24 @@ def test_an_exporter_plugin_is_found_by_its_entry_point(eco_cubemap, tmp_path, m
         sys.modules.pop("ids_export", None)
     assert code == 0 and out.startswith("114 ids ->")
     assert (tmp_path / "ids" / "ids.txt").read_text().splitlines()[0] == "demo/1/0"
+
+
+def test_internnav_camera_orientation_is_the_robot_heading_then_the_camera_pitch(eco_merged_frames, tmp_path):
+    import dataclasses
+
+    import pandas as pd
+    from scipy.spatial.transform import Rotation
+
+    from dataforge.description import DatasetDescription
+    from dataforge.exports.internnav import export as internnav_export
+
+    description = DatasetDescription.read(eco_merged_frames)
+    camera = {**description.recipe["camera"], "pitch_deg": -30.0}  # a camera looking 30 degrees down
+    tilted = dataclasses.replace(description, recipe={**description.recipe, "camera": camera})
+    internnav_export(eco_merged_frames, tilted, tmp_path, False)
+    df = pd.read_parquet(tmp_path / "demo" / "demo" / "house_0" / "data" / "chunk-000" / "episode_000000.parquet")
+    robot, cam = (np.array(df[f"observation.{k}_orientation"].tolist()) for k in ("robot", "camera"))
+    expected = (Rotation.from_quat(robot) * Rotation.from_euler("x", -30, degrees=True)).as_quat()
+    assert np.allclose(np.abs(np.sum(cam * expected, axis=1)), 1.0)  # the same rotation (q and -q alike)
+    forward = Rotation.from_quat(cam).apply([0.0, 0.0, -1.0])
+    assert np.allclose(forward[:, 1], -0.5)  # looking down 30 degrees: sin(-30) of the view is vertical

@@ -25,6 +25,17 @@ from dataforge.scenes import SCENE_CACHE_SIZE, Scene
 HEIGHT_SPACING = 0.1   # metres between the heights at which clearance is measured
 BISECTIONS = 6         # halvings that locate the contact point of a blocked step (to ~1 mm)
 TOLERANCE = 1e-5       # metres of float32 noise allowed in clearance and height comparisons
+MAX_SLOPE_DEG = 45.0   # steepest surface the body stands on (habitat-sim's NavMeshSettings.agent_max_slope)
+# the axes and the cube's diagonals, for telling a point inside geometry from one in free space
+PROBE_DIRECTIONS = np.vstack([np.vstack([np.eye(3), -np.eye(3)]),
+                              np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).reshape(3, -1).T / math.sqrt(3)])
+PROBE_REACH_M = 0.5    # how near the backs of surfaces around a camera inside a mesh are
+# where rays straight down start around a camera, in body radii: the axis and four points half a radius off
+DOWN_OFFSETS = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [-0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, -0.5]])
+# metres a pose's feet may be under the floor (habitat's navmesh follows the surface within 0.2 m, its
+# detail_sample_max_error, and runs under stair nosings) before the floor counts as above its knees
+FLOOR_SLACK_M = 0.2
+LAYER_GAP = 1e-3       # metres below a surface that the search for the next one down starts
 
 
 def body_heights(body: AgentConfig) -> np.ndarray:
@@ -60,7 +71,7 @@ class Collider:
     """
 
     def __init__(self, scene: Scene, body: AgentConfig = AgentConfig(), threads: int = 1):
-        self.body = body
+        self.scene, self.body = scene, body
         self.threads = int(threads)
         self._scene = raycasting_scene(scene)
         self._heights = body_heights(body)
@@ -84,6 +95,21 @@ class Collider:
         found = distance[rows, nearest]
         return found, np.where(np.isfinite(found)[:, None], closest[rows, nearest], np.nan)
 
+    def fits(self, feet) -> np.ndarray:
+        """(N,) bool: the body standing at each of ``feet`` (N, 3) has no geometry nearer its axis than
+        ``radius_m`` (``clearance`` >= radius). Where nothing is inside the sphere around the body's
+        cylinder one distance query tells; ``clearance`` is asked only elsewhere (near walls)."""
+        feet = np.asarray(feet, dtype=np.float64).reshape(-1, 3)
+        body = self.body
+        middle = feet + [0.0, (body.max_climb_m + body.height_m) / 2, 0.0]
+        reach = math.hypot(body.radius_m, (body.height_m - body.max_climb_m) / 2)
+        distance = self._scene.compute_distance(o3d.core.Tensor(middle.astype(np.float32)),
+                                                nthreads=self.threads).numpy()
+        fits = distance > reach + TOLERANCE
+        near = np.flatnonzero(~fits)
+        fits[near] = self.clearance(feet[near])[0] >= body.radius_m - TOLERANCE
+        return fits
+
     def floor_heights(self, points) -> np.ndarray:
         """(N,) height of the floor under each point (N, 3) within ``max_climb_m`` above or below it, nan where
         there is none."""
@@ -94,6 +120,62 @@ class Collider:
         rays[:, 4] = -1.0
         t = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)["t_hit"].numpy()
         return np.where(t <= 2.0 * lift, points[:, 1] + lift - t, np.nan)
+
+    def floor_layers(self, columns, top: float, max_slope_deg: float = MAX_SLOPE_DEG) \
+            -> tuple[np.ndarray, np.ndarray]:
+        """Every surface the body could stand on in each vertical column ``columns`` (N, 2) (x, z), from
+        height ``top`` down: (M,) the column index and (M,) the height of each, columns in order and each
+        column's surfaces top down. A surface counts when it faces up (by its winding, as Recast reads it:
+        the top of a ceiling is no floor), no steeper than ``max_slope_deg``, and the next surface above it
+        in the column (the underside of a slab, a table top) is at least ``height_m`` higher, as Recast
+        marks walkable spans; ``clearance`` then says whether the body fits there."""
+        columns = np.asarray(columns, dtype=np.float64).reshape(-1, 2)
+        origins = np.stack([columns[:, 0], np.full(len(columns), top), columns[:, 1]], axis=1)
+        active = np.arange(len(columns))
+        above = np.full(len(columns), np.inf)
+        found_column, found_height = [], []
+        while active.size:
+            rays = np.zeros((active.size, 6), np.float32)
+            rays[:, :3] = origins[active]
+            rays[:, 4] = -1.0
+            hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)
+            t = hit["t_hit"].numpy().astype(np.float64)
+            upright = hit["primitive_normals"].numpy()[:, 1] >= math.cos(math.radians(max_slope_deg))
+            hits = np.isfinite(t)
+            active, t, upright = active[hits], t[hits], upright[hits]
+            height = origins[active, 1] - t
+            keep = upright & (above[active] - height >= self.body.height_m - TOLERANCE)
+            found_column.append(active[keep])
+            found_height.append(height[keep])
+            above[active] = height
+            origins[active, 1] = height - LAYER_GAP  # below the surface, and any triangle sharing the edge hit
+        column, height = np.concatenate(found_column), np.concatenate(found_height)
+        order = np.lexsort((-height, column))
+        return column[order], height[order]
+
+    def inside_geometry(self, cameras, above_feet_m: float) -> np.ndarray:
+        """(N,) bool: each camera (N, 3), ``above_feet_m`` over the feet of its body, is inside the scene's
+        geometry, under all of it, or over feet that stand inside geometry: at least half the
+        PROBE_DIRECTIONS rays from it meet the back of a surface within PROBE_REACH_M (inside a closed mesh;
+        the reach keeps a scene whose triangles all face away, seen from the room, from counting), or none
+        of the DOWN_OFFSETS rays straight down meets anything (under everything: a crack in a mesh lets one
+        through, not five), or every one meets a surface on the body's axis more than ``max_climb_m`` plus
+        FLOOR_SLACK_M over the feet (the body keeps that free wherever it stands). Such a camera renders the
+        inside of a mesh or the underside of a floor, never a view from where the agent stands."""
+        cameras = np.asarray(cameras, dtype=np.float64).reshape(-1, 3)
+        around = np.concatenate(np.broadcast_arrays(cameras[:, None, :], PROBE_DIRECTIONS[None]), axis=2)
+        down = np.concatenate(np.broadcast_arrays(cameras[:, None, :] + self.body.radius_m * DOWN_OFFSETS,
+                                                  np.array([0.0, -1.0, 0.0])), axis=2)
+        rays = np.concatenate([around, down], axis=1).reshape(-1, 6).astype(np.float32)
+        hit = self._scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.threads)
+        t = hit["t_hit"].numpy().astype(np.float64).reshape(len(cameras), -1)
+        normals = hit["primitive_normals"].numpy().reshape(*t.shape, 3)[:, :len(PROBE_DIRECTIONS)]
+        t_around, t_down = t[:, :len(PROBE_DIRECTIONS)], t[:, len(PROBE_DIRECTIONS):]
+        facing = np.einsum("npk,pk->np", normals, PROBE_DIRECTIONS)
+        backs = ((t_around <= PROBE_REACH_M) & (facing > 0)).sum(axis=1)
+        floor = np.where(np.isfinite(t_down), t_down, -np.inf).max(axis=1)   # the farthest: nearest the feet
+        knees = above_feet_m - self.body.max_climb_m - FLOOR_SLACK_M
+        return (2 * backs >= len(PROBE_DIRECTIONS)) | ~np.isfinite(floor) | (floor < knees - TOLERANCE)
 
     def line_of_sight(self, starts, ends) -> np.ndarray:
         """(N,) bool: rays from ``starts`` (N, 3) to ``ends`` (N, 3) at every body height hit nothing. A quick
@@ -227,6 +309,23 @@ class Collider:
             slid = self.sweep(contact[slides], targets)
             contact[slides] = np.where(slid.clear[:, None], slid.end, contact[slides])
         return contact
+
+
+def walk(collider: Collider, start: Pose, actions, forward_step: float, turn_deg: float) -> list[Pose]:
+    """The pose before each of ``actions`` of an agent moving with ``collider`` from ``start`` (its feet put
+    on the floor under it): FORWARD steps over the walkable surface (climbing, sliding or blocked as the body
+    is), LEFT and RIGHT turn, looks and STOP keep the body where it is, as habitat's agent follows its
+    navmesh. ValueError when no floor is within ``max_climb_m`` under the start."""
+    floor = collider.floor_heights(start.position[None])[0]
+    if not np.isfinite(floor):
+        raise ValueError(f"no floor within {collider.body.max_climb_m:g} m under the start "
+                         f"({', '.join(f'{v:.2f}' for v in start.position)}) for the agent to stand on")
+    pose = Pose(np.array([start.position[0], floor, start.position[2]]), start.yaw)
+    poses = [pose]
+    for action in list(actions)[:-1]:
+        pose = collider.step(pose, action, forward_step, turn_deg) if action in (FORWARD, LEFT, RIGHT) else pose
+        poses.append(pose)
+    return poses
 
 
 def _first_false(ok: np.ndarray, first: np.ndarray, counts: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The dataforge benchmark suite: one table of build speed, scaling, memory, renderers and panoramas.
 
-    python benchmarks/run.py            # about 15 minutes on 2 cores
-    python benchmarks/run.py --quick    # about 6 minutes, smaller builds; speed targets not judged
+    python benchmarks/run.py            # about 10 minutes on 2 cores, and 3 more for the MP3D-size memory rows
+    python benchmarks/run.py --quick    # about 5 minutes, smaller builds; speed targets not judged
 
 Builds run the demo house (recipes/demo.yaml at the sizes each row names) in fresh child processes (see
 bench_build.py); progress goes to stderr, the table to stdout. Each speed row says how many cores the build
@@ -299,7 +299,7 @@ def panorama_rows(table: Table, repeat: int) -> None:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="smaller builds, about 6 minutes; speed targets are not judged")
+    parser.add_argument("--quick", action="store_true", help="smaller builds, about 5 minutes; speed targets are not judged")
     parser.add_argument("--keep", action="store_true", help="keep the built datasets and print their folder")
     args = parser.parse_args()
     sizes = QUICK if args.quick else FULL

@@ -1,6 +1,6 @@
-"""The ``dataforge`` command line.
+"""The dataforge command line.
 
-Exit codes: 0 success, 1 a check failed (``validate`` found problems), a full disk (one line naming the folder;
+Exit codes: 0 success, 1 a check failed (validate found problems), a full disk (one line naming the folder;
 a rerun resumes) or an unexpected error, 2 bad input (recipe, episode file, mesh, arguments): one line on stderr
 naming the file and the field, 130 Ctrl-C and 143 SIGTERM (a rerun resumes).
 """
@@ -33,16 +33,18 @@ BUILD_EXAMPLES = """examples:
   dataforge build recipes/demo.yaml                 # the embedded demo house, no downloads
   dataforge build recipes/r2r_ce.yaml --workers 2   # R2R-CE with two worker processes
   dataforge build recipes/demo.yaml --limit 4 --out /tmp/demo4 --overwrite
+  dataforge build recipes/demo.yaml --set camera.width=320 --set depth.encoding=log   # settings changed here
   dataforge build recipes/demo.yaml --out s3://bucket/vln/demo   # object storage (AWS_* variables)
 A rerun on the same folder resumes: finished shards are kept, the rest is rebuilt."""
 
 
-def _cmd_build(args) -> int:
+def _cmd_build(args, recipe=None) -> int:
     _starting(args)
     from .builder import build
 
-    summary = build(args.recipe, out=args.out, workers=args.workers, limit=args.limit, executor=args.executor,
-                    address=args.address, overwrite=args.overwrite, progress=not args.quiet)
+    summary = build(recipe or args.recipe, out=args.out, workers=args.workers, limit=args.limit,
+                    executor=args.executor, address=args.address, overwrite=args.overwrite, progress=not args.quiet,
+                    overrides=None if recipe else _set_options(args, args.recipe))
     stages = ", ".join(f"{name} {secs:.1f}s" for name, secs in summary.timings.items())
     print(f"built {summary.samples} samples from {summary.episodes} episodes in {summary.shards} shards "
           f"({summary.shards_skipped_done} already done) in {summary.seconds:.1f}s "
@@ -50,7 +52,31 @@ def _cmd_build(args) -> int:
     print(f"content hash {summary.content_hash}")
     if summary.skipped_episodes:
         print(f"skipped {len(summary.skipped_episodes)} episodes (listed in meta/manifest.json)")
+    if summary.dagger is not None:
+        from .dagger import summary_line
+        print(f"closed loop: {summary_line(summary.dagger)}; {summary.dagger['policy_observations']} observations "
+              f"in {summary.dagger['policy_calls']} policy calls (table rollouts)")
     return EXIT_OK
+
+
+ROLLOUT_EXAMPLES = """examples:
+  dataforge rollout recipes/demo_dagger.yaml                     # the recipe's dagger.policy, round and filters
+  dataforge rollout recipes/demo_dagger.yaml --policy random --limit 4 --out /tmp/random4
+  dataforge rollout recipes/demo_dagger.yaml --policy mypkg.nav:make_policy --round 1
+Builds the rollouts' rows as a build does (every task, table frames, exports) and table rollouts, one row of
+closed-loop metrics per rollout; prints their summary. The guide: docs, DAgger."""
+
+
+def _cmd_rollout(args) -> int:
+    from .errors import InputError
+    from .recipe import load_recipe
+
+    overrides = {"dagger.policy": args.policy, "dagger.round": args.round}
+    recipe = load_recipe(args.recipe, _set_options(args, args.recipe)
+                         | {k: v for k, v in overrides.items() if v is not None})
+    if not recipe.dagger.enabled:
+        raise InputError(recipe.source, "dagger.policy", "no policy to roll out: set dagger.policy or give --policy")
+    return _cmd_build(args, recipe)
 
 
 VALIDATE_EXAMPLES = """examples:
@@ -84,7 +110,8 @@ def _cmd_ablate(args) -> int:
     from .ablate import ablate
 
     report = ablate(args.spec, workers=args.workers, limit=args.limit, executor=args.executor,
-                    address=args.address, overwrite=args.overwrite, progress=not args.quiet)
+                    address=args.address, overwrite=args.overwrite, progress=not args.quiet,
+                    overrides=_set_options(args, args.spec))
     print(report.markdown())
     print(f"report: {report.ablation.out_dir / 'report.md'}")
     return EXIT_OK
@@ -93,13 +120,17 @@ def _cmd_ablate(args) -> int:
 PREVIEW_EXAMPLES = """examples:
   dataforge preview build/demo                          # middle step of the first episode -> preview.png
   dataforge preview build/demo --sample demo/3/10 -o step10.png
+  dataforge preview build/dagger --map demo/3-d1 -o map.png   # a rollout: who drove, where the expert took over
 The sheet shows the history frames and the current frame, the panorama (RGB above depth) at t and t+1,
 the depth colour scale, the instruction and the next actions; every image at its stored size."""
 
 
 def _cmd_preview(args) -> int:
-    from .preview import default_sample_id, preview
+    from .preview import default_sample_id, map_preview, preview
 
+    if args.map:
+        print(f"{args.map} -> {map_preview(args.dataset, args.output, args.map)}")
+        return EXIT_OK
     sample_id = args.sample or default_sample_id(args.dataset)
     print(f"{sample_id} -> {preview(args.dataset, args.output, sample_id)}")
     return EXIT_OK
@@ -166,22 +197,43 @@ class _Parser(argparse.ArgumentParser):
 
 def _add_run_arguments(command: argparse.ArgumentParser, defaults_from: str, overwrite_help: str) -> None:
     """The options that say how a build runs, shared by ``build`` and ``ablate``."""
-    command.add_argument("--workers", type=_at_least_one, help=f"worker processes (default: {defaults_from} workers)")
+    command.add_argument("--workers", type=_workers, help=f"worker processes, or auto for one per usable core "
+                                                          f"(default: {defaults_from} workers)")
     command.add_argument("--limit", type=_at_least_one, help="build only the first N episodes")
     command.add_argument("--executor", choices=["local", "ray"], help=f"where shards run (default: {defaults_from})")
     command.add_argument("--address", help="Ray cluster address, e.g. auto (with --executor ray)")
     command.add_argument("--overwrite", action="store_true", help=overwrite_help)
+    command.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set_options",
+                         help="set a recipe setting by its dotted key, as if the recipe said so (repeatable; the "
+                              "value is read as YAML: --set camera.width=640 --set inputs.languages=[en-US]); "
+                              "checked like the recipe and part of its hash")
 
 
-def _at_least_one(text: str) -> int:
-    """An argument that counts something: a whole number >= 1."""
-    try:
-        number = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {number}")
-    return number
+def _set_options(args, source: str) -> dict:
+    """The ``--set`` options as dotted overrides (RecipeError naming ``source`` for a malformed one)."""
+    from .recipe import set_options
+    return set_options(args.set_options, source)
+
+
+def _workers(text: str) -> int | str:
+    """``--workers``: auto, or a whole number >= 1."""
+    return text if text == "auto" else _at_least_one(text)
+
+
+def _at_least(minimum: int):
+    """An argument that counts or numbers something: a whole number >= ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            number = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if number < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {number}")
+        return number
+    return parse
+
+
+_at_least_one, _at_least_zero = _at_least(1), _at_least(0)
 
 
 # -q quiets the chatter, not the answer: the result a command prints on stdout stays
@@ -203,6 +255,17 @@ def _parser() -> argparse.ArgumentParser:
     _add_run_arguments(build, "the recipe's", "replace an output folder that holds a build of another recipe")
     build.set_defaults(run=_cmd_build)
 
+    rollout = commands.add_parser("rollout", help="roll out a policy with the expert (DAgger) and build its data "
+                                                  "and closed-loop metrics", epilog=ROLLOUT_EXAMPLES,
+                                  formatter_class=argparse.RawDescriptionHelpFormatter)
+    rollout.add_argument("recipe", help="recipe YAML file")
+    rollout.add_argument("--policy", help="the policy (default: the recipe's dagger.policy): expert, random, "
+                                          "perturbed, replay, an entry point or package.module:factory")
+    rollout.add_argument("--round", type=_at_least_zero, help="DAgger round: beta = dagger.p ** round")
+    rollout.add_argument("--out", help="output folder or s3://bucket/prefix (default: the recipe's output.dir)")
+    _add_run_arguments(rollout, "the recipe's", "replace an output folder that holds a build of another recipe")
+    rollout.set_defaults(run=_cmd_rollout)
+
     validate = commands.add_parser("validate", help="check a built dataset against its manifest",
                                    epilog=VALIDATE_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     validate.add_argument("dataset", help="folder of a built dataset, or its s3://bucket/prefix")
@@ -220,6 +283,9 @@ def _parser() -> argparse.ArgumentParser:
     preview.add_argument("dataset", help="folder of a built dataset, or its s3://bucket/prefix")
     preview.add_argument("--sample", help="sample id <split>/<episode_id>/<step> (default: the middle step of "
                                           "the first episode)")
+    preview.add_argument("--map", metavar="EPISODE", help="draw the top-down map of episode <split>/<episode_id> "
+                                                           "instead: the floor plan from the mesh, the reference "
+                                                           "path, the path taken, where the expert took over")
     preview.add_argument("-o", "--output", default="preview.png", help="PNG to write (default: preview.png)")
     preview.set_defaults(run=_cmd_preview)
 

@@ -24,6 +24,8 @@ meta/info.json is ``to_dict()`` as indented, key-sorted JSON, readable without d
     conventions  {frame, quaternion, units}
     variant      {ablation, name, overrides}, only in a variant of ``dataforge ablate``
     recovery     {config, counts}, only when recovery trajectories were built
+    dagger       {config, metrics}, only when closed-loop rollouts were built: the recipe's dagger section and
+                 the metrics' means over every rollout (``dagger.metrics.summary``), policy calls and observations
     balance      {config, file, counts_before, counts_after}, only with ``rebalance.by`` (``dataforge.balance``)
     skipped_episodes  how many episodes ``on_error: skip`` left out (listed with the reason in
                  meta/manifest.json), only when some were
@@ -52,6 +54,7 @@ DEFAULT_TABLE = "steps"  # the Hugging Face config that ``load_dataset(<folder>)
 STEPS_DIR = "data/steps"
 REASONING_DIR = "data/reasoning"
 FRAMES_DIR = "data/frames"  # table frames: one row per primitive observation (recipe.writes_frames_table)
+ROLLOUTS_DIR = "data/rollouts"  # table rollouts: one row of closed-loop metrics per rollout (recipe.dagger)
 PANORAMA_DEPTH = {"cubemap": "z-depth per face", "equirect": "euclidean range along each pixel's ray"}
 EQUIRECT_FACES = ("equirect",)
 
@@ -245,6 +248,21 @@ class Recovery:
 
 
 @dataclass(frozen=True)
+class Dagger:
+    """The recipe's ``dagger`` section and the closed-loop metrics over the build's rollouts (means, counts)."""
+
+    config: dict[str, Any]
+    metrics: dict[str, Any]
+
+    def to_dict(self) -> dict:
+        return {"config": self.config, "metrics": self.metrics}
+
+    @classmethod
+    def _parse(cls, o: "_Object") -> "Dagger":
+        return o.done(cls(o.get("config", dict), o.get("metrics", dict)))
+
+
+@dataclass(frozen=True)
 class Balance:
     """The recipe's ``rebalance`` section, the index file it wrote and the rows per class before and after
     (``dataforge.balance``)."""
@@ -301,10 +319,13 @@ class DatasetDescription:
     balance: Balance | None = None
     libraries: dict[str, str] = field(default_factory=dict)
     skipped_episodes: int = 0
+    dagger: Dagger | None = None
+    format_defaults: dict[str, Any] = field(default_factory=dict)  # settings filled in for the episode format
 
     @classmethod
     def for_build(cls, recipe, counts: Mapping[str, int], content_hash: str, recipe_hash: str,
                   variant: Mapping | None = None, recovery: Mapping | None = None, balance: Mapping | None = None,
+                  dagger: Mapping | None = None,
                   split_files: Mapping[str, Mapping[str, Iterable[str]]] | None = None,
                   devices: tuple[str, ...] = (), skipped_episodes: int = 0) -> "DatasetDescription":
         """The description of a build of ``recipe`` with ``counts`` (as in the manifest); ``variant``
@@ -315,6 +336,7 @@ class DatasetDescription:
         split_files = split_files or {}
         # imported here: the writer's modules load trimesh and the renderers, which a reader never needs
         from . import __version__
+        from .dagger import rollout_features
         from .panorama import FACE_NAMES
         from .samples import (depth_encoding, frame_features, panorama_features, reasoning_features, step_features,
                               task_info)
@@ -327,7 +349,9 @@ class DatasetDescription:
                     "reasoning": TableInfo.of(f"{REASONING_DIR}/*.parquet", reasoning_features(recipe),
                                               split_files.get("reasoning")),
                     **({"frames": TableInfo.of(f"{FRAMES_DIR}/*.parquet", frame_features(recipe),
-                                               split_files.get("frames"))} if recipe.writes_frames_table else {})},
+                                               split_files.get("frames"))} if recipe.writes_frames_table else {}),
+                    **({"rollouts": TableInfo.of(f"{ROLLOUTS_DIR}/*.parquet", rollout_features(),
+                                                 split_files.get("rollouts"))} if recipe.dagger.enabled else {})},
             tasks={name: TaskInfo.from_dict(task, path=f"tasks.{name}") for name, task in task_info(recipe).items()},
             panorama=PanoramaInfo(pano.format, FACE_NAMES if pano.format == "cubemap" else EQUIRECT_FACES,
                                   PANORAMA_DEPTH[pano.format], tuple(f.name for f in panorama_features(recipe))),
@@ -337,6 +361,8 @@ class DatasetDescription:
             recovery=Recovery(**recovery) if recovery else None,
             balance=Balance(**balance) if balance else None,
             libraries=installed_versions(BYTE_MAKING_DISTRIBUTIONS), skipped_episodes=skipped_episodes,
+            dagger=Dagger(**dagger) if dagger else None,
+            format_defaults=recipe.format_default_values(),
         )
 
     @property
@@ -353,9 +379,10 @@ class DatasetDescription:
             "tasks": {name: task.to_dict() for name, task in self.tasks.items()},
             "panorama": self.panorama.to_dict(), "depth_encoding": self.depth_encoding.to_dict(),
             "renderer": self.renderer.to_dict(), "conventions": self.conventions.to_dict(),
-            "libraries": dict(sorted(self.libraries.items())),
+            "libraries": dict(sorted(self.libraries.items())), "format_defaults": self.format_defaults,
         }
-        optional = {"variant": self.variant, "recovery": self.recovery, "balance": self.balance}
+        optional = {"variant": self.variant, "recovery": self.recovery, "dagger": self.dagger,
+                    "balance": self.balance}
         data |= {key: value.to_dict() for key, value in optional.items() if value is not None}
         return data | ({"skipped_episodes": self.skipped_episodes} if self.skipped_episodes else {})
 
@@ -375,6 +402,8 @@ class DatasetDescription:
             variant=_optional(o, "variant", Variant), recovery=_optional(o, "recovery", Recovery),
             balance=_optional(o, "balance", Balance), libraries=_versions(o),
             skipped_episodes=o.get("skipped_episodes", int, 0),
+            dagger=_optional(o, "dagger", Dagger),
+            format_defaults=o.get("format_defaults", dict, {}),
         )
         _check_columns(description, o)
         return o.done(description)

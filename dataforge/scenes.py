@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import posixpath
 import re
 import sys
@@ -97,7 +98,11 @@ SCENE_SEARCH_DEPTH = 3  # <root>/hm3d/<split>/<nnnnn>-<id>/
 _SCENE_INDEXES: dict[str, dict[str, list[Path]]] = {}
 GLTF_SUFFIXES = {".glb", ".gltf"}
 
-DEFAULT_RGB = np.asarray(trimesh.visual.color.DEFAULT_COLOR[:3], dtype=np.uint8)
+DEFAULT_RGB = np.asarray(trimesh.visual.color.DEFAULT_COLOR[:3], dtype=np.uint8)  # obj / ply without a colour
+# A glTF primitive without a material has the specification's default material: baseColorFactor (1, 1, 1, 1)
+# and no texture. habitat-sim does the same: such a mesh node keeps its empty material id, the key of its
+# default material, whose base colour is 1.0 (ResourceManager::initDefaultMaterials / buildDefaultMaterial).
+GLTF_DEFAULT_RGB = np.full(3, 255, dtype=np.uint8)
 
 # Habitat's rotation of a Z-up file into its Y-up frame: (x, y, z) -> (x, z, -y), -90 degrees about X.
 Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -200,6 +205,16 @@ def resolve_scene_path(scenes_root, scene_id: str) -> Path:
     raise InputError(root, "scene_id", f"no scene file for {scene_id!r}; tried {tried}, and no folder {name} or "
                                        f"<nnnnn>-{name} holding {name}.basis.glb or {name}.glb within "
                                        f"{SCENE_SEARCH_DEPTH} levels of the scenes root")
+
+
+def canonical_scene_id(scenes_root, scene_path) -> str:
+    """The one id of the scene file ``scene_path`` (as ``resolve_scene_path`` found it under ``scenes_root``):
+    its path below the root, "/"-separated and normalised, whatever spelling of the id led to it
+    ("TEEsavR23oF", "00800-TEEsavR23oF", "data/scene_datasets/hm3d/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"
+    -> "hm3d/val/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"), so that one scene is one shard group and one
+    stored ``scene_id``. An id already written that way (R2R-CE's "mp3d/<scan>/<scan>.glb") is kept as is."""
+    relative = Path(os.path.normpath(scene_path)).relative_to(os.path.normpath(scenes_root))
+    return relative.as_posix()
 
 
 def _check_stays_under_root(root: Path, scene_id: str) -> None:
@@ -481,8 +496,9 @@ def _gltf_surfaces(path: Path):
             kind, attributes = "vertex", {"vertex_colors": colours}
         else:
             kind = "flat"
-        own = None
-        if material is not None:
+        if material is None:
+            own = _Material("vertex_colors" if kind == "vertex" else "default", GLTF_DEFAULT_RGB)
+        else:
             texture = material.texture if kind == "texture" else None
             own = _Material(material.name, material.rgb, texture and texture.levels, texture and texture.sampler)
         yield _Surface((kind, primitive.material), kind, own, primitive.positions, primitive.faces,

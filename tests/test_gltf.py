@@ -12,7 +12,7 @@ import pytest
 import dataforge
 
 from dataforge.errors import InputError
-from dataforge.geometry import Pose
+from dataforge.geometry import Camera, Pose, View
 from dataforge.panorama import cubemap_views
 from dataforge.recipe import load_recipe
 from dataforge.render import create_renderer
@@ -187,11 +187,12 @@ def test_the_hm3d_recipe_builds_from_basis_glb_scenes_named_by_bare_ids(tmp_path
         "inputs.path": str(tmp_path / "scalevln"), "inputs.scenes_root": str(tmp_path / "scene_datasets"),
         "inputs.up_axis": "y",   # the test room is written Y-up, as glTF defines; HM3D's scans are Z-up
         "camera.width": 32, "camera.height": 32, "panorama.face_size": 32, "workers": 1,
-        "output.dir": str(tmp_path / "out")})
+        "inputs.extra_columns": ["scene_id_as_written"], "output.dir": str(tmp_path / "out")})
     summary = dataforge.build(recipe, progress=False)
     assert summary.episodes == 2 and summary.skipped_episodes == []
     rows = pq.read_table(tmp_path / "out" / "data" / "steps").to_pylist()
-    assert {row["scene_id"] for row in rows} == {episode["scene_id"] for episode in episodes}
+    assert {row["scene_id"] for row in rows} == {"hm3d/train/00800-TEEsavR23oF/TEEsavR23oF.basis.glb"}
+    assert {row["scene_id_as_written"] for row in rows} == {episode["scene_id"] for episode in episodes}
 
 
 def test_quantised_positions_are_scaled_by_their_node_as_khr_mesh_quantization_has_it(tmp_path):
@@ -206,3 +207,24 @@ def test_quantised_positions_are_scaled_by_their_node_as_khr_mesh_quantization_h
     (part,) = load_scene(write(tmp_path / "quantised.glb", writer.glb())).parts
     np.testing.assert_allclose(part.vertices, [[1, 0, 0], [2, 0, 0], [1, 2, 0], [1, 0, -3]], atol=1e-6)
     assert part.faces.tolist() == [[0, 1, 2], [2, 1, 3]]   # the strip's second triangle keeps its winding
+
+
+@pytest.mark.parametrize("backend, settings", [("raycast", {}), ("pybullet", {}), ("gl", {}),
+                                               ("warp", {"device": "cpu"})])
+def test_a_primitive_without_a_material_renders_with_gltfs_default_material_white(tmp_path, backend, settings):
+    if backend == "warp":
+        pytest.importorskip("warp", reason="the warp backend needs warp-lang")
+    writer = GlbWriter()
+    corners = np.array([[-5, -5, -2], [5, -5, -2], [5, 5, -2], [-5, 5, -2]], np.float32)   # fills the view
+    position = writer.accessor(corners, writer.view(corners.tobytes()), "VEC3")
+    indices = np.array([0, 1, 2, 0, 2, 3], np.uint16)
+    index = writer.accessor(indices, writer.view(indices.tobytes()), "SCALAR")
+    writer.json["meshes"].append({"primitives": [{"attributes": {"POSITION": position}, "indices": index}]})
+    writer.json["nodes"].append({"mesh": 0})
+    writer.json["scenes"][0]["nodes"].append(0)
+    scene = load_scene(write(tmp_path / "no_material.glb", writer.glb()))
+    view = View(np.zeros(3), np.eye(3), Camera(16, 16, 90.0))
+    with create_renderer(backend, scene, **settings) as renderer:
+        rgb, depth = renderer.render([view])
+    assert np.all(depth > 0)
+    assert rgb.min() == 255   # baseColorFactor (1, 1, 1, 1), not trimesh's grey 102

@@ -5,7 +5,10 @@ its ``ShardPlan`` (the episodes, the resolved scene file) and the variants' reci
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
+import gc
 import json
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -40,16 +43,55 @@ def _scene(recipe: Recipe, plan: ShardPlan):
 def _renderer(recipe: Recipe, plan: ShardPlan):
     """The worker's renderer for ``plan``'s scene: one scene is kept loaded per worker process."""
     from .render import create_renderer
+    from .scenes import scene_file_key
 
-    scene = _scene(recipe, plan)  # a file edited since it was loaded is another Scene (get_scene's cache)
-    key = (id(scene), recipe.renderer.name, json.dumps(recipe.renderer.settings, sort_keys=True))
+    key = (scene_file_key(plan.scene_path), recipe.inputs.up_axis, recipe.renderer.name,
+           json.dumps(recipe.renderer.settings, sort_keys=True))
     if _worker_renderer.get("key") != key:
-        _worker_renderer.pop("key", None)  # until the new renderer is made: a failed start leaves none cached
-        if "renderer" in _worker_renderer:
-            _worker_renderer.pop("renderer").close()
-        _worker_renderer["renderer"] = create_renderer(recipe.renderer.name, scene, **recipe.renderer.settings)
-        _worker_renderer.update(key=key, scene=scene)  # held, so that its id is not another scene's
+        release_scene()  # before the next one loads: a worker never holds two scenes' textures
+        renderer = create_renderer(recipe.renderer.name, _scene(recipe, plan), **recipe.renderer.settings)
+        _worker_renderer.update(key=key, renderer=renderer)  # a failed start leaves none cached
     return _worker_renderer["renderer"]
+
+
+def release_scene() -> None:
+    """Close the worker's renderer, let go of its scene and return the freed memory to the system."""
+    from .scenes import release_scenes
+
+    _worker_renderer.pop("key", None)
+    renderer = _worker_renderer.pop("renderer", None)
+    if renderer is not None:
+        renderer.close()
+    del renderer
+    release_scenes()
+    gc.collect()  # the scene's arrays may sit in reference cycles (dataclasses, closures)
+    return_freed_memory()
+
+
+def return_freed_memory() -> None:
+    """Hand memory that this process freed back to the system (glibc's malloc_trim; a no-op elsewhere): glibc
+    otherwise keeps hundreds of MB of a freed scene in its arenas. Also fixes glibc's mmap threshold at
+    ``MMAP_THRESHOLD_BYTES``: glibc raises it (up to 32 MiB) whenever a block that large is freed, after which
+    the next scene's blocks (the GL driver's copy of a 2048 px texture is 21 MiB) come from the heap, where
+    what the scene after frees stays; above a fixed threshold every block is mapped and unmapped on its own."""
+    if _libc is not None:
+        _libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+        _libc.malloc_trim(0)
+
+
+MMAP_THRESHOLD_BYTES = 4 * 2 ** 20
+_M_MMAP_THRESHOLD = -3  # glibc's malloc.h
+
+
+def _load_glibc():
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+    return libc if hasattr(libc, "malloc_trim") and hasattr(libc, "mallopt") else None  # glibc's, not musl's
+
+
+_libc = _load_glibc()
 
 
 @dataclass

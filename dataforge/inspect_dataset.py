@@ -12,7 +12,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import yaml
 
-from .description import DatasetDescription, load_meta, made_with
+from .dataset_check import checked_dataset
+from .description import load_meta, made_with
 from .storage import open_storage
 
 
@@ -77,7 +78,7 @@ def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
     ``format_report`` for the fields)."""
     storage = open_storage(dataset_dir, storage_options)
     dataset_dir = storage.location
-    description, manifest = DatasetDescription.read(storage), load_meta(storage, "manifest")
+    description, manifest = checked_dataset(storage)
     files = {table: shard_files(storage, table) for table in description.table_names}
     splits, scenes = _breakdown(files["steps"])
     return {

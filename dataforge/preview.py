@@ -38,6 +38,7 @@ import pyarrow.parquet as pq
 from PIL import Image, ImageDraw, ImageFont
 
 from .depth import DepthEncoding, palette
+from .dataset_check import checked_dataset
 from .description import DatasetDescription
 from .errors import InputError
 from .images import decode_image, encode_image
@@ -92,6 +93,7 @@ def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] 
 def default_sample_id(dataset_dir) -> str:
     """The id of the middle row of the first episode of the first shard (its middle step, or frame with rows
     at every frame)."""
+    checked_dataset(dataset_dir)
     files = shard_files(dataset_dir, "steps")
     if not files:
         raise InputError(dataset_dir, "sample", "the dataset has no step rows")
@@ -333,14 +335,16 @@ def _write_png(image: np.ndarray, out_png) -> Path:
 
 def preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
     """Write the contact sheet of step sample ``sample_id`` (default: the middle step of the first episode)
-    of the dataset in ``dataset_dir`` to the PNG ``out_png``; returns its path."""
+    of the dataset in ``dataset_dir`` (checked against its manifest first) to the PNG ``out_png``; returns its
+    path."""
+    description = checked_dataset(dataset_dir)[0]
     sample_id = sample_id or default_sample_id(dataset_dir)
-    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), DatasetDescription.read(dataset_dir))[0], out_png)
+    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), description)[0], out_png)
 
 
 def panorama_preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
     """Write one sample's panorama, RGB above depth, to the PNG ``out_png`` (default sample as ``preview``)."""
-    description = DatasetDescription.read(dataset_dir)
+    description = checked_dataset(dataset_dir)[0]
     if not description.panorama.enabled:
         raise InputError(dataset_dir, "panorama.enabled", "the dataset was built without panoramas")
     sample_id = sample_id or default_sample_id(dataset_dir)

@@ -22,6 +22,7 @@ import os
 import numpy as np
 import pyarrow.parquet as pq
 
+from .dataset_check import checked_dataset
 from .description import DEFAULT_TABLE, DatasetDescription
 from .errors import InputError
 from .images import decode_image
@@ -29,11 +30,13 @@ from .storage import open_storage
 
 
 def open(dataset_dir, table: str = DEFAULT_TABLE, split: str | None = None,  # noqa: A001
-         storage_options: dict | None = None) -> "Dataset":
+         storage_options: dict | None = None, verify_hashes: bool = False) -> "Dataset":
     """The rows of ``table`` ("steps" or "reasoning") of the build in ``dataset_dir`` (a folder, or an object
     store URI such as ``s3://bucket/prefix`` with ``storage_options`` as in a recipe), only those of the
-    episode split ``split`` when given."""
-    return Dataset(dataset_dir, table, split, storage_options)
+    episode split ``split`` when given. The folder is checked against its manifest first
+    (``dataset_check.checked_dataset``; every file's sha256 too with ``verify_hashes``): InputError naming what
+    is missing or differs."""
+    return Dataset(dataset_dir, table, split, storage_options, verify_hashes)
 
 
 def decode(value):
@@ -49,11 +52,13 @@ class Dataset:
     """The rows of one table of a build, by position or by ``sample_id``."""
 
     def __init__(self, dataset_dir, table: str = DEFAULT_TABLE, split: str | None = None,
-                 storage_options: dict | None = None):
+                 storage_options: dict | None = None, verify_hashes: bool = False,
+                 description: DatasetDescription | None = None):
+        """``description``: the dataset's, already checked (another table of a dataset open here)."""
         self._location, self._storage_options = dataset_dir, storage_options
         self.storage = open_storage(dataset_dir, storage_options)
         self.dir = self.storage.location
-        self.description = DatasetDescription.read(self.storage)
+        self.description = description or checked_dataset(self.storage, hashes=verify_hashes)[0]
         if table not in self.description.tables:
             raise InputError(f"{self.dir}/meta/info.json", "tables",
                              f"no table {table!r}; the build has {sorted(self.description.tables)}")
@@ -157,7 +162,8 @@ class Dataset:
     def _frames_table_images(self, row: dict) -> list[dict]:
         """The ``rgb`` cells of table frames' rows of the history frames of ``row``."""
         if self._frames is None:
-            self._frames = Dataset(self._location, "frames", self.split, self._storage_options)
+            self._frames = Dataset(self._location, "frames", self.split, self._storage_options,
+                                   description=self.description)
         frames = self._frames
         images = []
         for frame in row["history_frames"]:

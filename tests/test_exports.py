@@ -300,12 +300,14 @@ def test_a_missing_step_is_a_one_line_error_naming_the_shard(eco_cubemap, tmp_pa
 
     dataset = shutil.copytree(eco_cubemap, tmp_path / "dataset")
     (shard,) = sorted((dataset / "data" / "steps").glob("*.parquet"))
-    table = pq.read_table(shard)
+    table, recorded_bytes = pq.read_table(shard), shard.stat().st_size
     pq.write_table(table.filter(np.array(table.column("sample_id").to_pylist()) != "demo/1/5"), shard)
     for fmt in ("lerobot", "navila"):
         code, err, _ = run_cli(capsys, "export", dataset, "--to", fmt, tmp_path / fmt)
-        assert code == 2 and err == [f"dataforge: error: {shard}: step: episode demo/1: rows numbered "
-                                     f"[0, 1, 2, 3, 4, 6]..., expected 0, 1, 2, ..."]
+        # the rewritten shard no longer has the size its manifest records: refused before any row is read
+        assert code == 2 and err == [f"dataforge: error: {dataset}/meta/manifest.json: shards[0].files.steps: "
+                                     f"data/steps/{shard.name} is {shard.stat().st_size} bytes, the manifest says "
+                                     f"{recorded_bytes}: the file is cut short or was replaced"]
     assert sorted(os.listdir(tmp_path)) == ["dataset"]
 
 

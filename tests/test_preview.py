@@ -141,7 +141,7 @@ def test_cli_preview_writes_the_chosen_sample(eco_cubemap, tmp_path, capsys):
     sheet, _ = contact_sheet(step_row(eco_cubemap, "demo/2/3"), DatasetDescription.read(eco_cubemap))
     np.testing.assert_array_equal(decode_image(out.read_bytes()), sheet)
     assert main(["preview", str(tmp_path), "-o", str(out)]) == 2
-    assert "meta/manifest.json" in capsys.readouterr().err
+    assert "meta/info.json: missing" in capsys.readouterr().err
 
 
 def test_without_a_panorama_the_sheet_has_the_frames_and_text_only(eco_small, eco_cache, tmp_path, monkeypatch):

@@ -25,6 +25,7 @@ import shutil
 from pathlib import Path
 from typing import Callable, Union
 
+from ..dataset_check import checked_dataset
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
 from ..registry import Registry
@@ -60,13 +61,14 @@ def exporter_for(name: str) -> Exporter:
 def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = True) -> str:
     """Export the build in ``dataset_dir`` to format ``to`` in folder ``out``; the exporter's summary line.
 
-    InputError (nothing written) for an unknown format, a folder that is not a finished build, an ``out`` that
+    InputError (nothing written) for an unknown format, a folder that is not a finished build or does not
+    pass ``dataset_check.checked_dataset`` (a shard missing, cut short, ...), an ``out`` that
     exists (without ``overwrite``) or that holds or lies inside the dataset; the exporter's own InputError
     leaves nothing behind either.
     """
     dataset_dir, out = Path(dataset_dir), Path(out)
     exporter = exporter_for(to)
-    description = DatasetDescription.read(dataset_dir)
+    description = checked_dataset(dataset_dir)[0]
     _check_out(dataset_dir, out, overwrite)
     temp, old = out.parent / f".{out.name}.export-tmp", out.parent / f".{out.name}.export-old"
     created = outermost_missing(out.parent)

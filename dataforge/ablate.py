@@ -17,14 +17,22 @@ of each pose and differ only in how it is encoded.
 from __future__ import annotations
 
 import itertools
+import math
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .errors import InputError
+from .output_folder import check_writable
 from .recipe import (PLAIN_NAME, JSONMapping, PathValue, Recipe, RecipeError, Section, is_uri, load_recipe,
                      read_yaml, section_from_dict, setting)
 from .samples import render_key
-from .shards import write_text_atomic
+from .shards import json_text, write_text_atomic
+from .storage import LocalStorage, outermost_missing
+
+MAX_VARIANTS = 256  # variants of one study: each is a whole dataset (the largest built-in study has 6)
+STUDY_MARKER = ".dataforge-ablation.json"  # {name, spec}: a study's folder, which a rerun may write into again
 
 
 def _grid_lists(grid, siblings, ctx):
@@ -113,9 +121,16 @@ def _slug(value) -> str:
     return str(value).replace("/", "-").replace(" ", "")
 
 
-def _variants(spec: AblationSpec) -> list[tuple[str, dict]]:
-    """(name, overrides) of every variant: the grid's combinations in the order written, then the listed ones."""
+def _variants(spec: AblationSpec, source: str) -> list[tuple[str, dict]]:
+    """(name, overrides) of every variant: the grid's combinations in the order written, then the listed ones.
+    RecipeError, before any combination is made, for a study of more than MAX_VARIANTS variants."""
     grid = spec.grid or {}
+    count = math.prod(len(values) for values in grid.values()) * bool(grid) + len(spec.variants or ())
+    if count > MAX_VARIANTS:
+        sizes = " x ".join(str(len(values)) for values in grid.values()) or "0"
+        raise RecipeError(source, [("grid", f"{count} variants (grid {sizes}, plus {len(spec.variants or ())} "
+                                            f"listed), over the {MAX_VARIANTS} one study may build (MAX_VARIANTS); "
+                                            "split it into several studies")])
     combos = [] if not grid else itertools.product(*grid.values())
     return [("-".join(_slug(v) for v in combo), dict(zip(grid, combo))) for combo in combos] + \
         [(v.name, dict(v.set)) for v in spec.variants or ()]
@@ -130,7 +145,7 @@ def load_ablation(spec_path: str | Path, out: str | Path | None = None) -> Ablat
     if not isinstance(data, dict):
         raise RecipeError(source, [("", "an ablation spec must be a mapping with base and a grid or variants")])
     spec = section_from_dict(AblationSpec, data, spec_path.parent, source)
-    pairs = _variants(spec)
+    pairs = _variants(spec, source)
     if not pairs:
         raise RecipeError(source, [("grid", "a spec needs a grid or a list of variants")])
     names = [n for n, _ in pairs]
@@ -158,7 +173,13 @@ def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int
     ablation = load_ablation(spec_path, out)
     recipes = [v.recipe.with_overrides(workers=workers, limit=limit, executor=executor) for v in ablation.variants]
     labels = [{"ablation": ablation.name, "name": v.name, "overrides": v.overrides} for v in ablation.variants]
-    summaries = build_variants(recipes, labels=labels, address=address, overwrite=overwrite, progress=progress)
+    created = _claim_study_folder(ablation)
+    try:
+        summaries = build_variants(recipes, labels=labels, address=address, overwrite=overwrite, progress=progress)
+    except InputError:
+        if created is not None:  # bad input leaves nothing behind, as a build's does
+            shutil.rmtree(created, ignore_errors=True)
+        raise
     results = [VariantResult(v, s.out_dir, s.samples, s.bytes, sum(s.timings.values()), s.content_hash)
                for v, s in zip(ablation.variants, summaries)]
     report = AblationReport(ablation, results, time.perf_counter() - started,
@@ -171,3 +192,18 @@ def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int
             report.previews[r.variant.name] = str(image_path.relative_to(ablation.out_dir))
     write_text_atomic(ablation.out_dir / "report.md", report.markdown())
     return report
+
+
+def _claim_study_folder(ablation: Ablation) -> Path | None:
+    """Check the study's folder may take it (``check_writable``: empty, or a study's folder already) and mark
+    it as a study's; the outermost folder this created, None when the folder was there."""
+    storage = LocalStorage(ablation.out_dir)
+    check_writable(storage, "output", marker=STUDY_MARKER, own=(), what="ablation study")
+    created = outermost_missing(ablation.out_dir)
+    try:
+        write_text_atomic(ablation.out_dir / STUDY_MARKER, json_text({"name": ablation.name,
+                                                                       "spec": str(ablation.spec_path)}))
+    except OSError as err:
+        raise InputError(ablation.out_dir, "output", f"cannot write the study's folder: {err.strerror or err}") \
+            from None
+    return created

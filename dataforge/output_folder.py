@@ -11,14 +11,15 @@ object store prefix); an object store prefix has no lock.
 """
 from __future__ import annotations
 
+import fnmatch
 import json
 import logging
 import shutil
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from . import __version__
 from .errors import InputError
-from .shards import file_sha256
+from .shards import TEMP_PATTERN, file_sha256
 from .storage import open_storage
 
 log = logging.getLogger(__name__)
@@ -92,7 +93,9 @@ def prepare_output_dir(storage, digest: str, overwrite: bool, inputs: str = "") 
     inputs, to resume.
 
     A folder that holds a build of another recipe is replaced only with ``overwrite``; a folder that is not
-    empty and holds no build (no meta/build.json) is never touched.
+    empty and holds no build (no meta/build.json) is never touched (``check_writable``), except one that holds
+    nothing but what a build stopped before writing meta/build.json leaves (an empty meta/, temporary files):
+    it is taken as a fresh folder.
     """
     if storage.exists(BUILD_FILE):
         recorded = _recorded_build(storage)
@@ -108,15 +111,39 @@ def prepare_output_dir(storage, digest: str, overwrite: bool, inputs: str = "") 
             raise InputError(storage, "output.dir", f"holds {what} of another recipe ({source}; this one is "
                                                     f"{digest[:12]}); pass --overwrite to replace it")
         remove_build_files(storage)
-    elif not storage.is_empty():
-        raise InputError(storage, "output.dir", "exists, is not empty and holds no dataforge build "
-                                                "(no meta/build.json); choose another folder")
+    else:
+        check_writable(storage, "output.dir")
+        remove_build_files(storage)  # a stopped build's empty folders and temporary files
     return False
 
 
+def check_writable(storage, field: str, marker: str = BUILD_FILE, own: tuple[str, ...] = BUILD_OUTPUTS,
+                   what: str = "build") -> None:
+    """The one rule of every command that writes a folder (build, ablate, export): it writes into a folder
+    that is empty, that holds its ``marker`` (a dataforge ``what`` made it), or that holds nothing but its
+    ``own`` entries with no file in them but a stopped writer's temporary files; InputError naming ``field``
+    for any other folder (the user's files are never written among, nor removed)."""
+    if storage.is_empty() or storage.exists(marker) or _only_leftovers(storage, own):
+        return
+    raise InputError(storage, field, f"exists, is not empty and holds no dataforge {what} (no {marker}); "
+                                     "choose another folder")
+
+
+def _only_leftovers(storage, own: tuple[str, ...]) -> bool:
+    """Everything in the folder is among ``own`` (top-level names) and its only files are temporary ones."""
+    return set(storage.entries()) <= set(own) and \
+        all(fnmatch.fnmatchcase(PurePosixPath(name).name, TEMP_PATTERN) for name in storage.list_files())
+
+
 def remove_build_files(storage) -> None:
-    """Delete what a build wrote into the folder (data/, README.md, meta/), nothing else."""
+    """Delete what a build wrote into the folder (data/, README.md, meta/), nothing else; meta/build.json last,
+    so that a removal cut short leaves a folder still recognised as a build (or one holding only leftovers)."""
     for name in BUILD_OUTPUTS:
+        if name == "meta" and storage.exists(BUILD_FILE):
+            for relative in storage.list_files("meta"):
+                if relative != BUILD_FILE:
+                    storage.remove(relative)
+            storage.remove(BUILD_FILE)
         storage.remove(name)
 
 

@@ -241,6 +241,10 @@ class LocalStorage:
     def is_empty(self) -> bool:
         return not self.root.exists() or not any(self.root.iterdir())
 
+    def entries(self) -> list[str]:
+        """The names of the folder's top-level entries (files and folders, empty ones too), sorted."""
+        return sorted(p.name for p in self.root.iterdir()) if self.root.is_dir() else []
+
     def remove(self, relative: str) -> None:
         target = self.path(relative)
         if target.is_dir():
@@ -373,6 +377,10 @@ class ObjectStorage:
 
     def is_empty(self) -> bool:
         return not self.list_files()
+
+    def entries(self) -> list[str]:
+        """The top-level names of the keys under the prefix, sorted (a store has no empty folders)."""
+        return sorted({name.split("/", 1)[0] for name in self.list_files()})
 
     def remove(self, relative: str) -> None:
         if self.is_file(relative):

@@ -17,7 +17,8 @@ entry point in the group ``dataforge.exporters`` (``name = "package.module:funct
 
 ``export`` makes every exporter atomic: it writes into a hidden folder beside OUT and renames it to OUT at the
 end, so OUT is complete or absent (a failed or interrupted export leaves nothing); an existing OUT is replaced
-only with ``overwrite``.
+only with ``overwrite``, and only when it is empty or an earlier export (it holds ``EXPORT_MARKER``, which
+``export`` writes): the rule of every command that writes (``output_folder.check_writable``).
 """
 from __future__ import annotations
 
@@ -28,10 +29,13 @@ from typing import Callable, Union
 from ..dataset_check import checked_dataset
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
+from ..output_folder import check_writable
 from ..registry import Registry
-from ..storage import outermost_missing
+from ..shards import json_text
+from ..storage import LocalStorage, outermost_missing
 
 ENTRY_POINT_GROUP = "dataforge.exporters"
+EXPORT_MARKER = ".dataforge-export.json"  # {format, dataset}: what made the folder (an export may replace it)
 
 Exporter = Callable[[Path, DatasetDescription, Path, bool], str]
 
@@ -77,6 +81,7 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
     try:
         temp.mkdir(parents=True)
         summary = exporter(dataset_dir, description, temp, progress)
+        (temp / EXPORT_MARKER).write_text(json_text({"format": to, "dataset": description.name}))
         if out.exists():
             out.rename(old)
         temp.rename(out)
@@ -99,3 +104,5 @@ def _check_out(dataset_dir: Path, out: Path, overwrite: bool) -> None:
         raise InputError(out, "OUT", "exists; pass --overwrite to replace it")
     if out.exists() and (out / INFO).is_file() and (out / "data" / "steps").is_dir():
         raise InputError(out, "OUT", "holds a dataforge build, which an export never replaces")
+    if out.exists():
+        check_writable(LocalStorage(out), "OUT", marker=EXPORT_MARKER, own=(), what="export")

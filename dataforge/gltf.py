@@ -12,6 +12,14 @@ KHR_texture_transform. Images are (H, W, 3) uint8 RGB, first row at the top, alp
 unlit and opaque).
 
 Decoders of compressed data are optional packages (the ``hm3d`` extra), imported when a file needs them.
+
+A scene file is untrusted input (downloaded, converted by someone else's tool): a file it names (``buffers[].uri``,
+``images[].uri``) must be a regular file inside the scene file's folder, of at most MAX_FILE_BYTES, checked
+before it is read; a ``data:`` URI holds at most MAX_FILE_BYTES too; the node graph must be a forest (no node
+its own descendant, none with two parents) at most MAX_NODE_DEPTH deep; an accessor's component type, type,
+count, offset and stride are checked against its buffer view before anything is allocated, and a decoder's
+output size (EXT_meshopt_compression) against its input. Each refusal is an InputError naming the file and the
+JSON field (``scene.glb: nodes[3].children: node 3 is its own descendant``).
 """
 from __future__ import annotations
 
@@ -22,7 +30,8 @@ import json
 import math
 import struct
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path, PurePosixPath, PureWindowsPath
+from stat import S_ISREG
 from urllib.parse import unquote
 
 import numpy as np
@@ -56,6 +65,12 @@ COMPONENT_DTYPES = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint
 TYPE_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
 GLB_MAGIC, JSON_CHUNK, BIN_CHUNK = b"glTF", 0x4E4F534A, 0x004E4942
+MAX_SCENE_FILE_BYTES = 2 ** 32  # a glb's own length field is 32 bits
+MAX_FILE_BYTES = 2 ** 31  # one referenced buffer or image file, or a data: URI (HM3D's largest glb: ~0.3 GB)
+MAX_NODE_DEPTH = 256      # nesting of glTF nodes (real scenes: under 20)
+MAX_DATALESS_BYTES = 1 << 26  # an accessor without a buffer view is allocated as zeros: at most this many bytes
+MAX_MESHOPT_RATIO = 256   # decoded / compressed bytes of an EXT_meshopt_compression view (the codec's best: ~64)
+MAX_BYTE_STRIDE = 252     # glTF 2.0: bufferView.byteStride is at most 252
 KTX2_MAGIC = b"\xabKTX 20\xbb\r\n\x1a\n"
 BASIS_MAGIC = b"sB"
 
@@ -168,6 +183,44 @@ def as_float(values: np.ndarray, normalized: bool) -> np.ndarray:
     return np.maximum(values / float(2 ** (bits - 1) - 1), -1.0)
 
 
+def _is_index(value, length: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < length
+
+
+def _check_node_forest(path, nodes: list) -> None:
+    """InputError naming the field unless ``nodes`` form a forest at most MAX_NODE_DEPTH deep: children are
+    node indices, no node has two parents or is its own descendant (glTF 2.0, 3.5.3). Linear in the nodes."""
+    parent: dict[int, int] = {}
+    for i, node in enumerate(nodes):
+        children = node.get("children", [])
+        if not isinstance(children, list):
+            raise InputError(path, f"nodes[{i}].children", "expected a list of node indices")
+        for child in children:
+            if not _is_index(child, len(nodes)):
+                raise InputError(path, f"nodes[{i}].children", f"{child!r} is not a node index (the file has "
+                                                               f"{len(nodes)} nodes)")
+            if child == i:
+                raise InputError(path, f"nodes[{i}].children", f"node {i} is its own descendant")
+            if child in parent:
+                raise InputError(path, f"nodes[{i}].children", f"node {child} has two parents (nodes "
+                                                               f"{parent[child]} and {i}); glTF nodes form trees")
+            parent[child] = i
+    depth: dict[int, int] = {}
+    for start in range(len(nodes)):
+        chain, on_chain, node = [], set(), start
+        while node not in depth and node in parent:
+            if node in on_chain:
+                raise InputError(path, f"nodes[{parent[node]}].children", f"node {node} is its own descendant")
+            chain.append(node)
+            on_chain.add(node)
+            node = parent[node]
+        base = depth.get(node, 0)  # a root's depth is 0
+        if base + len(chain) > MAX_NODE_DEPTH:
+            raise InputError(path, "nodes", f"nested deeper than {MAX_NODE_DEPTH} levels (MAX_NODE_DEPTH)")
+        for level, member in enumerate(reversed(chain), start=1):
+            depth[member] = base + level
+
+
 def triangle_faces(indices: np.ndarray, mode: int) -> np.ndarray:
     """(F, 3) int64 triangles of a triangle list, strip or fan (strip triangles alternate their winding back)."""
     indices = indices.astype(np.int64).reshape(-1)
@@ -196,6 +249,9 @@ class _GltfFile:
         self._materials: dict[int, Material] = {}
 
     def _container(self) -> tuple[dict, bytes | None]:
+        if self.path.stat().st_size > MAX_SCENE_FILE_BYTES:
+            raise InputError(self.path, "mesh", f"the scene file is over {MAX_SCENE_FILE_BYTES} bytes "
+                                                "(MAX_SCENE_FILE_BYTES)")
         data = self.path.read_bytes()
         if data[:4] != GLB_MAGIC:
             return self._parse_json(data), None
@@ -222,6 +278,8 @@ class _GltfFile:
             document = json.loads(data)
         except (UnicodeDecodeError, json.JSONDecodeError) as err:
             raise InputError(self.path, "mesh", f"cannot read the mesh: not glTF JSON ({err})") from None
+        except RecursionError:
+            raise InputError(self.path, "mesh", "cannot read the mesh: its JSON is nested too deeply") from None
         if not isinstance(document, dict) or not str(document.get("asset", {}).get("version", "")).startswith("2"):
             raise InputError(self.path, "mesh", "cannot read the mesh: not a glTF 2.0 document")
         return document
@@ -234,25 +292,61 @@ class _GltfFile:
 
     # ------------------------------------------------------------ binary data
 
-    def _file(self, uri: str, field: str) -> bytes:
-        """The bytes of a data: URI or of a file the uri names relative to the glTF file."""
+    def _file(self, uri, field: str, json_field: str, min_bytes: int = 0) -> bytes:
+        """The bytes of a data: URI or of the file ``uri`` names relative to the glTF file (``json_field``: where
+        the JSON names it; ``field``: what a missing file is reported as), at least ``min_bytes`` long."""
+        if not isinstance(uri, str):
+            raise InputError(self.path, json_field, "expected a string")
         if uri.startswith("data:"):
             header, _, payload = uri.partition(",")
-            return base64.b64decode(payload) if header.endswith(";base64") else unquote(payload).encode()
+            if len(payload) > MAX_FILE_BYTES * 4 // 3 + 4:  # base64 is 4 characters per 3 bytes
+                raise InputError(self.path, json_field, f"a data: URI of over {MAX_FILE_BYTES} bytes (MAX_FILE_BYTES)")
+            try:
+                data = base64.b64decode(payload) if header.endswith(";base64") else unquote(payload).encode()
+            except ValueError as err:
+                raise InputError(self.path, json_field, f"a data: URI that does not decode ({err})") from None
+            self._long_enough(len(data), min_bytes, json_field)
+            return data
         name = unquote(uri)
-        target = self.path.parent / name
+        target = self._inside_folder(name, json_field)
         try:
-            return target.read_bytes()
+            stat = target.stat()
+            if not S_ISREG(stat.st_mode):
+                raise InputError(self.path, json_field, f"{name!r} is not a regular file")
+            if stat.st_size > MAX_FILE_BYTES:
+                raise InputError(self.path, json_field, f"{name!r} is {stat.st_size} bytes, over the "
+                                                        f"{MAX_FILE_BYTES} a referenced file may hold (MAX_FILE_BYTES)")
+            self._long_enough(stat.st_size, min_bytes, json_field)  # before it is read
+            with open(target, "rb") as f:
+                data = f.read(MAX_FILE_BYTES + 1)
         except OSError as err:
             reason = "file not found" if isinstance(err, FileNotFoundError) else (err.strerror or str(err))
             raise InputError(self.path, referenced_file_field(name) if field == "mesh" else field,
                              f"referenced file {name!r} ({target}): {reason}") from None
+        self._long_enough(len(data), min_bytes, json_field)
+        return data
+
+    def _inside_folder(self, name: str, json_field: str) -> Path:
+        """The file ``name`` relative to the glTF file's folder; InputError when it leads outside the folder
+        (absolute, "..", or a symlink out)."""
+        folder = self.path.parent.resolve()
+        pure = PurePosixPath(name)
+        if pure.is_absolute() or PureWindowsPath(name).drive or not (folder / name).resolve().is_relative_to(folder):
+            raise InputError(self.path, json_field, f"{name!r} leads outside the scene file's folder; a glTF file "
+                                                    "may refer only to files beside or below it")
+        return self.path.parent / name
+
+    def _long_enough(self, size: int, min_bytes: int, json_field: str) -> None:
+        if size < min_bytes:
+            raise InputError(self.path, json_field, f"holds {size} bytes, fewer than the byteLength "
+                                                    f"{min_bytes} its buffer declares")
 
     def buffer(self, index: int) -> bytes:
         if index not in self._buffers:
-            spec = self.json["buffers"][index]
+            spec = self._item("buffers", index)
+            length = self._count(spec, "byteLength", f"buffers[{index}]", required=False)
             if "uri" in spec:
-                data = self._file(spec["uri"], "mesh")
+                data = self._file(spec["uri"], "mesh", f"buffers[{index}].uri", length)
             elif index == 0 and self.glb_binary is not None:
                 data = self.glb_binary
             else:  # EXT_meshopt_compression's fallback buffer: its views are decoded from another one
@@ -260,10 +354,29 @@ class _GltfFile:
             self._buffers[index] = data
         return self._buffers[index]
 
+    def _item(self, array: str, index) -> dict:
+        """``json[array][index]``, an object; InputError naming the field otherwise."""
+        items = self.json.get(array)
+        if not isinstance(index, int) or isinstance(index, bool) or not isinstance(items, list) or \
+                not 0 <= index < len(items):
+            raise InputError(self.path, array, f"no item {index!r} (the file has {len(items) if isinstance(items, list) else 0})")
+        if not isinstance(items[index], dict):
+            raise InputError(self.path, f"{array}[{index}]", "expected an object")
+        return items[index]
+
+    def _count(self, spec: dict, key: str, field: str, required: bool = True, default: int = 0) -> int:
+        """A non-negative whole number at ``spec[key]``."""
+        if key not in spec and not required:
+            return default
+        value = spec.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise InputError(self.path, f"{field}.{key}", f"expected a whole number >= 0, got {value!r}")
+        return value
+
     def view(self, index: int) -> bytes:
         """The bytes of a buffer view, decoded when EXT_meshopt_compression compressed them."""
         if index not in self._views:
-            spec = self.json["bufferViews"][index]
+            spec = self._item("bufferViews", index)
             meshopt = spec.get("extensions", {}).get("EXT_meshopt_compression")
             if meshopt is not None:
                 data = self._meshopt_view(meshopt, index)
@@ -274,7 +387,7 @@ class _GltfFile:
 
     def _slice(self, spec: dict, field: str) -> bytes:
         buffer = self.buffer(spec["buffer"])
-        start, length = spec.get("byteOffset", 0), spec["byteLength"]
+        start, length = self._count(spec, "byteOffset", field, required=False), self._count(spec, "byteLength", field)
         if start + length > len(buffer):
             raise InputError(self.path, field, f"bytes {start}..{start + length} lie past the end of buffer "
                              f"{spec['buffer']} ({len(buffer)} bytes)")
@@ -282,7 +395,12 @@ class _GltfFile:
 
     def _meshopt_view(self, spec: dict, index: int) -> bytes:
         meshopt = decoder("EXT_meshopt_compression", self.path)
-        source = self._slice(spec, f"bufferViews[{index}].extensions.EXT_meshopt_compression")
+        field = f"bufferViews[{index}].extensions.EXT_meshopt_compression"
+        source = self._slice(spec, field)
+        decoded = self._count(spec, "count", field) * self._count(spec, "byteStride", field)
+        if decoded > MAX_MESHOPT_RATIO * len(source) + 1024:
+            raise InputError(self.path, field, f"decodes {len(source)} bytes into {decoded}, over "
+                                               f"{MAX_MESHOPT_RATIO} times as many (MAX_MESHOPT_RATIO)")
         try:
             rows = meshopt.decode_gltf_buffer(source, spec["count"], spec["byteStride"], spec["mode"],
                                               spec.get("filter", "NONE"))
@@ -295,18 +413,36 @@ class _GltfFile:
 
     def accessor(self, index: int) -> np.ndarray:
         """(count, width) values of an accessor in their component type (sparse substitutions applied)."""
-        spec = self.json["accessors"][index]
+        spec, field = self._item("accessors", index), f"accessors[{index}]"
+        if spec.get("componentType") not in COMPONENT_DTYPES:
+            raise InputError(self.path, f"{field}.componentType", f"{spec.get('componentType')!r} is not one of "
+                                                                  f"{', '.join(map(str, COMPONENT_DTYPES))}")
+        if spec.get("type") not in TYPE_WIDTHS:
+            raise InputError(self.path, f"{field}.type", f"{spec.get('type')!r} is not one of "
+                                                         f"{', '.join(TYPE_WIDTHS)}")
         dtype = np.dtype(COMPONENT_DTYPES[spec["componentType"]]).newbyteorder("<")
-        width, count = TYPE_WIDTHS[spec["type"]], spec["count"]
+        width, count = TYPE_WIDTHS[spec["type"]], self._count(spec, "count", field)
+        element = dtype.itemsize * width
         if "bufferView" in spec:
+            view_spec = self._item("bufferViews", spec["bufferView"])
+            stride = view_spec.get("byteStride") or element
+            if not isinstance(stride, int) or not element <= stride <= max(element, MAX_BYTE_STRIDE):
+                raise InputError(self.path, f"bufferViews[{spec['bufferView']}].byteStride",
+                                 f"{stride!r} for elements of {element} bytes")
+            offset = self._count(spec, "byteOffset", field, required=False)
+            declared = self._count(view_spec, "byteLength", f"bufferViews[{spec['bufferView']}]")
+            if count and offset + stride * (count - 1) + element > declared:  # before the view is read or decoded
+                raise InputError(self.path, field, f"{count} elements reach past the end of its buffer view "
+                                                   f"({declared} bytes)")
             view = self.view(spec["bufferView"])
-            stride = self.json["bufferViews"][spec["bufferView"]].get("byteStride") or dtype.itemsize * width
-            offset = spec.get("byteOffset", 0)
-            if count and offset + stride * (count - 1) + dtype.itemsize * width > len(view):
-                raise InputError(self.path, f"accessors[{index}]", "reaches past the end of its buffer view")
+            if count and offset + stride * (count - 1) + element > len(view):
+                raise InputError(self.path, field, "reaches past the end of its buffer view")
             values = np.ndarray((count, width), dtype, buffer=view, offset=offset,
                                 strides=(stride, dtype.itemsize)).copy()
         else:
+            if count * element > MAX_DATALESS_BYTES:
+                raise InputError(self.path, f"{field}.count", f"{count} elements without a buffer view, over the "
+                                                              f"{MAX_DATALESS_BYTES} bytes allowed (MAX_DATALESS_BYTES)")
             values = np.zeros((count, width), dtype)
         sparse = spec.get("sparse")
         if sparse:
@@ -329,7 +465,7 @@ class _GltfFile:
         return self._materials[index]
 
     def _read_material(self, index: int) -> Material:
-        spec = self.json["materials"][index]
+        spec = self._item("materials", index)
         pbr = spec.get("pbrMetallicRoughness", {})
         factor, info = pbr.get("baseColorFactor", (1.0, 1.0, 1.0, 1.0)), pbr.get("baseColorTexture")
         specular_glossiness = spec.get("extensions", {}).get("KHR_materials_pbrSpecularGlossiness")
@@ -348,7 +484,7 @@ class _GltfFile:
         return material
 
     def texture(self, index: int) -> Texture:
-        spec = self.json["textures"][index]
+        spec = self._item("textures", index)
         extensions = spec.get("extensions", {})
         source = spec.get("source")
         for name in ("KHR_texture_basisu", "EXT_texture_webp"):
@@ -358,17 +494,17 @@ class _GltfFile:
         if source is None:
             raise InputError(self.path, f"textures[{index}]", "has no image source this reader can decode "
                              f"(its extensions: {', '.join(extensions) or 'none'})")
-        sampler = self.json["samplers"][spec["sampler"]] if "sampler" in spec else {}
+        sampler = self._item("samplers", spec["sampler"]) if "sampler" in spec else {}
         return Texture(levels=self.image(source), sampler=dict(sampler))
 
     def image(self, index: int) -> list:
         """The RGB levels of image ``index`` (one unless it is a KTX2 file with mip levels)."""
         if index not in self._images:
-            spec = self.json["images"][index]
+            spec = self._item("images", index)
             if "bufferView" in spec:
                 data, name = self.view(spec["bufferView"]), f"images[{index}]"
             else:
-                data, name = self._file(spec["uri"], "texture"), spec["uri"][:60]
+                data, name = self._file(spec.get("uri"), "texture", f"images[{index}].uri"), str(spec["uri"])[:60]
             self._images[index] = self._decode_image(data, index, name)
         return self._images[index]
 
@@ -393,9 +529,15 @@ class _GltfFile:
     def primitives(self):
         """Every triangle primitive instanced by the default scene (or, without scenes, by the root nodes)."""
         nodes = self.json.get("nodes", [])
+        if not isinstance(nodes, list) or not all(isinstance(node, dict) for node in nodes):
+            raise InputError(self.path, "nodes", "expected a list of objects")
+        _check_node_forest(self.path, nodes)
         scenes = self.json.get("scenes")
         if scenes:
-            roots = scenes[self.json.get("scene", 0)].get("nodes", [])
+            roots = self._item("scenes", self.json.get("scene", 0)).get("nodes", [])
+            if not isinstance(roots, list) or not all(_is_index(root, len(nodes)) for root in roots):
+                raise InputError(self.path, f"scenes[{self.json.get('scene', 0)}].nodes",
+                                 f"expected node indices below {len(nodes)}")
         else:
             children = {child for node in nodes for child in node.get("children", [])}
             roots = [i for i in range(len(nodes)) if i not in children]
@@ -405,7 +547,7 @@ class _GltfFile:
             node = nodes[index]
             world = parent @ node_matrix(node)
             if "mesh" in node:
-                for number, spec in enumerate(self.json["meshes"][node["mesh"]]["primitives"]):
+                for number, spec in enumerate(self._item("meshes", node["mesh"]).get("primitives", [])):
                     primitive = self._primitive(spec, world, f"meshes[{node['mesh']}].primitives[{number}]")
                     if primitive is not None:
                         yield primitive

@@ -32,6 +32,7 @@ inputs:
   max_episode_bytes: 16MB         # JSON text of one episode (a record, a ground-truth entry, a JSONL line),
                                   #   1kB..10GB; default 16MB
   max_episode_file_bytes: 16GB    # one episode or ground-truth file, inflated, 1kB..100TB; default 16GB
+  max_episode_actions: 20000      # primitive actions (or JSONL poses) of one episode, 2..10^7; default 20000
   synthetic:                      # synthetic only
     seed: 0                       # integer 0..2^32-1: random seed of the house and its trajectories; default 0
     episodes: 24                  # integer 1..100000: number of episodes; default 24

@@ -31,8 +31,8 @@ inputs:
   up_axis: z                      # y | z: the scene meshes' up axis; default z for r2r_ce/rxr_ce (MP3D is Z-up)
   limit: null                     # integer >= 1: build only the first N episodes; null = all
   episode_ids: null               # list of episode ids to keep (integers or strings); null = all
-  # max_instruction_chars / max_episode_bytes / max_episode_file_bytes: size caps (50000, 16MB, 16GB
-                                  #   inflated); see demo.yaml
+  # max_instruction_chars / max_episode_bytes / max_episode_file_bytes / max_episode_actions: size caps
+                                  #   (50000, 16MB, 16GB inflated, 20000); see demo.yaml
   # synthetic: synthetic only
   extra_columns: [role, language, instruction_id, annotator_id, edit_distance]  # episode fields carried as
                                   #   columns of every row, null where an episode lacks one; add

@@ -178,13 +178,15 @@ class SizeCaps(NamedTuple):
     """How much of an episode file the built-in readers read before refusing it (one line naming the file and
     the field): inflated bytes count as a ``.gz`` file is read, so a small gzip that inflates to gigabytes is
     stopped at the cap, not held in memory. The defaults are those of inputs.max_instruction_chars,
-    max_episode_bytes and max_episode_file_bytes, far above real data (R2R-CE val_seen's longest instruction
-    is 479 characters, its largest episode 2.2 kB, its largest ground-truth entry 5.2 kB); a 10 MB
-    instruction took 10 GB to build before these caps."""
+    max_episode_bytes, max_episode_file_bytes and max_episode_actions, far above real data (R2R-CE val_seen's
+    longest instruction is 479 characters, its largest episode 2.2 kB, its largest ground-truth entry 5.2 kB,
+    its longest trajectory a few hundred primitive actions); a 10 MB instruction took 10 GB to build before
+    these caps, and a ground-truth entry of a million turns (3 MB) ran unbounded."""
 
     instruction_chars: int = 50_000  # one instruction's text
     episode_bytes: int = 16_000_000  # one episode's JSON text: a record, a ground-truth entry, a JSONL line
     file_bytes: int = 16_000_000_000  # one episode or ground-truth file, inflated
+    episode_actions: int = 20_000  # one episode's primitive actions (or JSONL poses), its STOP included
 
 
 DEFAULT_SIZE_CAPS = SizeCaps()
@@ -220,6 +222,7 @@ class InputsConfig(Section):
     max_instruction_chars: int = setting(DEFAULT_SIZE_CAPS.instruction_chars, ge=1, le=10**8, content=False)
     max_episode_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.episode_bytes, ge=1000, le=10**10, content=False)
     max_episode_file_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.file_bytes, ge=1000, le=10**14, content=False)
+    max_episode_actions: int = setting(DEFAULT_SIZE_CAPS.episode_actions, ge=2, le=10**7, content=False)
 
     @property
     def split_names(self) -> tuple[str, ...]:
@@ -228,7 +231,8 @@ class InputsConfig(Section):
 
     @property
     def size_caps(self) -> SizeCaps:
-        return SizeCaps(self.max_instruction_chars, self.max_episode_bytes, self.max_episode_file_bytes)
+        return SizeCaps(self.max_instruction_chars, self.max_episode_bytes, self.max_episode_file_bytes,
+                        self.max_episode_actions)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -223,10 +223,12 @@ def as_yaw(value, field: str) -> float:
         raise FieldError(field, str(err)) from None
 
 
-def as_actions(value, field: str) -> tuple[int, ...]:
-    """Primitive action ids (0 stop, 1 forward, 2 left, 3 right, 4 look up, 5 look down)."""
+def as_actions(value, field: str, max_actions: int | None = None) -> tuple[int, ...]:
+    """Primitive action ids (0 stop, 1 forward, 2 left, 3 right, 4 look up, 5 look down), at most
+    ``max_actions`` of them (``check_length``)."""
     if not isinstance(value, list):
         raise FieldError(field, f"expected a list of action ids, got {type_name(value)}")
+    check_length(value, field, max_actions, "primitive actions")
     if not ({type(a) for a in value} <= _INT and set(value) <= _PRIMITIVE_SET):
         for i, action in enumerate(value):
             if not isinstance(action, int) or isinstance(action, bool) or action not in PRIMITIVES:
@@ -235,6 +237,14 @@ def as_actions(value, field: str) -> tuple[int, ...]:
 
 
 _INT, _PRIMITIVE_SET = frozenset({int}), frozenset(PRIMITIVES)
+
+
+def check_length(value: list, field: str, limit: int | None, what: str) -> None:
+    """FieldError when one episode's list ``value`` holds more than ``limit`` items (inputs.max_episode_actions:
+    every item is a frame to render); None: no limit."""
+    if limit is not None and len(value) > limit:
+        raise FieldError(field, f"{len(value)} {what}, over the {limit} one episode may hold "
+                                "(inputs.max_episode_actions)")
 
 
 def as_tokens(value, field: str) -> list[int]:

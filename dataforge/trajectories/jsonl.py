@@ -16,6 +16,7 @@ from dataforge.geometry import Pose
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (FieldError, InvalidHandler, ReadReporter, as_actions, as_goals, as_id,
+                                           check_length,
                                            as_point, as_instruction, as_points, as_text, as_yaw, check_step_sizes,
                                            decode_json, disk_file, episode_fields, episode_label, record_id, required,
                                            type_name)
@@ -58,7 +59,8 @@ def jsonl_episodes(path: Path, split: str, forward_step: float, turn_deg: float,
         try:
             record = decode_json(line, path, f"line {number}")
             with episode_fields(path, episode_label(f"line {number}", record), record_id(record)):
-                episode = line_episode(record, split, forward_step, turn_deg, tilt_deg, caps.instruction_chars)
+                episode = line_episode(record, split, forward_step, turn_deg, tilt_deg, caps.instruction_chars,
+                                       caps.episode_actions)
                 if episode.episode_id in seen:
                     raise FieldError("episode_id", "duplicate episode id")
         except InputError as err:
@@ -99,11 +101,12 @@ def numbered_lines(path: Path, caps: SizeCaps = DEFAULT_SIZE_CAPS,
 
 
 def line_episode(record, split: str, forward_step: float, turn_deg: float, tilt_deg: float | None = None,
-                 max_instruction_chars: int = DEFAULT_SIZE_CAPS.instruction_chars) -> Episode:
-    """The Episode of one parsed line; FieldError for a bad field."""
+                 max_instruction_chars: int = DEFAULT_SIZE_CAPS.instruction_chars,
+                 max_actions: int = DEFAULT_SIZE_CAPS.episode_actions) -> Episode:
+    """The Episode of one parsed line (at most ``max_actions`` actions or poses); FieldError for a bad field."""
     episode_id = as_id(required(record, "episode_id"), "episode_id")
-    poses = as_poses(record["poses"], "poses") if record.get("poses") is not None else None
-    actions = as_actions(record["actions"], "actions") if record.get("actions") is not None else None
+    poses = as_poses(record["poses"], "poses", max_actions) if record.get("poses") is not None else None
+    actions = as_actions(record["actions"], "actions", max_actions) if record.get("actions") is not None else None
     if poses is None and actions is None:
         raise FieldError("actions", "missing: give per-step poses and/or primitive actions")
     if poses is not None and actions is None:
@@ -137,10 +140,11 @@ def line_episode(record, split: str, forward_step: float, turn_deg: float, tilt_
     )
 
 
-def as_poses(value, field: str) -> tuple[Pose, ...]:
-    """Poses from a non-empty list of {"position": [x, y, z], "rotation": [x, y, z, w]}."""
+def as_poses(value, field: str, max_poses: int | None = None) -> tuple[Pose, ...]:
+    """Poses from a non-empty list of {"position": [x, y, z], "rotation": [x, y, z, w]}, at most ``max_poses``."""
     if not isinstance(value, list) or not value:
         raise FieldError(field, f"expected a non-empty list of {{position, rotation}}, got {type_name(value)}")
+    check_length(value, field, max_poses, "poses")
     return tuple(Pose(as_point(required(pose, "position", f"{field}[{i}]"), f"{field}[{i}].position"),
                       as_yaw(required(pose, "rotation", f"{field}[{i}]"), f"{field}[{i}].rotation"))
                  for i, pose in enumerate(value))

@@ -161,7 +161,7 @@ def _vlnce_episode(record, index_field: str, index: SplitIndex, episodes_file: P
     if entry is not None:
         motion_file, motion_label = gt_file, f'["{fields["episode_id"]}"]'
         with episode_fields(gt_file, motion_label, episode_id):
-            motion = gt_fields(entry)
+            motion = gt_fields(entry, index.caps.episode_actions)
     with episode_fields(motion_file, motion_label, episode_id):
         fields["extra"] = {**(extra or {}), **fields["extra"], **instruction_extra}
         return Episode(split=split, instruction=text, **space, **fields, **motion)
@@ -198,9 +198,10 @@ def common_fields(record) -> dict:
     }
 
 
-def gt_fields(entry) -> dict:
-    """Episode keyword arguments ``actions`` and ``locations`` from a ground-truth entry."""
-    actions = as_actions(required(entry, "actions"), "actions")
+def gt_fields(entry, max_actions: int | None = None) -> dict:
+    """Episode keyword arguments ``actions`` and ``locations`` from a ground-truth entry (at most
+    ``max_actions`` actions)."""
+    actions = as_actions(required(entry, "actions"), "actions", max_actions)
     locations = as_points(required(entry, "locations"), "locations")
     forward_steps = entry.get("forward_steps")
     if forward_steps is not None and forward_steps != actions.count(FORWARD):

@@ -368,13 +368,17 @@ def load_meta(dataset_dir, name: str, storage_options: dict | None = None) -> di
     InputError when the folder is not one."""
     storage = open_storage(dataset_dir, storage_options)
     relative = f"meta/{name}.json"
+    if not storage.inside(relative):
+        raise InputError(_named(storage, relative), "", "leads outside the dataset folder (a symlink); not read")
     try:
         return json.loads(storage.read_text(relative))
     except FileNotFoundError:
         raise InputError(_named(storage, relative), "", "missing: the folder is not a finished dataforge build") \
             from None
-    except json.JSONDecodeError as err:
+    except (ValueError, RecursionError) as err:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         raise InputError(_named(storage, relative), "", f"not valid JSON ({err})") from None
+    except OSError as err:  # a folder at its name, a symlink loop, no permission
+        raise InputError(_named(storage, relative), "", f"cannot be read: {err.strerror or err}") from None
 
 
 def _named(storage, relative: str) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+from contextlib import contextmanager
 
 
 class InputError(Exception):
@@ -48,3 +49,15 @@ def is_out_of_space(err: BaseException) -> bool:
     if isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT):
         return True
     return isinstance(err, OSError) and any(os.strerror(code) in str(err) for code in (errno.ENOSPC, errno.EDQUOT))
+
+
+@contextmanager
+def unusable_path(path, field: str, doing: str):
+    """Turn an OSError raised in the block (a path under a file, a folder where a file goes, no permission),
+    other than a full disk, into an InputError: ``<path>: <field>: cannot <doing>: <reason>``."""
+    try:
+        yield
+    except OSError as err:
+        if is_out_of_space(err):
+            raise
+        raise InputError(path, field, f"cannot {doing}: {err.strerror or err}") from None

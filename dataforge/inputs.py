@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__
-from .errors import InputError
+from .errors import InputError, unusable_path
 from .recipe import Recipe
 from .shards import file_sha256
 
@@ -46,7 +46,8 @@ def _synthetic_bundle(synthetic, episodes: int) -> tuple[Path, Path]:
         _remove_abandoned_temps(root)
         temp = root.with_name(f".{name}.{os.getpid()}.tmp")
         shutil.rmtree(temp, ignore_errors=True)
-        write_demo(temp, seed=synthetic.seed, num_episodes=episodes, up_axis=synthetic.up_axis)
+        with unusable_path(synthetic_cache_dir(), "DATAFORGE_CACHE", "write the demo houses there"):
+            write_demo(temp, seed=synthetic.seed, num_episodes=episodes, up_axis=synthetic.up_axis)
         try:
             temp.rename(root)
         except OSError:  # another build generated it first: same bytes, keep theirs

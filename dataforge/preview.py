@@ -40,7 +40,7 @@ from PIL import Image, ImageDraw, ImageFont
 from .depth import DepthEncoding, palette
 from .dataset_check import checked_dataset
 from .description import DatasetDescription
-from .errors import InputError
+from .errors import InputError, unusable_path
 from .images import decode_image, encode_image
 from .inspect_dataset import shard_files
 
@@ -328,8 +328,9 @@ def panorama_sheet(row: dict, description: DatasetDescription) -> tuple[np.ndarr
 
 def _write_png(image: np.ndarray, out_png) -> Path:
     out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    out_png.write_bytes(encode_image(image, "png"))
+    with unusable_path(out_png, "--output", "write the PNG"):
+        out_png.parent.mkdir(parents=True, exist_ok=True)
+        out_png.write_bytes(encode_image(image, "png"))
     return out_png
 
 

@@ -33,8 +33,8 @@ import time
 from contextlib import contextmanager, nullcontext
 from pathlib import Path, PurePosixPath
 
-from .errors import InputError
-from .recipe import is_uri
+from .errors import InputError, is_out_of_space, unusable_path
+from .recipe import is_uri, uri_problem
 from .shards import TEMP_PATTERN, json_text, write_text_atomic
 
 try:
@@ -58,6 +58,9 @@ def open_storage(location, options: dict | None = None):
         return location
     if not is_uri(location):
         return LocalStorage(Path(location))
+    problem = uri_problem(location)
+    if problem:
+        raise InputError(location, "", problem)
     key = (os.getpid(), location, json.dumps(options or {}, sort_keys=True))
     if key not in _opened:
         _opened[key] = ObjectStorage(location, options)
@@ -190,10 +193,8 @@ class LocalStorage:
 
         Forked workers share the lock, so the folder of a killed build stays locked until its last worker is
         gone. InputError when another build holds it for more than ``LOCK_WAIT_S`` seconds."""
-        try:
+        with unusable_path(self.root, "output.dir", "create the folder"):
             self.root.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise InputError(self.root, "output.dir", f"cannot create the folder: {err.strerror or err}") from None
         if fcntl is None:
             yield
             return
@@ -292,8 +293,15 @@ class ObjectStorage:
         return self.is_file(relative) or bool(self.list_files(relative))
 
     def is_folder(self) -> bool:
-        """True when some file is under the prefix (a store has no empty folders)."""
-        return not self.is_empty()
+        """True when some file is under the prefix (a store has no empty folders); InputError naming the URI
+        when the store cannot be reached (a wrong endpoint, no network): the first call of every reader."""
+        try:
+            return not self.is_empty()
+        except OSError as err:
+            if is_out_of_space(err):
+                raise
+            raise InputError(self.uri, "", f"cannot reach the object store (AWS_ENDPOINT_URL and friends): "
+                                           f"{' '.join(str(err).split())}") from None
 
     def is_file(self, relative: str) -> bool:
         return self._info(relative) is not None

@@ -67,11 +67,14 @@ def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = T
 
 
 def _load_json(storage, relative: str, problems: list[str]):
+    if not storage.inside(relative):
+        problems.append(f"{relative}: leads outside the dataset folder (a symlink); not read")
+        return None
     try:
         return json.loads(storage.read_text(relative))
     except FileNotFoundError:
         problems.append(f"{relative}: missing")
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, RecursionError) as err:
         problems.append(f"{relative}: not valid JSON ({err})")
     return None
 

@@ -28,7 +28,7 @@ from typing import Callable, Union
 
 from ..dataset_check import checked_dataset
 from ..description import INFO, DatasetDescription
-from ..errors import InputError
+from ..errors import InputError, unusable_path
 from ..output_folder import check_writable
 from ..registry import Registry
 from ..shards import json_text
@@ -79,7 +79,8 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
     for stale in (temp, old):  # a killed export's leftovers
         shutil.rmtree(stale, ignore_errors=True)
     try:
-        temp.mkdir(parents=True)
+        with unusable_path(out, "OUT", "create the folder"):
+            temp.mkdir(parents=True)
         summary = exporter(dataset_dir, description, temp, progress)
         (temp / EXPORT_MARKER).write_text(json_text({"format": to, "dataset": description.name}))
         if out.exists():

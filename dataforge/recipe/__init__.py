@@ -29,8 +29,8 @@ from .loading import MAX_YAML_DEPTH, MAX_YAML_VALUES, load_recipe, read_yaml
 from .sections import *  # noqa: F401,F403 (the sections, Recipe and the recipe's constants)
 from .sections import __all__ as _section_names
 from .settings import (PLAIN_NAME, ByteSize, CustomReader, JSONMapping, Location, PathValue, Problem, RecipeError,
-                       Section, is_uri, parse_size, section_from_dict, setting)
+                       Section, is_uri, parse_size, section_from_dict, setting, uri_problem)
 
 __all__ = ["MAX_YAML_DEPTH", "MAX_YAML_VALUES", "load_recipe", "read_yaml", *_section_names, "PLAIN_NAME",
            "ByteSize", "CustomReader", "JSONMapping", "Location", "PathValue", "Problem", "RecipeError", "Section",
-           "is_uri", "parse_size", "section_from_dict", "setting"]
+           "is_uri", "parse_size", "section_from_dict", "setting", "uri_problem"]

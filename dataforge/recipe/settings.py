@@ -514,8 +514,22 @@ def is_uri(location) -> bool:
     return isinstance(location, str) and bool(_URI.match(location)) and not location.startswith("file://")
 
 
+def uri_problem(uri: str) -> str | None:
+    """What is wrong with an object store URI (``scheme://bucket/prefix``), None when nothing: a URI without a
+    bucket (``s3://``, ``s3:///x``) would otherwise become a local folder named ``s3:``."""
+    bucket = uri.split("://", 1)[1].split("/", 1)[0]
+    if not bucket:
+        return f"{uri!r} names no bucket; expected {uri.split('://', 1)[0]}://bucket/prefix"
+    return None
+
+
 def _to_location(value, path, ctx) -> Path | str:
-    return value.strip().rstrip("/") if is_uri(value.strip()) else _to_path(value, path, ctx)
+    if not is_uri(value.strip()):
+        return _to_path(value, path, ctx)
+    problem = uri_problem(value.strip())
+    if problem:
+        raise ValueError(problem)
+    return value.strip().rstrip("/")
 
 
 def _to_custom_reader(value, path, ctx) -> str:

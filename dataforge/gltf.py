@@ -28,6 +28,7 @@ import importlib
 import io
 import json
 import math
+import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath, PureWindowsPath
@@ -329,9 +330,10 @@ class _GltfFile:
     def _inside_folder(self, name: str, json_field: str) -> Path:
         """The file ``name`` relative to the glTF file's folder; InputError when it leads outside the folder
         (absolute, "..", or a symlink out)."""
-        folder = self.path.parent.resolve()
+        folder = Path(os.path.realpath(self.path.parent))  # realpath: a symlink loop fails later, as unreadable
         pure = PurePosixPath(name)
-        if pure.is_absolute() or PureWindowsPath(name).drive or not (folder / name).resolve().is_relative_to(folder):
+        if pure.is_absolute() or PureWindowsPath(name).drive or \
+                not Path(os.path.realpath(folder / name)).is_relative_to(folder):
             raise InputError(self.path, json_field, f"{name!r} leads outside the scene file's folder; a glTF file "
                                                     "may refer only to files beside or below it")
         return self.path.parent / name

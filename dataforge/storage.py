@@ -160,8 +160,8 @@ class LocalStorage:
 
     def inside(self, relative: str | Path) -> bool:
         """Whether ``relative`` resolves (symlinks followed) to a path inside the folder."""
-        root = self.root.resolve()
-        return (root / relative).resolve().is_relative_to(root)
+        root = Path(os.path.realpath(self.root))  # realpath: a symlink loop is not an exception here
+        return Path(os.path.realpath(root / relative)).is_relative_to(root)
 
     def check_inside(self, relative: str) -> None:
         """InputError naming the symlink on the way that leads ``relative``, a file about to be written, out of

@@ -13,8 +13,10 @@ everything, images included).
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 from .description import INFO, DatasetDescription, load_meta
-from .errors import InputError
+from .errors import InputError, is_out_of_space
 from .metadata import dataset_hash
 from .output_folder import MANIFEST_FILE
 from .storage import open_storage
@@ -50,6 +52,20 @@ def checked_dataset(dataset_dir, storage_options: dict | None = None,
         _check_table_files(storage, table, info, listed[table])
     _check_totals(storage, description, manifest, shards, source)
     return description, manifest
+
+
+@contextmanager
+def reading_rows(name):
+    """Turn an error pyarrow raises while decoding rows of the dataset's Parquet file ``name`` (a page that the
+    cheap checks do not read is corrupt: ArrowInvalid, an OSError) into an InputError naming the file; a full
+    disk stays what it is."""
+    try:
+        yield
+    except (OSError, ValueError) as err:  # pyarrow's ArrowInvalid is a ValueError, ArrowIOError an OSError
+        if is_out_of_space(err):
+            raise
+        raise InputError(name, "", f"rows do not decode ({' '.join(str(err).split())}); the file changed after "
+                                   "the build (dataforge validate checks every file)") from None
 
 
 def require_inside(storage, relative, source: str, field: str) -> None:

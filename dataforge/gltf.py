@@ -319,7 +319,7 @@ class _GltfFile:
                                                         f"{MAX_FILE_BYTES} a referenced file may hold (MAX_FILE_BYTES)")
             self._long_enough(stat.st_size, min_bytes, json_field)  # before it is read
             with open(target, "rb") as f:
-                data = f.read(MAX_FILE_BYTES + 1)
+                data = f.read(stat.st_size)  # read(n) allocates n bytes first: the size checked, not the cap
         except OSError as err:
             reason = "file not found" if isinstance(err, FileNotFoundError) else (err.strerror or str(err))
             raise InputError(self.path, referenced_file_field(name) if field == "mesh" else field,

@@ -12,7 +12,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import yaml
 
-from .dataset_check import checked_dataset
+from .dataset_check import checked_dataset, reading_rows
 from .description import load_meta, made_with
 from .storage import open_storage
 
@@ -63,7 +63,8 @@ def _breakdown(files: list) -> tuple[dict, dict]:
     steps = {"split": Counter(), "scene_id": Counter()}
     episodes = set()  # distinct (split, scene_id, episode_id)
     for path in files:
-        table = pq.read_table(path, columns=["split", "scene_id", "episode_id"]).to_pydict()
+        with reading_rows(path):
+            table = pq.read_table(path, columns=["split", "scene_id", "episode_id"]).to_pydict()
         steps["split"].update(table["split"])
         steps["scene_id"].update(table["scene_id"])
         episodes.update(zip(table["split"], table["scene_id"], table["episode_id"]))

@@ -38,7 +38,7 @@ import pyarrow.parquet as pq
 from PIL import Image, ImageDraw, ImageFont
 
 from .depth import DepthEncoding, palette
-from .dataset_check import checked_dataset
+from .dataset_check import checked_dataset, reading_rows
 from .description import DatasetDescription
 from .errors import InputError, unusable_path
 from .images import decode_image, encode_image
@@ -75,12 +75,14 @@ def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] 
         if len(found) == len(wanted):
             break
         parquet = pq.ParquetFile(path)
-        ids = parquet.read(columns=["sample_id"]).column(0).to_pylist()
+        with reading_rows(path):
+            ids = parquet.read(columns=["sample_id"]).column(0).to_pylist()
         hits = [i for i, sample_id in enumerate(ids) if sample_id in wanted]
         starts = np.cumsum([0] + [parquet.metadata.row_group(g).num_rows for g in range(parquet.num_row_groups)])
         groups = np.searchsorted(starts, hits, side="right") - 1
         for g in sorted(set(groups.tolist())):
-            rows = parquet.read_row_group(g, columns=columns).to_pylist()
+            with reading_rows(path):
+                rows = parquet.read_row_group(g, columns=columns).to_pylist()
             for i in np.asarray(hits)[groups == g].tolist():
                 found[ids[i]] = rows[i - starts[g]]
     missing = sorted(wanted - set(found))
@@ -97,7 +99,8 @@ def default_sample_id(dataset_dir) -> str:
     files = shard_files(dataset_dir, "steps")
     if not files:
         raise InputError(dataset_dir, "sample", "the dataset has no step rows")
-    group = pq.read_table(files[0], columns=["sample_id", "episode_id"]).to_pydict()
+    with reading_rows(files[0]):
+        group = pq.read_table(files[0], columns=["sample_id", "episode_id"]).to_pydict()
     first = [sample_id for sample_id, episode in zip(group["sample_id"], group["episode_id"])
              if episode == group["episode_id"][0]]
     return first[len(first) // 2]

@@ -22,7 +22,7 @@ import os
 import numpy as np
 import pyarrow.parquet as pq
 
-from .dataset_check import checked_dataset
+from .dataset_check import checked_dataset, reading_rows
 from .description import DEFAULT_TABLE, DatasetDescription
 from .errors import InputError
 from .images import decode_image
@@ -84,7 +84,9 @@ class Dataset:
                 if split is None:
                     rows = np.arange(parquet.metadata.row_group(g).num_rows)
                 else:
-                    splits = parquet.read_row_group(g, columns=["split"]).column(0).to_numpy(zero_copy_only=False)
+                    with reading_rows(f"{self.dir}/{name}"):
+                        splits = parquet.read_row_group(g, columns=["split"]).column(0)
+                    splits = splits.to_numpy(zero_copy_only=False)
                     rows = np.flatnonzero(splits == split)
                 places.append(np.stack([np.full(len(rows), f), np.full(len(rows), g), rows], axis=1))
         return np.concatenate(places).astype(np.int64) if places else np.zeros((0, 3), np.int64)
@@ -120,8 +122,9 @@ class Dataset:
         values = []
         for f in range(len(self.files)):
             parquet = self._file(f)
-            groups = [parquet.read_row_group(g, columns=[name]).column(0).to_pylist()
-                      for g in range(parquet.num_row_groups)]
+            with reading_rows(f"{self.dir}/{self.files[f]}"):
+                groups = [parquet.read_row_group(g, columns=[name]).column(0).to_pylist()
+                          for g in range(parquet.num_row_groups)]
             mine = self._places[self._places[:, 0] == f]
             values += [groups[g][r] for g, r in mine[:, 1:]]
         return values
@@ -137,7 +140,8 @@ class Dataset:
     def _rows(self, f: int, g: int) -> list[dict]:
         parquet = self._file(f)
         if self._cached is None or self._cached[0] != (f, g):
-            self._cached = ((f, g), parquet.read_row_group(g).to_pylist())
+            with reading_rows(f"{self.dir}/{self.files[f]}"):
+                self._cached = ((f, g), parquet.read_row_group(g).to_pylist())
         return self._cached[1]
 
     def _row(self, f: int, g: int, r: int) -> dict:

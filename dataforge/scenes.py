@@ -119,7 +119,7 @@ def load_scene(path, up_axis: str = "y") -> Scene:
         faces = surface.faces[:, ::-1] if np.linalg.det(matrix) < 0 else surface.faces
         groups[surface.key].add(world, faces, **surface.attributes)
     parts = [group.build() for group in groups.values()]
-    if not parts:
+    if not any(len(part.faces) for part in parts):
         raise InputError(path, "mesh", "the mesh has no triangles")
     for part in parts:
         _check_sampler(path, part)

@@ -15,6 +15,7 @@ from typing import Iterator, Sequence
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from ..dataset_check import reading_rows
 from ..description import INFO, DatasetDescription
 from ..errors import InputError
 
@@ -122,7 +123,9 @@ def episodes(dataset_dir: Path, description: DatasetDescription, table: str, col
         parquet = pq.ParquetFile(path)
         rows: list[dict] = []
         for g in range(parquet.num_row_groups):
-            for row in parquet.read_row_group(g, columns=wanted).to_pylist():
+            with reading_rows(path):
+                group = parquet.read_row_group(g, columns=wanted).to_pylist()
+            for row in group:
                 if rows and (row["split"], row["episode_id"]) != (rows[0]["split"], rows[0]["episode_id"]):
                     yield _episode(path, rows, order_column, seen)
                     rows = []

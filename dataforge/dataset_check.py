@@ -5,7 +5,8 @@
 
 Every reader (``export``, ``dataforge.open``, ``inspect``, ``preview``) calls it first, so none of them serves
 a part of a dataset as if it were all of it. The cheap checks always run: every path meta/info.json or the
-manifest names stays inside the dataset folder (relative, no ``..``, no symlink leading out); every shard file
+manifest names stays inside the dataset folder (relative, no ``..``, no symlink leading out), the balance
+index's among them; every shard file
 the manifest lists is there, a regular file, with its recorded size and, from its Parquet footer alone, its
 recorded row count; every table's files are exactly the manifest's (no file missing, none unlisted); the
 counts and the content hash agree. File hashes are read only with ``hashes=True`` (``validate`` checks
@@ -50,6 +51,12 @@ def checked_dataset(dataset_dir, storage_options: dict | None = None,
                 raise InputError(source, f"shards[{i}].files", f"no file of table {table!r}")
     for table, info in description.tables.items():
         _check_table_files(storage, table, info, listed[table])
+    if description.balance is not None:  # the balance index (dataforge.balance), read by balanced reads
+        source_info = f"{storage.location}/{INFO}"
+        require_inside(storage, description.balance.file, source_info, "balance.file")
+        if not storage.is_file(description.balance.file):
+            raise InputError(source_info, "balance.file", f"{description.balance.file} is missing (or not a "
+                                                          "regular file)")
     _check_totals(storage, description, manifest, shards, source)
     return description, manifest
 

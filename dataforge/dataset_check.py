@@ -18,8 +18,8 @@ from contextlib import contextmanager
 
 from .description import INFO, DatasetDescription, load_meta
 from .errors import InputError, is_out_of_space
-from .metadata import dataset_hash
 from .output_folder import MANIFEST_FILE
+from .shards import dataset_hash
 from .storage import open_storage
 
 COUNTED_TABLES = ("steps", "reasoning")  # the tables the manifest's counts count rows of

@@ -2,21 +2,11 @@
 meta/info.json (what the dataset is) and the dataset card."""
 from __future__ import annotations
 
-import hashlib
-
 from .balance import BALANCE_FILE, write_balance
 from .description import INFO, DatasetDescription
 from .output_folder import CARD_FILE, MANIFEST_FILE
 from .recipe import Recipe
-
-
-def dataset_hash(records: list[dict]) -> str:
-    """Content hash of a dataset: sha256 over its shards' file hashes in shard order."""
-    h = hashlib.sha256()
-    for record in sorted(records, key=lambda r: r["index"]):
-        for kind in sorted(record["files"]):
-            h.update(record["files"][kind]["sha256"].encode())
-    return h.hexdigest()
+from .shards import dataset_hash
 
 
 def _recovery_totals(records: list[dict]) -> dict:

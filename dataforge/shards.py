@@ -146,6 +146,16 @@ def write_json_atomic(path: Path, data: Any) -> None:
     write_text_atomic(path, json_text(data))
 
 
+def dataset_hash(records: list[dict]) -> str:
+    """Content hash of a dataset: sha256 over its shards' file hashes (``records``: the manifest's shard
+    records) in shard order."""
+    h = hashlib.sha256()
+    for record in sorted(records, key=lambda r: r["index"]):
+        for kind in sorted(record["files"]):
+            h.update(record["files"][kind]["sha256"].encode())
+    return h.hexdigest()
+
+
 def file_sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -22,9 +22,8 @@ from tqdm import tqdm
 
 from .description import INFO, DatasetDescription, TableInfo
 from .errors import InputError
-from .metadata import dataset_hash
 from .output_folder import MANIFEST_FILE
-from .shards import TEMP_PATTERN
+from .shards import TEMP_PATTERN, dataset_hash
 from .storage import open_storage
 
 MANIFEST = MANIFEST_FILE

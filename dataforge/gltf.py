@@ -16,7 +16,8 @@ Decoders of compressed data are optional packages (the ``hm3d`` extra), imported
 A scene file is untrusted input (downloaded, converted by someone else's tool): a file it names (``buffers[].uri``,
 ``images[].uri``) must be a regular file inside the scene file's folder, of at most MAX_FILE_BYTES, checked
 before it is read; a ``data:`` URI holds at most MAX_FILE_BYTES too; the node graph must be a forest (no node
-its own descendant, none with two parents) at most MAX_NODE_DEPTH deep; an accessor's component type, type,
+its own descendant, none with two parents) at most MAX_NODE_DEPTH deep; a texture at most MAX_TEXTURE_PIXELS
+as its header declares it; an accessor's component type, type,
 count, offset and stride are checked against its buffer view before anything is allocated, and a decoder's
 output size (EXT_meshopt_compression) against its input. Each refusal is an InputError naming the file and the
 JSON field (``scene.glb: nodes[3].children: node 3 is its own descendant``).
@@ -72,6 +73,7 @@ MAX_NODE_DEPTH = 256      # nesting of glTF nodes (real scenes: under 20)
 MAX_DATALESS_BYTES = 1 << 26  # an accessor without a buffer view is allocated as zeros: at most this many bytes
 MAX_MESHOPT_RATIO = 256   # decoded / compressed bytes of an EXT_meshopt_compression view (the codec's best: ~64)
 MAX_BYTE_STRIDE = 252     # glTF 2.0: bufferView.byteStride is at most 252
+MAX_TEXTURE_PIXELS = 1 << 26  # one texture's level 0 (8192 x 8192), from its header; HM3D's and MP3D's: <= 4096^2
 KTX2_MAGIC = b"\xabKTX 20\xbb\r\n\x1a\n"
 BASIS_MAGIC = b"sB"
 
@@ -515,16 +517,28 @@ class _GltfFile:
         if data[:12] == KTX2_MAGIC or data[:2] == BASIS_MAGIC:
             basisu = decoder("KHR_texture_basisu", self.path)
             try:
-                levels = basisu.open(bytes(data)).transcode_levels(basisu.Target.RGBA8)
+                texture = basisu.open(bytes(data))
+                self._check_pixels(texture.width, texture.height, field, name)
+                levels = texture.transcode_levels(basisu.Target.RGBA8)
             except (basisu.BasisuError, ValueError) as err:
                 raise InputError(self.path, "texture", f"{field} ({name}) does not decode: {err}") from None
             return [np.ascontiguousarray(np.asarray(level.data)[..., :3]) for level in levels]
         try:
-            with Image.open(io.BytesIO(data)) as image:
+            with Image.open(io.BytesIO(data)) as image:  # the header only, until convert
+                self._check_pixels(*image.size, field, name)
                 return [np.asarray(image.convert("RGB"))]
+        except InputError:
+            raise
         except Exception as err:  # Pillow raises many kinds of errors on a broken image
             raise InputError(self.path, "texture", f"{field} ({name}) does not decode: "
                                                    f"{type(err).__name__}: {err}") from None
+
+    def _check_pixels(self, width: int, height: int, field: str, name: str) -> None:
+        """A texture's size as its header declares it, checked before it is decoded: a small file may declare
+        gigapixels."""
+        if width * height > MAX_TEXTURE_PIXELS:
+            raise InputError(self.path, "texture", f"{field} ({name}) is {width} x {height} pixels, over the "
+                                                   f"{MAX_TEXTURE_PIXELS} a texture may have (MAX_TEXTURE_PIXELS)")
 
     # ------------------------------------------------------------ geometry
 

@@ -164,3 +164,17 @@ def test_a_reference_inside_the_folder_still_loads(scene_build):
     scene_build(external("buffers/quad.bin"))
     scene = load_scene(scene_build.scene)
     np.testing.assert_allclose(scene.bounds, [[-1, 0, -1], [1, 0, 1]])
+
+
+def test_a_texture_declaring_gigapixels_is_refused_before_it_is_decoded(scene_build, capsys):
+    """A 9000 x 9000 PNG of one colour is a small file that would decode to 243 MB of RGB."""
+    import io
+
+    from PIL import Image
+
+    png = io.BytesIO()
+    Image.new("L", (9000, 9000)).save(png, format="PNG")
+    document = textured("big.png")
+    recipe = scene_build(document, files={"big.png": png.getvalue()})
+    build_refused(capsys, recipe, f"{scene_build.scene}: texture: images[0] (big.png) is 9000 x 9000 pixels, "
+                                  "over the 67108864 a texture may have (MAX_TEXTURE_PIXELS)")

@@ -301,7 +301,7 @@ class ObjectStorage:
             if is_out_of_space(err):
                 raise
             raise InputError(self.uri, "", f"cannot reach the object store (AWS_ENDPOINT_URL and friends): "
-                                           f"{' '.join(str(err).split())}") from None
+                                           f"{_first_words(err)}") from None
 
     def is_file(self, relative: str) -> bool:
         return self._info(relative) is not None
@@ -417,8 +417,14 @@ def _filesystem(uri: str, options: dict):
                                                              f"{scheme} settings in the URI or the environment")
         return pafs.FileSystem.from_uri(uri)
     except (TypeError, ValueError, OSError, ImportError) as err:
-        raise InputError(uri, "output.dir", f"cannot open the object store: {' '.join(str(err).split())}") \
+        raise InputError(uri, "output.dir", f"cannot open the object store: {_first_words(err)}") \
             from None
+
+
+def _first_words(err: BaseException, limit: int = 300) -> str:
+    """An error's text on one line, at most ``limit`` characters (pyarrow lists every library path it tried)."""
+    text = " ".join(str(err).split())
+    return text if len(text) <= limit else text[:limit] + " ..."
 
 
 def _check_pyarrow_version(uri: str) -> None:

@@ -21,6 +21,14 @@ def test_an_object_store_uri_without_a_bucket_is_a_recipe_error(tmp_path, uri):
     refused(dataforge("build", small_recipe(tmp_path, TINY), "--out", uri, cwd=tmp_path), "names no bucket")
 
 
+@pytest.mark.parametrize("location", ["s3:/bucket/x", "s3:bucket"])
+def test_an_object_store_uri_missing_a_slash_is_a_recipe_error(tmp_path, capsys, location):
+    recipe = small_recipe(tmp_path, TINY)
+    code, err, _ = run_cli(capsys, "build", recipe, "--out", location)
+    refused((code, err, ""), f"{recipe}: output.dir: {location!r} looks like an object store URI missing a slash")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["recipe.yaml"]
+
+
 @pytest.mark.parametrize("command", ["validate", "inspect", "preview"])
 def test_readers_refuse_an_object_store_uri_without_a_bucket(tmp_path, command):
     refused(dataforge(command, "s3://", cwd=tmp_path), "s3://: 's3://' names no bucket; expected s3://bucket/prefix")

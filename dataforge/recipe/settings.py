@@ -523,8 +523,14 @@ def uri_problem(uri: str) -> str | None:
     return None
 
 
+_ALMOST_URI = re.compile(r"^(s3|gs|gcs|hdfs|abfs|az):/?(?!/)", re.IGNORECASE)  # "s3:/bucket", "s3:bucket"
+
+
 def _to_location(value, path, ctx) -> Path | str:
     if not is_uri(value.strip()):
+        if _ALMOST_URI.match(value.strip()):
+            raise ValueError(f"{value.strip()!r} looks like an object store URI missing a slash; expected "
+                             f"{value.strip().split(':', 1)[0]}://bucket/prefix (a local folder: ./{value.strip()})")
         return _to_path(value, path, ctx)
     problem = uri_problem(value.strip())
     if problem:

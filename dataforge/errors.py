@@ -51,6 +51,12 @@ def is_out_of_space(err: BaseException) -> bool:
     return isinstance(err, OSError) and any(os.strerror(code) in str(err) for code in (errno.ENOSPC, errno.EDQUOT))
 
 
+class PolicyError(InputError):
+    """A policy in the closed loop (``dagger.policy``) raised, did not answer in time or answered with an
+    unknown action: one line naming the policy and the episode, exit code 2, never skipped (``on_error: skip``
+    skips bad episodes, not a broken policy)."""
+
+
 @contextmanager
 def unusable_path(path, field: str, doing: str):
     """Turn an OSError raised in the block (a path under a file, a folder where a file goes, no permission),

@@ -9,11 +9,11 @@ from .recipe import Recipe
 from .shards import dataset_hash
 
 
-def _recovery_totals(records: list[dict]) -> dict:
-    """The shards' recovery counts added up (``dropped`` per reason; lists joined)."""
+def _totals(records: list[dict], section: str) -> dict:
+    """The shards' counts under ``section`` (recovery, dagger) added up (``dropped`` per reason; lists joined)."""
     totals: dict = {}
     for record in records:
-        for key, value in record.get("recovery", {}).items():
+        for key, value in record.get(section, {}).items():
             if isinstance(value, dict):
                 merged = totals.setdefault(key, {})
                 for reason, count in value.items():
@@ -60,7 +60,15 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
     }
     recovery = None
     if recipe.recovery.enabled:
-        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"], "counts": _recovery_totals(records)}
+        recovery = manifest["recovery"] = {"config": recipe.to_dict()["recovery"],
+                                           "counts": _totals(records, "recovery")}
+    dagger = None
+    if recipe.dagger.enabled:
+        from .dagger import summary
+        totals = _totals(records, "dagger")
+        metrics = {**summary(totals), "policy_calls": totals.get("policy_calls", 0),
+                   "policy_observations": totals.get("policy_observations", 0)}
+        dagger = manifest["dagger"] = {"config": recipe.to_dict()["dagger"], "metrics": metrics}
     devices = tuple(sorted({r["device"] for r in records if r.get("device")}))
     balance = None
     if recipe.rebalance.by != "none":
@@ -68,8 +76,9 @@ def finish_dataset(recipe: Recipe, storage, records: list[dict], skipped: list[d
         steps = [r["files"]["steps"]["path"] for r in sorted(records, key=lambda r: r["index"])]
         balance = write_balance(storage, steps, recipe.rebalance)
     description = DatasetDescription.for_build(recipe, manifest["counts"], manifest["content_hash"], digest,
-                                               variant=variant, recovery=recovery, balance=balance,
-                                               split_files=_split_files(recipe, records), devices=devices)
+                                               variant=variant, recovery=recovery, balance=balance, dagger=dagger,
+                                               split_files=_split_files(recipe, records), devices=devices,
+                                               skipped_episodes=len(all_skipped))
     for name in (MANIFEST_FILE, INFO, CARD_FILE):
         storage.check_inside(name)
     description.write(storage)

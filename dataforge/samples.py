@@ -50,7 +50,18 @@ EXTRA_FEATURES = {feature.name: feature for feature in (
                                              "(VLN-CE instruction_tokens)"),
     value("geodesic_distance", pa.float64(), "geodesic distance from the start to the goal in metres "
                                              "(VLN-CE info.geodesic_distance)"),
+    value("scene_id_as_written", pa.string(), "the scene id as the episode file wrote it (scene_id is the "
+                                              "canonical one: the scene file's path below inputs.scenes_root)"),
 )}
+# RxR-CE's instruction_tokens are strings (VLN-CE's ExtendedInstructionData: Optional[List[str]]), R2R-CE's ids.
+RXR_TOKENS = values("instruction_tokens", pa.string(), "the instruction's tokens (RxR-CE instruction_tokens, "
+                                                       "strings as VLN-CE reads them)")
+
+
+def extra_features(columns, reader_format: str | None = None) -> list[Feature]:
+    """The features of the extra ``columns`` of a build reading ``reader_format`` episodes (``inputs.format``)."""
+    return [RXR_TOKENS if name == RXR_TOKENS.name and reader_format == "rxr_ce" else EXTRA_FEATURES[name]
+            for name in columns]
 
 
 @dataclass
@@ -75,7 +86,8 @@ class Timings:
 # The columns that name an episode, and a pose's, in every table.
 EPISODE_FEATURES = (
     value("split", pa.string(), "dataset split of the episode"),
-    value("scene_id", pa.string(), "scene id as written in the episode file"),
+    value("scene_id", pa.string(), "the scene's mesh file below inputs.scenes_root, one id per scene however "
+                                    "the episode file spells it (bare HM3D ids, a data/scene_datasets/ prefix)"),
     value("episode_id", pa.string(), "episode id"),
     value("trajectory_id", pa.string(), "trajectory id (episodes of one path share it)"),
     value("instruction", pa.string(), "the navigation instruction"),
@@ -88,10 +100,11 @@ def _id_features(recipe) -> list[Feature]:
     return [
         value("sample_id", pa.string(), "unique id: <split>/<episode_id>/<step> (steps; f<frame_index> for rows "
                                         "at every frame) or <split>/<episode_id>"),
-        value("source", pa.string(), "where the trajectory comes from: oracle (reference) or recovery"),
+        value("source", pa.string(), "where the trajectory comes from: oracle (reference), recovery or "
+                                    "dagger (a closed-loop rollout)"),
         *EPISODE_FEATURES,
         value("num_steps", pa.int32(), "number of merged steps in the episode, the final stop included"),
-    ] + [EXTRA_FEATURES[name] for name in recipe.inputs.extra_columns]
+    ] + extra_features(recipe.inputs.extra_columns, recipe.inputs.format)
 
 
 def step_features(recipe) -> list[Feature]:
@@ -253,7 +266,8 @@ def render_key(recipe) -> str:
     """Recipes with the same key cast the same rays for the same poses and can share renders."""
     d = recipe.to_dict()
     # the poses rendered, and which get a panorama, follow the rows' and the history's granularity
-    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery", "step_rows")} |
+    return json.dumps({k: d[k] for k in ("inputs", "actions", "renderer", "camera", "recovery", "dagger",
+                                         "step_rows")} |
                       {"panorama": {k: d["panorama"][k] for k in ("enabled", "format", "face_size",
                                                                  "equirect_height")},
                        "renders_frames": recipe.renders_frames},
@@ -392,7 +406,7 @@ def episode_rows(episode, recipe, steps: list[StepSample], encoded: dict[int, En
     frames with their panorama, and the history frames): ``[(step_row, image_bytes)]`` and
     ``(reasoning_row, image_bytes)``."""
     ids = {"source": episode.source, **episode_values(episode), "num_steps": steps[0].num_steps,
-           **extra_values(episode, recipe.inputs.extra_columns)}
+           **extra_values(episode, recipe.inputs.extra_columns, recipe.inputs.format)}
     embed_history = recipe.history.storage == "embed"
     step_frames = [step.frame for step in steps if step.at_merged_step]
     history_frame = (lambda i: i) if recipe.history.source == "primitive" else step_frames.__getitem__
@@ -468,13 +482,14 @@ def frame_rows(episode, recipe, poses, encoded: dict[int, EncodedPose]) -> list[
     return rows
 
 
-def extra_values(episode, columns) -> dict:
-    """``episode.extra``'s values of the extra ``columns`` (None where it lacks one); InputError naming the
-    field when a value does not fit its column's type (a custom reader's ``extra``)."""
+def extra_values(episode, columns, reader_format: str | None = None) -> dict:
+    """``episode.extra``'s values of the extra ``columns`` (None where it lacks one) in a build reading
+    ``reader_format`` episodes; InputError naming the field when a value does not fit its column's type (a
+    custom reader's ``extra``, integer tokens in an RxR-CE file)."""
     row = {}
-    for name in columns:
-        item = episode.extra.get(name)
-        arrow_type = EXTRA_FEATURES[name].arrow_type
+    for feature in extra_features(columns, reader_format):
+        name, item = feature.name, episode.extra.get(feature.name)
+        arrow_type = feature.arrow_type
         try:
             pa.array([item], type=arrow_type)
         except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, OverflowError):

@@ -170,7 +170,7 @@ def test_with_on_error_skip_a_scene_that_does_not_load_is_read_once_per_shard(tm
     loads = []
     monkeypatch.setattr(scenes, "load_scene", lambda path, up_axis: loads.append(path) or load_scene(path, up_axis))
     recipe = r2r_recipe(tmp_path, split, tmp_path / "scenes", {"inputs.limit": 3, "on_error": "skip",
-                                                              "output.shard_bytes": "1GB"})
+                                                              "output.shard_bytes": "1GB", "workers": 1})
     summary = build(recipe, progress=False)
     assert [s["episode_id"] for s in summary.skipped_episodes] == ["2", "3"] and summary.episodes == 1
     assert [Path(p).name for p in loads].count("broken.glb") == 1
@@ -242,7 +242,7 @@ def content_hash(stdout: str) -> str:
 
 @pytest.mark.slow
 def test_a_scene_file_replaced_before_a_rerun_redoes_that_scenes_shards_only(tmp_path, scene_demo, capsys, caplog):
-    from dataforge.synthetic import write_demo
+    from dataforge.synthetic import house_scene, make_house
 
     scenes_root, episodes_dir = scene_demo
     scenes_copy = tmp_path / "scenes"
@@ -255,8 +255,11 @@ def test_a_scene_file_replaced_before_a_rerun_redoes_that_scenes_shards_only(tmp
     recipe = r2r_recipe(tmp_path, split, scenes_copy, {"inputs.limit": 2})
     code, _, first = run_cli(capsys, "-q", "build", recipe)
     assert code == 0 and "in 2 shards (0 already done)" in first
-    other_scenes, _ = write_demo(tmp_path / "other", seed=1, num_episodes=1)
-    shutil.copy(next(other_scenes.rglob("*.glb")), second_scene)  # replaced (a crash could have come before)
+    # replaced by the same house with a red ceiling (a crash could have come before); another house would put
+    # the episode's poses inside its walls, which the build refuses
+    repainted = house_scene(make_house(0))
+    repainted.geometry["ceiling"].visual.material.baseColorFactor = (200, 40, 40, 255)
+    second_scene.write_bytes(repainted.export(file_type="glb"))
 
     code, _, resumed = run_cli(capsys, "-q", "build", recipe)
     assert code == 0 and "in 2 shards (1 already done)" in resumed
@@ -314,3 +317,33 @@ def test_several_splits_in_one_build_are_each_a_hugging_face_split(tmp_path, sce
     datasets = pytest.importorskip("datasets")
     val = datasets.load_dataset(str(out), "steps", split="val_seen")
     assert set(val["split"]) == {"val_seen"}
+
+
+def _files(dataset: Path) -> dict[str, bytes]:
+    return {str(path.relative_to(dataset)): path.read_bytes() for path in sorted((dataset / "data").rglob("*"))
+            if path.is_file()}
+
+
+def test_two_workers_share_a_one_shard_build_and_write_the_same_bytes_as_one(tmp_path, monkeypatch):
+    from dataforge.executors import local
+
+    parts_file = tmp_path / "parts.txt"
+
+    def recording_run_part(variants, part, on_episode=None):   # runs in the forked workers
+        with parts_file.open("a") as out:
+            out.write(" ".join(str(e.episode_id) for e in part.episodes) + "\n")
+        return run_part(variants, part, on_episode)
+
+    run_part = local.run_part
+    monkeypatch.setattr(local, "run_part", recording_run_part)
+    recipe = load_recipe(small_recipe(tmp_path, {"inputs.synthetic.episodes": 5, "output.shard_bytes": "1GB",
+                                                 "camera.width": 32, "camera.height": 32,
+                                                 "panorama.face_size": 32}))
+    one = build(recipe, out=tmp_path / "one", workers=1, progress=False)
+    assert not parts_file.exists()
+    two = build(recipe, out=tmp_path / "two", workers=2, progress=False)
+    assert one.shards == two.shards == 1
+    # two workers, two parts each, of consecutive episodes in the shard's order
+    assert sorted(parts_file.read_text().splitlines()) == ["1", "2", "3 4", "5"]
+    assert two.content_hash == one.content_hash
+    assert _files(tmp_path / "two") == _files(tmp_path / "one")

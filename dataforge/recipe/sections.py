@@ -21,7 +21,7 @@ from .settings import (PLAIN_NAME, ByteSize, CustomReader, Draft, JSONMapping, L
                        plain, section_from_dict, setting, top_mapping, with_dotted)
 
 __all__ = ["ReaderFormat", "Language", "Role", "ExtraColumn", "Task", "Axis", "Codec", "Deviation",
-           "Granularity", "MP3D_FORMATS", "RXR_LANGUAGES", "EXTRA_COLUMNS", "READER_COLUMNS",
+           "Granularity", "MP3D_FORMATS", "RXR_LANGUAGES", "RXR_ROLES", "EXTRA_COLUMNS", "READER_COLUMNS",
            "RXR_DEFAULT_COLUMNS", "TASKS", "DEVIATIONS", "PANORAMA_TASKS", "default_equirect_height",
            "MAX_IMAGE_PX", "MAX_SEED", "MAX_FILE_BYTES", "SizeCaps", "DEFAULT_SIZE_CAPS", "SyntheticConfig",
            "InputsConfig", "WordingConfig", "ActionsConfig", "RendererConfig", "CameraConfig",
@@ -29,28 +29,31 @@ __all__ = ["ReaderFormat", "Language", "Role", "ExtraColumn", "Task", "Axis", "C
            "HISTORY_PLACEHOLDERS", "REASONING_PLACEHOLDERS", "ANSWER_PLACEHOLDERS", "ActionPromptConfig",
            "PanoRgbPromptConfig", "PanoDepthPromptConfig", "NextPanoRgbPromptConfig",
            "NextPanoDepthPromptConfig", "ReasoningPromptConfig", "PromptsConfig", "AgentConfig",
-           "RecoveryConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash", "apply_overrides",
-           "schema_paths"]
+           "RecoveryConfig", "DaggerConfig", "OutputConfig", "Recipe", "recipe_from_dict", "recipe_hash",
+           "apply_overrides", "schema_paths", "usable_cores", "SCENE_ID_AS_WRITTEN"]
 
 ReaderFormat = Union[Literal["r2r_ce", "rxr_ce", "jsonl", "synthetic"], CustomReader]
 Language = Literal["en-US", "en-IN", "hi-IN", "te-IN"]
 Role = Literal["guide", "follower"]
 # Episode fields a build can carry as columns (Episode.extra; declared as columns in samples.EXTRA_FEATURES).
 ExtraColumn = Literal["role", "language", "instruction_id", "annotator_id", "edit_distance", "timed_instruction",
-                      "instruction_tokens", "geodesic_distance"]
+                      "instruction_tokens", "geodesic_distance", "scene_id_as_written"]
+SCENE_ID_AS_WRITTEN = "scene_id_as_written"  # the extra column that planning fills in (the scene id as written)
 Task = Literal["action", "pano_rgb", "pano_depth", "next_pano_rgb", "next_pano_depth", "instruction_reasoning"]
 Axis = Literal["y", "z"]
 Codec = Literal["jpeg", "png", "webp"]
 Deviation = Literal["wrong_turn", "skipped_turn", "extra_forward"]
 Granularity = Literal["merged", "primitive"]  # observations at merged steps, or after every primitive action
+DaggerLabels = Literal["expert", "executed"]  # what labels a closed-loop rollout's poses (classic DAgger, StreamVLN)
 
 MP3D_FORMATS = ("r2r_ce", "rxr_ce")  # Matterport3D meshes, which are Z-up
 RXR_LANGUAGES: tuple[str, ...] = typing.get_args(Language)
+RXR_ROLES: tuple[str, ...] = typing.get_args(Role)  # in the order "*" reads them (VLN-CE's annotation_roles)
 EXTRA_COLUMNS: tuple[str, ...] = typing.get_args(ExtraColumn)
 # What each built-in reader puts in Episode.extra (the synthetic episodes are R2R-CE files); jsonl and custom
 # readers may carry any of them.
-READER_COLUMNS = {"r2r_ce": ("instruction_tokens", "geodesic_distance"),
-                  "synthetic": ("instruction_tokens", "geodesic_distance"),
+READER_COLUMNS = {"r2r_ce": ("instruction_tokens", "geodesic_distance", "scene_id_as_written"),
+                  "synthetic": ("instruction_tokens", "geodesic_distance", "scene_id_as_written"),
                   "rxr_ce": EXTRA_COLUMNS}
 # Kept by default: RxR's small per-instruction fields; the lists (timed_instruction, instruction_tokens) only
 # when asked, since each row would repeat them.
@@ -105,16 +108,26 @@ def _tasks_need_panorama(tasks, siblings, ctx):
                 yield f"[{i}]", f"task {task!r} needs panorama.enabled: true"
 
 
-def _default_up_axis(siblings, ctx):
+def _up_axis_of(siblings, ctx):
     if siblings.get("format") in MP3D_FORMATS:
         return "z"
     synthetic = siblings.get("synthetic")
     return synthetic.values["up_axis"] if isinstance(synthetic, Draft) else "y"
 
 
+def _by_format(auto):
+    """An ``auto`` default that depends on the episode format (``inputs.format``), recorded as such
+    (``Recipe.format_defaults``; inspect shows them)."""
+    return settings.following("inputs.format", auto)
+
+
+_default_up_axis = _by_format(_up_axis_of)
+
+
 def _on_rxr_ce(value):
-    """An ``auto`` default: ``value`` for RxR-CE episodes, the field's declared default otherwise."""
-    return lambda siblings, ctx: value if ctx.lookup("inputs.format") == "rxr_ce" else None
+    """An ``auto`` default: ``value`` for RxR-CE episodes (VLN-CE's RxR task config,
+    habitat_extensions/config/rxr_vlnce_english_task.yaml), the field's declared default otherwise."""
+    return _by_format(lambda siblings, ctx: value if ctx.lookup("inputs.format") == "rxr_ce" else None)
 
 
 def _tilt_needs_looks(tilt, siblings, ctx):
@@ -203,13 +216,17 @@ class SyntheticConfig(Section):
 class InputsConfig(Section):
     format: ReaderFormat = setting(required=True)
     path: PathValue | None = setting(None, required_unless=("format", ("synthetic",)))
-    split: str | None = setting(None, auto=lambda s, ctx: "demo" if s.get("format") == "synthetic" else "val_seen")
+    split: str | None = setting(None, auto=_by_format(lambda s, ctx: "demo" if s.get("format") == "synthetic"
+                                                     else "val_seen"))
     # several splits in one build (each its own Hugging Face split); when given, ``split`` is not read
     splits: tuple[str, ...] | None = setting(None, min_items=1, unique=True)
-    role: Literal["guide", "follower", "*"] | tuple[Role, ...] | None = setting(
-        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=lambda s, ctx: "guide")
-    languages: tuple[Language, ...] | None = setting(None, only=("format", ("rxr_ce",)), min_items=1,
-                                                     unique=True, canonical=True, auto=lambda s, ctx: RXR_LANGUAGES)
+    # VLN-CE's "*" (alone or in a list: DATASET.ROLES, DATASET.LANGUAGES) is every role, every language
+    role: Literal[Role, "*"] | tuple[Literal[Role, "*"], ...] | None = setting(
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, auto=_by_format(lambda s, ctx: "guide"),
+        wildcard=("*", RXR_ROLES))
+    languages: Literal["*"] | tuple[Literal[Language, "*"], ...] | None = setting(
+        None, only=("format", ("rxr_ce",)), min_items=1, unique=True, canonical=True,
+        auto=_by_format(lambda s, ctx: RXR_LANGUAGES), wildcard=("*", RXR_LANGUAGES))
     scenes_root: PathValue | None = setting(None)
     up_axis: Axis | None = setting(None, auto=_default_up_axis)
     limit: int | None = setting(None, ge=1)
@@ -217,7 +234,7 @@ class InputsConfig(Section):
     synthetic: SyntheticConfig | None = setting(None, only=("format", ("synthetic",)))
     extra_columns: tuple[ExtraColumn, ...] | None = setting(
         None, unique=True, canonical=True, check=_columns_the_reader_has,
-        auto=lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ())
+        auto=_by_format(lambda s, ctx: RXR_DEFAULT_COLUMNS if s.get("format") == "rxr_ce" else ()))
     # size caps of the built-in readers (SizeCaps); a build that passes them writes the same data whatever they are
     max_instruction_chars: int = setting(DEFAULT_SIZE_CAPS.instruction_chars, ge=1, le=10**8, content=False)
     max_episode_bytes: ByteSize = setting(DEFAULT_SIZE_CAPS.episode_bytes, ge=1000, le=10**10, content=False)
@@ -274,10 +291,13 @@ class RendererConfig(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig(Section):
-    hfov_deg: float = setting(90.0, gt=0, lt=180)
-    width: int = setting(224, ge=8, le=MAX_IMAGE_PX)
-    height: int = setting(224, ge=8, le=MAX_IMAGE_PX)
-    sensor_height_m: float = setting(1.25, gt=0)
+    """The monocular camera. The defaults are VLN-CE's R2R-CE RGB sensor (vlnce_task.yaml: 224 x 224, HFOV 90,
+    1.25 m); RxR-CE episodes get its RxR one (rxr_vlnce_english_task.yaml: 640 x 480, HFOV 79, 0.88 m)."""
+
+    hfov_deg: float | None = setting(90.0, gt=0, lt=180, auto=_on_rxr_ce(79.0))  # null: the default
+    width: int | None = setting(224, ge=8, le=MAX_IMAGE_PX, auto=_on_rxr_ce(640))
+    height: int | None = setting(224, ge=8, le=MAX_IMAGE_PX, auto=_on_rxr_ce(480))
+    sensor_height_m: float | None = setting(1.25, gt=0, auto=_on_rxr_ce(0.88))
     pitch_deg: float = setting(0.0, ge=-90, le=90)  # mounted pitch, positive up; looks add to it
 
     def pinhole(self):
@@ -314,8 +334,9 @@ class DepthConfig(Section):
     black that marks no hit."""
 
     encoding: Literal["linear", "inverse", "log"] = setting("log")
-    dmin: float = setting(0.1, gt=0, check=_less_than("dmax"))
-    dmax: float = setting(10.0, gt=0)
+    # RxR-CE's depth sensor spans 0.5 to 5 m (MIN_DEPTH, MAX_DEPTH of VLN-CE's RxR task config)
+    dmin: float | None = setting(0.1, gt=0, check=_less_than("dmax"), auto=_on_rxr_ce(0.5))  # null: the default
+    dmax: float | None = setting(10.0, gt=0, auto=_on_rxr_ce(5.0))
     colormap: Literal["turbo", "jet", "gray"] = setting("turbo")
     raw_mm: bool = setting(False)
 
@@ -460,6 +481,64 @@ class RecoveryConfig(Section):
     agent: AgentConfig = setting(factory=AgentConfig)
 
 
+def _not_with_recovery(policy, siblings, ctx):
+    if policy is not None and ctx.lookup("recovery.enabled") is True:
+        yield "one build makes one kind of rollout: set recovery.enabled false here, and build recovery apart"
+
+
+# a built-in or entry-point policy name, or "package.module:factory"
+POLICY_NAME = (re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*(:[A-Za-z_][A-Za-z0-9_]*)?$"),
+               "a policy name or 'package.module:factory'")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DaggerConfig(Section):
+    """Closed-loop rollouts driven by a policy mixed with the expert (``dataforge.dagger``); a recipe whose
+    ``policy`` is set builds them (the DAgger guide in docs).
+
+    policy: the factory (built-in expert, random, perturbed, replay; an entry point of dataforge.policies;
+    "package.module:factory"), called once per worker as ``factory(worker_index, device, **policy_settings)``.
+    round and p: the expert acts at a decision with probability beta = p^round (0 when p = 0), drawn from seed,
+    the episode id and the round; expert_actions: primitives it takes per draw. intervene_after: policy actions
+    in a row unlike the expert's after which the expert takes over for takeover_steps (null: never); stop_far_m:
+    a policy STOP this far or farther from the goal hands over to the expert instead (null: the rollout ends
+    there). max_steps: actions a rollout may take. labels: each pose labelled with the expert's next actions
+    (expert, classic DAgger) or with the actions taken (executed, StreamVLN). Keep filters: keep_within_m (the
+    end nearer the goal than this), max_path_ratio (path length at most this times the reference's); null:
+    no filter; every rollout has its row in table rollouts either way. keep_oracle: also the episodes' own rows.
+    success_distance_m: success and nDTW's threshold (VLN-CE's 3 m); stop_radius_m: the expert stops this near
+    the goal; agent: the body that moves; batch_size: episodes a worker runs at once (the policy sees them in
+    one call); policy_timeout_s: a reset or act call that takes longer fails the build; num_gpus: GPUs each
+    Ray task asks for (executor ray).
+    """
+
+    policy: str | None = setting(None, pattern=POLICY_NAME, check=_not_with_recovery)
+    policy_settings: JSONMapping = setting(factory=dict)
+    device: str = setting("cpu", content=False)
+    round: int = setting(0, ge=0, le=1000)
+    p: float = setting(0.9, ge=0, le=1)
+    seed: int = setting(0, ge=0, le=MAX_SEED)
+    expert_actions: int = setting(1, ge=1, le=100)
+    intervene_after: int | None = setting(12, ge=1)
+    takeover_steps: int = setting(10, ge=1, le=10_000)
+    stop_far_m: float | None = setting(3.0, gt=0)
+    max_steps: int = setting(500, ge=1, le=10_000)
+    labels: DaggerLabels = setting("expert")
+    keep_within_m: float | None = setting(None, gt=0)
+    max_path_ratio: float | None = setting(None, gt=0)
+    keep_oracle: bool = setting(False)
+    success_distance_m: float = setting(3.0, gt=0)
+    stop_radius_m: float = setting(0.5, gt=0)
+    agent: AgentConfig = setting(factory=AgentConfig)
+    batch_size: int = setting(8, ge=1, le=4096, content=False)
+    policy_timeout_s: float = setting(300.0, gt=0, content=False)
+    num_gpus: float = setting(0.0, ge=0, content=False)
+
+    @property
+    def enabled(self) -> bool:
+        return self.policy is not None
+
+
 def _balance_weights(target, siblings, ctx):
     if isinstance(target, Mapping):
         if not target:
@@ -516,14 +595,24 @@ class Recipe(Section):
                                              check=_tasks_need_panorama)
     prompts: PromptsConfig = setting(factory=PromptsConfig)
     recovery: RecoveryConfig = setting(factory=RecoveryConfig)
+    dagger: DaggerConfig = setting(factory=DaggerConfig)
     rebalance: RebalanceConfig = setting(factory=RebalanceConfig)
     output: OutputConfig = setting(factory=OutputConfig)
-    workers: int = setting(1, ge=1, content=False)
+    workers: int | Literal["auto"] = setting("auto", ge=1, content=False)  # auto: the usable cores
     executor: Literal["local", "ray"] = setting("local", content=False)
     on_error: Literal["stop", "skip"] = setting("stop")
     progress: bool = setting(True, content=False)
     # The file the recipe came from, for error messages; not part of the recipe itself.
     source: str = dataclasses.field(default="", compare=False, repr=False, metadata={"internal": True})
+    # The settings the file left out that took the default of its episode format (``_by_format``), as dotted
+    # paths; not part of the recipe itself either.
+    format_defaults: tuple[str, ...] = dataclasses.field(default=(), compare=False, repr=False,
+                                                         metadata={"internal": True})
+
+    @property
+    def worker_count(self) -> int:
+        """``workers``, with auto the number of cores this process may run on (os.sched_getaffinity)."""
+        return usable_cores() if self.workers == "auto" else self.workers
 
     @property
     def renders_frames(self) -> bool:
@@ -540,25 +629,48 @@ class Recipe(Section):
     def _primitive(self) -> bool:
         return "primitive" in (self.history.source, self.step_rows)
 
-    def with_overrides(self, *, out: str | Path | None = None, workers: int | None = None,
+    def with_overrides(self, *, out: str | Path | None = None, workers: int | str | None = None,
                        limit: int | None = None, executor: str | None = None,
                        overrides: Mapping[str, Any] | None = None) -> Recipe:
         """A validated copy with command-line values (None keeps the recipe's; ``out`` is relative to the
-        current folder) and dotted ``overrides`` such as {"depth.encoding": "linear"}."""
-        wanted = {"output.dir": out, "workers": workers, "inputs.limit": limit, "executor": executor,
-                  **(overrides or {})}
-        overrides = {k: (str(v) if isinstance(v, Path) else v) for k, v in wanted.items() if v is not None}
+        current folder) and dotted ``overrides`` such as {"depth.encoding": "linear"} (a None there: the
+        setting's default)."""
+        wanted = {"output.dir": out, "workers": workers, "inputs.limit": limit, "executor": executor}
+        overrides = {k: (str(v) if isinstance(v, Path) else v) for k, v in
+                     [*((k, v) for k, v in wanted.items() if v is not None), *(overrides or {}).items()]}
         if not overrides:
             return self
         data = apply_overrides(self.to_dict(), overrides, source=self.source)
-        return recipe_from_dict(data, Path.cwd(), source=self.source)
+        recipe = recipe_from_dict(data, Path.cwd(), source=self.source)
+        kept = [path for path in self.format_defaults if not any(settings.overlap(path, k) for k in overrides)]
+        return dataclasses.replace(recipe, format_defaults=tuple(sorted({*kept, *recipe.format_defaults})))
+
+    def format_default_values(self) -> dict[str, Any]:
+        """{dotted path: value} of ``format_defaults``, the settings filled in for the episode format."""
+        plain = self.to_dict()
+        values = {}
+        for path in self.format_defaults:
+            node = plain
+            for part in path.split("."):
+                node = node[part]
+            values[path] = node
+        return values
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask: a container's or taskset's limit), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # no sched_getaffinity (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
 
 
 def recipe_from_dict(data: Mapping[str, Any], base_dir: str | os.PathLike, source: str = "<recipe>") -> Recipe:
     """Validate a recipe already read into plain Python (YAML/JSON types); relative paths resolve against
     ``base_dir``; ``source`` names the file in messages and gives the default name (its stem)."""
-    recipe = section_from_dict(Recipe, top_mapping(data, source), base_dir, source)
-    return dataclasses.replace(recipe, source=source)
+    filled: dict[str, str] = {}
+    recipe = section_from_dict(Recipe, top_mapping(data, source), base_dir, source, filled)
+    return dataclasses.replace(recipe, source=source, format_defaults=tuple(sorted(filled)))
 
 
 def recipe_hash(recipe: Recipe) -> str:

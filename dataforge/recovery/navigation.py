@@ -6,13 +6,14 @@
     grid.snap(points), grid.floor_heights(points)   # the nearest free cell; the floor under each point
 
 Cells lie CELL_M apart in x and z over the scene's bounds. Each (x, z) column holds a cell on every surface
-the body can stand on (``Collider.floor_layers``: rays cast down through all layers, surfaces no steeper than
-45 degrees with the body's height of headroom), free where the body's cylinder fits (``Collider.clearance``).
+the body can stand on (``Collider.floor_layers``: rays cast down through all layers, surfaces facing up no
+steeper than 45 degrees with the body's height of headroom), free where the body's cylinder fits
+(``Collider.fits``).
 Free cells of 8-connected neighbouring columns are linked where their heights differ by at most
 ``max_climb_m`` (so treads of a stair link, a floor and the ceiling below it do not), weighted by the 3-D
 distance between them. Distances are Dijkstra's over that graph (scipy.sparse.csgraph), then the route is
-pulled straight where a straight line stays on free cells (no climb over ``max_climb_m`` between samples),
-so a geodesic is the length of a taut path, as habitat-sim's string-pulled navmesh path is. See
+pulled taut where a straight line stays on free cells (no climb over ``max_climb_m`` between samples), so a
+geodesic is the length of a taut path, as habitat-sim's string-pulled navmesh path is. See
 docs/navigation.md for how it differs from habitat's navmesh.
 """
 from __future__ import annotations
@@ -32,7 +33,7 @@ from dataforge.scenes import Scene
 
 CELL_M = 0.05            # metres between cells (habitat-sim's NavMeshSettings.cell_size)
 CLEARANCE_BATCH = 65536  # cells whose clearance is measured at once (bounds the query's memory)
-LINE_SAMPLE_M = CELL_M / 2
+LINE_SAMPLE_M = CELL_M / 2  # metres between the samples of a straight line checked for walking
 GOAL_CACHE = 8           # Dijkstra trees kept per grid, by goal cell
 
 
@@ -40,16 +41,15 @@ GOAL_CACHE = 8           # Dijkstra trees kept per grid, by goal cell
 class NavGrid:
     """Free floor cells of a scene for one body.
 
-    cells: (C, 3) floor points of the free cells; columns: (C,) the flat (x, z) column index of each
-    (``ix * shape[1] + iz``); layers: (X*Z, L) the cells of each column top down, -1 past the last;
-    origin: (2,) the (x, z) of column (0, 0); graph: (C, C) metres between linked cells (upper triangle).
+    cells: (C, 3) floor points of the free cells; layers: (X*Z, L) the cells of each (x, z) column (flat
+    index ``ix * shape[1] + iz``) top down, -1 past the last; origin: (2,) the (x, z) of column (0, 0);
+    graph: (C, C) metres between linked cells (each pair once).
     """
 
     body: AgentConfig
     origin: np.ndarray
     shape: tuple[int, int]
     cells: np.ndarray
-    columns: np.ndarray
     layers: np.ndarray
     graph: csr_matrix
     _trees: dict = field(default_factory=dict, repr=False)
@@ -59,9 +59,9 @@ class NavGrid:
     # ------------------------------------------------------------------ construction
 
     @classmethod
-    def for_scene(cls, scene: Scene, body: AgentConfig = AgentConfig()) -> NavGrid:
+    def for_scene(cls, scene: Scene, body: AgentConfig = AgentConfig(), threads: int = 1) -> NavGrid:
         """The grid of ``scene`` for ``body``, built once per Scene object and body (the last two scenes are
-        kept, as ``scenes.get_scene`` keeps two)."""
+        kept, as ``scenes.get_scene`` keeps two) with ``threads`` ray-casting threads (0 = all cores)."""
         for ref, grids in _GRIDS:
             if ref() is scene:
                 break
@@ -70,7 +70,7 @@ class NavGrid:
             _GRIDS.insert(0, (weakref.ref(scene), grids))
             del _GRIDS[_GRID_CACHE_SIZE:]
         if body not in grids:
-            grids[body] = cls.build(Collider(scene, body), scene.bounds)
+            grids[body] = cls.build(Collider(scene, body, threads), scene.bounds)
         return grids[body]
 
     @classmethod
@@ -82,13 +82,11 @@ class NavGrid:
         columns_xz = low + CELL_M * np.stack([ix.ravel(), iz.ravel()], axis=1)
         column, height = collider.floor_layers(columns_xz, float(bounds[1, 1]) + 1.0)
         points = np.stack([columns_xz[column, 0], height, columns_xz[column, 1]], axis=1)
-        free = np.concatenate([collider.clearance(points[i:i + CLEARANCE_BATCH])[0]
-                               >= collider.body.radius_m - TOLERANCE
+        free = np.concatenate([collider.fits(points[i:i + CLEARANCE_BATCH])
                                for i in range(0, len(points), CLEARANCE_BATCH)] or [np.zeros(0, bool)])
         cells, columns = points[free], column[free]
         layers = _column_layers(columns, shape[0] * shape[1])
-        return cls(collider.body, low, shape, cells, columns,
-                   layers, _link(cells, layers, shape, collider.body.max_climb_m))
+        return cls(collider.body, low, shape, cells, layers, _link(cells, layers, shape, collider.body.max_climb_m))
 
     # ------------------------------------------------------------------ queries
 
@@ -231,14 +229,22 @@ class NavGrid:
         return self._trees[goal_cell]
 
     def _pulled_taut(self, route: np.ndarray) -> np.ndarray:
-        """The points of ``route`` (R, 3) kept when, from each kept point on, the path goes straight to the
-        farthest later point that a walkable line reaches (greedy string pulling)."""
+        """The corners of ``route`` (R, 3) pulled taut: from each kept point, straight to the farthest later
+        point that a walkable line reaches (greedy string pulling); then each corner moves along the route
+        to where the lines from the corner before and to the one after are walkable and shortest."""
         kept = [0]
         while kept[-1] < len(route) - 1:
             i = kept[-1]
             ahead = np.arange(i + 2, len(route))
             reach = ahead[self.walkable(route[i], route[ahead])] if ahead.size else ahead
             kept.append(int(reach[-1]) if reach.size else i + 1)
+        for m in range(1, len(kept) - 1):
+            before, after = route[kept[m - 1]], route[kept[m + 1]]
+            between = np.arange(kept[m - 1] + 1, kept[m + 1])
+            ok = self.walkable(before, route[between]) & self.walkable(route[between], after)
+            length = (np.linalg.norm(route[between] - before, axis=1)
+                      + np.linalg.norm(after - route[between], axis=1))
+            kept[m] = int(between[ok][np.argmin(length[ok])])  # the corner itself is ok
         return route[kept]
 
 
@@ -258,7 +264,7 @@ def _link(cells: np.ndarray, layers: np.ndarray, shape: tuple[int, int], max_cli
     ``max_climb_m`` (each pair once)."""
     size_x, size_z = shape
     index = np.arange(size_x * size_z).reshape(shape)
-    rows, cols = [], []
+    rows, cols = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     for dx, dz in ((1, 0), (0, 1), (1, 1), (1, -1)):
         a = index[:size_x - dx, max(0, -dz):size_z - max(0, dz)].ravel()
         b = a + dx * size_z + dz

@@ -248,10 +248,19 @@ def check_length(value: list, field: str, limit: int | None, what: str) -> None:
 
 
 def as_tokens(value, field: str) -> list[int]:
-    """Instruction token ids (VLN-CE's ``instruction_tokens``: indices into the split's vocabulary)."""
+    """Instruction token ids (R2R-CE's ``instruction_tokens``: indices into the split's vocabulary)."""
     if not isinstance(value, list) or not all(isinstance(t, int) and not isinstance(t, bool) for t in value):
         raise FieldError(field, f"expected a list of integer token ids, got {short(value)}")
     return list(value)
+
+
+def as_token_strings(value, field: str) -> list[str]:
+    """Instruction tokens as strings, as VLN-CE declares RxR-CE's (``ExtendedInstructionData.instruction_tokens:
+    List[str]``); integer tokens are written as their decimal strings, one kind per list."""
+    if not isinstance(value, list) or not (all(isinstance(t, int) and not isinstance(t, bool) for t in value)
+                                           or all(isinstance(t, str) for t in value)):
+        raise FieldError(field, f"expected a list of string (or integer) tokens, got {short(value)}")
+    return [str(token) for token in value]
 
 
 def as_timed_words(value, field: str) -> list[dict]:

@@ -4,7 +4,7 @@ multilingual instructions, 30 degree turns and 30 degree looks.
 As VLN-CE reads them (``habitat_extensions/task.py``, ``RxRVLNCEDatasetV1``): one file per annotation role,
 several roles (or ``"*"``, all of them) read one after the other into one set of episodes, whose ids must then
 be unique across the files; the instruction's ``instruction_text``, ``instruction_id``, ``language``,
-``annotator_id``, ``edit_distance``, ``timed_instruction`` and ``instruction_tokens``
+``annotator_id``, ``edit_distance``, ``timed_instruction`` and ``instruction_tokens`` (strings, as it declares them)
 (``ExtendedInstructionData``). The action space is ``rxr_vlnce_english_task.yaml``'s: ``TURN_ANGLE: 30``,
 ``TILT_ANGLE: 30``, ``POSSIBLE_ACTIONS: [STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, LOOK_UP, LOOK_DOWN]``, and
 the forward step is habitat-lab's default 0.25 m.
@@ -19,7 +19,7 @@ from dataforge.errors import InputError
 from dataforge.recipe import DEFAULT_SIZE_CAPS, SizeCaps
 from dataforge.trajectories.episode import Episode
 from dataforge.trajectories.fields import (InvalidHandler, ReadReporter, as_id, as_instruction, as_text,
-                                           check_step_sizes, is_number, required)
+                                           as_token_strings, check_step_sizes, is_number, required)
 from dataforge.trajectories.r2r_ce import (OPTIONAL_INSTRUCTION_FIELDS, action_space, locate_split_file,
                                            optional_fields, optional_instruction_fields, vlnce_episodes)
 from dataforge.trajectories.split_index import SplitIndex
@@ -27,6 +27,8 @@ from dataforge.trajectories.split_index import SplitIndex
 LANGUAGES = ("en-US", "en-IN", "hi-IN", "te-IN")
 ROLES = ("guide", "follower")
 ALL_ROLES = "*"
+# RxR-CE's tokens are strings (VLN-CE's ExtendedInstructionData.instruction_tokens: List[str]); R2R-CE's are ids
+RXR_INSTRUCTION_FIELDS = {**OPTIONAL_INSTRUCTION_FIELDS, "instruction_tokens": as_token_strings}
 
 
 def read_rxr_ce(path, split: str | None = None, role: str | Iterable[str] = "guide",
@@ -122,4 +124,4 @@ def rxr_instruction(value, keep: tuple[str, ...] = (),
     if is_number(value.get("edit_distance")):
         extra["edit_distance"] = float(value["edit_distance"])
     text = as_instruction(required(value, "instruction_text", field), f"{field}.instruction_text", max_chars)
-    return text, {**extra, **optional_instruction_fields(value, keep)}
+    return text, {**extra, **optional_instruction_fields(value, keep, RXR_INSTRUCTION_FIELDS)}

@@ -388,8 +388,9 @@ class TopDown:
 def episode_top_down(dataset_dir, episode: str) -> TopDown:
     """The ``TopDown`` of ``episode`` ("<split>/<episode_id>"): a closed-loop rollout from table rollouts
     (the path taken, who drove, the reference, where the expert took over), any other episode from its rows
-    (table frames where the build has it, else its step rows: the path is its own reference)."""
-    description = DatasetDescription.read(dataset_dir)
+    (table frames where the build has it, else its step rows: the path is its own reference). The dataset
+    is checked against its manifest first."""
+    description = checked_dataset(dataset_dir)[0]
     if "rollouts" in description.tables:
         rows = read_rows(dataset_dir, [episode], "rollouts", strict=False)
         if episode in rows:
@@ -404,8 +405,9 @@ def episode_top_down(dataset_dir, episode: str) -> TopDown:
     split, _, episode_id = episode.partition("/")
     rows = []
     for path in shard_files(dataset_dir, table):
-        found = pq.read_table(path, columns=["split", "episode_id", "scene_id", order, "position"],
-                              filters=[("episode_id", "==", episode_id), ("split", "==", split)]).to_pylist()
+        with reading_rows(path):
+            found = pq.read_table(path, columns=["split", "episode_id", "scene_id", order, "position"],
+                                  filters=[("episode_id", "==", episode_id), ("split", "==", split)]).to_pylist()
         rows += found
     if not rows:
         raise InputError(dataset_dir, "map", f"no episode {episode!r} in the dataset (give <split>/<episode_id>)")

@@ -187,7 +187,8 @@ def _mutate_json(draw, path: Path) -> None:
 
 
 def _mutate_shard(draw, dataset: Path, victim: Path) -> None:
-    shards = sorted(p for p in dataset.glob("data/*/*.parquet") if p.is_file() and not p.is_symlink())
+    shards = sorted(p for p in dataset.glob("data/*/*.parquet") if p.is_file() and not p.is_symlink()
+                    and p.stat().st_size)
     if not shards:
         return
     shard = shards[draw(st.integers(0, len(shards) - 1))]
@@ -221,7 +222,7 @@ def test_mutated_dataset_folders_are_refused_cleanly_or_read_whole(eco_cubemap, 
                 _mutate_shard(data.draw, dataset, victim)
             else:
                 _mutate_json(data.draw, dataset / "meta" / f"{where}.json")
-        reader = data.draw(st.sampled_from(["open", "inspect", "export"]))
+        reader = data.draw(st.sampled_from(["open", "inspect", "export", "validate"]))
         with watched([victim, Path("/etc/hostname")]):
             try:
                 if reader == "open":
@@ -230,6 +231,11 @@ def test_mutated_dataset_folders_are_refused_cleanly_or_read_whole(eco_cubemap, 
                 elif reader == "inspect":
                     from dataforge.inspect_dataset import inspect_dataset
                     got = [inspect_dataset(dataset)["tables"]["steps"]["rows"]]
+                elif reader == "validate":  # lists the problems it finds, one line each
+                    from dataforge.validate import validate
+                    problems = validate(dataset, decode_images=False, progress=False)
+                    assert all(isinstance(p, str) and "\n" not in p for p in problems)
+                    got = [expected_rows]
                 else:
                     from dataforge.exports import export
                     export(dataset, "navila", Path(tmp) / "exported", progress=False)

@@ -31,7 +31,7 @@ from .recipe import (PLAIN_NAME, JSONMapping, PathValue, Recipe, RecipeError, Se
                      read_yaml, section_from_dict, setting)
 from .recipe.settings import overlap
 from .samples import render_key
-from .shards import json_text, write_text_atomic
+from .shards import TEMP_PATTERN, json_text, write_text_atomic
 from .storage import LocalStorage, outermost_missing
 
 MAX_VARIANTS = 256  # variants of one study: each is a whole dataset (the largest built-in study has 6)
@@ -212,6 +212,8 @@ def _claim_study_folder(ablation: Ablation) -> Path | None:
     storage = LocalStorage(ablation.out_dir)
     check_writable(storage, "output", marker=STUDY_MARKER, own=(), what="ablation study")
     created = outermost_missing(ablation.out_dir)
+    for stale in ablation.out_dir.glob(TEMP_PATTERN):  # a stopped run's marker, half written
+        stale.unlink(missing_ok=True)
     try:
         write_text_atomic(ablation.out_dir / STUDY_MARKER, json_text({"name": ablation.name,
                                                                        "spec": str(ablation.spec_path)}))

@@ -114,6 +114,7 @@ def prepare_output_dir(storage, digest: str, overwrite: bool, inputs: str = "") 
     else:
         check_writable(storage, "output.dir")
         remove_build_files(storage)  # a stopped build's empty folders and temporary files
+        storage.remove_stale_temps()
     return False
 
 
@@ -130,9 +131,13 @@ def check_writable(storage, field: str, marker: str = BUILD_FILE, own: tuple[str
 
 
 def _only_leftovers(storage, own: tuple[str, ...]) -> bool:
-    """Everything in the folder is among ``own`` (top-level names) and its only files are temporary ones."""
-    return set(storage.entries()) <= set(own) and \
-        all(fnmatch.fnmatchcase(PurePosixPath(name).name, TEMP_PATTERN) for name in storage.list_files())
+    """Everything in the folder is among ``own`` (top-level names) or a temporary file, and its only files are
+    temporary ones."""
+    def temporary(name: str) -> bool:
+        return fnmatch.fnmatchcase(PurePosixPath(name).name, TEMP_PATTERN)
+
+    return all(entry in own or temporary(entry) for entry in storage.entries()) and \
+        all(temporary(name) for name in storage.list_files())
 
 
 def remove_build_files(storage) -> None:

@@ -52,8 +52,10 @@ def test_a_folder_with_only_a_stopped_builds_temporary_file_is_taken(tmp_path, c
     recipe = small_recipe(tmp_path, TINY)
     (tmp_path / "out" / "meta").mkdir(parents=True)
     (tmp_path / "out" / "meta" / ".build.json.1234.tmp").write_text("{")
+    (tmp_path / "out" / ".README.md.1234.tmp").write_text("#")
     assert run_cli(capsys, "-q", "build", recipe)[0] == 0
     assert not list((tmp_path / "out").rglob(".*.tmp"))
+    assert run_cli(capsys, "validate", tmp_path / "out", "--no-images")[0] == 0
 
 
 @pytest.mark.parametrize("user_file, rerun", [("data/photo.jpg", ()), ("meta/notes.txt", ("--overwrite",)),
@@ -92,6 +94,14 @@ def test_ablate_writes_into_its_own_folder_again(tmp_path, capsys):
     assert run_cli(capsys, "-q", "ablate", spec)[0] == 0
     assert run_cli(capsys, "-q", "ablate", spec)[0] == 0  # a rerun resumes every variant
     assert {"log", "report.md"} <= {p.name for p in folder.iterdir()}
+
+
+def test_ablate_takes_a_folder_its_stop_left_before_the_study_was_marked(tmp_path, capsys):
+    spec, folder = study(tmp_path, {"depth.encoding": ["log"]})
+    folder.mkdir()
+    (folder / ".dataforge-ablation.json.4321.tmp").write_text("{")  # stopped while writing its marker
+    assert run_cli(capsys, "-q", "ablate", spec)[0] == 0
+    assert (folder / "log" / "meta" / "manifest.json").is_file() and not list(folder.glob(".*.tmp"))
 
 
 def test_an_ablate_grid_too_large_is_refused_before_it_is_expanded(tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+from contextlib import contextmanager
 
 
 class InputError(Exception):
@@ -54,3 +55,15 @@ class PolicyError(InputError):
     """A policy in the closed loop (``dagger.policy``) raised, did not answer in time or answered with an
     unknown action: one line naming the policy and the episode, exit code 2, never skipped (``on_error: skip``
     skips bad episodes, not a broken policy)."""
+
+
+@contextmanager
+def unusable_path(path, field: str, doing: str):
+    """Turn an OSError raised in the block (a path under a file, a folder where a file goes, no permission),
+    other than a full disk, into an InputError: ``<path>: <field>: cannot <doing>: <reason>``."""
+    try:
+        yield
+    except OSError as err:
+        if is_out_of_space(err):
+            raise
+        raise InputError(path, field, f"cannot {doing}: {err.strerror or err}") from None

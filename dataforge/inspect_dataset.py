@@ -13,7 +13,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import yaml
 
-from .description import DatasetDescription, load_meta, made_with
+from .dataset_check import checked_dataset, reading_rows
+from .description import load_meta, made_with
 from .storage import open_storage
 
 
@@ -63,7 +64,8 @@ def _breakdown(files: list) -> tuple[dict, dict]:
     steps = {"split": Counter(), "scene_id": Counter()}
     episodes = set()  # distinct (split, scene_id, episode_id)
     for path in files:
-        table = pq.read_table(path, columns=["split", "scene_id", "episode_id"]).to_pydict()
+        with reading_rows(path):
+            table = pq.read_table(path, columns=["split", "scene_id", "episode_id"]).to_pydict()
         steps["split"].update(table["split"])
         steps["scene_id"].update(table["scene_id"])
         episodes.update(zip(table["split"], table["scene_id"], table["episode_id"]))
@@ -78,7 +80,7 @@ def inspect_dataset(dataset_dir, storage_options: dict | None = None) -> dict:
     ``format_report`` for the fields)."""
     storage = open_storage(dataset_dir, storage_options)
     dataset_dir = storage.location
-    description, manifest = DatasetDescription.read(storage), load_meta(storage, "manifest")
+    description, manifest = checked_dataset(storage)
     files = {table: shard_files(storage, table) for table in description.table_names}
     splits, scenes = _breakdown(files["steps"])
     return {

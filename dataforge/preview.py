@@ -38,8 +38,9 @@ import pyarrow.parquet as pq
 from PIL import Image, ImageDraw, ImageFont
 
 from .depth import DepthEncoding, palette
+from .dataset_check import checked_dataset, reading_rows
 from .description import INFO, DatasetDescription
-from .errors import InputError
+from .errors import InputError, unusable_path
 from .images import decode_image, encode_image
 from .inspect_dataset import shard_files
 
@@ -76,12 +77,14 @@ def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] 
         if len(found) == len(wanted):
             break
         parquet = pq.ParquetFile(path)
-        ids = parquet.read(columns=["sample_id"]).column(0).to_pylist()
+        with reading_rows(path):
+            ids = parquet.read(columns=["sample_id"]).column(0).to_pylist()
         hits = [i for i, sample_id in enumerate(ids) if sample_id in wanted]
         starts = np.cumsum([0] + [parquet.metadata.row_group(g).num_rows for g in range(parquet.num_row_groups)])
         groups = np.searchsorted(starts, hits, side="right") - 1
         for g in sorted(set(groups.tolist())):
-            rows = parquet.read_row_group(g, columns=columns).to_pylist()
+            with reading_rows(path):
+                rows = parquet.read_row_group(g, columns=columns).to_pylist()
             for i in np.asarray(hits)[groups == g].tolist():
                 found[ids[i]] = rows[i - starts[g]]
     missing = sorted(wanted - set(found))
@@ -94,10 +97,12 @@ def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] 
 def default_sample_id(dataset_dir) -> str:
     """The id of the middle row of the first episode of the first shard (its middle step, or frame with rows
     at every frame)."""
+    checked_dataset(dataset_dir)
     files = shard_files(dataset_dir, "steps")
     if not files:
         raise InputError(dataset_dir, "sample", "the dataset has no step rows")
-    group = pq.read_table(files[0], columns=["sample_id", "episode_id"]).to_pydict()
+    with reading_rows(files[0]):
+        group = pq.read_table(files[0], columns=["sample_id", "episode_id"]).to_pydict()
     first = [sample_id for sample_id, episode in zip(group["sample_id"], group["episode_id"])
              if episode == group["episode_id"][0]]
     return first[len(first) // 2]
@@ -328,21 +333,24 @@ def panorama_sheet(row: dict, description: DatasetDescription) -> tuple[np.ndarr
 
 def _write_png(image: np.ndarray, out_png) -> Path:
     out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    out_png.write_bytes(encode_image(image, "png"))
+    with unusable_path(out_png, "--output", "write the PNG"):
+        out_png.parent.mkdir(parents=True, exist_ok=True)
+        out_png.write_bytes(encode_image(image, "png"))
     return out_png
 
 
 def preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
     """Write the contact sheet of step sample ``sample_id`` (default: the middle step of the first episode)
-    of the dataset in ``dataset_dir`` to the PNG ``out_png``; returns its path."""
+    of the dataset in ``dataset_dir`` (checked against its manifest first) to the PNG ``out_png``; returns its
+    path."""
+    description = checked_dataset(dataset_dir)[0]
     sample_id = sample_id or default_sample_id(dataset_dir)
-    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), DatasetDescription.read(dataset_dir))[0], out_png)
+    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), description)[0], out_png)
 
 
 def panorama_preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
     """Write one sample's panorama, RGB above depth, to the PNG ``out_png`` (default sample as ``preview``)."""
-    description = DatasetDescription.read(dataset_dir)
+    description = checked_dataset(dataset_dir)[0]
     if not description.panorama.enabled:
         raise InputError(dataset_dir, "panorama.enabled", "the dataset was built without panoramas")
     sample_id = sample_id or default_sample_id(dataset_dir)
@@ -380,8 +388,9 @@ class TopDown:
 def episode_top_down(dataset_dir, episode: str) -> TopDown:
     """The ``TopDown`` of ``episode`` ("<split>/<episode_id>"): a closed-loop rollout from table rollouts
     (the path taken, who drove, the reference, where the expert took over), any other episode from its rows
-    (table frames where the build has it, else its step rows: the path is its own reference)."""
-    description = DatasetDescription.read(dataset_dir)
+    (table frames where the build has it, else its step rows: the path is its own reference). The dataset
+    is checked against its manifest first."""
+    description = checked_dataset(dataset_dir)[0]
     if "rollouts" in description.tables:
         rows = read_rows(dataset_dir, [episode], "rollouts", strict=False)
         if episode in rows:
@@ -396,8 +405,9 @@ def episode_top_down(dataset_dir, episode: str) -> TopDown:
     split, _, episode_id = episode.partition("/")
     rows = []
     for path in shard_files(dataset_dir, table):
-        found = pq.read_table(path, columns=["split", "episode_id", "scene_id", order, "position"],
-                              filters=[("episode_id", "==", episode_id), ("split", "==", split)]).to_pylist()
+        with reading_rows(path):
+            found = pq.read_table(path, columns=["split", "episode_id", "scene_id", order, "position"],
+                                  filters=[("episode_id", "==", episode_id), ("split", "==", split)]).to_pylist()
         rows += found
     if not rows:
         raise InputError(dataset_dir, "map", f"no episode {episode!r} in the dataset (give <split>/<episode_id>)")

@@ -24,6 +24,7 @@ import os
 import numpy as np
 import pyarrow.parquet as pq
 
+from .dataset_check import checked_dataset, reading_rows
 from .description import DEFAULT_TABLE, DatasetDescription
 from .errors import InputError
 from .images import decode_image
@@ -31,12 +32,14 @@ from .storage import open_storage
 
 
 def open(dataset_dir, table: str = DEFAULT_TABLE, split: str | None = None,  # noqa: A001
-         storage_options: dict | None = None, balanced: bool = False) -> "Dataset":
+         storage_options: dict | None = None, balanced: bool = False, verify_hashes: bool = False) -> "Dataset":
     """The rows of ``table`` ("steps" or "reasoning") of the build in ``dataset_dir`` (a folder, or an object
     store URI such as ``s3://bucket/prefix`` with ``storage_options`` as in a recipe), only those of the
     episode split ``split`` when given; with ``balanced`` (steps of a build with ``rebalance``) each row as
-    many times as the balance index ``meta/balance.parquet`` lists it (``dataforge.balance``)."""
-    return Dataset(dataset_dir, table, split, storage_options, balanced)
+    many times as the balance index ``meta/balance.parquet`` lists it (``dataforge.balance``). The folder is
+    checked against its manifest first (``dataset_check.checked_dataset``; every file's sha256 too with
+    ``verify_hashes``): InputError naming what is missing or differs."""
+    return Dataset(dataset_dir, table, split, storage_options, balanced, verify_hashes)
 
 
 def decode(value):
@@ -52,11 +55,13 @@ class Dataset:
     """The rows of one table of a build, by position or by ``sample_id``."""
 
     def __init__(self, dataset_dir, table: str = DEFAULT_TABLE, split: str | None = None,
-                 storage_options: dict | None = None, balanced: bool = False):
+                 storage_options: dict | None = None, balanced: bool = False, verify_hashes: bool = False,
+                 description: DatasetDescription | None = None):
+        """``description``: the dataset's, already checked (another table of a dataset open here)."""
         self._location, self._storage_options = dataset_dir, storage_options
         self.storage = open_storage(dataset_dir, storage_options)
         self.dir = self.storage.location
-        self.description = DatasetDescription.read(self.storage)
+        self.description = description or checked_dataset(self.storage, hashes=verify_hashes)[0]
         if table not in self.description.tables:
             raise InputError(f"{self.dir}/meta/info.json", "tables",
                              f"no table {table!r}; the build has {sorted(self.description.tables)}")
@@ -84,7 +89,8 @@ class Dataset:
             raise InputError(f"{self.dir}/meta/info.json", "balance",
                              f"no balance index of table {self.table}: balanced reads need a build of steps "
                              "with rebalance.by set in the recipe")
-        index = pq.read_table(self.storage.open_input(balance.file), columns=["sample_id"]).column(0).to_pylist()
+        with reading_rows(f"{self.dir}/{balance.file}"):
+            index = pq.read_table(self.storage.open_input(balance.file), columns=["sample_id"]).column(0).to_pylist()
         by_id = {sample_id: i for i, sample_id in enumerate(self._column("sample_id"))}
         return self._places[[by_id[s] for s in index if s in by_id]].reshape(-1, 3)
 
@@ -97,7 +103,9 @@ class Dataset:
                 if split is None:
                     rows = np.arange(parquet.metadata.row_group(g).num_rows)
                 else:
-                    splits = parquet.read_row_group(g, columns=["split"]).column(0).to_numpy(zero_copy_only=False)
+                    with reading_rows(f"{self.dir}/{name}"):
+                        splits = parquet.read_row_group(g, columns=["split"]).column(0)
+                    splits = splits.to_numpy(zero_copy_only=False)
                     rows = np.flatnonzero(splits == split)
                 places.append(np.stack([np.full(len(rows), f), np.full(len(rows), g), rows], axis=1))
         return np.concatenate(places).astype(np.int64) if places else np.zeros((0, 3), np.int64)
@@ -133,8 +141,9 @@ class Dataset:
         values = []
         for f in range(len(self.files)):
             parquet = self._file(f)
-            groups = [parquet.read_row_group(g, columns=[name]).column(0).to_pylist()
-                      for g in range(parquet.num_row_groups)]
+            with reading_rows(f"{self.dir}/{self.files[f]}"):
+                groups = [parquet.read_row_group(g, columns=[name]).column(0).to_pylist()
+                          for g in range(parquet.num_row_groups)]
             mine = self._places[self._places[:, 0] == f]
             values += [groups[g][r] for g, r in mine[:, 1:]]
         return values
@@ -150,7 +159,8 @@ class Dataset:
     def _rows(self, f: int, g: int) -> list[dict]:
         parquet = self._file(f)
         if self._cached is None or self._cached[0] != (f, g):
-            self._cached = ((f, g), parquet.read_row_group(g).to_pylist())
+            with reading_rows(f"{self.dir}/{self.files[f]}"):
+                self._cached = ((f, g), parquet.read_row_group(g).to_pylist())
         return self._cached[1]
 
     def _row(self, f: int, g: int, r: int) -> dict:
@@ -175,7 +185,8 @@ class Dataset:
     def _frames_table_images(self, row: dict) -> list[dict]:
         """The ``rgb`` cells of table frames' rows of the history frames of ``row``."""
         if self._frames is None:
-            self._frames = Dataset(self._location, "frames", self.split, self._storage_options)
+            self._frames = Dataset(self._location, "frames", self.split, self._storage_options,
+                                   description=self.description)
         frames = self._frames
         images = []
         for frame in row["history_frames"]:

@@ -33,8 +33,8 @@ import time
 from contextlib import contextmanager, nullcontext
 from pathlib import Path, PurePosixPath
 
-from .errors import InputError
-from .recipe import is_uri
+from .errors import InputError, is_out_of_space, unusable_path
+from .recipe import is_uri, uri_problem
 from .shards import TEMP_PATTERN, json_text, write_text_atomic
 
 try:
@@ -58,6 +58,9 @@ def open_storage(location, options: dict | None = None):
         return location
     if not is_uri(location):
         return LocalStorage(Path(location))
+    problem = uri_problem(location)
+    if problem:
+        raise InputError(location, "", problem)
     key = (os.getpid(), location, json.dumps(options or {}, sort_keys=True))
     if key not in _opened:
         _opened[key] = ObjectStorage(location, options)
@@ -157,8 +160,8 @@ class LocalStorage:
 
     def inside(self, relative: str | Path) -> bool:
         """Whether ``relative`` resolves (symlinks followed) to a path inside the folder."""
-        root = self.root.resolve()
-        return (root / relative).resolve().is_relative_to(root)
+        root = Path(os.path.realpath(self.root))  # realpath: a symlink loop is not an exception here
+        return Path(os.path.realpath(root / relative)).is_relative_to(root)
 
     def check_inside(self, relative: str) -> None:
         """InputError naming the symlink on the way that leads ``relative``, a file about to be written, out of
@@ -190,10 +193,8 @@ class LocalStorage:
 
         Forked workers share the lock, so the folder of a killed build stays locked until its last worker is
         gone. InputError when another build holds it for more than ``LOCK_WAIT_S`` seconds."""
-        try:
+        with unusable_path(self.root, "output.dir", "create the folder"):
             self.root.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise InputError(self.root, "output.dir", f"cannot create the folder: {err.strerror or err}") from None
         if fcntl is None:
             yield
             return
@@ -240,6 +241,10 @@ class LocalStorage:
 
     def is_empty(self) -> bool:
         return not self.root.exists() or not any(self.root.iterdir())
+
+    def entries(self) -> list[str]:
+        """The names of the folder's top-level entries (files and folders, empty ones too), sorted."""
+        return sorted(p.name for p in self.root.iterdir()) if self.root.is_dir() else []
 
     def remove(self, relative: str) -> None:
         target = self.path(relative)
@@ -288,8 +293,15 @@ class ObjectStorage:
         return self.is_file(relative) or bool(self.list_files(relative))
 
     def is_folder(self) -> bool:
-        """True when some file is under the prefix (a store has no empty folders)."""
-        return not self.is_empty()
+        """True when some file is under the prefix (a store has no empty folders); InputError naming the URI
+        when the store cannot be reached (a wrong endpoint, no network): the first call of every reader."""
+        try:
+            return not self.is_empty()
+        except OSError as err:
+            if is_out_of_space(err):
+                raise
+            raise InputError(self.uri, "", f"cannot reach the object store (AWS_ENDPOINT_URL and friends): "
+                                           f"{_first_words(err)}") from None
 
     def is_file(self, relative: str) -> bool:
         return self._info(relative) is not None
@@ -374,6 +386,10 @@ class ObjectStorage:
     def is_empty(self) -> bool:
         return not self.list_files()
 
+    def entries(self) -> list[str]:
+        """The top-level names of the keys under the prefix, sorted (a store has no empty folders)."""
+        return sorted({name.split("/", 1)[0] for name in self.list_files()})
+
     def remove(self, relative: str) -> None:
         if self.is_file(relative):
             self.fs.delete_file(self.key(relative))
@@ -401,8 +417,14 @@ def _filesystem(uri: str, options: dict):
                                                              f"{scheme} settings in the URI or the environment")
         return pafs.FileSystem.from_uri(uri)
     except (TypeError, ValueError, OSError, ImportError) as err:
-        raise InputError(uri, "output.dir", f"cannot open the object store: {' '.join(str(err).split())}") \
+        raise InputError(uri, "output.dir", f"cannot open the object store: {_first_words(err)}") \
             from None
+
+
+def _first_words(err: BaseException, limit: int = 300) -> str:
+    """An error's text on one line, at most ``limit`` characters (pyarrow lists every library path it tried)."""
+    text = " ".join(str(err).split())
+    return text if len(text) <= limit else text[:limit] + " ..."
 
 
 def _check_pyarrow_version(uri: str) -> None:

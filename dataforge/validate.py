@@ -22,9 +22,8 @@ from tqdm import tqdm
 
 from .description import INFO, DatasetDescription, TableInfo
 from .errors import InputError
-from .metadata import dataset_hash
 from .output_folder import MANIFEST_FILE
-from .shards import TEMP_PATTERN
+from .shards import TEMP_PATTERN, dataset_hash
 from .storage import open_storage
 
 MANIFEST = MANIFEST_FILE
@@ -72,11 +71,14 @@ def validate(out_dir: str | Path, decode_images: bool = True, progress: bool = T
 
 
 def _load_json(storage, relative: str, problems: list[str]):
+    if not storage.inside(relative):
+        problems.append(f"{relative}: leads outside the dataset folder (a symlink); not read")
+        return None
     try:
         return json.loads(storage.read_text(relative))
     except FileNotFoundError:
         problems.append(f"{relative}: missing")
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, RecursionError) as err:
         problems.append(f"{relative}: not valid JSON ({err})")
     return None
 

@@ -21,7 +21,8 @@ entry point in the group ``dataforge.exporters`` (``name = "package.module:funct
 
 ``export`` makes every exporter atomic: it writes into a hidden folder beside OUT and renames it to OUT at the
 end, so OUT is complete or absent (a failed or interrupted export leaves nothing); an existing OUT is replaced
-only with ``overwrite``.
+only with ``overwrite``, and only when it is empty or an earlier export (it holds ``EXPORT_MARKER``, which
+``export`` writes): the rule of every command that writes (``output_folder.check_writable``).
 """
 from __future__ import annotations
 
@@ -30,12 +31,16 @@ import shutil
 from pathlib import Path
 from typing import Callable, Union
 
+from ..dataset_check import checked_dataset
 from ..description import INFO, DatasetDescription
-from ..errors import InputError
+from ..errors import InputError, unusable_path
+from ..output_folder import check_writable
 from ..registry import Registry
-from ..storage import outermost_missing
+from ..shards import json_text
+from ..storage import LocalStorage, outermost_missing
 
 ENTRY_POINT_GROUP = "dataforge.exporters"
+EXPORT_MARKER = ".dataforge-export.json"  # {format, dataset}: what made the folder (an export may replace it)
 
 Exporter = Callable[[Path, DatasetDescription, Path, bool], str]
 
@@ -67,22 +72,25 @@ def export(dataset_dir, to: str, out, overwrite: bool = False, progress: bool = 
     """Export the build in ``dataset_dir`` to format ``to`` in folder ``out``; the exporter's summary line.
     ``options`` (such as ``fps``) go to the exporter as keyword arguments, refused where it takes none such.
 
-    InputError (nothing written) for an unknown format, a folder that is not a finished build, an ``out`` that
-    exists (without ``overwrite``) or that holds or lies inside the dataset, an option the exporter does not
-    take; the exporter's own InputError leaves nothing behind either.
+    InputError (nothing written) for an unknown format, a folder that is not a finished build or does not
+    pass ``dataset_check.checked_dataset`` (a shard missing, cut short, ...), an ``out`` that exists (without
+    ``overwrite``) or that holds or lies inside the dataset, an option the exporter does not take; the
+    exporter's own InputError leaves nothing behind either.
     """
     dataset_dir, out = Path(dataset_dir), Path(out)
     exporter = exporter_for(to)
     _check_options(exporter, to, options)
-    description = DatasetDescription.read(dataset_dir)
+    description = checked_dataset(dataset_dir)[0]
     _check_out(dataset_dir, out, overwrite)
     temp, old = out.parent / f".{out.name}.export-tmp", out.parent / f".{out.name}.export-old"
     created = outermost_missing(out.parent)
     for stale in (temp, old):  # a killed export's leftovers
         shutil.rmtree(stale, ignore_errors=True)
     try:
-        temp.mkdir(parents=True)
+        with unusable_path(out, "OUT", "create the folder"):
+            temp.mkdir(parents=True)
         summary = exporter(dataset_dir, description, temp, progress, **options)
+        (temp / EXPORT_MARKER).write_text(json_text({"format": to, "dataset": description.name}))
         if out.exists():
             out.rename(old)
         temp.rename(out)
@@ -121,3 +129,5 @@ def _check_out(dataset_dir: Path, out: Path, overwrite: bool) -> None:
         raise InputError(out, "OUT", "exists; pass --overwrite to replace it")
     if out.exists() and (out / INFO).is_file() and (out / "data" / "steps").is_dir():
         raise InputError(out, "OUT", "holds a dataforge build, which an export never replaces")
+    if out.exists():
+        check_writable(LocalStorage(out), "OUT", marker=EXPORT_MARKER, own=(), what="export")

@@ -101,8 +101,9 @@ def read_inputs(recipe: Recipe, resolved: Inputs, on_invalid=None, on_ground_tru
     honouring ``inputs.episode_ids`` and ``inputs.limit`` (the first N episodes of each split); the built-in
     readers are told the recipe's action space (``actions.forward_step_m``, ``turn_step_deg``, and
     ``tilt_step_deg`` where looks exist), their size caps (``SizeCaps``), the optional instruction
-    fields ``inputs.extra_columns`` asks for and, when given, ``on_invalid(error)``, which receives each
-    malformed episode's InputError instead of it stopping the reading. ``on_ground_truth(entries)``, when
+    fields ``inputs.extra_columns`` asks for (and ``instruction_tokens`` for a ``dagger`` policy) and, when
+    given, ``on_invalid(error)``, which receives each malformed episode's InputError instead of it stopping
+    the reading. ``on_ground_truth(entries)``, when
     given, is told how many more ground-truth entries the R2R-CE and RxR-CE readers have indexed, which they do
     before a split's first episode (progress), and ``on_read(path, bytes_read, file_bytes)`` how far into each
     episode file the built-in readers are (progress)."""
@@ -126,7 +127,10 @@ def _split_episodes(recipe: Recipe, resolved: Inputs, split: str, on_invalid, on
     if resolved.format in ("rxr_ce", "jsonl"):
         options["tilt_deg"] = recipe.actions.tilt_step_deg
     if resolved.format in ("r2r_ce", "rxr_ce"):
-        options["instruction_fields"] = [c for c in inputs.extra_columns if c in OPTIONAL_INSTRUCTION_FIELDS]
+        fields = [c for c in inputs.extra_columns if c in OPTIONAL_INSTRUCTION_FIELDS]
+        # a closed-loop policy observes the instruction's tokens, whether or not the rows carry them
+        wanted = ["instruction_tokens"] if recipe.dagger.enabled and "instruction_tokens" not in fields else []
+        options["instruction_fields"] = fields + wanted
         if on_ground_truth is not None:
             options["on_ground_truth"] = on_ground_truth
     if resolved.format == "rxr_ce":

@@ -96,3 +96,49 @@ class Seeing(_Policy):
 
 def seeing(worker_index, device):
     return Seeing()
+
+
+class Tokens(_Policy):
+    """Records each observation's (episode id, instruction tokens), stops."""
+
+    def act(self, observations):
+        CALLS.append([(o.episode_id, o.instruction_tokens) for o in observations])
+        return [STOP for _ in observations]
+
+
+def tokens(worker_index, device):
+    return Tokens()
+
+
+class WithoutAct:
+    def reset(self, episode):
+        pass
+
+
+def without_act(worker_index, device):
+    return WithoutAct()
+
+
+def tensor_actions(worker_index, device):
+    """A policy answering as a PyTorch model's argmax does: a tensor of action ids (FORWARD, then STOP)."""
+    import torch
+
+    class TensorPolicy(_Policy):
+        def act(self, observations):
+            return torch.tensor([1 if o.step < 4 else STOP for o in observations])
+
+    return TensorPolicy()
+
+
+def write_rxr_guide(episodes_dir, content, ground_truth):
+    """``content`` and ``ground_truth`` (an R2R-CE split, ``build_helpers.demo_split``) written as RxR-CE's
+    demo/demo_guide{,_gt}.json.gz beside it, each instruction with RxR-CE's fields and string tokens."""
+    import gzip
+    import json
+
+    records = [{**r, "instruction": {"instruction_id": str(r["episode_id"]), "language": "en-US", "annotator_id": "a",
+                                     "instruction_text": r["instruction"]["instruction_text"],
+                                     "instruction_tokens": [str(t) for t in r["instruction"]["instruction_tokens"]]}}
+               for r in content["episodes"]]
+    for name, value in (("demo_guide.json.gz", {"episodes": records}), ("demo_guide_gt.json.gz", ground_truth)):
+        (episodes_dir / "demo" / name).write_bytes(gzip.compress(json.dumps(value).encode()))

@@ -460,3 +460,63 @@ def test_a_plain_episode_s_map_is_its_own_path(mixed, tmp_path, capsys):
     assert code == 0 and (tmp_path / "map.png").stat().st_size > 0, err
     code, err, _ = run_cli(capsys, "preview", mixed, "--map", "demo/99")
     assert code == 2 and len(err) == 1 and "no episode 'demo/99'" in err[0]
+
+
+# ---------------------------------------------------------------- what a user's policy sees and answers
+
+def test_actions_may_be_numpy_or_torch_integers_but_not_floats_bools_or_text():
+    from dataforge.policies import action_queue
+    torch = pytest.importorskip("torch")
+    assert action_queue(np.int64(2)) == [2] and action_queue(np.array([1, 1, 0])) == [1, 1, 0]
+    assert action_queue(torch.tensor(3)) == [3] and action_queue(torch.tensor([1, 2])) == [1, 2]
+    assert action_queue(torch.tensor([[1, 0], [2, 3]])[1]) == [2, 3]
+    for wrong in (torch.tensor(1.0), torch.tensor(True), 1.0, True, "1", None, np.float32(1)):
+        with pytest.raises(ValueError, match="unknown action"):
+            action_queue(wrong)
+
+
+def test_a_policy_answering_with_a_tensor_drives(tmp_path, capsys):
+    pytest.importorskip("torch")
+    recipe = tiny(tmp_path, policy="dagger_helpers:tensor_actions", p=0.0, stop_far_m=None)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--limit", "1")
+    assert code == 0, err
+    assert [(row["steps"], row["policy_steps"]) for row in rollout_rows(tmp_path / "out")] == [(5, 5)]
+
+
+def test_a_factory_that_makes_no_policy_is_one_line_naming_it(tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path), "--policy", "dagger_helpers:without_act")
+    assert code == 2 and len(err) == 1, err
+    assert "dagger.policy: policy 'dagger_helpers:without_act' made a WithoutAct without act()" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_replay_file_s_bad_line_is_named_by_its_number(tmp_path, capsys):
+    actions = tmp_path / "actions.jsonl"
+    actions.write_text(json.dumps({"episode_id": "1", "actions": [1, 0]}) + "\n\n{\"episode_id\": \"2\"}\n")
+    recipe = tiny(tmp_path, policy="replay", policy_settings={"path": str(actions)})
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 2 and len(err) == 1, err
+    assert f"{actions} line 3: expected {{\"episode_id\": ..., \"actions\": [ids]}}" in err[0]
+
+
+@pytest.mark.parametrize("episode_format", ["r2r_ce", "rxr_ce"])
+def test_the_policy_sees_the_instruction_s_tokens_as_the_episode_file_gives_them(tmp_path, capsys, scene_demo,
+                                                                                  episode_format):
+    from build_helpers import demo_split, r2r_recipe, write_split
+
+    scenes_root, episodes_dir = scene_demo
+    episodes_dir, content, ground_truth = demo_split(episodes_dir, tmp_path)
+    content["episodes"] = content["episodes"][:2]
+    for i, record in enumerate(content["episodes"]):
+        record["instruction"]["instruction_tokens"] = [7 + i, 8, 9]
+    expected = {str(r["episode_id"]): (7 + i, 8, 9) for i, r in enumerate(content["episodes"])}
+    write_split(episodes_dir, content, ground_truth)
+    overrides = {**TINY, "dagger.policy": "dagger_helpers:tokens", "dagger.p": 0.0, "dagger.stop_far_m": None}
+    if episode_format == "rxr_ce":  # the same episodes as RxR-CE's guide file, tokens as strings
+        dagger_helpers.write_rxr_guide(episodes_dir, content, ground_truth)
+        overrides.update({"inputs.format": "rxr_ce", "inputs.role": "guide", "actions.turn_step_deg": 15})
+        expected = {k: tuple(str(t) for t in v) for k, v in expected.items()}
+    dagger_helpers.CALLS.clear()
+    code, err, _ = run_cli(capsys, "-q", "build", r2r_recipe(tmp_path, episodes_dir, scenes_root, overrides))
+    assert code == 0, err  # extra_columns is empty: the rows do not carry the tokens, the policy sees them
+    assert dict(entry for call in dagger_helpers.CALLS for entry in call) == expected

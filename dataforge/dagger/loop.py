@@ -266,7 +266,7 @@ def _observation(walk: _Walk, seen, wanted: frozenset[str]) -> Observation:
     tokens = episode.extra.get("instruction_tokens") or ()
     rgb, depth = seen if seen is not None else (None, None)
     return Observation(str(episode.episode_id), len(walk.actions), walk.pose, episode.instruction,
-                       tuple(int(t) for t in tokens), walk.label,
+                       tuple(tokens), walk.label,
                        rgb=rgb if "rgb" in wanted else None, depth=depth if "depth" in wanted else None,
                        frames=tuple(walk.frames) if "frames" in wanted else ())
 

@@ -16,6 +16,7 @@ images it reads: the loop renders only those (default {"rgb"}; the scripted buil
 """
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
@@ -46,9 +47,9 @@ class Observation:
 
     episode_id: the episode (as given to ``reset``). step: primitive actions taken so far. pose: the body's
     pose (position in metres, yaw in radians, Habitat frame). instruction and instruction_tokens (R2R-CE's
-    token ids, () where the episode has none). rgb: (H, W, 3) uint8 at the recipe's camera, None unless the
-    policy observes "rgb"; depth: (H, W) float32 z-depth in metres (0 = no hit) where it observes "depth";
-    frames: the RGB frames of every earlier step, oldest first, where it observes "frames".
+    token ids, RxR-CE's token strings; () where the episode has none). rgb: (H, W, 3) uint8 at the recipe's
+    camera, None unless the policy observes "rgb"; depth: (H, W) float32 z-depth in metres (0 = no hit) where
+    it observes "depth"; frames: the RGB frames of every earlier step, oldest first, where it observes "frames".
     expert_action: the expert's next primitive from this pose, for scripted policies (``expert``,
     ``perturbed``); a learned policy must not read it.
     """
@@ -57,7 +58,7 @@ class Observation:
     step: int
     pose: Pose
     instruction: str
-    instruction_tokens: tuple[int, ...]
+    instruction_tokens: tuple[int | str, ...]
     expert_action: int
     rgb: np.ndarray | None = None
     depth: np.ndarray | None = None
@@ -103,7 +104,12 @@ def policy_factory(name: str) -> PolicyFactory:
 
 
 def observes(policy: Any) -> frozenset[str]:
-    """The images ``policy`` reads (its ``observes``, default {"rgb"}); ValueError for an unknown one."""
+    """The images ``policy`` reads (its ``observes``, default {"rgb"}); ValueError for an unknown one, or for
+    an object that is no policy (without a callable ``reset`` and ``act``)."""
+    missing = [name for name in ("reset", "act") if not callable(getattr(policy, name, None))]
+    if missing:
+        raise ValueError(f"made a {type(policy).__name__} without {' and '.join(f'{m}()' for m in missing)}: "
+                         "a policy has reset(episode) and act(observations)")
     wanted = frozenset(getattr(policy, "observes", DEFAULT_OBSERVES))
     unknown = sorted(wanted - set(OBSERVABLE))
     if unknown:
@@ -114,14 +120,30 @@ def observes(policy: Any) -> frozenset[str]:
 def action_queue(entry: Any) -> list[int]:
     """The primitives one entry of ``act``'s answer stands for, in order; ValueError naming what is wrong
     (not an action id, an empty sequence)."""
-    items = list(entry) if isinstance(entry, (Sequence, np.ndarray)) and not isinstance(entry, (str, bytes)) \
-        else [entry]
+    items = [entry]
+    if _action_id(entry) is None and not isinstance(entry, (str, bytes)):
+        try:
+            items = list(entry)
+        except TypeError:  # not a sequence (a float, None, a 0-d float tensor): an unknown action, below
+            pass
     if not items:
         raise ValueError("returned an empty action sequence")
     queue = []
     for item in items:
-        if isinstance(item, (bool, np.bool_)) or not isinstance(item, (int, np.integer)) or int(item) not in ACTIONS:
+        action = _action_id(item)
+        if action not in ACTIONS:
             raise ValueError(f"returned an unknown action {item!r} (expected one of {list(ACTIONS)}: "
                              "STOP FORWARD LEFT RIGHT)")
-        queue.append(int(item))
+        queue.append(action)
     return queue
+
+
+def _action_id(item: Any) -> int | None:
+    """``item`` as an integer when it is one (a Python, NumPy or 0-d tensor integer: what ``__index__``
+    converts, as a model's ``argmax`` gives), else None; a bool is not an action."""
+    if isinstance(item, (bool, np.bool_)) or "bool" in str(getattr(item, "dtype", "")):  # torch.bool too
+        return None
+    try:
+        return operator.index(item)
+    except TypeError:
+        return None

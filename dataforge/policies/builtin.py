@@ -88,10 +88,10 @@ class ReplayPolicy:
         self.path = Path(path).expanduser()
         self._actions: dict[str, list[int]] = {}
         with open(self.path, encoding="utf-8") as f:
-            for line in f:
+            for number, line in enumerate(f, 1):
                 if line.strip():
-                    record = json.loads(line)
-                    self._actions[str(record["episode_id"])] = list(record["actions"])
+                    episode_id, actions = _replayed(line, f"{self.path} line {number}")
+                    self._actions[episode_id] = actions
         self._pending: dict[str, list[int]] = {}
 
     def reset(self, episode: Episode) -> None:
@@ -103,6 +103,17 @@ class ReplayPolicy:
     def act(self, observations: list[Observation]) -> list[list[int]]:
         # every action at the first call; a further call (the queue ran out without a STOP) stops
         return [self._pending.pop(o.episode_id, None) or [STOP] for o in observations]
+
+
+def _replayed(line: str, where: str) -> tuple[str, list]:
+    """(episode id, actions) of one line of a replay file; ValueError naming ``where`` (file and line)."""
+    try:
+        record = json.loads(line)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{where}: not JSON ({err.msg} at column {err.colno})") from None
+    if not isinstance(record, dict) or "episode_id" not in record or not isinstance(record.get("actions"), list):
+        raise ValueError(f'{where}: expected {{"episode_id": ..., "actions": [ids]}}, got {line.strip()[:80]}')
+    return str(record["episode_id"]), record["actions"]
 
 
 def expert(worker_index: int, device: str) -> ExpertPolicy:

@@ -92,15 +92,15 @@ def read_rows(dataset_dir, sample_ids, table: str = "steps", columns: list[str] 
 
 
 def default_sample_id(dataset_dir) -> str:
-    """The id of the middle row of the first episode of the first shard (its middle step, or frame with rows
-    at every frame)."""
-    files = shard_files(dataset_dir, "steps")
-    if not files:
-        raise InputError(dataset_dir, "sample", "the dataset has no step rows")
-    group = pq.read_table(files[0], columns=["sample_id", "episode_id"]).to_pydict()
-    first = [sample_id for sample_id, episode in zip(group["sample_id"], group["episode_id"])
-             if episode == group["episode_id"][0]]
-    return first[len(first) // 2]
+    """The id of the middle row of the first episode of the first shard with rows (its middle step, or frame
+    with rows at every frame; a closed-loop build's keep filters may leave a shard, or all, without rows)."""
+    for path in shard_files(dataset_dir, "steps"):
+        group = pq.read_table(path, columns=["sample_id", "episode_id"]).to_pydict()
+        if group["sample_id"]:
+            first = [sample_id for sample_id, episode in zip(group["sample_id"], group["episode_id"])
+                     if episode == group["episode_id"][0]]
+            return first[len(first) // 2]
+    raise InputError(dataset_dir, "sample", "the dataset has no step rows")
 
 
 def step_row(dataset_dir, sample_id: str) -> dict:

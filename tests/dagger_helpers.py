@@ -142,3 +142,14 @@ def write_rxr_guide(episodes_dir, content, ground_truth):
                for r in content["episodes"]]
     for name, value in (("demo_guide.json.gz", {"episodes": records}), ("demo_guide_gt.json.gz", ground_truth)):
         (episodes_dir / "demo" / name).write_bytes(gzip.compress(json.dumps(value).encode()))
+
+
+class FirstStops(_Policy):
+    """STOP at once in episode 1, the expert's action in the others."""
+
+    def act(self, observations):
+        return [STOP if o.episode_id == "1" else o.expert_action for o in observations]
+
+
+def first_stops(worker_index, device):
+    return FirstStops()

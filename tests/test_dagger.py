@@ -520,3 +520,18 @@ def test_the_policy_sees_the_instruction_s_tokens_as_the_episode_file_gives_them
     code, err, _ = run_cli(capsys, "-q", "build", r2r_recipe(tmp_path, episodes_dir, scenes_root, overrides))
     assert code == 0, err  # extra_columns is empty: the rows do not carry the tokens, the policy sees them
     assert dict(entry for call in dagger_helpers.CALLS for entry in call) == expected
+
+
+def test_preview_shows_a_kept_rollout_when_the_first_shard_s_was_dropped_and_says_when_none_was(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="dagger_helpers:first_stops", p=0.0, stop_far_m=None, keep_within_m=1.0)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    assert {row["episode_id"]: row["kept"] for row in rollout_rows(tmp_path / "out")} \
+        == {"1-d0": False, "2-d0": True, "3-d0": True}
+    code, err, out = run_cli(capsys, "preview", tmp_path / "out", "-o", tmp_path / "preview.png")
+    assert code == 0 and out.startswith("demo/2-d0/"), err
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--out", tmp_path / "none", "--set",
+                           "dagger.policy=dagger_helpers:stop_at_once")
+    assert code == 0, err
+    code, err, _ = run_cli(capsys, "preview", tmp_path / "none", "-o", tmp_path / "none.png")
+    assert code == 2 and err == [f"dataforge: error: {tmp_path / 'none'}: sample: the dataset has no step rows"]

@@ -535,3 +535,18 @@ def test_preview_shows_a_kept_rollout_when_the_first_shard_s_was_dropped_and_say
     assert code == 0, err
     code, err, _ = run_cli(capsys, "preview", tmp_path / "none", "-o", tmp_path / "none.png")
     assert code == 2 and err == [f"dataforge: error: {tmp_path / 'none'}: sample: the dataset has no step rows"]
+
+
+def test_a_policy_module_python_cannot_find_says_where_to_put_it(tmp_path, capsys):
+    (tmp_path / "needs_a_dependency.py").write_text("import no_such_dependency\n")
+    code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path), "--policy", "my_nav.policy:make")
+    assert code == 2 and len(err) == 1
+    assert err[0].endswith("cannot load policy factory 'my_nav.policy:make': No module named 'my_nav' "
+                           "(install its package, or put its folder in PYTHONPATH)")
+    sys.path.insert(0, str(tmp_path))
+    try:  # the module is found, one it imports is not: that is the message, without the hint
+        code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path), "--policy", "needs_a_dependency:make")
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("needs_a_dependency", None)
+    assert code == 2 and err[0].endswith("No module named 'no_such_dependency'"), err

@@ -95,7 +95,10 @@ def policy_factory(name: str) -> PolicyFactory:
             from importlib import import_module
             factory = getattr(import_module(module), attribute)
         except (ImportError, AttributeError) as err:
-            raise InputError("", POLICIES.field, f"cannot load policy factory {name!r}: {err}") from None
+            # the module itself not found (not one it imports): say where Python looks, not the current folder
+            lost = isinstance(err, ModuleNotFoundError) and f"{module}.".startswith(f"{err.name}.")
+            raise InputError("", POLICIES.field, f"cannot load policy factory {name!r}: {err}"
+                             + (" (install its package, or put its folder in PYTHONPATH)" if lost else "")) from None
     else:
         factory = POLICIES.load(name)
     if not callable(factory):

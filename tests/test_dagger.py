@@ -550,3 +550,20 @@ def test_a_policy_module_python_cannot_find_says_where_to_put_it(tmp_path, capsy
         sys.path.remove(str(tmp_path))
         sys.modules.pop("needs_a_dependency", None)
     assert code == 2 and err[0].endswith("No module named 'no_such_dependency'"), err
+
+
+@pytest.mark.slow
+def test_a_gpu_per_task_that_the_local_ray_has_not_is_refused_instead_of_waiting_for_ever(tmp_path, capsys):
+    pytest.importorskip("ray")
+    import ray
+    have = 0  # a local Ray counts the machine's GPUs; ask for one more than there are
+    try:
+        import torch
+        have = torch.cuda.device_count()
+    except ImportError:
+        pass
+    recipe = tiny(tmp_path, policy="random", num_gpus=have + 1)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--executor", "ray", "--limit", "1")
+    assert code == 2 and len(err) == 1, err
+    assert f"dagger.num_gpus: each task asks for {have + 1} GPU, and the local Ray started here has {have}" in err[0]
+    assert not (tmp_path / "out").exists() and not ray.is_initialized()

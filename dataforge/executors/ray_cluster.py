@@ -75,7 +75,10 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
         # and Ray delivers each index once, so a rerun after a worker or node died counts nothing twice.
         # a closed-loop policy may need a GPU per task (dagger.num_gpus): Ray then sets CUDA_VISIBLE_DEVICES
         dagger = variants[0][0].dagger
-        shard_task = ray.remote(num_cpus=1, num_gpus=dagger.num_gpus if dagger.enabled else 0,
+        gpus = dagger.num_gpus if dagger.enabled else 0
+        if started_here:
+            _check_local_gpus(ray, gpus, variants[0][0].source)
+        shard_task = ray.remote(num_cpus=1, num_gpus=gpus,
                                 max_retries=MAX_RETRIES, num_returns="streaming")(_shard_task)
         variants_ref = ray.put(variants)
         # Ray serializes a task's arguments when it is submitted, and a shard plan pickles as its episodes: a
@@ -114,6 +117,16 @@ def run_ray(variants, plans, total_samples: int, progress: bool = True, address:
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _check_local_gpus(ray, gpus_per_task: float, source: str) -> None:
+    """InputError (naming dagger.num_gpus) when the local Ray started here has fewer GPUs than a task asks
+    for: its tasks would wait for them for ever (a cluster of one's own may add GPU nodes; this one cannot)."""
+    have = ray.cluster_resources().get("GPU", 0)
+    if gpus_per_task > have:
+        raise InputError(source, "dagger.num_gpus", f"each task asks for {gpus_per_task:g} GPU, and the local "
+                                                    f"Ray started here has {have:g}: set it to 0, or give --address "
+                                                    "of a cluster with GPUs")
 
 
 class _ShardRun:

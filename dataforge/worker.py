@@ -232,6 +232,14 @@ def closed_loop(recipe: Recipe, batch: list, plan: ShardPlan, renderer, timings:
         def distances(episode, points):
             return [grid.geodesic_distance(point, episode.goal) for point in points]
 
+        for episode in list(runnable):  # no walkable way to the goal: no expert, and metrics of inf metres
+            if not np.isfinite(distances(episode, [episode.start.position])[0]):
+                runnable.remove(episode)
+                results[str(episode.episode_id)] = InputError(
+                    "", f"episode {episode.episode_id}.goals", "the goal cannot be reached from the start over the "
+                    f"scene's walkable floor (a step higher than dagger.agent.max_climb_m {config.agent.max_climb_m:g}"
+                    " m, or a gap); nothing to roll out toward", str(episode.episode_id))
+    if runnable:
         with timings.stage("rollout"):
             policy = worker_policy(config, recipe.source)
             for result in run_rollouts(runnable, scene, Eyes(renderer.renderer, recipe.camera), config, policy,

@@ -567,3 +567,21 @@ def test_a_gpu_per_task_that_the_local_ray_has_not_is_refused_instead_of_waiting
     assert code == 2 and len(err) == 1, err
     assert f"dagger.num_gpus: each task asks for {have + 1} GPU, and the local Ray started here has {have}" in err[0]
     assert not (tmp_path / "out").exists() and not ray.is_initialized()
+
+
+@pytest.mark.parametrize("kind", ["straight", "high_step"])
+def test_the_expert_climbs_stairs_to_a_goal_upstairs_and_an_unreachable_goal_is_refused(tmp_path, capsys,
+                                                                                        scene_floors, kind):
+    scenes_root, episodes_dir, *_ = scene_floors[kind]
+    inputs = {"format": "r2r_ce", "path": str(episodes_dir), "split": "floors", "scenes_root": str(scenes_root),
+              "up_axis": "y"}
+    recipe = small_recipe(tmp_path, {**TINY, "inputs": inputs, "dagger.policy": "expert", "dagger.p": 0.0})
+    code, err, _ = run_cli(capsys, "-q", "build", recipe)
+    if kind == "straight":  # the goal is a floor up: the stairs link the floors
+        assert code == 0, err
+        for row in rollout_rows(tmp_path / "out"):
+            assert row["success"] == 1 and row["spl"] >= 0.95 and np.reshape(row["path"], (-1, 3))[:, 1].max() > 2.5
+    else:  # a step higher than the agent climbs: no finite metric, nothing for the expert to follow
+        assert code == 2 and len(err) == 1, err
+        assert "goals: the goal cannot be reached from the start over the scene's walkable floor" in err[0]
+        assert "dagger.agent.max_climb_m 0.2 m" in err[0] and not (tmp_path / "out").exists()

@@ -585,3 +585,12 @@ def test_the_expert_climbs_stairs_to_a_goal_upstairs_and_an_unreachable_goal_is_
         assert code == 2 and len(err) == 1, err
         assert "goals: the goal cannot be reached from the start over the scene's walkable floor" in err[0]
         assert "dagger.agent.max_climb_m 0.2 m" in err[0] and not (tmp_path / "out").exists()
+
+
+def test_the_perturbed_policy_s_settings_are_checked_as_the_recovery_section_s(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="perturbed", round=2, policy_settings={"beta": 7, "deviations": ["bogus"]})
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 2 and len(err) == 1, err
+    assert "policy 'perturbed' did not start with dagger.policy_settings" in err[0]
+    assert "beta: must be >= 0 and <= 1, got 7" in err[0] and "deviations[0]: expected one of 'wrong_turn'" in err[0]
+    assert not (tmp_path / "out").exists()

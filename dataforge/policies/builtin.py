@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..actions import FORWARD, LEFT, RIGHT, STOP
-from ..recipe import RecoveryConfig
+from ..recipe import RecoveryConfig, section_from_dict
 from ..recovery.rollouts import deviate, rollout_rng
 from ..trajectories.episode import Episode
 from . import Observation
@@ -61,8 +61,10 @@ class PerturbedPolicy:
 
     def __init__(self, seed: int = 0, beta: float = RecoveryConfig.beta,
                  deviations=RecoveryConfig.deviations, max_burst: int = RecoveryConfig.max_burst):
-        self.config = RecoveryConfig(beta=float(beta), deviations=tuple(deviations), max_burst=int(max_burst),
-                                     seed=int(seed))
+        # checked as the recipe's recovery section is (a probability, known deviations, ...)
+        self.config = section_from_dict(RecoveryConfig, {"beta": beta, "deviations": list(deviations),
+                                                         "max_burst": max_burst, "seed": seed},
+                                        ".", "dagger.policy_settings")
         self._state: dict[str, list] = {}  # episode id -> [generator, deviation in progress]
 
     def reset(self, episode: Episode) -> None:

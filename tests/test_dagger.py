@@ -460,3 +460,137 @@ def test_a_plain_episode_s_map_is_its_own_path(mixed, tmp_path, capsys):
     assert code == 0 and (tmp_path / "map.png").stat().st_size > 0, err
     code, err, _ = run_cli(capsys, "preview", mixed, "--map", "demo/99")
     assert code == 2 and len(err) == 1 and "no episode 'demo/99'" in err[0]
+
+
+# ---------------------------------------------------------------- what a user's policy sees and answers
+
+def test_actions_may_be_numpy_or_torch_integers_but_not_floats_bools_or_text():
+    from dataforge.policies import action_queue
+    torch = pytest.importorskip("torch")
+    assert action_queue(np.int64(2)) == [2] and action_queue(np.array([1, 1, 0])) == [1, 1, 0]
+    assert action_queue(torch.tensor(3)) == [3] and action_queue(torch.tensor([1, 2])) == [1, 2]
+    assert action_queue(torch.tensor([[1, 0], [2, 3]])[1]) == [2, 3]
+    for wrong in (torch.tensor(1.0), torch.tensor(True), 1.0, True, "1", None, np.float32(1)):
+        with pytest.raises(ValueError, match="unknown action"):
+            action_queue(wrong)
+
+
+def test_a_policy_answering_with_a_tensor_drives(tmp_path, capsys):
+    pytest.importorskip("torch")
+    recipe = tiny(tmp_path, policy="dagger_helpers:tensor_actions", p=0.0, stop_far_m=None)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--limit", "1")
+    assert code == 0, err
+    assert [(row["steps"], row["policy_steps"]) for row in rollout_rows(tmp_path / "out")] == [(5, 5)]
+
+
+def test_a_factory_that_makes_no_policy_is_one_line_naming_it(tmp_path, capsys):
+    code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path), "--policy", "dagger_helpers:without_act")
+    assert code == 2 and len(err) == 1, err
+    assert "dagger.policy: policy 'dagger_helpers:without_act' made a WithoutAct without act()" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_replay_file_s_bad_line_is_named_by_its_number(tmp_path, capsys):
+    actions = tmp_path / "actions.jsonl"
+    actions.write_text(json.dumps({"episode_id": "1", "actions": [1, 0]}) + "\n\n{\"episode_id\": \"2\"}\n")
+    recipe = tiny(tmp_path, policy="replay", policy_settings={"path": str(actions)})
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 2 and len(err) == 1, err
+    assert f"{actions} line 3: expected {{\"episode_id\": ..., \"actions\": [ids]}}" in err[0]
+
+
+@pytest.mark.parametrize("episode_format", ["r2r_ce", "rxr_ce"])
+def test_the_policy_sees_the_instruction_s_tokens_as_the_episode_file_gives_them(tmp_path, capsys, scene_demo,
+                                                                                  episode_format):
+    from build_helpers import demo_split, r2r_recipe, write_split
+
+    scenes_root, episodes_dir = scene_demo
+    episodes_dir, content, ground_truth = demo_split(episodes_dir, tmp_path)
+    content["episodes"] = content["episodes"][:2]
+    for i, record in enumerate(content["episodes"]):
+        record["instruction"]["instruction_tokens"] = [7 + i, 8, 9]
+    expected = {str(r["episode_id"]): (7 + i, 8, 9) for i, r in enumerate(content["episodes"])}
+    write_split(episodes_dir, content, ground_truth)
+    overrides = {**TINY, "dagger.policy": "dagger_helpers:tokens", "dagger.p": 0.0, "dagger.stop_far_m": None}
+    if episode_format == "rxr_ce":  # the same episodes as RxR-CE's guide file, tokens as strings
+        dagger_helpers.write_rxr_guide(episodes_dir, content, ground_truth)
+        overrides.update({"inputs.format": "rxr_ce", "inputs.role": "guide", "actions.turn_step_deg": 15})
+        expected = {k: tuple(str(t) for t in v) for k, v in expected.items()}
+    dagger_helpers.CALLS.clear()
+    code, err, _ = run_cli(capsys, "-q", "build", r2r_recipe(tmp_path, episodes_dir, scenes_root, overrides))
+    assert code == 0, err  # extra_columns is empty: the rows do not carry the tokens, the policy sees them
+    assert dict(entry for call in dagger_helpers.CALLS for entry in call) == expected
+
+
+def test_preview_shows_a_kept_rollout_when_the_first_shard_s_was_dropped_and_says_when_none_was(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="dagger_helpers:first_stops", p=0.0, stop_far_m=None, keep_within_m=1.0)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 0, err
+    assert {row["episode_id"]: row["kept"] for row in rollout_rows(tmp_path / "out")} \
+        == {"1-d0": False, "2-d0": True, "3-d0": True}
+    code, err, out = run_cli(capsys, "preview", tmp_path / "out", "-o", tmp_path / "preview.png")
+    assert code == 0 and out.startswith("demo/2-d0/"), err
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--out", tmp_path / "none", "--set",
+                           "dagger.policy=dagger_helpers:stop_at_once")
+    assert code == 0, err
+    code, err, _ = run_cli(capsys, "preview", tmp_path / "none", "-o", tmp_path / "none.png")
+    assert code == 2 and err == [f"dataforge: error: {tmp_path / 'none'}: sample: the dataset has no step rows"]
+
+
+def test_a_policy_module_python_cannot_find_says_where_to_put_it(tmp_path, capsys):
+    (tmp_path / "needs_a_dependency.py").write_text("import no_such_dependency\n")
+    code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path), "--policy", "my_nav.policy:make")
+    assert code == 2 and len(err) == 1
+    assert err[0].endswith("cannot load policy factory 'my_nav.policy:make': No module named 'my_nav' "
+                           "(install its package, or put its folder in PYTHONPATH)")
+    sys.path.insert(0, str(tmp_path))
+    try:  # the module is found, one it imports is not: that is the message, without the hint
+        code, err, _ = run_cli(capsys, "-q", "rollout", tiny(tmp_path), "--policy", "needs_a_dependency:make")
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("needs_a_dependency", None)
+    assert code == 2 and err[0].endswith("No module named 'no_such_dependency'"), err
+
+
+@pytest.mark.slow
+def test_a_gpu_per_task_that_the_local_ray_has_not_is_refused_instead_of_waiting_for_ever(tmp_path, capsys):
+    pytest.importorskip("ray")
+    import ray
+    have = 0  # a local Ray counts the machine's GPUs; ask for one more than there are
+    try:
+        import torch
+        have = torch.cuda.device_count()
+    except ImportError:
+        pass
+    recipe = tiny(tmp_path, policy="random", num_gpus=have + 1)
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe, "--executor", "ray", "--limit", "1")
+    assert code == 2 and len(err) == 1, err
+    assert f"dagger.num_gpus: each task asks for {have + 1} GPU, and the local Ray started here has {have}" in err[0]
+    assert not (tmp_path / "out").exists() and not ray.is_initialized()
+
+
+@pytest.mark.parametrize("kind", ["straight", "high_step"])
+def test_the_expert_climbs_stairs_to_a_goal_upstairs_and_an_unreachable_goal_is_refused(tmp_path, capsys,
+                                                                                        scene_floors, kind):
+    scenes_root, episodes_dir, *_ = scene_floors[kind]
+    inputs = {"format": "r2r_ce", "path": str(episodes_dir), "split": "floors", "scenes_root": str(scenes_root),
+              "up_axis": "y"}
+    recipe = small_recipe(tmp_path, {**TINY, "inputs": inputs, "dagger.policy": "expert", "dagger.p": 0.0})
+    code, err, _ = run_cli(capsys, "-q", "build", recipe)
+    if kind == "straight":  # the goal is a floor up: the stairs link the floors
+        assert code == 0, err
+        for row in rollout_rows(tmp_path / "out"):
+            assert row["success"] == 1 and row["spl"] >= 0.95 and np.reshape(row["path"], (-1, 3))[:, 1].max() > 2.5
+    else:  # a step higher than the agent climbs: no finite metric, nothing for the expert to follow
+        assert code == 2 and len(err) == 1, err
+        assert "goals: the goal cannot be reached from the start over the scene's walkable floor" in err[0]
+        assert "dagger.agent.max_climb_m 0.2 m" in err[0] and not (tmp_path / "out").exists()
+
+
+def test_the_perturbed_policy_s_settings_are_checked_as_the_recovery_section_s(tmp_path, capsys):
+    recipe = tiny(tmp_path, policy="perturbed", round=2, policy_settings={"beta": 7, "deviations": ["bogus"]})
+    code, err, _ = run_cli(capsys, "-q", "rollout", recipe)
+    assert code == 2 and len(err) == 1, err
+    assert "policy 'perturbed' did not start with dagger.policy_settings" in err[0]
+    assert "beta: must be >= 0 and <= 1, got 7" in err[0] and "deviations[0]: expected one of 'wrong_turn'" in err[0]
+    assert not (tmp_path / "out").exists()

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..actions import FORWARD, LEFT, RIGHT, STOP
-from ..recipe import RecoveryConfig
+from ..recipe import RecoveryConfig, section_from_dict
 from ..recovery.rollouts import deviate, rollout_rng
 from ..trajectories.episode import Episode
 from . import Observation
@@ -61,8 +61,10 @@ class PerturbedPolicy:
 
     def __init__(self, seed: int = 0, beta: float = RecoveryConfig.beta,
                  deviations=RecoveryConfig.deviations, max_burst: int = RecoveryConfig.max_burst):
-        self.config = RecoveryConfig(beta=float(beta), deviations=tuple(deviations), max_burst=int(max_burst),
-                                     seed=int(seed))
+        # checked as the recipe's recovery section is (a probability, known deviations, ...)
+        self.config = section_from_dict(RecoveryConfig, {"beta": beta, "deviations": list(deviations),
+                                                         "max_burst": max_burst, "seed": seed},
+                                        ".", "dagger.policy_settings")
         self._state: dict[str, list] = {}  # episode id -> [generator, deviation in progress]
 
     def reset(self, episode: Episode) -> None:
@@ -88,10 +90,10 @@ class ReplayPolicy:
         self.path = Path(path).expanduser()
         self._actions: dict[str, list[int]] = {}
         with open(self.path, encoding="utf-8") as f:
-            for line in f:
+            for number, line in enumerate(f, 1):
                 if line.strip():
-                    record = json.loads(line)
-                    self._actions[str(record["episode_id"])] = list(record["actions"])
+                    episode_id, actions = _replayed(line, f"{self.path} line {number}")
+                    self._actions[episode_id] = actions
         self._pending: dict[str, list[int]] = {}
 
     def reset(self, episode: Episode) -> None:
@@ -103,6 +105,17 @@ class ReplayPolicy:
     def act(self, observations: list[Observation]) -> list[list[int]]:
         # every action at the first call; a further call (the queue ran out without a STOP) stops
         return [self._pending.pop(o.episode_id, None) or [STOP] for o in observations]
+
+
+def _replayed(line: str, where: str) -> tuple[str, list]:
+    """(episode id, actions) of one line of a replay file; ValueError naming ``where`` (file and line)."""
+    try:
+        record = json.loads(line)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{where}: not JSON ({err.msg} at column {err.colno})") from None
+    if not isinstance(record, dict) or "episode_id" not in record or not isinstance(record.get("actions"), list):
+        raise ValueError(f'{where}: expected {{"episode_id": ..., "actions": [ids]}}, got {line.strip()[:80]}')
+    return str(record["episode_id"]), record["actions"]
 
 
 def expert(worker_index: int, device: str) -> ExpertPolicy:

@@ -217,7 +217,11 @@ def _set_options(args, source: str) -> dict:
 
 def _workers(text: str) -> int | str:
     """``--workers``: auto, or a whole number >= 1."""
-    return text if text == "auto" else _at_least_one(text)
+    if text == "auto":
+        return text
+    if not text.strip().lstrip("+-").isdigit():
+        raise argparse.ArgumentTypeError(f"expected auto or a whole number, got {text!r}")
+    return _at_least_one(text)
 
 
 def _at_least(minimum: int):

@@ -196,6 +196,12 @@ def check_cameras(recipe: Recipe, plan: ShardPlan, trajectory: Trajectory, poses
                          "refused rather than rendered", episode_id)
 
 
+def episode_batch_size(recipe: Recipe) -> int:
+    """Episodes of a shard run at once: ``dagger.batch_size`` with the closed loop (one policy call for all),
+    else 1."""
+    return recipe.dagger.batch_size if recipe.dagger.enabled else 1
+
+
 def _batches(episodes, size: int):
     """``episodes`` in lists of ``size``."""
     batch = []
@@ -317,7 +323,7 @@ class _EpisodeMaker:
         """The outcome of each of ``episodes``, in order; with ``recipe.dagger`` the closed loop runs them
         ``dagger.batch_size`` at a time (one policy call per step for the whole batch)."""
         first = self.recipes[0]
-        for batch in _batches(episodes, first.dagger.batch_size if first.dagger.enabled else 1):
+        for batch in _batches(episodes, episode_batch_size(first)):
             rollouts: dict = {}  # filled by the batch's first episode, for all of them
             for episode in batch:
                 yield self.episode(episode, rollouts, batch)
@@ -368,13 +374,16 @@ def _rows(recipe: Recipe, trajectory: Trajectory, encoded: dict):
     return (*episode_rows(trajectory.episode, recipe, trajectory.steps(recipe), encoded), frames)
 
 
-def split_plan(plan: ShardPlan, parts: int) -> list[ShardPlan]:
+def split_plan(plan: ShardPlan, parts: int, batch_size: int = 1) -> list[ShardPlan]:
     """``plan`` cut into at most ``parts`` plans of consecutive episodes (as even in count as can be), for
     several workers to share one shard's episodes: ``run_part`` makes each, ``assemble_shard`` writes the
-    shard from their outcomes in order, the same bytes as ``run_shard`` of the whole plan."""
+    shard from their outcomes in order, the same bytes as ``run_shard`` of the whole plan. The cuts fall
+    between batches of ``batch_size`` episodes counted from the shard's first (``episode_batch_size``), so
+    that a policy is asked about the same batches as in one worker."""
     episodes = list(plan.episodes)
-    parts = max(1, min(parts, len(episodes)))
-    bounds = [round(i * len(episodes) / parts) for i in range(parts + 1)]
+    batches = -(-len(episodes) // batch_size)
+    parts = max(1, min(parts, batches))
+    bounds = [min(len(episodes), round(i * batches / parts) * batch_size) for i in range(parts + 1)]
     return [dataclasses.replace(plan, episodes=episodes[start:end], num_steps=0)
             for start, end in zip(bounds, bounds[1:])]
 

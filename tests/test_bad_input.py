@@ -450,6 +450,7 @@ def test_any_setting_of_the_switches_gives_the_recipe_that_holds_it(switches):
 @pytest.mark.parametrize("argv, message", [
     (["--workers", "0"], "argument --workers: must be >= 1, got 0"),
     (["--workers", "-1"], "argument --workers: must be >= 1, got -1"),
+    (["--workers", "AUTO"], "argument --workers: expected auto or a whole number, got 'AUTO'"),
     (["--limit", "0"], "argument --limit: must be >= 1, got 0"),
     (["--limit", "abc"], "argument --limit: expected a whole number, got 'abc'"),
     (["--executor", "slurm"], "argument --executor: invalid choice: 'slurm'"),

@@ -414,6 +414,29 @@ def test_two_workers_sharing_one_shard_roll_out_the_same_bytes_as_one(tmp_path):
     assert rollout_rows(tmp_path / "two") == rollout_rows(tmp_path / "one")
 
 
+def test_workers_sharing_one_shard_ask_the_policy_about_the_same_batches_as_one(tmp_path):
+    # 7 episodes in batches of 3: parts cut mid-batch would make more, smaller policy calls
+    recipe = small_recipe(tmp_path, {**TINY, "output.shard_bytes": "10MB", "inputs.synthetic.episodes": 7,
+                                     "dagger.policy": "random", "dagger.round": 1, "dagger.p": 0.5, "dagger.batch_size": 3})
+    one = build(recipe, out=tmp_path / "one", workers=1, progress=False)
+    three = build(recipe, out=tmp_path / "three", workers=3, progress=False)
+    assert one.shards == three.shards == 1 and three.content_hash == one.content_hash
+    assert three.dagger["policy_calls"] == one.dagger["policy_calls"]
+    for meta in ("manifest.json", "shards/shard-00000.json"):
+        assert (tmp_path / "three" / "meta" / meta).read_bytes() == (tmp_path / "one" / "meta" / meta).read_bytes()
+
+
+def test_a_shard_is_split_between_batches_of_the_closed_loop():
+    from dataforge.planning import ShardPlan
+    from dataforge.worker import split_plan
+
+    plan = ShardPlan(0, "train", "s.glb", Path("s.glb"), list(range(10)), 0)
+    assert [part.episodes for part in split_plan(plan, 4, batch_size=3)] == [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9]]
+    assert [part.episodes for part in split_plan(plan, 2, batch_size=3)] == [[0, 1, 2, 3, 4, 5], [6, 7, 8, 9]]
+    assert [part.episodes for part in split_plan(plan, 9, batch_size=3)] == [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9]]
+    assert [len(part.episodes) for part in split_plan(plan, 4)] == [2, 3, 3, 2]
+
+
 # ---------------------------------------------------------------- the top-down map
 
 def map_of(out: Path, episode: str):

@@ -18,7 +18,7 @@ import signal
 import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-from ..worker import assemble_shard, run_part, run_shard, split_plan
+from ..worker import assemble_shard, episode_batch_size, run_part, run_shard, split_plan
 from .scheduling import progress_bar, work_order
 
 _progress_queue = None
@@ -107,7 +107,8 @@ def _run_processes(variants, plans, total_samples, progress):
     progress_queue, abort = context.Queue(), context.Event()
     workers = variants[0][0].worker_count
     # fewer shards than workers: the workers share each shard's episodes (the module docstring)
-    parts = {plan.name: split_plan(plan, -(-PARTS_PER_WORKER * workers // len(plans))) for plan in plans} \
+    parts = {plan.name: split_plan(plan, -(-PARTS_PER_WORKER * workers // len(plans)),
+                                   episode_batch_size(variants[0][0])) for plan in plans} \
         if len(plans) < workers else {}
     with progress_bar(total_samples, progress) as bar, \
             ProcessPoolExecutor(min(workers, sum(map(len, parts.values())) or len(plans)), mp_context=context,

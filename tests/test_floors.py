@@ -133,6 +133,27 @@ def test_a_room_whose_triangles_face_outward_is_not_taken_for_the_inside_of_a_me
     assert not Collider(scene, AgentConfig()).inside_geometry([in_the_middle, near_a_wall], SENSOR_HEIGHT_M).any()
 
 
+
+@pytest.mark.parametrize("body", [AgentConfig(), AgentConfig(radius_m=0.18, height_m=0.88, slide=False)],
+                         ids=["r2r_ce", "rxr_ce"])
+def test_no_camera_is_refused_where_the_body_stands_on_the_floor_up_to_its_height(scene_demo, scene_floors, body):
+    # every free cell of the walkable floor (stairs and the landing under the upper flight included) is
+    # somewhere the agent stands; a camera on its axis at any height up to its head sees the room
+    from scipy.sparse.csgraph import connected_components
+
+    from dataforge.recovery.navigation import NavGrid
+    from dataforge.scenes import load_scene
+
+    scenes_root, _ = scene_demo
+    demo = load_scene(next(scenes_root.rglob("*.glb")))
+    for scene in (demo, scene_floors["landing"][3]):
+        grid = NavGrid.for_scene(scene, body)
+        components = connected_components(grid.graph, directed=False)[1]
+        floor = grid.cells[components == np.bincount(components).argmax()][::3]
+        collider = Collider(scene, body)
+        for sensor_height_m in (0.3, body.height_m / 2, body.height_m):
+            assert not collider.inside_geometry(floor + [0.0, sensor_height_m, 0.0], sensor_height_m).any()
+
 # ---------------------------------------------------------------------------------------------- the follower
 
 def test_the_follower_stands_on_the_treads_given_the_floor(scene_floors):

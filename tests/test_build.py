@@ -324,6 +324,29 @@ def _files(dataset: Path) -> dict[str, bytes]:
             if path.is_file()}
 
 
+def test_a_worker_killed_mid_build_is_one_line_and_the_same_command_resumes(tmp_path, monkeypatch, capsys):
+    import signal
+
+    from dataforge.executors import local
+
+    def dying_run_part(variants, part, on_episode=None):   # runs in the forked workers
+        if str(part.episodes[0].episode_id) == "1":
+            os.kill(os.getpid(), signal.SIGKILL)
+        return run_part(variants, part, on_episode)
+
+    run_part = local.run_part
+    recipe = small_recipe(tmp_path, {"inputs.synthetic.episodes": 3, "output.shard_bytes": "1GB", "camera.width": 32,
+                                     "camera.height": 32, "panorama.face_size": 32})
+    monkeypatch.setattr(local, "run_part", dying_run_part)
+    code, err, _ = run_cli(capsys, "build", recipe, "--workers", "2")
+    assert code == 1 and err == ["dataforge: error: WorkerLost: a worker process died (killed, e.g. by the "
+                                 "out-of-memory killer); the shards finished so far are kept and the same command "
+                                 "resumes (run with -v for the traceback)"]
+    monkeypatch.setattr(local, "run_part", run_part)
+    code, err, _ = run_cli(capsys, "build", recipe, "--workers", "2")
+    assert code == 0, err
+
+
 def test_two_workers_share_a_one_shard_build_and_write_the_same_bytes_as_one(tmp_path, monkeypatch):
     from dataforge.executors import local
 

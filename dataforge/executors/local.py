@@ -17,6 +17,7 @@ import queue
 import signal
 import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 
 from ..worker import assemble_shard, episode_batch_size, run_part, run_shard, split_plan
 from .scheduling import progress_bar, work_order
@@ -28,6 +29,15 @@ _PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 
 class BuildAborted(Exception):
     """Raised in a worker between episodes once the build has failed elsewhere."""
+
+
+class WorkerLost(Exception):
+    """A worker process died without an answer (SIGKILL, the out-of-memory killer): one line saying so and
+    that a rerun resumes (the CLI exits 1)."""
+
+    def __init__(self):
+        super().__init__("a worker process died (killed, e.g. by the out-of-memory killer); the shards finished "
+                         "so far are kept and the same command resumes")
 
 
 def run_local(variants, plans, total_samples: int, progress: bool = True):
@@ -134,10 +144,12 @@ def _run_processes(variants, plans, total_samples, progress):
                         done = made.pop(plan.name)
                         yield assemble_shard(variants, plan, [done[i] for i in range(len(done))])
             _drain(progress_queue, bar)
-        except BaseException:
+        except BaseException as err:
             abort.set()
             for future in pending:
                 future.cancel()
+            if isinstance(err, BrokenProcessPool):
+                raise WorkerLost() from err
             raise
 
 

@@ -345,6 +345,10 @@ def test_a_worker_killed_mid_build_is_one_line_and_the_same_command_resumes(tmp_
     monkeypatch.setattr(local, "run_part", run_part)
     code, err, _ = run_cli(capsys, "build", recipe, "--workers", "2")
     assert code == 0, err
+    uninterrupted = build(load_recipe(recipe), out=tmp_path / "one", workers=1, progress=False)
+    assert _files(tmp_path / "out") == _files(tmp_path / "one")
+    assert json.loads((tmp_path / "out" / "meta" / "manifest.json").read_text())["content_hash"] \
+        == uninterrupted.content_hash
 
 
 def test_two_workers_share_a_one_shard_build_and_write_the_same_bytes_as_one(tmp_path, monkeypatch):

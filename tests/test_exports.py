@@ -302,6 +302,29 @@ def test_streamvln_refuses_a_build_without_frames(eco_cubemap, tmp_path, capsys)
     assert sorted(os.listdir(tmp_path)) == []  # nothing left, not even the hidden temporary folder
 
 
+def test_recovery_rollouts_export_to_streamvln_beside_their_episodes(eco_small, eco_cache, tmp_path, capsys,
+                                                                      monkeypatch):
+    from dataforge.builder import build
+    from dataforge.recipe import load_recipe
+
+    monkeypatch.setenv("DATAFORGE_CACHE", str(eco_cache))
+    overrides = {**eco_small, "inputs.limit": 1, "output.frames_table": True, "panorama.enabled": False,
+                 "tasks": ["action"], "recovery.enabled": True, "recovery.rollouts": 2}
+    build(load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml").with_overrides(
+        out=tmp_path / "dataset", overrides=overrides), progress=False)
+    frames = table_rows(tmp_path / "dataset", "frames", ["episode_id", "frame_index", "action"])
+    code, err, _ = run_cli(capsys, "-q", "export", tmp_path / "dataset", "--to", "streamvln", tmp_path / "out")
+
+    assert code == 0, err
+    videos = {a["video"]: a for a in json.loads((tmp_path / "out" / "demo" / "annotations.json").read_text())}
+    assert sorted(videos) == ["images/house_0_demo_000001", "images/house_0_demo_000001_r0",
+                              "images/house_0_demo_000001_r1"]
+    for video, episode_id in (("images/house_0_demo_000001_r0", "1-r0"), ("images/house_0_demo_000001_r1", "1-r1")):
+        assert videos[video]["id"] == 1
+        assert videos[video]["actions"] == [f["action"] for f in frames if f["episode_id"] == episode_id]
+        assert len(os.listdir(tmp_path / "out" / "demo" / video / "rgb")) == len(videos[video]["actions"])
+
+
 def test_each_split_is_a_lerobot_split_and_a_navila_folder(eco_waypoints, tmp_path):
     dataset, _ = eco_waypoints
     rows = table_rows(dataset, "steps", ["split", "episode_id"])

@@ -8,7 +8,8 @@ Follows InternRobotics/StreamVLN at e48f6ff7e9201d93aae003e8f64b04c00cec13bc:
   episodes with fewer than 4 entries are skipped.
 - streamvln/streamvln_trajectory_generation.py, which writes that data: ``video`` is
   ``images/<scene>_<dataset>_<episode_id:06d>`` (scene = ``scene_id.split("/")[-2]``; a closed-loop rollout's,
-  episode id ``<id>-d<round>``, adds ``_d<round>``; streamvln_dagger.py keeps the id), frames
+  episode id ``<id>-d<round>``, adds ``_d<round>``, a recovery rollout's, ``<id>-r<index>``, ``_r<index>``;
+  streamvln_dagger.py keeps the id), frames
   ``rgb/001.jpg``, ``002.jpg``, ... (1-based, the start pose first), ``actions`` ``[-1, a1, a2, ...]`` with
   ``a_i`` the primitive action (1 forward, 2 left, 3 right) that led to frame i, ``instructions`` a list.
 
@@ -70,16 +71,17 @@ def export(dataset_dir: Path, description: DatasetDescription, out_dir: Path, pr
 
 def _record(episode, name: str) -> dict:
     first = episode.rows[0]
-    # a closed-loop rollout (dataforge.dagger) is "<id>-d<round>": StreamVLN's DAgger data keeps the episode's
-    # id; its video gets the round, so that it stands beside the episode's own
-    match = re.fullmatch(r"(\d+)(?:-d(\d+))?", str(first["episode_id"]))
+    # a closed-loop rollout (dataforge.dagger) is "<id>-d<round>", a recovery rollout (dataforge.recovery)
+    # "<id>-r<index>": StreamVLN's DAgger data keeps the episode's id; its video gets the round or index, so
+    # that it stands beside the episode's own
+    match = re.fullmatch(r"(\d+)(?:-([dr]\d+))?", str(first["episode_id"]))
     if match is None:
         raise InputError(episode.file, "episode_id", f"episode {episode.name}: StreamVLN ids are integers, "
                                                      f"got {first['episode_id']!r}")
-    episode_id, round_suffix = int(match[1]), "" if match[2] is None else f"_d{match[2]}"
+    episode_id, rollout_suffix = int(match[1]), "" if match[2] is None else f"_{match[2]}"
     actions = [row["action"] for row in episode.rows]
     if actions[0] != -1 or any(a not in PRIMITIVES for a in actions[1:]):
         raise InputError(episode.file, "action", f"episode {episode.name}: expected -1 at frame 0 and then "
                                                  f"forward/left/right (1-3), got {actions[:8]}...")
-    return {"id": episode_id, "video": f"images/{scene_name(first['scene_id'])}_{name}_{episode_id:06d}{round_suffix}",
+    return {"id": episode_id, "video": f"images/{scene_name(first['scene_id'])}_{name}_{episode_id:06d}{rollout_suffix}",
             "instructions": [first["instruction"]], "actions": actions}

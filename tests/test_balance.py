@@ -64,6 +64,25 @@ def test_a_bad_rebalance_setting_is_one_line_naming_its_key():
         demo.with_overrides(overrides={"rebalance.method": "oversample"})
 
 
+def test_a_target_class_no_row_can_have_is_refused_when_the_recipe_loads():
+    from pathlib import Path
+
+    from dataforge.recipe import RecipeError, load_recipe
+
+    demo = load_recipe(Path(__file__).resolve().parents[1] / "recipes" / "demo.yaml")
+    with pytest.raises(RecipeError) as err:  # a typo would leave the build unbalanced without a word
+        demo.with_overrides(overrides={"rebalance.by": "first_action", "rebalance.target": {"fwd": 1, "stop": 1}})
+    assert str(err.value).endswith("rebalance.target.fwd: not an action kind; by first_action the classes are "
+                                   "forward, left, right, look_up, look_down, stop")
+    with pytest.raises(RecipeError, match=r"rebalance\.target\.forward: not a merged action; .* 'forward 75'"):
+        demo.with_overrides(overrides={"rebalance.by": "merged_action", "rebalance.target": {"forward": 1}})
+    with pytest.raises(RecipeError, match=r"rebalance\.target\.left 45\.0: not a merged action"):
+        demo.with_overrides(overrides={"rebalance.by": "merged_action", "rebalance.target": {"left 45.0": 1}})
+    merged = demo.with_overrides(overrides={"rebalance.by": "merged_action",
+                                            "rebalance.target": {"forward 75": 3.5, "left 22.5": 2, "stop": 1.5}})
+    assert merged.rebalance.target == {"forward 75": 3.5, "left 22.5": 2, "stop": 1.5}
+
+
 @pytest.fixture(scope="module")
 def balanced_pair(tmp_path_factory):
     """Two ablation variants of the tiny demo, rebalanced uniformly by duplicating and by subsampling, and

@@ -539,9 +539,26 @@ def _balance_weights(target, siblings, ctx):
     if isinstance(target, Mapping):
         if not target:
             yield "an empty mapping; give a weight per class, or uniform"
+        kinds = WordingConfig().keys()  # the action kinds: a first action's classes
         for name, weight in target.items():
             if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not weight > 0:
                 yield f".{name}", f"a weight must be a number > 0, got {weight!r}"
+            # a class no row can have would leave the build unbalanced without a word
+            if siblings.get("by") == "first_action" and name not in kinds:
+                yield f".{name}", f"not an action kind; by first_action the classes are {', '.join(kinds)}"
+            if siblings.get("by") == "merged_action" and not _is_merged_action(str(name), kinds):
+                yield f".{name}", (f"not a merged action; by merged_action a class is stop or a kind and its "
+                                   f"amount in cm or degrees, e.g. 'forward 75', 'left 45'")
+
+
+def _is_merged_action(name: str, kinds: tuple[str, ...]) -> bool:
+    kind, _, amount = name.partition(" ")
+    if kind == "stop" or kind not in kinds:
+        return name == "stop"
+    try:
+        return float(amount) > 0 and f"{float(amount):g}" == amount  # as dataforge.balance names the class
+    except ValueError:
+        return False
 
 
 @dataclass(frozen=True, kw_only=True)

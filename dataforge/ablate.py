@@ -176,10 +176,11 @@ def ablate(spec_path: str | Path, *, out: str | Path | None = None, workers: int
     report = AblationReport(ablation, results, time.perf_counter() - started,
                             len({render_key(recipe) for recipe in recipes}))
     if previews:
-        from .preview import panorama_preview
+        from .preview import panorama_preview, preview
         for r in results:
             image_path = ablation.out_dir / "previews" / f"{r.variant.name}.png"
-            panorama_preview(r.out_dir, image_path)
+            # a variant without panoramas (the trainer presets) shows its step's contact sheet instead
+            (panorama_preview if r.variant.recipe.panorama.enabled else preview)(r.out_dir, image_path)
             report.previews[r.variant.name] = str(image_path.relative_to(ablation.out_dir))
     write_text_atomic(ablation.out_dir / "report.md", report.markdown())
     return report

@@ -206,3 +206,24 @@ def test_the_ray_address_reaches_the_executor(tmp_path, monkeypatch):
     with pytest.raises(InputError, match="no cluster at 10.0.0.1:6379"):
         ablate(spec, executor="ray", address="10.0.0.1:6379", progress=False, previews=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_study_without_panoramas_previews_each_variant_s_contact_sheet(tmp_path, monkeypatch):
+    from dataforge.preview import preview
+
+    monkeypatch.setenv("DATAFORGE_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump({  # as the trainer presets: no panorama
+        "inputs": {"format": "synthetic", "synthetic": {"seed": 3, "episodes": 1}}, "camera": {"width": 32, "height": 32},
+        "panorama": {"enabled": False}, "tasks": ["action"], "history": {"frames": 2},
+        "rebalance": {"by": "first_action"}}))
+    (tmp_path / "spec.yaml").write_text(yaml.safe_dump({"base": "base.yaml", "output": "out",
+                                                        "grid": {"rebalance.method": ["duplicate", "subsample"]}}))
+    study = ablate(tmp_path / "spec.yaml", progress=False)
+
+    assert study.previews == {"duplicate": "previews/duplicate.png", "subsample": "previews/subsample.png"}
+    for result in study.results:
+        sheet = decode_image((tmp_path / "out" / study.previews[result.variant.name]).read_bytes())
+        assert sheet.ndim == 3 and sheet.shape[2] == 3
+        assert (tmp_path / "out" / study.previews[result.variant.name]).read_bytes() == \
+            preview(result.out_dir, tmp_path / f"{result.variant.name}.png").read_bytes()
+    assert "![](previews/subsample.png)" in (tmp_path / "out" / "report.md").read_text()

@@ -54,6 +54,25 @@ def test_a_build_of_merged_steps_only_is_told_the_trainer_used_every_primitive(e
     assert code == 0 and err == []
 
 
+def test_an_rxr_ce_camera_height_and_turn_are_told_though_its_resolution_is_the_trainer_s(tmp_path, capsys):
+    # RxR-CE's camera is StreamVLN's 640x480 HFOV 79, but 0.88 m high, and its turns are 30 degrees
+    rxr = {**TINY, "camera.sensor_height_m": 0.88, "actions.turn_step_deg": 30}
+    build(load_recipe(RECIPES / "streamvln.yaml").with_overrides(out=tmp_path / "build", overrides=rxr),
+          progress=False)
+    code, err, _ = run_cli(capsys, "-q", "export", tmp_path / "build", "--to", "streamvln", tmp_path / "export")
+    assert code == 0
+    assert err == ["dataforge: warning: dataset 'streamvln': its camera is 32x24 HFOV 79, StreamVLN trained on "
+                   "640x480 HFOV 79; its camera is 0.88 m high, StreamVLN trained at 1.25 m; its primitives are "
+                   "25 cm / 30 degrees, StreamVLN trained on 25 cm / 15 degrees (StreamVLN 0796d50 "
+                   "config/vln_r2r.yaml; recipe recipes/streamvln.yaml has that sensor)"]
+    description = DatasetDescription.read(tmp_path / "build")
+    camera = {**description.recipe["camera"], "width": 640, "height": 480}
+    at_rxr_resolution = dataclasses.replace(description, recipe={**description.recipe, "camera": camera})
+    assert trainer_mismatch(tmp_path / "build", "internnav").startswith("dataset 'streamvln': its camera is 32x24")
+    assert _trained_on("streamvln").mismatch(at_rxr_resolution).startswith(
+        "dataset 'streamvln': its camera is 0.88 m high, StreamVLN trained at 1.25 m; its primitives are 25 cm / 30")
+
+
 def _trained_on(fmt):
     import importlib
 

@@ -207,14 +207,25 @@ class TrainedOn:
     per_primitive: bool  # a frame after every primitive action (table frames), not per merged step
     source: str
     preset: str  # the recipe with this sensor
+    # R2R-CE's, habitat-lab's defaults, which all three trainers' configs keep
+    sensor_height_m: float = 1.25
+    forward_step_m: float = 0.25
+    turn_step_deg: float = 15.0
 
     def mismatch(self, description: DatasetDescription) -> str | None:
         """One line saying how the build's camera or granularity differs from this, or None when it does not."""
-        camera = description.recipe["camera"]
+        camera, actions = description.recipe["camera"], description.recipe["actions"]
         differences = []
         if (camera["width"], camera["height"], camera["hfov_deg"]) != (self.width_px, self.height_px, self.hfov_deg):
             differences.append(f"its camera is {camera['width']}x{camera['height']} HFOV {camera['hfov_deg']:g}, "
                                f"{self.trainer} trained on {self.width_px}x{self.height_px} HFOV {self.hfov_deg:g}")
+        if camera["sensor_height_m"] != self.sensor_height_m:
+            differences.append(f"its camera is {camera['sensor_height_m']:g} m high, {self.trainer} trained at "
+                               f"{self.sensor_height_m:g} m")
+        if (actions["forward_step_m"], actions["turn_step_deg"]) != (self.forward_step_m, self.turn_step_deg):
+            differences.append(f"its primitives are {actions['forward_step_m'] * 100:g} cm / "
+                               f"{actions['turn_step_deg']:g} degrees, {self.trainer} trained on "
+                               f"{self.forward_step_m * 100:g} cm / {self.turn_step_deg:g} degrees")
         if self.per_primitive and "frames" not in description.tables:
             differences.append(f"it has a frame per merged step, {self.trainer} trained on a frame after every "
                                "primitive action (output.frames_table: true)")

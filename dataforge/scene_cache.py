@@ -9,10 +9,11 @@ Where: ``$DATAFORGE_SCENE_CACHE`` (a folder; ``off`` turns the cache off), else 
 ``$DATAFORGE_CACHE`` (else ``~/.cache/dataforge``), where the demo bundle is kept too. It is not under the
 output folder: the same scenes serve every dataset built from them, and a machine's builds share the copy.
 
-An entry is one file ``<key>.arrays``: a header (magic, JSON: each array's dtype, shape, offset and CRC-32) and
+An entry is one file ``<key>.arrays``: a header (magic, its length and CRC-32, JSON: the scene's description,
+each array's dtype, shape, offset and CRC-32) and
 the arrays' raw bytes, each at a page-aligned offset. It is written under a temporary name and renamed into
 place, one writer per key at a time (an ``flock`` on ``<key>.lock``, so concurrent workers decode a scene
-once); a reader checks the magic, the header, the file's size and every array's CRC-32 (about 7 GB/s) and
+once); a reader checks the magic, the header's CRC-32, the file's size and every array's CRC-32 (about 7 GB/s) and
 treats an entry that fails any of them as missing: it is decoded and written again.
 """
 from __future__ import annotations
@@ -38,9 +39,9 @@ except ImportError:  # not POSIX: concurrent writers each write, the last rename
 
 CACHE_ENV = "DATAFORGE_SCENE_CACHE"
 OFF = "off"
-FORMAT = 1  # bump when the layout of an entry or of what a scene stores in it changes
+FORMAT = 2  # bump when the layout of an entry or of what a scene stores in it changes
 MAGIC = b"dataforge-arrays"
-HEADER_LENGTH = struct.Struct("<Q")
+HEADER_PREFIX = struct.Struct("<QI")  # the header's length and CRC-32
 ALIGN = mmap.ALLOCATIONGRANULARITY
 SUFFIX = ".arrays"
 
@@ -121,11 +122,11 @@ def write_entry(entry: Path, arrays: dict[str, np.ndarray], description: dict) -
                        "bytes": array.nbytes, "crc32": zlib.crc32(np.ascontiguousarray(array).data)}
         offset = _aligned(offset + array.nbytes)
     header = json.dumps({"format": FORMAT, "description": description, "arrays": index}).encode()
-    start = _aligned(len(MAGIC) + HEADER_LENGTH.size + len(header))
+    start = _aligned(len(MAGIC) + HEADER_PREFIX.size + len(header))
     temp = entry.with_name(f".{entry.name}.{os.getpid()}.tmp")
     try:
         with open(temp, "wb") as handle:
-            handle.write(MAGIC + HEADER_LENGTH.pack(len(header)) + header)
+            handle.write(MAGIC + HEADER_PREFIX.pack(len(header), zlib.crc32(header)) + header)
             for name, array in arrays.items():
                 handle.seek(start + index[name]["offset"])
                 handle.write(np.ascontiguousarray(array).data)
@@ -159,10 +160,13 @@ def read_entry(entry: Path) -> tuple[dict[str, np.ndarray], dict] | None:
 
 def _problem(mapped: mmap.mmap) -> str | tuple[int, dict]:
     """What is wrong with a mapped entry (a sentence), or (offset of the arrays, header) when it is whole."""
-    if mapped[:len(MAGIC)] != MAGIC or len(mapped) < len(MAGIC) + HEADER_LENGTH.size:
+    if mapped[:len(MAGIC)] != MAGIC or len(mapped) < len(MAGIC) + HEADER_PREFIX.size:
         return "does not start as an entry does"
-    (length,) = HEADER_LENGTH.unpack_from(mapped, len(MAGIC))
-    begin = len(MAGIC) + HEADER_LENGTH.size
+    length, crc32 = HEADER_PREFIX.unpack_from(mapped, len(MAGIC))
+    begin = len(MAGIC) + HEADER_PREFIX.size
+    # a changed digit of a shape or of the description would still parse, and mislead the scene's loading
+    if zlib.crc32(mapped[begin:begin + length]) != crc32:
+        return "has a broken header (CRC-32 mismatch)"
     try:
         header = json.loads(mapped[begin:begin + length])
         arrays = header["arrays"]

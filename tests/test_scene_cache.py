@@ -82,7 +82,8 @@ def test_another_up_axis_or_an_edited_file_is_another_entry(cache, tmp_path):
     assert len(entries(cache)) == 3
 
 
-@pytest.mark.parametrize("damage", ["flip a texture byte", "truncate", "garbage"])
+@pytest.mark.parametrize("damage", ["flip a texture byte", "truncate", "garbage", "change a digit of a shape",
+                                    "change a digit of the description"])
 def test_an_entry_that_is_not_whole_is_decoded_and_written_again_not_used(cache, tmp_path, damage, caplog):
     house = write_house(tmp_path / "house.glb", seed=2)
     textured = next(i for i, part in enumerate(get_scene(house).parts) if part.texture is not None)
@@ -97,6 +98,10 @@ def test_an_entry_that_is_not_whole_is_decoded_and_written_again_not_used(cache,
         data[at + 100] ^= 0xFF
     elif damage == "truncate":
         del data[len(data) // 2:]
+    elif damage.startswith("change a digit"):  # still JSON, and an array's bytes still match their CRC-32
+        key = b'"shape": [' if damage.endswith("shape") else b'"mip_levels": '
+        at = data.index(key) + len(key)
+        data[at] = ord("1") if data[at] != ord("1") else ord("2")
     else:
         data[:] = b"not an entry at all"
     entry.write_bytes(bytes(data))

@@ -192,3 +192,38 @@ def test_the_raycast_shading_tables_are_shared_through_the_cache_and_render_the_
         got = second.render(views)
     np.testing.assert_array_equal(got[0], expected[0])
     np.testing.assert_array_equal(got[1], expected[1])
+
+
+def _load_at_once(barrier, house, results):
+    barrier.wait()  # both start on the cold cache together
+    scene = get_scene(house)
+    results.put([np.asarray(part.texture).tobytes() for part in scene.parts if part.texture is not None])
+
+
+def test_two_processes_loading_a_scene_at_once_on_a_cold_cache_decode_it_once(cache, tmp_path, monkeypatch):
+    import multiprocessing
+
+    house = write_house(tmp_path / "house.glb", seed=4)
+    decodes = tmp_path / "decodes"
+    real_load = scenes.load_scene
+
+    def counted_load(path, up_axis="y"):
+        with open(decodes, "a") as log:  # O_APPEND: one line per decode, from either process
+            log.write(f"{os.getpid()}\n")
+        return real_load(path, up_axis)
+
+    monkeypatch.setattr(scenes, "load_scene", counted_load)
+    context = multiprocessing.get_context("fork")  # the children keep the counting load_scene
+    barrier, results = context.Barrier(2), context.Queue()
+    workers = [context.Process(target=_load_at_once, args=(barrier, house, results)) for _ in range(2)]
+    for process in workers:
+        process.start()
+    textures = [results.get(timeout=120) for _ in workers]
+    for process in workers:
+        process.join(timeout=120)
+        assert process.exitcode == 0
+
+    assert len(decodes.read_text().splitlines()) == 1  # the other waited for the entry and mapped it
+    expected = [part.texture.tobytes() for part in real_load(house).parts if part.texture is not None]
+    assert textures == [expected, expected]
+    assert len(entries(cache)) == 1 and scene_cache.read_entry(entries(cache)[0]) is not None

@@ -7,7 +7,8 @@ The class of a row is the kind of its first future action (``by: first_action``)
 action (``by: merged_action``: "forward 75", "left 45", "stop"). With ``method: duplicate`` the class that is
 most over its share keeps its rows and every other class grows to its share by whole copies of its rows and a
 seeded draw of rows for the rest; with ``subsample`` the class most under its share keeps its rows and the
-others are drawn down to theirs (each row at most once). A class the target leaves out keeps its rows.
+others are drawn down to theirs (each row at most once). A class the target leaves out keeps its rows. Each
+split of the build is balanced on its own.
 
 The result is an index, ``meta/balance.parquet``: one row per sample, ``sample_id`` (the steps row), ``copy``
 (0, 1, ... among that row's samples) and ``label`` (its class), in the steps' order. A duplicate is a
@@ -76,13 +77,18 @@ def balance_index(sample_ids: list[str], labels: list[str], config) -> tuple[pa.
 
 def write_balance(storage, step_files: list[str], config) -> dict:
     """Write ``BALANCE_FILE`` for the steps rows in ``step_files`` (relative, in order) into ``storage``;
-    info.json's ``balance``: the settings and the counts before and after."""
-    sample_ids, labels = [], []
+    info.json's ``balance``: the settings and the counts before and after, summed over the splits. Each split
+    is balanced on its own (a trainer reads one), so that each has the target's ratio."""
+    rows: dict[str, tuple[list, list]] = {}  # split -> (sample ids, labels), the splits in the steps' order
     for name in step_files:
-        table = pq.read_table(storage.open_input(name), columns=["sample_id", "actions"])
-        sample_ids += table.column("sample_id").to_pylist()
-        labels += [action_class(actions[0], config.by) for actions in table.column("actions").to_pylist()]
-    table, before, after = balance_index(sample_ids, labels, config)
+        table = pq.read_table(storage.open_input(name), columns=["sample_id", "split", "actions"])
+        for sample_id, split, actions in zip(*(table.column(c).to_pylist() for c in ("sample_id", "split", "actions"))):
+            ids, labels = rows.setdefault(split, ([], []))
+            ids.append(sample_id)
+            labels.append(action_class(actions[0], config.by))
+    parts = [balance_index(ids, labels, config) for ids, labels in rows.values()]
+    table = pa.concat_tables([part[0] for part in parts]) if parts else balance_index([], [], config)[0]
+    before, after = (_summed([part[k] for part in parts]) for k in (1, 2))
     staged = storage.staging_path(BALANCE_FILE)
     staged.parent.mkdir(parents=True, exist_ok=True)
     temp = staged.with_name(f".{staged.name}.{os.getpid()}.tmp")  # a killed writer's is cleaned as the others
@@ -90,3 +96,12 @@ def write_balance(storage, step_files: list[str], config) -> dict:
     os.replace(temp, staged)
     storage.publish(staged, BALANCE_FILE)
     return {"config": config.to_dict(), "file": BALANCE_FILE, "counts_before": before, "counts_after": after}
+
+
+def _summed(counts: list[dict[str, int]]) -> dict[str, int]:
+    """The counts per class of all of ``counts`` together, classes sorted."""
+    total: dict[str, int] = {}
+    for part in counts:
+        for name, n in part.items():
+            total[name] = total.get(name, 0) + n
+    return dict(sorted(total.items()))

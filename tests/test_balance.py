@@ -83,6 +83,31 @@ def test_a_target_class_no_row_can_have_is_refused_when_the_recipe_loads():
     assert merged.rebalance.target == {"forward 75": 3.5, "left 22.5": 2, "stop": 1.5}
 
 
+def test_each_split_is_balanced_on_its_own(tmp_path, monkeypatch):
+    from dataforge.builder import build
+    from dataforge.recipe import load_recipe
+
+    monkeypatch.setenv("DATAFORGE_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "recipe.yaml").write_text(yaml.safe_dump({
+        "inputs": {"format": "synthetic", "splits": ["train", "val_seen"], "synthetic": {"episodes": 3},
+                   "limit": 2},
+        "camera": {"width": 16, "height": 16}, "panorama": {"enabled": False}, "tasks": ["action"],
+        "history": {"frames": 1}, "rebalance": {"by": "first_action", "target": NAVID}}))
+    build(load_recipe(tmp_path / "recipe.yaml").with_overrides(out=tmp_path / "out"), progress=False)
+    rows = table_rows(tmp_path / "out", "steps", ["sample_id", "split", "actions"])
+    index = pq.read_table(tmp_path / "out" / "meta" / "balance.parquet").to_pylist()
+    split_of = {r["sample_id"]: r["split"] for r in rows}
+
+    for split in ("train", "val_seen"):
+        before = Counter(r["actions"][0]["kind"] for r in rows if r["split"] == split)
+        after = Counter(r["label"] for r in index if split_of[r["sample_id"]] == split)
+        units = max(before[kind] / weight for kind, weight in NAVID.items())  # the class most over its share
+        assert after == {kind: round(units * weight) for kind, weight in NAVID.items()}, split
+    info = json.loads((tmp_path / "out" / "meta" / "info.json").read_text())
+    assert info["balance"]["counts_after"] == dict(sorted(Counter(r["label"] for r in index).items()))
+    assert validate(tmp_path / "out", progress=False) == []
+
+
 @pytest.fixture(scope="module")
 def balanced_pair(tmp_path_factory):
     """Two ablation variants of the tiny demo, rebalanced uniformly by duplicating and by subsampling, and

@@ -71,7 +71,8 @@ class Dataset:
         self._by_id: dict[str, int] | None = None
         self._frames: Dataset | None = None  # table frames, opened when a row's history refers to it
         if split is not None and not len(self._places):
-            raise InputError(f"{self.dir}/meta/info.json", "split", f"no rows of split {split!r} in {table}")
+            raise InputError(f"{self.dir}/meta/info.json", "split", f"no rows of split {split!r} in {table}; its "
+                             f"splits are {', '.join(self._splits()) or 'none (no rows)'}")
         self.balanced = balanced
         if balanced:
             self._places = self._balanced_places()
@@ -101,6 +102,11 @@ class Dataset:
                     rows = np.flatnonzero(splits == split)
                 places.append(np.stack([np.full(len(rows), f), np.full(len(rows), g), rows], axis=1))
         return np.concatenate(places).astype(np.int64) if places else np.zeros((0, 3), np.int64)
+
+    def _splits(self) -> list[str]:
+        """The splits the table's rows have, sorted (read from every file: for the message of a wrong split)."""
+        return sorted({split for name in self.files
+                       for split in pq.read_table(self.storage.open_input(name), columns=["split"]).column(0).to_pylist()})
 
     def __len__(self) -> int:
         return len(self._places)

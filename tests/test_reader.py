@@ -48,7 +48,7 @@ def test_the_reasoning_table_and_a_split_are_chosen_by_name(eco_cubemap, eco_way
     splits = [row["split"] for row in steps_table(dataset_dir, ["split"])]
     val = dataforge.open(dataset_dir, split="val")
     assert len(val) == splits.count("val") and {val[i]["split"] for i in range(len(val))} == {"val"}
-    with pytest.raises(InputError, match="no rows of split 'test'"):
+    with pytest.raises(InputError, match="no rows of split 'test' in steps; its splits are train, val$"):
         dataforge.open(dataset_dir, split="test")
     with pytest.raises(InputError, match="no table 'frames'"):
         dataforge.open(dataset_dir, table="frames")

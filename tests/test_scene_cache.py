@@ -82,7 +82,8 @@ def test_another_up_axis_or_an_edited_file_is_another_entry(cache, tmp_path):
     assert len(entries(cache)) == 3
 
 
-@pytest.mark.parametrize("damage", ["flip a texture byte", "truncate", "garbage"])
+@pytest.mark.parametrize("damage", ["flip a texture byte", "truncate", "garbage", "change a digit of a shape",
+                                    "change a digit of the description"])
 def test_an_entry_that_is_not_whole_is_decoded_and_written_again_not_used(cache, tmp_path, damage, caplog):
     house = write_house(tmp_path / "house.glb", seed=2)
     textured = next(i for i, part in enumerate(get_scene(house).parts) if part.texture is not None)
@@ -97,6 +98,10 @@ def test_an_entry_that_is_not_whole_is_decoded_and_written_again_not_used(cache,
         data[at + 100] ^= 0xFF
     elif damage == "truncate":
         del data[len(data) // 2:]
+    elif damage.startswith("change a digit"):  # still JSON, and an array's bytes still match their CRC-32
+        key = b'"shape": [' if damage.endswith("shape") else b'"mip_levels": '
+        at = data.index(key) + len(key)
+        data[at] = ord("1") if data[at] != ord("1") else ord("2")
     else:
         data[:] = b"not an entry at all"
     entry.write_bytes(bytes(data))
@@ -187,3 +192,38 @@ def test_the_raycast_shading_tables_are_shared_through_the_cache_and_render_the_
         got = second.render(views)
     np.testing.assert_array_equal(got[0], expected[0])
     np.testing.assert_array_equal(got[1], expected[1])
+
+
+def _load_at_once(barrier, house, results):
+    barrier.wait()  # both start on the cold cache together
+    scene = get_scene(house)
+    results.put([np.asarray(part.texture).tobytes() for part in scene.parts if part.texture is not None])
+
+
+def test_two_processes_loading_a_scene_at_once_on_a_cold_cache_decode_it_once(cache, tmp_path, monkeypatch):
+    import multiprocessing
+
+    house = write_house(tmp_path / "house.glb", seed=4)
+    decodes = tmp_path / "decodes"
+    real_load = scenes.load_scene
+
+    def counted_load(path, up_axis="y"):
+        with open(decodes, "a") as log:  # O_APPEND: one line per decode, from either process
+            log.write(f"{os.getpid()}\n")
+        return real_load(path, up_axis)
+
+    monkeypatch.setattr(scenes, "load_scene", counted_load)
+    context = multiprocessing.get_context("fork")  # the children keep the counting load_scene
+    barrier, results = context.Barrier(2), context.Queue()
+    workers = [context.Process(target=_load_at_once, args=(barrier, house, results)) for _ in range(2)]
+    for process in workers:
+        process.start()
+    textures = [results.get(timeout=120) for _ in workers]
+    for process in workers:
+        process.join(timeout=120)
+        assert process.exitcode == 0
+
+    assert len(decodes.read_text().splitlines()) == 1  # the other waited for the entry and mapped it
+    expected = [part.texture.tobytes() for part in real_load(house).parts if part.texture is not None]
+    assert textures == [expected, expected]
+    assert len(entries(cache)) == 1 and scene_cache.read_entry(entries(cache)[0]) is not None

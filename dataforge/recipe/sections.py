@@ -552,7 +552,7 @@ def _balance_weights(target, siblings, ctx):
                 yield f".{name}", f"not an action kind; by first_action the classes are {', '.join(kinds)}"
             if siblings.get("by") == "merged_action" and not _is_merged_action(str(name), kinds):
                 yield f".{name}", (f"not a merged action; by merged_action a class is stop or a kind and its "
-                                   f"amount in cm or degrees, e.g. 'forward 75', 'left 45'")
+                                   "amount in cm or degrees, e.g. 'forward 75', 'left 45'")
 
 
 def _is_merged_action(name: str, kinds: tuple[str, ...]) -> bool:

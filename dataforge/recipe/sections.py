@@ -551,7 +551,7 @@ def _balance_weights(target, siblings, ctx):
             if siblings.get("by") == "first_action" and name not in kinds:
                 yield f".{name}", f"not an action kind; by first_action the classes are {', '.join(kinds)}"
             if siblings.get("by") == "merged_action" and not _is_merged_action(str(name), kinds):
-                yield f".{name}", (f"not a merged action; by merged_action a class is stop or a kind and its "
+                yield f".{name}", ("not a merged action; by merged_action a class is stop or a kind and its "
                                    "amount in cm or degrees, e.g. 'forward 75', 'left 45'")
 
 

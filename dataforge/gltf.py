@@ -153,7 +153,7 @@ def referenced_files(path) -> list[Path]:
                 document = json.loads(start + handle.read())
         specs = [*document.get("buffers", []), *document.get("images", [])]
         uris = [spec["uri"] for spec in specs if isinstance(spec.get("uri"), str)]
-    except (OSError, ValueError, struct.error, AttributeError):
+    except (OSError, ValueError, struct.error, AttributeError, TypeError, RecursionError):
         return []
     return sorted({path.parent / unquote(uri) for uri in uris if not uri.startswith("data:")})
 

@@ -180,9 +180,12 @@ def on_the_floor(recipe: Recipe, episode, plan: ShardPlan):
 def check_cameras(recipe: Recipe, plan: ShardPlan, trajectory: Trajectory, poses: dict) -> None:
     """InputError naming the episode and the step when the camera of one of ``poses`` (by frame) is inside the
     scene's geometry, under its floors, or over feet inside it (``Collider.inside_geometry``, the body of
-    ``recovery.agent``): its frame would show the inside of a mesh, which a trainer would take for a view."""
+    ``recovery.agent``): its frame would show the inside of a mesh, which a trainer would take for a view.
+    Nothing is checked with ``camera.refuse_inside_geometry: false``."""
     from .recovery.motion import Collider
 
+    if not recipe.camera.refuse_inside_geometry:
+        return
     frames = sorted(poses)
     sensor_height = recipe.camera.sensor_height_m
     cameras = np.array([poses[f].position for f in frames]).reshape(-1, 3) + [0.0, sensor_height, 0.0]

@@ -70,6 +70,9 @@ camera:                           # the monocular agent camera
   sensor_height_m: 1.25           # camera height above the agent's base, metres, > 0; default 1.25
   pitch_deg: 0                    # camera pitch, degrees, positive up, -90..90 (e.g. -30 for a look-down
                                   #   camera); the agent's looks add to it; the panorama stays level; default 0
+  refuse_inside_geometry: true    # refuse an episode with a camera inside the scene's meshes or under its
+                                  #   floors (one line naming the step; skipped under on_error: skip); false
+                                  #   renders such poses as they are; default true
 
 history:
   frames: 8                       # integer 0..64: past frames per sample, spread evenly over the path so far

@@ -62,6 +62,8 @@ camera:                           # the monocular agent camera
   sensor_height_m: 1.25           # camera height above the agent's base, metres, > 0; default 1.25
                                   #   (habitat-lab's SIMULATOR_SENSOR.POSITION [0, 1.25, 0])
   pitch_deg: 0                    # camera pitch, degrees, positive up, -90..90; the panorama stays level
+  refuse_inside_geometry: true    # refuse an episode with a camera inside a mesh or under the floor (MP3D meshes
+                                  #   are untried here: set false if real poses are refused); default true
 
 history:
   frames: 8                       # integer >= 0: past frames per sample, spread evenly over the path so far

@@ -73,6 +73,8 @@ camera:                           # the monocular agent camera
                                   #   rxr_ce (RGB_SENSOR.POSITION: [0, 0.88, 0]), else 1.25
   pitch_deg: 0                    # camera pitch, degrees, positive up, -90..90; the looks add to it; the
                                   #   panorama stays level; default 0
+  refuse_inside_geometry: true    # refuse an episode with a camera inside a mesh or under the floor (MP3D meshes
+                                  #   are untried here: set false if real poses are refused); default true
 
 history:
   frames: 8                       # integer >= 0: past frames per sample, spread evenly over the path so far

@@ -99,6 +99,16 @@ def test_a_camera_inside_the_steps_is_refused_naming_the_episode_and_the_step(tm
     assert not (tmp_path / "out" / "meta").exists()
 
 
+def test_with_the_check_off_such_poses_are_rendered_as_they_are(tmp_path, capsys, scene_floors):
+    flat = dead_reckoned_lines(scene_floors, "straight", tmp_path)
+    recipe = floors_recipe(tmp_path, scene_floors, "straight", jsonl=flat,
+                           overrides={"camera.refuse_inside_geometry": False})
+    code, err, _ = run_cli(capsys, "build", recipe)
+    assert code == 0, err
+    info = json.loads((tmp_path / "out" / "meta" / "info.json").read_text())
+    assert info["counts"]["episodes"] == 2 and "skipped_episodes" not in info
+
+
 def test_with_on_error_skip_such_episodes_are_left_out_and_counted(tmp_path, capsys, scene_floors):
     flat = dead_reckoned_lines(scene_floors, "straight", tmp_path)
     recipe = floors_recipe(tmp_path, scene_floors, "straight", jsonl=flat, overrides={"on_error": "skip"})

@@ -299,6 +299,9 @@ class CameraConfig(Section):
     height: int | None = setting(224, ge=8, le=MAX_IMAGE_PX, auto=_on_rxr_ce(480))
     sensor_height_m: float | None = setting(1.25, gt=0, auto=_on_rxr_ce(0.88))
     pitch_deg: float = setting(0.0, ge=-90, le=90)  # mounted pitch, positive up; looks add to it
+    # refuse (or, with on_error: skip, skip) an episode with a camera inside the scene's geometry or under its
+    # floors (``worker.check_cameras``); false renders such poses as they are, for meshes the probe misreads
+    refuse_inside_geometry: bool = setting(True)
 
     def pinhole(self):
         """The ``geometry.Camera`` of these intrinsics."""

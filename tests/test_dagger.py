@@ -617,3 +617,20 @@ def test_the_perturbed_policy_s_settings_are_checked_as_the_recovery_section_s(t
     assert "policy 'perturbed' did not start with dagger.policy_settings" in err[0]
     assert "beta: must be >= 0 and <= 1, got 7" in err[0] and "deviations[0]: expected one of 'wrong_turn'" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_policy_names_the_images_it_observes_as_a_set_or_one_name():
+    from dataforge.policies import observes
+
+    class Policy:
+        def reset(self, episode):
+            pass
+
+        def act(self, observations):
+            return [0 for _ in observations]
+
+    one, two, unknown = Policy(), Policy(), Policy()
+    one.observes, two.observes, unknown.observes = "depth", {"rgb", "frames"}, ("rgb", "sound")
+    assert observes(one) == {"depth"} and observes(two) == {"rgb", "frames"} and observes(Policy()) == {"rgb"}
+    with pytest.raises(ValueError, match=r"observes unknown images \['sound'\]"):
+        observes(unknown)

@@ -113,7 +113,8 @@ def observes(policy: Any) -> frozenset[str]:
     if missing:
         raise ValueError(f"made a {type(policy).__name__} without {' and '.join(f'{m}()' for m in missing)}: "
                          "a policy has reset(episode) and act(observations)")
-    wanted = frozenset(getattr(policy, "observes", DEFAULT_OBSERVES))
+    wanted = getattr(policy, "observes", DEFAULT_OBSERVES)
+    wanted = frozenset((wanted,) if isinstance(wanted, str) else wanted)  # "rgb" is one name, not three letters
     unknown = sorted(wanted - set(OBSERVABLE))
     if unknown:
         raise ValueError(f"observes unknown images {unknown}; known: {', '.join(OBSERVABLE)}")

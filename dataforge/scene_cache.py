@@ -56,10 +56,10 @@ def cache_root() -> Path:
 
 def cache_folder() -> Path | None:
     """The folder of the decoded-scene cache (see the module docstring); None when it is turned off."""
-    setting = os.environ.get(CACHE_ENV, "")
-    if setting.strip().lower() == OFF:
+    setting = os.environ.get(CACHE_ENV, "").strip()  # blank is unset, not a folder named " "
+    if setting.lower() == OFF:
         return None
-    return Path(setting) if setting else cache_root() / "scenes"
+    return Path(setting).expanduser() if setting else cache_root() / "scenes"
 
 
 def cached_arrays(entry: Path, make) -> tuple[dict[str, np.ndarray], dict]:

@@ -227,3 +227,11 @@ def test_two_processes_loading_a_scene_at_once_on_a_cold_cache_decode_it_once(ca
     expected = [part.texture.tobytes() for part in real_load(house).parts if part.texture is not None]
     assert textures == [expected, expected]
     assert len(entries(cache)) == 1 and scene_cache.read_entry(entries(cache)[0]) is not None
+
+
+def test_the_cache_folder_is_the_setting_a_blank_one_the_default_and_off_none(tmp_path, monkeypatch):
+    monkeypatch.setenv("DATAFORGE_CACHE", str(tmp_path / "root"))
+    for setting, folder in ((f" {tmp_path / 'mine'} ", tmp_path / "mine"), ("  ", tmp_path / "root" / "scenes"),
+                            (" OFF ", None)):
+        monkeypatch.setenv(scene_cache.CACHE_ENV, setting)
+        assert scene_cache.cache_folder() == folder, setting

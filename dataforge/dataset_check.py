@@ -44,7 +44,7 @@ def checked_dataset(dataset_dir, storage_options: dict | None = None,
             key = f"shards[{i}].files.{table}"
             if table not in description.tables:
                 raise InputError(source, key, f"a table that {INFO} does not describe")
-            _check_file(storage, record, source, key, hashes)
+            _check_file(storage, record, description.tables[table].features, source, key, hashes)
             listed[table].add(record["path"])
         for table in description.tables:
             if table not in shard["files"]:
@@ -85,7 +85,8 @@ def require_inside(storage, relative, source: str, field: str) -> None:
 
 
 def _shards(manifest, source: str) -> list[dict]:
-    """The manifest's shard records, their shape checked (a file record: path, bytes, rows, sha256)."""
+    """The manifest's shard records, their shape checked (a file record: path, bytes, rows, sha256; the
+    episodes a list of ids)."""
     if not isinstance(manifest, dict):
         raise InputError(source, "", "expected an object")
     shards = manifest.get("shards")
@@ -95,6 +96,9 @@ def _shards(manifest, source: str) -> list[dict]:
         files = shard.get("files") if isinstance(shard, dict) else None
         if not isinstance(files, dict):
             raise InputError(source, f"shards[{i}].files", "missing or not an object")
+        episodes = shard.get("episodes", [])
+        if not isinstance(episodes, list) or not all(isinstance(e, str) for e in episodes):
+            raise InputError(source, f"shards[{i}].episodes", "not a list of episode ids")
         for table, record in files.items():
             for name, kind in _RECORD_KEYS.items():
                 value = record.get(name) if isinstance(record, dict) else None
@@ -103,8 +107,9 @@ def _shards(manifest, source: str) -> list[dict]:
     return shards
 
 
-def _check_file(storage, record: dict, source: str, key: str, hashes: bool) -> None:
-    """One shard file: inside, there, a regular file, its recorded size and footer row count (and sha256)."""
+def _check_file(storage, record: dict, columns, source: str, key: str, hashes: bool) -> None:
+    """One shard file: inside, there, a regular file, its recorded size, its footer's row count and column
+    names (``columns``, the table's in meta/info.json) and, with ``hashes``, its sha256."""
     import pyarrow.parquet as pq
 
     path = record["path"]
@@ -116,11 +121,15 @@ def _check_file(storage, record: dict, source: str, key: str, hashes: bool) -> N
         raise InputError(source, key, f"{path} is {size} bytes, the manifest says {record['bytes']}: the file "
                                       "is cut short or was replaced")
     try:
-        rows = pq.ParquetFile(storage.open_input(path)).metadata.num_rows
+        footer = pq.ParquetFile(storage.open_input(path))
+        rows, names = footer.metadata.num_rows, footer.schema_arrow.names
     except (OSError, ValueError) as err:  # pyarrow's ArrowInvalid is a ValueError
         raise InputError(source, key, f"{path} is not readable Parquet ({' '.join(str(err).split())})") from None
     if rows != record["rows"]:
         raise InputError(source, key, f"{path} holds {rows} rows, the manifest says {record['rows']}")
+    if sorted(names) != sorted(columns):
+        raise InputError(source, key, f"{path} holds columns {sorted(names)}, not the table's {sorted(columns)} "
+                                      f"in {INFO}: the file was replaced")
     if hashes and storage.sha256(path) != record["sha256"]:
         raise InputError(source, key, f"{path}: sha256 differs from the manifest (the file changed after the build)")
 

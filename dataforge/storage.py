@@ -159,7 +159,9 @@ class LocalStorage:
             return _file_sha256(f)
 
     def inside(self, relative: str | Path) -> bool:
-        """Whether ``relative`` resolves (symlinks followed) to a path inside the folder."""
+        """Whether ``relative`` resolves (symlinks followed) to a path inside the folder (a NUL names no file)."""
+        if "\0" in str(relative):
+            return False
         root = Path(os.path.realpath(self.root))  # realpath: a symlink loop is not an exception here
         return Path(os.path.realpath(root / relative)).is_relative_to(root)
 

@@ -166,3 +166,26 @@ def test_a_split_file_outside_the_dataset_is_refused(dataset, victim):
     with pytest.raises(InputError, match=r"tables\.steps\.split_files\.demo\[0\]: '\.\./victim/shard-00000.parquet' "
                                          "leads outside"):
         dataforge.open(dataset)
+
+
+def test_a_shard_replaced_by_parquet_of_other_columns_is_refused_before_a_row_is_read(dataset, tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    shard = dataset / "data" / "steps" / "shard-00000.parquet"
+    rows = pq.ParquetFile(shard).metadata.num_rows
+    pq.write_table(pa.table({"x": list(range(rows))}), shard)  # the recorded row count, another schema
+    edit_json(dataset / "meta" / "manifest.json",
+              lambda m: m["shards"][0]["files"]["steps"].update(bytes=shard.stat().st_size))
+    refused(run(*READERS["export"](dataset, tmp_path)), "shards[0].files.steps: data/steps/shard-00000.parquet "
+                                                        "holds columns ['x'], not the table's")  # was KeyError
+    assert not (tmp_path / "exported").exists()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m["shards"][0].update(episodes=5), "shards[0].episodes: not a list of episode ids"),
+    (lambda m: m["shards"][0]["files"]["steps"].update(path="data/steps/\0x"), "shards[0].files.steps.path: "),
+], ids=["episodes a number", "a path with a NUL"])
+def test_a_mistyped_manifest_record_is_one_line(dataset, tmp_path, edit, message):
+    edit_json(dataset / "meta" / "manifest.json", edit)  # was a TypeError / ValueError, exit 1
+    refused(run(*READERS["inspect"](dataset, tmp_path)), "meta/manifest.json: " + message)

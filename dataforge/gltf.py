@@ -350,7 +350,9 @@ class _GltfFile:
 
     def _inside_folder(self, name: str, json_field: str) -> Path:
         """The file ``name`` relative to the glTF file's folder; InputError when it leads outside the folder
-        (absolute, "..", or a symlink out)."""
+        (absolute, "..", a symlink out, or a NUL, which names no file)."""
+        if "\0" in name:
+            raise InputError(self.path, json_field, f"{name!r} holds a NUL character, which names no file")
         folder = Path(os.path.realpath(self.path.parent))  # realpath: a symlink loop fails later, as unreadable
         pure = PurePosixPath(name)
         if pure.is_absolute() or PureWindowsPath(name).drive or \

@@ -326,7 +326,7 @@ def _decoded_from(path: Path, up_axis: str) -> dict:
         try:
             stat = file.stat()
             files[str(file)] = [stat.st_size, stat.st_mtime_ns]
-        except OSError:
+        except (OSError, ValueError):  # ValueError: a name holding a NUL
             files[str(file)] = None  # load_scene reports it
     return {"files": files, "up_axis": up_axis, "dataforge": [__version__, _decoder_code()],
             "libraries": _decoder_versions()}

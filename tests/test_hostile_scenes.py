@@ -87,6 +87,12 @@ def test_a_symlink_out_of_the_scene_folder_is_refused(scene_build, capsys, tmp_p
     build_refused(capsys, scene_build(external("buffer.bin")), "buffers[0].uri: 'buffer.bin' leads outside")
 
 
+@pytest.mark.parametrize("document, field", [(external("a\0b.bin"), "buffers[0].uri"),
+                                             (textured("x%00.png"), "images[0].uri")], ids=["buffer", "image"])
+def test_a_uri_holding_a_nul_is_refused(scene_build, capsys, document, field):
+    build_refused(capsys, scene_build(document), f"{field}: ", "holds a NUL character")  # was ValueError, exit 1
+
+
 def test_dev_zero_is_refused_with_little_memory(scene_build):
     code, stderr, peak_rss_mib = run_cli_measured("-q", "build", scene_build(external("/dev/zero")))
     refused((code, stderr.splitlines(), ""), "buffers[0].uri: '/dev/zero' leads outside")

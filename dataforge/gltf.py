@@ -148,6 +148,8 @@ def referenced_files(path) -> list[Path]:
             start = handle.read(20)
             if start[:4] == GLB_MAGIC:
                 length, kind = struct.unpack_from("<II", start, 12)
+                if length > os.fstat(handle.fileno()).st_size:  # read(n) allocates n bytes before reading
+                    return []  # read_gltf reports the file cut short
                 document = json.loads(handle.read(length)) if kind == JSON_CHUNK else {}
             else:
                 document = json.loads(start + handle.read())

@@ -99,6 +99,23 @@ def test_dev_zero_is_refused_with_little_memory(scene_build):
     assert peak_rss_mib < PEAK_RSS_MIB
 
 
+def test_a_glb_json_chunk_longer_than_the_file_is_refused_unallocated(scene_build, capsys):
+    import struct
+    import tracemalloc
+
+    recipe = scene_build(*quad_gltf())
+    glb = bytearray(scene_build.scene.read_bytes())
+    struct.pack_into("<I", glb, 12, 0xFFFFFFF0)  # the JSON chunk's length: 4 GiB in a file of a few hundred bytes
+    scene_build.scene.write_bytes(glb)
+    tracemalloc.start()
+    try:
+        build_refused(capsys, recipe, f"{scene_build.scene}: mesh: ", "cut short")
+        peak_mib = tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+    assert peak_mib < 512  # was a 4 GiB read() buffer (the scene cache's key read the chunk's declared length)
+
+
 @pytest.mark.parametrize("kind", ["fifo", "folder"])
 def test_a_reference_that_is_not_a_regular_file_is_refused_unopened(scene_build, capsys, kind):
     target = scene_build.folder / "buffer.bin"

@@ -172,12 +172,18 @@ def _read_record(storage, relative: str) -> dict | None:
 
 
 def _record_matches(record: dict, plan, storage) -> bool:
+    """The record (untrusted, as the whole folder) is this plan's shard, its fields of the types a build
+    writes, and its files are there unchanged."""
     try:
         recorded = record["sources"] + [s["episode_id"] for s in record["skipped"]]
         files = list(record["files"].values())
         same_episodes = sorted(recorded) == sorted(plan.episode_ids)
+        same_shard = [record.get(key) for key in ("name", "index", "split", "scene_id")] == \
+            [plan.name, plan.index, plan.split, plan.scene_id]
+        well_typed = isinstance(record["episodes"], list) and all(isinstance(e, str) for e in record["episodes"]) \
+            and all(type(f["rows"]) is int and type(f["bytes"]) is int for f in files)
         # the same recipe (a resumed build) writes the same tables: steps, reasoning and maybe frames
-        return same_episodes and {"steps", "reasoning"} <= set(record["files"]) and \
+        return same_episodes and same_shard and well_typed and {"steps", "reasoning"} <= set(record["files"]) and \
             all(_file_matches(storage, f) for f in files)
     except (KeyError, TypeError, AttributeError):
         return False

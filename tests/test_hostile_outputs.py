@@ -71,6 +71,23 @@ def test_build_refuses_a_folder_of_the_users_files(tmp_path, capsys, user_file, 
     assert (tmp_path / "out" / user_file).read_text() == "mine"
 
 
+@pytest.mark.parametrize("edit", [lambda r: r.update(episodes=3), lambda r: r.update(name="../../x"),
+                                  lambda r: r["files"]["steps"].update(rows="114")],
+                         ids=["episodes a number", "another shard's name", "rows a string"])
+def test_a_resumed_build_redoes_a_shard_whose_record_was_edited(tmp_path, capsys, edit):
+    import json
+
+    recipe = small_recipe(tmp_path, TINY)
+    assert run_cli(capsys, "-q", "build", recipe)[0] == 0
+    record_file = tmp_path / "out" / "meta" / "shards" / "shard-00000.json"
+    record = json.loads(record_file.read_text())
+    edit(record)
+    record_file.write_text(json.dumps(record))
+    code, err, out = run_cli(capsys, "-q", "build", recipe)  # was TypeError, exit 1, or the record kept as it was
+    assert code == 0 and "(0 already done)" in out, err
+    assert run_cli(capsys, "-q", "validate", tmp_path / "out", "--no-images")[0] == 0
+
+
 def study(tmp_path, grid: dict) -> tuple:
     """An ablation spec of the tiny demo recipe over ``grid``, into tmp_path/study: (spec path, its folder)."""
     base = small_recipe(tmp_path, TINY)

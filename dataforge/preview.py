@@ -43,6 +43,7 @@ from .description import INFO, DatasetDescription
 from .errors import InputError, unusable_path
 from .images import decode_image, encode_image
 from .inspect_dataset import shard_files
+from .recipe import is_uri
 
 MARGIN, GAP, SECTION = 12, 6, 24
 LINE, CAPTION = 20, 16
@@ -331,8 +332,11 @@ def panorama_sheet(row: dict, description: DatasetDescription) -> tuple[np.ndarr
     return sheet.draw()
 
 
-def _write_png(image: np.ndarray, out_png) -> Path:
+def _write_png(image: np.ndarray, out_png, dataset_dir) -> Path:
+    """Write ``image`` to ``out_png``, never into the dataset folder it shows (where it could replace a shard)."""
     out_png = Path(out_png)
+    if not is_uri(str(dataset_dir)) and out_png.resolve().is_relative_to(Path(dataset_dir).resolve()):
+        raise InputError(out_png, "--output", f"is inside the dataset folder {dataset_dir}; write the PNG outside it")
     with unusable_path(out_png, "--output", "write the PNG"):
         out_png.parent.mkdir(parents=True, exist_ok=True)
         out_png.write_bytes(encode_image(image, "png"))
@@ -345,7 +349,7 @@ def preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
     path."""
     description = checked_dataset(dataset_dir)[0]
     sample_id = sample_id or default_sample_id(dataset_dir)
-    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), description)[0], out_png)
+    return _write_png(contact_sheet(step_row(dataset_dir, sample_id), description)[0], out_png, dataset_dir)
 
 
 def panorama_preview(dataset_dir, out_png, sample_id: str | None = None) -> Path:
@@ -355,7 +359,7 @@ def panorama_preview(dataset_dir, out_png, sample_id: str | None = None) -> Path
         raise InputError(dataset_dir, "panorama.enabled", "the dataset was built without panoramas")
     sample_id = sample_id or default_sample_id(dataset_dir)
     row = read_rows(dataset_dir, [sample_id], columns=["sample_id", "pano_rgb", "pano_depth"])[sample_id]
-    return _write_png(panorama_sheet(row, description)[0], out_png)
+    return _write_png(panorama_sheet(row, description)[0], out_png, dataset_dir)
 
 
 # ---------------------------------------------------------------- top-down maps
@@ -504,4 +508,5 @@ def map_preview(dataset_dir, out_png, episode: str) -> Path:
     """Write the top-down map of ``episode`` ("<split>/<episode_id>") of the dataset in ``dataset_dir`` to the
     PNG ``out_png``; returns its path."""
     view = episode_top_down(dataset_dir, episode)
-    return _write_png(map_sheet(view, floor_cells(DatasetDescription.read(dataset_dir), view))[0], out_png)
+    sheet = map_sheet(view, floor_cells(DatasetDescription.read(dataset_dir), view))[0]
+    return _write_png(sheet, out_png, dataset_dir)

@@ -189,3 +189,12 @@ def test_a_shard_replaced_by_parquet_of_other_columns_is_refused_before_a_row_is
 def test_a_mistyped_manifest_record_is_one_line(dataset, tmp_path, edit, message):
     edit_json(dataset / "meta" / "manifest.json", edit)  # was a TypeError / ValueError, exit 1
     refused(run(*READERS["inspect"](dataset, tmp_path)), "meta/manifest.json: " + message)
+
+
+@pytest.mark.parametrize("target", ["data/steps/shard-00000.parquet", "meta/manifest.json", "preview.png"])
+def test_preview_refuses_to_write_into_the_dataset_it_shows(dataset, target):
+    before = (dataset / target).read_bytes() if (dataset / target).exists() else None
+    refused(run("preview", dataset, "-o", dataset / target), f"{dataset / target}: --output: is inside the dataset "
+                                                              "folder")  # was exit 0, a shard overwritten
+    assert ((dataset / target).read_bytes() if (dataset / target).exists() else None) == before
+    assert dataforge.open(dataset) is not None

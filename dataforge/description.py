@@ -406,6 +406,7 @@ class DatasetDescription:
             format_defaults=o.get("format_defaults", dict, {}),
         )
         _check_columns(description, o)
+        _check_recipe(description.recipe, str(source))
         return o.done(description)
 
     @classmethod
@@ -489,6 +490,27 @@ def _versions(o: "_Object") -> dict[str, str]:
 def _optional(o: "_Object", key: str, kind):
     section = o.obj(key, optional=True)
     return None if section is None else kind._parse(section)
+
+
+def _check_recipe(recipe: dict, source: str) -> None:
+    """The recorded recipe is a whole, valid recipe, as a build records it (the readers index its camera,
+    actions, history and license keys): RecipeError naming each wrong key, InputError naming a missing one."""
+    from .recipe import recipe_from_dict
+
+    whole = recipe_from_dict(recipe, ".", source=f"{source}: recipe").to_dict()
+    missing = sorted(_key_paths(whole) - _key_paths(recipe))
+    if missing:
+        raise InputError(source, f"recipe.{missing[0]}", "missing (a build records every key of its recipe)")
+
+
+def _key_paths(mapping: dict, prefix: str = "") -> set[str]:
+    """Every key path (``camera.width``) of a nested mapping."""
+    paths = set()
+    for key, value in mapping.items():
+        paths.add(prefix + key)
+        if isinstance(value, dict):
+            paths |= _key_paths(value, f"{prefix}{key}.")
+    return paths
 
 
 def _check_columns(description: DatasetDescription, o: "_Object") -> None:

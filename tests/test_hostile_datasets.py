@@ -198,3 +198,14 @@ def test_preview_refuses_to_write_into_the_dataset_it_shows(dataset, target):
                                                               "folder")  # was exit 0, a shard overwritten
     assert ((dataset / target).read_bytes() if (dataset / target).exists() else None) == before
     assert dataforge.open(dataset) is not None
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m["recipe"]["camera"].update(width=-5), "recipe: camera.width: must be >= 8"),
+    (lambda m: m["recipe"]["camera"].pop("height"), "recipe.camera.height: missing"),
+    (lambda m: m["recipe"].pop("license"), "recipe.license: missing"),
+], ids=["a bad value", "a missing camera key", "a missing section"])
+def test_a_recorded_recipe_edited_in_info_json_is_refused(dataset, tmp_path, edit, message):
+    edit_json(dataset / "meta" / "info.json", edit)  # was KeyError, exit 1, in the exporters
+    refused(run(*READERS["export"](dataset, tmp_path)), f"{dataset}/meta/info.json: {message}")
+    assert not (tmp_path / "exported").exists()
